@@ -1,0 +1,61 @@
+"""dsmfnnc_ros: ament_python package that also installs with plain pip.
+
+ROS 2 itself is not an install requirement: on a machine with ROS 2 Jazzy sourced, rclpy and the
+message packages come from there.  In a plain venv, ``pip install .[ros]`` brings the ROS 2 Jazzy
+wheels from PyPI.
+"""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'dsmfnnc_ros'
+
+ROS_WHEELS = [
+    'ros-jazzy-rclpy[fastrtps]',
+    'ros-jazzy-sensor-msgs',
+    'ros-jazzy-std-msgs',
+    'ros-jazzy-std-srvs',
+    'ros-jazzy-diagnostic-msgs',
+    'ros-jazzy-lifecycle-msgs',
+]
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test', 'test.*', 'bench', 'bench.*']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/config', sorted(glob('config/*'))),
+    ],
+    package_data={package_name: ['data/*']},
+    include_package_data=True,
+    install_requires=[
+        'numpy>=1.24',
+        'scipy>=1.10',
+        'matplotlib>=3.6',
+        'PyYAML>=6',
+        'python-can>=4.3',
+        'cantools>=39',
+        'pyserial>=3.5',
+    ],
+    extras_require={
+        'ros': ROS_WHEELS,
+        'test': ['pytest>=7', 'pytest-timeout>=2', 'psutil>=5', 'colcon-common-extensions'],
+    },
+    zip_safe=True,
+    maintainer='dsmfnnc_ros developers',
+    maintainer_email='dev@dsmfnnc-ros.invalid',
+    description='DSMFNNC (Hung & Chung 2007) seesaw controller for ROS 2 Jazzy, with simulation and CAN HIL',
+    license='Apache-2.0',
+    python_requires='>=3.10',
+    entry_points={
+        'console_scripts': [
+            'controller = dsmfnnc_ros.controller_node:main',
+            'sim_plant = sim_plant_node.node:main',
+            'can_bridge = dsmfnnc_ros.can.bridge_node:main',
+            'rig_emulator = dsmfnnc_ros.can.rig_emulator:main',
+            'dsmfnnc-experiment = dsmfnnc_ros.experiments.cli:main',
+        ],
+    },
+)
