@@ -1,0 +1,74 @@
+"""The controller interface every law shares (DSMFNNC and the four baselines).
+
+A controller is built from a dict of parameter values (names and meanings in
+``dsmfnnc_ros.params``) and, for model-based laws, a nominal ``Plant``.  ``step`` takes the state in
+the plant's own order and the time since the previous step, returns the saturated force and leaves
+its internal signals in ``signals`` (order ``SIGNAL_NAMES``) for logging.  ROS-free.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from ..params import CONTROLLER_SPECS, ParamError
+
+#: order of ``Controller.signals`` (also the order of the controller node's signals topic)
+SIGNAL_NAMES = ('s1', 's1_dot', 's2', 'z', 'u_eq', 'u_hit', 'k_hat', 'theta_norm', 'u_unsat', 'u')
+SIGNAL_UNITS = ('unit of s1', 'unit of s1 per s', 'unit of s2', 'unit of main position', 'N', 'N', 'N', 'N',
+                'N', 'N')
+
+
+class Controller:
+    """Base class: validation of the inputs of ``step`` and the signals buffer."""
+
+    name = 'base'
+
+    def __init__(self, gains: Mapping[str, Any]):
+        self.signals = np.zeros(len(SIGNAL_NAMES))
+        self.gains: dict[str, Any] = {}
+        self.set_gains(gains)
+
+    # -- public API --------------------------------------------------------------------------------
+    def set_gains(self, gains: Mapping[str, Any]) -> None:
+        """Validate and take new parameter values (a full or partial dict).  Raises ParamError naming
+        the parameter and leaves the controller unchanged if any value or combination is invalid."""
+        merged = dict(self.gains)
+        for name, value in gains.items():
+            spec = CONTROLLER_SPECS.get(name)
+            if spec is None:
+                raise ParamError(name, 'unknown parameter')
+            merged[name] = spec.validate(value)
+        self._check(merged)
+        self.gains = merged
+        self._apply_gains()
+
+    def reset(self) -> None:
+        """Back to the initial internal state (filters, adaptation)."""
+
+    def step(self, state: Sequence[float], dt: float) -> float:
+        """One control step: state in plant order (SI), dt > 0 in s.  Returns the force (N), saturated
+        to ``force_limit_n``.  Raises ValueError naming the bad value for non-finite input or dt <= 0."""
+        if not (dt > 0.0 and math.isfinite(dt)):
+            raise ValueError(f'dt must be finite and > 0 s, got {dt!r}')
+        if len(state) != 4:
+            raise ValueError(f'state must have 4 entries, got {len(state)}')
+        for i in range(4):
+            if not math.isfinite(state[i]):
+                raise ValueError(f'state[{i}] is not finite: {state[i]!r}')
+        return self._step(state, dt)
+
+    # -- for subclasses ----------------------------------------------------------------------------
+    def _check(self, g: Mapping[str, Any]) -> None:
+        """Cross-parameter consistency; raise ParamError."""
+
+    def _apply_gains(self) -> None:
+        """Recompute derived constants after ``self.gains`` changed."""
+
+    def _step(self, state: Sequence[float], dt: float) -> float:
+        raise NotImplementedError
+
+    def _saturate(self, u: float) -> float:
+        lim = self.gains['force_limit_n']
+        return -lim if u < -lim else (lim if u > lim else u)
