@@ -41,8 +41,15 @@ class Controller:
                 raise ParamError(name, 'unknown parameter')
             merged[name] = spec.validate(value)
         self._check(merged)
+        previous = self.gains
         self.gains = merged
-        self._apply_gains()
+        try:
+            self._apply_gains()
+        except ParamError:
+            self.gains = previous
+            if previous:
+                self._apply_gains()
+            raise
 
     def reset(self) -> None:
         """Back to the initial internal state (filters, adaptation)."""

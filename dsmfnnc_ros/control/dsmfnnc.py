@@ -1,0 +1,149 @@
+"""DSMFNNC: decoupled sliding mode with a fuzzy-neural network (Hung & Chung 2007, eqs. 19-30).
+
+    u     = u_FNN + u_h                                   (eq. 21)
+    u_FNN = Theta^T W(s1, s1_dot)                         (eq. 18)
+    u_h   = -K_hat sgn(b1) sat(s1 / phi1)                 (eq. 29, boundary layer instead of sgn)
+    Theta_dot = -eta1 sgn(b1) s1 W                        (eq. 28; the paper prints +, which belongs
+                                                            to the e = x_d - x convention it copied)
+    K_hat_dot = eta2 |s1|                                 (eq. 30)
+
+Safeguards the paper does not name: dead-zone (no adaptation for |s1| <= dead_zone * phi1),
+projection (||Theta|| <= theta_max_n, 0 <= K_hat <= k_hat_max_n), conditional anti-windup (no
+adaptation step that would push a saturated force further into saturation), learning rates per
+second.  s1_dot is a first-order filtered difference of s1.  Model-free: the plant enters only
+through the signs b1_sign and z_sign.
+"""
+from __future__ import annotations
+
+import math
+import os
+from typing import Any, Mapping
+
+import numpy as np
+
+from ..params import ParamError
+from .base import Controller
+from .fnn import FuzzyNeuralNetwork
+from .surfaces import decoupled_surfaces, pair_indices, sat
+
+_FNN_KEYS = ('fnn_terms_s1', 'fnn_terms_s1_dot', 'fnn_s1_range', 'fnn_s1_dot_range', 'fnn_width_scale')
+
+
+class SurfaceState:
+    """Shared by the decoupled laws: surfaces and the filtered s1 derivative."""
+
+    def __init__(self):
+        self.s1_prev = None
+        self.s1_dot = 0.0
+
+    def reset(self):
+        self.s1_prev = None
+        self.s1_dot = 0.0
+
+    def update(self, s1: float, dt: float, tau: float) -> float:
+        if self.s1_prev is not None:
+            raw = (s1 - self.s1_prev) / dt
+            self.s1_dot += (raw - self.s1_dot) * (dt / (tau + dt))
+        self.s1_prev = s1
+        return self.s1_dot
+
+
+def check_surface_gains(g: Mapping[str, Any]) -> None:
+    """Cross-parameter checks common to the decoupled laws (ranges are checked by the schema)."""
+    if g['z_max'] > 0 and g['phi_z'] <= 0:  # pragma: no cover - schema already refuses phi_z <= 0
+        raise ParamError('phi_z', 'must be > 0')
+
+
+class Dsmfnnc(Controller):
+    name = 'dsmfnnc'
+    needs_model = False
+
+    def __init__(self, gains: Mapping[str, Any]):
+        self.fnn: FuzzyNeuralNetwork | None = None
+        self.surf = SurfaceState()
+        self.k_hat = 0.0
+        super().__init__(gains)
+        self.reset()
+
+    # -- parameters ------------------------------------------------------------------------------
+    def _check(self, g):
+        check_surface_gains(g)
+        if g['k_hat_init_n'] > g['k_hat_max_n']:
+            raise ParamError('k_hat_init_n', f'{g["k_hat_init_n"]} exceeds k_hat_max_n = {g["k_hat_max_n"]}')
+
+    def _apply_gains(self):
+        g = self.gains
+        self.idx = pair_indices(g['main_pair'])
+        structure = tuple(g[k] for k in _FNN_KEYS)
+        if self.fnn is None or structure != self._structure:
+            # structure changes only at construction / reconfigure: a new network starts cold
+            self.fnn = FuzzyNeuralNetwork(*structure)
+            self._structure = structure
+        self.k_hat = min(self.k_hat, g['k_hat_max_n'])
+
+    # -- adaptation state ------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Filters and adaptation back to Theta(0) = 0 (or the loaded warm start), K_hat(0)."""
+        self.surf.reset()
+        self.reset_adaptation()
+
+    def reset_adaptation(self) -> None:
+        self.fnn.reset()
+        if getattr(self, '_warm_theta', None) is not None:
+            self.fnn.theta[:] = self._warm_theta
+        self.k_hat = self.gains['k_hat_init_n'] if getattr(self, '_warm_k_hat', None) is None else self._warm_k_hat
+
+    def save_weights(self, path: str) -> None:
+        """Write Theta, K_hat and the FNN structure to ``path`` (.npz), atomically."""
+        tmp = f'{path}.tmp.npz'
+        np.savez(tmp, theta=self.fnn.theta, k_hat=self.k_hat,
+                 structure=np.array([float(v) for v in self._structure]))
+        os.replace(tmp, path)
+
+    def load_weights(self, path: str) -> None:
+        """Warm start from a file written by ``save_weights``: the weights apply now and after every
+        ``reset_adaptation``.  Raises ValueError if the file does not fit this network."""
+        try:
+            with np.load(path) as data:
+                theta = np.array(data['theta'], dtype=float)
+                k_hat = float(data['k_hat'])
+                structure = tuple(float(v) for v in data['structure'])
+        except (OSError, KeyError, ValueError) as exc:
+            raise ValueError(f'weights file {path!r} cannot be read: {exc}') from None
+        if structure != tuple(float(v) for v in self._structure) or theta.shape != self.fnn.theta.shape:
+            raise ValueError(f'weights file {path!r} was saved for FNN structure {structure}, '
+                             f'this controller has {self._structure}')
+        if not (np.isfinite(theta).all() and math.isfinite(k_hat)):
+            raise ValueError(f'weights file {path!r} holds non-finite values')
+        self._warm_theta = theta
+        self._warm_k_hat = min(max(k_hat, 0.0), self.gains['k_hat_max_n'])
+        self.fnn.theta[:] = theta
+        self.k_hat = self._warm_k_hat
+
+    def clear_warm_start(self) -> None:
+        self._warm_theta = None
+        self._warm_k_hat = None
+
+    # -- the law ----------------------------------------------------------------------------------
+    def _step(self, state, dt: float) -> float:
+        g = self.gains
+        s1, s2, z = decoupled_surfaces(state, self.idx, g['c1'], g['c2'], g['phi_z'], g['z_max'], g['z_sign'])
+        s1_dot = self.surf.update(s1, dt, g['s1_dot_filter_tau_s'])
+        b1_sign = g['b1_sign']
+        u_fnn = self.fnn.output(s1, s1_dot)
+        u_hit = -self.k_hat * b1_sign * sat(s1 / g['phi1'])
+        u_unsat = u_fnn + u_hit
+        u = self._saturate(u_unsat)
+        if abs(s1) > g['dead_zone'] * g['phi1']:
+            # both updates move u in the direction -b1_sign * sign(s1)
+            pushes_further = u != u_unsat and (u_unsat > 0) == (-b1_sign * s1 > 0)
+            if g['adapt_when_saturated'] or not pushes_further:
+                self.fnn.adapt(s1, b1_sign, g['eta_theta_per_s'], dt, g['theta_max_n'])
+                k = self.k_hat + g['eta_k_per_s'] * abs(s1) * dt
+                self.k_hat = min(max(k, 0.0), g['k_hat_max_n'])
+        sig = self.signals
+        sig[0], sig[1], sig[2], sig[3] = s1, s1_dot, s2, z
+        sig[4], sig[5], sig[6] = u_fnn, u_hit, self.k_hat
+        sig[7] = math.sqrt(float(self.fnn.theta.dot(self.fnn.theta)))
+        sig[8], sig[9] = u_unsat, u
+        return u

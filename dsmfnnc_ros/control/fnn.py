@@ -1,0 +1,63 @@
+"""Four-layer fuzzy-neural network of the paper (eqs. 14-18) and its adaptive law (eq. 28).
+
+Inputs (s1, s1_dot) (eq. 14); Gaussian memberships mu_ij = exp(-(x_i - c_ij)^2 / sigma_ij^2) with
+fixed centres evenly spaced on [-range_i, range_i] and widths = width_scale * spacing (eq. 15);
+product rules W_k = mu_1a * mu_2b, not normalised, 0 <= W_k <= 1 (eq. 16); output
+u_FNN = Theta^T W (eqs. 17-18).  Preallocated buffers: ``output`` and ``adapt`` allocate nothing.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+class FuzzyNeuralNetwork:
+    def __init__(self, terms_s1: int, terms_s1_dot: int, range_s1: float, range_s1_dot: float,
+                 width_scale: float = 1.0):
+        for name, n in (('fnn_terms_s1', terms_s1), ('fnn_terms_s1_dot', terms_s1_dot)):
+            if int(n) != n or n < 2:
+                raise ValueError(f'{name} must be an integer >= 2, got {n!r}')
+        for name, v in (('fnn_s1_range', range_s1), ('fnn_s1_dot_range', range_s1_dot),
+                        ('fnn_width_scale', width_scale)):
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f'{name} must be finite and > 0, got {v!r}')
+        self.shape = (int(terms_s1), int(terms_s1_dot))
+        self.ranges = (float(range_s1), float(range_s1_dot))
+        self.width_scale = float(width_scale)
+        self.centres = [np.linspace(-r, r, n) for n, r in zip(self.shape, self.ranges)]
+        self.widths = [np.full(n, width_scale * 2.0 * r / (n - 1)) for n, r in zip(self.shape, self.ranges)]
+        self._inv_w2 = [1.0 / w ** 2 for w in self.widths]
+        self.theta = np.zeros(self.shape[0] * self.shape[1])     # Theta, output weights (N)
+        self.W = np.zeros_like(self.theta)                         # rule firing strengths
+        self._mu = [np.zeros(n) for n in self.shape]
+        self._W2 = self.W.reshape(self.shape)
+
+    @property
+    def n_rules(self) -> int:
+        return self.theta.size
+
+    def _membership(self, i: int, x: float) -> np.ndarray:
+        mu = self._mu[i]
+        np.subtract(x, self.centres[i], out=mu)
+        np.multiply(mu, mu, out=mu)
+        np.multiply(mu, self._inv_w2[i], out=mu)
+        np.negative(mu, out=mu)
+        np.exp(mu, out=mu)
+        return mu
+
+    def output(self, s1: float, s1_dot: float) -> float:
+        """Evaluate the rule layer for (s1, s1_dot) into ``W`` and return u_FNN = Theta^T W (eq. 18)."""
+        np.multiply.outer(self._membership(0, s1), self._membership(1, s1_dot), out=self._W2)
+        return float(self.theta.dot(self.W))
+
+    def adapt(self, s1: float, b1_sign: float, eta_per_s: float, dt: float, theta_max: float) -> None:
+        """Theta_dot = -eta * sgn(b1) * s1 * W (eq. 28, sign corrected, see docs/control_law.md),
+        integrated over dt with W from the last ``output``, then projected onto ||Theta|| <= theta_max."""
+        self.theta += (-eta_per_s * b1_sign * s1 * dt) * self.W
+        norm = math.sqrt(float(self.theta.dot(self.theta)))
+        if norm > theta_max:
+            self.theta *= theta_max / norm
+
+    def reset(self) -> None:
+        self.theta[:] = 0.0

@@ -1,0 +1,67 @@
+"""Measures to compare controllers (control.md section 6) on one simulated run."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def settling_time(t: np.ndarray, e: np.ndarray, band: float) -> float | None:
+    """Time of the last entry into |e| <= band, staying until the end; None if it ends outside."""
+    inside = np.abs(e) <= band
+    if inside.size == 0 or not inside[-1]:
+        return None
+    outside = np.nonzero(~inside)[0]
+    return 0.0 if outside.size == 0 else float(t[outside[-1] + 1])
+
+
+def compute_metrics(plant, result, t_final_s: float) -> dict:
+    t, x, u = result.t, result.x, result.u
+    bands = plant.settle_bands()
+    per_state = {}
+    settle_all: list[float | None] = []
+    itae = iae = 0.0
+    dt = np.diff(t, append=t[-1]) if t.size > 1 else np.zeros(1)
+    for i, band in bands.items():
+        e = x[:, i]
+        ts = settling_time(t, e, band) if not result.diverged else None
+        settle_all.append(ts)
+        name = plant.state_names[i]
+        x0 = e[0] if e.size else 0.0
+        opposite = -np.sign(x0) * e if x0 != 0 else np.abs(e)
+        per_state[name] = {
+            'band': band,
+            'settling_time_s': ts,
+            'iae': float(np.sum(np.abs(e) * dt)),
+            'ise': float(np.sum(e * e * dt)),
+            'itae': float(np.sum(t * np.abs(e) * dt)),
+            'overshoot': float(max(0.0, opposite.max()) / abs(x0)) if x0 != 0 and e.size else 0.0,
+            'max_abs': float(np.abs(e).max()) if e.size else 0.0,
+            'final': float(e[-1]) if e.size else math.nan,
+        }
+        itae += per_state[name]['itae']
+        iae += per_state[name]['iae']
+    converged = all(s is not None for s in settle_all)
+    settling = max(settle_all) if converged else None
+    violations = [f'{name} touched at t={tc:.3f} s' for tc, name in result.contacts]
+    if result.diverged:
+        violations.append(f'diverged at t={t[-1]:.3f} s')
+    ended_early = t.size == 0 or t[-1] < t_final_s - 1e-9
+    limit = plant.force_limit_n
+    metrics = {
+        'plant': plant.name,
+        'stable': bool(converged and not violations and not ended_early),
+        'settling_time_s': settling,
+        'max_abs_force_n': float(np.abs(u).max()) if u.size else 0.0,
+        'tv_force': float(np.sum(np.abs(np.diff(u)))) if u.size > 1 else 0.0,
+        'itae': itae,
+        'iae': iae,
+        'u2_integral': float(np.sum(u * u * dt)),
+        'time_saturated_s': float(np.sum(dt[np.abs(u) >= limit * (1 - 1e-9)])),
+        'limit_violations': violations,
+        'states': per_state,
+    }
+    for jm in plant.joints:
+        key = 'max_abs_cart_m' if jm.role == 'cart' else 'max_abs_angle_rad'
+        metrics[key] = float(np.abs(x[:, jm.position_index]).max()) if x.size else 0.0
+    return metrics

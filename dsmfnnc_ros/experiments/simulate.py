@@ -1,0 +1,97 @@
+"""Closed-loop simulator: fixed-step RK4 physics with sub-steps, zero-order-hold control at the
+controller rate, optional sensor noise/quantisation and a one-sample measurement delay.
+
+The same plant models and control laws as the ROS nodes; no ROS.  ``simulate`` returns the
+trajectory and the metrics of control.md section 6 (see ``metrics.py``).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sim_plant_node.disturbance import parse_disturbance
+from sim_plant_node.sensor import SensorModel
+
+from .metrics import compute_metrics
+
+
+@dataclass
+class SimConfig:
+    t_final_s: float = 5.0
+    control_rate_hz: float = 500.0
+    physics_substeps: int = 4          # physics step = 1/(control_rate_hz * physics_substeps)
+    disturbance: str = 'none'          # spec of sim_plant_node.disturbance
+    sensor: SensorModel | None = None
+    delay_samples: int = 0             # 0 or 1: the controller sees the previous sample's measurement
+
+    def check(self) -> None:
+        if not (math.isfinite(self.t_final_s) and self.t_final_s > 0):
+            raise ValueError(f't_final_s must be > 0, got {self.t_final_s!r}')
+        if not (math.isfinite(self.control_rate_hz) and self.control_rate_hz > 0):
+            raise ValueError(f'control_rate_hz must be > 0, got {self.control_rate_hz!r}')
+        if int(self.physics_substeps) != self.physics_substeps or self.physics_substeps < 1:
+            raise ValueError(f'physics_substeps must be an integer >= 1, got {self.physics_substeps!r}')
+        if self.delay_samples not in (0, 1):
+            raise ValueError(f'delay_samples must be 0 or 1, got {self.delay_samples!r}')
+
+
+@dataclass
+class SimResult:
+    t: np.ndarray                 # (N,) s, sample times of the controller
+    x: np.ndarray                 # (N, 4) true state at the sample times, plant order
+    u: np.ndarray                 # (N,) force applied over [t_k, t_k+1)
+    d: np.ndarray                 # (N,) disturbance at t_k
+    signals: np.ndarray           # (N, len(SIGNAL_NAMES))
+    contacts: list = field(default_factory=list)   # (time, contact name) when a stop is first touched
+    diverged: bool = False
+    metrics: dict = field(default_factory=dict)
+
+
+def simulate(plant, controller, x0, cfg: SimConfig | None = None) -> SimResult:
+    cfg = cfg or SimConfig()
+    cfg.check()
+    x = np.array(x0, dtype=float)
+    if x.shape != (4,) or not np.isfinite(x).all():
+        raise ValueError(f'x0 must be 4 finite numbers in plant order {plant.state_names}, got {x0!r}')
+    dist = parse_disturbance(cfg.disturbance)
+    ts = 1.0 / cfg.control_rate_hz
+    h = ts / cfg.physics_substeps
+    n = int(round(cfg.t_final_s * cfg.control_rate_hz)) + 1
+    T = np.arange(n) * ts
+    X = np.full((n, 4), np.nan)
+    U = np.zeros(n)
+    D = np.zeros(n)
+    S = np.zeros((n, controller.signals.size))
+    controller.reset()
+    plant.apply_contacts(x)
+    touched: set[str] = set()
+    contacts = []
+    y_prev = None
+    diverged = False
+    for k in range(n):
+        t = T[k]
+        X[k] = x
+        y = cfg.sensor.measure(x) if cfg.sensor is not None else x
+        y_used = y if (cfg.delay_samples == 0 or y_prev is None) else y_prev
+        y_prev = y
+        u = controller.step(y_used, ts)
+        U[k] = u
+        S[k] = controller.signals
+        D[k] = dist(t)
+        if k == n - 1:
+            break
+        for j in range(cfg.physics_substeps):
+            x = plant.rk4_step(x, u, dist(t + j * h), h)
+        for name in plant.limit_violations(x):
+            if name not in touched:
+                touched.add(name)
+                contacts.append((float(t + ts), name))
+        if not np.isfinite(x).all() or np.abs(x).max() > 1e6:
+            diverged = True
+            X = X[:k + 1]; U = U[:k + 1]; D = D[:k + 1]; S = S[:k + 1]; T = T[:k + 1]
+            break
+    result = SimResult(t=T, x=X, u=U, d=D, signals=S, contacts=contacts, diverged=diverged)
+    result.metrics = compute_metrics(plant, result, cfg.t_final_s)
+    return result
