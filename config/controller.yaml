@@ -1,0 +1,56 @@
+# dsmfnnc_controller: the shipped defaults (generated from dsmfnnc_ros/params.py by
+# scripts/gen_controller_config.py; see docs/ros_nodes.md for units and ranges).
+dsmfnnc_controller:
+  ros__parameters:
+    # -- loop
+    law: 'dsmfnnc'
+    model_plant: 'seesaw_lagrange'
+    rate_hz: 500.0  # Hz
+    force_limit_n: 10.0  # N
+    # -- safety
+    state_timeout_s: 0.05  # s
+    # -- wiring
+    cart_joint: 'cart_joint'
+    wedge_joint: 'wedge_joint'
+    command_topic: '/effort_controller/commands'
+    # -- surface
+    main_pair: 1
+    c1: 3.5  # 1/s
+    c2: 8.0  # 1/s
+    phi_z: 2.0  # unit of s2
+    z_max: 0.448  # unit of the main position
+    z_sign: -1
+    b1_sign: 1
+    phi1: 0.2  # unit of s1
+    s1_dot_filter_tau_s: 0.01  # s
+    reach_rate_per_s: 2.0  # 1/s
+    # -- dsmfnnc
+    eta_theta_per_s: 100.0  # 1/s
+    eta_k_per_s: 5.0  # 1/s
+    k_hat_init_n: 5.0  # N
+    k_hat_max_n: 20.0  # N
+    theta_max_n: 50.0  # N
+    dead_zone: 0.05
+    adapt_when_saturated: false
+    weights_file: ''
+    # -- fnn
+    fnn_terms_s1: 5
+    fnn_terms_s1_dot: 5
+    fnn_s1_range: 2.0  # unit of s1
+    fnn_s1_dot_range: 10.0  # unit of s1 per s
+    fnn_width_scale: 1.0
+    # -- dsmc
+    dsmc_gain_n: 5.0  # N
+    # -- dfsmc
+    dfsmc_gain_n: 10.0  # N
+    dfsmc_phi: 1.0  # unit of s1
+    # -- smc
+    smc_gain_n: 5.0  # N
+    smc_phi: 0.2  # unit of s
+    # -- lqr
+    lqr_q: [100.0, 1.0, 100.0, 1.0]
+    lqr_r: 0.1  # 1/N^2
+    # -- node
+    autostart: true
+    signals_every_n: 5
+    diagnostics_period_s: 1.0  # s

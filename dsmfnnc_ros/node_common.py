@@ -1,0 +1,259 @@
+"""Shared plumbing of the ROS nodes (controller, sim_plant): parameter descriptors from a
+``ParamSpec`` schema, loop timing statistics for ``/diagnostics``, joint-state parsing and a
+``main`` runner that publishes a last safe message on SIGINT/SIGTERM before ROS shuts down.
+
+The pure helpers (``LoopStats``, ``JointStateReader``, ``descriptor_text``) import no rclpy, so they
+are unit-tested without ROS.  No control arithmetic lives here.
+"""
+from __future__ import annotations
+
+import math
+import signal
+import sys
+import time
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+from .params import ParamError, ParamSpec
+
+
+# -- parameters ---------------------------------------------------------------------------------------
+def descriptor_text(spec: ParamSpec) -> str:
+    """The human description of a parameter: text, unit, range and when a change applies."""
+    parts = [spec.description]
+    if spec.unit:
+        parts.append(f'[{spec.unit}]')
+    rng = spec.range_text()
+    if rng:
+        parts.append(f'range {rng}')
+    parts.append(f'(applies: {spec.apply})')
+    return ' '.join(parts)
+
+
+def make_descriptor(spec: ParamSpec, read_only: bool = False):
+    """rcl_interfaces ParameterDescriptor for a spec: description with unit and range, a
+    FloatingPointRange / IntegerRange where both bounds exist, and dynamic typing so that an int in
+    YAML for a double parameter reaches the schema (which coerces it, and refuses bools/strings with
+    its own reason)."""
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+
+    d = ParameterDescriptor(name=spec.name, description=descriptor_text(spec), read_only=read_only,
+                            dynamic_typing=True)
+    rng = spec.range_text()
+    if rng:
+        d.additional_constraints = rng
+    if spec.min is not None and spec.max is not None and spec.choices is None:
+        if spec.type == 'double':
+            d.floating_point_range = [FloatingPointRange(from_value=float(spec.min), to_value=float(spec.max),
+                                                         step=0.0)]
+        elif spec.type == 'int':
+            d.integer_range = [IntegerRange(from_value=int(spec.min), to_value=int(spec.max), step=1)]
+    return d
+
+
+def declare_from_schema(node, specs: Iterable[ParamSpec], read_only: Iterable[str] = ()) -> tuple[dict, list]:
+    """Declare every spec on ``node`` and validate the values it got (defaults or params file).
+
+    Returns (validated values by name, list of 'name: reason' errors).  Call before registering the
+    on-set callback, so that a bad value from the params file is reported with the schema's reason
+    instead of an exception from rclpy."""
+    from rclpy.exceptions import InvalidParameterValueException
+
+    values: dict[str, Any] = {}
+    errors: list[str] = []
+    ro = set(read_only)
+    for spec in specs:
+        default = list(spec.default) if isinstance(spec.default, list) else spec.default
+        try:
+            p = node.declare_parameter(spec.name, default, make_descriptor(spec, spec.name in ro))
+            raw = p.value
+        except InvalidParameterValueException as exc:   # e.g. outside the descriptor's range
+            errors.append(f'{spec.name}: {exc}')
+            continue
+        try:
+            values[spec.name] = spec.validate(_plain(raw))
+        except ParamError as exc:
+            errors.append(f'{spec.name}: {exc.reason}')
+    return values, errors
+
+
+def _plain(value: Any) -> Any:
+    """rclpy returns arrays as array.array / numpy; the schema wants plain Python values."""
+    if value is None:
+        return None
+    if isinstance(value, (str, bool, int, float)):
+        return value
+    try:
+        return [v for v in value]
+    except TypeError:
+        return value
+
+
+def validate_changes(params, specs: Mapping[str, ParamSpec]) -> tuple[dict | None, str]:
+    """Validate a list of rclpy ``Parameter`` against the schema.  Returns (values, '') or (None, reason).
+    Parameters not in ``specs`` (use_sim_time, ...) are passed over (returned values omit them)."""
+    out = {}
+    for p in params:
+        spec = specs.get(p.name)
+        if spec is None:
+            continue
+        try:
+            out[p.name] = spec.validate(_plain(p.value))
+        except ParamError as exc:
+            return None, f'{p.name}: {exc.reason}'
+    return out, ''
+
+
+# -- loop timing ----------------------------------------------------------------------------------------
+class LoopStats:
+    """Per-window timing of a fixed-rate loop: achieved rate, period error p99, compute time.
+
+    ``tick(t_ns)`` at the start of every cycle (steady clock), ``computed(ns)`` after the work;
+    ``window()`` returns the figures since the previous call and starts a new window."""
+
+    def __init__(self, nominal_period_s: float):
+        self.nominal_ns = nominal_period_s * 1e9
+        self._ticks: list[int] = []
+        self._compute: list[int] = []
+        self._last_tick: int | None = None
+        self._window_start = time.monotonic_ns()
+
+    def set_period(self, nominal_period_s: float) -> None:
+        self.nominal_ns = nominal_period_s * 1e9
+        self._last_tick = None
+
+    def tick(self, t_ns: int) -> None:
+        self._ticks.append(t_ns)
+
+    def computed(self, ns: int) -> None:
+        self._compute.append(ns)
+
+    def window(self, now_ns: int | None = None) -> dict[str, float]:
+        now_ns = time.monotonic_ns() if now_ns is None else now_ns
+        ticks, comp = self._ticks, self._compute
+        self._ticks, self._compute = [], []
+        span = (now_ns - self._window_start) * 1e-9
+        self._window_start = now_ns
+        prev = self._last_tick
+        if ticks:
+            self._last_tick = ticks[-1]
+        periods = []
+        for t in ticks:
+            if prev is not None:
+                periods.append(t - prev)
+            prev = t
+        errs = sorted(abs(p - self.nominal_ns) for p in periods)
+        p99 = errs[min(len(errs) - 1, int(math.ceil(0.99 * len(errs))) - 1)] if errs else float('nan')
+        return {
+            'window_s': span,
+            'cycles': float(len(ticks)),
+            'rate_hz': len(ticks) / span if span > 0 else 0.0,
+            'period_error_p99_ms': p99 * 1e-6,
+            'period_max_ms': (max(periods) * 1e-6) if periods else float('nan'),
+            'compute_mean_us': (sum(comp) / len(comp) * 1e-3) if comp else float('nan'),
+            'compute_max_us': (max(comp) * 1e-3) if comp else float('nan'),
+        }
+
+
+# -- joint states -------------------------------------------------------------------------------------
+class JointStateReader:
+    """Turns a JointState (names, positions, velocities) into the plant's state vector.
+
+    ``joint_maps`` are the plant's ``JointMap`` (role, position_index, velocity_index); ``names`` maps a
+    role ('cart', 'wedge') to the joint name to look for.  ``read`` returns (state, '') or
+    (None, kind) with kind one of 'missing', 'malformed', 'nonfinite'."""
+
+    def __init__(self, joint_maps, names: Mapping[str, str]):
+        self.joint_maps = tuple(joint_maps)
+        self.set_names(names)
+
+    def set_names(self, names: Mapping[str, str]) -> None:
+        self.names = dict(names)
+        self._cache_key: tuple | None = None
+        self._cache_idx: list[int] | None = None
+
+    def read(self, msg_names: Sequence[str], position: Sequence[float], velocity: Sequence[float]):
+        key = tuple(msg_names)
+        if key != self._cache_key:
+            idx = []
+            for jm in self.joint_maps:
+                want = self.names[jm.role]
+                try:
+                    idx.append(key.index(want))
+                except ValueError:
+                    idx = None
+                    break
+            self._cache_key, self._cache_idx = key, idx
+        idx = self._cache_idx
+        if idx is None:
+            return None, 'missing'
+        n = len(key)
+        if len(position) != n or len(velocity) != n:
+            return None, 'malformed'
+        state = [0.0, 0.0, 0.0, 0.0]
+        for jm, i in zip(self.joint_maps, idx):
+            p, v = position[i], velocity[i]
+            if not (math.isfinite(p) and math.isfinite(v)):
+                return None, 'nonfinite'
+            state[jm.position_index] = float(p)
+            state[jm.velocity_index] = float(v)
+        return state, ''
+
+
+# -- process main -------------------------------------------------------------------------------------
+class StopRequest:
+    """Set by SIGINT/SIGTERM; the spin loop checks it between callbacks."""
+
+    def __init__(self):
+        self.signum: int | None = None
+
+    def __call__(self, signum, _frame):
+        if self.signum is None:
+            self.signum = signum
+        else:                      # a second signal: leave at once
+            raise SystemExit(128 + signum)
+
+
+def run(make_node: Callable[[], Any], args: list[str] | None = None) -> int:
+    """Create the node and spin a SingleThreadedExecutor until SIGINT/SIGTERM, then call the node's
+    ``on_exit()`` (which publishes its safe last message and returns after it left the process),
+    destroy the node and shut ROS down.  Returns the process exit code."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    args = sys.argv if args is None else args
+    # Our own handlers: rclpy's would shut the context down before we could publish 0 N.
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = StopRequest()
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
+    node = None
+    code = 0
+    try:
+        node = make_node()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while stop.signum is None and rclpy.ok():
+            executor.spin_once(timeout_sec=0.05)
+        if stop.signum is not None:
+            node.get_logger().info(f'signal {signal.Signals(stop.signum).name}: stopping')
+        node.on_exit(executor)
+    except StartupError as exc:
+        print(f'[ERROR] {exc}', file=sys.stderr, flush=True)
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        if node is not None:
+            try:
+                node.on_exit(None)
+            except Exception:  # noqa: BLE001 - best effort on the way out
+                pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return code
+
+
+class StartupError(RuntimeError):
+    """A node refused to start (e.g. invalid parameters); the message says why."""

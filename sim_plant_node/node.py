@@ -1,0 +1,301 @@
+"""The ``sim_plant`` executable: node ``seesaw_sim``, a plant of the core integrated in real time.
+
+A steady-clock timer at ``publish_rate_hz`` advances the plant by ``physics_substeps`` RK4 steps per
+publish period (the simulation stays locked to the wall clock: a late tick is caught up with extra
+steps, a lag beyond ``max_catchup_s`` is dropped and counted as an overrun), then publishes
+``/joint_states`` (names from ``cart_joint``/``wedge_joint``, position + velocity through the
+sensor model, ``header.stamp`` = the time of that sample).  The latest force command is held
+(zero-order hold) and replaced by 0 N when older than ``command_timeout_s``.  Stops and track ends are
+the plant's contacts.
+
+Plant parameters: every field of the chosen plant's parameter dataclass is a ROS parameter
+``plant_params.<field>`` (YAML ``plant_params: {I: 0.1, B: 3.0}``, CLI ``-p plant_params.I:=0.1``),
+defaulting to the plant's nominal value; changes are validated at once and applied at the next
+``~/reset``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
+
+from dsmfnnc_ros.node_common import LoopStats, StartupError, declare_from_schema, make_descriptor, run
+from dsmfnnc_ros.params import PLANT_NAMES, ParamError, ParamSpec
+
+from .disturbance import parse_disturbance
+from .plants import make_plant
+from .sensor import SensorModel
+
+NODE_NAME = 'seesaw_sim'
+_X0 = [0.25, 0.0, math.radians(-10.0), 0.0]
+
+SIM_PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec('plant', 'string', 'seesaw_lagrange', 'plant model (read-only: restart to change)',
+              choices=PLANT_NAMES, apply='reconfigure'),
+    ParamSpec('publish_rate_hz', 'double', 1000.0, 'joint state publish rate (= physics tick)', 'Hz', min=1.0,
+              max=5000.0),
+    ParamSpec('physics_substeps', 'int', 2, 'RK4 steps per publish period', min=1, max=100),
+    ParamSpec('max_catchup_s', 'double', 0.1, 'largest lag behind the wall clock that is caught up; more is '
+              'dropped and counted as an overrun', 's', min=0.0, min_exclusive=True, max=10.0),
+    ParamSpec('command_topic', 'string', '/effort_controller/commands',
+              'Float64MultiArray force command, data = [cart_force_N] (read-only)', apply='reconfigure'),
+    ParamSpec('command_timeout_s', 'double', 0.1, 'commands older than this -> 0 N applied; 0 disables', 's',
+              min=0.0, max=10.0),
+    ParamSpec('cart_joint', 'string', 'cart_joint', 'joint name published for the cart role'),
+    ParamSpec('wedge_joint', 'string', 'wedge_joint', 'joint name published for the wedge role'),
+    ParamSpec('x0', 'double_array', list(_X0), 'initial state in the plant order, SI (default: the paper\'s '
+              'x = 0.25 m, theta = -10 deg); applied at the next ~/reset', 'SI', length=4, apply='reset'),
+    ParamSpec('disturbance', 'string', 'none', 'disturbance d(t) spec, e.g. sin:0.5,3 (see '
+              'sim_plant_node/disturbance.py); t counts from the last reset', apply='reset'),
+    ParamSpec('sensor_position_quantum', 'double_array', [0.0, 0.0, 0.0, 0.0],
+              'measurement quantum per state (plant order), 0 = none', 'SI', length=4, min=0.0, apply='reset'),
+    ParamSpec('sensor_noise_std', 'double_array', [0.0, 0.0, 0.0, 0.0],
+              'measurement noise standard deviation per state (plant order)', 'SI', length=4, min=0.0,
+              apply='reset'),
+    ParamSpec('sensor_seed', 'int', 0, 'seed of the measurement noise', min=0, max=2**31 - 1, apply='reset'),
+    ParamSpec('trajectory_file', 'string', '', 'if set, CSV of the true state and applied force at every '
+              'publish tick, written on exit (t_s, state..., u_N, d)', apply='reconfigure'),
+)
+SIM_SPECS = {p.name: p for p in SIM_PARAMS}
+_READ_ONLY = ('plant', 'command_topic', 'trajectory_file')
+
+
+class SimPlantNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        values, errors = declare_from_schema(self, SIM_PARAMS, read_only=_READ_ONLY)
+        if errors:
+            raise StartupError('seesaw_sim: invalid parameters, not starting:\n  ' + '\n  '.join(errors))
+        plant = make_plant(values['plant'])
+        self._plant_fields = [f.name for f in dataclasses.fields(plant.Params)]
+        overrides = {}
+        for name in self._plant_fields:
+            default = float(getattr(plant.params, name))
+            p = self.declare_parameter(f'plant_params.{name}', default, make_descriptor(ParamSpec(
+                f'plant_params.{name}', 'double', default, f'{values["plant"]} parameter {name} (applied at ~/reset)',
+                apply='reset')))
+            overrides[name] = p.value
+        try:
+            self._check_plant(values['plant'], overrides)
+            d = parse_disturbance(values['disturbance'])
+            SensorModel(values['sensor_position_quantum'], values['sensor_noise_std'], values['sensor_seed'])
+        except ValueError as exc:
+            raise StartupError(f'seesaw_sim: invalid parameters, not starting: {exc}') from None
+        self._values = values
+        self._overrides = overrides
+        self._counters = dict.fromkeys(('rejected_malformed', 'rejected_nonfinite', 'commands_received',
+                                        'command_timeouts', 'overruns', 'resets'), 0)
+        self._u = 0.0
+        self._u_rx_ns = 0
+        self._cmd_stale = True
+        self._traj: list[tuple] = []
+        self._js = JointState()
+        self._timer = None
+        self._reset_sim()
+        self._stats = LoopStats(1.0 / values['publish_rate_hz'])
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._pub = self.create_publisher(JointState, '/joint_states', 10)
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_subscription(Float64MultiArray, values['command_topic'], self._on_command,
+                                 qos_profile_sensor_data)
+        self.create_service(Trigger, '~/reset', self._srv_reset)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._make_timer()
+        self.create_timer(1.0, self._publish_diagnostics, clock=steady)
+        self.get_logger().info(f'{values["plant"]} at {values["publish_rate_hz"]:g} Hz x {values["physics_substeps"]} '
+                               f'substeps, x0 {self._x.tolist()}, disturbance {values["disturbance"]}')
+        del d
+
+    # -- simulation -----------------------------------------------------------------------------------
+    @staticmethod
+    def _check_plant(name, overrides):
+        return make_plant(name, **overrides)
+
+    def _reset_sim(self) -> None:
+        v = self._values
+        self._plant = make_plant(v['plant'], **self._overrides)
+        self._dist = parse_disturbance(v['disturbance'])
+        self._sensor = SensorModel(v['sensor_position_quantum'], v['sensor_noise_std'], v['sensor_seed'])
+        self._x = np.array(v['x0'], dtype=float)
+        self._plant.apply_contacts(self._x)
+        self._t = 0.0
+        self._ticks_done = 0
+        self._t0_ns = time.monotonic_ns()
+        self._diverged = False
+        joints = {jm.role: jm for jm in self._plant.joints}
+        self._roles = [r for r in ('cart', 'wedge') if r in joints]
+        self._jmaps = [joints[r] for r in self._roles]
+        self._js.name = [v['cart_joint'] if r == 'cart' else v['wedge_joint'] for r in self._roles]
+
+    def _make_timer(self) -> None:
+        if self._timer is not None:
+            self.destroy_timer(self._timer)
+        period = 1.0 / self._values['publish_rate_hz']
+        self._timer = self.create_timer(period, self._on_tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        # re-anchor the real-time lock: tick k of this timer is due k periods from now
+        self._t0_ns = time.monotonic_ns()
+        self._ticks_done = 0
+
+    def _on_tick(self) -> None:
+        now = time.monotonic_ns()
+        self._stats.tick(now)
+        if self._diverged:
+            return
+        v = self._values
+        period = 1.0 / v['publish_rate_hz']
+        due = int((now - self._t0_ns) * 1e-9 / period)
+        lag = due - self._ticks_done
+        max_lag = max(1, int(v['max_catchup_s'] / period))
+        if lag > max_lag:
+            self._counters['overruns'] += 1
+            self._ticks_done = due - 1
+            lag = 1
+        if lag <= 0:
+            return
+        timeout = v['command_timeout_s']
+        if timeout > 0.0 and (now - self._u_rx_ns) > timeout * 1e9:
+            if not self._cmd_stale:
+                self._cmd_stale = True
+                self._counters['command_timeouts'] += 1
+                self.get_logger().warning(f'no command for {timeout:g} s: applying 0 N')
+            u = 0.0
+        else:
+            u = self._u
+        n = v['physics_substeps']
+        h = period / n
+        x = self._x
+        t0 = time.perf_counter_ns()
+        for _ in range(lag):
+            for _ in range(n):
+                x = self._plant.rk4_step(x, u, self._dist(self._t), h)
+                self._t += h
+        self._ticks_done += lag
+        self._stats.computed(time.perf_counter_ns() - t0)
+        if not np.isfinite(x).all():
+            self._diverged = True
+            self.get_logger().error('plant state not finite: stopped publishing; call ~/reset')
+            return
+        self._x = x
+        if v['trajectory_file']:
+            self._traj.append((self._t, *x.tolist(), u, self._dist(self._t)))
+        y = self._sensor.measure(x)
+        js = self._js
+        js.header.stamp = self.get_clock().now().to_msg()
+        js.position = [float(y[jm.position_index]) for jm in self._jmaps]
+        js.velocity = [float(y[jm.velocity_index]) for jm in self._jmaps]
+        self._pub.publish(js)
+
+    def _on_command(self, msg: Float64MultiArray) -> None:
+        data = msg.data
+        if len(data) != 1:
+            self._counters['rejected_malformed'] += 1
+            return
+        u = float(data[0])
+        if not math.isfinite(u):
+            self._counters['rejected_nonfinite'] += 1
+            return
+        self._u = u
+        self._u_rx_ns = time.monotonic_ns()
+        self._counters['commands_received'] += 1
+        if self._cmd_stale:
+            self._cmd_stale = False
+
+    # -- parameters / services ------------------------------------------------------------------------
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        new_vals, new_over = {}, {}
+        for p in params:
+            if p.name.startswith('plant_params.'):
+                field = p.name.split('.', 1)[1]
+                if isinstance(p.value, bool) or not isinstance(p.value, (int, float)):
+                    return SetParametersResult(successful=False, reason=f'{p.name}: expected a number, got {p.value!r}')
+                new_over[field] = float(p.value)
+                continue
+            spec = SIM_SPECS.get(p.name)
+            if spec is None:
+                continue
+            try:
+                value = p.value if not hasattr(p.value, '__len__') or isinstance(p.value, str) else list(p.value)
+                new_vals[p.name] = spec.validate(value)
+            except ParamError as exc:
+                return SetParametersResult(successful=False, reason=f'{p.name}: {exc.reason}')
+        try:
+            if new_over:
+                self._check_plant(self._values['plant'], {**self._overrides, **new_over})
+            if 'disturbance' in new_vals:
+                parse_disturbance(new_vals['disturbance'])
+            merged = {**self._values, **new_vals}
+            SensorModel(merged['sensor_position_quantum'], merged['sensor_noise_std'], merged['sensor_seed'])
+        except ValueError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        rate_changed = 'publish_rate_hz' in new_vals and new_vals['publish_rate_hz'] != self._values['publish_rate_hz']
+        self._values.update(new_vals)
+        self._overrides.update(new_over)
+        if 'cart_joint' in new_vals or 'wedge_joint' in new_vals:
+            self._js.name = [self._values['cart_joint'] if r == 'cart' else self._values['wedge_joint']
+                             for r in self._roles]
+        if rate_changed:
+            self._make_timer()
+            self._stats.set_period(1.0 / self._values['publish_rate_hz'])
+        later = [k for k in new_vals if SIM_SPECS[k].apply == 'reset'] + [f'plant_params.{k}' for k in new_over]
+        return SetParametersResult(successful=True,
+                                   reason=f'{", ".join(later)} apply at the next ~/reset' if later else '')
+
+    def _srv_reset(self, request, response):
+        try:
+            self._reset_sim()
+        except ValueError as exc:
+            response.success, response.message = False, str(exc)
+            return response
+        self._make_timer()
+        self._counters['resets'] += 1
+        response.success = True
+        response.message = f'reset to x0 {self._x.tolist()}'
+        self.get_logger().info(response.message)
+        return response
+
+    def _publish_diagnostics(self) -> None:
+        w = self._stats.window()
+        st = DiagnosticStatus(name=f'{self.get_name()}: simulation', hardware_id=self.get_fully_qualified_name())
+        rate = self._values['publish_rate_hz']
+        if self._diverged:
+            st.level, st.message = DiagnosticStatus.ERROR, 'plant state not finite; call ~/reset'
+        elif self._cmd_stale:
+            st.level, st.message = DiagnosticStatus.WARN, 'no fresh command: applying 0 N'
+        elif w['rate_hz'] < 0.9 * rate:
+            st.level, st.message = DiagnosticStatus.WARN, f'tick rate {w["rate_hz"]:.0f} Hz below 90 % of {rate:g} Hz'
+        else:
+            st.level, st.message = DiagnosticStatus.OK, 'simulating'
+        kv = [('plant', self._values['plant']), ('sim_time_s', f'{self._t:.3f}'),
+              ('tick_rate_hz', f'{w["rate_hz"]:.1f}'), ('period_error_p99_ms', f'{w["period_error_p99_ms"]:.3f}'),
+              ('physics_mean_us', f'{w["compute_mean_us"]:.1f}'), ('force_applied_n', f'{self._u if not self._cmd_stale else 0.0:.4f}'),
+              ('state', ' '.join(f'{v:.5f}' for v in self._x))]
+        kv += [(k, str(v)) for k, v in self._counters.items()]
+        st.values = [KeyValue(key=k, value=v) for k, v in kv]
+        arr = DiagnosticArray(status=[st])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        self._diag_pub.publish(arr)
+
+    def on_exit(self, executor) -> None:
+        path = self._values['trajectory_file']
+        if path and self._traj:
+            names = ','.join(['t_s', *self._plant.state_names, 'u_n', 'd'])
+            np.savetxt(path, np.array(self._traj), delimiter=',', header=names, comments='')
+            self.get_logger().info(f'trajectory written to {path} ({len(self._traj)} rows)')
+
+
+def main(args=None) -> int:
+    raise SystemExit(run(SimPlantNode, args))
+
+
+if __name__ == '__main__':
+    main()
