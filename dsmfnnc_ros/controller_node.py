@@ -301,7 +301,7 @@ class ControllerNode(LifecycleNode):
             self._make_timer()
         msg = ''
         if reconf:
-            msg = f'stored; {", ".join(sorted(reconf))} take effect at the next configure ' \
+            msg = f'stored; {", ".join(sorted(reconf))} take{"s" if len(reconf) == 1 else ""} effect at the next configure ' \
                   '(deactivate, cleanup, configure, activate)'
             self.get_logger().info(f'parameters {msg}')
         if now:

@@ -1,0 +1,267 @@
+"""Test harness: a private ROS network, the real executables as subprocesses, and an rclpy probe.
+
+Network rule: every process that starts rclpy runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a
+private ROS_DOMAIN_ID (random per test session unless DSMFNNC_TEST_DOMAIN_ID is given).  Both are set
+here, before anything imports rclpy, and passed on to every subprocess.
+"""
+from __future__ import annotations
+
+import os
+import random
+
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ['ROS_DOMAIN_ID'] = os.environ.get('DSMFNNC_TEST_DOMAIN_ID') or str(random.SystemRandom().randint(1, 100))
+os.environ.pop('ROS_STATIC_PEERS', None)
+
+import signal  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import threading  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import pytest  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIG = REPO / 'config'
+
+
+def _package_root() -> Path | None:
+    """Directory holding the dsmfnnc_ros package the tests import (installed copy or the repo)."""
+    try:
+        import dsmfnnc_ros
+    except ImportError:
+        return None
+    return Path(dsmfnnc_ros.__file__).resolve().parents[1]
+
+
+def node_env(**extra: str) -> dict[str, str]:
+    env = dict(os.environ)
+    root = _package_root()
+    if root is not None:
+        env['PYTHONPATH'] = os.pathsep.join([str(root)] + ([env['PYTHONPATH']] if env.get('PYTHONPATH') else []))
+    env['PYTHONUNBUFFERED'] = '1'
+    env['RCUTILS_LOGGING_BUFFERED_STREAM'] = '0'
+    env.update(extra)
+    return env
+
+
+#: executable name -> module, as in setup.py's console_scripts (``python -m`` works in any venv)
+MODULES = {'controller': 'dsmfnnc_ros.controller_node', 'sim_plant': 'sim_plant_node.node'}
+
+
+class NodeProcess:
+    """One executable started as ``python -m module --ros-args ...`` with output in a temp file."""
+
+    def __init__(self, exe: str, params_file: Path | None = None, params: dict | None = None,
+                 ros_args: list[str] | None = None):
+        self.exe = exe
+        self._log = tempfile.NamedTemporaryFile('w+', prefix=f'{exe}-', suffix='.log', delete=False)
+        cmd = [sys.executable, '-m', MODULES[exe], '--ros-args']
+        if params_file is not None:
+            cmd += ['--params-file', str(params_file)]
+        for k, v in (params or {}).items():
+            cmd += ['-p', f'{k}:={_ros_value(v)}']
+        cmd += ros_args or []
+        self.cmd = cmd
+        self.proc = subprocess.Popen(cmd, env=node_env(), cwd=tempfile.gettempdir(), stdout=self._log,
+                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        self.started = time.monotonic()
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def send(self, sig: int) -> float:
+        t = time.monotonic()
+        self.proc.send_signal(sig)
+        return t
+
+    def stop(self, sig: int = signal.SIGINT, timeout: float = 15.0) -> int:
+        if self.alive():
+            self.proc.send_signal(sig)
+        try:
+            return self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(5)
+            raise AssertionError(f'{self.exe} did not exit within {timeout} s of {signal.Signals(sig).name}\n'
+                                 f'{self.output()}')
+
+    def wait(self, timeout: float) -> int:
+        return self.proc.wait(timeout)
+
+    def output(self) -> str:
+        self._log.flush()
+        with open(self._log.name) as f:
+            return f.read()
+
+
+def _ros_value(v) -> str:
+    if isinstance(v, bool):
+        return 'true' if v else 'false'
+    if isinstance(v, (list, tuple)):
+        return '[' + ','.join(_ros_value(x) for x in v) + ']'
+    if isinstance(v, str):
+        return f"'{v}'" if v == '' else v
+    return repr(v)
+
+
+@pytest.fixture
+def launch():
+    """``launch('controller', params_file=..., params={...})`` -> NodeProcess; all are stopped after the test
+    (SIGINT, then SIGKILL) and the output of the failed ones is printed."""
+    procs: list[NodeProcess] = []
+
+    def start(exe, params_file=None, params=None, ros_args=None):
+        p = NodeProcess(exe, params_file, params, ros_args)
+        procs.append(p)
+        return p
+
+    yield start
+    for p in procs:
+        if p.alive():
+            p.proc.send_signal(signal.SIGINT)
+    for p in procs:
+        try:
+            p.proc.wait(10)
+        except subprocess.TimeoutExpired:
+            p.proc.kill()
+            p.proc.wait(5)
+        print(f'----- {p.exe} output -----\n{p.output()[-4000:]}')
+
+
+# -- rclpy probe --------------------------------------------------------------------------------------
+@pytest.fixture(scope='session')
+def rclpy_context():
+    import rclpy
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    ctx.try_shutdown()
+
+
+class Recorder:
+    """Messages of one topic as (receipt time on time.monotonic, msg)."""
+
+    def __init__(self):
+        self.items: list[tuple[float, object]] = []
+        self.lock = threading.Lock()
+
+    def __call__(self, msg):
+        with self.lock:
+            self.items.append((time.monotonic(), msg))
+
+    def snapshot(self):
+        with self.lock:
+            return list(self.items)
+
+    def __len__(self):
+        return len(self.items)
+
+    def clear(self):
+        with self.lock:
+            self.items.clear()
+
+
+class Probe:
+    """A test-side rclpy node spun in a background thread."""
+
+    def __init__(self, ctx):
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        self.node = Node(f'test_probe_{os.getpid()}_{random.randint(0, 1 << 30)}', context=ctx)
+        self.executor = SingleThreadedExecutor(context=ctx)
+        self.executor.add_node(self.node)
+        self._stop = False
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self):
+        while not self._stop:
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def close(self):
+        self._stop = True
+        self.thread.join(5)
+        self.executor.remove_node(self.node)
+        self.node.destroy_node()
+
+    # topics
+    def record(self, topic: str, msg_type, sensor: bool = False) -> Recorder:
+        from rclpy.qos import QoSProfile, qos_profile_sensor_data
+        rec = Recorder()
+        qos = qos_profile_sensor_data if sensor else QoSProfile(depth=1000)
+        self.node.create_subscription(msg_type, topic, rec, qos)
+        return rec
+
+    def publisher(self, topic: str, msg_type):
+        return self.node.create_publisher(msg_type, topic, 10)
+
+    # services
+    def call(self, srv_type, name: str, request=None, timeout: float = 10.0):
+        client = self.node.create_client(srv_type, name)
+        try:
+            if not client.wait_for_service(timeout_sec=timeout):
+                raise AssertionError(f'service {name} not available within {timeout} s')
+            fut = client.call_async(request if request is not None else srv_type.Request())
+            done = threading.Event()
+            fut.add_done_callback(lambda _f: done.set())
+            if not done.wait(timeout):
+                raise AssertionError(f'service {name} did not answer within {timeout} s')
+            return fut.result()
+        finally:
+            self.node.destroy_client(client)
+
+    def set_params(self, node: str, values: dict):
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+        req = SetParameters.Request()
+        req.parameters = [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
+        return self.call(SetParameters, f'/{node}/set_parameters', req).results
+
+    def get_params(self, node: str, names: list[str]) -> list:
+        from rcl_interfaces.srv import GetParameters
+        from rclpy.parameter import parameter_value_to_python
+        req = GetParameters.Request(names=names)
+        return [parameter_value_to_python(v) for v in self.call(GetParameters, f'/{node}/get_parameters', req).values]
+
+    def change_state(self, node: str, transition_id: int) -> bool:
+        from lifecycle_msgs.msg import Transition
+        from lifecycle_msgs.srv import ChangeState
+        req = ChangeState.Request(transition=Transition(id=transition_id))
+        return self.call(ChangeState, f'/{node}/change_state', req).success
+
+    def get_state(self, node: str) -> str:
+        from lifecycle_msgs.srv import GetState
+        return self.call(GetState, f'/{node}/get_state').current_state.label
+
+
+@pytest.fixture
+def probe(rclpy_context):
+    p = Probe(rclpy_context)
+    yield p
+    p.close()
+
+
+def wait_until(pred, timeout: float, interval: float = 0.02, what: str = 'condition'):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        v = pred()
+        if v:
+            return v
+        time.sleep(interval)
+    raise AssertionError(f'timed out after {timeout} s waiting for {what}')
+
+
+def diag_values(status) -> dict[str, str]:
+    return {kv.key: kv.value for kv in status.values}
+
+
+def latest_diag(rec: Recorder, name_prefix: str):
+    """The latest DiagnosticStatus whose name starts with ``name_prefix`` (or None)."""
+    for _t, arr in reversed(rec.snapshot()):
+        for st in arr.status:
+            if st.name.startswith(name_prefix):
+                return st
+    return None
