@@ -43,7 +43,10 @@ def compute_metrics(plant, result, t_final_s: float) -> dict:
         iae += per_state[name]['iae']
     converged = all(s is not None for s in settle_all)
     settling = max(settle_all) if converged else None
-    violations = [f'{name} touched at t={tc:.3f} s' for tc, name in result.contacts]
+    # The tilt stops are part of the rig: resting on one is a recorded contact, not a violation.
+    # Any other stop (the track ends) is a violation: the cart crashed into the end of its travel.
+    benign = getattr(plant, 'benign_contacts', ())
+    violations = [f'{name} touched at t={tc:.3f} s' for tc, name in result.contacts if name not in benign]
     if result.diverged:
         violations.append(f'diverged at t={t[-1]:.3f} s')
     ended_early = t.size == 0 or t[-1] < t_final_s - 1e-9
@@ -59,6 +62,7 @@ def compute_metrics(plant, result, t_final_s: float) -> dict:
         'u2_integral': float(np.sum(u * u * dt)),
         'time_saturated_s': float(np.sum(dt[np.abs(u) >= limit * (1 - 1e-9)])),
         'limit_violations': violations,
+        'contacts': [f'{name} touched at t={tc:.3f} s' for tc, name in result.contacts if name in benign],
         'states': per_state,
     }
     for jm in plant.joints:

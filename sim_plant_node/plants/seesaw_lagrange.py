@@ -44,6 +44,8 @@ class SeesawLagrange(Plant):
     joints = (JointMap('cart', 0, 1), JointMap('wedge', 2, 3))
     disturbance_doc = 'force error added to the drive force, N'
     Params = SeesawParams
+    #: contacts that are part of normal operation (reported, not counted as limit violations)
+    benign_contacts = ('tilt_stop',)
 
     def _check_params(self) -> None:
         p = self.params
