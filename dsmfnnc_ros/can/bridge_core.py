@@ -1,0 +1,79 @@
+"""The bridge's logic without ROS and without a bus (unit-tested directly).
+
+``CommandGate``: the latest force command from ROS -> what each DriveCommand frame carries
+(force 0 / enable 0 when the command is stale, re-arming a drive that latched a fault).
+``EncoderPipeline``: EncoderState samples -> (stamp on the host clock, positions, velocities).
+"""
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+from .frames import DRIVE_FAULT, EncoderSample
+from .timing import ClockMap, FilteredDifferentiator
+
+
+class CommandGate:
+    """Times are seconds on one monotonic clock."""
+
+    def __init__(self, timeout_s: float, force_limit_n: float, counter_modulus: int = 256):
+        self.timeout_s = timeout_s
+        self.force_limit_n = force_limit_n
+        self.counter_modulus = counter_modulus
+        self.counter = 0
+        self.force = 0.0
+        self.received_t: float | None = None
+        self.was_fresh = False
+        self.counters = dict.fromkeys(('commands_accepted', 'rejected_wrong_length', 'rejected_nonfinite',
+                                       'commands_clamped', 'stale_events', 'rearm_frames'), 0)
+
+    def accept(self, data: Sequence[float], now: float) -> str:
+        """A ROS command ``data = [cart_force_N]``: '' if taken, else the rejection reason (counted)."""
+        if len(data) != 1:
+            self.counters['rejected_wrong_length'] += 1
+            return f'expected 1 value [cart_force_N], got {len(data)}'
+        f = float(data[0])
+        if not math.isfinite(f):
+            self.counters['rejected_nonfinite'] += 1
+            return f'non-finite force {f!r}'
+        if abs(f) > self.force_limit_n:
+            self.counters['commands_clamped'] += 1
+            f = math.copysign(self.force_limit_n, f)
+        self.force = f
+        self.received_t = now
+        self.counters['commands_accepted'] += 1
+        return ''
+
+    def fresh(self, now: float) -> bool:
+        return self.received_t is not None and now - self.received_t <= self.timeout_s
+
+    def next_frame(self, now: float, drive_state: int | None = None) -> tuple[float, bool, int]:
+        """(force_N, enable, counter) of the next DriveCommand; the counter advances every call."""
+        fresh = self.fresh(now)
+        if self.was_fresh and not fresh:
+            self.counters['stale_events'] += 1
+        self.was_fresh = fresh
+        self.counter = (self.counter + 1) % self.counter_modulus
+        if not fresh:
+            return 0.0, False, self.counter
+        if drive_state == DRIVE_FAULT:             # a latched fault clears only with enable = 0
+            self.counters['rearm_frames'] += 1
+            return 0.0, False, self.counter
+        return self.force, True, self.counter
+
+    def zero_frame(self) -> tuple[float, bool, int]:
+        self.counter = (self.counter + 1) % self.counter_modulus
+        return 0.0, False, self.counter
+
+
+class EncoderPipeline:
+    def __init__(self, bandwidth_hz: float, reset_gap_s: float):
+        self.clock = ClockMap()
+        self.cart = FilteredDifferentiator(bandwidth_hz, reset_gap_s)
+        self.wedge = FilteredDifferentiator(bandwidth_hz, reset_gap_s)
+
+    def update(self, s: EncoderSample, arrival: float) -> tuple[float, float, float, float, float]:
+        """(stamp_s on the host clock, cart_m, cart_m_per_s, wedge_rad, wedge_rad_per_s)."""
+        stamp = self.clock.stamp(s.timestamp, arrival)
+        return (stamp, s.cart_m, self.cart.update(s.timestamp, s.cart_m),
+                s.wedge_rad, self.wedge.update(s.timestamp, s.wedge_rad))

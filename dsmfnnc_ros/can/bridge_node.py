@@ -1,0 +1,279 @@
+"""The ``can_bridge`` executable: ROS 2 node ``seesaw_can_bridge`` (wiring only).
+
+params (``dsmfnnc_ros.can.params.BRIDGE_PARAMS``) -> ``CanLink`` (transport) + ``FrameMap``
+(protocol, from the DBC) -> topics:
+
+* ``EncoderState`` -> ``/joint_states`` (cart and wedge joints, position + filtered velocity,
+  ``header.stamp`` from the frame's timestamp mapped onto the host clock), published from the
+  receive thread as each frame arrives (every ``publish_divider``-th frame);
+* ``DriveStatus`` -> ``/diagnostics`` (with the bridge's counters);
+* ``command_topic`` (Float64MultiArray ``[cart_force_N]``, sensor-data QoS) -> ``DriveCommand`` at
+  ``command_rate_hz`` from a fixed-rate sender thread (steady clock), counter +1 per frame; a command
+  older than ``command_timeout_s`` -> force 0 / enable 0; SIGINT/SIGTERM -> ``shutdown_frames``
+  frames force 0 / enable 0 before the bus closes.
+
+Bus errors never end the node: ``CanLink`` counts them and re-opens the bus.
+"""
+from __future__ import annotations
+
+import threading
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from ..node_common import StartupError, declare_from_schema, run, validate_changes
+from ..params import ParamError
+from .bridge_core import CommandGate, EncoderPipeline
+from .frames import (DRIVE_ENABLED, DRIVE_FAULT, DRIVE_STATE_NAMES, FAULT_NAMES, DriveStatus, EncoderSample,
+                     FrameMap, FrameMapError, Rejected, REJECT_REASONS)
+from .link import CanLink
+from .params import BRIDGE_PARAMS, BRIDGE_SPECS, check_consistency, parse_mapping
+
+NODE_NAME = 'seesaw_can_bridge'
+OK, WARN, ERROR, STALE = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR, DiagnosticStatus.STALE
+STATUS_STALE_S = 0.25       # DriveStatus (100 Hz) older than this is not trusted for re-arming
+
+
+class CanBridgeNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        values, errors = declare_from_schema(self, BRIDGE_PARAMS)
+        if not errors:
+            try:
+                check_consistency(values)
+                self.frames = FrameMap(values)
+                bus_kwargs = parse_mapping('bus_kwargs', values['bus_kwargs'])
+            except (ParamError, FrameMapError) as exc:
+                errors.append(str(exc))
+        if errors:
+            raise StartupError(f'{NODE_NAME}: invalid parameters, not starting:\n  ' + '\n  '.join(errors))
+        self._values = values
+        self._lock = threading.Lock()
+        self.gate = CommandGate(values['command_timeout_s'], values['force_limit_n'],
+                                self.frames.command_counter_modulus)
+        self.encoder = EncoderPipeline(values['velocity_bandwidth_hz'], values['velocity_reset_gap_s'])
+        self.rejected = dict.fromkeys(REJECT_REASONS, 0)
+        self.counters = dict.fromkeys(('encoder_frames', 'status_frames', 'joint_states_published',
+                                       'command_frames_sent', 'zero_frames_sent', 'command_send_failures',
+                                       'status_counter_gaps'), 0)
+        self.drive: DriveStatus | None = None
+        self.drive_rx_mono = 0.0
+        self.encoder_rx_mono = 0.0
+        self._encoder_count_window = 0
+        self._divider_count = 0
+        self._last_status_counter: int | None = None
+        self._cart, self._wedge = values['cart_joint'], values['wedge_joint']
+
+        self._js_msg = JointState()
+        self._js_msg.name = [self._cart, self._wedge]
+        self._js_pub = self.create_publisher(JointState, values['joint_states_topic'], 10)
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_subscription(Float64MultiArray, values['command_topic'], self._on_command, qos_profile_sensor_data)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        self.link = CanLink(values['interface'], values['channel'], values['bitrate'], bus_kwargs, self._on_frame,
+                            reopen_min_s=values['reopen_min_s'], reopen_max_s=values['reopen_max_s'],
+                            tx_error_reopen_s=values['tx_error_reopen_s'],
+                            rx_silence_reopen_s=values['rx_silence_reopen_s'], log=self._link_log)
+        self.link.start()
+        self._stop = threading.Event()
+        self._sender = threading.Thread(target=self._send_loop, name='can-command', daemon=True)
+        self._sender.start()
+        self._diag_timer = self.create_timer(values['diagnostics_period_s'], self._publish_diagnostics,
+                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._diag_window_start = time.monotonic()
+        self.get_logger().info(
+            f"{values['interface']}:{values['channel']} DBC {self.frames.dbc_path}; "
+            f"{values['command_topic']} -> {self.frames.command.message.name} at {values['command_rate_hz']:g} Hz, "
+            f"timeout {values['command_timeout_s']:g} s")
+
+    # -- logging from the link thread -----------------------------------------------------------------
+    def _link_log(self, level: int, text: str) -> None:
+        log = self.get_logger()
+        (log.warning if level >= 30 else log.info)(text)
+
+    # -- ROS -> CAN -------------------------------------------------------------------------------------
+    def _on_command(self, msg: Float64MultiArray) -> None:
+        with self._lock:
+            why = self.gate.accept(msg.data, time.monotonic())
+        if why:
+            self.get_logger().warning(f'force command rejected: {why}', throttle_duration_sec=1.0)
+
+    def _drive_state_for_gate(self, now: float):
+        d = self.drive
+        if d is None or now - self.drive_rx_mono > STATUS_STALE_S:
+            return None
+        return d.state
+
+    def _send_loop(self) -> None:
+        period = 1.0 / self._values['command_rate_hz']
+        t_next = time.monotonic()
+        while not self._stop.is_set():
+            t_next += period
+            now = time.monotonic()
+            if t_next > now:
+                if self._stop.wait(t_next - now):
+                    break
+            elif now - t_next > 0.1:
+                t_next = now
+            now = time.monotonic()
+            with self._lock:
+                force, enable, counter = self.gate.next_frame(now, self._drive_state_for_gate(now))
+            self._send_command(force, enable, counter)
+
+    def _send_command(self, force: float, enable: bool, counter: int) -> bool:
+        ok = self.link.send(self.frames.encode_command(force, enable, counter))
+        if ok:
+            self.counters['command_frames_sent'] += 1
+            if not enable:
+                self.counters['zero_frames_sent'] += 1
+        else:
+            self.counters['command_send_failures'] += 1
+        return ok
+
+    # -- CAN -> ROS (receive thread) --------------------------------------------------------------------
+    def _on_frame(self, msg, arrival: float) -> None:
+        d = self.frames.decode(msg)
+        if isinstance(d, EncoderSample):
+            self.counters['encoder_frames'] += 1
+            self._encoder_count_window += 1
+            self.encoder_rx_mono = time.monotonic()
+            stamp, x, xd, th, thd = self.encoder.update(d, arrival)
+            self._divider_count += 1
+            if self._divider_count >= self._values['publish_divider']:
+                self._divider_count = 0
+                m = self._js_msg
+                sec = int(stamp)
+                m.header.stamp.sec = sec
+                m.header.stamp.nanosec = min(999_999_999, int((stamp - sec) * 1e9))
+                m.position = [x, th]
+                m.velocity = [xd, thd]
+                self._js_pub.publish(m)
+                self.counters['joint_states_published'] += 1
+        elif isinstance(d, DriveStatus):
+            self.counters['status_frames'] += 1
+            if self._last_status_counter is not None:
+                gap = (d.counter - self._last_status_counter) % self.frames.status_counter_modulus
+                if gap != 1:
+                    self.counters['status_counter_gaps'] += 1
+            self._last_status_counter = d.counter
+            prev = self.drive
+            self.drive, self.drive_rx_mono = d, time.monotonic()
+            if prev is None or prev.state != d.state:
+                log = self.get_logger()
+                text = f'drive {DRIVE_STATE_NAMES.get(d.state, d.state)} (fault {FAULT_NAMES.get(d.fault_code, d.fault_code)})'
+                (log.info if d.state != DRIVE_FAULT else log.warning)(text)
+        elif isinstance(d, Rejected):
+            self.rejected[d.reason] = self.rejected.get(d.reason, 0) + 1
+        else:                                   # a DriveCommand on our input: another master on the bus?
+            self.rejected['unexpected_frame'] += 1
+
+    # -- parameters ---------------------------------------------------------------------------------------
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        values, reason = validate_changes(params, BRIDGE_SPECS)
+        if values is None:
+            return SetParametersResult(successful=False, reason=reason)
+        fixed = sorted(k for k in values if BRIDGE_SPECS[k].apply == 'reconfigure' and values[k] != self._values[k])
+        if fixed:
+            return SetParametersResult(successful=False, reason=f'{", ".join(fixed)}: applies at start only '
+                                       '(restart the bridge with the new value)')
+        merged = {**self._values, **values}
+        try:
+            check_consistency(merged)
+        except ParamError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        with self._lock:
+            self._values = merged
+            self.gate.timeout_s = merged['command_timeout_s']
+            self.gate.force_limit_n = merged['force_limit_n']
+        return SetParametersResult(successful=True)
+
+    # -- diagnostics --------------------------------------------------------------------------------------
+    def _publish_diagnostics(self) -> None:
+        now = time.monotonic()
+        span = max(1e-6, now - self._diag_window_start)
+        self._diag_window_start = now
+        enc_rate = self._encoder_count_window / span
+        self._encoder_count_window = 0
+        link = self.link.snapshot()
+        with self._lock:
+            fresh = self.gate.fresh(now)
+            cmd_age = None if self.gate.received_t is None else now - self.gate.received_t
+            gate_counters = dict(self.gate.counters)
+        enc_age = now - self.encoder_rx_mono if self.encoder_rx_mono else None
+        b = DiagnosticStatus(name=f'{NODE_NAME}: can link', hardware_id=f"{self._values['interface']}:{self._values['channel']}")
+        if not link['up']:
+            b.level, b.message = ERROR, f"bus down, re-opening ({link['last_error']})"
+        elif enc_age is None or enc_age > self._values['encoder_timeout_s']:
+            b.level, b.message = ERROR, 'no encoder frames'
+        elif not fresh:
+            b.level, b.message = WARN, 'no fresh force command: sending force 0 / enable 0'
+        else:
+            b.level, b.message = OK, 'bridging'
+        kv = [('link_up', str(link['up'])), ('encoder_rate_hz', f'{enc_rate:.1f}'),
+              ('encoder_age_ms', 'none' if enc_age is None else f'{enc_age * 1e3:.1f}'),
+              ('command_age_ms', 'none' if cmd_age is None else f'{cmd_age * 1e3:.1f}'),
+              ('command_fresh', str(fresh))]
+        for key in ('rx_frames', 'tx_frames', 'tx_errors', 'tx_dropped_link_down', 'rx_errors', 'rx_framing_errors',
+                    'rx_handler_errors', 'bus_error_frames', 'bus_off', 'rx_silence', 'link_losses', 'opens',
+                    'open_failures', 'reconnects'):
+            kv.append((key, str(link.get(key, 0))))
+        kv.append(('last_bus_error', link['last_error']))
+        kv += [(f'rejected_{k}', str(v)) for k, v in self.rejected.items()]
+        kv += [(k, str(v)) for k, v in self.counters.items()]
+        kv += [(k, str(v)) for k, v in gate_counters.items()]
+        b.values = [KeyValue(key=k, value=v) for k, v in kv]
+
+        d = self.drive
+        dr = DiagnosticStatus(name=f'{NODE_NAME}: drive', hardware_id=f"{self._values['interface']}:{self._values['channel']}")
+        if d is None or now - self.drive_rx_mono > STATUS_STALE_S:
+            dr.level, dr.message = STALE, 'no DriveStatus'
+        else:
+            name = DRIVE_STATE_NAMES.get(d.state, str(d.state))
+            if d.state == DRIVE_FAULT:
+                dr.level, dr.message = ERROR, f'fault: {FAULT_NAMES.get(d.fault_code, d.fault_code)}'
+            elif d.state == DRIVE_ENABLED or not fresh:
+                dr.level, dr.message = OK, name
+            else:
+                dr.level, dr.message = WARN, f'{name} while commands are fresh'
+        if d is not None:
+            dr.values = [KeyValue(key='state', value=str(d.state)), KeyValue(key='fault_code', value=str(d.fault_code)),
+                         KeyValue(key='current_a', value=f'{d.current_a:.3f}'),
+                         KeyValue(key='counter', value=str(d.counter)),
+                         KeyValue(key='status_age_ms', value=f'{(now - self.drive_rx_mono) * 1e3:.1f}')]
+        arr = DiagnosticArray(status=[b, dr])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        self._diag_pub.publish(arr)
+
+    # -- exit -----------------------------------------------------------------------------------------
+    def on_exit(self, executor) -> None:
+        """SIGINT/SIGTERM: stop the sender, then force 0 / enable 0 frames, then close the bus."""
+        self._stop.set()
+        self._sender.join(timeout=1.0)
+        with self._lock:
+            frames = [self.frames.encode_command(*self.gate.zero_frame()) for _ in range(self._values['shutdown_frames'])]
+        up = self.link.is_up
+        self.link.close(final_messages=tuple(frames))
+        self.get_logger().info('sent force 0 / enable 0 and closed the bus' if up
+                               else 'bus was down at exit: the drive watchdog disables the motor')
+
+    def destroy_node(self):
+        if not self._stop.is_set():
+            self._stop.set()
+            self.link.close()
+        return super().destroy_node()
+
+
+def main(args=None) -> int:
+    code = run(CanBridgeNode, args)
+    raise SystemExit(code)
+
+
+if __name__ == '__main__':  # pragma: no cover
+    main()

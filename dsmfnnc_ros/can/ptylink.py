@@ -1,0 +1,220 @@
+"""A serial "CAN cable" between two processes without hardware: two pseudo-terminals and a relay.
+
+Each end is a pty whose slave side is reached through a stable symlink (``<dir>/rig``,
+``<dir>/bridge``); open them with python-can's ``serial`` interface
+(``interface: serial, channel: <dir>/bridge``).  The relay copies bytes both ways.  For fault tests
+an end can be *broken* (``vanish``: its pty is closed and the symlink removed, as when a USB adapter
+is unplugged; ``silence``: bytes are dropped both ways) and *restored* (a new pty behind the same
+symlink).  ``inject(end, data)`` writes raw bytes toward that end's opener, between whole frames of
+python-can's serial framing (0xAA, 4 B timestamp, 1 B DLC, 4 B id, data, 0xBB).
+
+Command line (for rehearsing by hand):  ``python -m dsmfnnc_ros.can.ptylink --dir /tmp/seesaw_link``
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import select
+import signal
+import struct
+import sys
+import threading
+import time
+import tty
+from pathlib import Path
+
+ENDS = ('rig', 'bridge')
+
+
+def serial_frame(arbitration_id: int, data: bytes, dlc: int | None = None, timestamp_ms: int = 0) -> bytes:
+    """Bytes of one frame in python-can's ``serial`` framing (for injecting test frames)."""
+    dlc = len(data) if dlc is None else dlc
+    return (b'\xaa' + struct.pack('<I', timestamp_ms & 0xFFFFFFFF) + bytes([dlc & 0xFF])
+            + struct.pack('<I', arbitration_id) + bytes(data) + b'\xbb')
+
+
+class _End:
+    def __init__(self, name: str, link_path: Path):
+        self.name = name
+        self.link_path = link_path
+        self.master = self.slave = None
+        self.pending = bytearray()   # bytes read from this end, not yet forwarded as whole frames
+        self.inject = bytearray()    # bytes queued toward this end's opener
+        self.dropped = 0
+
+    def open(self) -> None:
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)       # no echo, no line discipline, before anyone opens it
+        os.set_blocking(self.master, False)
+        tmp = self.link_path.with_name(self.link_path.name + '.tmp')
+        if tmp.is_symlink() or tmp.exists():
+            tmp.unlink()
+        os.symlink(os.ttyname(self.slave), tmp)
+        os.replace(tmp, self.link_path)
+        self.pending.clear()
+
+    def close(self) -> None:
+        for fd in (self.master, self.slave):
+            if fd is not None:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+        self.master = self.slave = None
+        try:
+            if self.link_path.is_symlink():
+                self.link_path.unlink()
+        except OSError:
+            pass
+
+    def write(self, data: bytes) -> None:
+        if self.master is None or not data:
+            self.dropped += len(data)
+            return
+        try:
+            n = os.write(self.master, data)
+            if n < len(data):
+                self.dropped += len(data) - n
+        except (BlockingIOError, OSError):
+            self.dropped += len(data)      # nobody reading: a real line loses the bytes too
+
+
+def _split_frames(buf: bytearray) -> list[bytes]:
+    """Take whole serial-framed frames (or single non-frame bytes) off the front of buf."""
+    out = []
+    while buf:
+        if buf[0] != 0xAA:
+            out.append(bytes(buf[:1]))
+            del buf[:1]
+            continue
+        if len(buf) < 6:
+            break
+        dlc = buf[5]
+        n = 11 + min(dlc, 8) if dlc <= 8 else 1
+        if len(buf) < n:
+            break
+        out.append(bytes(buf[:n]))
+        del buf[:n]
+    return out
+
+
+class PtyLink:
+    """Two ptys joined by a relay thread.  Use as a context manager or call start()/close()."""
+
+    def __init__(self, directory: str | os.PathLike):
+        self.dir = Path(directory)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.ends = {name: _End(name, self.dir / name) for name in ENDS}
+        self.silenced = False
+        self.relayed = {name: 0 for name in ENDS}
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def path(self, end: str) -> str:
+        return str(self.ends[end].link_path)
+
+    def start(self) -> 'PtyLink':
+        for e in self.ends.values():
+            e.open()
+        self._thread = threading.Thread(target=self._run, name='ptylink', daemon=True)
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        with self._lock:
+            for e in self.ends.values():
+                e.close()
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # -- faults -------------------------------------------------------------------------------------
+    def break_link(self, end: str = 'bridge', mode: str = 'vanish') -> None:
+        if mode == 'vanish':
+            with self._lock:
+                self.ends[end].close()
+        elif mode == 'silence':
+            self.silenced = True
+        else:
+            raise ValueError(f'mode must be vanish or silence, got {mode!r}')
+
+    def restore(self, end: str = 'bridge') -> None:
+        with self._lock:
+            e = self.ends[end]
+            if e.master is None:
+                e.open()
+            self.silenced = False
+
+    def inject(self, end: str, data: bytes) -> None:
+        """Queue raw bytes toward ``end``'s opener (delivered between whole relayed frames)."""
+        with self._lock:
+            self.ends[end].inject += data
+
+    # -- relay --------------------------------------------------------------------------------------
+    def _run(self) -> None:
+        a, b = self.ends['rig'], self.ends['bridge']
+        while not self._stop.is_set():
+            with self._lock:
+                fds = {e.master: e for e in (a, b) if e.master is not None}
+            if not fds:
+                time.sleep(0.01)
+                continue
+            try:
+                ready, _, _ = select.select(list(fds), [], [], 0.01)
+            except (OSError, ValueError):
+                continue
+            with self._lock:
+                for fd in ready:
+                    src = fds[fd]
+                    if src.master != fd:
+                        continue
+                    try:
+                        data = os.read(fd, 65536)
+                    except (BlockingIOError, InterruptedError):
+                        continue
+                    except OSError:
+                        data = b''       # EIO: nobody has the slave open
+                    if not data:
+                        continue
+                    dst = b if src is a else a
+                    if self.silenced:
+                        continue
+                    src.pending += data
+                    frames = _split_frames(src.pending)
+                    if frames:
+                        blob = b''.join(frames)
+                        self.relayed[dst.name] += len(blob)
+                        dst.write(blob)
+                        if dst.inject:
+                            dst.write(bytes(dst.inject))
+                            dst.inject.clear()
+                for e, other in ((a, b), (b, a)):   # injections toward an end with no frame in flight
+                    if e.inject and not other.pending:
+                        e.write(bytes(e.inject))
+                        e.inject.clear()
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog='ptylink', description='two ptys joined by a relay: a serial CAN '
+                                 'cable for rig_emulator <-> can_bridge (python-can interface "serial")')
+    ap.add_argument('--dir', default='/tmp/seesaw_link', help='directory for the rig and bridge symlinks')
+    args = ap.parse_args(argv)
+    link = PtyLink(args.dir).start()
+    print(f'rig end:    {link.path("rig")}\nbridge end: {link.path("bridge")}\nCtrl-C to stop', flush=True)
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *a: stop.set())
+    signal.signal(signal.SIGTERM, lambda *a: stop.set())
+    stop.wait()
+    link.close()
+    return 0
+
+
+if __name__ == '__main__':  # pragma: no cover
+    sys.exit(main())
