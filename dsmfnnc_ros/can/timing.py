@@ -12,7 +12,8 @@ class FilteredDifferentiator:
     A critically damped alpha-beta tracker (the discrete form of the second-order observer
     p' = v + 2 w e, v' = w^2 e with e = p - p_hat) whose gains are recomputed from each step dt:
     theta = exp(-w dt), alpha = 1 - theta^2, beta = (1 - theta)^2.  It follows a constant velocity
-    without lag (type 2) and low-passes the quantisation noise at about ``bandwidth_hz``.
+    without error (type 2), low-passes the quantisation noise at about ``bandwidth_hz`` and, in the
+    loop's band, delays the velocity by about 2 / (2 pi bandwidth_hz) (8 ms at the default 40 Hz).
 
     A sample with dt <= 0 (a repeated or reordered timestamp) is ignored; a gap longer than
     ``reset_gap_s`` restarts the filter at the new sample with velocity 0.

@@ -1,0 +1,135 @@
+"""Protocol layer: the shipped DBC encodes/decodes exactly, counts <-> SI scaling, counters wrap,
+bad frames are rejected with a reason, a wrong frame/signal name is refused at build time."""
+import math
+import struct
+
+import can
+import pytest
+
+from dsmfnnc_ros.can.frames import (DriveCommand, DriveStatus, EncoderSample, FrameMap, FrameMapError, Rejected,
+                                    counter_delta, counter_next, default_dbc_path)
+from dsmfnnc_ros.can.params import WEDGE_COUNTS_PER_RAD
+
+pytestmark = pytest.mark.timeout(30)
+
+
+@pytest.fixture(scope='module')
+def fm():
+    return FrameMap()
+
+
+def test_shipped_dbc_matches_interface_frame_map(fm):
+    assert default_dbc_path().endswith('config/seesaw_rig.dbc')
+    assert (fm.encoder.frame_id, fm.status.frame_id, fm.command.frame_id) == (0x101, 0x181, 0x201)
+    assert (fm.encoder.length, fm.status.length, fm.command.length) == (8, 5, 6)
+    assert fm.cart_counts_per_m == 20000.0
+    assert fm.wedge_counts_per_rad == pytest.approx(4096 * 4 / (2 * math.pi))
+
+
+def test_encoder_bytes_little_endian_signed_and_scaled(fm):
+    msg = fm.encode_encoder(-0.25, math.radians(-10.0))
+    cart, wedge = struct.unpack('<ii', msg.data)
+    assert cart == -5000                                        # -0.25 m * 20000
+    assert wedge == round(math.radians(-10.0) * WEDGE_COUNTS_PER_RAD) == -455
+    d = fm.decode(msg)
+    assert isinstance(d, EncoderSample)
+    assert (d.cart_counts, d.wedge_counts) == (-5000, -455)
+    assert d.cart_m == -0.25
+    assert d.wedge_rad == pytest.approx(-455 / WEDGE_COUNTS_PER_RAD, abs=1e-15)
+    # quantisation is half a count at most
+    assert abs(d.wedge_rad - math.radians(-10.0)) <= 0.5 / WEDGE_COUNTS_PER_RAD
+
+
+def test_decode_raw_bytes_exactly(fm):
+    data = struct.pack('<ii', 123456, -16384)
+    d = fm.decode(can.Message(arbitration_id=0x101, is_extended_id=False, data=data, timestamp=12.5))
+    assert (d.cart_counts, d.wedge_counts, d.timestamp) == (123456, -16384, 12.5)
+    status = fm.decode(can.Message(arbitration_id=0x181, is_extended_id=False,
+                                   data=bytes([2, 1]) + struct.pack('<h', -1500) + bytes([255])))
+    assert isinstance(status, DriveStatus)
+    assert (status.state, status.fault_code, status.counter) == (2, 1, 255)
+    assert status.current_a == pytest.approx(-1.5)
+
+
+def test_command_round_trip_negative_and_counter(fm):
+    msg = fm.encode_command(-3.2, True, 255)
+    assert msg.arbitration_id == 0x201 and msg.dlc == 6
+    assert msg.data == struct.pack('<iBB', -3200, 1, 255)
+    d = fm.decode(msg)
+    assert isinstance(d, DriveCommand)
+    assert (d.force_n, d.enable, d.counter) == (pytest.approx(-3.2), True, 255)
+    assert fm.encode_command(0.0, False, 256).data == struct.pack('<iBB', 0, 0, 0)   # counter wraps
+    with pytest.raises(ValueError, match='finite'):
+        fm.encode_command(float('nan'), True, 1)
+
+
+def test_command_force_clipped_to_dbc_range(fm):
+    assert struct.unpack('<i', fm.encode_command(1e9, True, 1).data[:4])[0] == 100000
+
+
+def test_status_round_trip(fm):
+    d = fm.decode(fm.encode_status(1, 0, 2.0, 300))
+    assert (d.state, d.fault_code, d.current_a, d.counter) == (1, 0, 2.0, 300 % 256)
+
+
+def test_counter_wrap():
+    assert counter_next(255) == 0
+    assert counter_delta(255, 0) == 1
+    assert counter_delta(250, 4) == 10
+    assert counter_delta(7, 7) == 0
+    assert counter_next(15, 16) == 0
+
+
+@pytest.mark.parametrize('msg,reason', [
+    (can.Message(arbitration_id=0x333, is_extended_id=False, data=bytes(8)), 'unknown_id'),
+    (can.Message(arbitration_id=0x101, is_extended_id=False, data=bytes(7)), 'wrong_dlc'),
+    (can.Message(arbitration_id=0x101, is_extended_id=False, data=bytes(9 - 1) + b'', dlc=6), 'wrong_dlc'),
+    (can.Message(arbitration_id=0x181, is_extended_id=False, data=bytes(8)), 'wrong_dlc'),
+    (can.Message(arbitration_id=0x101, is_extended_id=True, data=bytes(8)), 'id_type'),
+    (can.Message(arbitration_id=0x101, is_extended_id=False, is_remote_frame=True, dlc=8), 'remote_frame'),
+    (can.Message(arbitration_id=0x20000004, is_error_frame=True, data=bytes(8)), 'error_frame'),
+    (can.Message(arbitration_id=0x101, is_extended_id=False, data=struct.pack('<ii', 5_000_000, 0)), 'out_of_range'),
+    (can.Message(arbitration_id=0x181, is_extended_id=False, data=bytes([7, 0, 0, 0, 0])), 'out_of_range'),
+])
+def test_bad_frames_rejected_with_reason(fm, msg, reason):
+    d = fm.decode(msg)
+    assert isinstance(d, Rejected) and d.reason == reason
+
+
+def test_names_are_parameters(tmp_path):
+    dbc = tmp_path / 'other.dbc'
+    text = open(default_dbc_path()).read().replace('EncoderState', 'Enc').replace('cart_counts', 'pos_a')
+    dbc.write_text(text)
+    fm = FrameMap({'dbc_file': str(dbc), 'encoder_frame': 'Enc', 'encoder_cart_signal': 'pos_a'})
+    assert fm.decode(fm.encode_encoder(0.1, 0.0)).cart_counts == 2000
+    with pytest.raises(FrameMapError, match="encoder_frame: frame 'EncoderState' is not in the DBC"):
+        FrameMap({'dbc_file': str(dbc)})
+    with pytest.raises(FrameMapError, match="command_force_signal: signal 'force_N'"):
+        FrameMap({'command_force_signal': 'force_N'})
+    with pytest.raises(FrameMapError, match='does not exist'):
+        FrameMap({'dbc_file': str(tmp_path / 'missing.dbc')})
+    with pytest.raises(FrameMapError, match='three different'):
+        FrameMap({'status_frame': 'EncoderState', 'status_state_signal': 'cart_counts',
+                  'status_fault_signal': 'cart_counts', 'status_current_signal': 'cart_counts',
+                  'status_counter_signal': 'wedge_counts'})
+
+
+def test_virtual_bus_carries_frames_exactly(fm):
+    """Encode on one virtual bus end, receive on the other, decode: bit-exact."""
+    a = can.Bus(interface='virtual', channel='frames_test')
+    b = can.Bus(interface='virtual', channel='frames_test')
+    try:
+        sent = [fm.encode_encoder(x, th) for x, th in ((0.25, -0.1745), (-0.39995, 0.2), (0.0, 0.0))]
+        sent.append(fm.encode_command(-9.999, True, 254))
+        sent.append(fm.encode_status(2, 2, -0.5, 255))
+        for m in sent:
+            a.send(m)
+        got = [b.recv(1.0) for _ in sent]
+        assert [bytes(g.data) for g in got] == [bytes(m.data) for m in sent]
+        decoded = [fm.decode(g) for g in got]
+        assert decoded[0].cart_counts == 5000 and decoded[1].cart_counts == -7999
+        assert decoded[3].force_n == pytest.approx(-9.999) and decoded[3].counter == 254
+        assert decoded[4].fault_code == 2 and decoded[4].counter == 255
+    finally:
+        a.shutdown()
+        b.shutdown()

@@ -1,0 +1,221 @@
+"""Transport layer: a bus that raises (vanished adapter, transmit buffer full, garbled frames,
+bus-off) is counted, backed off and re-opened; the link never raises to its user."""
+import errno
+import threading
+import time
+
+import can
+import pytest
+
+from dsmfnnc_ros.can.link import CanLink
+
+pytestmark = pytest.mark.timeout(30)
+
+
+class FlakyBus(can.BusABC):
+    """A bus whose receive and send can be told to fail."""
+
+    def __init__(self, channel='flaky', script=None, **kwargs):
+        super().__init__(channel=channel)
+        self.script = script
+        self.channel_info = 'flaky'
+        self.sent = []
+
+    def _recv_internal(self, timeout):
+        s = self.script
+        time.sleep(0.002)
+        if s.rx_raise is not None:
+            exc = s.rx_raise
+            if s.rx_raise_once:
+                s.rx_raise = None
+            raise exc
+        if s.rx_queue:
+            return s.rx_queue.pop(0), False
+        return None, False
+
+    def send(self, msg, timeout=None):
+        if self.script.tx_raise is not None:
+            raise self.script.tx_raise
+        self.sent.append(msg)
+
+    def shutdown(self):
+        self.script.shutdowns += 1
+        super().shutdown()
+
+
+class Script:
+    def __init__(self):
+        self.rx_raise = None
+        self.rx_raise_once = False
+        self.tx_raise = None
+        self.rx_queue = []
+        self.open_fail = 0
+        self.opens = 0
+        self.shutdowns = 0
+        self.lock = threading.Lock()
+
+    def factory(self, **cfg):
+        self.opens += 1
+        if self.open_fail > 0:
+            self.open_fail -= 1
+            raise can.CanInitializationError('adapter not found')
+        return FlakyBus(script=self, **cfg)
+
+
+def make(script, **kw):
+    got = []
+    kw.setdefault('rx_silence_reopen_s', 0)
+    link = CanLink('flaky', 'x', None, {}, lambda m, a: got.append(m), reopen_min_s=0.01, reopen_max_s=0.08,
+                   bus_factory=script.factory, **kw)
+    return link, got
+
+
+def wait(pred, timeout=5.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.005)
+    return False
+
+
+def test_open_failures_back_off_then_succeed():
+    s = Script()
+    s.open_fail = 4
+    link, _ = make(s)
+    t0 = time.monotonic()
+    link.start()
+    assert link.wait_up(3.0)
+    elapsed = time.monotonic() - t0
+    # back-off 0.01, 0.02, 0.04, 0.08 (capped) between the 5 attempts
+    assert 0.13 <= elapsed < 1.5
+    assert link.stats['open_failures'] == 4 and 'adapter not found' in link.last_error
+    link.close()
+
+
+def test_vanished_adapter_reopens_and_frames_flow_again():
+    s = Script()
+    link, got = make(s)
+    link.start()
+    assert link.wait_up(2.0)
+    s.rx_queue.append(can.Message(arbitration_id=1, data=b'a'))
+    assert wait(lambda: len(got) == 1)
+    s.rx_raise, s.rx_raise_once = can.CanOperationError('could not read from serial'), True
+    assert wait(lambda: link.stats['reconnects'] == 1)
+    assert link.stats['rx_errors'] >= 1 and link.stats['link_losses'] == 1 and s.shutdowns >= 1
+    s.rx_queue.append(can.Message(arbitration_id=2, data=b'b'))
+    assert wait(lambda: len(got) == 2)
+    assert link.send(can.Message(arbitration_id=3)) is True
+    link.close()
+
+
+def test_garbled_frames_are_counted_not_reconnected():
+    s = Script()
+    link, got = make(s)
+    link.start()
+    assert link.wait_up(2.0)
+    for exc in (ValueError('received DLC may not exceed 8 bytes'),
+                can.CanOperationError('invalid delimiter byte while reading message: 3')):
+        s.rx_raise, s.rx_raise_once = exc, True
+        assert wait(lambda: s.rx_raise is None)
+    assert wait(lambda: link.stats['rx_framing_errors'] == 2)
+    time.sleep(0.05)
+    assert link.stats['link_losses'] == 0 and link.stats['opens'] == 1
+    link.close()
+
+
+def test_transmit_buffer_full_is_counted_and_persisting_errors_reopen():
+    s = Script()
+    link, _ = make(s, tx_error_reopen_s=0.1)
+    link.start()
+    assert link.wait_up(2.0)
+    s.tx_raise = can.CanOperationError('Failed to transmit: [Errno 105] No buffer space available',
+                                       error_code=errno.ENOBUFS)
+    assert link.send(can.Message(arbitration_id=1)) is False          # never raises
+    assert link.stats['tx_errors'] == 1 and link.stats['link_losses'] == 0   # a single one: keep the bus
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 0.3:
+        link.send(can.Message(arbitration_id=1))
+        time.sleep(0.005)
+    assert link.stats['link_losses'] >= 1
+    s.tx_raise = None
+    assert wait(lambda: link.is_up and link.send(can.Message(arbitration_id=2)))
+    link.close()
+
+
+def test_oserror_on_send_reopens_at_once():
+    s = Script()
+    link, _ = make(s)
+    link.start()
+    assert link.wait_up(2.0)
+    s.tx_raise = OSError(errno.ENODEV, 'No such device')
+    assert link.send(can.Message(arbitration_id=1)) is False
+    s.tx_raise = None
+    assert wait(lambda: link.stats['reconnects'] == 1)
+    link.close()
+
+
+def test_bus_off_error_frame_reopens_and_error_frames_are_not_forwarded():
+    s = Script()
+    link, got = make(s)
+    link.start()
+    assert link.wait_up(2.0)
+    s.rx_queue.append(can.Message(arbitration_id=0x20000004, is_error_frame=True, data=bytes(8)))  # ctrl error
+    assert wait(lambda: link.stats['bus_error_frames'] == 1)
+    assert link.stats['link_losses'] == 0
+    s.rx_queue.append(can.Message(arbitration_id=0x20000040, is_error_frame=True, data=bytes(8)))  # bus-off
+    assert wait(lambda: link.stats['reconnects'] == 1)
+    assert link.stats['bus_off'] == 1 and got == []
+    link.close()
+
+
+def test_silent_bus_reopens():
+    s = Script()
+    link, _ = make(s, rx_silence_reopen_s=0.1)
+    link.start()
+    assert link.wait_up(2.0)
+    assert wait(lambda: link.stats['reconnects'] >= 1, 3.0)
+    assert link.stats['rx_silence'] >= 1
+    link.close()
+
+
+def test_handler_exception_does_not_stop_reception():
+    s = Script()
+    calls = []
+
+    def handler(m, a):
+        calls.append(m)
+        if len(calls) == 1:
+            raise RuntimeError('bug')
+    link = CanLink('flaky', 'x', on_message=handler, reopen_min_s=0.01, rx_silence_reopen_s=0,
+                   bus_factory=s.factory).start()
+    assert link.wait_up(2.0)
+    s.rx_queue += [can.Message(arbitration_id=1), can.Message(arbitration_id=2)]
+    assert wait(lambda: len(calls) == 2)
+    assert link.stats['rx_handler_errors'] == 1
+    link.close()
+
+
+def test_close_sends_final_frames_and_send_when_down_is_counted():
+    s = Script()
+    link, _ = make(s)
+    link.start()
+    assert link.wait_up(2.0)
+    bus = link._bus
+    link.close(final_messages=(can.Message(arbitration_id=0x201, data=bytes(6)),))
+    assert [m.arbitration_id for m in bus.sent] == [0x201]
+    assert link.send(can.Message(arbitration_id=1)) is False
+    assert link.stats['tx_dropped_link_down'] == 1
+
+
+def test_virtual_bus_end_to_end():
+    got = []
+    rx = CanLink('virtual', 'link_test', None, {}, lambda m, a: got.append((m, a)), rx_silence_reopen_s=0).start()
+    tx = CanLink('virtual', 'link_test', None, {}, None, rx_silence_reopen_s=0).start()
+    assert rx.wait_up(2.0) and tx.wait_up(2.0)
+    for k in range(100):
+        assert tx.send(can.Message(arbitration_id=0x101, is_extended_id=False, data=k.to_bytes(8, 'little')))
+    assert wait(lambda: len(got) == 100)
+    assert [int.from_bytes(m.data, 'little') for m, _ in got] == list(range(100))
+    tx.close()
+    rx.close()

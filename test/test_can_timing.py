@@ -1,0 +1,92 @@
+"""Filtered differentiator and the frame-clock -> host-clock map (pure)."""
+import math
+import random
+
+import pytest
+
+from dsmfnnc_ros.can.timing import ClockMap, FilteredDifferentiator
+
+pytestmark = pytest.mark.timeout(30)
+
+
+def test_ramp_tracked_without_lag_on_jittery_timestamps():
+    f = FilteredDifferentiator(40.0)
+    rng = random.Random(1)
+    t, v = 0.0, None
+    for _ in range(500):
+        t += 0.001 * rng.uniform(0.5, 1.5)
+        v = f.update(t, 0.3 * t)
+    assert v == pytest.approx(0.3, rel=1e-6)
+
+
+def test_quantisation_noise_is_filtered():
+    """Cart encoder (20000 counts/m) at 1 kHz: raw differences jump by 0.05 m/s per count."""
+    q = 1 / 20000
+    f = FilteredDifferentiator(40.0)
+    errs = []
+    for k in range(3000):
+        t = k * 0.001
+        x = 0.05 * math.sin(2 * math.pi * 0.5 * t)
+        v = f.update(t, round(x / q) * q)
+        if k > 500:
+            errs.append(v - 0.05 * 2 * math.pi * 0.5 * math.cos(2 * math.pi * 0.5 * t))
+    rms = math.sqrt(sum(e * e for e in errs) / len(errs))
+    assert rms < 0.005             # 10x below one count per sample
+    assert max(abs(e) for e in errs) < 0.02
+
+
+def test_delay_in_control_band_is_about_two_over_omega():
+    """At 0.5-5 Hz (the loop's band) the estimate is the true velocity delayed by ~2/(2 pi bw) = 8 ms
+    at 40 Hz, with the amplitude kept within 2 %."""
+    f = FilteredDifferentiator(40.0)
+    for hz in (0.5, 2.0, 5.0):
+        f.reset()
+        w = 2 * math.pi * hz
+        vs = [f.update(k * 0.001, math.sin(w * k * 0.001)) for k in range(4000)]
+
+        def sq(tau):
+            return sum((vs[k] - w * math.cos(w * (k * 0.001 - tau))) ** 2 for k in range(2000, 4000))
+        tau = min((i * 0.0005 for i in range(40)), key=sq)
+        assert 0.005 <= tau <= 0.009
+        assert max(vs[2000:]) / w == pytest.approx(1.0, abs=0.02)
+
+
+def test_repeated_timestamp_ignored_and_gap_restarts():
+    f = FilteredDifferentiator(40.0, reset_gap_s=0.1)
+    for k in range(100):
+        f.update(k * 0.001, k * 0.001)
+    v = f.v
+    assert f.update(0.099, 123.0) == v and f.ignored == 1        # same timestamp: ignored
+    assert f.update(0.05, 0.0) == v and f.ignored == 2           # older: ignored
+    assert f.update(1.0, 5.0) == 0.0 and f.restarts == 1         # 0.9 s gap: restart, no spike
+    assert f.update(1.001, 5.0) == pytest.approx(0.0)
+
+
+def test_bad_construction():
+    with pytest.raises(ValueError, match='bandwidth_hz'):
+        FilteredDifferentiator(0.0)
+    with pytest.raises(ValueError, match='reset_gap_s'):
+        FilteredDifferentiator(10.0, float('nan'))
+
+
+def test_clock_map_uses_fastest_frame():
+    """Device clock starts at 0; arrival = host time with 1..5 ms random latency."""
+    cm = ClockMap()
+    rng = random.Random(2)
+    host0 = 1.7e9
+    errs = []
+    for k in range(2000):
+        dev = k * 0.001
+        arrival = host0 + dev + 0.001 + rng.uniform(0, 0.004)
+        errs.append(cm.stamp(dev, arrival) - (host0 + dev))
+    assert all(0.0 <= e <= 0.005 for e in errs)
+    assert max(errs[200:]) < 0.0012                        # converged to the minimum latency (1 ms)
+    # a delayed frame is stamped with its measurement time, not its arrival
+    assert cm.stamp(2.0, host0 + 2.0 + 0.040) == pytest.approx(host0 + 2.0 + 0.001, abs=0.0005)
+
+
+def test_clock_map_restarts_on_jump():
+    cm = ClockMap(jump_s=0.5)
+    cm.stamp(10.0, 1000.0)
+    assert cm.stamp(0.0, 1001.0) == pytest.approx(1001.0)      # device restarted its clock
+    assert cm.restarts == 1
