@@ -1,0 +1,186 @@
+"""The bridge node in this process on python-can's virtual bus: frames <-> topics exactly.
+
+The test plays the rig on the other end of the virtual bus: it sends EncoderState / DriveStatus and
+garbage, and reads the DriveCommand frames the bridge sends."""
+import math
+import os
+import struct
+import threading
+import time
+
+import can
+import pytest
+
+from conftest import diag_values, latest_diag, wait_until
+
+pytestmark = pytest.mark.timeout(60)
+
+
+class RigSide:
+    def __init__(self, channel):
+        self.bus = can.Bus(interface='virtual', channel=channel, preserve_timestamps=True)
+        self.commands = []             # (arrival monotonic, force_mN, enable, counter)
+        self.other = []
+        self._stop = False
+        self.thread = threading.Thread(target=self._rx, daemon=True)
+        self.thread.start()
+
+    def _rx(self):
+        while not self._stop:
+            m = self.bus.recv(0.05)
+            if m is None:
+                continue
+            if m.arbitration_id == 0x201 and len(m.data) == 6:
+                self.commands.append((time.monotonic(),) + struct.unpack('<iBB', bytes(m.data)))
+            else:
+                self.other.append(m)
+
+    def send(self, arb_id, data, ts=0.0):
+        self.bus.send(can.Message(arbitration_id=arb_id, is_extended_id=False, data=data, timestamp=ts))
+
+    def close(self):
+        self._stop = True
+        self.thread.join(2)
+        self.bus.shutdown()
+
+
+@pytest.fixture
+def bridge(rclpy_context):
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from dsmfnnc_ros.can.bridge_node import CanBridgeNode
+    channel = f'bridge_test_{os.getpid()}_{time.monotonic_ns()}'
+    rig = RigSide(channel)
+    node = CanBridgeNode(context=rclpy_context, parameter_overrides=[
+        Parameter('interface', value='virtual'), Parameter('channel', value=channel),
+        Parameter('rx_silence_reopen_s', value=0.0), Parameter('diagnostics_period_s', value=0.2),
+        Parameter('command_timeout_s', value=0.05)])
+    ex = SingleThreadedExecutor(context=rclpy_context)
+    ex.add_node(node)
+    stop = []
+    th = threading.Thread(target=lambda: [ex.spin_once(timeout_sec=0.02) for _ in iter(lambda: bool(stop), True)],
+                          daemon=True)
+    th.start()
+    assert node.link.wait_up(3.0)
+    yield node, rig
+    stop.append(1)
+    th.join(3)
+    if not node._stop.is_set():
+        node.on_exit(None)
+    ex.remove_node(node)
+    node.destroy_node()
+    rig.close()
+
+
+def test_encoder_frames_to_joint_states_with_frame_stamps(bridge, probe):
+    from sensor_msgs.msg import JointState
+    node, rig = bridge
+    rec = probe.record('/joint_states', JointState)
+    time.sleep(0.5)                                   # discovery
+    dev0 = 5.0                                        # the rig's own clock (s)
+    host0 = time.time()
+    # 10 bursts of 20 frames 1 ms apart on the rig clock, each burst sent at once 20 ms later:
+    # the stamps and the velocity must follow the frame clock, not the arrival
+    for burst in range(10):
+        for k in range(20):
+            i = burst * 20 + k
+            t = i * 0.001
+            cart = round((0.1 + 0.2 * t) * 20000)                       # 0.2 m/s ramp
+            wedge = round(-0.05 * 2607.5945876176133)                  # constant
+            rig.send(0x101, struct.pack('<ii', cart, wedge), ts=dev0 + t)
+        time.sleep(0.02)
+    wait_until(lambda: len(rec) >= 200, 5.0, what='200 joint states')
+    msgs = [m for _, m in rec.snapshot()][-200:]
+    m = msgs[-1]
+    assert list(m.name) == ['cart_joint', 'wedge_joint']
+    assert m.position[0] == pytest.approx(round((0.1 + 0.2 * 0.199) * 20000) / 20000, abs=1e-12)
+    assert m.position[1] == pytest.approx(round(-0.05 * 2607.5945876176133) / (4096 * 4 / (2 * math.pi)), abs=1e-12)
+    assert m.velocity[0] == pytest.approx(0.2, abs=0.01)
+    assert m.velocity[1] == pytest.approx(0.0, abs=1e-9)
+    stamps = [s.header.stamp.sec + s.header.stamp.nanosec * 1e-9 for s in msgs]
+    # after the first burst the clock map has converged (the fastest frame bounds the offset): from
+    # then on stamp - frame time is constant to well under a millisecond, although within a burst the
+    # arrival - frame time spreads over 19 ms
+    offsets = [st - (dev0 + i * 0.001) for i, st in enumerate(stamps)][20:]
+    assert max(offsets) - min(offsets) < 0.001
+    assert abs(stamps[-1] - (host0 + 0.199)) < 0.05
+
+
+def test_force_command_to_drive_frames_counter_and_stale(bridge, probe):
+    from std_msgs.msg import Float64MultiArray
+    node, rig = bridge
+    pub = probe.publisher('/effort_controller/commands', Float64MultiArray)
+    time.sleep(0.5)
+    t_end = time.monotonic() + 0.6
+    while time.monotonic() < t_end:
+        pub.publish(Float64MultiArray(data=[-3.25]))
+        time.sleep(0.005)
+    t_stop = time.monotonic()
+    time.sleep(0.3)
+    cmds = list(rig.commands)
+    live = [c for c in cmds if c[0] < t_stop and c[2] == 1]
+    assert len(live) > 100 and all(c[1] == -3250 for c in live)
+    counters = [c[3] for c in cmds]
+    assert all((b - a) % 256 == 1 for a, b in zip(counters, counters[1:]))        # +1 per frame, wraps
+    span = cmds[-1][0] - cmds[0][0]
+    assert 400 <= (len(cmds) - 1) / span <= 560                                   # 500 Hz command rate
+    first_zero = next(c for c in cmds if c[0] > t_stop and c[2] == 0)
+    assert first_zero[1] == 0
+    assert first_zero[0] - t_stop <= 0.05 + 0.02                                 # timeout + slack
+    assert all(c[2] == 0 and c[1] == 0 for c in cmds if c[0] > first_zero[0])
+
+
+def test_bad_commands_and_bad_frames_counted_and_drive_fault_rearmed(bridge, probe):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from std_msgs.msg import Float64MultiArray
+    node, rig = bridge
+    diag = probe.record('/diagnostics', DiagnosticArray)
+    pub = probe.publisher('/effort_controller/commands', Float64MultiArray)
+    time.sleep(0.5)
+    for data in ([float('nan')], [1.0, 2.0], [], [float('inf')]):
+        pub.publish(Float64MultiArray(data=data))
+    rig.send(0x333, bytes(8))                        # unknown id
+    rig.send(0x101, bytes(5))                        # wrong DLC
+    rig.send(0x181, bytes(8))                        # wrong DLC
+    rig.send(0x101, struct.pack('<ii', 10_000_000, 0))   # out of range
+    rig.send(0x181, bytes([2, 1, 0, 0, 9]))          # drive: fault, command_timeout
+    t_end = time.monotonic() + 0.3
+    while time.monotonic() < t_end:                  # fresh commands while the drive reports a fault
+        pub.publish(Float64MultiArray(data=[1.0]))
+        time.sleep(0.005)
+    assert {c[1] for c in rig.commands} <= {0, 1000}     # NaN / inf / wrong lengths never reached the bus
+    # while the last DriveStatus (trusted for 0.25 s) says fault, fresh commands go out as enable 0
+    # (clearing the latched fault); once it is no longer trusted, the command goes out as enable 1
+    assert node.gate.counters['rearm_frames'] > 20
+    assert rig.commands[-1][1:3] == (1000, 1)
+
+    def counted():
+        st = latest_diag(diag, 'seesaw_can_bridge: can link')
+        if st is None:
+            return None
+        v = diag_values(st)
+        ok = (v['rejected_unknown_id'] == '1' and v['rejected_wrong_dlc'] == '2' and v['rejected_out_of_range'] == '1'
+              and v['rejected_nonfinite'] == '2' and v['rejected_wrong_length'] == '2')
+        return v if ok else None
+    v = wait_until(counted, 3.0, what='rejection counters in /diagnostics')
+    assert v['link_up'] == 'True'
+    drive = wait_until(lambda: latest_diag(diag, 'seesaw_can_bridge: drive'), 3.0, what='drive diagnostics')
+    assert drive is not None
+
+
+def test_shutdown_sends_zero_disable_before_closing(bridge, probe):
+    from std_msgs.msg import Float64MultiArray
+    node, rig = bridge
+    pub = probe.publisher('/effort_controller/commands', Float64MultiArray)
+    time.sleep(0.5)
+    for _ in range(40):
+        pub.publish(Float64MultiArray(data=[2.0]))
+        time.sleep(0.005)
+    assert rig.commands and rig.commands[-1][1:3] == (2000, 1)
+    n = len(rig.commands)
+    node.on_exit(None)
+    time.sleep(0.1)
+    tail = rig.commands[n:]
+    assert tail and tail[-1][1:3] == (0, 0)
+    assert sum(1 for c in tail if c[1:3] == (0, 0)) >= 3
