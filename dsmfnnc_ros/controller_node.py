@@ -69,6 +69,7 @@ class ControllerNode(LifecycleNode):
         self._latest_state = None
         self._latest_rx_ns = 0
         self._stale = False
+        self._stale_reaction_ms = float('nan')
         self._last_step_ns: int | None = None
         self._step_count = 0
         self._counters = dict.fromkeys(('rejected_nonfinite', 'rejected_missing_joint', 'rejected_malformed',
@@ -211,18 +212,23 @@ class ControllerNode(LifecycleNode):
         self._stats.tick(now)
         timeout = self._values['state_timeout_s']
         state = self._latest_state
-        if state is None or (timeout > 0.0 and now - self._latest_rx_ns > timeout * 1e9):
+        period_ns = 1e9 / self._values['rate_hz']
+        # A command is held for one period, so the state it is computed from must still be younger than
+        # the timeout at the next tick: stale when age + period > timeout.
+        if state is None or (timeout > 0.0 and now - self._latest_rx_ns + period_ns > timeout * 1e9):
+            self._last_step_ns = None
+            self._publish_force(0.0)
             if state is not None and not self._stale:
                 self._stale = True
                 self._counters['stale_events'] += 1
-                self.get_logger().error(f'joint state older than state_timeout_s={timeout:g} s: publishing 0 N')
-            self._last_step_ns = None
-            self._publish_force(0.0)
+                # time from the receipt of the last fresh state to this first 0 N on the wire
+                self._stale_reaction_ms = (_steady_ns() - self._latest_rx_ns) * 1e-6
+                self.get_logger().error(f'joint state older than state_timeout_s={timeout:g} s: publishing 0 N '
+                                        f'({self._stale_reaction_ms:.1f} ms after the last state)')
             return
         if self._stale:
             self._stale = False
             self.get_logger().info('joint state fresh again: control resumed')
-        period_ns = 1e9 / self._values['rate_hz']
         dt_ns = period_ns if self._last_step_ns is None else now - self._last_step_ns
         if not 0 < dt_ns < 10 * period_ns:
             dt_ns = period_ns
@@ -368,6 +374,7 @@ class ControllerNode(LifecycleNode):
               ('period_max_ms', f'{w["period_max_ms"]:.3f}'),
               ('compute_mean_us', f'{w["compute_mean_us"]:.1f}'), ('compute_max_us', f'{w["compute_max_us"]:.1f}'),
               ('state_age_ms', f'{(_steady_ns() - self._latest_rx_ns) * 1e-6:.1f}' if self._latest_state else 'none')]
+        kv.append(('last_stale_reaction_ms', f'{self._stale_reaction_ms:.2f}'))
         kv += [(k, str(v)) for k, v in self._counters.items()]
         if self._pending:
             kv.append(('pending_reconfigure', ','.join(sorted(self._pending))))

@@ -142,15 +142,18 @@ def rclpy_context():
 
 
 class Recorder:
-    """Messages of one topic as (receipt time on time.monotonic, msg)."""
+    """Messages of one topic as (receipt time on time.monotonic, msg); ``wall`` has the receipt times on
+    the system clock (to compare with header stamps)."""
 
     def __init__(self):
         self.items: list[tuple[float, object]] = []
+        self.wall: list[float] = []
         self.lock = threading.Lock()
 
     def __call__(self, msg):
         with self.lock:
             self.items.append((time.monotonic(), msg))
+            self.wall.append(time.time())
 
     def snapshot(self):
         with self.lock:
@@ -162,6 +165,7 @@ class Recorder:
     def clear(self):
         with self.lock:
             self.items.clear()
+            self.wall.clear()
 
 
 class Probe:
