@@ -1,0 +1,59 @@
+"""The sim_plant executable: joint states, bad commands rejected and counted, reset, plant parameters."""
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+from conftest import CONFIG, diag_values, latest_diag, wait_until
+from diagnostic_msgs.msg import DiagnosticArray
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
+
+NODE = 'seesaw_sim'
+
+
+@pytest.mark.timeout(90)
+def test_sim_plant_states_commands_reset_params(launch, probe):
+    states = probe.record('/joint_states', JointState, sensor=True)
+    diags = probe.record('/diagnostics', DiagnosticArray)
+    launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml', params={'cart_joint': 'cart', 'plant_params.B': 3.0})
+    wait_until(lambda: len(states) > 20, 30, what='joint states')
+    _t, m = states.snapshot()[-1]
+    assert list(m.name) == ['cart', 'wedge_joint'] and len(m.position) == 2 and len(m.velocity) == 2
+    assert m.header.stamp.sec > 0
+    # with 0 N the seesaw moves away from x0 but never past its stops (+-12 deg) and track ends (+-0.4 m)
+    time.sleep(1.0)
+    snap = states.snapshot()
+    assert abs(snap[-1][1].position[0] - 0.25) > 0.01 or abs(snap[-1][1].position[1] + math.radians(10)) > 0.01
+    assert all(abs(m.position[1]) <= math.radians(12.0) + 1e-9 and abs(m.position[0]) <= 0.4 + 1e-9 for _t, m in snap)
+    pub = probe.publisher('/effort_controller/commands', Float64MultiArray)
+    for data in ([1.0, 2.0], [], [float('nan')], [float('inf')]):
+        pub.publish(Float64MultiArray(data=data))
+        time.sleep(0.01)
+    pub.publish(Float64MultiArray(data=[1.5]))
+
+    def counted():
+        st = latest_diag(diags, NODE)
+        v = diag_values(st) if st else {}
+        return v if v and int(v['rejected_malformed']) == 2 and int(v['rejected_nonfinite']) == 2 \
+            and int(v['commands_received']) >= 1 else None
+    v = wait_until(counted, 5, what='rejection counters')
+    assert v['plant'] == 'seesaw_lagrange'
+    # parameter checks: invalid plant parameter and disturbance refused; plant is read-only
+    (r,) = probe.set_params(NODE, {'plant_params.I': -1.0})
+    assert not r.successful and 'I' in r.reason
+    (r,) = probe.set_params(NODE, {'disturbance': 'wobble:1'})
+    assert not r.successful and 'unknown kind' in r.reason
+    (r,) = probe.set_params(NODE, {'plant': 'tora'})
+    assert not r.successful
+    (r,) = probe.set_params(NODE, {'x0': [0.1, 0.0, 0.0, 0.0]})
+    assert r.successful, r.reason
+    res = probe.call(Trigger, f'/{NODE}/reset')
+    assert res.success, res.message
+    t_reset = time.monotonic()
+    time.sleep(0.05)
+    first = next(m for t, m in states.snapshot() if t > t_reset + 0.01)
+    assert first.position[0] == pytest.approx(0.1, abs=0.01)
+    assert abs(first.position[1]) < math.radians(3.0)
