@@ -1,0 +1,90 @@
+"""Install paths: (a) colcon build into a temporary workspace and check the installed layout, and run
+an installed executable; (b) pip install into a fresh venv (slow: only with DSMFNNC_TEST_PIP=1; .ci/run
+itself is a pip install into a fresh venv)."""
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import REPO, node_env
+
+EXECUTABLES = ('controller', 'sim_plant', 'can_bridge', 'rig_emulator', 'dsmfnnc-experiment')
+CONFIGS = ('controller.yaml', 'sim_plant.yaml')
+
+
+def _copy_sources(dst: Path) -> None:
+    """The tracked files (what a clone has), not build leftovers of the working tree."""
+    try:
+        files = subprocess.run(['git', 'ls-files'], cwd=REPO, capture_output=True, text=True, check=True).stdout.split()
+    except (OSError, subprocess.CalledProcessError):
+        files = []
+    if not files:
+        shutil.copytree(REPO, dst, ignore=shutil.ignore_patterns('.git', '.venv', 'build', 'install', 'log',
+                                                                   '*.egg-info', '__pycache__'))
+        return
+    for f in files:
+        src = REPO / f
+        if src.is_file():
+            (dst / f).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dst / f)
+
+
+def _colcon() -> list[str] | None:
+    exe = shutil.which('colcon', path=str(Path(sys.executable).parent)) or shutil.which('colcon')
+    return [exe] if exe else None
+
+
+@pytest.mark.timeout(300)
+def test_colcon_build_installs_ros_layout(tmp_path):
+    colcon = _colcon()
+    if colcon is None:
+        pytest.skip('colcon not installed (pip install colcon-common-extensions)')
+    src = tmp_path / 'src' / 'dsmfnnc_ros'
+    _copy_sources(src)
+    env = dict(os.environ, PATH=f'{Path(sys.executable).parent}{os.pathsep}{os.environ.get("PATH", "")}')
+    r = subprocess.run(colcon + ['build', '--base-paths', 'src', '--build-base', 'build', '--install-base', 'install',
+                                 '--event-handlers', 'console_direct-'],
+                       cwd=tmp_path, env=env, capture_output=True, text=True, timeout=280)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    pkg = tmp_path / 'install' / 'dsmfnnc_ros'
+    for exe in EXECUTABLES:
+        p = pkg / 'lib' / 'dsmfnnc_ros' / exe
+        assert p.is_file() and os.access(p, os.X_OK), p
+    assert (pkg / 'share' / 'ament_index' / 'resource_index' / 'packages' / 'dsmfnnc_ros').is_file()
+    assert (pkg / 'share' / 'dsmfnnc_ros' / 'package.xml').is_file()
+    for c in CONFIGS:
+        assert (pkg / 'share' / 'dsmfnnc_ros' / 'config' / c).is_file(), c
+    assert (tmp_path / 'install' / 'setup.bash').is_file()
+    # the installed controller runs from the install tree and refuses a bad params file with a reason
+    site = next(pkg.glob('lib/python3*/site-packages'))
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('dsmfnnc_controller:\n  ros__parameters:\n    force_limit_n: -3.0\n')
+    env = node_env()
+    env['PYTHONPATH'] = os.pathsep.join([str(site), env.get('PYTHONPATH', '')])
+    r = subprocess.run([str(pkg / 'lib' / 'dsmfnnc_ros' / 'controller'), '--ros-args', '--params-file', str(bad)],
+                       env=env, capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert 'force_limit_n' in r.stdout + r.stderr
+
+
+@pytest.mark.timeout(900)
+@pytest.mark.skipif(os.environ.get('DSMFNNC_TEST_PIP') != '1', reason='slow; set DSMFNNC_TEST_PIP=1 (.ci/run is this)')
+def test_pip_install_fresh_venv_puts_scripts_on_path(tmp_path):
+    venv = tmp_path / 'venv'
+    subprocess.run([sys.executable, '-m', 'venv', str(venv)], check=True)
+    pip = venv / 'bin' / 'pip'
+    r = subprocess.run([str(pip), 'install', '-q', f'{REPO}[ros]'], capture_output=True, text=True, timeout=850)
+    assert r.returncode == 0, r.stderr[-3000:]
+    for exe in EXECUTABLES:
+        assert (venv / 'bin' / exe).is_file(), exe
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('dsmfnnc_controller:\n  ros__parameters:\n    c1: 0.0\n')
+    env = node_env()
+    env.pop('PYTHONPATH', None)
+    r = subprocess.run([str(venv / 'bin' / 'controller'), '--ros-args', '--params-file', str(bad)], env=env,
+                       capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert r.returncode == 2 and 'c1' in r.stdout + r.stderr, r.stdout + r.stderr
