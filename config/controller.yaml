@@ -15,19 +15,19 @@ dsmfnnc_controller:
     command_topic: '/effort_controller/commands'
     # -- surface
     main_pair: 1
-    c1: 3.5  # 1/s
-    c2: 8.0  # 1/s
-    phi_z: 2.0  # unit of s2
-    z_max: 0.448  # unit of the main position
+    c1: 3.51  # 1/s
+    c2: 8.44  # 1/s
+    phi_z: 3.13  # unit of s2
+    z_max: 0.619  # unit of the main position
     z_sign: -1
     b1_sign: 1
-    phi1: 0.2  # unit of s1
+    phi1: 0.0926  # unit of s1
     s1_dot_filter_tau_s: 0.01  # s
     reach_rate_per_s: 2.0  # 1/s
     # -- dsmfnnc
-    eta_theta_per_s: 100.0  # 1/s
-    eta_k_per_s: 5.0  # 1/s
-    k_hat_init_n: 5.0  # N
+    eta_theta_per_s: 65.3  # 1/s
+    eta_k_per_s: 1.64  # 1/s
+    k_hat_init_n: 6.25  # N
     k_hat_max_n: 20.0  # N
     theta_max_n: 50.0  # N
     dead_zone: 0.05
@@ -36,8 +36,8 @@ dsmfnnc_controller:
     # -- fnn
     fnn_terms_s1: 5
     fnn_terms_s1_dot: 5
-    fnn_s1_range: 2.0  # unit of s1
-    fnn_s1_dot_range: 10.0  # unit of s1 per s
+    fnn_s1_range: 2.1  # unit of s1
+    fnn_s1_dot_range: 9.2  # unit of s1 per s
     fnn_width_scale: 1.0
     # -- dsmc
     dsmc_gain_n: 5.0  # N

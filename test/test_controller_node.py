@@ -8,6 +8,7 @@ import threading
 import time
 
 import pytest
+import yaml
 from conftest import CONFIG, diag_values, latest_diag, wait_until
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from lifecycle_msgs.msg import Transition
@@ -112,7 +113,9 @@ def test_parameters_invalid_refused_valid_applied(launch, probe):
             assert name in res.reason and why in res.reason, res.reason
         # (rclpy's descriptor range check answers first for out-of-range doubles; the schema for the rest)
         # nothing changed, and the law kept its limit
-        assert probe.get_params(NODE, ['c1', 'force_limit_n', 'rate_hz', 'law']) == [3.5, 10.0, 500.0, 'dsmfnnc']
+        shipped = yaml.safe_load((CONFIG / 'controller.yaml').read_text())[NODE]['ros__parameters']
+        names = ['c1', 'c2', 'force_limit_n', 'rate_hz', 'law', 'signals_every_n']
+        assert probe.get_params(NODE, names) == [shipped[n] for n in names]
         t_set = time.monotonic()
         assert max(abs(f) for _t, f, _n in forces(cmds, t_set - 0.3)) == pytest.approx(10.0)
         # a valid live change: lower the limit; an int for a double is accepted and coerced

@@ -84,6 +84,13 @@ def test_controller_yaml_is_complete_and_valid():
     assert values['rate_hz'] == 500.0 and values['state_timeout_s'] > 0
 
 
+def test_controller_yaml_ships_the_schema_defaults():
+    values = _load('controller.yaml', 'dsmfnnc_controller')
+    stale = {k: (v, ALL_SPECS[k].default) for k, v in values.items() if v != ALL_SPECS[k].default}
+    assert not stale, ('config/controller.yaml differs from the schema defaults (regenerate it with '
+                       f'`python scripts/gen_controller_config.py > config/controller.yaml`): {stale}')
+
+
 def test_sim_plant_yaml_is_valid():
     values = _load('sim_plant.yaml', 'seesaw_sim')
     for k, v in values.items():
