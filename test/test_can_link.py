@@ -219,3 +219,18 @@ def test_virtual_bus_end_to_end():
     assert [int.from_bytes(m.data, 'little') for m, _ in got] == list(range(100))
     tx.close()
     rx.close()
+
+
+def test_failing_log_and_state_callbacks_do_not_stop_the_supervisor():
+    """rclpy's logger raised 'Logger severity cannot be changed between calls' from the link thread."""
+    s = Script()
+
+    def bad(*a):
+        raise ValueError('Logger severity cannot be changed between calls.')
+    link = CanLink('flaky', 'x', on_message=None, reopen_min_s=0.01, rx_silence_reopen_s=0, bus_factory=s.factory,
+                   log=bad, on_state=bad).start()
+    assert link.wait_up(2.0)
+    s.rx_raise, s.rx_raise_once = can.CanOperationError('could not read from serial'), True
+    assert wait(lambda: link.stats['reconnects'] == 1)
+    assert link.stats['log_errors'] >= 2 and link.stats['callback_errors'] >= 2
+    link.close()

@@ -83,6 +83,8 @@ class CanBridgeNode(Node):
                             rx_silence_reopen_s=values['rx_silence_reopen_s'], log=self._link_log)
         self.link.start()
         self._stop = threading.Event()
+        self._last_send_mono = 0.0
+        self._send_period_max = 0.0
         self._sender = threading.Thread(target=self._send_loop, name='can-command', daemon=True)
         self._sender.start()
         self._diag_timer = self.create_timer(values['diagnostics_period_s'], self._publish_diagnostics,
@@ -95,8 +97,11 @@ class CanBridgeNode(Node):
 
     # -- logging from the link thread -----------------------------------------------------------------
     def _link_log(self, level: int, text: str) -> None:
-        log = self.get_logger()
-        (log.warning if level >= 30 else log.info)(text)
+        # rclpy wants one severity per call site: one line per severity
+        if level >= 30:
+            self.get_logger().warning(text)
+        else:
+            self.get_logger().info(text)
 
     # -- ROS -> CAN -------------------------------------------------------------------------------------
     def _on_command(self, msg: Float64MultiArray) -> None:
@@ -123,6 +128,9 @@ class CanBridgeNode(Node):
             elif now - t_next > 0.1:
                 t_next = now
             now = time.monotonic()
+            if self._last_send_mono:
+                self._send_period_max = max(self._send_period_max, now - self._last_send_mono)
+            self._last_send_mono = now
             with self._lock:
                 force, enable, counter = self.gate.next_frame(now, self._drive_state_for_gate(now))
             self._send_command(force, enable, counter)
@@ -166,9 +174,11 @@ class CanBridgeNode(Node):
             prev = self.drive
             self.drive, self.drive_rx_mono = d, time.monotonic()
             if prev is None or prev.state != d.state:
-                log = self.get_logger()
                 text = f'drive {DRIVE_STATE_NAMES.get(d.state, d.state)} (fault {FAULT_NAMES.get(d.fault_code, d.fault_code)})'
-                (log.info if d.state != DRIVE_FAULT else log.warning)(text)
+                if d.state == DRIVE_FAULT:
+                    self.get_logger().warning(text)
+                else:
+                    self.get_logger().info(text)
         elif isinstance(d, Rejected):
             self.rejected[d.reason] = self.rejected.get(d.reason, 0) + 1
         else:                                   # a DriveCommand on our input: another master on the bus?
@@ -219,7 +229,8 @@ class CanBridgeNode(Node):
         kv = [('link_up', str(link['up'])), ('encoder_rate_hz', f'{enc_rate:.1f}'),
               ('encoder_age_ms', 'none' if enc_age is None else f'{enc_age * 1e3:.1f}'),
               ('command_age_ms', 'none' if cmd_age is None else f'{cmd_age * 1e3:.1f}'),
-              ('command_fresh', str(fresh))]
+              ('command_fresh', str(fresh)), ('command_period_max_ms', f'{self._send_period_max * 1e3:.1f}')]
+        self._send_period_max = 0.0
         for key in ('rx_frames', 'tx_frames', 'tx_errors', 'tx_dropped_link_down', 'rx_errors', 'rx_framing_errors',
                     'rx_handler_errors', 'bus_error_frames', 'bus_off', 'rx_silence', 'link_losses', 'opens',
                     'open_failures', 'reconnects'):

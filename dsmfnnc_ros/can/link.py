@@ -73,7 +73,7 @@ class CanLink:
         self.tx_error_reopen_s = tx_error_reopen_s
         self.rx_silence_reopen_s = rx_silence_reopen_s
         self.bus_factory = bus_factory or (lambda **cfg: can.Bus(**cfg))
-        self._log = log or (lambda level, text: _log.log(level, text))
+        self._user_log = log or (lambda level, text: _log.log(level, text))
         self.stats: Counter = Counter()
         self.last_error = ''
         self.last_up_time: float | None = None     # time.monotonic() of the last successful open
@@ -89,6 +89,18 @@ class CanLink:
         self._last_rx = 0.0
         self._thread: threading.Thread | None = None
         self._backoff = reopen_min_s
+
+    def _log(self, level: int, text: str) -> None:
+        try:
+            self._user_log(level, text)
+        except Exception:  # noqa: BLE001 - a logging problem must not stop the supervisor
+            self.stats['log_errors'] += 1
+
+    def _notify_state(self, up: bool) -> None:
+        try:
+            self.on_state(up)
+        except Exception:  # noqa: BLE001
+            self.stats['callback_errors'] += 1
 
     # -- public -------------------------------------------------------------------------------------
     @property
@@ -213,7 +225,7 @@ class CanLink:
             self.stats['reconnects'] += 1
         self.last_up_time = time.monotonic()
         self._log(logging.INFO, f'CAN bus up: {self._describe()}')
-        self.on_state(True)
+        self._notify_state(True)
         return True
 
     def _teardown(self) -> None:
@@ -234,30 +246,38 @@ class CanLink:
 
     def _supervise(self) -> None:
         while not self._stop.is_set():
-            if self._bus is None:
-                if self._open():
-                    self._backoff = self.reopen_min_s
-                else:
-                    self._sleep_backoff()
-                continue
-            self._wake.wait(0.02)
-            self._wake.clear()
-            if self._stop.is_set():
-                break
-            now = time.monotonic()
-            reason = self._lost_reason
-            if not reason and self._tx_error_since is not None and now - self._tx_error_since > self.tx_error_reopen_s:
-                reason = f'send errors for {now - self._tx_error_since:.2f} s ({self.last_error})'
-            if not reason and self.rx_silence_reopen_s > 0 and now - self._last_rx > self.rx_silence_reopen_s:
-                reason = f'no frame received for {now - self._last_rx:.2f} s'
-                self.stats['rx_silence'] += 1
-            if reason:
-                self.stats['link_losses'] += 1
-                self.last_down_time = now
-                self._log(logging.WARNING, f'CAN bus down ({reason}); re-opening in {self._backoff:.3f} s')
-                self._teardown()
-                self.on_state(False)
+            try:
+                self._supervise_once()
+            except Exception as exc:  # noqa: BLE001 - the supervisor must outlive any bug below it
+                self.stats['supervisor_errors'] += 1
+                self.last_error = f'supervisor: {exc.__class__.__name__}: {exc}'
+                self._stop.wait(self.reopen_min_s)
+
+    def _supervise_once(self) -> None:
+        if self._bus is None:
+            if self._open():
+                self._backoff = self.reopen_min_s
+            else:
                 self._sleep_backoff()
+            return
+        self._wake.wait(0.02)
+        self._wake.clear()
+        if self._stop.is_set():
+            return
+        now = time.monotonic()
+        reason = self._lost_reason
+        if not reason and self._tx_error_since is not None and now - self._tx_error_since > self.tx_error_reopen_s:
+            reason = f'send errors for {now - self._tx_error_since:.2f} s ({self.last_error})'
+        if not reason and self.rx_silence_reopen_s > 0 and now - self._last_rx > self.rx_silence_reopen_s:
+            reason = f'no frame received for {now - self._last_rx:.2f} s'
+            self.stats['rx_silence'] += 1
+        if reason:
+            self.stats['link_losses'] += 1
+            self.last_down_time = now
+            self._log(logging.WARNING, f'CAN bus down ({reason}); re-opening in {self._backoff:.3f} s')
+            self._teardown()
+            self._notify_state(False)
+            self._sleep_backoff()
 
     def _sleep_backoff(self) -> None:
         self._stop.wait(self._backoff)

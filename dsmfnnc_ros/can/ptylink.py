@@ -201,12 +201,99 @@ class PtyLink:
                         e.inject.clear()
 
 
+class PtyLinkProcess:
+    """The same link run in its own process (``python -m dsmfnnc_ros.can.ptylink --control``), so
+    that the relay does not share a GIL or a scheduling priority with the caller; controlled by lines
+    on its stdin.  Same methods as PtyLink."""
+
+    def __init__(self, directory: str | os.PathLike, nice: int = 0, python: str = sys.executable,
+                 env: dict | None = None):
+        import subprocess
+        self.dir = Path(directory)
+        self.proc = subprocess.Popen([python, '-m', 'dsmfnnc_ros.can.ptylink', '--dir', str(self.dir), '--control'],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
+        if nice:
+            try:
+                os.setpriority(os.PRIO_PROCESS, self.proc.pid, nice)
+            except OSError:
+                pass
+        line = self.proc.stdout.readline()
+        if not line.startswith('ready'):
+            self.proc.kill()
+            raise RuntimeError(f'ptylink did not start: {line!r}')
+        self._lock = threading.Lock()
+
+    def path(self, end: str) -> str:
+        return str(self.dir / end)
+
+    def _cmd(self, text: str) -> None:
+        with self._lock:
+            self.proc.stdin.write(text + '\n')
+            self.proc.stdin.flush()
+            reply = self.proc.stdout.readline().strip()
+        if reply != 'ok':
+            raise RuntimeError(f'ptylink: {text.split()[0]}: {reply}')
+
+    def break_link(self, end: str = 'bridge', mode: str = 'vanish') -> None:
+        self._cmd(f'break {end} {mode}')
+
+    def restore(self, end: str = 'bridge') -> None:
+        self._cmd(f'restore {end}')
+
+    def inject(self, end: str, data: bytes) -> None:
+        self._cmd(f'inject {end} {data.hex()}')
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            try:
+                self.proc.stdin.close()
+            except OSError:
+                pass
+            try:
+                self.proc.wait(5)
+            except Exception:  # noqa: BLE001
+                self.proc.kill()
+                self.proc.wait(5)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def _control(link: PtyLink) -> None:
+    """Serve 'break END MODE' / 'restore END' / 'inject END HEX' lines from stdin until EOF."""
+    print('ready', flush=True)
+    for line in sys.stdin:
+        parts = line.split()
+        try:
+            if parts[0] == 'break':
+                link.break_link(parts[1], parts[2] if len(parts) > 2 else 'vanish')
+            elif parts[0] == 'restore':
+                link.restore(parts[1])
+            elif parts[0] == 'inject':
+                link.inject(parts[1], bytes.fromhex(parts[2]))
+            else:
+                raise ValueError(f'unknown command {parts[0]!r}')
+            print('ok', flush=True)
+        except (IndexError, KeyError, ValueError) as exc:
+            print(f'error {exc}', flush=True)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog='ptylink', description='two ptys joined by a relay: a serial CAN '
                                  'cable for rig_emulator <-> can_bridge (python-can interface "serial")')
     ap.add_argument('--dir', default='/tmp/seesaw_link', help='directory for the rig and bridge symlinks')
+    ap.add_argument('--control', action='store_true', help='take break/restore/inject commands on stdin '
+                    '(one per line) and stop at EOF')
     args = ap.parse_args(argv)
     link = PtyLink(args.dir).start()
+    if args.control:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        _control(link)
+        link.close()
+        return 0
     print(f'rig end:    {link.path("rig")}\nbridge end: {link.path("bridge")}\nCtrl-C to stop', flush=True)
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *a: stop.set())

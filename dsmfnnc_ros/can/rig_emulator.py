@@ -208,6 +208,7 @@ class RigEmulator:
         self.status_counter = 0
         self.overruns = 0
         self.late_ticks = 0
+        self.command_gap_max = 0.0
 
     def _on_frame(self, msg, arrival) -> None:
         d = self.frames.decode(msg)
@@ -218,7 +219,10 @@ class RigEmulator:
             self.rejected['unexpected_frame'] = self.rejected.get('unexpected_frame', 0) + 1
             return
         with self.lock:
-            self.drive.on_command(time.monotonic(), d.force_n, d.enable, d.counter)
+            now = time.monotonic()
+            if self.drive.last_command_t is not None:
+                self.command_gap_max = max(self.command_gap_max, now - self.drive.last_command_t)
+            self.drive.on_command(now, d.force_n, d.enable, d.counter)
 
     def run(self) -> int:
         v = self.v
@@ -238,6 +242,7 @@ class RigEmulator:
         end = origin + v['duration_s'] if v['duration_s'] > 0 else math.inf
         last_state = self.drive.state
         held = bool(v['hold_until_enabled'])
+        last_late_emit = 0.0
         _emit('start', x0=list(map(float, self.x)), channel=v['channel'], interface=v['interface'])
         while not self.stop.is_set():
             t_next += tick
@@ -254,6 +259,9 @@ class RigEmulator:
                 # this process was not scheduled for a while: let the receive thread deliver the commands
                 # that arrived meanwhile before the watchdog judges them (a real drive does not stall)
                 self.late_ticks += 1
+                if now - last_late_emit > 0.1:
+                    _emit('late', by_s=now - t_next)      # this machine did not give the rig its CPU in time
+                    last_late_emit = now
                 time.sleep(0.001)
                 now = time.monotonic()
             with self.lock:
@@ -289,7 +297,8 @@ class RigEmulator:
         self.link.close()
         if csv:
             csv.close()
-        _emit('stop', ticks=k, overruns=self.overruns, late_ticks=self.late_ticks, rejected=self.rejected, link=self.link.snapshot(),
+        _emit('stop', ticks=k, overruns=self.overruns, late_ticks=self.late_ticks,
+              command_gap_max_s=self.command_gap_max, rejected=self.rejected, link=self.link.snapshot(),
               drive={'commands': self.drive.commands, 'frozen_frames': self.drive.frozen_frames,
                      'trips': self.drive.trips})
         return 0

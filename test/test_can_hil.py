@@ -1,0 +1,309 @@
+"""CAN hardware-in-the-loop without hardware: rig_emulator, can_bridge and controller as three
+processes; emulator and bridge joined by python-can's ``serial`` interface over a pty pair
+(``dsmfnnc_ros.can.ptylink``, relayed by this test process).
+
+The plant's truth comes from the emulator's CSV (``t_mono_s`` on CLOCK_MONOTONIC, the clock of this
+process too); drive state changes from its JSON event lines on stdout.
+
+Timing slack, once for all asserts below: the emulator runs its drive model on a 1 ms tick, and the
+processes share two cores with other work (stalls of tens of ms were seen under load), so a latency
+bound gets +20 ms on top of the rule it checks; the emulator and the pty relay, which stand in for
+hardware, bridge and controller run at nice -10 when allowed (as real-time processes on a rig PC
+would), the relay in its own process.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from conftest import CONFIG, diag_values, latest_diag, node_env, wait_until
+
+pytestmark = pytest.mark.timeout(120)
+
+X_BAND, TH_BAND = 0.01, math.radians(0.5)
+SETTLE_BOUND_S = 3.5          # simulated-plant bound 2.5 s + 1 s
+SLACK_S = 0.02
+
+
+def _renice(pid: int, value: int) -> None:
+    try:
+        os.setpriority(os.PRIO_PROCESS, pid, value)
+    except (PermissionError, OSError):
+        pass
+
+
+class Proc:
+    def __init__(self, name, cmd, log_dir: Path, nice=0, events=False):
+        self.name = name
+        self.log_path = log_dir / f'{name}.log'
+        self.events: list[dict] = []
+        self._log = open(self.log_path, 'w')
+        self.proc = subprocess.Popen(cmd, env=node_env(), stdout=subprocess.PIPE if events else self._log,
+                                     stderr=subprocess.STDOUT if not events else self._log,
+                                     stdin=subprocess.DEVNULL, text=True)
+        _renice(self.proc.pid, nice)
+        if events:
+            self._reader = threading.Thread(target=self._read, daemon=True)
+            self._reader.start()
+
+    def _read(self):
+        for line in self.proc.stdout:
+            self._log.write(line)
+            try:
+                self.events.append(json.loads(line))
+            except ValueError:
+                pass
+
+    def alive(self):
+        return self.proc.poll() is None
+
+    def kill(self, sig):
+        t = time.monotonic()
+        self.proc.send_signal(sig)
+        return t
+
+    def stop(self):
+        if self.alive():
+            self.proc.send_signal(signal.SIGINT)
+        try:
+            self.proc.wait(10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(5)
+        self._log.flush()
+
+    def output(self):
+        self._log.flush()
+        return self.log_path.read_text()[-3000:]
+
+
+class Rig:
+    """ptylink + rig_emulator + can_bridge (+ controller)."""
+
+    def __init__(self, tmp: Path):
+        from dsmfnnc_ros.can.ptylink import PtyLinkProcess
+        self.tmp = tmp
+        self.link = PtyLinkProcess(tmp / 'link', nice=-10, env=node_env())   # the cable: never the bottleneck
+        self.truth = tmp / 'truth.csv'
+        self.procs: list[Proc] = []
+        py = sys.executable
+        self.emu = self._start('rig_emulator', [py, '-m', 'dsmfnnc_ros.can.rig_emulator', '--ros-args',
+                                                '-p', 'interface:=serial', '-p', f'channel:={self.link.path("rig")}',
+                                                '-p', f'log_csv:={self.truth}', '-p', 'log_every:=2'],
+                               nice=-10, events=True)
+        self.bridge = self.start_bridge()
+        self.controller = None
+
+    def _start(self, name, cmd, nice=0, events=False):
+        p = Proc(name, cmd, self.tmp, nice, events)
+        self.procs.append(p)
+        return p
+
+    def start_bridge(self):
+        return self._start('can_bridge', [sys.executable, '-m', 'dsmfnnc_ros.can.bridge_node', '--ros-args',
+                                          '--params-file', str(CONFIG / 'can_bridge.yaml'),
+                                          '-p', 'interface:=serial', '-p', f'channel:={self.link.path("bridge")}'],
+                           nice=-10)
+
+    def start_controller(self):
+        self.controller = self._start('controller', [sys.executable, '-m', 'dsmfnnc_ros.controller_node',
+                                                     '--ros-args', '--params-file', str(CONFIG / 'controller.yaml')],
+                                      nice=-10)
+        return self.controller
+
+    def close(self):
+        for p in reversed(self.procs):
+            p.stop()
+        self.link.close()
+        for p in self.procs:
+            print(f'----- {p.name} -----\n{p.output()}')
+
+    # -- reading the emulator ---------------------------------------------------------------------
+    def drive_events(self, after=0.0, state=None):
+        return [e for e in list(self.emu.events) if e.get('event') == 'drive' and e['t_mono'] > after
+                and (state is None or e['state'] == state)]
+
+    def wait_drive(self, state, after, timeout, what):
+        return wait_until(lambda: (self.drive_events(after, state) or [None])[0], timeout, what=what)
+
+    def truth_rows(self, t0=0.0, t1=math.inf):
+        rows = []
+        with open(self.truth) as f:
+            r = csv.reader(f)
+            next(r, None)
+            for row in r:
+                if len(row) != 7:
+                    continue             # a row being written
+                t = float(row[0])
+                if t0 <= t <= t1:
+                    rows.append((t, float(row[1]), float(row[3]), float(row[5]), int(row[6])))
+        return rows
+
+
+def in_band(row):
+    return abs(row[1]) <= X_BAND and abs(row[2]) <= TH_BAND
+
+
+def settling_time(rows, t_start):
+    """Latest entry into the bands after t_start (None if the last sample is outside)."""
+    last_out = None
+    for r in rows:
+        if not in_band(r):
+            last_out = r[0]
+    if rows and not in_band(rows[-1]):
+        return None
+    return 0.0 if last_out is None else last_out - t_start
+
+
+@pytest.fixture
+def rig(tmp_path):
+    r = Rig(tmp_path)
+    yield r
+    r.close()
+
+
+@pytest.fixture
+def settled_rig(tmp_path):
+    holder = {}
+    yield lambda: holder.setdefault('run', _settle_run(tmp_path))
+    if 'run' in holder:
+        holder['run'][0].close()
+
+
+def _stalls(rig: Rig, t0: float, t1: float) -> list:
+    return [e for e in list(rig.emu.events) if e.get('event') == 'late' and t0 <= e['t_mono'] <= t1]
+
+
+def _settle_run(tmp: Path, probe_diag_rec=None, attempts: int = 2):
+    """Start rig + controller and check the settling; a failed attempt is repeated (fresh processes)
+    only when the emulator itself reported being starved of CPU (late ticks) meanwhile: then the run
+    was not real time and says nothing about the loop."""
+    for attempt in range(attempts):
+        rig = Rig(tmp / f'attempt{attempt}')
+        try:
+            t_rel = _close_loop(rig)
+            time.sleep(5.0)
+            rows = rig.truth_rows(t_rel, t_rel + 5.0)
+            ts = settling_time(rows, t_rel)
+            stalls = _stalls(rig, t_rel, t_rel + 5.0)
+            print(f'attempt {attempt}: closed-loop settling over CAN {ts} s; emulator starved {len(stalls)} times '
+                  f'(worst {max([e["by_s"] for e in stalls], default=0.0) * 1e3:.0f} ms); '
+                  f'watchdog trips {len(rig.drive_events(t_rel, 2))}')
+            if (ts is not None and ts <= SETTLE_BOUND_S) or not stalls or attempt == attempts - 1:
+                return rig, t_rel, rows, ts
+        except BaseException:
+            rig.close()
+            raise
+        rig.close()
+
+
+def _close_loop(rig: Rig):
+    """Start the controller; returns the time the emulator released the plant (drive enabled)."""
+    wait_until(lambda: rig.truth.exists() and rig.truth.stat().st_size > 0, 15, what='emulator running')
+    rig.start_controller()
+    ev = wait_until(lambda: next((e for e in list(rig.emu.events) if e.get('event') == 'released'), None), 30,
+                    what='drive enabled by the closed loop')
+    assert ev['x'][0] == pytest.approx(0.25, abs=1e-9) and ev['x'][2] == pytest.approx(math.radians(-10), abs=1e-9)
+    return ev['t_mono']
+
+
+def test_closed_loop_over_can_settles_then_survives_garbage_link_loss_and_controller_kill(settled_rig, probe):
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from dsmfnnc_ros.can.ptylink import serial_frame
+    diag = probe.record('/diagnostics', DiagnosticArray)
+
+    # 1. closed loop from the paper's initial state (x = 0.25 m, theta = -10 deg)
+    rig, t_rel, rows, ts = settled_rig()
+    assert rows[0][1] == pytest.approx(0.25, abs=0.002) and rows[0][2] == pytest.approx(math.radians(-10), abs=0.002)
+    assert ts is not None and ts <= SETTLE_BOUND_S, f'settling {ts} s > {SETTLE_BOUND_S} s'
+    print(f'drive watchdog trips during the run (load stalls): {len(rig.drive_events(t_rel, 2))}')
+
+    # 2. garbage on the line toward the bridge: unknown ids, wrong DLCs, bytes that break the framing
+    t_g0 = time.monotonic()
+    for k in range(50):
+        rig.link.inject('bridge', serial_frame(0x333, bytes(8)))            # unknown id
+        rig.link.inject('bridge', serial_frame(0x101, bytes(4)))            # EncoderState, 4 bytes
+        rig.link.inject('bridge', serial_frame(0x181, bytes(8)))            # DriveStatus, 8 bytes
+        if k % 5 == 0:
+            rig.link.inject('bridge', b'\x01\x02garbage\x00')               # not a frame at all
+            rig.link.inject('bridge', b'\xaa\x00\x00\x00\x00\x0c\x00\x00\x00\x00')   # DLC 12: garbled
+        time.sleep(0.02)
+    time.sleep(1.2)
+    t_g1 = time.monotonic()
+
+    def counted():
+        st = latest_diag(diag, 'seesaw_can_bridge: can link')
+        v = diag_values(st) if st is not None else {}
+        return v if (int(v.get('rejected_unknown_id', 0)) >= 50 and int(v.get('rejected_wrong_dlc', 0)) >= 100
+                     and int(v.get('rx_framing_errors', 0)) >= 10) else None
+    v = wait_until(counted, 5.0, what='injected frames counted in the bridge diagnostics')
+    print(f"rejected: unknown_id {v['rejected_unknown_id']} wrong_dlc {v['rejected_wrong_dlc']} "
+          f"framing {v['rx_framing_errors']}")
+    garbage_rows = rig.truth_rows(t_g0, t_g1)
+    worst_x = max(abs(r[1]) for r in garbage_rows)
+    worst_th = max(abs(r[2]) for r in garbage_rows)
+    print(f'during the garbage: |x| <= {worst_x * 1e3:.1f} mm, |theta| <= {math.degrees(worst_th):.2f} deg, '
+          f'watchdog trips {len(rig.drive_events(t_g0, 2))}')
+    # stable: near the equilibrium throughout (twice the settling bands, room for a load stall) and
+    # back inside the bands at the end
+    assert worst_x <= 2 * X_BAND and worst_th <= 2 * TH_BAND, 'loop disturbed by the garbage'
+    assert in_band(garbage_rows[-1])
+    assert rig.bridge.alive()
+
+    # 3. break the link (the bridge's pty vanishes, as an unplugged adapter) and restore it
+    t_break = time.monotonic()
+    rig.link.break_link('bridge', 'vanish')
+    trip = rig.wait_drive(2, t_break, 2.0, 'drive watchdog trip while the link is down')
+    time.sleep(0.5)
+    t_restore = time.monotonic()
+    rig.link.restore('bridge')
+    again = rig.wait_drive(1, t_restore, 5.0, 'drive enabled again after the link came back')
+    reconnect_s = again['t_mono'] - t_restore
+    print(f'link break: watchdog trip {trip["t_mono"] - t_break:.3f} s after the break; '
+          f'drive re-enabled {reconnect_s:.3f} s after the restore')
+    assert reconnect_s < 2.0
+    time.sleep(4.5)
+    rows = rig.truth_rows(again['t_mono'], again['t_mono'] + 4.5)
+    ts = settling_time(rows, again['t_mono'])
+    print(f'recovery settling after reconnect: {ts} s')
+    assert ts is not None and ts <= SETTLE_BOUND_S
+    st = latest_diag(diag, 'seesaw_can_bridge: can link')
+    v = diag_values(st)
+    assert int(v['reconnects']) >= 1 and int(v['link_losses']) >= 1 and rig.bridge.alive()
+
+    # 4. kill the controller: the bridge sends force 0 / enable 0 within command_timeout_s (0.05 s)
+    t_kill = rig.controller.kill(signal.SIGKILL)
+    off = rig.wait_drive(0, t_kill, 2.0, 'drive disabled by the bridge after the controller died')
+    latency = off['t_mono'] - t_kill
+    print(f'controller SIGKILL -> drive disabled (enable 0 frames) after {latency * 1e3:.1f} ms')
+    assert latency <= 0.05 + 2 * (1 / 500.0) + SLACK_S
+    time.sleep(0.3)
+    assert not rig.drive_events(off['t_mono'], 1), 'the drive must stay disabled without a controller'
+    assert not rig.drive_events(t_kill, 2), 'stale commands disable cleanly (state 0), not by the watchdog'
+    assert all(r[3] == 0.0 for r in rig.truth_rows(off['t_mono'] + 0.002))
+
+
+def test_sigkill_bridge_drive_disables_within_50_ms(rig):
+    t_rel = _close_loop(rig)
+    time.sleep(1.5)
+    assert not rig.drive_events(t_rel, 2)
+    t_kill = rig.bridge.kill(signal.SIGKILL)
+    trip = rig.wait_drive(2, t_kill, 2.0, 'drive watchdog trip after SIGKILL of the bridge')
+    latency = trip['t_mono'] - t_kill
+    print(f'bridge SIGKILL -> drive fault {latency * 1e3:.1f} ms later (since last command '
+          f'{trip["since_last_command_s"] * 1e3:.1f} ms)')
+    assert trip['fault_code'] == 1                     # command_timeout
+    assert trip['since_last_command_s'] <= 0.05 + SLACK_S          # the rule itself, on the rig's clock
+    assert latency <= 0.05 + SLACK_S
+    assert all(r[3] == 0.0 for r in rig.truth_rows(trip['t_mono'] + 0.002))
