@@ -22,26 +22,31 @@ PRESETS: dict[str, dict[str, Any]] = {
         'eta_k_per_s': 2.0, 'fnn_s1_range': 2.0, 'fnn_s1_dot_range': 10.0,
         'dsmc_gain_n': 5.0, 'dfsmc_gain_n': 10.0, 'dfsmc_phi': 1.0, 'smc_gain_n': 5.0, 'smc_phi': 0.5,
     },
-    # eq. 36; theta main, x sub; paper gains c1 = 5, c2 = 0.5, phi_z = 15, Z_upper = 0.9425, phi1 = 0.5.
+    # eq. 36; theta main, x sub; the paper's c1 = 5, Z_upper = 0.9425, phi1 = 0.5.  c2 = 1 and
+    # phi_z = 5 instead of 0.5 and 15: of 72 combinations tried (bench/, docs/seesaw_analysis.md) the
+    # paper's pair did not settle within 10 s from 60 deg; sigma = -1 (b1 < 0 with this angle sign).
     'cart_pole': {
-        'model_plant': 'cart_pole', 'main_pair': 0, 'c1': 5.0, 'c2': 0.5, 'phi_z': 15.0, 'z_max': 0.9425,
-        'z_sign': 1, 'b1_sign': -1, 'phi1': 0.5, 'k_hat_init_n': 20.0, 'k_hat_max_n': 50.0,
+        'model_plant': 'cart_pole', 'main_pair': 0, 'c1': 5.0, 'c2': 1.0, 'phi_z': 5.0, 'z_max': 0.9425,
+        'z_sign': -1, 'b1_sign': -1, 'phi1': 0.5, 'k_hat_init_n': 20.0, 'k_hat_max_n': 50.0,
         'eta_theta_per_s': 50.0, 'eta_k_per_s': 5.0, 'theta_max_n': 100.0,
         'fnn_s1_range': 5.0, 'fnn_s1_dot_range': 20.0,
         'dsmc_gain_n': 10.0, 'dfsmc_gain_n': 40.0, 'dfsmc_phi': 2.0, 'smc_gain_n': 10.0, 'smc_phi': 0.5,
     },
-    # eq. 40; beam angle main, ball sub; paper gains c1 = 5, c2 = 0.5, phi_z = 5, Z_upper = 0.9425.
+    # eq. 40; beam angle main, ball sub; the paper's c1 = 5, Z_upper = 0.9425; c2 = 2 and phi_z = 1
+    # instead of 0.5 and 5 (settles in ~3.5 s instead of ~8 s from the paper's initial state).
     'ball_beam': {
-        'model_plant': 'ball_beam', 'main_pair': 0, 'c1': 5.0, 'c2': 0.5, 'phi_z': 5.0, 'z_max': 0.9425,
+        'model_plant': 'ball_beam', 'main_pair': 0, 'c1': 5.0, 'c2': 2.0, 'phi_z': 1.0, 'z_max': 0.9425,
         'z_sign': 1, 'b1_sign': 1, 'phi1': 0.5, 'k_hat_init_n': 20.0, 'k_hat_max_n': 100.0,
         'eta_theta_per_s': 50.0, 'eta_k_per_s': 5.0, 'theta_max_n': 200.0,
         'fnn_s1_range': 5.0, 'fnn_s1_dot_range': 20.0,
         'dsmc_gain_n': 20.0, 'dfsmc_gain_n': 50.0, 'dfsmc_phi': 2.0, 'smc_gain_n': 20.0, 'smc_phi': 0.5,
     },
     # eqs. 42-44; the rotor (x3, x4) is main (the paper's cart-main pairing has b1 = 0), the cart is
-    # the sub pair, sigma = -1 (control.md section 3).
+    # the sub pair, sigma = -1 (control.md section 3).  The paper's c1 = 4.5; c2 = 0.1, phi_z = 0.3 and
+    # z_max = 1.5 rad: with eps = 0.1 the rotor can push the cart with at most eps*sin(z), so the
+    # cart is damped fastest with a large rotor swing (settles in ~27 s; c2 = 1, phi_z = 5 did not).
     'tora': {
-        'model_plant': 'tora', 'main_pair': 1, 'c1': 4.5, 'c2': 1.0, 'phi_z': 5.0, 'z_max': 0.9425,
+        'model_plant': 'tora', 'main_pair': 1, 'c1': 4.5, 'c2': 0.1, 'phi_z': 0.3, 'z_max': 1.5,
         'z_sign': -1, 'b1_sign': 1, 'phi1': 0.5, 'k_hat_init_n': 2.0, 'k_hat_max_n': 10.0,
         'eta_theta_per_s': 10.0, 'eta_k_per_s': 1.0, 'theta_max_n': 20.0,
         'fnn_s1_range': 5.0, 'fnn_s1_dot_range': 20.0,

@@ -18,7 +18,7 @@ from .plots import plot_comparison
 from .presets import preset
 from .simulate import SimConfig, simulate
 
-T_FINAL_S = {'seesaw_lagrange': 6.0, 'seesaw_paper': 6.0, 'cart_pole': 10.0, 'ball_beam': 10.0, 'tora': 30.0}
+T_FINAL_S = {'seesaw_lagrange': 6.0, 'seesaw_paper': 6.0, 'cart_pole': 10.0, 'ball_beam': 10.0, 'tora': 40.0}
 GRID_I = (0.08, 0.15, 0.25)
 GRID_B = (2.0, 5.0, 10.0)
 DISTURBANCE = 'sin:0.5,3'

@@ -1,0 +1,204 @@
+"""Control laws: FNN and adaptive-law signs, surfaces and their design, input validation, warm start."""
+import math
+
+import numpy as np
+import pytest
+
+from dsmfnnc_ros.control import SIGNAL_NAMES, build_controller
+from dsmfnnc_ros.control.fnn import FuzzyNeuralNetwork
+from dsmfnnc_ros.control.surfaces import (decoupled_surfaces, design_decoupled_surface, linear_surface_row,
+                                          pair_indices, sliding_poles)
+from dsmfnnc_ros.experiments.presets import PRESETS, preset
+from dsmfnnc_ros.params import LAWS, ParamError
+from sim_plant_node.plants import PLANTS, make_plant
+
+
+def test_fnn_rules_are_gaussian_products_bounded_by_one():
+    fnn = FuzzyNeuralNetwork(5, 5, 2.0, 10.0, 1.0)
+    fnn.theta[:] = np.arange(25.0)
+    u = fnn.output(0.5, -3.0)
+    c1, c2 = fnn.centres
+    w1, w2 = fnn.widths
+    mu1 = np.exp(-((0.5 - c1) ** 2) / w1 ** 2)
+    mu2 = np.exp(-((-3.0 - c2) ** 2) / w2 ** 2)
+    expected = np.outer(mu1, mu2).ravel()
+    assert np.allclose(fnn.W, expected)
+    assert 0.0 <= fnn.W.min() and fnn.W.max() <= 1.0
+    assert u == pytest.approx(float(np.arange(25.0) @ expected))
+    assert fnn.W[12] == pytest.approx(math.exp(-0.25 / 1.0) * math.exp(-9.0 / 25.0))  # centre (0, 0)
+
+
+@pytest.mark.parametrize('b', [2.0, -0.8])
+def test_adaptive_law_sign_makes_lyapunov_derivative_nonpositive(b):
+    """Plant s_dot = b (u_FNN - u*) with u* = Theta*^T W; V = s^2/(2|b|) + |Theta - Theta*|^2/(2 eta).
+    With the corrected law Theta_dot = -eta sgn(b) s W, V_dot = 0 (<= 0 with the hitting term); the
+    paper's printed + sign gives V_dot = 2 sgn(b) s Theta_tilde^T W > 0 for some states."""
+    rng = np.random.default_rng(0)
+    eta, dt = 50.0, 1e-6
+    worst_corrected, worst_printed = -np.inf, -np.inf
+    for _ in range(200):
+        fnn = FuzzyNeuralNetwork(5, 5, 2.0, 10.0)
+        fnn.theta[:] = rng.normal(0, 3, 25)
+        theta_star = rng.normal(0, 3, 25)
+        s, s_dot = rng.uniform(-2, 2), rng.uniform(-10, 10)
+        u = fnn.output(s, s_dot)
+        tilde = fnn.theta - theta_star
+        s_dot_plant = b * (u - theta_star @ fnn.W)
+        before = fnn.theta.copy()
+        fnn.adapt(s, math.copysign(1, b), eta, dt, theta_max=1e9)
+        theta_dot = (fnn.theta - before) / dt
+        v_dot = s * s_dot_plant / abs(b) + tilde @ theta_dot / eta
+        worst_corrected = max(worst_corrected, v_dot)
+        worst_printed = max(worst_printed, s * s_dot_plant / abs(b) - tilde @ theta_dot / eta)
+    assert worst_corrected <= 1e-6
+    assert worst_printed > 1.0
+
+
+@pytest.mark.parametrize('b', [1.5, -1.5])
+def test_fnn_learns_the_equivalent_control_of_an_unknown_first_order_plant(b):
+    """s_dot = f + b u with unknown f: the adapted FNN drives s to ~0 and learns u_FNN -> -f/b."""
+    ctrl = build_controller({'law': 'dsmfnnc', 'b1_sign': int(math.copysign(1, b)), 'k_hat_init_n': 0.0,
+                             'eta_k_per_s': 0.0, 'eta_theta_per_s': 200.0, 'dead_zone': 0.0, 'main_pair': 0,
+                             'c1': 1.0, 'c2': 1.0, 'force_limit_n': 100.0})
+    f, s, dt = 2.0, 0.0, 1e-3
+    # make s1 = x_dot (x = 0, z = 0): state (0, s, 0, 0)
+    for _ in range(20000):
+        u = ctrl.step([0.0, s, 0.0, 0.0], dt)
+        s += (f + b * u) * dt
+    assert abs(s) < 0.02
+    assert ctrl.signals[SIGNAL_NAMES.index('u_eq')] == pytest.approx(-f / b, rel=0.05)
+
+
+def test_projection_and_bound_estimator_limits():
+    ctrl = build_controller({'theta_max_n': 3.0, 'k_hat_max_n': 7.0, 'eta_theta_per_s': 1e4, 'eta_k_per_s': 1e4,
+                             'adapt_when_saturated': True})
+    for _ in range(200):
+        ctrl.step([0.3, 0.0, -0.2, 0.0], 0.002)
+    assert np.linalg.norm(ctrl.fnn.theta) <= 3.0 + 1e-9
+    assert 0.0 <= ctrl.k_hat <= 7.0
+
+
+def test_no_adaptation_that_deepens_saturation_and_none_in_the_dead_zone():
+    ctrl = build_controller({'k_hat_init_n': 5.0, 'force_limit_n': 1.0})
+    ctrl.step([0.3, 0.0, -0.2, 0.0], 0.002)            # far away: saturated in the adapting direction
+    assert ctrl.signals[SIGNAL_NAMES.index('u')] == pytest.approx(-1.0)
+    assert np.all(ctrl.fnn.theta == 0.0) and ctrl.k_hat == 5.0
+    ctrl = build_controller({'dead_zone': 0.5})
+    ctrl.step([0.0, 0.0, 0.0, 0.001], 0.002)             # |s1| = 0.001 < 0.5 * phi1
+    assert np.all(ctrl.fnn.theta == 0.0)
+
+
+def test_surfaces_follow_eqs_2_3_12():
+    idx = pair_indices(1)
+    s1, s2, z = decoupled_surfaces([0.25, 0.1, -0.17, 0.3], idx, c1=5, c2=0.5, phi_z=15, z_max=0.9425, z_sign=1)
+    assert s2 == pytest.approx(0.5 * 0.25 + 0.1)
+    assert z == pytest.approx((0.225 / 15) * 0.9425)
+    assert s1 == pytest.approx(5 * (-0.17 - z) + 0.3)
+    _, _, z_sat = decoupled_surfaces([100.0, 0, 0, 0], idx, 5, 0.5, 15, 0.9425, -1)
+    assert z_sat == pytest.approx(-0.9425)
+
+
+def test_design_helper_places_the_sliding_poles():
+    A, B = make_plant('seesaw_lagrange').linearize()
+    d = design_decoupled_surface(A, B, [-3.0, -4.0, -5.0], main_pair=1)
+    assert d.c1 > 0 and d.c2 > 0
+    C = linear_surface_row(d.c1, d.c2, d.k, 1)
+    assert np.allclose(sorted(sliding_poles(A, B, C).real), [-5.0, -4.0, -3.0], atol=1e-6)
+    assert (d.c1, d.c2, d.k) == pytest.approx((3.50, 8.03, -0.2245), rel=1e-2)   # control.md section 5
+
+
+def test_paper_gains_on_the_lagrangian_seesaw_have_unstable_sliding_dynamics():
+    """control.md section 5: the paper's theta-main surfaces (c1 = 5, c2 = 0.5, phi_z = 15,
+    Z_upper = 0.9425) have a right-half-plane sliding pole on the physical model, for either sigma."""
+    A, B = make_plant('seesaw_lagrange').linearize()
+    for sigma in (-1, 1):
+        C = linear_surface_row(5.0, 0.5, sigma * 0.9425 / 15.0, 1)
+        assert sliding_poles(A, B, C).real.max() > 0
+
+
+def test_shipped_default_surfaces_are_the_designed_ones():
+    from dsmfnnc_ros.params import defaults
+    g = defaults()
+    A, B = make_plant('seesaw_lagrange').linearize()
+    C = linear_surface_row(g['c1'], g['c2'], g['z_sign'] * g['z_max'] / g['phi_z'], g['main_pair'])
+    assert sliding_poles(A, B, C).real.max() < -3.0
+
+
+@pytest.mark.parametrize('plant_name', sorted(PLANTS))
+def test_preset_signs_match_the_plant(plant_name):
+    """b1_sign = sign of d(s1_dot)/du by finite differences of the plant in the linear region, and
+    the linearised sliding dynamics of the chosen surfaces are stable."""
+    plant = make_plant(plant_name)
+    g = preset(plant_name, 'dsmfnnc', plant.force_limit_n)
+    k = g['z_sign'] * g['z_max'] / g['phi_z']
+    C = linear_surface_row(g['c1'], g['c2'], k, g['main_pair'])
+    x = np.zeros(4)
+    du = 1e-4
+    s1_dot = [C @ plant.deriv(x, u) for u in (-du, du)]
+    assert math.copysign(1, (s1_dot[1] - s1_dot[0]) / (2 * du)) == g['b1_sign']
+    A, B = plant.linearize()
+    assert sliding_poles(A, B, C).real.max() < 0
+
+
+@pytest.mark.parametrize('law', LAWS)
+def test_step_rejects_nonfinite_state_and_bad_dt_naming_the_value(law):
+    ctrl = build_controller({'law': law})
+    with pytest.raises(ValueError, match=r'state\[2\].*nan'):
+        ctrl.step([0.0, 0.0, math.nan, 0.0], 0.002)
+    with pytest.raises(ValueError, match=r'state\[0\].*inf'):
+        ctrl.step([math.inf, 0.0, 0.0, 0.0], 0.002)
+    for dt in (0.0, -0.001, math.nan):
+        with pytest.raises(ValueError, match='dt'):
+            ctrl.step([0.0] * 4, dt)
+    with pytest.raises(ValueError, match='4 entries'):
+        ctrl.step([0.0] * 3, 0.002)
+
+
+@pytest.mark.parametrize('name,value', [('c1', 0.0), ('c2', -1.0), ('z_max', 0.0), ('phi_z', 0.0),
+                                        ('phi1', -0.1), ('fnn_width_scale', 0.0), ('fnn_terms_s1', 1),
+                                        ('eta_theta_per_s', -1.0), ('force_limit_n', 0.0), ('c1', math.inf),
+                                        ('z_sign', 0), ('b1_sign', 2), ('c1', 'fast'), ('c1', True),
+                                        ('lqr_q', [1.0, 2.0]), ('law', 'pid')])
+def test_invalid_gains_are_rejected_at_build_with_the_name(name, value):
+    with pytest.raises(ParamError, match=f'parameter {name}'):
+        build_controller({'law': 'dsmfnnc', name: value})
+
+
+def test_inconsistent_gains_are_rejected():
+    with pytest.raises(ParamError, match='k_hat_init_n'):
+        build_controller({'k_hat_init_n': 30.0, 'k_hat_max_n': 20.0})
+
+
+def test_set_gains_is_atomic():
+    ctrl = build_controller({})
+    before = dict(ctrl.gains)
+    with pytest.raises(ParamError):
+        ctrl.set_gains({'c1': 4.0, 'c2': -1.0})
+    assert ctrl.gains == before
+    ctrl.set_gains({'c1': 4.0})
+    assert ctrl.gains['c1'] == 4.0
+
+
+def test_warm_start_round_trip(tmp_path):
+    ctrl = build_controller({})
+    for _ in range(300):
+        ctrl.step([0.2, 0.0, -0.1, 0.0], 0.002)
+    assert np.abs(ctrl.fnn.theta).max() > 0
+    path = str(tmp_path / 'w.npz')
+    ctrl.save_weights(path)
+    fresh = build_controller({})
+    fresh.load_weights(path)
+    assert np.array_equal(fresh.fnn.theta, ctrl.fnn.theta) and fresh.k_hat == ctrl.k_hat
+    fresh.reset_adaptation()                        # the warm start survives a reset
+    assert np.array_equal(fresh.fnn.theta, ctrl.fnn.theta)
+    other = build_controller({'fnn_terms_s1': 7})
+    with pytest.raises(ValueError, match='structure'):
+        other.load_weights(path)
+    with pytest.raises(ValueError, match='cannot be read'):
+        fresh.load_weights(str(tmp_path / 'missing.npz'))
+
+
+def test_presets_only_use_schema_names():
+    from dsmfnnc_ros.params import CONTROLLER_SPECS
+    for plant_name, values in PRESETS.items():
+        assert set(values) <= set(CONTROLLER_SPECS), plant_name
