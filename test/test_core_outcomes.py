@@ -1,0 +1,114 @@
+"""Closed-loop outcomes the control core must reach (issue 2), measured in simulation."""
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from dsmfnnc_ros.control import build_controller
+from dsmfnnc_ros.experiments.presets import preset
+from dsmfnnc_ros.experiments.simulate import SimConfig, simulate
+from sim_plant_node.plants import make_plant
+
+pytestmark = pytest.mark.timeout(300)
+
+
+def run(plant_name, law='dsmfnnc', t_final=6.0, disturbance='none', **truth):
+    nominal = make_plant(plant_name)
+    plant = make_plant(plant_name, **truth)
+    ctrl = build_controller(preset(plant_name, law, nominal.force_limit_n), model=nominal)
+    res = simulate(plant, ctrl, plant.x0_paper(), SimConfig(t_final_s=t_final, disturbance=disturbance))
+    assert np.all(np.abs(res.u) <= nominal.force_limit_n + 1e-9)
+    return res.metrics
+
+
+def test_paper_seesaw_paper_structure_settles_within_3s():
+    g = preset('seesaw_paper', 'dsmfnnc', 10.0)
+    assert g['main_pair'] == 1 and g['c1'] == 5.0 and g['z_max'] == 0.9425 and g['phi_z'] == 15.0
+    m = run('seesaw_paper')
+    assert m['stable'] and m['settling_time_s'] <= 3.0
+
+
+def test_lagrangian_seesaw_dsmfnnc_within_2s_and_16x_lqr():
+    dsmfnnc = run('seesaw_lagrange', 'dsmfnnc')
+    g = preset('seesaw_lagrange', 'lqr', 10.0)
+    assert g['lqr_q'] == [100.0, 1.0, 100.0, 1.0] and g['lqr_r'] == 0.1
+    lqr = run('seesaw_lagrange', 'lqr')
+    assert dsmfnnc['stable'] and lqr['stable']
+    assert dsmfnnc['settling_time_s'] <= 2.0
+    assert dsmfnnc['settling_time_s'] <= 1.6 * lqr['settling_time_s']
+    assert dsmfnnc['max_abs_cart_m'] < 0.4 and dsmfnnc['limit_violations'] == []
+
+
+@pytest.mark.parametrize('I', [0.08, 0.15, 0.25])
+@pytest.mark.parametrize('B', [2.0, 5.0, 10.0])
+def test_same_gains_settle_over_the_inertia_friction_grid(I, B):
+    m = run('seesaw_lagrange', I=I, B=B)
+    assert m['stable'], m['limit_violations']
+    assert m['settling_time_s'] <= 3.5
+
+
+def test_settles_under_a_bounded_disturbance():
+    m = run('seesaw_lagrange', disturbance='sin:0.5,3')
+    assert m['stable'] and m['settling_time_s'] <= 3.5
+
+
+def test_reference_lqr_fails_where_the_adaptive_law_does_not():
+    """control.md: LQR designed on nominal does not settle at I = 0.08 with B <= 5 (the gap an
+    adaptive law is for); DSMFNNC with the same gains does (previous tests)."""
+    assert not run('seesaw_lagrange', 'lqr', I=0.08, B=2.0)['stable']
+
+
+@pytest.mark.parametrize('plant_name,t_final', [('cart_pole', 10.0), ('ball_beam', 10.0), ('tora', 40.0)])
+def test_paper_plants_are_stabilised_from_the_papers_initial_state(plant_name, t_final):
+    m = run(plant_name, t_final=t_final)
+    assert m['stable'], m
+    for name, st in m['states'].items():
+        assert abs(st['final']) <= st['band']
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, '-m', 'dsmfnnc_ros.experiments.cli', *args], capture_output=True,
+                          text=True, timeout=120)
+
+
+def test_experiment_cli_writes_the_contracted_outputs(tmp_path):
+    out = tmp_path / 'run'
+    p = _cli('--plant', 'seesaw_lagrange', '--controller', 'dsmfnnc', '--x0', '0.25,0,-0.1745,0',
+             '--t-final', '4', '--param', 'I=0.1', '--gain', 'c1=3.51', '--disturbance', 'sin:0.2,3',
+             '--out', str(out))
+    assert p.returncode == 0, p.stderr
+    m = json.loads((out / 'metrics.json').read_text())
+    for key in ('stable', 'settling_time_s', 'max_abs_force_n', 'tv_force', 'itae', 'max_abs_cart_m',
+                'max_abs_angle_rad', 'limit_violations'):
+        assert key in m
+    assert m['stable'] and m['max_abs_force_n'] <= 10.0
+    rows = (out / 'trajectory.csv').read_text().splitlines()
+    assert rows[0].startswith('t,x,x_dot,theta,theta_dot,u,d,s1')
+    assert len(rows) == 4 * 500 + 2
+    assert (out / 'plot.png').stat().st_size > 10000
+
+
+@pytest.mark.parametrize('args,needle', [
+    (['--plant', 'moon'], '--plant'),
+    (['--controller', 'pid'], '--controller'),
+    (['--x0', '1,2,3'], '--x0'),
+    (['--x0', '1,2,nan,4'], '--x0'),
+    (['--param', 'I=abc'], '--param'),
+    (['--param', 'Q=1'], 'unknown plant parameter'),
+    (['--gain', 'c1=-2'], 'c1'),
+    (['--gain', 'nope=1'], 'nope'),
+    (['--gain', 'c1'], 'NAME=VALUE'),
+    (['--disturbance', 'sin:a'], '--disturbance'),
+    (['--t-final', '-1'], 't_final'),
+    (['--t-final', 'x'], 't-final'),
+    (['--weights-in', '/nonexistent.npz'], 'weights'),
+])
+def test_experiment_cli_bad_arguments_exit_nonzero_with_one_line(args, needle):
+    p = _cli(*args)
+    assert p.returncode != 0
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and 'Traceback' not in p.stderr
+    assert needle in lines[0]
