@@ -14,6 +14,7 @@ seesaw_sim:
     sensor_position_quantum: [0.0, 0.0, 0.0, 0.0]
     sensor_noise_std: [0.0, 0.0, 0.0, 0.0]
     sensor_seed: 0
+    start_on_command: true          # hold x0 until the first non-zero command (then t = 0)
     trajectory_file: ''
     # plant parameter overrides, e.g. (nominal values of sim_plant_node/plants/seesaw_lagrange.py if absent)
     # plant_params:  {I: 0.1, B: 3.0}

@@ -63,6 +63,10 @@ SIM_PARAMS: tuple[ParamSpec, ...] = (
               'measurement noise standard deviation per state (plant order)', 'SI', length=4, min=0.0,
               apply='reset'),
     ParamSpec('sensor_seed', 'int', 0, 'seed of the measurement noise', min=0, max=2**31 - 1, apply='reset'),
+    ParamSpec('start_on_command', 'bool', True, 'hold x0 (and keep publishing it) until the first non-zero force '
+              'command, then start the clock: the loop starts from exactly x0, as the offline simulation and a '
+              'rig released by its operator; false: integrate from the start (0 N until commands arrive)',
+              apply='reset'),
     ParamSpec('trajectory_file', 'string', '', 'if set, CSV of the true state and applied force at every '
               'publish tick, written on exit (t_s, state..., u_N, d)', apply='reconfigure'),
 )
@@ -132,6 +136,7 @@ class SimPlantNode(Node):
         self._ticks_done = 0
         self._t0_ns = time.monotonic_ns()
         self._diverged = False
+        self._holding = bool(v['start_on_command'])
         joints = {jm.role: jm for jm in self._plant.joints}
         self._roles = [r for r in ('cart', 'wedge') if r in joints]
         self._jmaps = [joints[r] for r in self._roles]
@@ -150,6 +155,10 @@ class SimPlantNode(Node):
         now = time.monotonic_ns()
         self._stats.tick(now)
         if self._diverged:
+            return
+        if self._holding:
+            self._t0_ns = now          # the real-time lock starts at the release
+            self._publish_state(self._x)
             return
         v = self._values
         period = 1.0 / v['publish_rate_hz']
@@ -188,6 +197,9 @@ class SimPlantNode(Node):
         self._x = x
         if v['trajectory_file']:
             self._traj.append((self._t, *x.tolist(), u, self._dist(self._t)))
+        self._publish_state(x)
+
+    def _publish_state(self, x) -> None:
         y = self._sensor.measure(x)
         js = self._js
         js.header.stamp = self.get_clock().now().to_msg()
@@ -207,6 +219,9 @@ class SimPlantNode(Node):
         self._u = u
         self._u_rx_ns = time.monotonic_ns()
         self._counters['commands_received'] += 1
+        if self._holding and u != 0.0:
+            self._holding = False
+            self.get_logger().info(f'first command ({u:.3f} N): released, simulation clock started')
         if self._cmd_stale:
             self._cmd_stale = False
 
@@ -269,6 +284,8 @@ class SimPlantNode(Node):
         rate = self._values['publish_rate_hz']
         if self._diverged:
             st.level, st.message = DiagnosticStatus.ERROR, 'plant state not finite; call ~/reset'
+        elif self._holding:
+            st.level, st.message = DiagnosticStatus.OK, 'holding x0 until the first non-zero command'
         elif self._cmd_stale:
             st.level, st.message = DiagnosticStatus.WARN, 'no fresh command: applying 0 N'
         elif w['rate_hz'] < 0.9 * rate:

@@ -18,7 +18,8 @@ NODE = 'seesaw_sim'
 def test_sim_plant_states_commands_reset_params(launch, probe):
     states = probe.record('/joint_states', JointState, sensor=True)
     diags = probe.record('/diagnostics', DiagnosticArray)
-    launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml', params={'cart_joint': 'cart', 'plant_params.B': 3.0})
+    launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml', params={'cart_joint': 'cart', 'plant_params.B': 3.0,
+                                                                'start_on_command': False})
     wait_until(lambda: len(states) > 20, 30, what='joint states')
     _t, m = states.snapshot()[-1]
     assert list(m.name) == ['cart', 'wedge_joint'] and len(m.position) == 2 and len(m.velocity) == 2
@@ -57,3 +58,21 @@ def test_sim_plant_states_commands_reset_params(launch, probe):
     first = next(m for t, m in states.snapshot() if t > t_reset + 0.01)
     assert first.position[0] == pytest.approx(0.1, abs=0.01)
     assert abs(first.position[1]) < math.radians(3.0)
+
+
+@pytest.mark.timeout(60)
+def test_sim_plant_holds_x0_until_first_nonzero_command(launch, probe):
+    states = probe.record('/joint_states', JointState, sensor=True)
+    launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml')
+    wait_until(lambda: len(states) > 20, 30, what='joint states')
+    pub = probe.publisher('/effort_controller/commands', Float64MultiArray)
+    for _ in range(20):                       # 0 N does not release it
+        pub.publish(Float64MultiArray(data=[0.0]))
+        time.sleep(0.01)
+    time.sleep(0.3)
+    m = states.snapshot()[-1][1]
+    assert list(m.position) == pytest.approx([0.25, math.radians(-10.0)]) and list(m.velocity) == [0.0, 0.0]
+    t_rel = time.monotonic()
+    pub.publish(Float64MultiArray(data=[2.0]))
+    wait_until(lambda: any(abs(mm.position[1] + math.radians(10.0)) > 1e-4 for t, mm in states.snapshot()
+                           if t > t_rel), 3, what='simulation released')
