@@ -27,34 +27,40 @@ class FuzzyNeuralNetwork:
         self.width_scale = float(width_scale)
         self.centres = [np.linspace(-r, r, n) for n, r in zip(self.shape, self.ranges)]
         self.widths = [np.full(n, width_scale * 2.0 * r / (n - 1)) for n, r in zip(self.shape, self.ranges)]
-        self._inv_w2 = [1.0 / w ** 2 for w in self.widths]
+        n1 = self.shape[0]
+        # both inputs' memberships in one buffer: [mu_1j ..., mu_2j ...]
+        self._c = np.concatenate(self.centres)
+        self._neg_inv_w2 = -1.0 / np.concatenate(self.widths) ** 2
+        self._mu = np.zeros(self._c.size)
+        self._mu1, self._mu2 = self._mu[:n1], self._mu[n1:]
+        self._x = np.zeros(self._c.size)
+        self._x1, self._x2 = self._x[:n1], self._x[n1:]
         self.theta = np.zeros(self.shape[0] * self.shape[1])     # Theta, output weights (N)
         self.W = np.zeros_like(self.theta)                         # rule firing strengths
-        self._mu = [np.zeros(n) for n in self.shape]
         self._W2 = self.W.reshape(self.shape)
+        self._dtheta = np.zeros_like(self.theta)
 
     @property
     def n_rules(self) -> int:
         return self.theta.size
 
-    def _membership(self, i: int, x: float) -> np.ndarray:
-        mu = self._mu[i]
-        np.subtract(x, self.centres[i], out=mu)
-        np.multiply(mu, mu, out=mu)
-        np.multiply(mu, self._inv_w2[i], out=mu)
-        np.negative(mu, out=mu)
-        np.exp(mu, out=mu)
-        return mu
-
     def output(self, s1: float, s1_dot: float) -> float:
         """Evaluate the rule layer for (s1, s1_dot) into ``W`` and return u_FNN = Theta^T W (eq. 18)."""
-        np.multiply.outer(self._membership(0, s1), self._membership(1, s1_dot), out=self._W2)
+        self._x1.fill(s1)
+        self._x2.fill(s1_dot)
+        mu = self._mu
+        np.subtract(self._x, self._c, out=mu)
+        np.multiply(mu, mu, out=mu)
+        np.multiply(mu, self._neg_inv_w2, out=mu)
+        np.exp(mu, out=mu)                                         # eq. 15
+        np.multiply.outer(self._mu1, self._mu2, out=self._W2)     # eq. 16
         return float(self.theta.dot(self.W))
 
     def adapt(self, s1: float, b1_sign: float, eta_per_s: float, dt: float, theta_max: float) -> None:
         """Theta_dot = -eta * sgn(b1) * s1 * W (eq. 28, sign corrected, see docs/control_law.md),
         integrated over dt with W from the last ``output``, then projected onto ||Theta|| <= theta_max."""
-        self.theta += (-eta_per_s * b1_sign * s1 * dt) * self.W
+        np.multiply(self.W, -eta_per_s * b1_sign * s1 * dt, out=self._dtheta)
+        self.theta += self._dtheta
         norm = math.sqrt(float(self.theta.dot(self.theta)))
         if norm > theta_max:
             self.theta *= theta_max / norm
