@@ -59,7 +59,7 @@ def test_closed_loop_settles_and_plant_loss_zeroes_force(launch, probe, tmp_path
     assert np.isfinite(forces).all()
     assert np.abs(forces).max() <= 10.0
     assert np.abs(u).max() <= 10.0
-    assert t[-1] > 5.0
+    assert t[-1] > 4.5          # the simulation ran in real time (it starts at the first command)
     # commands went to 0 N after the plant stopped, and diagnostics say ERROR
     wait_until(lambda: (st := latest_diag(diags, 'dsmfnnc_controller')) is not None
                and st.level == DiagnosticStatus.ERROR, 5, what='diagnostics ERROR after plant stop')
