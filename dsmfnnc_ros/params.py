@@ -241,8 +241,8 @@ def markdown_table(specs: Iterable[ParamSpec] = CONTROLLER_PARAMS) -> str:
             '|---|---|---|---|---|---|---|']
     for p in specs:
         default = p.default if p.default != '' else "''"
-        rows.append(f'| `{p.name}` | {p.type} | `{default}` | {p.unit} | {p.range_text()} | {p.apply} | '
-                    f'{p.description} |')
+        cells = [f'`{p.name}`', p.type, f'`{default}`', p.unit, p.range_text(), p.apply, p.description]
+        rows.append('| ' + ' | '.join(c.replace('|', '\\|') for c in cells) + ' |')
     return '\n'.join(rows)
 
 

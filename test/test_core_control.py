@@ -202,3 +202,12 @@ def test_presets_only_use_schema_names():
     from dsmfnnc_ros.params import CONTROLLER_SPECS
     for plant_name, values in PRESETS.items():
         assert set(values) <= set(CONTROLLER_SPECS), plant_name
+
+
+def test_readme_parameter_tables_match_the_schemas():
+    import subprocess
+    import sys
+    from pathlib import Path
+    script = Path(__file__).resolve().parents[1] / 'scripts' / 'gen_docs_tables.py'
+    p = subprocess.run([sys.executable, str(script), '--check'], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stdout + p.stderr
