@@ -112,3 +112,10 @@ def test_experiment_cli_bad_arguments_exit_nonzero_with_one_line(args, needle):
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and 'Traceback' not in p.stderr
     assert needle in lines[0]
+
+
+def test_warm_start_resumes_learning_and_settles_faster():
+    from dsmfnnc_ros.experiments.reproduce import warm_start_runs
+    first, second = warm_start_runs('seesaw_lagrange', {'I': 0.25, 'B': 2.0}, 2)
+    assert first['stable'] and second['stable']
+    assert second['settling_time_s'] < first['settling_time_s'] - 0.5

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import platform
+import tempfile
 import time
 
 import numpy as np
@@ -32,6 +33,24 @@ def run_case(plant_name, law, overrides=None, disturbance='none', sensor=None, d
     cfg = SimConfig(t_final_s=T_FINAL_S[plant_name], control_rate_hz=values['rate_hz'], disturbance=disturbance,
                     sensor=sensor, delay_samples=delay)
     return simulate(plant, ctrl, plant.x0_paper(), cfg)
+
+
+def warm_start_runs(plant_name, overrides, n_runs):
+    """Metrics of n_runs consecutive DSMFNNC runs, each (after the first) warm-started from the weights
+    the previous run ended with."""
+    nominal = make_plant(plant_name)
+    plant = make_plant(plant_name, **overrides)
+    out, weights = [], None
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(n_runs):
+            ctrl = build_controller(preset(plant_name, 'dsmfnnc', nominal.force_limit_n), model=nominal)
+            if weights:
+                ctrl.load_weights(weights)
+            res = simulate(plant, ctrl, plant.x0_paper(), SimConfig(t_final_s=T_FINAL_S[plant_name]))
+            weights = os.path.join(tmp, f'w{i}.npz')
+            ctrl.save_weights(weights)
+            out.append(res.metrics)
+    return out
 
 
 def _fmt(v, digits=2):
@@ -109,8 +128,17 @@ def reproduce(out_dir: str) -> str:
         m = run_case('seesaw_lagrange', 'dsmfnnc', sensor=sensor, delay=delay).metrics
         lines.append(f'| {label} | {_settle_cell(m)} | {m["tv_force"]:.1f} |')
     lines += ['', 'Quantisation: cart 1/20000 m, wedge 2π/16384 rad (the rig\'s encoders); velocity noise '
-              'σ = 0.002 (m/s, rad/s).', '',
-              f'_Generated in {time.time() - t0:.0f} s on {platform.machine()}, Python {platform.python_version()}._', '']
+              'σ = 0.002 (m/s, rad/s).', '']
+    # -- 4. warm start ------------------------------------------------------------------------------------
+    lines += ['## 4. Warm start: the next run starts where the last one stopped', '',
+              'DSMFNNC on the grid\'s slowest case (I = 0.25, B = 2), three runs in a row from the same initial '
+              'state; runs 2 and 3 load the FNN weights and K̂ the previous run saved '
+              '(`--weights-out` / `--weights-in`, the controller node\'s `weights_file`).', '',
+              '| run | Θ(0) | settling [s] |', '|---|---|---|']
+    for i, m in enumerate(warm_start_runs('seesaw_lagrange', {'I': 0.25, 'B': 2.0}, 3), start=1):
+        lines.append(f"| {i} | {'0' if i == 1 else f'from run {i - 1}'} | {_settle_cell(m)} |")
+    lines += ['', f'_Generated in {time.time() - t0:.0f} s on {platform.machine()}, '
+              f'Python {platform.python_version()}._', '']
     text = '\n'.join(lines)
     with open(os.path.join(out_dir, 'results.md'), 'w') as fh:
         fh.write(text)
