@@ -54,6 +54,9 @@ setup(
             'controller = dsmfnnc_ros.controller_node:main',
             'sim_plant = sim_plant_node.node:main',
             'can_bridge = dsmfnnc_ros.can.bridge_node:main',
+            # python-can >= 4.5 ships a console script of its own named can_bridge; whichever package is
+            # installed last owns bin/can_bridge in a venv.  This name is always ours.
+            'dsmfnnc-can-bridge = dsmfnnc_ros.can.bridge_node:main',
             'rig_emulator = dsmfnnc_ros.can.rig_emulator:main',
             'dsmfnnc-experiment = dsmfnnc_ros.experiments.cli:main',
         ],

@@ -1,7 +1,7 @@
-"""Regenerate the parameter tables in README.md from the schemas (one source of truth).
+"""Regenerate the parameter tables in README.md and docs/can.md from the schemas (one source of truth).
 
-    python scripts/gen_docs_tables.py          # rewrite README.md in place
-    python scripts/gen_docs_tables.py --check  # exit 1 if README.md is out of date (used by the tests)
+    python scripts/gen_docs_tables.py          # rewrite the files in place
+    python scripts/gen_docs_tables.py --check  # exit 1 if a file is out of date (used by the tests)
 """
 import re
 import sys
@@ -12,32 +12,39 @@ sys.path.insert(0, str(REPO))
 
 
 def tables() -> dict:
+    """{file: {marker key: markdown table}}"""
+    from dsmfnnc_ros.can.params import BRIDGE_PARAMS, EMULATOR_PARAMS
     from dsmfnnc_ros.controller_node import NODE_PARAMS
     from dsmfnnc_ros.params import CONTROLLER_PARAMS, markdown_table
     from sim_plant_node.node import SIM_PARAMS
-    return {'controller-params': markdown_table(CONTROLLER_PARAMS + NODE_PARAMS),
-            'sim-params': markdown_table(SIM_PARAMS)}
+    return {'README.md': {'controller-params': markdown_table(CONTROLLER_PARAMS + NODE_PARAMS),
+                          'sim-params': markdown_table(SIM_PARAMS)},
+            'docs/can.md': {'can-bridge-params': markdown_table(BRIDGE_PARAMS),
+                            'rig-emulator-params': markdown_table(EMULATOR_PARAMS)}}
 
 
-def render(text: str) -> str:
-    for key, table in tables().items():
+def render(text: str, blocks: dict, name: str) -> str:
+    for key, table in blocks.items():
         pattern = re.compile(rf'(<!-- BEGIN {key} [^\n]*-->\n).*?(<!-- END {key} -->)', re.S)
         if not pattern.search(text):
-            raise SystemExit(f'README.md has no BEGIN/END {key} markers')
+            raise SystemExit(f'{name} has no BEGIN/END {key} markers')
         text = pattern.sub(lambda m: m.group(1) + table + '\n' + m.group(2), text)
     return text
 
 
 def main() -> int:
-    path = REPO / 'README.md'
-    old = path.read_text()
-    new = render(old)
-    if '--check' in sys.argv:
+    stale = []
+    for name, blocks in tables().items():
+        path = REPO / name
+        old = path.read_text()
+        new = render(old, blocks, name)
         if new != old:
-            print('README.md parameter tables are out of date: run python scripts/gen_docs_tables.py')
-            return 1
-        return 0
-    path.write_text(new)
+            stale.append(name)
+            if '--check' not in sys.argv:
+                path.write_text(new)
+    if stale and '--check' in sys.argv:
+        print(f'parameter tables out of date in {", ".join(stale)}: run python scripts/gen_docs_tables.py')
+        return 1
     return 0
 
 

@@ -88,3 +88,22 @@ def test_pip_install_fresh_venv_puts_scripts_on_path(tmp_path):
     r = subprocess.run([str(venv / 'bin' / 'controller'), '--ros-args', '--params-file', str(bad)], env=env,
                        capture_output=True, text=True, timeout=60, cwd=tmp_path)
     assert r.returncode == 2 and 'c1' in r.stdout + r.stderr, r.stdout + r.stderr
+
+
+def test_console_scripts_in_this_environment_are_ours():
+    """In a pip-installed venv (what .ci/run makes) every console script of the package is on PATH and
+    runs our code.  ``can_bridge`` is also the name of a python-can (>= 4.5) script: pip installs
+    python-can first, so ours must be the one left in bin/."""
+    from importlib import metadata
+    try:
+        dist = metadata.distribution('dsmfnnc_ros')
+    except metadata.PackageNotFoundError:
+        pytest.skip('dsmfnnc_ros is not pip-installed into this interpreter')
+    scripts = [ep for ep in dist.entry_points if ep.group == 'console_scripts']
+    assert {ep.name for ep in scripts} >= set(EXECUTABLES) | {'dsmfnnc-can-bridge'}
+    bindir = Path(sys.executable).parent
+    if not (bindir / 'controller').exists():
+        pytest.skip(f'console scripts not in {bindir} (editable or system install)')
+    for ep in scripts:
+        text = (bindir / ep.name).read_text()
+        assert ep.value.split(':')[0] in text, f'{bindir / ep.name} does not run {ep.value}'
