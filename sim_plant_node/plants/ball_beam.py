@@ -33,11 +33,7 @@ class BallBeam(Plant):
     disturbance_doc = 'added to the beam angular acceleration, rad/s^2'
     input_unit = 'rad/s^2'
     Params = BallBeamParams
-
-    def _check_params(self):
-        for key in ('B', 'g', 'force_limit'):
-            if getattr(self.params, key) <= 0:
-                raise ValueError(f'{self.name}: plant parameter {key} must be > 0')
+    positive_params = ('B', 'g', 'force_limit')
 
     def x0_paper(self):
         return np.array([math.radians(60.0), 0.0, self.params.x0_r, 0.0])

@@ -69,8 +69,18 @@ class Plant:
         self.contacts: tuple[Contact, ...] = self._contacts()
 
     # -- to be provided by subclasses -------------------------------------------------------------
+    #: parameters that must be > 0, and >= 0 (checked when the plant is built)
+    positive_params: ClassVar[tuple[str, ...]] = ('force_limit',)
+    nonnegative_params: ClassVar[tuple[str, ...]] = ()
+
     def _check_params(self) -> None:
         """Raise ValueError naming the parameter if a value is physically meaningless."""
+        for key in self.positive_params:
+            if getattr(self.params, key) <= 0:
+                raise ValueError(f'{self.name}: plant parameter {key} must be > 0, got {getattr(self.params, key)}')
+        for key in self.nonnegative_params:
+            if getattr(self.params, key) < 0:
+                raise ValueError(f'{self.name}: plant parameter {key} must be >= 0, got {getattr(self.params, key)}')
 
     def _contacts(self) -> tuple[Contact, ...]:
         return ()

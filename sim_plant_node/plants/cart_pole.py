@@ -36,11 +36,7 @@ class CartPole(Plant):
     joints = (JointMap('wedge', 0, 1), JointMap('cart', 2, 3))
     disturbance_doc = 'added to the pole angular acceleration, rad/s^2 (eq. 36)'
     Params = CartPoleParams
-
-    def _check_params(self):
-        for key in ('mc', 'mp', 'L', 'g', 'force_limit'):
-            if getattr(self.params, key) <= 0:
-                raise ValueError(f'{self.name}: plant parameter {key} must be > 0')
+    positive_params = ('mc', 'mp', 'L', 'g', 'force_limit')
 
     def x0_paper(self):
         return np.array([math.radians(60.0), 0.0, 0.0, 0.0])

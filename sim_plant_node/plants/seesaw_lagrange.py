@@ -44,17 +44,10 @@ class SeesawLagrange(Plant):
     joints = (JointMap('cart', 0, 1), JointMap('wedge', 2, 3))
     disturbance_doc = 'force error added to the drive force, N'
     Params = SeesawParams
+    positive_params = ('m', 'M', 'r1', 'I', 'g', 'force_limit', 'track_limit', 'tilt_limit')
+    nonnegative_params = ('B', 'mu', 'r2')
     #: contacts that are part of normal operation (reported, not counted as limit violations)
     benign_contacts = ('tilt_stop',)
-
-    def _check_params(self) -> None:
-        p = self.params
-        for key in ('m', 'M', 'r1', 'I', 'g', 'force_limit', 'track_limit', 'tilt_limit'):
-            if getattr(p, key) <= 0:
-                raise ValueError(f'{self.name}: plant parameter {key} must be > 0, got {getattr(p, key)}')
-        for key in ('B', 'mu', 'r2'):
-            if getattr(p, key) < 0:
-                raise ValueError(f'{self.name}: plant parameter {key} must be >= 0, got {getattr(p, key)}')
 
     def _contacts(self):
         p = self.params

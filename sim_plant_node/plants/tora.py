@@ -37,10 +37,9 @@ class Tora(Plant):
     Params = ToraParams
 
     def _check_params(self):
+        super()._check_params()
         if not 0.0 < self.params.eps < 1.0:
             raise ValueError(f'{self.name}: plant parameter eps must be in (0, 1), got {self.params.eps}')
-        if self.params.force_limit <= 0:
-            raise ValueError(f'{self.name}: plant parameter force_limit must be > 0')
 
     def x0_paper(self):
         return np.array([self.params.x0_x1, 0.0, 0.0, 0.0])
