@@ -211,3 +211,56 @@ def test_readme_parameter_tables_match_the_schemas():
     script = Path(__file__).resolve().parents[1] / 'scripts' / 'gen_docs_tables.py'
     p = subprocess.run([sys.executable, str(script), '--check'], capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stdout + p.stderr
+
+
+@pytest.mark.parametrize('law', LAWS)
+def test_huge_finite_state_never_yields_nan_and_resets_the_law(law):
+    """A finite but absurd state may overflow a law: it must answer a finite force or raise ValueError
+    (the node then publishes 0 N), and the next normal state gets a normal answer."""
+    ctrl = build_controller({'law': law})
+    ctrl.step([0.1, 0.0, -0.05, 0.0], 0.002)
+    for x in ([1e300, 0.0, 1e300, 0.0], [1e307, 1e307, 1e307, 1e307]):
+        try:
+            u = ctrl.step(x, 0.002)
+        except ValueError as exc:
+            assert 'non-finite' in str(exc)
+        else:
+            assert math.isfinite(u)
+        assert np.isfinite(ctrl.signals).all()
+    u = ctrl.step([0.1, 0.0, -0.05, 0.0], 0.002)
+    assert math.isfinite(u) and abs(u) <= 10.0
+    if law == 'dsmfnnc':
+        assert np.isfinite(ctrl.fnn.theta).all() and math.isfinite(ctrl.k_hat)
+
+
+def test_state_timeout_must_cover_two_control_periods():
+    with pytest.raises(ParamError, match='state_timeout_s'):
+        build_controller({'state_timeout_s': 0.003, 'rate_hz': 500.0})
+    build_controller({'state_timeout_s': 0.0, 'rate_hz': 500.0})       # 0 = off
+    build_controller({'state_timeout_s': 0.004, 'rate_hz': 500.0})
+    ctrl = build_controller({})
+    with pytest.raises(ParamError, match='state_timeout_s'):
+        ctrl.set_gains({'rate_hz': 100.0, 'state_timeout_s': 0.015})
+
+
+def test_resume_forgets_the_derivative_but_keeps_what_was_learned():
+    ctrl = build_controller({})
+    for _ in range(200):
+        ctrl.step([0.2, 0.0, -0.1, 0.0], 0.002)
+    theta = ctrl.fnn.theta.copy()
+    ctrl.resume()
+    ctrl.step([0.0, 0.0, 0.0, 0.0], 0.002)                  # a jump across the gap
+    assert ctrl.signals[SIGNAL_NAMES.index('s1_dot')] == 0.0
+    assert np.linalg.norm(ctrl.fnn.theta - theta) < 1e-9 * max(1.0, np.linalg.norm(theta)) + 1e-6
+
+
+def test_changing_the_fnn_structure_drops_a_loaded_warm_start(tmp_path):
+    ctrl = build_controller({})
+    for _ in range(100):
+        ctrl.step([0.2, 0.0, -0.1, 0.0], 0.002)
+    path = str(tmp_path / 'w.npz')
+    ctrl.save_weights(path)
+    ctrl.load_weights(path)
+    ctrl.set_gains({'fnn_terms_s1': 7})
+    ctrl.reset_adaptation()
+    assert ctrl.fnn.theta.shape == (35,) and not ctrl.fnn.theta.any()

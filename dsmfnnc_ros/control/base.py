@@ -20,6 +20,15 @@ SIGNAL_UNITS = ('unit of s1', 'unit of s1 per s', 'unit of s2', 'unit of main po
                 'N', 'N')
 
 
+def check_loop_params(g: Mapping[str, Any]) -> None:
+    """Consistency of the loop parameters: a command is held for one period, so the state it comes from
+    must be allowed to be at least one period old when the next tick checks it."""
+    timeout, rate = g.get('state_timeout_s'), g.get('rate_hz')
+    if timeout is not None and rate is not None and 0.0 < timeout < 2.0 / rate:
+        raise ParamError('state_timeout_s', f'{timeout:g} s is shorter than two control periods (2/rate_hz = '
+                         f'{2.0 / rate:g} s): every state would be stale; use 0 (off) or >= {2.0 / rate:g}')
+
+
 class Controller:
     """Base class: validation of the inputs of ``step`` and the signals buffer."""
 
@@ -40,6 +49,7 @@ class Controller:
             if spec is None:
                 raise ParamError(name, 'unknown parameter')
             merged[name] = spec.validate(value)
+        check_loop_params(merged)
         self._check(merged)
         previous = self.gains
         self.gains = merged
@@ -64,7 +74,19 @@ class Controller:
         for i in range(4):
             if not math.isfinite(state[i]):
                 raise ValueError(f'state[{i}] is not finite: {state[i]!r}')
-        return self._step(state, dt)
+        u = self._step(state, dt)
+        if not (math.isfinite(u) and math.isfinite(float(self.signals.sum()))):
+            # e.g. a huge but finite state overflowed a derivative: never hand on a NaN, start clean
+            bad = [n for n, v in zip(SIGNAL_NAMES, self.signals) if not math.isfinite(v)]
+            self.reset()
+            self.signals[:] = 0.0
+            raise ValueError(f'law {self.name} produced non-finite {bad or ["u"]} for state {list(state)}; '
+                             'controller reset')
+        return u
+
+    def resume(self) -> None:
+        """After a gap in the measurements: forget the filters (no derivative across the gap), keep what
+        was learned."""
 
     # -- for subclasses ----------------------------------------------------------------------------
     def _check(self, g: Mapping[str, Any]) -> None:

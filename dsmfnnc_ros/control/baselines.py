@@ -41,6 +41,8 @@ class _Decoupled(Controller):
     def reset(self):
         self.surf.reset()
 
+    resume = reset
+
     def _surfaces(self, state, dt):
         g = self.gains
         s1, s2, z = decoupled_surfaces(state, self.idx, g['c1'], g['c2'], g['phi_z'], g['z_max'], g['z_sign'])

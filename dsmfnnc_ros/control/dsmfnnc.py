@@ -60,6 +60,7 @@ class Dsmfnnc(Controller):
 
     def __init__(self, gains: Mapping[str, Any]):
         self.fnn: FuzzyNeuralNetwork | None = None
+        self._warm_theta = self._warm_k_hat = None
         self.surf = SurfaceState()
         self.k_hat = 0.0
         super().__init__(gains)
@@ -79,6 +80,7 @@ class Dsmfnnc(Controller):
             # structure changes only at construction / reconfigure: a new network starts cold
             self.fnn = FuzzyNeuralNetwork(*structure)
             self._structure = structure
+            self.clear_warm_start()            # weights of another structure do not apply
         self.k_hat = min(self.k_hat, g['k_hat_max_n'])
 
     # -- adaptation state ------------------------------------------------------------------------
@@ -87,11 +89,14 @@ class Dsmfnnc(Controller):
         self.surf.reset()
         self.reset_adaptation()
 
+    def resume(self) -> None:
+        self.surf.reset()
+
     def reset_adaptation(self) -> None:
         self.fnn.reset()
-        if getattr(self, '_warm_theta', None) is not None:
+        if self._warm_theta is not None:
             self.fnn.theta[:] = self._warm_theta
-        self.k_hat = self.gains['k_hat_init_n'] if getattr(self, '_warm_k_hat', None) is None else self._warm_k_hat
+        self.k_hat = self.gains['k_hat_init_n'] if self._warm_k_hat is None else self._warm_k_hat
 
     def save_weights(self, path: str) -> None:
         """Write Theta, K_hat and the FNN structure to ``path`` (.npz), atomically."""

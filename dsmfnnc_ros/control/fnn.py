@@ -62,8 +62,11 @@ class FuzzyNeuralNetwork:
         np.multiply(self.W, -eta_per_s * b1_sign * s1 * dt, out=self._dtheta)
         self.theta += self._dtheta
         norm = math.sqrt(float(self.theta.dot(self.theta)))
-        if norm > theta_max:
-            self.theta *= theta_max / norm
+        if not norm <= theta_max:              # also catches a non-finite norm
+            if math.isfinite(norm):
+                self.theta *= theta_max / norm
+            else:
+                self.theta[:] = 0.0
 
     def reset(self) -> None:
         self.theta[:] = 0.0

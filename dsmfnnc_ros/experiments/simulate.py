@@ -33,6 +33,10 @@ class SimConfig:
             raise ValueError(f'control_rate_hz must be > 0, got {self.control_rate_hz!r}')
         if int(self.physics_substeps) != self.physics_substeps or self.physics_substeps < 1:
             raise ValueError(f'physics_substeps must be an integer >= 1, got {self.physics_substeps!r}')
+        if self.t_final_s * self.control_rate_hz * self.physics_substeps > 5e7:
+            raise ValueError(f't_final_s * control_rate_hz * physics_substeps = '
+                             f'{self.t_final_s * self.control_rate_hz * self.physics_substeps:.3g} physics steps: '
+                             'more than 5e7, shorten the run')
         if self.delay_samples not in (0, 1):
             raise ValueError(f'delay_samples must be 0 or 1, got {self.delay_samples!r}')
 
