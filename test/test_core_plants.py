@@ -102,3 +102,29 @@ def test_bad_plant_parameters_are_rejected_with_their_name(name):
 def test_unknown_plant_name():
     with pytest.raises(ValueError, match='unknown plant'):
         make_plant('nope')
+
+
+def test_stop_impacts_conserve_the_momentum_the_stop_does_not_act_on():
+    plant = make_plant('seesaw_lagrange')
+    p = plant.params
+
+    def p_x(x):
+        return p.m * (x[1] + p.r1 * x[3])
+
+    def p_th(x):
+        return p.m * p.r1 * x[1] + (p.I + p.m * p.r1 ** 2 + p.m * x[0] ** 2) * x[3]
+
+    hit_tilt = np.array([0.1, 0.3, p.tilt_limit, 0.8])
+    after = hit_tilt.copy()
+    assert plant.apply_contacts(after) == ['tilt_stop']
+    assert after[2] == p.tilt_limit and after[3] == 0.0
+    assert p_x(after) == pytest.approx(p_x(hit_tilt))
+    hit_end = np.array([-p.track_limit, -1.2, 0.05, 0.3])
+    after = hit_end.copy()
+    assert plant.apply_contacts(after) == ['track_end']
+    assert after[0] == -p.track_limit and after[1] == 0.0
+    assert p_th(after) == pytest.approx(p_th(hit_end))
+    leaving = np.array([0.0, 0.0, p.tilt_limit, -0.5])        # moving away from the stop: untouched
+    after = leaving.copy()
+    plant.apply_contacts(after)
+    assert after[3] == -0.5

@@ -88,10 +88,10 @@ def simulate(plant, controller, x0, cfg: SimConfig | None = None) -> SimResult:
             break
         for j in range(cfg.physics_substeps):
             x = plant.rk4_step(x, u, dist(t + j * h), h)
-        for name in plant.limit_violations(x):
-            if name not in touched:
-                touched.add(name)
-                contacts.append((float(t + ts), name))
+            for name in plant.active_contacts:        # checked every physics step: a bounce is short
+                if name not in touched:
+                    touched.add(name)
+                    contacts.append((float(t + (j + 1) * h), name))
         if not np.isfinite(x).all() or np.abs(x).max() > 1e6:
             diverged = True
             X = X[:k + 1]; U = U[:k + 1]; D = D[:k + 1]; S = S[:k + 1]; T = T[:k + 1]

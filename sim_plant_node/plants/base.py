@@ -67,6 +67,7 @@ class Plant:
         self.params = dataclasses.replace(self.Params(), **{k: float(v) for k, v in overrides.items()})
         self._check_params()
         self.contacts: tuple[Contact, ...] = self._contacts()
+        self.active_contacts: list[str] = []
 
     # -- to be provided by subclasses -------------------------------------------------------------
     #: parameters that must be > 0, and >= 0 (checked when the plant is built)
@@ -138,9 +139,14 @@ class Plant:
                 side = 1.0 if p > 0 else -1.0
                 x[c.position_index] = side * c.limit
                 if side * x[c.velocity_index] > 0.0:
-                    x[c.velocity_index] = 0.0
+                    self._impact(x, c)
                 active.append(c.name)
         return active
+
+    def _impact(self, x: np.ndarray, contact: Contact) -> None:
+        """Plastic impact on ``contact``: remove the velocity into the stop (in place).  Coupled plants
+        override this to conserve the momentum the stop's impulse does not act on."""
+        x[contact.velocity_index] = 0.0
 
     def rk4_step(self, x: np.ndarray, u: float, d: float, h: float) -> np.ndarray:
         """One classical RK4 step of length h (s) with u and d held (zero-order hold)."""
@@ -149,7 +155,8 @@ class Plant:
         k3 = self.deriv(x + 0.5 * h * k2, u, d)
         k4 = self.deriv(x + h * k3, u, d)
         out = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        self.apply_contacts(out)
+        #: names of the stops the state rests on or hit in the last step (for logging and metrics)
+        self.active_contacts = self.apply_contacts(out) if self.contacts else []
         return out
 
     def input_gain(self, x: Sequence[float]) -> tuple[float, float]:

@@ -83,6 +83,20 @@ class SeesawLagrange(Plant):
                  - 2.0 * p.m * pos * vel * om) / (p.I + p.m * p.r1 ** 2 + p.m * pos * pos)
         return 0.0, th_dd
 
+    def _impact(self, x, contact) -> None:
+        """Plastic impact that conserves the generalised momentum the stop does not act on.
+
+        Tilt stop (impulse on theta only): p_x = m (x' + r1 th') is conserved, so x'+ = x'- + r1 th'-.
+        Track end (impulse on x only): p_th = m r1 x' + (I + m r1^2 + m x^2) th' is conserved, so
+        th'+ = th'- + m r1 x'- / (I + m r1^2 + m x^2)."""
+        p = self.params
+        if contact.position_index == 2:
+            x[1] += p.r1 * x[3]
+            x[3] = 0.0
+        else:
+            x[3] += p.m * p.r1 * x[1] / (p.I + p.m * p.r1 ** 2 + p.m * x[0] ** 2)
+            x[1] = 0.0
+
     def energy(self, x) -> float:
         """Total mechanical energy (J); conserved when u = d = B = mu = 0 and no stop is touched."""
         p = self.params

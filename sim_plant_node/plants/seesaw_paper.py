@@ -33,6 +33,9 @@ class SeesawPaper(SeesawLagrange):
 
     energy = None
 
+    def _impact(self, x, contact) -> None:      # the printed model has no inertial coupling
+        x[contact.velocity_index] = 0.0
+
     def linearize(self):
         p = self.params
         A = np.array([[0, 1, 0, 0],
