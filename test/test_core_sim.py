@@ -1,0 +1,105 @@
+"""Simulator pieces with known answers: metrics, sensor model, delay, disturbance specs."""
+import math
+
+import numpy as np
+import pytest
+
+from dsmfnnc_ros.control import build_controller
+from dsmfnnc_ros.experiments.metrics import compute_metrics, settling_time
+from dsmfnnc_ros.experiments.simulate import SimConfig, SimResult, simulate
+from sim_plant_node.disturbance import parse_disturbance
+from sim_plant_node.plants import make_plant
+from sim_plant_node.sensor import SensorModel
+
+
+def test_settling_time_is_the_last_entry_into_the_band():
+    t = np.arange(10) * 0.1
+    e = np.array([1.0, 0.5, 0.005, 0.02, 0.004, 0.003, 0.0, 0.001, -0.002, 0.0])
+    assert settling_time(t, e, 0.01) == pytest.approx(0.4)       # left the band at 0.3, back at 0.4
+    assert settling_time(t, np.zeros(10), 0.01) == 0.0
+    e[-1] = 0.5
+    assert settling_time(t, e, 0.01) is None                        # ends outside: never settled
+
+
+def _result(t, x, u):
+    n = len(t)
+    return SimResult(t=np.asarray(t, float), x=np.asarray(x, float), u=np.asarray(u, float), d=np.zeros(n),
+                     signals=np.zeros((n, 10)))
+
+
+def test_metrics_on_a_made_up_run():
+    plant = make_plant('seesaw_lagrange')
+    t = np.arange(5) * 0.5
+    x = np.zeros((5, 4))
+    x[:, 0] = [0.25, 0.1, -0.05, 0.005, 0.0]          # cart overshoots to -5 cm, settles at t = 1.5
+    x[:, 2] = [-0.1, 0.0, 0.0, 0.0, 0.0]               # wedge in its band from t = 0.5
+    u = [10.0, -10.0, 2.0, 2.0, 0.0]
+    m = compute_metrics(plant, _result(t, x, u), 2.0)
+    assert m['settling_time_s'] == pytest.approx(1.5) and m['stable']
+    assert m['states']['x']['overshoot'] == pytest.approx(0.05 / 0.25)
+    assert m['tv_force'] == pytest.approx(20 + 12 + 0 + 2)
+    assert m['max_abs_force_n'] == 10.0
+    assert m['time_saturated_s'] == pytest.approx(1.0)
+    dt = 0.5
+    assert m['states']['x']['itae'] == pytest.approx(sum(ti * abs(xi) * dt for ti, xi in zip(t[:-1], x[:-1, 0])))
+    assert m['max_abs_cart_m'] == 0.25 and m['max_abs_angle_rad'] == pytest.approx(0.1)
+
+
+def test_sensor_quantises_positions_and_adds_noise():
+    s = SensorModel((0.01, 0.0, 0.1, 0.0), (0.0, 0.0, 0.0, 0.0))
+    y = s.measure(np.array([0.123, 0.4567, -0.26, 1.0]))
+    assert y == pytest.approx([0.12, 0.4567, -0.3, 1.0])
+    noisy = SensorModel((0, 0, 0, 0), (0.0, 0.5, 0.0, 0.0), seed=3)
+    samples = np.array([noisy.measure(np.zeros(4)) for _ in range(4000)])
+    assert samples[:, 1].std() == pytest.approx(0.5, rel=0.05)
+    assert not samples[:, [0, 2, 3]].any()
+    with pytest.raises(ValueError):
+        SensorModel((-1, 0, 0, 0), (0, 0, 0, 0))
+
+
+class _Recorder:
+    """A 'controller' that records what it was given."""
+
+    def __init__(self):
+        self.seen = []
+        self.signals = np.zeros(10)
+
+    def reset(self):
+        pass
+
+    def step(self, y, dt):
+        self.seen.append(np.array(y))
+        return 0.0
+
+
+def test_one_sample_delay_shifts_the_measurement():
+    plant = make_plant('seesaw_lagrange')
+    x0 = plant.x0_paper()
+    direct, delayed = _Recorder(), _Recorder()
+    r0 = simulate(plant, direct, x0, SimConfig(t_final_s=0.05))
+    simulate(plant, delayed, x0, SimConfig(t_final_s=0.05, delay_samples=1))
+    assert np.allclose(delayed.seen[0], direct.seen[0])
+    for k in range(1, len(direct.seen)):
+        assert np.allclose(delayed.seen[k], direct.seen[k - 1])
+    assert np.allclose(direct.seen[5], r0.x[5])
+
+
+def test_disturbance_specs():
+    assert parse_disturbance('none')(3.0) == 0.0
+    assert parse_disturbance('const:0.2')(5.0) == 0.2
+    f = parse_disturbance('sin:0.5,3')
+    assert f(0.1) == pytest.approx(0.5 * math.sin(0.3))
+    g = parse_disturbance('step:1,2+pulse:0.5,1,1.5')
+    assert (g(0.5), g(1.2), g(1.7), g(2.5)) == (0.0, 0.5, 0.0, 1.0)
+    for bad in ('sin:1', 'ramp:1', 'const:x', 'const:inf', 'pulse:1,2'):
+        with pytest.raises(ValueError):
+            parse_disturbance(bad)
+
+
+def test_disturbance_reaches_the_plant():
+    plant = make_plant('seesaw_lagrange')
+    ctrl = build_controller({'law': 'lqr'})
+    quiet = simulate(plant, ctrl, np.zeros(4), SimConfig(t_final_s=0.5))
+    pushed = simulate(plant, ctrl, np.zeros(4), SimConfig(t_final_s=0.5, disturbance='const:0.5'))
+    assert np.abs(quiet.x).max() == 0.0
+    assert np.abs(pushed.x[:, 0]).max() > 1e-4 and pushed.d[0] == 0.5
