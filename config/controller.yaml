@@ -27,6 +27,8 @@ dsmfnnc_controller:
     # -- dsmfnnc
     eta_theta_per_s: 65.3  # 1/s
     eta_k_per_s: 1.64  # 1/s
+    theta_leak_per_s: 0.0  # 1/s
+    k_hat_leak_per_s: 0.01  # 1/s
     k_hat_init_n: 6.25  # N
     k_hat_max_n: 20.0  # N
     theta_max_n: 50.0  # N

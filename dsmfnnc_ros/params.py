@@ -154,6 +154,13 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
        '1/s', min=0.0, max=1e5, group='dsmfnnc'),
     _d('eta_k_per_s', 1.64, 'learning rate of the bound estimate, K_hat_dot = eta |s1| (eq. 30)', '1/s',
        min=0.0, max=1e5, group='dsmfnnc'),
+    _d('theta_leak_per_s', 0.0, 'leakage of the FNN weights toward their initial value (0 or the warm start), '
+       'Theta_dot = -eta sgn(b1) s1 W - leak (Theta - Theta(0)): bounds the drift on measurement noise over '
+       'long runs (off by default: the projection bounds Theta, and the shipped tuning is without it)',
+       '1/s', min=0.0, max=100.0, group='dsmfnnc'),
+    _d('k_hat_leak_per_s', 0.01, 'leakage of the bound estimate toward k_hat_init_n, K_hat_dot = eta |s1| - '
+       'leak (K_hat - k_hat_init_n): without it sensor noise outside the dead zone makes K_hat creep up for ever',
+       '1/s', min=0.0, max=100.0, group='dsmfnnc'),
     _d('k_hat_init_n', 6.25, 'initial bound estimate K_hat(0)', 'N', min=0.0, max=1000.0, apply='reset',
        group='dsmfnnc'),
     _d('k_hat_max_n', 20.0, 'projection bound 0 <= K_hat <= k_hat_max_n', 'N', min=0.0, min_exclusive=True,

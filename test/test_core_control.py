@@ -244,7 +244,7 @@ def test_state_timeout_must_cover_two_control_periods():
 
 
 def test_resume_forgets_the_derivative_but_keeps_what_was_learned():
-    ctrl = build_controller({})
+    ctrl = build_controller({'theta_leak_per_s': 0.0})
     for _ in range(200):
         ctrl.step([0.2, 0.0, -0.1, 0.0], 0.002)
     theta = ctrl.fnn.theta.copy()
@@ -264,3 +264,19 @@ def test_changing_the_fnn_structure_drops_a_loaded_warm_start(tmp_path):
     ctrl.set_gains({'fnn_terms_s1': 7})
     ctrl.reset_adaptation()
     assert ctrl.fnn.theta.shape == (35,) and not ctrl.fnn.theta.any()
+
+
+def test_leakage_bounds_the_drift_of_the_adaptation_on_noise():
+    """Noise just outside the dead zone for 100 s at 500 Hz: without leakage (the paper's eqs. 28, 30)
+    K_hat and ||Theta|| keep growing; leakage holds them near their initial values."""
+    rng = np.random.default_rng(1)
+    noise = rng.normal(0.0, 0.01, (50000, 4)) * np.array([0.0, 1.0, 0.0, 1.0])
+    k0 = build_controller({}).gains['k_hat_init_n']
+    drift = {}
+    for leak in (0.0, 0.05):
+        ctrl = build_controller({'k_hat_leak_per_s': leak, 'theta_leak_per_s': leak})
+        for x in noise:
+            ctrl.step(x, 0.002)
+        drift[leak] = (ctrl.k_hat - k0, np.linalg.norm(ctrl.fnn.theta))
+    assert drift[0.0][0] > 1.0 and drift[0.0][1] > 10.0
+    assert drift[0.05][0] < 0.5 * drift[0.0][0] and drift[0.05][1] < 0.5 * drift[0.0][1]

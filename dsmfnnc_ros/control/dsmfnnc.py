@@ -3,11 +3,13 @@
     u     = u_FNN + u_h                                   (eq. 21)
     u_FNN = Theta^T W(s1, s1_dot)                         (eq. 18)
     u_h   = -K_hat sgn(b1) sat(s1 / phi1)                 (eq. 29, boundary layer instead of sgn)
-    Theta_dot = -eta1 sgn(b1) s1 W                        (eq. 28; the paper prints +, which belongs
-                                                            to the e = x_d - x convention it copied)
-    K_hat_dot = eta2 |s1|                                 (eq. 30)
+    Theta_dot = -eta1 sgn(b1) s1 W - leak (Theta - Theta(0))   (eq. 28; the paper prints +, which
+                                       belongs to the e = x_d - x convention it copied; leakage below)
+    K_hat_dot = eta2 |s1| - leak (K_hat - K_hat(0))       (eq. 30 with a small leakage, see below)
 
-Safeguards the paper does not name: dead-zone (no adaptation for |s1| <= dead_zone * phi1),
+Safeguards the paper does not name: leakage of Theta and K_hat toward their initial values
+(sigma-modification; without it measurement noise outside the dead-zone makes them drift over a long
+run), dead-zone (no adaptation for |s1| <= dead_zone * phi1),
 projection (||Theta|| <= theta_max_n, 0 <= K_hat <= k_hat_max_n), conditional anti-windup (no
 adaptation step that would push a saturated force further into saturation), learning rates per
 second.  s1_dot is a first-order filtered difference of s1.  Model-free: the plant enters only
@@ -139,13 +141,15 @@ class Dsmfnnc(Controller):
         u_hit = -self.k_hat * b1_sign * sat(s1 / g['phi1'])
         u_unsat = u_fnn + u_hit
         u = self._saturate(u_unsat)
+        k = self.k_hat - g['k_hat_leak_per_s'] * (self.k_hat - g['k_hat_init_n']) * dt
+        self.fnn.leak(g['theta_leak_per_s'], dt, self._warm_theta)
         if abs(s1) > g['dead_zone'] * g['phi1']:
             # both updates move u in the direction -b1_sign * sign(s1)
             pushes_further = u != u_unsat and (u_unsat > 0) == (-b1_sign * s1 > 0)
             if g['adapt_when_saturated'] or not pushes_further:
                 self.fnn.adapt(s1, b1_sign, g['eta_theta_per_s'], dt, g['theta_max_n'])
-                k = self.k_hat + g['eta_k_per_s'] * abs(s1) * dt
-                self.k_hat = min(max(k, 0.0), g['k_hat_max_n'])
+                k += g['eta_k_per_s'] * abs(s1) * dt
+        self.k_hat = min(max(k, 0.0), g['k_hat_max_n'])
         sig = self.signals
         sig[0], sig[1], sig[2], sig[3] = s1, s1_dot, s2, z
         sig[4], sig[5], sig[6] = u_fnn, u_hit, self.k_hat

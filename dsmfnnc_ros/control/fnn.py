@@ -56,8 +56,18 @@ class FuzzyNeuralNetwork:
         np.multiply.outer(self._mu1, self._mu2, out=self._W2)     # eq. 16
         return float(self.theta.dot(self.W))
 
+    def leak(self, rate_per_s: float, dt: float, theta0: np.ndarray | None) -> None:
+        """Theta_dot = -rate (Theta - Theta0) over dt (sigma-modification; Theta0 = 0 if None)."""
+        if rate_per_s > 0.0:
+            if theta0 is None:
+                self.theta *= 1.0 - rate_per_s * dt
+            else:
+                np.subtract(self.theta, theta0, out=self._dtheta)
+                self._dtheta *= -rate_per_s * dt
+                self.theta += self._dtheta
+
     def adapt(self, s1: float, b1_sign: float, eta_per_s: float, dt: float, theta_max: float) -> None:
-        """Theta_dot = -eta * sgn(b1) * s1 * W (eq. 28, sign corrected, see docs/control_law.md),
+        """Theta_dot = -eta * sgn(b1) * s1 * W (eq. 28, sign corrected, see docs/seesaw_analysis.md),
         integrated over dt with W from the last ``output``, then projected onto ||Theta|| <= theta_max."""
         np.multiply(self.W, -eta_per_s * b1_sign * s1 * dt, out=self._dtheta)
         self.theta += self._dtheta
