@@ -40,6 +40,8 @@ seesaw_can_bridge:
     command_rate_hz: 500.0  # Hz
     command_timeout_s: 0.05  # s
     force_limit_n: 10.0  # N
+    auto_rearm: true  # false: after a drive fault, enable stays 0 until ~/rearm (docs/can.md, safety checklist)
+    tx_stall_warn_s: 0.02  # s
     shutdown_frames: 3
     encoder_timeout_s: 0.05  # s
     # -- velocity

@@ -45,17 +45,18 @@ class RigSide:
 
 
 @pytest.fixture
-def bridge(rclpy_context):
+def bridge(rclpy_context, request):
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
 
     from dsmfnnc_ros.can.bridge_node import CanBridgeNode
     channel = f'bridge_test_{os.getpid()}_{time.monotonic_ns()}'
     rig = RigSide(channel)
+    extra = getattr(request, 'param', {})            # indirect parametrisation: more parameter overrides
     node = CanBridgeNode(context=rclpy_context, parameter_overrides=[
         Parameter('interface', value='virtual'), Parameter('channel', value=channel),
         Parameter('rx_silence_reopen_s', value=0.0), Parameter('diagnostics_period_s', value=0.2),
-        Parameter('command_timeout_s', value=0.05)])
+        Parameter('command_timeout_s', value=0.05)] + [Parameter(k, value=v) for k, v in extra.items()])
     ex = SingleThreadedExecutor(context=rclpy_context)
     ex.add_node(node)
     stop = []
@@ -167,6 +168,67 @@ def test_bad_commands_and_bad_frames_counted_and_drive_fault_rearmed(bridge, pro
     assert v['link_up'] == 'True'
     drive = wait_until(lambda: latest_diag(diag, 'seesaw_can_bridge: drive'), 3.0, what='drive diagnostics')
     assert drive is not None
+
+
+@pytest.mark.parametrize('bridge', [{'auto_rearm': True}, {'auto_rearm': False}], indirect=True,
+                         ids=['auto_rearm', 'manual_rearm'])
+def test_fault_rearm_policy_auto_or_by_the_rearm_service(bridge, probe):
+    """auto_rearm true: after a latched fault the drive gets enable 0 until it reports the fault
+    cleared, then enable 1 by itself.  false: enable stays 0 until ~/rearm (std_srvs/Trigger)."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from std_msgs.msg import Float64MultiArray
+    from std_srvs.srv import Trigger
+    node, rig = bridge
+    auto = node.gate.auto_rearm
+    diag = probe.record('/diagnostics', DiagnosticArray)
+    pub = probe.publisher('/effort_controller/commands', Float64MultiArray)
+    stop = threading.Event()
+    status = {'state': 1, 'fault': 0}
+
+    def feed():                                      # fresh commands at 200 Hz, DriveStatus at 100 Hz
+        k = 0
+        while not stop.is_set():
+            pub.publish(Float64MultiArray(data=[1.5]))
+            if k % 2 == 0:
+                rig.send(0x181, bytes([status['state'], status['fault'], 0, 0, (k // 2) % 256]))
+            k += 1
+            time.sleep(0.005)
+    th = threading.Thread(target=feed, daemon=True)
+    th.start()
+    try:
+        time.sleep(0.5)
+
+        def since(t):
+            return [c for c in list(rig.commands) if c[0] > t]
+        assert since(time.monotonic() - 0.05)[-1][1:3] == (1500, 1)
+        assert probe.call(Trigger, '/seesaw_can_bridge/rearm').success is False     # nothing latched
+        status.update(state=2, fault=1)              # the drive's watchdog tripped
+        t_fault = time.monotonic()
+        time.sleep(0.1)
+        assert since(t_fault + 0.03) and all(c[1:3] == (0, 0) for c in since(t_fault + 0.03))
+        status.update(state=0, fault=0)              # enable 0 cleared the drive's latch
+        t_clear = time.monotonic()
+        time.sleep(0.4)
+        after = since(t_clear + 0.03)
+        if auto:
+            assert after and all(c[1:3] == (1500, 1) for c in after)
+            assert not node.gate.rearm_required
+            return
+        assert after and all(c[1:3] == (0, 0) for c in after)         # commands fresh, drive clear: still 0
+        st = wait_until(lambda: (lambda s: s if s is not None and s.level == DiagnosticStatus.ERROR else None)(
+            latest_diag(diag, 'seesaw_can_bridge: drive')), 2.0, what='drive diagnostics ERROR while latched')
+        assert '~/rearm' in st.message
+        assert diag_values(latest_diag(diag, 'seesaw_can_bridge: can link'))['rearm_required'] == 'True'
+        res = probe.call(Trigger, '/seesaw_can_bridge/rearm')
+        t_rearm = time.monotonic()
+        assert res.success is True and res.message.startswith('re-armed')
+        time.sleep(0.2)
+        resumed = since(t_rearm + 0.02)
+        assert resumed and all(c[1:3] == (1500, 1) for c in resumed)
+        assert node.gate.counters['rearms'] == 1 and node.gate.counters['faults_seen'] == 1
+    finally:
+        stop.set()
+        th.join(2)
 
 
 def test_shutdown_sends_zero_disable_before_closing(bridge, probe):

@@ -79,6 +79,16 @@ def test_fault_latches_until_enable_zero():
     assert d.update(t + 0.122) == DRIVE_ENABLED and d.force_n == 2.0
 
 
+def test_drive_timing_ages_of_last_command_fresh_and_enable():
+    d = DriveModel(0.05, 10.0)
+    assert d.timing(1.0) == {'since_last_command_s': None, 'since_last_fresh_s': None, 'since_last_enable_s': None}
+    d.on_command(1.0, 2.0, True, 1)
+    d.on_command(1.002, 2.0, False, 2)                    # enable 0: a command, fresh, not an enable
+    d.on_command(1.004, 2.0, False, 2)                    # same counter: a command, not fresh
+    assert d.timing(1.010) == pytest.approx({'since_last_command_s': 0.006, 'since_last_fresh_s': 0.008,
+                                             'since_last_enable_s': 0.010})
+
+
 def test_enable_zero_always_honoured_and_force_saturated():
     d, t, c = enabled_drive()
     d.on_command(t, 50.0, True, c)
@@ -101,6 +111,44 @@ def test_command_gate_stale_and_rearm():
     assert g.next_frame(0.071, DRIVE_FAULT) == (0.0, False, 4)       # re-arm a latched drive
     assert g.next_frame(0.072, DRIVE_DISABLED) == (-10.0, True, 5)   # clamped to the limit
     assert g.counters['commands_clamped'] == 1 and g.counters['rearm_frames'] == 1
+
+
+def test_command_gate_auto_rearm_off_latches_until_rearm():
+    g = CommandGate(timeout_s=0.05, force_limit_n=10.0, auto_rearm=False)
+    assert g.rearm() == 'no latched fault: nothing to re-arm' and g.counters['rearms'] == 0
+    t = 0.0
+    for _ in range(5):                                               # normal operation
+        g.accept([3.0], t)
+        assert g.next_frame(t + 0.001, DRIVE_ENABLED)[:2] == (3.0, True)
+        t += 0.002
+    g.accept([3.0], t)
+    assert g.next_frame(t, DRIVE_FAULT)[:2] == (0.0, False)         # fault: enable 0 clears the drive latch
+    assert g.rearm_required and g.counters['faults_seen'] == 1
+    for _ in range(100):                                             # drive cleared, commands fresh:
+        t += 0.002                                                   # enable stays 0 (no auto re-arm)
+        g.accept([3.0], t)
+        assert g.next_frame(t, DRIVE_DISABLED)[:2] == (0.0, False)
+        assert g.next_frame(t, None)[:2] == (0.0, False)             # a stale DriveStatus does not help
+    assert g.counters['rearm_frames'] == 0                           # these are latch frames, not re-arm frames
+    assert g.rearm().startswith('re-armed') and not g.rearm_required and g.counters['rearms'] == 1
+    assert g.next_frame(t, DRIVE_DISABLED)[:2] == (3.0, True)
+    assert g.counters['faults_seen'] == 1
+    g.next_frame(t, DRIVE_FAULT)                                     # a second fault latches again
+    assert g.rearm_required and g.counters['faults_seen'] == 2
+    g.accept([3.0], t + 0.5)
+    g.rearm()                                                        # re-armed while the drive still says fault:
+    assert g.next_frame(t + 0.5, DRIVE_FAULT)[:2] == (0.0, False)   # enable 0 until it reports cleared,
+    assert not g.rearm_required                                      # the same fault does not re-latch
+    assert g.next_frame(t + 0.501, DRIVE_DISABLED)[:2] == (3.0, True)
+
+
+def test_command_gate_auto_rearm_on_enables_after_the_fault_clears():
+    g = CommandGate(timeout_s=0.05, force_limit_n=10.0)              # auto_rearm defaults to True
+    assert g.auto_rearm
+    g.accept([2.0], 0.0)
+    assert g.next_frame(0.001, DRIVE_FAULT)[:2] == (0.0, False)
+    assert not g.rearm_required and g.counters['faults_seen'] == 1 and g.counters['rearm_frames'] == 1
+    assert g.next_frame(0.002, DRIVE_DISABLED)[:2] == (2.0, True)
 
 
 def test_command_gate_rejects_bad_ros_commands():

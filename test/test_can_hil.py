@@ -5,11 +5,19 @@ processes; emulator and bridge joined by python-can's ``serial`` interface over 
 The plant's truth comes from the emulator's CSV (``t_mono_s`` on CLOCK_MONOTONIC, the clock of this
 process too); drive state changes from its JSON event lines on stdout.
 
-Timing slack, once for all asserts below: the emulator runs its drive model on a 1 ms tick, and the
-processes share two cores with other work (stalls of tens of ms were seen under load), so a latency
-bound gets +20 ms on top of the rule it checks; the emulator and the pty relay, which stand in for
-hardware, bridge and controller run at nice -10 when allowed (as real-time processes on a rig PC
-would), the relay in its own process.
+Timing slack, once for all asserts below: the emulator runs its drive model on a 1 ms tick
+(``TICK_S``), and the processes share two cores with other work (stalls of tens of ms were seen under
+load), so a wall-clock latency bound gets +20 ms (``SLACK_S``) on top of the rule it checks.  Bounds on
+the emulator's own clock (``since_last_*_s`` in its drive events, measured by the drive model itself)
+get only one tick plus ``TICK_EPS_S``: the tick that sees the deadline runs late by its own scheduling
+lateness (time.sleep overshoot and the tick's work; the event reports it as ``tick_late_s``, measured
+at 0.09-0.17 ms in the bridge-kill trips here, under load), and the exact rule ``<= watchdog + tick + tick_late_s`` is asserted as well.
+The emulator and the pty relay, which stand in for hardware, bridge and controller run at nice -10
+when allowed (as real-time processes on a rig PC would), the relay in its own process.
+
+The bridge logs every gap between its DriveCommand frames longer than ``tx_stall_warn_s`` (20 ms) as
+"command TX stalled: ... (ended at t_mono=...)"; ``bridge_stalls`` reads them, so a failed bridge
+timeout says whether the bridge process itself was frozen (docs/can.md, "The bridge and DDS").
 """
 from __future__ import annotations
 
@@ -17,6 +25,7 @@ import csv
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -33,6 +42,11 @@ pytestmark = pytest.mark.timeout(120)
 X_BAND, TH_BAND = 0.01, math.radians(0.5)
 SETTLE_BOUND_S = 3.5          # simulated-plant bound 2.5 s + 1 s
 SLACK_S = 0.02
+WATCHDOG_S = 0.05             # the drive rule (interface.md), the emulator's default watchdog_s
+TICK_S = 0.001                # the emulator's drive-model tick (encoder_rate_hz 1 kHz)
+TICK_EPS_S = 0.002            # lateness budget of that tick (see the module docstring)
+BRIDGE_TIMEOUT_S = 0.05       # command_timeout_s in config/can_bridge.yaml
+COMMAND_PERIOD_S = 1 / 500.0  # command_rate_hz
 
 
 def _renice(pid: int, value: int) -> None:
@@ -150,6 +164,25 @@ class Rig:
         return rows
 
 
+def bridge_stalls(rig: Rig, t0: float, t1: float) -> list[tuple[float, float]]:
+    """(gap_s, end t_mono) of the TX stalls the bridge logged that overlap [t0, t1]."""
+    out = []
+    for m in re.finditer(r'command TX stalled: ([0-9.]+) ms .*?t_mono=([0-9.]+)', rig.bridge.log_path.read_text()):
+        gap, end = float(m.group(1)) * 1e-3, float(m.group(2))
+        if end >= t0 and end - gap <= t1:
+            out.append((gap, end))
+    return out
+
+
+def assert_drive_rule(ev: dict, what: str) -> None:
+    """The drive disabled itself (or was disabled) within the watchdog of the last enable = 1 frame,
+    on the emulator's clock: the safety property that holds whatever the bridge did."""
+    since = ev['since_last_enable_s']
+    assert since is not None
+    assert since <= WATCHDOG_S + TICK_S + ev['tick_late_s'] + 1e-4, f'{what}: the drive rule itself: {ev}'
+    assert since <= WATCHDOG_S + TICK_S + TICK_EPS_S, f'{what}: {since * 1e3:.2f} ms after the last enable frame'
+
+
 def in_band(row):
     return abs(row[1]) <= X_BAND and abs(row[2]) <= TH_BAND
 
@@ -223,13 +256,31 @@ def test_closed_loop_over_can_settles_then_survives_garbage_link_loss_and_contro
     from dsmfnnc_ros.can.ptylink import serial_frame
     diag = probe.record('/diagnostics', DiagnosticArray)
 
+    def link_diag_after(t):
+        """Values of the first bridge 'can link' status received after time.monotonic() t."""
+        for t_rx, arr in diag.snapshot():
+            if t_rx > t:
+                for st in arr.status:
+                    if st.name.startswith('seesaw_can_bridge: can link'):
+                        return diag_values(st)
+        return None
+
     # 1. closed loop from the paper's initial state (x = 0.25 m, theta = -10 deg)
     rig, t_rel, rows, ts = settled_rig()
     assert rows[0][1] == pytest.approx(0.25, abs=0.002) and rows[0][2] == pytest.approx(math.radians(-10), abs=0.002)
     assert ts is not None and ts <= SETTLE_BOUND_S, f'settling {ts} s > {SETTLE_BOUND_S} s'
     print(f'drive watchdog trips during the run (load stalls): {len(rig.drive_events(t_rel, 2))}')
 
-    # 2. garbage on the line toward the bridge: unknown ids, wrong DLCs, bytes that break the framing
+    # 2. garbage on the line toward the bridge: unknown ids, wrong DLCs, bytes that break the framing.
+    # Counted exactly, as differences to a report taken just before: 50 unknown ids, 100 wrong DLCs
+    # (50 EncoderState with 4 bytes + 50 DriveStatus with 8), 10 framing errors (the DLC-12 frames).
+    # The 10 runs of non-frame bytes carry no 0xAA start byte: python-can's serial reader skips them
+    # silently, so they count nowhere.
+    keys = ('rejected_unknown_id', 'rejected_wrong_dlc', 'rx_framing_errors', 'rejected_out_of_range',
+            'rejected_unexpected_frame', 'rx_errors')
+    expected = dict(zip(keys, (50, 100, 10, 0, 0, 0)))
+    t_pre = time.monotonic()
+    base = wait_until(lambda: link_diag_after(t_pre), 3.0, what='a bridge report before the garbage')
     t_g0 = time.monotonic()
     for k in range(50):
         rig.link.inject('bridge', serial_frame(0x333, bytes(8)))            # unknown id
@@ -242,14 +293,18 @@ def test_closed_loop_over_can_settles_then_survives_garbage_link_loss_and_contro
     time.sleep(1.2)
     t_g1 = time.monotonic()
 
+    def delta(v):
+        return {k: int(v.get(k, 0)) - int(base.get(k, 0)) for k in keys}
+
     def counted():
         st = latest_diag(diag, 'seesaw_can_bridge: can link')
         v = diag_values(st) if st is not None else {}
-        return v if (int(v.get('rejected_unknown_id', 0)) >= 50 and int(v.get('rejected_wrong_dlc', 0)) >= 100
-                     and int(v.get('rx_framing_errors', 0)) >= 10) else None
-    v = wait_until(counted, 5.0, what='injected frames counted in the bridge diagnostics')
-    print(f"rejected: unknown_id {v['rejected_unknown_id']} wrong_dlc {v['rejected_wrong_dlc']} "
-          f"framing {v['rx_framing_errors']}")
+        return v if all(delta(v)[k] >= n for k, n in expected.items()) else None
+    wait_until(counted, 5.0, what='injected frames counted in the bridge diagnostics')
+    t_c = time.monotonic()
+    v = wait_until(lambda: link_diag_after(t_c + 0.05), 3.0, what='a later bridge report')   # nothing more came
+    print(f'before the garbage: {dict((k, base.get(k)) for k in keys)}; counted: {delta(v)}')
+    assert delta(v) == expected
     garbage_rows = rig.truth_rows(t_g0, t_g1)
     worst_x = max(abs(r[1]) for r in garbage_rows)
     worst_th = max(abs(r[2]) for r in garbage_rows)
@@ -282,13 +337,25 @@ def test_closed_loop_over_can_settles_then_survives_garbage_link_loss_and_contro
     v = diag_values(st)
     assert int(v['reconnects']) >= 1 and int(v['link_losses']) >= 1 and rig.bridge.alive()
 
-    # 4. kill the controller: the bridge sends force 0 / enable 0 within command_timeout_s (0.05 s)
+    # 4. kill the controller: the bridge sends force 0 / enable 0 within command_timeout_s (0.05 s).
+    # Two properties: (a) the safety property, which holds even if the bridge froze: the drive was
+    # disabled within the watchdog of the last enable = 1 frame, on the emulator's clock; (b) the
+    # bridge's own timeout: the drive was disabled cleanly (state 0, by enable 0 frames) within
+    # command_timeout_s + 2 command periods + SLACK_S of the kill.  (b) once failed 1 run in 12: Fast
+    # DDS's shared-memory transport froze the bridge for 1.0 s (docs/can.md, "The bridge and DDS");
+    # the bridge now uses UDPv4, and a freeze of the bridge would show in `stalls` below.
     t_kill = rig.controller.kill(signal.SIGKILL)
-    off = rig.wait_drive(0, t_kill, 2.0, 'drive disabled by the bridge after the controller died')
+    off = wait_until(lambda: min(rig.drive_events(t_kill, 0) + rig.drive_events(t_kill, 2),
+                                 key=lambda e: e['t_mono'], default=None), 2.0,
+                     what='drive disabled after the controller died')
     latency = off['t_mono'] - t_kill
-    print(f'controller SIGKILL -> drive disabled (enable 0 frames) after {latency * 1e3:.1f} ms')
-    assert latency <= 0.05 + 2 * (1 / 500.0) + SLACK_S
     time.sleep(0.3)
+    stalls = bridge_stalls(rig, t_kill - 0.1, off['t_mono'])
+    print(f'controller SIGKILL -> drive state {off["state"]} after {latency * 1e3:.1f} ms '
+          f'({off["since_last_enable_s"] * 1e3:.1f} ms after the last enable frame); bridge TX stalls {stalls}')
+    assert_drive_rule(off, 'controller SIGKILL')                                         # (a)
+    assert off['state'] == 0 and latency <= BRIDGE_TIMEOUT_S + 2 * COMMAND_PERIOD_S + SLACK_S, \
+        f'bridge timeout missed: {off}, {latency * 1e3:.1f} ms; the bridge logged TX stalls {stalls}'   # (b)
     assert not rig.drive_events(off['t_mono'], 1), 'the drive must stay disabled without a controller'
     assert not rig.drive_events(t_kill, 2), 'stale commands disable cleanly (state 0), not by the watchdog'
     assert all(r[3] == 0.0 for r in rig.truth_rows(off['t_mono'] + 0.002))
@@ -301,9 +368,13 @@ def test_sigkill_bridge_drive_disables_within_50_ms(rig):
     t_kill = rig.bridge.kill(signal.SIGKILL)
     trip = rig.wait_drive(2, t_kill, 2.0, 'drive watchdog trip after SIGKILL of the bridge')
     latency = trip['t_mono'] - t_kill
-    print(f'bridge SIGKILL -> drive fault {latency * 1e3:.1f} ms later (since last command '
-          f'{trip["since_last_command_s"] * 1e3:.1f} ms)')
+    since = trip['since_last_command_s']
+    print(f'bridge SIGKILL -> drive fault {latency * 1e3:.1f} ms later (since last command {since * 1e3:.2f} ms, '
+          f'tick late {trip["tick_late_s"] * 1e3:.2f} ms)')
     assert trip['fault_code'] == 1                     # command_timeout
-    assert trip['since_last_command_s'] <= 0.05 + SLACK_S          # the rule itself, on the rig's clock
-    assert latency <= 0.05 + SLACK_S
+    # the rule on the rig's own clock: 50 ms after the last command frame, at the next 1 ms tick
+    assert since <= WATCHDOG_S + TICK_S + trip['tick_late_s'] + 1e-4
+    assert since <= WATCHDOG_S + TICK_S + TICK_EPS_S
+    assert_drive_rule(trip, 'bridge SIGKILL')
+    assert latency <= WATCHDOG_S + SLACK_S             # secondary: wall time from the kill (test's clock)
     assert all(r[3] == 0.0 for r in rig.truth_rows(trip['t_mono'] + 0.002))

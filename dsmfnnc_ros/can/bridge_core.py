@@ -1,7 +1,8 @@
 """The bridge's logic without ROS and without a bus (unit-tested directly).
 
 ``CommandGate``: the latest force command from ROS -> what each DriveCommand frame carries
-(force 0 / enable 0 when the command is stale, re-arming a drive that latched a fault).
+(force 0 / enable 0 when the command is stale; after the drive latched a fault, enable 0 until the
+drive has cleared it, then enable 1 again by itself (``auto_rearm``) or only after ``rearm()``).
 ``EncoderPipeline``: EncoderState samples -> (stamp on the host clock, positions, velocities).
 """
 from __future__ import annotations
@@ -14,18 +15,29 @@ from .timing import ClockMap, FilteredDifferentiator
 
 
 class CommandGate:
-    """Times are seconds on one monotonic clock."""
+    """Times are seconds on one monotonic clock.
 
-    def __init__(self, timeout_s: float, force_limit_n: float, counter_modulus: int = 256):
+    A drive that reports a latched fault (watchdog) gets enable 0 frames, which clear its latch.
+    ``auto_rearm`` True: once the drive no longer reports the fault and commands are fresh, frames
+    carry enable 1 again (the loop recovers by itself after a link loss).  False: the gate latches the
+    fault itself (``rearm_required``) and sends force 0 / enable 0 until ``rearm()`` is called.
+    """
+
+    def __init__(self, timeout_s: float, force_limit_n: float, counter_modulus: int = 256,
+                 auto_rearm: bool = True):
         self.timeout_s = timeout_s
         self.force_limit_n = force_limit_n
         self.counter_modulus = counter_modulus
+        self.auto_rearm = auto_rearm
+        self.rearm_required = False
         self.counter = 0
         self.force = 0.0
         self.received_t: float | None = None
         self.was_fresh = False
         self.counters = dict.fromkeys(('commands_accepted', 'rejected_wrong_length', 'rejected_nonfinite',
-                                       'commands_clamped', 'stale_events', 'rearm_frames'), 0)
+                                       'commands_clamped', 'stale_events', 'rearm_frames', 'faults_seen',
+                                       'rearms'), 0)
+        self._fault_seen = False
 
     def accept(self, data: Sequence[float], now: float) -> str:
         """A ROS command ``data = [cart_force_N]``: '' if taken, else the rejection reason (counted)."""
@@ -54,12 +66,28 @@ class CommandGate:
             self.counters['stale_events'] += 1
         self.was_fresh = fresh
         self.counter = (self.counter + 1) % self.counter_modulus
-        if not fresh:
+        if drive_state == DRIVE_FAULT:
+            if not self._fault_seen:               # one count per fault episode
+                self._fault_seen = True
+                self.counters['faults_seen'] += 1
+                if not self.auto_rearm:
+                    self.rearm_required = True
+        elif drive_state is not None:              # the drive says no fault (a stale status proves nothing)
+            self._fault_seen = False
+        if not fresh or self.rearm_required:
             return 0.0, False, self.counter
         if drive_state == DRIVE_FAULT:             # a latched fault clears only with enable = 0
             self.counters['rearm_frames'] += 1
             return 0.0, False, self.counter
         return self.force, True, self.counter
+
+    def rearm(self) -> str:
+        """Operator re-arm after a latched fault (``auto_rearm`` False): a message saying what happens."""
+        if not self.rearm_required:
+            return 'no latched fault: nothing to re-arm'
+        self.rearm_required = False
+        self.counters['rearms'] += 1
+        return 're-armed: the drive is enabled again by the next fresh command once it reports no fault'
 
     def zero_frame(self) -> tuple[float, bool, int]:
         self.counter = (self.counter + 1) % self.counter_modulus

@@ -12,10 +12,16 @@ params (``dsmfnnc_ros.can.params.BRIDGE_PARAMS``) -> ``CanLink`` (transport) + `
   older than ``command_timeout_s`` -> force 0 / enable 0; SIGINT/SIGTERM -> ``shutdown_frames``
   frames force 0 / enable 0 before the bus closes.
 
-Bus errors never end the node: ``CanLink`` counts them and re-opens the bus.
+After a latched drive fault: enable 0 until the drive reports it cleared, then enable 1 again by
+itself (``auto_rearm`` true) or only after the ``~/rearm`` service (std_srvs/Trigger).  A gap between
+two DriveCommand frames longer than ``tx_stall_warn_s`` is counted and logged (the process froze).
+
+Bus errors never end the node: ``CanLink`` counts them and re-opens the bus.  The process uses Fast
+DDS's UDPv4 transport unless ``FASTDDS_BUILTIN_TRANSPORTS`` says otherwise (see ``main``).
 """
 from __future__ import annotations
 
+import os
 import threading
 import time
 
@@ -26,6 +32,7 @@ from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
 
 from ..node_common import StartupError, declare_from_schema, run, validate_changes
 from ..params import ParamError
@@ -38,6 +45,12 @@ from .params import BRIDGE_PARAMS, BRIDGE_SPECS, check_consistency, parse_mappin
 NODE_NAME = 'seesaw_can_bridge'
 OK, WARN, ERROR, STALE = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR, DiagnosticStatus.STALE
 STATUS_STALE_S = 0.25       # DriveStatus (100 Hz) older than this is not trusted for re-arming
+#: Fast DDS transports of the bridge process unless the environment says otherwise (docs/can.md,
+#: "The bridge and DDS"): with the shared-memory transport a publish() into the port of a peer that
+#: was SIGKILLed while holding that port's interprocess mutex blocks for 1 s (Fast DDS builds boost
+#: interprocess with a 1000 ms lock timeout) and rclpy holds the GIL meanwhile, so the CAN threads
+#: stop too.  UDPv4 on loopback has no cross-process lock.
+DDS_TRANSPORT_ENV, DDS_TRANSPORT_DEFAULT = 'FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4'
 
 
 class CanBridgeNode(Node):
@@ -56,12 +69,13 @@ class CanBridgeNode(Node):
         self._values = values
         self._lock = threading.Lock()
         self.gate = CommandGate(values['command_timeout_s'], values['force_limit_n'],
-                                self.frames.command_counter_modulus)
+                                self.frames.command_counter_modulus, auto_rearm=values['auto_rearm'])
         self.encoder = EncoderPipeline(values['velocity_bandwidth_hz'], values['velocity_reset_gap_s'])
         self.rejected = dict.fromkeys(REJECT_REASONS, 0)
         self.counters = dict.fromkeys(('encoder_frames', 'status_frames', 'joint_states_published',
                                        'command_frames_sent', 'zero_frames_sent', 'command_send_failures',
-                                       'status_counter_gaps'), 0)
+                                       'status_counter_gaps', 'tx_stalls'), 0)
+        self.tx_stall_max_s = 0.0
         self.drive: DriveStatus | None = None
         self.drive_rx_mono = 0.0
         self.encoder_rx_mono = 0.0
@@ -76,6 +90,7 @@ class CanBridgeNode(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_subscription(Float64MultiArray, values['command_topic'], self._on_command, qos_profile_sensor_data)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.create_service(Trigger, '~/rearm', self._on_rearm)
 
         self.link = CanLink(values['interface'], values['channel'], values['bitrate'], bus_kwargs, self._on_frame,
                             reopen_min_s=values['reopen_min_s'], reopen_max_s=values['reopen_max_s'],
@@ -93,7 +108,8 @@ class CanBridgeNode(Node):
         self.get_logger().info(
             f"{values['interface']}:{values['channel']} DBC {self.frames.dbc_path}; "
             f"{values['command_topic']} -> {self.frames.command.message.name} at {values['command_rate_hz']:g} Hz, "
-            f"timeout {values['command_timeout_s']:g} s")
+            f"timeout {values['command_timeout_s']:g} s; auto_rearm {values['auto_rearm']}; "
+            f"DDS transports {os.environ.get(DDS_TRANSPORT_ENV, '(Fast DDS default: SHM + UDPv4)')}")
 
     # -- logging from the link thread -----------------------------------------------------------------
     def _link_log(self, level: int, text: str) -> None:
@@ -128,12 +144,18 @@ class CanBridgeNode(Node):
             elif now - t_next > 0.1:
                 t_next = now
             now = time.monotonic()
-            if self._last_send_mono:
-                self._send_period_max = max(self._send_period_max, now - self._last_send_mono)
+            gap = now - self._last_send_mono if self._last_send_mono else 0.0
+            self._send_period_max = max(self._send_period_max, gap)
             self._last_send_mono = now
             with self._lock:
                 force, enable, counter = self.gate.next_frame(now, self._drive_state_for_gate(now))
             self._send_command(force, enable, counter)
+            if gap > self._values['tx_stall_warn_s']:
+                # this thread (usually the whole process: GIL, scheduler) did not run for `gap`
+                self.counters['tx_stalls'] += 1
+                self.tx_stall_max_s = max(self.tx_stall_max_s, gap)
+                self.get_logger().warning(f'command TX stalled: {gap * 1e3:.1f} ms without a DriveCommand frame '
+                                          f'(ended at t_mono={now:.4f})')
 
     def _send_command(self, force: float, enable: bool, counter: int) -> bool:
         ok = self.link.send(self.frames.encode_command(force, enable, counter))
@@ -184,6 +206,19 @@ class CanBridgeNode(Node):
         else:                                   # a DriveCommand on our input: another master on the bus?
             self.rejected['unexpected_frame'] += 1
 
+    # -- services -----------------------------------------------------------------------------------------
+    def _on_rearm(self, request, response):
+        """~/rearm (std_srvs/Trigger): clear the bridge's fault latch (auto_rearm false)."""
+        with self._lock:
+            latched = self.gate.rearm_required
+            response.message = self.gate.rearm()
+            fresh = self.gate.fresh(time.monotonic())
+        response.success = latched
+        if latched and not fresh:
+            response.message += ' (no fresh force command yet: still sending enable 0)'
+        self.get_logger().info(f'~/rearm: {response.message}')
+        return response
+
     # -- parameters ---------------------------------------------------------------------------------------
     def _on_set_parameters(self, params) -> SetParametersResult:
         values, reason = validate_changes(params, BRIDGE_SPECS)
@@ -202,6 +237,7 @@ class CanBridgeNode(Node):
             self._values = merged
             self.gate.timeout_s = merged['command_timeout_s']
             self.gate.force_limit_n = merged['force_limit_n']
+            self.gate.auto_rearm = merged['auto_rearm']     # a fault already latched still needs ~/rearm
         return SetParametersResult(successful=True)
 
     # -- diagnostics --------------------------------------------------------------------------------------
@@ -216,6 +252,7 @@ class CanBridgeNode(Node):
             fresh = self.gate.fresh(now)
             cmd_age = None if self.gate.received_t is None else now - self.gate.received_t
             gate_counters = dict(self.gate.counters)
+            rearm_required = self.gate.rearm_required
         enc_age = now - self.encoder_rx_mono if self.encoder_rx_mono else None
         b = DiagnosticStatus(name=f'{NODE_NAME}: can link', hardware_id=f"{self._values['interface']}:{self._values['channel']}")
         if not link['up']:
@@ -229,7 +266,9 @@ class CanBridgeNode(Node):
         kv = [('link_up', str(link['up'])), ('encoder_rate_hz', f'{enc_rate:.1f}'),
               ('encoder_age_ms', 'none' if enc_age is None else f'{enc_age * 1e3:.1f}'),
               ('command_age_ms', 'none' if cmd_age is None else f'{cmd_age * 1e3:.1f}'),
-              ('command_fresh', str(fresh)), ('command_period_max_ms', f'{self._send_period_max * 1e3:.1f}')]
+              ('command_fresh', str(fresh)), ('command_period_max_ms', f'{self._send_period_max * 1e3:.1f}'),
+              ('tx_stall_max_ms', f'{self.tx_stall_max_s * 1e3:.1f}'), ('auto_rearm', str(self.gate.auto_rearm)),
+              ('rearm_required', str(rearm_required))]
         self._send_period_max = 0.0
         for key in ('rx_frames', 'tx_frames', 'tx_errors', 'tx_dropped_link_down', 'rx_errors', 'rx_framing_errors',
                     'rx_handler_errors', 'bus_error_frames', 'bus_off', 'rx_silence', 'link_losses', 'opens',
@@ -243,7 +282,9 @@ class CanBridgeNode(Node):
 
         d = self.drive
         dr = DiagnosticStatus(name=f'{NODE_NAME}: drive', hardware_id=f"{self._values['interface']}:{self._values['channel']}")
-        if d is None or now - self.drive_rx_mono > STATUS_STALE_S:
+        if rearm_required:
+            dr.level, dr.message = ERROR, 'fault latched: sending enable 0 until ~/rearm is called'
+        elif d is None or now - self.drive_rx_mono > STATUS_STALE_S:
             dr.level, dr.message = STALE, 'no DriveStatus'
         else:
             name = DRIVE_STATE_NAMES.get(d.state, str(d.state))
@@ -282,6 +323,8 @@ class CanBridgeNode(Node):
 
 
 def main(args=None) -> int:
+    # read by Fast DDS when rclpy.init creates the participant, so it must be set before run()
+    os.environ.setdefault(DDS_TRANSPORT_ENV, DDS_TRANSPORT_DEFAULT)
     code = run(CanBridgeNode, args)
     raise SystemExit(code)
 

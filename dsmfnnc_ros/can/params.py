@@ -96,6 +96,12 @@ BRIDGE_ONLY: tuple[ParamSpec, ...] = (
        min_exclusive=True, max=10.0, group='safety'),
     _d('force_limit_n', 10.0, 'saturation of the force sent to the drive', 'N', min=0.0, min_exclusive=True,
        max=1000.0, group='safety'),
+    ParamSpec('auto_rearm', 'bool', True, 'after the drive latched a fault (watchdog), enable it again by '
+              'itself once commands are fresh and the fault has cleared; false: force 0 / enable 0 until '
+              'the ~/rearm service (std_srvs/Trigger) is called (docs/can.md, safety checklist)', group='safety'),
+    _d('tx_stall_warn_s', 0.02, 'a gap between two DriveCommand frames longer than this is counted '
+       '(tx_stalls in /diagnostics) and logged with its CLOCK_MONOTONIC end time: the bridge itself '
+       'was stalled', 's', min=0.001, max=10.0, group='safety'),
     ParamSpec('shutdown_frames', 'int', 3, 'force 0 / enable 0 frames sent on shutdown before the bus closes',
               min=1, max=100, group='safety'),
     _d('encoder_timeout_s', 0.05, 'no encoder frame for this long -> diagnostics ERROR', 's', min=0.0,

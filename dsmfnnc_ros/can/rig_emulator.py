@@ -16,7 +16,10 @@ Drive model (the rules of a real drive's watchdog, docs/can.md):
 The force is 0 unless the state is 1.
 
 Events (drive state changes, start, stop) are printed to stdout as JSON lines with ``t_mono``
-(CLOCK_MONOTONIC, comparable across processes); ``log_csv`` records the true state.
+(CLOCK_MONOTONIC, comparable across processes); ``log_csv`` records the true state.  A drive event
+also carries, on the drive's clock, ``since_last_command_s`` / ``since_last_fresh_s`` /
+``since_last_enable_s`` (ages of the last command frame, of the last one with a changed counter, of
+the last one with enable = 1) and ``tick_late_s`` (how late the tick that saw the change ran).
 
 Parameters: ``--name value`` options, or ROS style ``--ros-args -p name:=value --params-file FILE``
 (section ``rig_emulator: ros__parameters:`` or ``/**: ros__parameters:``).  See
@@ -58,6 +61,7 @@ class DriveModel:
         self._force = 0.0
         self.last_command_t: float | None = None
         self.last_fresh_t: float | None = None
+        self.last_enable_t: float | None = None      # last command with enable = 1 (applied or not)
         self.last_counter: int | None = None
         self.commands = 0
         self.frozen_frames = 0
@@ -74,6 +78,8 @@ class DriveModel:
             self.last_fresh_t = now
         else:
             self.frozen_frames += 1
+        if enable:
+            self.last_enable_t = now
         if not enable:                               # disabling is always honoured
             self.state, self.fault_code, self._force = DRIVE_DISABLED, FAULT_NONE, 0.0
             return
@@ -97,6 +103,14 @@ class DriveModel:
                               'since_last_command_s': None if self.last_command_t is None else now - self.last_command_t,
                               'since_last_fresh_s': None if self.last_fresh_t is None else now - self.last_fresh_t}
         return self.state
+
+    def timing(self, now: float) -> dict:
+        """Ages at ``now`` on the drive's clock (None = never): since any command frame, since the
+        last one with a changed counter, since the last one with enable = 1."""
+        def age(t):
+            return None if t is None else now - t
+        return {'since_last_command_s': age(self.last_command_t), 'since_last_fresh_s': age(self.last_fresh_t),
+                'since_last_enable_s': age(self.last_enable_t)}
 
     @property
     def force_n(self) -> float:
@@ -268,7 +282,8 @@ class RigEmulator:
                 state = self.drive.update(now)
                 force = self.drive.force_n
                 if state != last_state:
-                    info = {'state': state, 'fault_code': self.drive.fault_code}
+                    info = {'state': state, 'fault_code': self.drive.fault_code, **self.drive.timing(now),
+                            'tick_late_s': now - t_next}      # how late this 1 ms tick judged
                     if state == DRIVE_FAULT and self.drive.last_trip:
                         info.update(self.drive.last_trip)
                     _emit('drive', **info)
