@@ -4,8 +4,18 @@ Parameters come from ``dsmfnnc_ros.params.CONTROLLER_PARAMS`` plus the node's ow
 Each control tick (fixed rate ``rate_hz`` on the steady clock, ROS time when ``use_sim_time``):
 latest joint state, matched by name -> state vector in the model plant's order -> one
 ``Controller.step`` -> one Float64MultiArray ``[force_N]`` on ``command_topic``.  Safety: stale or
-absent joint state, core errors and non-finite outputs publish 0 N; 0 N on deactivate and on
-SIGINT/SIGTERM before the process exits.  See docs/ros_nodes.md.
+absent joint state, core errors and non-finite outputs publish 0 N (the last two make the
+diagnostics window ERROR); ``~/signals`` never carries NaN/inf (such a sample is dropped and
+counted); 0 N on deactivate, on SIGINT/SIGTERM and on an unexpected exception before the process
+exits.  See docs/ros_nodes.md.
+
+Time: the loop timer, dt and the receipt time used for staleness all come from one clock, chosen at
+configure and at activate: the node's ROS clock when ``use_sim_time`` is true (so a paused or slowed
+simulation does not make states look stale), the steady clock otherwise.
+
+Parameter changes are checked as a whole: while unconfigured, or when a ``reconfigure`` parameter
+changes, the merged set (current + pending + new) must build a controller; when configured, live
+changes go through the running core's ``set_gains``.  Either way a refusal carries the core's reason.
 """
 from __future__ import annotations
 
@@ -51,12 +61,28 @@ def _steady_ns() -> int:
     return time.monotonic_ns()
 
 
+def _check_combination(values) -> None:
+    """Build a throwaway controller from a full set of values: raises ParamError / ValueError with the
+    core's reason if the combination is inconsistent (e.g. k_hat_init_n > k_hat_max_n, state_timeout_s
+    shorter than two periods)."""
+    from sim_plant_node.plants import make_plant
+
+    from .control import build_controller
+
+    gains = {k: v for k, v in values.items() if k in CONTROLLER_SPECS}
+    build_controller(gains, model=make_plant(gains['model_plant']))
+
+
 class ControllerNode(LifecycleNode):
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
         values, errors = declare_from_schema(self, CONTROLLER_PARAMS + NODE_PARAMS)
         if errors:
             raise StartupError('dsmfnnc_controller: invalid parameters, not starting:\n  ' + '\n  '.join(errors))
+        try:
+            _check_combination(values)
+        except ValueError as exc:     # ParamError is a ValueError
+            raise StartupError(f'dsmfnnc_controller: invalid parameters, not starting:\n  {exc}') from None
         self._values = values                       # last valid value of every param
         self._pending: dict[str, object] = {}       # 'reconfigure' changes waiting for configure
         self._ctrl = None
@@ -68,14 +94,16 @@ class ControllerNode(LifecycleNode):
         self._active = False
         self._latest_state = None
         self._latest_rx_ns = 0
+        self._clock_ns = _steady_ns                 # loop clock: steady, or the ROS clock with use_sim_time
+        self._clock_is_ros = False
         self._stale = False
         self._stale_reaction_ms = float('nan')
         self._last_step_ns: int | None = None
         self._step_count = 0
         self._counters = dict.fromkeys(('rejected_nonfinite', 'rejected_missing_joint', 'rejected_malformed',
-                                        'stale_events', 'core_errors', 'nonfinite_outputs',
+                                        'stale_events', 'core_errors', 'nonfinite_outputs', 'nonfinite_signals',
                                         'commands_published', 'zero_commands_published'), 0)
-        self._window_core_errors = 0
+        self._window_errors = 0                    # core errors + non-finite outputs since the last diagnostics
         self._last_err_log = 0.0
         self._stats = LoopStats(1.0 / values['rate_hz'])
         self._cmd_msg = Float64MultiArray()
@@ -83,8 +111,8 @@ class ControllerNode(LifecycleNode):
 
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self._diag_timer = self.create_timer(values['diagnostics_period_s'], self._publish_diagnostics,
-                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._diag_timer = None
+        self._make_diag_timer()
         self.create_service(Trigger, '~/reset_adaptation', self._srv_reset_adaptation)
         self.create_service(Trigger, '~/save_weights', self._srv_save_weights)
         self.create_service(Trigger, '~/load_weights', self._srv_load_weights)
@@ -101,16 +129,20 @@ class ControllerNode(LifecycleNode):
 
         from .control import build_controller
 
-        self._values.update(self._pending)
-        applied = sorted(self._pending)
-        self._pending = {}
-        gains = {k: v for k, v in self._values.items() if k in CONTROLLER_SPECS}
+        merged = {**self._values, **self._pending}
+        gains = {k: v for k, v in merged.items() if k in CONTROLLER_SPECS}
         try:
             model = make_plant(gains['model_plant'])
             ctrl = build_controller(gains, model=model)
         except (ParamError, ValueError) as exc:
             self.get_logger().error(f'configure failed: {exc}')
             return TransitionCallbackReturn.FAILURE
+        # the pending values are applied only once they built a controller
+        self._values = merged
+        applied = sorted(self._pending)
+        self._pending = {}
+        self._make_diag_timer()                # diagnostics_period_s applies at (re)configure
+        self._select_clock()
         wf = gains['weights_file']
         if wf and os.path.exists(wf):
             if hasattr(ctrl, 'load_weights'):
@@ -132,6 +164,7 @@ class ControllerNode(LifecycleNode):
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._active = True
         self._last_step_ns = None
+        self._resume_core()                    # no s1 derivative across the inactive gap
         self._make_timer()
         self.get_logger().info('active: control loop running')
         return TransitionCallbackReturn.SUCCESS
@@ -186,12 +219,37 @@ class ControllerNode(LifecycleNode):
             self.get_logger().info('published 0 N before exit')
 
     # -- loop -----------------------------------------------------------------------------------------
+    def _select_clock(self) -> None:
+        """The loop's clock: the node's ROS clock with use_sim_time, the steady clock otherwise.  A state
+        received on the other clock cannot be aged on this one, so it is dropped on a change."""
+        use_ros = bool(self.get_parameter('use_sim_time').value)
+        if use_ros != self._clock_is_ros:
+            self._latest_state = None
+            self._stale = False
+        self._clock_is_ros = use_ros
+        if use_ros:
+            ros_clock = self.get_clock()
+            self._clock_ns = lambda: ros_clock.now().nanoseconds
+        else:
+            self._clock_ns = _steady_ns
+
+    def _make_diag_timer(self) -> None:
+        if self._diag_timer is not None:
+            self.destroy_timer(self._diag_timer)
+        self._diag_timer = self.create_timer(self._values['diagnostics_period_s'], self._publish_diagnostics,
+                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _resume_core(self) -> None:
+        # Controller.resume (core): forget the filters, keep the adaptation
+        if self._ctrl is not None and hasattr(self._ctrl, 'resume'):
+            self._ctrl.resume()
+
     def _make_timer(self) -> None:
         if self._timer is not None:
             self.destroy_timer(self._timer)
         period = 1.0 / self._values['rate_hz']
-        use_sim = self.get_parameter('use_sim_time').value
-        clock = None if use_sim else Clock(clock_type=ClockType.STEADY_TIME)
+        self._select_clock()
+        clock = self.get_clock() if self._clock_is_ros else Clock(clock_type=ClockType.STEADY_TIME)
         self._timer = self.create_timer(period, self._on_tick, clock=clock)
         self._stats.set_period(period)
         self._last_step_ns = None
@@ -205,10 +263,10 @@ class ControllerNode(LifecycleNode):
             self._throttled_warn(f'joint state rejected ({why}); names {list(msg.name)}')
             return
         self._latest_state = state
-        self._latest_rx_ns = _steady_ns()
+        self._latest_rx_ns = self._clock_ns()
 
     def _on_tick(self) -> None:
-        now = _steady_ns()
+        now = self._clock_ns()
         self._stats.tick(now)
         timeout = self._values['state_timeout_s']
         state = self._latest_state
@@ -222,12 +280,13 @@ class ControllerNode(LifecycleNode):
                 self._stale = True
                 self._counters['stale_events'] += 1
                 # time from the receipt of the last fresh state to this first 0 N on the wire
-                self._stale_reaction_ms = (_steady_ns() - self._latest_rx_ns) * 1e-6
+                self._stale_reaction_ms = (self._clock_ns() - self._latest_rx_ns) * 1e-6
                 self.get_logger().error(f'joint state older than state_timeout_s={timeout:g} s: publishing 0 N '
                                         f'({self._stale_reaction_ms:.1f} ms after the last state)')
             return
         if self._stale:
             self._stale = False
+            self._resume_core()                # the first step after the gap: no derivative spike
             self.get_logger().info('joint state fresh again: control resumed')
         dt_ns = period_ns if self._last_step_ns is None else now - self._last_step_ns
         if not 0 < dt_ns < 10 * period_ns:
@@ -238,7 +297,7 @@ class ControllerNode(LifecycleNode):
             u = self._ctrl.step(state, dt_ns * 1e-9)
         except (ValueError, ArithmeticError) as exc:
             self._counters['core_errors'] += 1
-            self._window_core_errors += 1
+            self._window_errors += 1
             self._throttled_warn(f'control step failed ({exc}): publishing 0 N', error=True)
             u = 0.0
         self._stats.computed(time.perf_counter_ns() - t0)
@@ -246,6 +305,7 @@ class ControllerNode(LifecycleNode):
         lim = self._values['force_limit_n']
         if not math.isfinite(u):
             self._counters['nonfinite_outputs'] += 1
+            self._window_errors += 1
             self._throttled_warn('non-finite force from the control law: publishing 0 N', error=True)
             u = 0.0
         elif u > lim or u < -lim:                  # belt and braces; the law saturates already
@@ -254,8 +314,14 @@ class ControllerNode(LifecycleNode):
         n = self._values['signals_every_n']
         self._step_count += 1
         if n and self._step_count % n == 0:
-            self._sig_msg.data = [float(v) for v in self._ctrl.signals]
-            self._sig_pub.publish(self._sig_msg)
+            sig = [float(v) for v in self._ctrl.signals]
+            if all(math.isfinite(v) for v in sig):
+                self._sig_msg.data = sig
+                self._sig_pub.publish(self._sig_msg)
+            else:                              # never on the wire; the law is broken: ERROR
+                self._counters['nonfinite_signals'] += 1
+                self._window_errors += 1
+                self._throttled_warn('non-finite internal signals: ~/signals sample dropped', error=True)
 
     def _publish_force(self, u: float) -> None:
         if self._cmd_pub is None:
@@ -290,14 +356,19 @@ class ControllerNode(LifecycleNode):
         reconf = {k: v for k, v in values.items() if ALL_SPECS[k].apply == 'reconfigure'}
         now = {k: v for k, v in values.items() if k not in reconf}
         gains = {k: v for k, v in now.items() if k in CONTROLLER_SPECS}
+        if self._ctrl is None or reconf:
+            # the whole set as the next configure will see it must build a controller
+            try:
+                _check_combination({**self._values, **self._pending, **values})
+            except ValueError as exc:          # ParamError is a ValueError
+                self.get_logger().warning(f'parameter change refused: {exc}')
+                return SetParametersResult(successful=False, reason=str(exc))
         if gains and self._ctrl is not None:
             try:
                 self._ctrl.set_gains(gains)
             except ParamError as exc:
                 self.get_logger().warning(f'parameter change refused: {exc}')
                 return SetParametersResult(successful=False, reason=str(exc))
-        elif gains:   # not configured yet: check the combination with a throwaway core? keep it simple
-            pass
         old_rate = self._values['rate_hz']
         self._values.update(now)
         self._pending.update(reconf)
@@ -320,7 +391,8 @@ class ControllerNode(LifecycleNode):
             response.success, response.message = False, 'not configured'
         elif hasattr(self._ctrl, 'reset_adaptation'):
             self._ctrl.reset_adaptation()
-            response.success, response.message = True, 'adaptation reset (Theta = 0, K_hat = k_hat_init_n)'
+            response.success, response.message = True, ('adaptation reset (Theta, K_hat back to 0, k_hat_init_n '
+                                                         'or to the loaded warm start)')
         else:
             self._ctrl.reset()
             response.success, response.message = True, f'law {self._values["law"]} has no adaptation; state reset'
@@ -361,19 +433,21 @@ class ControllerNode(LifecycleNode):
             st.level, st.message = ERROR, 'joint state stale: publishing 0 N'
         elif self._latest_state is None:
             st.level, st.message = WARN, 'waiting for joint states: publishing 0 N'
-        elif self._window_core_errors:
-            st.level, st.message = ERROR, f'{self._window_core_errors} control step errors: 0 N published'
+        elif self._window_errors:
+            st.level, st.message = ERROR, (f'{self._window_errors} control step errors or non-finite outputs '
+                                           'in this window: 0 N published for them')
         elif w['rate_hz'] < 0.9 * rate:
             st.level, st.message = WARN, f'loop rate {w["rate_hz"]:.0f} Hz below 90 % of {rate:g} Hz'
         else:
             st.level, st.message = OK, 'controlling'
-        self._window_core_errors = 0
+        self._window_errors = 0
         kv = [('lifecycle_state', lc), ('law', self._values['law']), ('rate_hz_set', f'{rate:g}'),
               ('rate_hz_achieved', f'{w["rate_hz"]:.1f}'),
               ('period_error_p99_ms', f'{w["period_error_p99_ms"]:.3f}'),
               ('period_max_ms', f'{w["period_max_ms"]:.3f}'),
               ('compute_mean_us', f'{w["compute_mean_us"]:.1f}'), ('compute_max_us', f'{w["compute_max_us"]:.1f}'),
-              ('state_age_ms', f'{(_steady_ns() - self._latest_rx_ns) * 1e-6:.1f}' if self._latest_state else 'none')]
+              ('state_age_ms', f'{(self._clock_ns() - self._latest_rx_ns) * 1e-6:.1f}' if self._latest_state else 'none'),
+              ('clock', 'ros' if self._clock_is_ros else 'steady')]
         kv.append(('last_stale_reaction_ms', f'{self._stale_reaction_ms:.2f}'))
         kv += [(k, str(v)) for k, v in self._counters.items()]
         if self._pending:

@@ -11,6 +11,7 @@ import math
 import signal
 import sys
 import time
+import traceback
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
 from .params import ParamError, ParamSpec
@@ -216,7 +217,10 @@ class StopRequest:
 def run(make_node: Callable[[], Any], args: list[str] | None = None) -> int:
     """Create the node and spin a SingleThreadedExecutor until SIGINT/SIGTERM, then call the node's
     ``on_exit()`` (which publishes its safe last message and returns after it left the process),
-    destroy the node and shut ROS down.  Returns the process exit code."""
+    destroy the node and shut ROS down.  Returns the process exit code: 0 after a signal, 2 when the
+    node refused to start (StartupError), 1 after an unexpected exception from a callback, which is
+    logged with its traceback and still gets the safe last message (``on_exit(None)``: the executor is
+    not spun again, so the failing callback cannot run a second time on the way out)."""
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
@@ -225,8 +229,7 @@ def run(make_node: Callable[[], Any], args: list[str] | None = None) -> int:
     # Our own handlers: rclpy's would shut the context down before we could publish 0 N.
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = StopRequest()
-    signal.signal(signal.SIGINT, stop)
-    signal.signal(signal.SIGTERM, stop)
+    previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
     node = None
     code = 0
     try:
@@ -242,17 +245,40 @@ def run(make_node: Callable[[], Any], args: list[str] | None = None) -> int:
         print(f'[ERROR] {exc}', file=sys.stderr, flush=True)
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
+        _safe_exit(node)
+    except Exception as exc:  # noqa: BLE001 - any other failure still leaves the safe last message
+        code = 1
+        text = f'unexpected {type(exc).__name__}: {exc}; sending the safe last message and exiting\n' \
+               f'{traceback.format_exc()}'
         if node is not None:
             try:
-                node.on_exit(None)
-            except Exception:  # noqa: BLE001 - best effort on the way out
-                pass
+                node.get_logger().fatal(text)
+            except Exception:  # noqa: BLE001 - the logger must not stop the safe exit
+                print(f'[FATAL] {text}', file=sys.stderr, flush=True)
+        else:
+            print(f'[FATAL] {text}', file=sys.stderr, flush=True)
+        _safe_exit(node)
     finally:
         if node is not None:
-            node.destroy_node()
+            try:
+                node.destroy_node()
+            except Exception:  # noqa: BLE001 - best effort on the way out
+                pass
         if rclpy.ok():
             rclpy.shutdown()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
     return code
+
+
+def _safe_exit(node) -> None:
+    """``node.on_exit(None)``, never raising (the process is leaving anyway)."""
+    if node is None:
+        return
+    try:
+        node.on_exit(None)
+    except Exception as exc:  # noqa: BLE001 - best effort on the way out
+        print(f'[ERROR] on_exit failed: {exc!r}', file=sys.stderr, flush=True)
 
 
 class StartupError(RuntimeError):

@@ -143,21 +143,35 @@ def rclpy_context():
 
 class Recorder:
     """Messages of one topic as (receipt time on time.monotonic, msg); ``wall`` has the receipt times on
-    the system clock (to compare with header stamps)."""
+    the system clock (to compare with header stamps).  Recorded ``with_info``, ``dds`` has per message
+    (source_timestamp, received_timestamp) in ns on the system clock, both taken inside the middleware
+    (the writer's and the reader's DDS threads), so they do not include the delay of this Python
+    process in running the callback."""
 
     def __init__(self):
         self.items: list[tuple[float, object]] = []
         self.wall: list[float] = []
+        self.dds: list[tuple[int, int]] = []
         self.lock = threading.Lock()
 
     def __call__(self, msg):
+        self.add(msg)
+
+    def add(self, msg, info=None):
         with self.lock:
             self.items.append((time.monotonic(), msg))
             self.wall.append(time.time())
+            if info is not None:
+                self.dds.append((int(info['source_timestamp']), int(info['received_timestamp'])))
 
     def snapshot(self):
         with self.lock:
             return list(self.items)
+
+    def snapshot_dds(self):
+        """[(source_ns, received_ns, msg)] of a recorder made ``with_info``."""
+        with self.lock:
+            return [(s, r, m) for (s, r), (_t, m) in zip(self.dds, self.items)]
 
     def __len__(self):
         return len(self.items)
@@ -166,6 +180,7 @@ class Recorder:
         with self.lock:
             self.items.clear()
             self.wall.clear()
+            self.dds.clear()
 
 
 class Probe:
@@ -192,11 +207,13 @@ class Probe:
         self.node.destroy_node()
 
     # topics
-    def record(self, topic: str, msg_type, sensor: bool = False) -> Recorder:
+    def record(self, topic: str, msg_type, sensor: bool = False, with_info: bool = False) -> Recorder:
         from rclpy.qos import QoSProfile, qos_profile_sensor_data
         rec = Recorder()
         qos = qos_profile_sensor_data if sensor else QoSProfile(depth=1000)
-        self.node.create_subscription(msg_type, topic, rec, qos)
+        # a two-argument callback makes rclpy hand over the MessageInfo (DDS timestamps)
+        cb = (lambda msg, info: rec.add(msg, info)) if with_info else rec
+        self.node.create_subscription(msg_type, topic, cb, qos)
         return rec
 
     def publisher(self, topic: str, msg_type):

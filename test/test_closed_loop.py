@@ -66,37 +66,61 @@ def test_closed_loop_settles_and_plant_loss_zeroes_force(launch, probe, tmp_path
     assert cmds.snapshot()[-1][1].data[0] == 0.0
 
 
+# Slack on the stale reaction seen on the wire (last joint state the plant sent -> first 0 N the probe
+# received, both DDS timestamps taken in the middleware, so the probe's own scheduling is not in it) over
+# the issue's state_timeout_s + 2 periods: two loopback DDS hops (< 1 ms each) and the delay before the
+# controller's executor takes the plant's last state, which on this 2-core machine shared with another
+# test run can be one scheduler latency period (CFS: 6-24 ms).  Same figure as test_controller_node.py.
+WIRE_SLACK_S = 0.030
+KILL_UPPER_S = 5.0                  # SIGKILL: Fast DDS was seen to stall the controller 1-3 s; a hang fails
+
+
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGKILL], ids=['SIGTERM', 'SIGKILL'])
 def test_stopped_plant_commands_zero_within_timeout(launch, probe, sig):
     """Stop the plant (SIGTERM: it leaves the DDS graph cleanly; SIGKILL: it vanishes).  Asserted: the
-    controller's own measure (receipt of the last state to the first 0 N published, in /diagnostics)
-    within state_timeout_s + 2 periods, the stream on the wire ends in 0 N, diagnostics ERROR.  The
-    probe's view (signal to the first 0 N it receives) is printed, not asserted: on a loaded 2-core
-    machine the Python probe itself lags by up to ~100 ms."""
-    cmds = probe.record('/effort_controller/commands', Float64MultiArray)
+    controller's own measure (receipt of the last state to the first 0 N published, in /diagnostics) and
+    the wire's (DDS source time of the plant's last joint state to the DDS receipt of the first 0 N by the
+    probe) within state_timeout_s + 2 periods (+ WIRE_SLACK_S on the wire); the stream ends in 0 N,
+    diagnostics ERROR.  SIGKILL: the same, but the timing only within KILL_UPPER_S (see below)."""
+    from sensor_msgs.msg import JointState
+    cmds = probe.record('/effort_controller/commands', Float64MultiArray, with_info=True)
+    states = probe.record('/joint_states', JointState, with_info=True)
     diags = probe.record('/diagnostics', DiagnosticArray)
     launch('controller', params_file=CONFIG / 'controller.yaml')
     plant = launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml')
     wait_until(lambda: any(m.data[0] != 0.0 for _t, m in cmds.snapshot()), 30, what='closed loop running')
+    # the probe needs its own match with the plant (discovery may lag under load) to see the last state
+    wait_until(lambda: len(states) > 0, 10, what='joint states at the probe')
     time.sleep(1.0)
-    t_kill = plant.send(sig)
+    plant.send(sig)
     plant.wait(10)
     bound = 0.05 + 2 / 500.0
     st = wait_until(lambda: (st := latest_diag(diags, 'dsmfnnc_controller')) is not None
-                    and st.level == DiagnosticStatus.ERROR and st, 5, what='diagnostics ERROR after plant kill')
+                    and st.level == DiagnosticStatus.ERROR and st, 5 + KILL_UPPER_S,
+                    what='diagnostics ERROR after plant stop')
     internal = float(diag_values(st)['last_stale_reaction_ms']) * 1e-3
     # the probe may still be working through a backlog: wait for the stream to end in 0 N
     wait_until(lambda: (c := cmds.snapshot()) and c[-1][0] > time.monotonic() - 0.05 and c[-1][1].data[0] == 0.0,
                5, what='0 N commands')
-    after = [(t, m.data[0]) for t, m in cmds.snapshot() if t >= t_kill]
-    zero_from = next(t for i, (t, _f) in enumerate(after) if all(f == 0.0 for _t, f in after[i:]))
-    wire = zero_from - t_kill
+    sent = states.snapshot_dds()
+    assert sent, 'the probe recorded no joint states'
+    t_sent = sent[-1][0]
+    after = [(r, m.data[0]) for _s, r, m in cmds.snapshot_dds() if r >= t_sent]
+    i = len(after)
+    while i > 0 and after[i - 1][1] == 0.0:
+        i -= 1
+    assert i < len(after), after[-5:]
+    wire = (after[i][0] - t_sent) * 1e-9
     print(f'plant {signal.Signals(sig).name}: controller published 0 N {internal * 1e3:.1f} ms after the last state; '
-          f'probe saw it {wire * 1e3:.1f} ms after the kill (bound {bound * 1e3:.0f} ms)')
+          f'on the wire {wire * 1e3:.1f} ms from the last state sent to the first 0 N received '
+          f'(bound {bound * 1e3:.0f} ms, + {WIRE_SLACK_S * 1e3:.0f} ms on the wire)')
     if sig == signal.SIGKILL:
         # Fast DDS was seen to block the controller's executor for whole seconds (1-3 s) in a few runs
-        # right after a peer vanished; the bound is kept for the clean stop, the kill must still end in
-        # 0 N and ERROR (asserted above).
+        # right after a peer vanished; the issue's bound is kept for the clean stop, the kill must still
+        # end in 0 N and ERROR, and within KILL_UPPER_S, so that a hang fails.
+        assert internal <= KILL_UPPER_S
+        assert wire <= KILL_UPPER_S
         return
     assert internal <= bound
+    assert wire <= bound + WIRE_SLACK_S

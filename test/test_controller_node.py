@@ -21,7 +21,17 @@ from dsmfnnc_ros.control.base import SIGNAL_NAMES
 NODE = 'dsmfnnc_controller'
 CMD = '/effort_controller/commands'
 TILTED = (0.25, 0.0, math.radians(-10.0), 0.0)      # saturates the force (|u| = force_limit_n)
-NEAR = (0.02, 0.0, 0.01, 0.0)                         # a modest, non-zero command
+NEAR = (0.02, 0.0, 0.01, 0.0)                         # a modest, non-zero command; |s1| outside the dead zone
+ZERO = (0.0, 0.0, 0.0, 0.0)                           # s1 = 0: inside the dead zone, Theta does not move
+# Slack on the stale reaction as seen on the wire, on top of the issue's state_timeout_s + 2 periods:
+# the bound covers the controller's own reaction (age + period > timeout, checked once a period); the
+# wire adds two loopback DDS hops (< 1 ms each, measured ~0.1 ms) and the delay before the controller's
+# executor takes the last state (its receipt time is stamped in the callback, so a late callback makes the
+# internal figure look shorter than the wire's).  On this 2-core machine shared with another test run a
+# process can wait one scheduler latency period (CFS: 6-24 ms) before it runs: 30 ms covers that once.
+# Both ends are DDS timestamps (the feeder's source_timestamp, the probe's received_timestamp), so the
+# test process's own scheduling is not in the measurement.
+WIRE_SLACK_S = 0.030
 
 
 def js(x=TILTED, names=('cart_joint', 'wedge_joint')):
@@ -40,6 +50,7 @@ class Feeder:
         self.period = 1.0 / rate_hz
         self.msg = js(state)
         self.extra: list[JointState] = []       # bad messages to interleave (each sent once)
+        self.cycle: list[JointState] = []       # when set, sent in turn instead of msg
         self.last_pub = None
         self._run = True
         self.lock = threading.Lock()
@@ -50,7 +61,9 @@ class Feeder:
         nxt = time.monotonic()
         while self._run:
             with self.lock:
-                self.pub.publish(self.msg)
+                if self.cycle:
+                    self.cycle.append(self.cycle.pop(0))
+                self.pub.publish(self.cycle[-1] if self.cycle else self.msg)
                 self.last_pub = time.monotonic()
                 if self.extra:
                     self.pub.publish(self.extra.pop(0))
@@ -60,6 +73,11 @@ class Feeder:
     def set_state(self, state):
         with self.lock:
             self.msg = js(state)
+            self.cycle = []
+
+    def set_cycle(self, states):
+        with self.lock:
+            self.cycle = [js(x) for x in states]
 
     def inject(self, msgs):
         with self.lock:
@@ -75,8 +93,28 @@ def forces(rec, since=0.0):
     return [(t, m.data[0] if len(m.data) == 1 else float('nan'), len(m.data)) for t, m in rec.snapshot() if t >= since]
 
 
+def wire_reaction_s(js_rec, cmd_rec) -> tuple[float, int]:
+    """(seconds from the DDS source timestamp of the last joint state sent to the DDS receipt of the
+    first command of the final all-zero run, number of commands in between) from recorders made
+    ``with_info``."""
+    states = js_rec.snapshot_dds()
+    assert states, 'the probe recorded no joint states'
+    t_sent = states[-1][0]
+    after = [(r, m.data[0]) for _s, r, m in cmd_rec.snapshot_dds() if r >= t_sent]
+    assert after and after[-1][1] == 0.0, after[-5:]
+    i = len(after)
+    while i > 0 and after[i - 1][1] == 0.0:
+        i -= 1
+    return (after[i][0] - t_sent) * 1e-9, i
+
+
+def signal_values(rec, name, since=0.0):
+    k = SIGNAL_NAMES.index(name)
+    return [(t, m.data[k]) for t, m in rec.snapshot() if t >= since]
+
+
 def start_controller(launch, probe, feeder_state=TILTED, **params):
-    cmds = probe.record(CMD, Float64MultiArray)
+    cmds = probe.record(CMD, Float64MultiArray, with_info=True)
     diags = probe.record('/diagnostics', DiagnosticArray)
     proc = launch('controller', params_file=CONFIG / 'controller.yaml', params=params)
     feeder = Feeder(probe, 500.0, feeder_state) if feeder_state is not None else None
@@ -156,33 +194,35 @@ def test_parameters_invalid_refused_valid_applied(launch, probe):
 
 @pytest.mark.timeout(90)
 def test_stale_state_zero_within_timeout_and_error(launch, probe):
+    states = probe.record('/joint_states', JointState, with_info=True)
+    sigs = probe.record(f'/{NODE}/signals', Float64MultiArray)
     proc, cmds, diags, feeder = start_controller(launch, probe)
     time.sleep(0.5)
-    t_last = feeder.stop()
+    feeder.stop()
     time.sleep(0.5)
-    after = forces(cmds, t_last)
-    assert after, 'no commands after the joint states stopped'
-    first_zero_run = None
-    for i, (t, f, _n) in enumerate(after):
-        if all(ff == 0.0 for _t, ff, _nn in after[i:]):
-            first_zero_run = t
-            break
-    assert first_zero_run is not None, after[-10:]
-    wire = first_zero_run - t_last
-    bound = 0.05 + 2 / 500.0
+    bound = 0.05 + 2 / 500.0                      # state_timeout_s + 2 periods (shipped config: 500 Hz)
     st = wait_until(lambda: (st := latest_diag(diags, NODE)) is not None and st.level == DiagnosticStatus.ERROR
                     and st, 5, what='diagnostics ERROR')
     internal = float(diag_values(st)['last_stale_reaction_ms']) * 1e-3
-    print(f'stale reaction: {internal * 1e3:.1f} ms in the controller, {wire * 1e3:.1f} ms seen by the probe '
-          f'(bound {bound * 1e3:.0f} ms)')
+    wire, n_before = wire_reaction_s(states, cmds)
+    print(f'stale reaction: {internal * 1e3:.1f} ms in the controller, {wire * 1e3:.1f} ms on the wire (last '
+          f'state sent -> first 0 N received, {n_before} commands between; bound {bound * 1e3:.0f} ms + '
+          f'{WIRE_SLACK_S * 1e3:.0f} ms slack on the wire)')
     assert internal <= bound
+    assert wire <= bound + WIRE_SLACK_S
+    assert all(f == 0.0 for _t, f, _n in forces(cmds, time.monotonic() - 0.3))
     st = latest_diag(diags, NODE)
     assert int(diag_values(st)['stale_events']) >= 1
-    # states come back: control resumes and the error clears
-    feeder = Feeder(probe, 500.0, TILTED)
+    # states come back, and another state than before the gap: control resumes without a derivative
+    # spike (Controller.resume: the first step after the gap starts the s1 filter afresh; the state is
+    # constant, so s1_dot stays exactly 0 -- without resume it would be ~(s1_new - s1_old) / dt)
+    feeder = Feeder(probe, 500.0, NEAR)
     try:
         t_back = time.monotonic()
         wait_until(lambda: any(f != 0.0 for _t, f, _n in forces(cmds, t_back)), 5, what='control resumed')
+        wait_until(lambda: len(signal_values(sigs, 's1_dot', t_back)) >= 5, 5, what='signals after the gap')
+        after = signal_values(sigs, 's1_dot', t_back)
+        assert all(v == 0.0 for _t, v in after), after[:5]
         wait_until(lambda: (st := latest_diag(diags, NODE)) is not None and st.level == DiagnosticStatus.OK
                    and diags.snapshot()[-1][0] > t_back + 1.1, 6, what='diagnostics OK again')
     finally:
@@ -284,8 +324,17 @@ def test_lifecycle_deactivate_zero_and_autostart_false(launch, probe):
         feeder.stop()
 
 
-@pytest.mark.timeout(60)
+def _theta_norms(sigs, since):
+    return [v for _t, v in signal_values(sigs, 'theta_norm', since)]
+
+
+@pytest.mark.timeout(120)
 def test_services_and_signals_topic(launch, probe, tmp_path):
+    """The services by their effect on the adaptation as ~/signals shows it (theta_norm = ||Theta||), the
+    weights file's content, and the warm start from weights_file at configure."""
+    import shutil
+
+    import numpy as np
     sigs = probe.record(f'/{NODE}/signals', Float64MultiArray)
     proc, cmds, diags, feeder = start_controller(launch, probe, feeder_state=NEAR)
     try:
@@ -294,8 +343,13 @@ def test_services_and_signals_topic(launch, probe, tmp_path):
         assert [d.label for d in m.layout.dim] == list(SIGNAL_NAMES)
         assert len(m.data) == len(SIGNAL_NAMES) and all(math.isfinite(v) for v in m.data)
         assert m.data[SIGNAL_NAMES.index('u')] == pytest.approx(forces(cmds)[-1][1], abs=0.5)
-        r = probe.call(Trigger, f'/{NODE}/reset_adaptation')
-        assert r.success, r.message
+        # learn on NEAR (|s1| outside the dead zone), then hold still at ZERO (s1 = 0: Theta frozen)
+        wait_until(lambda: (v := _theta_norms(sigs, 0.0)) and v[-1] > 0.05, 5, what='Theta learning')
+        feeder.set_state(ZERO)
+        time.sleep(0.4)
+        learned = _theta_norms(sigs, time.monotonic() - 0.1)[-1]
+        assert learned > 0.05
+        # save: needs weights_file; the file holds the learned Theta
         r = probe.call(Trigger, f'/{NODE}/save_weights')
         assert not r.success and 'weights_file' in r.message
         wf = tmp_path / 'w.npz'
@@ -303,8 +357,27 @@ def test_services_and_signals_topic(launch, probe, tmp_path):
         assert res.successful
         r = probe.call(Trigger, f'/{NODE}/save_weights')
         assert r.success and wf.exists(), r.message
+        with np.load(wf) as data:
+            saved = float(np.linalg.norm(data['theta']))
+        assert saved > 0.05 and saved == pytest.approx(learned, rel=0.05), (saved, learned)
+        # reset: theta_norm is 0 from the next publish on (allow 0.1 s for samples already in flight)
+        r = probe.call(Trigger, f'/{NODE}/reset_adaptation')
+        assert r.success, r.message
+        t_reset = time.monotonic()
+        wait_until(lambda: (v := _theta_norms(sigs, t_reset)) and v[-1] == 0.0, 2, what='theta_norm 0 after reset')
+        time.sleep(0.3)
+        late = _theta_norms(sigs, t_reset + 0.1)
+        assert late and all(v == 0.0 for v in late), late[:5]
+        # load: the saved Theta is back
         r = probe.call(Trigger, f'/{NODE}/load_weights')
         assert r.success, r.message
+        t_load = time.monotonic()
+        time.sleep(0.4)
+        loaded = _theta_norms(sigs, t_load + 0.1)
+        assert loaded and all(v == pytest.approx(saved, rel=0.02) for v in loaded), (loaded[:3], saved)
+        warm = tmp_path / 'warm.npz'
+        shutil.copy(wf, warm)
+        # a bad file: refused with a reason, the controller keeps running
         wf.write_text('not an npz')
         r = probe.call(Trigger, f'/{NODE}/load_weights')
         assert not r.success and 'failed' in r.message
@@ -313,3 +386,372 @@ def test_services_and_signals_topic(launch, probe, tmp_path):
         assert any(f != 0.0 for t, f, _n in forces(cmds, time.monotonic() - 0.1))
     finally:
         feeder.stop()
+    assert proc.stop() == 0
+    # warm start: weights_file present at configure is loaded, theta_norm is the saved one at the first
+    # signals message (ZERO state: no adaptation moves it)
+    sigs.clear()
+    proc = launch('controller', params_file=CONFIG / 'controller.yaml', params={'weights_file': str(warm)})
+    feeder = Feeder(probe, 500.0, ZERO)
+    try:
+        wait_until(lambda: len(sigs) > 0, 30, what='signals of the warm-started controller')
+        first = _theta_norms(sigs, 0.0)[0]
+        assert first == pytest.approx(saved, rel=0.02), (first, saved)
+        assert 'warm start: FNN weights loaded' in proc.output()
+    finally:
+        feeder.stop()
+
+
+@pytest.mark.timeout(90)
+def test_huge_finite_states_never_nan_on_the_wire_and_core_errors_are_error(launch, probe):
+    """Finite but absurd joint states pass the reader (only NaN/inf are rejected there).  1e300 m/rad: the
+    core answers a finite force, so commands and signals stay finite and within the limit.  1e307
+    alternating with a normal state: the s1 derivative overflows, the core raises (and resets), the node
+    publishes 0 N for that step, counts core_errors and reports ERROR; nothing non-finite on any topic."""
+    sigs = probe.record(f'/{NODE}/signals', Float64MultiArray)
+    proc, cmds, diags, feeder = start_controller(launch, probe, feeder_state=NEAR, signals_every_n=1)
+    try:
+        feeder.set_state((1e300, 0.0, 1e300, 0.0))
+        t300 = time.monotonic()
+        time.sleep(1.0)
+        f300 = forces(cmds, t300 + 0.05)
+        assert f300 and all(math.isfinite(f) and abs(f) <= 10.0 and n == 1 for _t, f, n in f300)
+        feeder.set_cycle([NEAR, (1e307, 0.0, 1e307, 0.0)])
+        t307 = time.monotonic()
+
+        def error_seen():
+            for tt, arr in diags.snapshot():
+                for st in arr.status:
+                    if tt > t307 and st.name.startswith(NODE) and st.level == DiagnosticStatus.ERROR \
+                            and int(diag_values(st)['core_errors']) >= 1:
+                        return st
+            return None
+        st = wait_until(error_seen, 5, what='diagnostics ERROR with core_errors')
+        assert 'error' in st.message
+        assert any(f == 0.0 for _t, f, _n in forces(cmds, t307))
+    finally:
+        feeder.stop()
+    allf = forces(cmds)
+    assert all(math.isfinite(f) and abs(f) <= 10.0 and n == 1 for _t, f, n in allf)
+    assert all(math.isfinite(v) for _t, m in sigs.snapshot() for v in m.data)
+    assert len(sigs) > 100
+
+
+@pytest.mark.timeout(90)
+def test_combinations_checked_unconfigured_and_diagnostics_period_at_reconfigure(launch, probe):
+    diags = probe.record('/diagnostics', DiagnosticArray, with_info=True)
+    proc = launch('controller', params_file=CONFIG / 'controller.yaml', params={'autostart': False})
+    wait_until(lambda: probe.get_state(NODE) == 'unconfigured', 30, what='unconfigured node')
+    # unconfigured: each value is in range, the combination is not -> refused with the core's reason
+    (res,) = probe.set_params(NODE, {'k_hat_init_n': 30.0})            # k_hat_max_n is 20
+    assert not res.successful and 'k_hat_init_n' in res.reason and 'k_hat_max_n' in res.reason, res.reason
+    (res,) = probe.set_params(NODE, {'state_timeout_s': 0.001})        # < 2 / 500 Hz
+    assert not res.successful and 'state_timeout_s' in res.reason, res.reason
+    assert probe.get_params(NODE, ['k_hat_init_n', 'state_timeout_s']) == [6.25, 0.05]
+    assert probe.change_state(NODE, Transition.TRANSITION_CONFIGURE)
+    assert probe.change_state(NODE, Transition.TRANSITION_ACTIVATE)
+    # configured: a live change that breaks the combination is refused too
+    (res,) = probe.set_params(NODE, {'rate_hz': 20.0})                 # needs state_timeout_s >= 0.1
+    assert not res.successful and 'state_timeout_s' in res.reason, res.reason
+    # diagnostics_period_s: stored while inactive, applied by the reconfigure
+    assert probe.change_state(NODE, Transition.TRANSITION_DEACTIVATE)
+    wait_until(lambda: len(diags) >= 4, 10, what='diagnostics at the shipped period')
+    (res,) = probe.set_params(NODE, {'diagnostics_period_s': 0.25})
+    assert res.successful
+    t_set = time.time_ns()
+    for tid in (Transition.TRANSITION_CLEANUP, Transition.TRANSITION_CONFIGURE):
+        assert probe.change_state(NODE, tid), tid
+    t_conf = time.time_ns()
+
+    def received(since_ns):
+        return [r for _s, r, arr in diags.snapshot_dds() if r > since_ns
+                and any(st.name.startswith(NODE) for st in arr.status)]
+    before = received(0)
+    before = [r for r in before if r < t_set]
+    gaps_before = [(b - a) * 1e-9 for a, b in zip(before, before[1:])]
+    wait_until(lambda: len(received(t_conf)) >= 8, 10, what='diagnostics after reconfigure')
+    rx = received(t_conf)
+    gaps = sorted((b - a) * 1e-9 for a, b in zip(rx, rx[1:]))
+    median = gaps[len(gaps) // 2]
+    print(f'diagnostics period: {sorted(gaps_before)} before, median {median:.3f} s after the reconfigure')
+    assert gaps_before and min(gaps_before) > 0.7          # the shipped 1 s
+    assert median == pytest.approx(0.25, abs=0.06)
+
+
+@pytest.mark.timeout(90)
+def test_sim_time_staleness_follows_the_ros_clock(launch, probe):
+    """use_sim_time: /clock published by the test.  While the simulation is paused no time passes for
+    the controller, so a state received just before the pause is still fresh when the clock moves on
+    by 10 ms, however long the pause was in wall time; 200 ms of ROS time later it is stale (0 N)."""
+    from rosgraph_msgs.msg import Clock as ClockMsg
+    cmds = probe.record(CMD, Float64MultiArray)
+    clock_pub = probe.publisher('/clock', ClockMsg)
+    state_pub = probe.publisher('/joint_states', JointState)
+    sim = [1000.0]
+    lock = threading.Lock()
+    run = [True]
+
+    def publish_clock(t):
+        m = ClockMsg()
+        m.clock.sec = int(t)
+        m.clock.nanosec = int(round((t - int(t)) * 1e9))
+        clock_pub.publish(m)
+
+    def loop():                          # sim time at the wall rate, a joint state every 2 ms of it
+        while run[0]:
+            with lock:
+                sim[0] += 0.002
+                publish_clock(sim[0])
+                state_pub.publish(js(TILTED))
+            time.sleep(0.002)
+    th = threading.Thread(target=loop, daemon=True)
+    proc = launch('controller', params_file=CONFIG / 'controller.yaml', params={'use_sim_time': True})
+    th.start()
+    try:
+        wait_until(lambda: any(f != 0.0 for _t, f, _n in forces(cmds)), 30, what='non-zero commands on sim time')
+        time.sleep(0.3)
+    finally:
+        run[0] = False
+        th.join(2)
+    t_pause = time.monotonic()
+    time.sleep(0.6)                      # 0.6 s of wall time: stale on a steady clock (timeout 50 ms)
+    assert not forces(cmds, t_pause + 0.1), 'commands while ROS time stood still'
+    t_frozen = sim[0]
+    for dt_ms, fresh in ((10, True), (200, False)):
+        t0 = time.monotonic()
+        for _ in range(3):
+            publish_clock(t_frozen + dt_ms * 1e-3)
+            time.sleep(0.02)
+        time.sleep(0.3)
+        got = forces(cmds, t0)
+        assert got, f'no command after ROS time moved by {dt_ms} ms'
+        if fresh:
+            assert all(f != 0.0 for _t, f, _n in got), got
+        else:
+            assert got[-1][1] == 0.0, got
+    assert proc.alive()
+
+
+# ---------------------------------------------------------------------------------------------------
+# In-process tests: a ControllerNode in the test's own rclpy context, never spun; its callbacks are
+# called directly and its publishers replaced by recorders, so these checks do not depend on timing.
+class _Pub:
+    def __init__(self):
+        self.msgs = []
+
+    def publish(self, msg):
+        self.msgs.append(list(msg.data) if hasattr(msg, 'data') else msg)
+
+
+@pytest.fixture
+def inproc(rclpy_context):
+    from rclpy.parameter import Parameter
+
+    from dsmfnnc_ros.controller_node import ControllerNode
+    nodes = []
+
+    def make(**params):
+        params.setdefault('autostart', False)
+        params.setdefault('command_topic', '/inproc_test/commands')
+        n = ControllerNode(context=rclpy_context, namespace='inproc_test',
+                           parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+        nodes.append(n)
+        return n
+
+    yield make
+    for n in nodes:
+        n.destroy_node()
+
+
+def _arm(node):
+    """configure + activate, then swap the publishers for recorders; returns (cmd, signals, diag)."""
+    node.trigger_configure()
+    assert node._state_machine.current_state[1] == 'inactive'
+    node.trigger_activate()
+    assert node._state_machine.current_state[1] == 'active'
+    # the node is never spun: its timers do not fire, the test ticks by hand
+    cmd, sig, diag = _Pub(), _Pub(), _Pub()
+    node._cmd_pub, node._sig_pub, node._diag_pub = cmd, sig, diag
+    return cmd, sig, diag
+
+
+def _diag(node, diag):
+    node._publish_diagnostics()
+    st = diag.msgs[-1].status[0]
+    return st, diag_values(st)
+
+
+def test_inproc_nonfinite_force_and_signals_are_zero_counted_and_error(inproc):
+    n = inproc(signals_every_n=1)
+    cmd, sig, diag = _arm(n)
+    n._on_joint_state(js(NEAR))
+    n._on_tick()
+    assert cmd.msgs[-1][0] != 0.0 and math.isfinite(cmd.msgs[-1][0]) and len(sig.msgs) == 1
+    # (hand-ticked: the achieved rate is low, so WARN, never ERROR)
+    assert _diag(n, diag)[0].level != DiagnosticStatus.ERROR
+    real_step = n._ctrl.step
+    # a law answering NaN: 0 N, counted, and the window is ERROR
+    n._ctrl.step = lambda state, dt: float('nan')
+    n._on_tick()
+    assert cmd.msgs[-1] == [0.0]
+    st, v = _diag(n, diag)
+    assert st.level == DiagnosticStatus.ERROR and v['nonfinite_outputs'] == '1', (st.message, v)
+    # non-finite internal signals: the sample is dropped (never NaN on ~/signals), counted, ERROR
+    def step_bad_signals(state, dt):
+        u = real_step(state, dt)
+        n._ctrl.signals[0] = float('inf')
+        return u
+    n._ctrl.step = step_bad_signals
+    n_sig = len(sig.msgs)
+    n._on_tick()
+    assert len(sig.msgs) == n_sig
+    st, v = _diag(n, diag)
+    assert st.level == DiagnosticStatus.ERROR and v['nonfinite_signals'] == '1'
+    # the real core on a huge but finite state whose derivative overflows: ValueError -> 0 N, ERROR
+    n._ctrl.step = real_step
+    n._on_tick()
+    n._on_joint_state(js((1e307, 0.0, 1e307, 0.0)))
+    n._on_tick()
+    assert cmd.msgs[-1] == [0.0]
+    st, v = _diag(n, diag)
+    assert st.level == DiagnosticStatus.ERROR and int(v['core_errors']) >= 1
+    assert all(math.isfinite(x) for m in cmd.msgs for x in m)
+    assert all(math.isfinite(x) for m in sig.msgs for x in m)
+    # the window after: a normal state, normal force, OK again
+    n._on_joint_state(js(NEAR))
+    n._on_tick()
+    assert cmd.msgs[-1][0] != 0.0
+    assert _diag(n, diag)[0].level != DiagnosticStatus.ERROR
+
+
+def test_inproc_sim_time_drives_dt_staleness_and_resume(inproc):
+    """use_sim_time: the receipt time and the staleness are on the ROS clock (here set by hand), so
+    wall time spent while the simulation is paused does not make a state stale; after a stale gap
+    the first step has no s1 derivative (Controller.resume)."""
+    from rclpy.time import Time
+    n = inproc(use_sim_time=True, signals_every_n=1, state_timeout_s=0.05, rate_hz=500.0)
+    cmd, sig, diag = _arm(n)
+    assert n._clock_is_ros and _diag(n, diag)[1]['clock'] == 'ros'
+    clock = n.get_clock()
+    t = [100.0]
+
+    def at(sec):
+        t[0] = sec
+        clock.set_ros_time_override(Time(nanoseconds=int(sec * 1e9), clock_type=clock.clock_type))
+    s1_dot = SIGNAL_NAMES.index('s1_dot')
+    at(100.0)
+    n._on_joint_state(js(TILTED))
+    for k in range(1, 6):
+        at(100.0 + 0.002 * k)
+        n._on_tick()
+    assert cmd.msgs[-1][0] != 0.0
+    time.sleep(0.2)                      # wall time passes; ROS time does not: still fresh
+    at(100.0 + 0.012)
+    n._on_tick()
+    assert cmd.msgs[-1][0] != 0.0 and not n._stale
+    at(100.0 + 0.060)                    # 60 ms of ROS time since the state: stale
+    n._on_tick()
+    assert cmd.msgs[-1] == [0.0] and n._stale
+    assert float(_diag(n, diag)[1]['last_stale_reaction_ms']) == pytest.approx(60.0, abs=0.01)
+    # fresh again with a different state: no derivative spike on the first step after the gap
+    at(101.0)
+    n._on_joint_state(js(NEAR))
+    at(101.002)
+    n._on_tick()
+    assert cmd.msgs[-1][0] != 0.0 and not n._stale
+    assert sig.msgs[-1][s1_dot] == 0.0, sig.msgs[-1]
+    # dt comes from the ROS clock: a 2 ms ROS step gives the same s1_dot whatever the wall time was
+    at(101.004)
+    n._on_joint_state(js((0.02, 0.0, 0.012, 0.0)))
+    time.sleep(0.05)
+    n._on_tick()
+    ref = build_ref_s1_dot(NEAR, (0.02, 0.0, 0.012, 0.0), 0.002)
+    assert sig.msgs[-1][s1_dot] == pytest.approx(ref, rel=1e-9)
+
+
+def build_ref_s1_dot(a, b, dt):
+    """s1_dot after one step on a, resume, and one step on b dt later, computed by a fresh core."""
+    from dsmfnnc_ros.control import build_controller
+    c = build_controller({})
+    c.step(list(a), dt)
+    c.step(list(b), dt)
+    return float(c.signals[SIGNAL_NAMES.index('s1_dot')])
+
+
+def test_inproc_steady_clock_without_sim_time(inproc):
+    from dsmfnnc_ros.controller_node import _steady_ns
+    n = inproc()
+    _arm(n)
+    assert not n._clock_is_ros and n._clock_ns is _steady_ns
+    n._on_joint_state(js(NEAR))
+    assert abs(n._latest_rx_ns - time.monotonic_ns()) < 1e9
+
+
+def test_inproc_diagnostics_period_rebuilt_at_configure_and_combination_checks(inproc):
+    from rclpy.parameter import Parameter
+    n = inproc()
+    assert n._diag_timer.timer_period_ns == 1_000_000_000
+    # unconfigured: the merged set must build a controller
+    for name, value, word in (('k_hat_init_n', 30.0, 'k_hat_max_n'), ('state_timeout_s', 0.001, 'two control')):
+        (res,) = n.set_parameters([Parameter(name, value=value)])
+        assert not res.successful and name in res.reason and word in res.reason, res.reason
+    (res,) = n.set_parameters([Parameter('diagnostics_period_s', value=0.25)])
+    assert res.successful
+    assert n._diag_timer.timer_period_ns == 1_000_000_000          # pending until configure
+    _arm(n)
+    assert n._diag_timer.timer_period_ns == 250_000_000
+    # configured: live changes go through the core (rate_hz 20 Hz needs a timeout >= 0.1 s)
+    (res,) = n.set_parameters([Parameter('rate_hz', value=20.0)])
+    assert not res.successful and 'state_timeout_s' in res.reason, res.reason
+    res = n.set_parameters_atomically([Parameter('rate_hz', value=20.0), Parameter('state_timeout_s', value=0.2)])
+    assert res.successful, res.reason
+    assert n._ctrl.gains['rate_hz'] == 20.0 and n._timer.timer_period_ns == 50_000_000
+    # a reconfigure param is checked against the merged set too (and refused when it cannot build)
+    (res,) = n.set_parameters([Parameter('law', value='lqr')])
+    assert res.successful
+    assert n._pending == {'law': 'lqr'}
+
+
+@pytest.mark.timeout(60)
+def test_run_unexpected_exception_sends_safe_last_message_and_exits_nonzero(probe, capfd):
+    """node_common.run in this process (default rclpy context; the probe has its own): a callback that
+    raises something other than StartupError / KeyboardInterrupt still gets on_exit (its safe 0 N on the
+    wire), the exception is logged, ROS is shut down and the exit code is non-zero."""
+    import rclpy
+    from rclpy.node import Node
+
+    from dsmfnnc_ros.node_common import run
+    topic = f'/run_test_{id(probe)}/commands'
+    rec = probe.record(topic, Float64MultiArray)
+    exits = []
+
+    class Boom(Node):
+        def __init__(self):
+            super().__init__('run_exception_test')
+            self.pub = self.create_publisher(Float64MultiArray, topic, 10)
+            self.ticks = 0
+            self.create_timer(0.01, self._tick)
+
+        def _tick(self):
+            self.pub.publish(Float64MultiArray(data=[5.0]))
+            self.ticks += 1
+            # raise once the probe is matched and has seen some non-zero commands
+            if self.ticks > 500 or (self.pub.get_subscription_count() > 0 and len(rec) >= 5):
+                raise RuntimeError('boom from a timer callback')
+
+        def on_exit(self, executor):
+            exits.append(executor)
+            for _ in range(3):
+                self.pub.publish(Float64MultiArray(data=[0.0]))
+                time.sleep(0.02)
+            time.sleep(0.1)
+
+    handler = signal.getsignal(signal.SIGINT)
+    code = run(Boom, ['run_exception_test'])
+    assert code == 1
+    assert exits == [None]                       # called once, without spinning the failed executor
+    assert not rclpy.ok()                        # the default context was shut down
+    assert signal.getsignal(signal.SIGINT) is handler     # the process's handlers are back
+    wait_until(lambda: len(rec) and rec.snapshot()[-1][1].data[0] == 0.0, 3, what='0 N after the exception')
+    assert any(m.data[0] == 5.0 for _t, m in rec.snapshot())
+    err = capfd.readouterr().err
+    assert 'boom from a timer callback' in err and 'RuntimeError' in err, err[-2000:]
