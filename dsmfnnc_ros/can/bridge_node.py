@@ -34,7 +34,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
-from ..node_common import StartupError, declare_from_schema, run, validate_changes
+from ..node_common import DDS_TRANSPORT_ENV, StartupError, declare_from_schema, run, validate_changes
 from ..params import ParamError
 from .bridge_core import CommandGate, EncoderPipeline
 from .frames import (DRIVE_ENABLED, DRIVE_FAULT, DRIVE_STATE_NAMES, FAULT_NAMES, DriveStatus, EncoderSample,
@@ -45,12 +45,6 @@ from .params import BRIDGE_PARAMS, BRIDGE_SPECS, check_consistency, parse_mappin
 NODE_NAME = 'seesaw_can_bridge'
 OK, WARN, ERROR, STALE = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR, DiagnosticStatus.STALE
 STATUS_STALE_S = 0.25       # DriveStatus (100 Hz) older than this is not trusted for re-arming
-#: Fast DDS transports of the bridge process unless the environment says otherwise (docs/can.md,
-#: "The bridge and DDS"): with the shared-memory transport a publish() into the port of a peer that
-#: was SIGKILLed while holding that port's interprocess mutex blocks for 1 s (Fast DDS builds boost
-#: interprocess with a 1000 ms lock timeout) and rclpy holds the GIL meanwhile, so the CAN threads
-#: stop too.  UDPv4 on loopback has no cross-process lock.
-DDS_TRANSPORT_ENV, DDS_TRANSPORT_DEFAULT = 'FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4'
 
 
 class CanBridgeNode(Node):
@@ -323,9 +317,7 @@ class CanBridgeNode(Node):
 
 
 def main(args=None) -> int:
-    # read by Fast DDS when rclpy.init creates the participant, so it must be set before run()
-    os.environ.setdefault(DDS_TRANSPORT_ENV, DDS_TRANSPORT_DEFAULT)
-    code = run(CanBridgeNode, args)
+    code = run(CanBridgeNode, args)      # run() picks the UDPv4 DDS transport (node_common.run)
     raise SystemExit(code)
 
 
