@@ -216,8 +216,14 @@ class Probe:
         self.node.create_subscription(msg_type, topic, cb, qos)
         return rec
 
-    def publisher(self, topic: str, msg_type):
-        return self.node.create_publisher(msg_type, topic, 10)
+    def publisher(self, topic: str, msg_type, matched: int = 0, timeout: float = 10.0):
+        """A publisher; with ``matched`` > 0, wait until that many subscriptions are matched, so that
+        nothing published right after is lost to discovery."""
+        pub = self.node.create_publisher(msg_type, topic, 10)
+        if matched:
+            wait_until(lambda: pub.get_subscription_count() >= matched, timeout,
+                       what=f'{matched} subscription(s) on {topic}')
+        return pub
 
     # services
     def call(self, srv_type, name: str, request=None, timeout: float = 10.0):

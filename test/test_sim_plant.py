@@ -29,7 +29,7 @@ def test_sim_plant_states_commands_reset_params(launch, probe):
     snap = states.snapshot()
     assert abs(snap[-1][1].position[0] - 0.25) > 0.01 or abs(snap[-1][1].position[1] + math.radians(10)) > 0.01
     assert all(abs(m.position[1]) <= math.radians(12.0) + 1e-9 and abs(m.position[0]) <= 0.4 + 1e-9 for _t, m in snap)
-    pub = probe.publisher('/effort_controller/commands', Float64MultiArray)
+    pub = probe.publisher('/effort_controller/commands', Float64MultiArray, matched=1)
     for data in ([1.0, 2.0], [], [float('nan')], [float('inf')]):
         pub.publish(Float64MultiArray(data=data))
         time.sleep(0.01)
