@@ -23,6 +23,7 @@
   <exec_depend>python3-cantools-pip</exec_depend>
   <exec_depend>python3-serial</exec_depend>
 
+  <test_depend>rosgraph_msgs</test_depend>
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-pytest-timeout</test_depend>
   <test_depend>python3-psutil</test_depend>
