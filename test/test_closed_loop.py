@@ -38,7 +38,7 @@ def test_closed_loop_settles_and_plant_loss_zeroes_force(launch, probe, tmp_path
     traj = tmp_path / 'traj.csv'
     cmds = probe.record('/effort_controller/commands', Float64MultiArray)
     diags = probe.record('/diagnostics', DiagnosticArray)
-    ctrl = launch('controller', params_file=CONFIG / 'controller.yaml')
+    launch('controller', params_file=CONFIG / 'controller.yaml')
     wait_until(lambda: len(cmds) > 10, 30, what='controller running (0 N while waiting for states)')
     assert all(m.data[0] == 0.0 for _t, m in cmds.snapshot()), 'non-zero force without joint states'
     plant = launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml', params={'trajectory_file': str(traj)})

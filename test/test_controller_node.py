@@ -439,7 +439,7 @@ def test_huge_finite_states_never_nan_on_the_wire_and_core_errors_are_error(laun
 @pytest.mark.timeout(90)
 def test_combinations_checked_unconfigured_and_diagnostics_period_at_reconfigure(launch, probe):
     diags = probe.record('/diagnostics', DiagnosticArray, with_info=True)
-    proc = launch('controller', params_file=CONFIG / 'controller.yaml', params={'autostart': False})
+    launch('controller', params_file=CONFIG / 'controller.yaml', params={'autostart': False})
     wait_until(lambda: probe.get_state(NODE) == 'unconfigured', 30, what='unconfigured node')
     # unconfigured: each value is in range, the combination is not -> refused with the core's reason
     (res,) = probe.set_params(NODE, {'k_hat_init_n': 30.0})            # k_hat_max_n is 20

@@ -1,6 +1,5 @@
 """Closed-loop outcomes the control core must reach (issue 2), measured in simulation."""
 import json
-import math
 import subprocess
 import sys
 

@@ -10,7 +10,7 @@ from conftest import CONFIG
 
 from dsmfnnc_ros.controller_node import ALL_SPECS, NODE_PARAMS
 from dsmfnnc_ros.node_common import JointStateReader, LoopStats, descriptor_text, make_descriptor
-from dsmfnnc_ros.params import CONTROLLER_PARAMS, CONTROLLER_SPECS
+from dsmfnnc_ros.params import CONTROLLER_SPECS
 from sim_plant_node.node import SIM_SPECS
 from sim_plant_node.plants import make_plant
 

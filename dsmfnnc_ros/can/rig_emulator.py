@@ -38,10 +38,10 @@ from typing import Any, Sequence
 import yaml
 
 from ..params import ParamError, ParamSpec, parse_text_value
-from .frames import (COMMAND, DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_FAULT, FAULT_COMMAND_TIMEOUT,
+from .frames import (DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_FAULT, FAULT_COMMAND_TIMEOUT,
                      FAULT_COUNTER_FROZEN, FAULT_NONE, DriveCommand, FrameMap, FrameMapError, Rejected)
 from .link import CanLink
-from .params import EMULATOR_PARAMS, EMULATOR_SPECS, check_consistency, parse_mapping
+from .params import EMULATOR_PARAMS, check_consistency, parse_mapping
 
 NAME = 'rig_emulator'
 

@@ -19,7 +19,7 @@ import scipy.linalg
 
 from ..params import ParamError
 from .base import Controller
-from .dsmfnnc import SurfaceState, check_surface_gains
+from .dsmfnnc import SurfaceState
 from .surfaces import decoupled_surfaces, linear_surface_row, pair_indices, sat
 
 
@@ -31,9 +31,6 @@ class _Decoupled(Controller):
     def __init__(self, gains):
         self.surf = SurfaceState()
         super().__init__(gains)
-
-    def _check(self, g):
-        check_surface_gains(g)
 
     def _apply_gains(self):
         self.idx = pair_indices(self.gains['main_pair'])

@@ -50,12 +50,6 @@ class SurfaceState:
         return self.s1_dot
 
 
-def check_surface_gains(g: Mapping[str, Any]) -> None:
-    """Cross-parameter checks common to the decoupled laws (ranges are checked by the schema)."""
-    if g['z_max'] > 0 and g['phi_z'] <= 0:  # pragma: no cover - schema already refuses phi_z <= 0
-        raise ParamError('phi_z', 'must be > 0')
-
-
 class Dsmfnnc(Controller):
     name = 'dsmfnnc'
     needs_model = False
@@ -70,7 +64,6 @@ class Dsmfnnc(Controller):
 
     # -- parameters ------------------------------------------------------------------------------
     def _check(self, g):
-        check_surface_gains(g)
         if g['k_hat_init_n'] > g['k_hat_max_n']:
             raise ParamError('k_hat_init_n', f'{g["k_hat_init_n"]} exceeds k_hat_max_n = {g["k_hat_max_n"]}')
 

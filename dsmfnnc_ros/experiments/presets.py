@@ -59,7 +59,6 @@ def preset(plant_name: str, law: str, force_limit_n: float) -> dict[str, Any]:
     values = defaults()
     values.update(PRESETS[plant_name])
     values['law'] = law
-    values.setdefault('model_plant', plant_name)
     values['model_plant'] = plant_name
     values['force_limit_n'] = float(force_limit_n)
     return values
