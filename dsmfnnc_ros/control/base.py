@@ -12,7 +12,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from ..params import CONTROLLER_SPECS, ParamError
+from ..params import ParamError, validate
 
 #: order of ``Controller.signals`` (also the order of the controller node's signals topic)
 SIGNAL_NAMES = ('s1', 's1_dot', 's2', 'z', 'u_eq', 'u_hit', 'k_hat', 'theta_norm', 'u_unsat', 'u')
@@ -44,11 +44,7 @@ class Controller:
         """Validate and take new parameter values (a full or partial dict).  Raises ParamError naming
         the parameter and leaves the controller unchanged if any value or combination is invalid."""
         merged = dict(self.gains)
-        for name, value in gains.items():
-            spec = CONTROLLER_SPECS.get(name)
-            if spec is None:
-                raise ParamError(name, 'unknown parameter')
-            merged[name] = spec.validate(value)
+        merged.update(validate(gains))
         check_loop_params(merged)
         self._check(merged)
         previous = self.gains

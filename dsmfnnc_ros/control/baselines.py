@@ -20,7 +20,7 @@ import scipy.linalg
 from ..params import ParamError
 from .base import Controller
 from .dsmfnnc import SurfaceState
-from .surfaces import decoupled_surfaces, linear_surface_row, pair_indices, sat
+from .surfaces import linear_surface_row, pair_indices, sat
 
 
 class _Decoupled(Controller):
@@ -41,11 +41,7 @@ class _Decoupled(Controller):
     resume = reset
 
     def _surfaces(self, state, dt):
-        g = self.gains
-        s1, s2, z = decoupled_surfaces(state, self.idx, g['c1'], g['c2'], g['phi_z'], g['z_max'], g['z_sign'])
-        s1_dot = self.surf.update(s1, dt, g['s1_dot_filter_tau_s'])
-        sig = self.signals
-        sig[0], sig[1], sig[2], sig[3] = s1, s1_dot, s2, z
+        s1, _, s2, z = self.surf.step(state, self.idx, self.gains, dt, self.signals)
         return s1, s2, z
 
     def _finish(self, u_eq, u_hit):
@@ -69,7 +65,7 @@ class Dsmc(_Decoupled):
         s1, s2, _ = self._surfaces(state, dt)
         im, vm, is_, vs = self.idx
         f = self.model._accelerations(state, 0.0, 0.0)      # (f of pair 0, f of pair 1)
-        b = self.model.input_gain(state)
+        b = self.model.input_gain(state, f)
         fm, fs = (f[0], f[1]) if g['main_pair'] == 0 else (f[1], f[0])
         bm, bs = (b[0], b[1]) if g['main_pair'] == 0 else (b[1], b[0])
         kz = g['z_sign'] * g['z_max'] / g['phi_z'] if abs(s2) < g['phi_z'] else 0.0

@@ -49,6 +49,13 @@ class SurfaceState:
         self.s1_prev = s1
         return self.s1_dot
 
+    def step(self, state, idx, g, dt: float, signals) -> tuple[float, float, float, float]:
+        """(s1, s1_dot, s2, z): eqs. 2, 3, 12 and the filtered s1 derivative, also put in signals[0:4]."""
+        s1, s2, z = decoupled_surfaces(state, idx, g['c1'], g['c2'], g['phi_z'], g['z_max'], g['z_sign'])
+        s1_dot = self.update(s1, dt, g['s1_dot_filter_tau_s'])
+        signals[0], signals[1], signals[2], signals[3] = s1, s1_dot, s2, z
+        return s1, s1_dot, s2, z
+
 
 class Dsmfnnc(Controller):
     name = 'dsmfnnc'
@@ -127,8 +134,8 @@ class Dsmfnnc(Controller):
     # -- the law ----------------------------------------------------------------------------------
     def _step(self, state, dt: float) -> float:
         g = self.gains
-        s1, s2, z = decoupled_surfaces(state, self.idx, g['c1'], g['c2'], g['phi_z'], g['z_max'], g['z_sign'])
-        s1_dot = self.surf.update(s1, dt, g['s1_dot_filter_tau_s'])
+        sig = self.signals
+        s1, s1_dot, _, _ = self.surf.step(state, self.idx, g, dt, sig)
         b1_sign = g['b1_sign']
         u_fnn = self.fnn.output(s1, s1_dot)
         u_hit = -self.k_hat * b1_sign * sat(s1 / g['phi1'])
@@ -143,8 +150,6 @@ class Dsmfnnc(Controller):
                 self.fnn.adapt(s1, b1_sign, g['eta_theta_per_s'], dt, g['theta_max_n'])
                 k += g['eta_k_per_s'] * abs(s1) * dt
         self.k_hat = min(max(k, 0.0), g['k_hat_max_n'])
-        sig = self.signals
-        sig[0], sig[1], sig[2], sig[3] = s1, s1_dot, s2, z
         sig[4], sig[5], sig[6] = u_fnn, u_hit, self.k_hat
         sig[7] = math.sqrt(float(self.fnn.theta.dot(self.fnn.theta)))
         sig[8], sig[9] = u_unsat, u

@@ -159,9 +159,11 @@ class Plant:
         self.active_contacts = self.apply_contacts(out) if self.contacts else []
         return out
 
-    def input_gain(self, x: Sequence[float]) -> tuple[float, float]:
-        """(d(dx2/dt)/du, d(dx4/dt)/du) at x, ignoring saturation and contacts (plants are affine in u)."""
-        a0 = self._accelerations(x, 0.0, 0.0)
+    def input_gain(self, x: Sequence[float], a0: tuple[float, float] | None = None) -> tuple[float, float]:
+        """(d(dx2/dt)/du, d(dx4/dt)/du) at x, ignoring saturation and contacts (plants are affine in u);
+        ``a0``: the free accelerations at u = d = 0 if the caller has them already."""
+        if a0 is None:
+            a0 = self._accelerations(x, 0.0, 0.0)
         a1 = self._accelerations(x, 1.0, 0.0)
         return a1[0] - a0[0], a1[1] - a0[1]
 
