@@ -49,9 +49,6 @@ NODE_PARAMS: tuple[ParamSpec, ...] = (
 NODE_SPECS = {p.name: p for p in NODE_PARAMS}
 ALL_SPECS = {**CONTROLLER_SPECS, **NODE_SPECS}
 
-#: controller params the node itself acts on when they change (besides handing them to the core)
-_WIRING = ('rate_hz', 'state_timeout_s', 'cart_joint', 'wedge_joint')
-
 OK, WARN, ERROR, STALE = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR,
                           DiagnosticStatus.STALE)
 
@@ -240,7 +237,7 @@ class ControllerNode(LifecycleNode):
 
     def _resume_core(self) -> None:
         # Controller.resume (core): forget the filters, keep the adaptation
-        if self._ctrl is not None and hasattr(self._ctrl, 'resume'):
+        if self._ctrl is not None:
             self._ctrl.resume()
 
     def _make_timer(self) -> None:

@@ -34,10 +34,11 @@ from dsmfnnc_ros.params import PLANT_NAMES, ParamError, ParamSpec
 
 from .disturbance import parse_disturbance
 from .plants import make_plant
+from .plants.seesaw_lagrange import X0_PAPER
 from .sensor import SensorModel
 
 NODE_NAME = 'seesaw_sim'
-_X0 = [0.25, 0.0, math.radians(-10.0), 0.0]
+_X0 = list(X0_PAPER)
 
 SIM_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('plant', 'string', 'seesaw_lagrange', 'plant model (read-only: restart to change)',

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
-from .frames import DRIVE_FAULT, EncoderSample
+from .frames import DRIVE_FAULT, EncoderSample, counter_next
 from .timing import ClockMap, FilteredDifferentiator
 
 
@@ -65,7 +65,7 @@ class CommandGate:
         if self.was_fresh and not fresh:
             self.counters['stale_events'] += 1
         self.was_fresh = fresh
-        self.counter = (self.counter + 1) % self.counter_modulus
+        self.counter = counter_next(self.counter, self.counter_modulus)
         if drive_state == DRIVE_FAULT:
             if not self._fault_seen:               # one count per fault episode
                 self._fault_seen = True
@@ -90,7 +90,7 @@ class CommandGate:
         return 're-armed: the drive is enabled again by the next fresh command once it reports no fault'
 
     def zero_frame(self) -> tuple[float, bool, int]:
-        self.counter = (self.counter + 1) % self.counter_modulus
+        self.counter = counter_next(self.counter, self.counter_modulus)
         return 0.0, False, self.counter
 
 

@@ -12,6 +12,8 @@ from typing import Any
 
 import yaml
 
+from sim_plant_node.plants.seesaw_lagrange import X0_PAPER
+
 from ..params import ParamError, ParamSpec, markdown_table
 
 WEDGE_COUNTS_PER_RAD = 4096 * 4 / (2 * math.pi)
@@ -122,7 +124,7 @@ EMULATOR_ONLY: tuple[ParamSpec, ...] = (
     _s('plant', 'seesaw_lagrange', 'plant model of the rig (sim_plant_node.plants)', group='plant'),
     ParamSpec('plant_params', 'string', '{}', 'plant parameter overrides as a YAML/JSON mapping, e.g. '
               '"{I: 0.1, B: 3}"', group='plant'),
-    ParamSpec('x0', 'double_array', [0.25, 0.0, math.radians(-10.0), 0.0],
+    ParamSpec('x0', 'double_array', list(X0_PAPER),
               'initial state (x, x_dot, theta, theta_dot), default the paper\'s x = 0.25 m, theta = -10 deg',
               'm, m/s, rad, rad/s', length=4, group='plant'),
     ParamSpec('hold_until_enabled', 'bool', True, 'hold the plant at x0 (an operator holding the wedge) '

@@ -38,8 +38,8 @@ from typing import Any, Sequence
 import yaml
 
 from ..params import ParamError, ParamSpec, parse_text_value
-from .frames import (DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_FAULT, FAULT_COMMAND_TIMEOUT,
-                     FAULT_COUNTER_FROZEN, FAULT_NONE, DriveCommand, FrameMap, FrameMapError, Rejected)
+from .frames import (DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_FAULT, FAULT_COMMAND_TIMEOUT, FAULT_COUNTER_FROZEN,
+                     FAULT_NONE, DriveCommand, FrameMap, FrameMapError, Rejected, counter_next)
 from .link import CanLink
 from .params import EMULATOR_PARAMS, check_consistency, parse_mapping
 
@@ -302,7 +302,7 @@ class RigEmulator:
                     st, fc = self.drive.state, self.drive.fault_code
                 self.link.send(self.frames.encode_status(st, fc, force / v['force_constant_n_per_a'],
                                                          self.status_counter, timestamp=stamp))
-                self.status_counter = (self.status_counter + 1) % self.frames.status_counter_modulus
+                self.status_counter = counter_next(self.status_counter, self.frames.status_counter_modulus)
             if csv and k % log_every == 0:
                 x = self.x
                 csv.write(f'{now:.6f},{x[0]:.6f},{x[1]:.6f},{x[2]:.7f},{x[3]:.6f},{force:.4f},{last_state}\n')

@@ -22,6 +22,10 @@ import numpy as np
 from .base import Contact, JointMap, Plant
 
 
+#: the paper's experiment (Fig. 17): x = 0.25 m, theta = -10 deg, at rest
+X0_PAPER = (0.25, 0.0, math.radians(-10.0), 0.0)
+
+
 @dataclass(frozen=True)
 class SeesawParams:
     m: float = 0.46          # cart mass, kg [paper]
@@ -54,7 +58,7 @@ class SeesawLagrange(Plant):
         return (Contact('track_end', 0, 1, p.track_limit), Contact('tilt_stop', 2, 3, p.tilt_limit))
 
     def x0_paper(self) -> np.ndarray:
-        return np.array([0.25, 0.0, math.radians(-10.0), 0.0])
+        return np.array(X0_PAPER)
 
     def settle_bands(self) -> dict[int, float]:
         return {0: 0.01, 2: math.radians(0.5)}
