@@ -29,8 +29,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
-from dsmfnnc_ros.node_common import LoopStats, StartupError, declare_from_schema, make_descriptor, run
-from dsmfnnc_ros.params import PLANT_NAMES, ParamError, ParamSpec
+from dsmfnnc_ros.node_common import (LoopStats, StartupError, declare_from_schema, make_descriptor, run,
+                                     validate_changes)
+from dsmfnnc_ros.params import PLANT_NAMES, ParamSpec
 
 from .disturbance import parse_disturbance
 from .plants import make_plant
@@ -90,12 +91,6 @@ class SimPlantNode(Node):
                 f'plant_params.{name}', 'double', default, f'{values["plant"]} parameter {name} (applied at ~/reset)',
                 apply='reset')))
             overrides[name] = p.value
-        try:
-            self._check_plant(values['plant'], overrides)
-            d = parse_disturbance(values['disturbance'])
-            SensorModel(values['sensor_position_quantum'], values['sensor_noise_std'], values['sensor_seed'])
-        except ValueError as exc:
-            raise StartupError(f'seesaw_sim: invalid parameters, not starting: {exc}') from None
         self._values = values
         self._overrides = overrides
         self._counters = dict.fromkeys(('rejected_malformed', 'rejected_nonfinite', 'commands_received',
@@ -106,7 +101,10 @@ class SimPlantNode(Node):
         self._traj: list[tuple] = []
         self._js = JointState()
         self._timer = None
-        self._reset_sim()
+        try:                                  # builds the plant, disturbance and sensor: the start-up check
+            self._reset_sim()
+        except ValueError as exc:
+            raise StartupError(f'seesaw_sim: invalid parameters, not starting: {exc}') from None
         self._stats = LoopStats(1.0 / values['publish_rate_hz'])
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._pub = self.create_publisher(JointState, '/joint_states', 10)
@@ -119,13 +117,8 @@ class SimPlantNode(Node):
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
         self.get_logger().info(f'{values["plant"]} at {values["publish_rate_hz"]:g} Hz x {values["physics_substeps"]} '
                                f'substeps, x0 {self._x.tolist()}, disturbance {values["disturbance"]}')
-        del d
 
     # -- simulation -----------------------------------------------------------------------------------
-    @staticmethod
-    def _check_plant(name, overrides):
-        return make_plant(name, **overrides)
-
     def _reset_sim(self) -> None:
         v = self._values
         self._plant = make_plant(v['plant'], **self._overrides)
@@ -236,17 +229,13 @@ class SimPlantNode(Node):
                     return SetParametersResult(successful=False, reason=f'{p.name}: expected a number, got {p.value!r}')
                 new_over[field] = float(p.value)
                 continue
-            spec = SIM_SPECS.get(p.name)
-            if spec is None:
-                continue
-            try:
-                value = p.value if not hasattr(p.value, '__len__') or isinstance(p.value, str) else list(p.value)
-                new_vals[p.name] = spec.validate(value)
-            except ParamError as exc:
-                return SetParametersResult(successful=False, reason=f'{p.name}: {exc.reason}')
+            vals, reason = validate_changes([p], SIM_SPECS)      # one at a time: the first error is reported
+            if vals is None:
+                return SetParametersResult(successful=False, reason=reason)
+            new_vals.update(vals)
         try:
             if new_over:
-                self._check_plant(self._values['plant'], {**self._overrides, **new_over})
+                make_plant(self._values['plant'], **{**self._overrides, **new_over})
             if 'disturbance' in new_vals:
                 parse_disturbance(new_vals['disturbance'])
             merged = {**self._values, **new_vals}
