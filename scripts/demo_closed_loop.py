@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dsmfnnc_ros.experiments.metrics import joint_settling_time
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -77,9 +79,7 @@ def main(argv=None) -> int:
     d = data[nz[0]:]
     t = d[:, 0] - d[0, 0]
     x, th, u = d[:, 1], d[:, 3], d[:, 5]
-    inside = (np.abs(x) <= 0.01) & (np.abs(th) <= math.radians(0.5))
-    outside = np.nonzero(~inside)[0]
-    settle = None if not inside[-1] else (0.0 if len(outside) == 0 else float(t[outside[-1] + 1]))
+    settle = joint_settling_time(t, [(x, 0.01), (th, math.radians(0.5))])
     metrics = {'settling_time_s': settle, 'bands': {'cart_m': 0.01, 'wedge_deg': 0.5},
                'max_abs_force_n': float(np.abs(u).max()), 'max_abs_cart_m': float(np.abs(x).max()),
                'max_abs_angle_deg': float(np.degrees(np.abs(th).max())),

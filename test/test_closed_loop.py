@@ -9,6 +9,7 @@ import time
 import numpy as np
 import pytest
 from conftest import CONFIG, diag_values, latest_diag, wait_until
+from dsmfnnc_ros.experiments.metrics import joint_settling_time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from std_msgs.msg import Float64MultiArray
 
@@ -19,11 +20,7 @@ WEDGE_BAND_RAD = math.radians(0.5)
 
 def settling_time(t, x, th):
     """Latest entry into the bands (cart within 1 cm and wedge within 0.5 deg, staying); None if never."""
-    inside = (np.abs(x) <= CART_BAND_M) & (np.abs(th) <= WEDGE_BAND_RAD)
-    if not inside[-1]:
-        return None
-    out = np.nonzero(~inside)[0]
-    return float(t[0]) if len(out) == 0 else float(t[out[-1] + 1])
+    return joint_settling_time(t, [(x, CART_BAND_M), (th, WEDGE_BAND_RAD)])
 
 
 def test_settling_time_helper():

@@ -225,12 +225,7 @@ class FrameMap:
         if not math.isfinite(force_n):
             raise ValueError(f'force must be finite, got {force_n!r}')
         s = self.command
-        fs = s.signals[s.names['force']]
-        units = int(round(force_n / self.force_n_per_unit))
-        if fs.minimum is not None:
-            units = max(units, int(math.ceil(fs.minimum)))
-        if fs.maximum is not None:
-            units = min(units, int(math.floor(fs.maximum)))
+        units = self._clip(s, 'force', int(round(force_n / self.force_n_per_unit)))
         return self._encode(s, {s.names['force']: units, s.names['enable']: 1 if enable else 0,
                                 s.names['counter']: counter % self.command_counter_modulus}, timestamp)
 

@@ -7,12 +7,19 @@ import numpy as np
 
 
 def settling_time(t: np.ndarray, e: np.ndarray, band: float) -> float | None:
-    """Time of the last entry into |e| <= band, staying until the end; None if it ends outside."""
+    """Time of the last entry into |e| <= band, staying until the end (t[0] if never outside); None if it
+    ends outside."""
     inside = np.abs(e) <= band
     if inside.size == 0 or not inside[-1]:
         return None
     outside = np.nonzero(~inside)[0]
-    return 0.0 if outside.size == 0 else float(t[outside[-1] + 1])
+    return float(t[0]) if outside.size == 0 else float(t[outside[-1] + 1])
+
+
+def joint_settling_time(t: np.ndarray, signals_and_bands) -> float | None:
+    """Latest settling time over several (signal, band) pairs; None if any of them ends outside."""
+    times = [settling_time(t, e, band) for e, band in signals_and_bands]
+    return None if any(v is None for v in times) else max(times)
 
 
 def compute_metrics(plant, result, t_final_s: float) -> dict:
