@@ -20,7 +20,6 @@ os.environ['ROS_DOMAIN_ID'] = os.environ.get('DSMFNNC_DOMAIN_ID') or str(random.
 os.environ.setdefault('FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4')
 
 import argparse  # noqa: E402
-import signal  # noqa: E402
 import statistics  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
@@ -28,6 +27,8 @@ import tempfile  # noqa: E402
 import threading  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
+
+from dsmfnnc_ros.proc import stop_processes  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -98,15 +99,6 @@ def _env():
 def _spawn(args, log):
     return subprocess.Popen([sys.executable, *args], env=_env(), stdout=log, stderr=subprocess.STDOUT,
                             cwd=tempfile.gettempdir())
-
-
-def _stop(p):
-    if p.poll() is None:
-        p.send_signal(signal.SIGINT)
-        try:
-            p.wait(10)
-        except subprocess.TimeoutExpired:
-            p.kill()
 
 
 class DiagListener:
@@ -203,8 +195,8 @@ def main(argv=None):
                 prefix = 'bench_bare' if label == 'bare' else 'dsmfnnc_controller'
                 results[label] = measure(proc, listener, prefix, a.seconds)
             finally:
-                _stop(proc)
-                _stop(feeder)
+                stop_processes([proc])
+                stop_processes([feeder])
             r = results[label]
             print(f'{label:>10}: rate {r["rate_hz"]:7.1f} Hz   p99 period error {r["p99_ms"]:6.3f} ms   '
                   f'CPU {r["cpu_pct"]:5.1f} % of one core   ({r["windows"]} windows)')

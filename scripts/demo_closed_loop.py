@@ -12,7 +12,6 @@ import json
 import math
 import os
 import random
-import signal
 import subprocess
 import sys
 import time
@@ -21,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from dsmfnnc_ros.experiments.metrics import joint_settling_time
+from dsmfnnc_ros.proc import stop_processes
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -60,13 +60,7 @@ def main(argv=None) -> int:
     try:
         time.sleep(a.seconds + 2.5)   # + start-up of the plant process
     finally:
-        for p in (plant, ctrl):
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-            try:
-                p.wait(15)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_processes([plant, ctrl], timeout_s=15.0)
     if not traj.exists():
         print('no trajectory written; see the logs in', out, file=sys.stderr)
         return 1

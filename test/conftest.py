@@ -23,6 +23,8 @@ from pathlib import Path  # noqa: E402
 
 import pytest  # noqa: E402
 
+from dsmfnnc_ros.proc import stop_processes  # noqa: E402
+
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / 'config'
 
@@ -78,15 +80,10 @@ class NodeProcess:
         return t
 
     def stop(self, sig: int = signal.SIGINT, timeout: float = 15.0) -> int:
-        if self.alive():
-            self.proc.send_signal(sig)
-        try:
-            return self.proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait(5)
+        if not stop_processes([self.proc], sig, timeout)[0]:
             raise AssertionError(f'{self.exe} did not exit within {timeout} s of {signal.Signals(sig).name}\n'
                                  f'{self.output()}')
+        return self.proc.returncode
 
     def wait(self, timeout: float) -> int:
         return self.proc.wait(timeout)
@@ -119,15 +116,8 @@ def launch():
         return p
 
     yield start
+    stop_processes([p.proc for p in procs])
     for p in procs:
-        if p.alive():
-            p.proc.send_signal(signal.SIGINT)
-    for p in procs:
-        try:
-            p.proc.wait(10)
-        except subprocess.TimeoutExpired:
-            p.proc.kill()
-            p.proc.wait(5)
         print(f'----- {p.exe} output -----\n{p.output()[-4000:]}')
 
 
