@@ -16,8 +16,11 @@ import random
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ['ROS_DOMAIN_ID'] = os.environ.get('DSMFNNC_DOMAIN_ID') or str(random.randint(1, 100))
-# the transport our nodes use (dsmfnnc_ros.node_common.run): the bare node and the feeder get the same
-os.environ.setdefault('FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4')
+# the DDS transport defaults our nodes apply to themselves (dsmfnnc_ros.dds): the bare node and the
+# feeder get the same
+from dsmfnnc_ros.dds import apply_transport_defaults  # noqa: E402
+
+apply_transport_defaults()
 
 import argparse  # noqa: E402
 import statistics  # noqa: E402

@@ -8,13 +8,13 @@ are unit-tested without ROS.  No control arithmetic lives here.
 from __future__ import annotations
 
 import math
-import os
 import signal
 import sys
 import time
 import traceback
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
+from .dds import apply_transport_defaults
 from .params import ParamError, ParamSpec
 
 
@@ -216,9 +216,6 @@ class StopRequest:
 
 
 #: Fast DDS transport of our nodes unless the environment says otherwise (see ``run``)
-DDS_TRANSPORT_ENV, DDS_TRANSPORT_DEFAULT = 'FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4'
-
-
 def run(make_node: Callable[[], Any], args: list[str] | None = None) -> int:
     """Create the node and spin a SingleThreadedExecutor until SIGINT/SIGTERM, then call the node's
     ``on_exit()`` (which publishes its safe last message and returns after it left the process),
@@ -231,13 +228,9 @@ def run(make_node: Callable[[], Any], args: list[str] | None = None) -> int:
     from rclpy.signals import SignalHandlerOptions
 
     args = sys.argv if args is None else args
-    # Read by Fast DDS when rclpy.init creates the participant.  With the shared-memory transport, a
-    # publish() into the port of a peer that was SIGKILLed while holding that port's interprocess mutex
-    # blocks for 1 s (Fast DDS builds boost interprocess with a 1000 ms lock timeout) and rclpy holds the
-    # GIL meanwhile, so every thread of the node stops: found on the CAN bridge with py-spy (docs/can.md,
-    # "The bridge and DDS"), seen on the controller after a SIGKILLed plant.  UDPv4 (loopback or a real
-    # network) has no cross-process lock.  An explicit setting in the environment wins.
-    os.environ.setdefault(DDS_TRANSPORT_ENV, DDS_TRANSPORT_DEFAULT)
+    # Read by Fast DDS when rclpy.init creates the participant: keep topics off the shared-memory
+    # transport, whose port lock froze a node for 1 s after a SIGKILLed peer (dsmfnnc_ros/dds.py).
+    apply_transport_defaults()
     # Our own handlers: rclpy's would shut the context down before we could publish 0 N.
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = StopRequest()

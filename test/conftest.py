@@ -12,6 +12,11 @@ import random
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ['ROS_DOMAIN_ID'] = os.environ.get('DSMFNNC_TEST_DOMAIN_ID') or str(random.SystemRandom().randint(1, 100))
 os.environ.pop('ROS_STATIC_PEERS', None)
+# The transport defaults our nodes apply to themselves (dsmfnnc_ros.dds), also for this process's
+# probes and every process started from here.
+from dsmfnnc_ros.dds import apply_transport_defaults  # noqa: E402
+
+apply_transport_defaults()
 
 import signal  # noqa: E402
 import subprocess  # noqa: E402

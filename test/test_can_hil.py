@@ -341,15 +341,16 @@ def test_closed_loop_over_can_settles_then_survives_garbage_link_loss_and_contro
     # Two properties: (a) the safety property, which holds even if the bridge froze: the drive was
     # disabled within the watchdog of the last enable = 1 frame, on the emulator's clock; (b) the
     # bridge's own timeout: the drive was disabled cleanly (state 0, by enable 0 frames) within
-    # command_timeout_s + 2 command periods + SLACK_S of the kill.  (b) once failed 1 run in 12: Fast
-    # DDS's shared-memory transport froze the bridge for 1.0 s (docs/can.md, "The bridge and DDS");
-    # the bridge now uses UDPv4, and a freeze of the bridge would show in `stalls` below.
+    # command_timeout_s + 2 command periods + SLACK_S of the kill.  (b) failed about 1 kill in 8 while
+    # topics went over Fast DDS shared memory: the bridge froze for 1.0 s in publish() (docs/can.md,
+    # "The bridge and DDS"); topics now use UDPv4 locators (dsmfnnc_ros.dds).  A frozen bridge logs the
+    # TX stall when it wakes, so the log is read 1.3 s after the kill, after any such stall ended.
     t_kill = rig.controller.kill(signal.SIGKILL)
     off = wait_until(lambda: min(rig.drive_events(t_kill, 0) + rig.drive_events(t_kill, 2),
                                  key=lambda e: e['t_mono'], default=None), 2.0,
                      what='drive disabled after the controller died')
     latency = off['t_mono'] - t_kill
-    time.sleep(0.3)
+    time.sleep(max(0.3, t_kill + 1.3 - time.monotonic()))
     stalls = bridge_stalls(rig, t_kill - 0.1, off['t_mono'])
     print(f'controller SIGKILL -> drive state {off["state"]} after {latency * 1e3:.1f} ms '
           f'({off["since_last_enable_s"] * 1e3:.1f} ms after the last enable frame); bridge TX stalls {stalls}')

@@ -61,6 +61,7 @@ def test_colcon_build_installs_ros_layout(tmp_path):
     assert (tmp_path / 'install' / 'setup.bash').is_file()
     # the installed controller runs from the install tree and refuses a bad params file with a reason
     site = next(pkg.glob('lib/python3*/site-packages'))
+    assert (site / 'dsmfnnc_ros' / 'data' / 'fastdds_udp_user_traffic.xml').is_file()   # dsmfnnc_ros.dds
     bad = tmp_path / 'bad.yaml'
     bad.write_text('dsmfnnc_controller:\n  ros__parameters:\n    force_limit_n: -3.0\n')
     env = node_env()
@@ -88,6 +89,10 @@ def test_pip_install_fresh_venv_puts_scripts_on_path(tmp_path):
     r = subprocess.run([str(venv / 'bin' / 'controller'), '--ros-args', '--params-file', str(bad)], env=env,
                        capture_output=True, text=True, timeout=60, cwd=tmp_path)
     assert r.returncode == 2 and 'c1' in r.stdout + r.stderr, r.stdout + r.stderr
+    r = subprocess.run([str(venv / 'bin' / 'python'), '-c', 'from dsmfnnc_ros.dds import UDP_PROFILE_PATH as p; '
+                        'assert p.is_file() and "site-packages" in str(p), p'], env=env, capture_output=True,
+                       text=True, timeout=60, cwd=tmp_path)
+    assert r.returncode == 0, r.stdout + r.stderr      # the packaged Fast DDS profile (dsmfnnc_ros.dds)
 
 
 def test_console_scripts_in_this_environment_are_ours():

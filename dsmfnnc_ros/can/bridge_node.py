@@ -16,12 +16,11 @@ After a latched drive fault: enable 0 until the drive reports it cleared, then e
 itself (``auto_rearm`` true) or only after the ``~/rearm`` service (std_srvs/Trigger).  A gap between
 two DriveCommand frames longer than ``tx_stall_warn_s`` is counted and logged (the process froze).
 
-Bus errors never end the node: ``CanLink`` counts them and re-opens the bus.  The process uses Fast
-DDS's UDPv4 transport unless ``FASTDDS_BUILTIN_TRANSPORTS`` says otherwise (see ``main``).
+Bus errors never end the node: ``CanLink`` counts them and re-opens the bus.  Topics stay off Fast DDS's
+shared-memory transport unless the user's own Fast DDS profile says otherwise (``dsmfnnc_ros.dds``).
 """
 from __future__ import annotations
 
-import os
 import threading
 import time
 
@@ -34,7 +33,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
-from ..node_common import DDS_TRANSPORT_ENV, StartupError, declare_from_schema, run, validate_changes
+from ..dds import describe as describe_dds
+from ..node_common import StartupError, declare_from_schema, run, validate_changes
 from ..params import ParamError
 from .bridge_core import CommandGate, EncoderPipeline
 from .frames import (DRIVE_ENABLED, DRIVE_FAULT, DRIVE_STATE_NAMES, FAULT_NAMES, DriveStatus, EncoderSample,
@@ -103,7 +103,7 @@ class CanBridgeNode(Node):
             f"{values['interface']}:{values['channel']} DBC {self.frames.dbc_path}; "
             f"{values['command_topic']} -> {self.frames.command.message.name} at {values['command_rate_hz']:g} Hz, "
             f"timeout {values['command_timeout_s']:g} s; auto_rearm {values['auto_rearm']}; "
-            f"DDS transports {os.environ.get(DDS_TRANSPORT_ENV, '(Fast DDS default: SHM + UDPv4)')}")
+            f"{describe_dds()}")
 
     # -- logging from the link thread -----------------------------------------------------------------
     def _link_log(self, level: int, text: str) -> None:
@@ -317,7 +317,7 @@ class CanBridgeNode(Node):
 
 
 def main(args=None) -> int:
-    code = run(CanBridgeNode, args)      # run() picks the UDPv4 DDS transport (node_common.run)
+    code = run(CanBridgeNode, args)      # run() applies dsmfnnc_ros.dds.apply_transport_defaults
     raise SystemExit(code)
 
 

@@ -1,0 +1,27 @@
+<?xml version="1.0" encoding="UTF-8" ?>
+<!--
+  dsmfnnc_ros default Fast DDS profile (dsmfnnc_ros/dds.py, docs/can.md "The bridge and DDS").
+
+  User data (topics, services) is offered on UDPv4 unicast locators only, so no peer ever pushes our
+  messages into a Fast DDS shared-memory port.  A process SIGKILLed while it held a shared-memory
+  port's interprocess mutex blocks every publisher into that port for 1 s, and rclpy holds the GIL in
+  publish(), which froze the whole CAN bridge.  rmw_fastrtps 8.4 (Jazzy) adds the shared-memory
+  transport itself when ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and then ignores
+  FASTDDS_BUILTIN_TRANSPORTS, so the locators, not the transport list, are what keeps data off it.
+
+  Address 0.0.0.0 means every local interface: this works on one machine and across machines.
+  Set FASTRTPS_DEFAULT_PROFILES_FILE to a profile of your own to replace this one.
+-->
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <participant profile_name="dsmfnnc_udp_user_traffic" is_default_profile="true">
+    <rtps>
+      <defaultUnicastLocatorList>
+        <locator>
+          <udpv4>
+            <address>0.0.0.0</address>
+          </udpv4>
+        </locator>
+      </defaultUnicastLocatorList>
+    </rtps>
+  </participant>
+</profiles>
