@@ -44,6 +44,7 @@ seesaw_can_bridge:
     tx_stall_warn_s: 0.02  # s
     shutdown_frames: 3
     encoder_timeout_s: 0.05  # s
+    max_sample_age_s: 0.03  # s: older encoder samples are not published (a backlog after a reconnect)
     # -- velocity
     velocity_bandwidth_hz: 40.0  # Hz
     velocity_reset_gap_s: 0.1  # s

@@ -335,6 +335,8 @@ def test_closed_loop_over_can_settles_then_survives_garbage_link_loss_and_contro
     assert ts is not None and ts <= SETTLE_BOUND_S
     st = latest_diag(diag, 'seesaw_can_bridge: can link')
     v = diag_values(st)
+    print(f"encoder samples too old to publish (max_sample_age_s): {v['encoder_samples_late']} "
+          "(frames the tty held while the bridge re-opened it)")
     assert int(v['reconnects']) >= 1 and int(v['link_losses']) >= 1 and rig.bridge.alive()
 
     # 4. kill the controller: the bridge sends force 0 / enable 0 within command_timeout_s (0.05 s).

@@ -90,3 +90,38 @@ def test_clock_map_restarts_on_jump():
     cm.stamp(10.0, 1000.0)
     assert cm.stamp(0.0, 1001.0) == pytest.approx(1001.0)      # device restarted its clock
     assert cm.restarts == 1
+
+
+def test_encoder_pipeline_flags_a_backlog_after_a_reconnect_as_late_but_keeps_the_velocity():
+    """Frames that queued (in a tty or an adapter) while the bridge was away arrive in a burst: their
+    age at arrival is the backlog's length, they must not be published as the current state, and the
+    first frames that travel normally again are not late."""
+    from dsmfnnc_ros.can.bridge_core import EncoderPipeline
+    from dsmfnnc_ros.can.frames import EncoderSample
+    p = EncoderPipeline(40.0, 0.1, max_age_s=0.03)
+    v = 0.1                                           # cart at 0.1 m/s, wedge still
+    host0, latency = 1000.0, 0.0015
+    for k in range(200):                              # steady flow: 1 kHz, 1.5 ms transport latency
+        t = k * 1e-3
+        p.update(EncoderSample(0, 0, v * t, 0.0, t), host0 + t + latency)
+        assert not p.is_late()
+    assert p.take_age_max() < 1e-3
+    # the link was down from t = 0.2 s; on reconnect at t = 0.5 s, 200 ms of frames (0.3..0.5 s) are
+    # read in a burst, 0.1 ms apart: frame i is 200 - 0.9 i ms old when it arrives
+    burst = [0.3 + k * 1e-3 for k in range(200)]
+    late = []
+    for i, t in enumerate(burst):
+        _, x, xd, _, _ = p.update(EncoderSample(0, 0, v * t, 0.0, t), host0 + 0.5 + latency + i * 1e-4)
+        late.append(p.is_late())
+    assert all(late[:180]) and not any(late[190:])    # 38 ms and older are late, 29 ms and newer not
+    # (the boundary moves by the clock map's slow creep toward the burst's larger arrival offsets)
+    assert xd == pytest.approx(v, rel=0.05)           # the velocity kept tracking through the burst
+    for k in range(1, 20):
+        t = 0.5 + k * 1e-3
+        p.update(EncoderSample(0, 0, v * t, 0.0, t), host0 + t + latency)
+        assert not p.is_late()
+    assert p.late == sum(late) and p.take_age_max() == pytest.approx(0.2, abs=0.005)
+    off = EncoderPipeline(40.0, 0.1, max_age_s=0.0)   # 0 disables the check
+    off.update(EncoderSample(0, 0, 0.0, 0.0, 0.0), 5.0)
+    off.update(EncoderSample(0, 0, 0.0, 0.0, 0.001), 10.0)
+    assert not off.is_late()

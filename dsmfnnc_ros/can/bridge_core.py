@@ -3,7 +3,8 @@
 ``CommandGate``: the latest force command from ROS -> what each DriveCommand frame carries
 (force 0 / enable 0 when the command is stale; after the drive latched a fault, enable 0 until the
 drive has cleared it, then enable 1 again by itself (``auto_rearm``) or only after ``rearm()``).
-``EncoderPipeline``: EncoderState samples -> (stamp on the host clock, positions, velocities).
+``EncoderPipeline``: EncoderState samples -> (stamp on the host clock, positions, velocities), and
+whether a sample is too old to publish.
 """
 from __future__ import annotations
 
@@ -95,13 +96,36 @@ class CommandGate:
 
 
 class EncoderPipeline:
-    def __init__(self, bandwidth_hz: float, reset_gap_s: float):
+    """``max_age_s``: a sample whose age at arrival (arrival - its stamp on the host clock) exceeds this
+    is *late*: it still feeds the differentiators (velocity stays continuous) but must not be
+    published as the current state.  The stamp is the measurement time plus the smallest transport
+    latency seen (``ClockMap``), so the age is the extra delay of this frame: ~0 in steady flow, the
+    backlog's length for frames that queued in an adapter or a tty during a reconnect.  0 disables."""
+
+    def __init__(self, bandwidth_hz: float, reset_gap_s: float, max_age_s: float = 0.0):
         self.clock = ClockMap()
         self.cart = FilteredDifferentiator(bandwidth_hz, reset_gap_s)
         self.wedge = FilteredDifferentiator(bandwidth_hz, reset_gap_s)
+        self.max_age_s = max_age_s
+        self.late = 0
+        self.age_max_s = 0.0          # largest age since the last ``take_age_max``
 
     def update(self, s: EncoderSample, arrival: float) -> tuple[float, float, float, float, float]:
         """(stamp_s on the host clock, cart_m, cart_m_per_s, wedge_rad, wedge_rad_per_s)."""
         stamp = self.clock.stamp(s.timestamp, arrival)
+        self.last_age_s = arrival - stamp
+        if self.last_age_s > self.age_max_s:
+            self.age_max_s = self.last_age_s
         return (stamp, s.cart_m, self.cart.update(s.timestamp, s.cart_m),
                 s.wedge_rad, self.wedge.update(s.timestamp, s.wedge_rad))
+
+    def is_late(self) -> bool:
+        """Whether the sample of the last ``update`` is too old to publish (counted in ``late``)."""
+        late = self.max_age_s > 0.0 and self.last_age_s > self.max_age_s
+        self.late += late
+        return late
+
+    def take_age_max(self) -> float:
+        """The largest sample age since the previous call (for a diagnostics window), then reset."""
+        a, self.age_max_s = self.age_max_s, 0.0
+        return a

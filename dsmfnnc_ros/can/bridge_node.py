@@ -64,7 +64,8 @@ class CanBridgeNode(Node):
         self._lock = threading.Lock()
         self.gate = CommandGate(values['command_timeout_s'], values['force_limit_n'],
                                 self.frames.command_counter_modulus, auto_rearm=values['auto_rearm'])
-        self.encoder = EncoderPipeline(values['velocity_bandwidth_hz'], values['velocity_reset_gap_s'])
+        self.encoder = EncoderPipeline(values['velocity_bandwidth_hz'], values['velocity_reset_gap_s'],
+                                       values['max_sample_age_s'])
         self.rejected = dict.fromkeys(REJECT_REASONS, 0)
         self.counters = dict.fromkeys(('encoder_frames', 'status_frames', 'joint_states_published',
                                        'command_frames_sent', 'zero_frames_sent', 'command_send_failures',
@@ -169,6 +170,8 @@ class CanBridgeNode(Node):
             self._encoder_count_window += 1
             self.encoder_rx_mono = time.monotonic()
             stamp, x, xd, th, thd = self.encoder.update(d, arrival)
+            if self.encoder.is_late():
+                return                          # an old sample is no current state (max_sample_age_s)
             self._divider_count += 1
             if self._divider_count >= self._values['publish_divider']:
                 self._divider_count = 0
@@ -232,6 +235,7 @@ class CanBridgeNode(Node):
             self.gate.timeout_s = merged['command_timeout_s']
             self.gate.force_limit_n = merged['force_limit_n']
             self.gate.auto_rearm = merged['auto_rearm']     # a fault already latched still needs ~/rearm
+            self.encoder.max_age_s = merged['max_sample_age_s']
         return SetParametersResult(successful=True)
 
     # -- diagnostics --------------------------------------------------------------------------------------
@@ -259,6 +263,8 @@ class CanBridgeNode(Node):
             b.level, b.message = OK, 'bridging'
         kv = [('link_up', str(link['up'])), ('encoder_rate_hz', f'{enc_rate:.1f}'),
               ('encoder_age_ms', 'none' if enc_age is None else f'{enc_age * 1e3:.1f}'),
+              ('encoder_sample_age_max_ms', f'{self.encoder.take_age_max() * 1e3:.1f}'),
+              ('encoder_samples_late', str(self.encoder.late)),
               ('command_age_ms', 'none' if cmd_age is None else f'{cmd_age * 1e3:.1f}'),
               ('command_fresh', str(fresh)), ('command_period_max_ms', f'{self._send_period_max * 1e3:.1f}'),
               ('tx_stall_max_ms', f'{self.tx_stall_max_s * 1e3:.1f}'), ('auto_rearm', str(self.gate.auto_rearm)),

@@ -108,6 +108,12 @@ BRIDGE_ONLY: tuple[ParamSpec, ...] = (
               min=1, max=100, group='safety'),
     _d('encoder_timeout_s', 0.05, 'no encoder frame for this long -> diagnostics ERROR', 's', min=0.0,
        min_exclusive=True, max=10.0, group='safety'),
+    _d('max_sample_age_s', 0.03, 'an encoder sample that reached the bridge more than this after it was '
+       'measured (age = arrival - stamp on the host clock: a backlog in the adapter or the tty after a '
+       'reconnect, a stalled bridge) is not published on /joint_states and counted as encoder_samples_late; '
+       'the controller then sees no fresh state rather than an old one.  Above an adapter\'s batching '
+       'delay (USB adapters: a few ms), well below the controller\'s state_timeout_s (0 disables)', 's', min=0.0, max=1.0,
+       group='safety'),
     _d('velocity_bandwidth_hz', 40.0, 'bandwidth of the filtered differentiator (counts -> velocity)', 'Hz',
        min=0.1, max=1000.0, apply='reconfigure', group='velocity'),
     _d('velocity_reset_gap_s', 0.1, 'gap between encoder frames beyond which the differentiator restarts',
