@@ -13,6 +13,7 @@ dsmfnnc_controller:
     cart_joint: 'cart_joint'
     wedge_joint: 'wedge_joint'
     command_topic: '/effort_controller/commands'
+    actuator_enabled_topic: '/seesaw_can_bridge/drive_enabled'
     # -- surface
     main_pair: 1
     c1: 3.51  # 1/s

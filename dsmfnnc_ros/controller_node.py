@@ -29,10 +29,11 @@ from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension
 from std_srvs.srv import Trigger
 
-from .node_common import JointStateReader, LoopStats, StartupError, declare_from_schema, run, validate_changes
+from .node_common import (JointStateReader, LoopStats, StartupError, declare_from_schema, latched_qos, run,
+                          validate_changes)
 from .params import CONTROLLER_PARAMS, CONTROLLER_SPECS, ParamError, ParamSpec
 
 NODE_NAME = 'dsmfnnc_controller'
@@ -86,6 +87,8 @@ class ControllerNode(LifecycleNode):
         self._cmd_pub = None
         self._sig_pub = None
         self._js_sub = None
+        self._act_sub = None
+        self._actuator_enabled: bool | None = None   # from actuator_enabled_topic; None: nothing heard
         self._timer = None
         self._active = False
         self._latest_state = None
@@ -98,7 +101,7 @@ class ControllerNode(LifecycleNode):
         self._step_count = 0
         self._counters = dict.fromkeys(('rejected_nonfinite', 'rejected_missing_joint', 'rejected_malformed',
                                         'stale_events', 'core_errors', 'nonfinite_outputs', 'nonfinite_signals',
-                                        'commands_published', 'zero_commands_published'), 0)
+                                        'commands_published', 'zero_commands_published', 'actuator_off_events'), 0)
         self._window_errors = 0                    # core errors + non-finite outputs since the last diagnostics
         self._last_err_log = 0.0
         self._stats = LoopStats(1.0 / values['rate_hz'])
@@ -147,12 +150,16 @@ class ControllerNode(LifecycleNode):
                     self.get_logger().info(f'warm start: FNN weights loaded from {wf}')
                 except Exception as exc:  # noqa: BLE001 - a bad file is reported, the cold start goes on
                     self.get_logger().error(f'weights_file {wf}: not loaded ({exc}); cold start')
-        self._ctrl = ctrl
+        self._ctrl = ctrl                      # adaptation_hold follows actuator_enabled_topic from here on
         self._reader = JointStateReader(model.joints, {'cart': gains['cart_joint'], 'wedge': gains['wedge_joint']})
         self._cmd_pub = self.create_publisher(Float64MultiArray, gains['command_topic'], 10)
         self._sig_pub = self.create_publisher(Float64MultiArray, '~/signals', 10)
         self._js_sub = self.create_subscription(JointState, '/joint_states', self._on_joint_state,
                                                 qos_profile_sensor_data)
+        self._actuator_enabled = None
+        if gains['actuator_enabled_topic']:
+            self._act_sub = self.create_subscription(Bool, gains['actuator_enabled_topic'], self._on_actuator_state,
+                                                     latched_qos())
         if applied:
             self.get_logger().info(f'configure applied pending parameters: {", ".join(applied)}')
         return TransitionCallbackReturn.SUCCESS
@@ -192,11 +199,11 @@ class ControllerNode(LifecycleNode):
         self._active = False
 
     def _teardown(self) -> None:
-        for ent, destroy in ((self._js_sub, self.destroy_subscription), (self._cmd_pub, self.destroy_publisher),
-                             (self._sig_pub, self.destroy_publisher)):
+        for ent, destroy in ((self._js_sub, self.destroy_subscription), (self._act_sub, self.destroy_subscription),
+                             (self._cmd_pub, self.destroy_publisher), (self._sig_pub, self.destroy_publisher)):
             if ent is not None:
                 destroy(ent)
-        self._js_sub = self._cmd_pub = self._sig_pub = None
+        self._js_sub = self._act_sub = self._cmd_pub = self._sig_pub = None
         self._ctrl = None
         self._latest_state = None
 
@@ -234,6 +241,21 @@ class ControllerNode(LifecycleNode):
             self.destroy_timer(self._diag_timer)
         self._diag_timer = self.create_timer(self._values['diagnostics_period_s'], self._publish_diagnostics,
                                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _on_actuator_state(self, msg: Bool) -> None:
+        """actuator_enabled_topic: the drive applies the force (true) or not (false, e.g. disabled or
+        faulted): while not, the law's adaptation is held (Controller.adaptation_hold)."""
+        enabled = bool(msg.data)
+        if enabled == self._actuator_enabled:
+            return
+        if not enabled:
+            self._counters['actuator_off_events'] += 1
+            self.get_logger().warning('the drive reports it does not apply the force: adaptation held')
+        elif self._actuator_enabled is not None:
+            self.get_logger().info('the drive applies the force again: adaptation resumed')
+        self._actuator_enabled = enabled
+        if self._ctrl is not None:
+            self._ctrl.adaptation_hold = not enabled
 
     def _resume_core(self) -> None:
         # Controller.resume (core): forget the filters, keep the adaptation
@@ -432,6 +454,8 @@ class ControllerNode(LifecycleNode):
         elif self._window_errors:
             st.level, st.message = ERROR, (f'{self._window_errors} control step errors or non-finite outputs '
                                            'in this window: 0 N published for them')
+        elif self._actuator_enabled is False:
+            st.level, st.message = WARN, 'the drive does not apply the force: adaptation held'
         elif w['rate_hz'] < 0.9 * rate:
             st.level, st.message = WARN, f'loop rate {w["rate_hz"]:.0f} Hz below 90 % of {rate:g} Hz'
         else:
@@ -443,7 +467,9 @@ class ControllerNode(LifecycleNode):
               ('period_max_ms', f'{w["period_max_ms"]:.3f}'),
               ('compute_mean_us', f'{w["compute_mean_us"]:.1f}'), ('compute_max_us', f'{w["compute_max_us"]:.1f}'),
               ('state_age_ms', f'{(self._clock_ns() - self._latest_rx_ns) * 1e-6:.1f}' if self._latest_state else 'none'),
-              ('clock', 'ros' if self._clock_is_ros else 'steady')]
+              ('clock', 'ros' if self._clock_is_ros else 'steady'),
+              ('actuator_enabled', 'unknown' if self._actuator_enabled is None else str(self._actuator_enabled).lower()),
+              ('adaptation_held', str(bool(self._ctrl is not None and self._ctrl.adaptation_hold)).lower())]
         kv.append(('last_stale_reaction_ms', f'{self._stale_reaction_ms:.2f}'))
         kv += [(k, str(v)) for k, v in self._counters.items()]
         if self._pending:

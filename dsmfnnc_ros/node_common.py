@@ -18,6 +18,14 @@ from .dds import apply_transport_defaults
 from .params import ParamError, ParamSpec
 
 
+# -- QoS ----------------------------------------------------------------------------------------------
+def latched_qos():
+    """Reliable, transient local, depth 1: a state topic whose last value a late subscriber still gets
+    (the bridge's ~/drive_enabled and the controller's subscription to it use the same)."""
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    return QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
 # -- parameters ---------------------------------------------------------------------------------------
 def descriptor_text(spec: ParamSpec) -> str:
     """The human description of a parameter: text, unit, range and when a change applies."""

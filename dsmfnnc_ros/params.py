@@ -127,6 +127,11 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('wedge_joint', 'string', 'wedge_joint', 'joint name of the wedge (revolute, rad)', group='wiring'),
     ParamSpec('command_topic', 'string', '/effort_controller/commands',
               'Float64MultiArray force command topic, data = [cart_force_N]', apply='reconfigure', group='wiring'),
+    ParamSpec('actuator_enabled_topic', 'string', '/seesaw_can_bridge/drive_enabled',
+              'std_msgs/Bool: whether the drive applies the force (the CAN bridge publishes it, reliable + '
+              'transient local).  While it says false the law keeps computing and publishing but learns '
+              'nothing (Controller.adaptation_hold).  No publisher or no message yet: assumed true (the '
+              'simulated plant has no drive).  Empty: not subscribed', apply='reconfigure', group='wiring'),
     # -- decoupled sliding surfaces (eqs. 2, 3, 12) -----------------------------------------------------
     ParamSpec('main_pair', 'int', 1, 'which state pair forms the main surface s1: 0 -> (x1, x2), '
               '1 -> (x3, x4) of the plant state vector (seesaw: 0 cart, 1 wedge)', choices=(0, 1),

@@ -74,6 +74,9 @@ def bridge(rclpy_context, request):
     rig.close()
 
 
+# bursts 20 ms apart make frames up to ~20 ms old at arrival, more while the first publish is slow:
+# the age gate (max_sample_age_s, tested in test_can_timing) is off here, this test is about the stamps
+@pytest.mark.parametrize('bridge', [{'max_sample_age_s': 0.0}], indirect=True)
 def test_encoder_frames_to_joint_states_with_frame_stamps(bridge, probe):
     from sensor_msgs.msg import JointState
     node, rig = bridge
@@ -253,3 +256,39 @@ def test_shutdown_sends_zero_disable_before_closing(bridge, probe):
     tail = rig.commands[n:]
     assert tail and tail[-1][1:3] == (0, 0)
     assert sum(1 for c in tail if c[1:3] == (0, 0)) >= 3
+
+
+def test_drive_enabled_topic_follows_fresh_drive_status(bridge, probe):
+    """~/drive_enabled (std_msgs/Bool, latched): true only while fresh DriveStatus frames say enabled;
+    a fault, or status frames that stop (STATUS_STALE_S), make it false.  The controller holds its
+    adaptation while it is false (actuator_enabled_topic)."""
+    from std_msgs.msg import Bool
+
+    from dsmfnnc_ros.can.bridge_node import STATUS_STALE_S
+    node, rig = bridge
+    rec = probe.record('/seesaw_can_bridge/drive_enabled', Bool)
+    time.sleep(0.5)                                   # discovery
+
+    def status_for(state, fault, seconds, k0):
+        t_end = time.monotonic() + seconds
+        k = k0
+        while time.monotonic() < t_end:
+            rig.send(0x181, bytes([state, fault, 0, 0, k % 256]))
+            k += 1
+            time.sleep(0.01)
+        return k
+
+    def values():
+        return [m.data for _, m in rec.snapshot()]
+
+    k = status_for(1, 0, 0.3, 0)                      # enabled
+    wait_until(lambda: values() and values()[-1] is True, 2.0, what='drive_enabled true')
+    k = status_for(2, 1, 0.3, k)                      # watchdog fault
+    wait_until(lambda: values()[-1] is False, 2.0, what='drive_enabled false on a fault')
+    status_for(1, 0, 0.3, k)
+    wait_until(lambda: values()[-1] is True, 2.0, what='drive_enabled true again')
+    t_stop = time.monotonic()                         # status frames stop: the drive's state is unknown
+    wait_until(lambda: values()[-1] is False, 2.0, what='drive_enabled false once the status is stale')
+    assert time.monotonic() - t_stop <= STATUS_STALE_S + 0.2
+    v = values()
+    assert all(a != b for a, b in zip(v, v[1:])), f'published on changes only: {v}'

@@ -270,6 +270,12 @@ def test_closed_loop_over_can_settles_then_survives_garbage_link_loss_and_contro
     assert rows[0][1] == pytest.approx(0.25, abs=0.002) and rows[0][2] == pytest.approx(math.radians(-10), abs=0.002)
     assert ts is not None and ts <= SETTLE_BOUND_S, f'settling {ts} s > {SETTLE_BOUND_S} s'
     print(f'drive watchdog trips during the run (load stalls): {len(rig.drive_events(t_rel, 2))}')
+    # the controller hears the bridge's ~/drive_enabled over DDS (latched): it learns while the drive is on
+    t_d = time.monotonic()
+    ctl = wait_until(lambda: next((diag_values(st) for t, arr in diag.snapshot() if t > t_d for st in arr.status
+                                   if st.name.startswith('dsmfnnc_controller: control loop')), None), 3.0,
+                     what='a controller report')
+    assert ctl['actuator_enabled'] == 'true' and ctl['adaptation_held'] == 'false', ctl
 
     # 2. garbage on the line toward the bridge: unknown ids, wrong DLCs, bytes that break the framing.
     # Counted exactly, as differences to a report taken just before: 50 unknown ids, 100 wrong DLCs

@@ -623,6 +623,34 @@ def test_inproc_nonfinite_force_and_signals_are_zero_counted_and_error(inproc):
     assert _diag(n, diag)[0].level != DiagnosticStatus.ERROR
 
 
+def test_inproc_drive_disabled_holds_the_adaptation_and_says_so(inproc):
+    from std_msgs.msg import Bool
+    n = inproc()
+    cmd, _, diag = _arm(n)
+    far = (0.2, 0.0, -0.1, 0.0)
+    n._on_joint_state(js(far))
+    n._on_tick()
+    st, v = _diag(n, diag)
+    assert v['actuator_enabled'] == 'unknown' and v['adaptation_held'] == 'false'   # sim_plant: no drive
+    n._on_actuator_state(Bool(data=False))            # the bridge: drive disabled or faulted
+    k_hat, theta = n._ctrl.k_hat, n._ctrl.fnn.theta.copy()
+    for _ in range(50):
+        n._on_joint_state(js(far))
+        n._on_tick()
+    assert n._ctrl.k_hat == k_hat and (n._ctrl.fnn.theta == theta).all()
+    assert cmd.msgs[-1][0] != 0.0                      # still commanding: the bridge needs fresh commands to re-arm
+    st, v = _diag(n, diag)
+    assert st.level == DiagnosticStatus.WARN and 'adaptation held' in st.message
+    assert v['actuator_enabled'] == 'false' and v['adaptation_held'] == 'true' and v['actuator_off_events'] == '1'
+    n._on_actuator_state(Bool(data=True))
+    for _ in range(50):
+        n._on_joint_state(js(far))
+        n._on_tick()
+    assert n._ctrl.k_hat != k_hat
+    st, v = _diag(n, diag)
+    assert v['actuator_enabled'] == 'true' and v['adaptation_held'] == 'false'
+
+
 def test_inproc_sim_time_drives_dt_staleness_and_resume(inproc):
     """use_sim_time: the receipt time and the staleness are on the ROS clock (here set by hand), so
     wall time spent while the simulation is paused does not make a state stale; after a stale gap

@@ -243,6 +243,26 @@ def test_state_timeout_must_cover_two_control_periods():
         ctrl.set_gains({'rate_hz': 100.0, 'state_timeout_s': 0.015})
 
 
+def test_adaptation_hold_freezes_what_was_learned_and_leaves_the_force_law_running():
+    ctrl = build_controller({'theta_leak_per_s': 0.5})
+    for _ in range(100):
+        ctrl.step([0.2, 0.0, -0.1, 0.0], 0.002)
+    theta, k_hat = ctrl.fnn.theta.copy(), ctrl.k_hat
+    ctrl.adaptation_hold = True                               # drive disabled: no update, no leakage
+    forces = [ctrl.step([0.3 - 0.001 * i, 0.0, -0.15, 0.0], 0.002) for i in range(200)]
+    assert np.array_equal(ctrl.fnn.theta, theta) and ctrl.k_hat == k_hat
+    assert all(math.isfinite(f) and f != 0.0 for f in forces)    # it still computes a force to publish
+    ctrl.adaptation_hold = False
+    for _ in range(50):
+        ctrl.step([0.3, 0.0, -0.15, 0.0], 0.002)
+    assert not np.array_equal(ctrl.fnn.theta, theta) and ctrl.k_hat != k_hat
+    for law in ('dsmc', 'dfsmc', 'smc', 'lqr'):                # laws without adaptation: no effect
+        model = make_plant('seesaw_lagrange')
+        a, b = build_controller({'law': law}, model=model), build_controller({'law': law}, model=model)
+        b.adaptation_hold = True
+        assert a.step([0.1, 0.0, -0.05, 0.0], 0.002) == b.step([0.1, 0.0, -0.05, 0.0], 0.002)
+
+
 def test_resume_forgets_the_derivative_but_keeps_what_was_learned():
     ctrl = build_controller({'theta_leak_per_s': 0.0})
     for _ in range(200):

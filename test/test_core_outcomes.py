@@ -118,3 +118,46 @@ def test_warm_start_resumes_learning_and_settles_faster():
     first, second = warm_start_runs('seesaw_lagrange', {'I': 0.25, 'B': 2.0}, 2)
     assert first['stable'] and second['stable']
     assert second['settling_time_s'] < first['settling_time_s'] - 0.5
+
+
+def _drive_outage_recovery_s(hold: bool, outage_s: float = 3.0, t_off: float = 6.0) -> tuple[float, float, float]:
+    """Lagrangian seesaw from the paper's x0 with the shipped gains; the drive applies no force during
+    [t_off, t_off + outage_s) while the controller keeps running on fresh states (a tripped drive
+    waiting for a re-arm); ``hold`` = adaptation_hold during the outage, as the node does when the
+    bridge reports the drive disabled.  Returns (settling time after the drive is back, K_hat at
+    t_off, K_hat when the drive is back)."""
+    from sim_plant_node.plants.seesaw_lagrange import X0_PAPER
+    plant = make_plant('seesaw_lagrange')
+    ctrl = build_controller({}, model=plant)
+    rate, sub = 500.0, 4
+    ts = 1.0 / rate
+    x = np.array(X0_PAPER, dtype=float)
+    plant.apply_contacts(x)
+    t_on = t_off + outage_s
+    last_out, k_off, k_on = None, None, None
+    for k in range(int((t_on + 5.0) * rate)):
+        t = k * ts
+        off = t_off <= t < t_on
+        if k_off is None and off:
+            k_off = ctrl.k_hat
+        if k_on is None and t >= t_on:
+            k_on = ctrl.k_hat
+        ctrl.adaptation_hold = hold and off
+        u = ctrl.step(x, ts)
+        for _ in range(sub):
+            x = plant.rk4_step(x, 0.0 if off else u, 0.0, ts / sub)
+            plant.apply_contacts(x)
+        if t >= t_on and not (abs(x[0]) <= 0.01 and abs(x[2]) <= np.radians(0.5)):
+            last_out = t
+    return (0.0 if last_out is None else last_out + ts - t_on), k_off, k_on
+
+
+def test_holding_the_adaptation_while_the_drive_is_off_makes_the_recovery_faster():
+    """A drive off for 3 s (the wedge falls onto its stop while the controller watches): learning from
+    errors the force did not cause winds K_hat and Theta up, and the re-armed loop overshoots."""
+    held, k_off, k_on = _drive_outage_recovery_s(hold=True)
+    running, _, k_on_running = _drive_outage_recovery_s(hold=False)
+    print(f'recovery after a 3 s drive outage: {held:.2f} s with adaptation held, {running:.2f} s learning '
+          f'throughout (K_hat {k_off:.2f} N before, {k_on_running:.2f} N after)')
+    assert k_on == k_off and k_on_running > k_off
+    assert held <= 2.0 and held <= running - 0.5

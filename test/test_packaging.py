@@ -73,7 +73,7 @@ def test_colcon_build_installs_ros_layout(tmp_path):
 
 
 @pytest.mark.timeout(900)
-@pytest.mark.skipif(os.environ.get('DSMFNNC_TEST_PIP') != '1', reason='slow; set DSMFNNC_TEST_PIP=1 (.ci/run is this)')
+@pytest.mark.skipif(os.environ.get('DSMFNNC_TEST_PIP') != '1', reason="slow; .ci/run already pip-installs into a fresh venv; DSMFNNC_TEST_PIP=1 runs it here")
 def test_pip_install_fresh_venv_puts_scripts_on_path(tmp_path):
     venv = tmp_path / 'venv'
     subprocess.run([sys.executable, '-m', 'venv', str(venv)], check=True)

@@ -30,11 +30,11 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Bool, Float64MultiArray
 from std_srvs.srv import Trigger
 
 from ..dds import describe as describe_dds
-from ..node_common import StartupError, declare_from_schema, run, validate_changes
+from ..node_common import StartupError, declare_from_schema, latched_qos, run, validate_changes
 from ..params import ParamError
 from .bridge_core import CommandGate, EncoderPipeline
 from .frames import (DRIVE_ENABLED, DRIVE_FAULT, DRIVE_STATE_NAMES, FAULT_NAMES, DriveStatus, EncoderSample,
@@ -83,6 +83,13 @@ class CanBridgeNode(Node):
         self._js_msg.name = [self._cart, self._wedge]
         self._js_pub = self.create_publisher(JointState, values['joint_states_topic'], 10)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        # whether the drive applies the force (fresh DriveStatus, state enabled): the controller holds its
+        # adaptation while not (its param actuator_enabled_topic); latched, published on every change
+        self._drive_enabled_pub = self.create_publisher(Bool, '~/drive_enabled', latched_qos())
+        self._drive_enabled_sent: bool | None = None
+        self._update_drive_enabled(time.monotonic())
+        self._drive_enabled_timer = self.create_timer(STATUS_STALE_S / 5, lambda: self._update_drive_enabled(time.monotonic()),
+                                                      clock=Clock(clock_type=ClockType.STEADY_TIME))  # status gone stale
         self.create_subscription(Float64MultiArray, values['command_topic'], self._on_command, qos_profile_sensor_data)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.create_service(Trigger, '~/rearm', self._on_rearm)
@@ -120,6 +127,12 @@ class CanBridgeNode(Node):
             why = self.gate.accept(msg.data, time.monotonic())
         if why:
             self.get_logger().warning(f'force command rejected: {why}', throttle_duration_sec=1.0)
+
+    def _update_drive_enabled(self, now: float) -> None:
+        enabled = self._drive_state_for_gate(now) == DRIVE_ENABLED
+        if enabled != self._drive_enabled_sent:
+            self._drive_enabled_sent = enabled
+            self._drive_enabled_pub.publish(Bool(data=enabled))
 
     def _drive_state_for_gate(self, now: float):
         d = self.drive
@@ -192,6 +205,7 @@ class CanBridgeNode(Node):
             self._last_status_counter = d.counter
             prev = self.drive
             self.drive, self.drive_rx_mono = d, time.monotonic()
+            self._update_drive_enabled(self.drive_rx_mono)
             if prev is None or prev.state != d.state:
                 text = f'drive {DRIVE_STATE_NAMES.get(d.state, d.state)} (fault {FAULT_NAMES.get(d.fault_code, d.fault_code)})'
                 if d.state == DRIVE_FAULT:

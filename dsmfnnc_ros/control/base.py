@@ -30,11 +30,16 @@ def check_loop_params(g: Mapping[str, Any]) -> None:
 
 
 class Controller:
-    """Base class: validation of the inputs of ``step`` and the signals buffer."""
+    """Base class: validation of the inputs of ``step`` and the signals buffer.
+
+    ``adaptation_hold``: set True while the actuator does not apply the force (a disabled or faulted
+    drive): an adaptive law then keeps what it learned unchanged (no update, no leakage), because
+    the error it sees is not the answer to its force.  Laws without adaptation ignore it."""
 
     name = 'base'
 
     def __init__(self, gains: Mapping[str, Any]):
+        self.adaptation_hold = False
         self.signals = np.zeros(len(SIGNAL_NAMES))
         self.gains: dict[str, Any] = {}
         self.set_gains(gains)

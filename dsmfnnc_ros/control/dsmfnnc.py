@@ -12,7 +12,8 @@ Safeguards the paper does not name: leakage of Theta and K_hat toward their init
 run), dead-zone (no adaptation for |s1| <= dead_zone * phi1),
 projection (||Theta|| <= theta_max_n, 0 <= K_hat <= k_hat_max_n), conditional anti-windup (no
 adaptation step that would push a saturated force further into saturation), learning rates per
-second.  s1_dot is a first-order filtered difference of s1.  Model-free: the plant enters only
+second, and no adaptation at all while ``adaptation_hold`` is set (drive disabled).  s1_dot is a
+first-order filtered difference of s1.  Model-free: the plant enters only
 through the signs b1_sign and z_sign.
 """
 from __future__ import annotations
@@ -141,6 +142,17 @@ class Dsmfnnc(Controller):
         u_hit = -self.k_hat * b1_sign * sat(s1 / g['phi1'])
         u_unsat = u_fnn + u_hit
         u = self._saturate(u_unsat)
+        if not self.adaptation_hold:               # held: the drive does not apply u, learn nothing
+            self._adapt(s1, u, u_unsat, dt)
+        sig[4], sig[5], sig[6] = u_fnn, u_hit, self.k_hat
+        sig[7] = math.sqrt(float(self.fnn.theta.dot(self.fnn.theta)))
+        sig[8], sig[9] = u_unsat, u
+        return u
+
+    def _adapt(self, s1: float, u: float, u_unsat: float, dt: float) -> None:
+        """Eqs. 28 and 30 with leakage, dead-zone, projection and conditional anti-windup."""
+        g = self.gains
+        b1_sign = g['b1_sign']
         k = self.k_hat - g['k_hat_leak_per_s'] * (self.k_hat - g['k_hat_init_n']) * dt
         self.fnn.leak(g['theta_leak_per_s'], dt, self._warm_theta)
         if abs(s1) > g['dead_zone'] * g['phi1']:
@@ -150,7 +162,3 @@ class Dsmfnnc(Controller):
                 self.fnn.adapt(s1, b1_sign, g['eta_theta_per_s'], dt, g['theta_max_n'])
                 k += g['eta_k_per_s'] * abs(s1) * dt
         self.k_hat = min(max(k, 0.0), g['k_hat_max_n'])
-        sig[4], sig[5], sig[6] = u_fnn, u_hit, self.k_hat
-        sig[7] = math.sqrt(float(self.fnn.theta.dot(self.fnn.theta)))
-        sig[8], sig[9] = u_unsat, u
-        return u
