@@ -248,7 +248,9 @@ class ControllerNode(LifecycleNode):
         enabled = bool(msg.data)
         if enabled == self._actuator_enabled:
             return
-        if not enabled:
+        if not enabled and self._actuator_enabled is None:      # at start the drive waits for our commands
+            self.get_logger().info('the drive is not enabled (yet): adaptation held until it is')
+        elif not enabled:
             self._counters['actuator_off_events'] += 1
             self.get_logger().warning('the drive reports it does not apply the force: adaptation held')
         elif self._actuator_enabled is not None:

@@ -632,7 +632,8 @@ def test_inproc_drive_disabled_holds_the_adaptation_and_says_so(inproc):
     n._on_tick()
     st, v = _diag(n, diag)
     assert v['actuator_enabled'] == 'unknown' and v['adaptation_held'] == 'false'   # sim_plant: no drive
-    n._on_actuator_state(Bool(data=False))            # the bridge: drive disabled or faulted
+    n._on_actuator_state(Bool(data=True))             # the bridge: drive enabled ...
+    n._on_actuator_state(Bool(data=False))            # ... then disabled or faulted
     k_hat, theta = n._ctrl.k_hat, n._ctrl.fnn.theta.copy()
     for _ in range(50):
         n._on_joint_state(js(far))

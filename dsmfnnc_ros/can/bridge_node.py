@@ -88,8 +88,9 @@ class CanBridgeNode(Node):
         self._drive_enabled_pub = self.create_publisher(Bool, '~/drive_enabled', latched_qos())
         self._drive_enabled_sent: bool | None = None
         self._update_drive_enabled(time.monotonic())
-        self._drive_enabled_timer = self.create_timer(STATUS_STALE_S / 5, lambda: self._update_drive_enabled(time.monotonic()),
-                                                      clock=Clock(clock_type=ClockType.STEADY_TIME))  # status gone stale
+        self._drive_enabled_timer = self.create_timer(            # turns it false once the status goes stale
+            STATUS_STALE_S / 5, lambda: self._update_drive_enabled(time.monotonic()),
+            clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.create_subscription(Float64MultiArray, values['command_topic'], self._on_command, qos_profile_sensor_data)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.create_service(Trigger, '~/rearm', self._on_rearm)
