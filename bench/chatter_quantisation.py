@@ -1,0 +1,81 @@
+"""Force chatter at equilibrium from encoder quantisation, and what the boundary layer phi1 trades for it.
+
+The rig's encoders (``cart_counts_per_m`` 20000, ``wedge_counts_per_rad`` 4096*4/2pi: 50 um and
+0.022 deg per count) feed the CAN bridge's velocity filter (``FilteredDifferentiator``, 1 kHz
+frames); the controller steps at 500 Hz on those states.  The quantised velocities go through s1
+into the hitting term K_hat sat(s1 / phi1), so the force chatters around equilibrium although the
+plant has settled.  A wider boundary layer (phi1) or a lower velocity bandwidth calms it; the price
+is paid in the robustness grid (control.md: I x B with the same gains).  Prints one line per
+setting.  Not a test.
+
+    python bench/chatter_quantisation.py
+"""
+from __future__ import annotations
+
+import argparse
+import math
+
+import numpy as np
+
+from dsmfnnc_ros.can.timing import FilteredDifferentiator
+from dsmfnnc_ros.control import build_controller
+from dsmfnnc_ros.experiments.simulate import SimConfig, simulate
+from dsmfnnc_ros.params import CONTROLLER_SPECS
+from sim_plant_node.plants import make_plant
+from sim_plant_node.plants.seesaw_lagrange import X0_PAPER
+
+CART_COUNTS_PER_M = 20000.0
+WEDGE_COUNTS_PER_RAD = 4096 * 4 / (2 * math.pi)
+ENCODER_DT_S, CONTROL_EVERY = 1e-3, 2          # 1 kHz frames, 500 Hz control
+GRID = [dict(I=I, B=B) for I in (0.08, 0.15, 0.25) for B in (2.0, 5.0, 10.0)]
+
+
+def chatter(gains: dict, bandwidth_hz: float, t_final_s: float = 8.0, t_settled_s: float = 3.0):
+    """(std, max |F|) of the force after t_settled_s with quantised encoders and the bridge's filter."""
+    plant = make_plant('seesaw_lagrange')
+    ctrl = build_controller(gains, model=plant)
+    x = np.array(X0_PAPER, dtype=float)
+    plant.apply_contacts(x)
+    fx, fth = FilteredDifferentiator(bandwidth_hz), FilteredDifferentiator(bandwidth_hz)
+    u, forces = 0.0, []
+    for k in range(int(t_final_s / ENCODER_DT_S)):
+        t = k * ENCODER_DT_S
+        qx = round(x[0] * CART_COUNTS_PER_M) / CART_COUNTS_PER_M
+        qth = round(x[2] * WEDGE_COUNTS_PER_RAD) / WEDGE_COUNTS_PER_RAD
+        y = (qx, fx.update(t, qx), qth, fth.update(t, qth))
+        if k % CONTROL_EVERY == 0:
+            u = ctrl.step(y, ENCODER_DT_S * CONTROL_EVERY)
+            if t >= t_settled_s:
+                forces.append(u)
+        for _ in range(2):
+            x = plant.rk4_step(x, u, 0.0, ENCODER_DT_S / 2)
+            plant.apply_contacts(x)
+    f = np.asarray(forces)
+    return float(f.std()), float(np.abs(f).max())
+
+
+def settling(gains: dict, **plant_params) -> float:
+    plant = make_plant('seesaw_lagrange', **plant_params)
+    r = simulate(plant, build_controller(gains, model=plant), X0_PAPER, SimConfig(t_final_s=8.0))
+    ts = r.metrics.get('settling_time_s')
+    return math.inf if ts is None or not r.metrics.get('stable', True) else float(ts)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--phi1-factors', default='1,1.5,2', help='multiples of the shipped phi1')
+    ap.add_argument('--bandwidths', default='20,40,80', help='velocity_bandwidth_hz values')
+    a = ap.parse_args()
+    phi1 = CONTROLLER_SPECS['phi1'].default
+    print(f'shipped phi1 = {phi1}; settling: nominal and worst over the I x B grid, exact sensing')
+    for f in (float(v) for v in a.phi1_factors.split(',')):
+        g = {'phi1': phi1 * f}
+        worst = max(settling(g, **case) for case in GRID)
+        for bw in (float(v) for v in a.bandwidths.split(',')):
+            std, peak = chatter(g, bw)
+            print(f'phi1 x{f:<4g} velocity bandwidth {bw:3.0f} Hz: force at equilibrium std {std:.3f} N, '
+                  f'max |F| {peak:.2f} N;  settling nominal {settling(g):.2f} s, grid worst {worst:.2f} s')
+
+
+if __name__ == '__main__':
+    main()
