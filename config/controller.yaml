@@ -9,6 +9,7 @@ dsmfnnc_controller:
     force_limit_n: 10.0  # N
     # -- safety
     state_timeout_s: 0.05  # s
+    state_abs_limits: [10.0, 100.0, 10.0, 1000.0]  # plant units
     # -- wiring
     cart_joint: 'cart_joint'
     wedge_joint: 'wedge_joint'

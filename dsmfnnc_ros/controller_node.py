@@ -100,6 +100,7 @@ class ControllerNode(LifecycleNode):
         self._last_step_ns: int | None = None
         self._step_count = 0
         self._counters = dict.fromkeys(('rejected_nonfinite', 'rejected_missing_joint', 'rejected_malformed',
+                                        'rejected_implausible',
                                         'stale_events', 'core_errors', 'nonfinite_outputs', 'nonfinite_signals',
                                         'commands_published', 'zero_commands_published', 'actuator_off_events'), 0)
         self._window_errors = 0                    # core errors + non-finite outputs since the last diagnostics
@@ -151,7 +152,8 @@ class ControllerNode(LifecycleNode):
                 except Exception as exc:  # noqa: BLE001 - a bad file is reported, the cold start goes on
                     self.get_logger().error(f'weights_file {wf}: not loaded ({exc}); cold start')
         self._ctrl = ctrl                      # adaptation_hold follows actuator_enabled_topic from here on
-        self._reader = JointStateReader(model.joints, {'cart': gains['cart_joint'], 'wedge': gains['wedge_joint']})
+        self._reader = JointStateReader(model.joints, {'cart': gains['cart_joint'], 'wedge': gains['wedge_joint']},
+                                        gains['state_abs_limits'])
         self._cmd_pub = self.create_publisher(Float64MultiArray, gains['command_topic'], 10)
         self._sig_pub = self.create_publisher(Float64MultiArray, '~/signals', 10)
         self._js_sub = self.create_subscription(JointState, '/joint_states', self._on_joint_state,
@@ -278,9 +280,10 @@ class ControllerNode(LifecycleNode):
         state, why = self._reader.read(msg.name, msg.position, msg.velocity)
         if state is None:
             key = {'missing': 'rejected_missing_joint', 'malformed': 'rejected_malformed',
-                   'nonfinite': 'rejected_nonfinite'}[why]
+                   'nonfinite': 'rejected_nonfinite', 'implausible': 'rejected_implausible'}[why]
             self._counters[key] += 1
-            self._throttled_warn(f'joint state rejected ({why}); names {list(msg.name)}')
+            self._throttled_warn(f'joint state rejected ({why}); names {list(msg.name)}'
+                                 + (f", limits {self._values['state_abs_limits']}" if why == 'implausible' else ''))
             return
         self._latest_state = state
         self._latest_rx_ns = self._clock_ns()
@@ -356,7 +359,11 @@ class ControllerNode(LifecycleNode):
         t = time.monotonic()
         if t - self._last_err_log >= 1.0:
             self._last_err_log = t
-            (self.get_logger().error if error else self.get_logger().warning)(text)
+            # one call site per severity: rclpy refuses (ValueError) a severity change at the same site
+            if error:
+                self.get_logger().error(text)
+            else:
+                self.get_logger().warning(text)
 
     @staticmethod
     def _make_signals_msg() -> Float64MultiArray:
@@ -394,6 +401,8 @@ class ControllerNode(LifecycleNode):
         self._pending.update(reconf)
         if self._reader is not None and ('cart_joint' in now or 'wedge_joint' in now):
             self._reader.set_names({'cart': self._values['cart_joint'], 'wedge': self._values['wedge_joint']})
+        if self._reader is not None and 'state_abs_limits' in now:
+            self._reader.set_limits(self._values['state_abs_limits'])
         if 'rate_hz' in now and now['rate_hz'] != old_rate and self._timer is not None:
             self._make_timer()
         msg = ''

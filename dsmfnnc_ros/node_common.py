@@ -169,12 +169,17 @@ class JointStateReader:
     """Turns a JointState (names, positions, velocities) into the plant's state vector.
 
     ``joint_maps`` are the plant's ``JointMap`` (role, position_index, velocity_index); ``names`` maps a
-    role ('cart', 'wedge') to the joint name to look for.  ``read`` returns (state, '') or
-    (None, kind) with kind one of 'missing', 'malformed', 'nonfinite'."""
+    role ('cart', 'wedge') to the joint name to look for; ``abs_limits`` (4 values in plant state order,
+    0 = no limit) bound a plausible state.  ``read`` returns (state, '') or (None, kind) with kind one
+    of 'missing', 'malformed', 'nonfinite', 'implausible'."""
 
-    def __init__(self, joint_maps, names: Mapping[str, str]):
+    def __init__(self, joint_maps, names: Mapping[str, str], abs_limits: Sequence[float] | None = None):
         self.joint_maps = tuple(joint_maps)
         self.set_names(names)
+        self.set_limits(abs_limits)
+
+    def set_limits(self, abs_limits: Sequence[float] | None) -> None:
+        self.abs_limits = [(i, float(v)) for i, v in enumerate(abs_limits or ()) if v > 0.0]
 
     def set_names(self, names: Mapping[str, str]) -> None:
         self.names = dict(names)
@@ -206,6 +211,9 @@ class JointStateReader:
                 return None, 'nonfinite'
             state[jm.position_index] = float(p)
             state[jm.velocity_index] = float(v)
+        for i, lim in self.abs_limits:
+            if abs(state[i]) > lim:
+                return None, 'implausible'
         return state, ''
 
 

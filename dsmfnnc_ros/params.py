@@ -123,6 +123,12 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
        max=1000.0, group='loop'),
     _d('state_timeout_s', 0.05, 'joint state older than this -> 0 N and ERROR; 0 disables', 's',
        min=0.0, max=10.0, group='safety'),
+    ParamSpec('state_abs_limits', 'double_array', [10.0, 100.0, 10.0, 1000.0],
+              'a joint state with |state[i]| above limit i (plant state order; seesaw: m, m/s, rad, rad/s) is '
+              'rejected as implausible (an encoder glitch, a wrapped counter, a unit mix-up): counted as '
+              'rejected_implausible and never stepped, so it cannot saturate the force; no fresh state -> 0 N '
+              'after state_timeout_s.  0 disables an entry', 'plant units', length=4, min=0.0, max=1e12,
+              group='safety'),
     ParamSpec('cart_joint', 'string', 'cart_joint', 'joint name of the cart (prismatic, m)', group='wiring'),
     ParamSpec('wedge_joint', 'string', 'wedge_joint', 'joint name of the wedge (revolute, rad)', group='wiring'),
     ParamSpec('command_topic', 'string', '/effort_controller/commands',

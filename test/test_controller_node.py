@@ -402,14 +402,32 @@ def test_services_and_signals_topic(launch, probe, tmp_path):
 
 
 @pytest.mark.timeout(90)
-def test_huge_finite_states_never_nan_on_the_wire_and_core_errors_are_error(launch, probe):
-    """Finite but absurd joint states pass the reader (only NaN/inf are rejected there).  1e300 m/rad: the
-    core answers a finite force, so commands and signals stay finite and within the limit.  1e307
-    alternating with a normal state: the s1 derivative overflows, the core raises (and resets), the node
-    publishes 0 N for that step, counts core_errors and reports ERROR; nothing non-finite on any topic."""
+def test_absurd_states_are_rejected_and_without_limits_never_nan_on_the_wire(launch, probe):
+    """Finite but absurd joint states (1e300 m/rad: an encoder glitch).  With the default
+    state_abs_limits they are rejected as implausible, so the force goes to 0 N after state_timeout_s
+    and the report is ERROR.  With the limits off (set live): 1e300 gives a finite force within the
+    limit; 1e307 alternating with a normal state overflows the s1 derivative, the core raises (and
+    resets), the node publishes 0 N for that step, counts core_errors and reports ERROR; nothing
+    non-finite on any topic in either case."""
     sigs = probe.record(f'/{NODE}/signals', Float64MultiArray)
     proc, cmds, diags, feeder = start_controller(launch, probe, feeder_state=NEAR, signals_every_n=1)
+
+    def diag_after(t, pred):
+        for tt, arr in diags.snapshot():
+            for st in arr.status:
+                if tt > t and st.name.startswith(NODE) and pred(st):
+                    return st
+        return None
     try:
+        feeder.set_state((1e300, 0.0, 1e300, 0.0))
+        t_bad = time.monotonic()
+        st = wait_until(lambda: diag_after(t_bad, lambda st: st.level == DiagnosticStatus.ERROR
+                                           and int(diag_values(st)['rejected_implausible']) > 0), 5,
+                        what='ERROR with rejected_implausible')
+        assert 'stale' in st.message
+        late = forces(cmds, t_bad + 0.1)
+        assert late and all(f == 0.0 for _t, f, _n in late)
+        assert all(r.successful for r in probe.set_params(NODE, {'state_abs_limits': [0.0, 0.0, 0.0, 0.0]}))
         feeder.set_state((1e300, 0.0, 1e300, 0.0))
         t300 = time.monotonic()
         time.sleep(1.0)
@@ -417,15 +435,9 @@ def test_huge_finite_states_never_nan_on_the_wire_and_core_errors_are_error(laun
         assert f300 and all(math.isfinite(f) and abs(f) <= 10.0 and n == 1 for _t, f, n in f300)
         feeder.set_cycle([NEAR, (1e307, 0.0, 1e307, 0.0)])
         t307 = time.monotonic()
-
-        def error_seen():
-            for tt, arr in diags.snapshot():
-                for st in arr.status:
-                    if tt > t307 and st.name.startswith(NODE) and st.level == DiagnosticStatus.ERROR \
-                            and int(diag_values(st)['core_errors']) >= 1:
-                        return st
-            return None
-        st = wait_until(error_seen, 5, what='diagnostics ERROR with core_errors')
+        st = wait_until(lambda: diag_after(t307, lambda st: st.level == DiagnosticStatus.ERROR
+                                           and int(diag_values(st)['core_errors']) >= 1), 5,
+                        what='diagnostics ERROR with core_errors')
         assert 'error' in st.message
         assert any(f == 0.0 for _t, f, _n in forces(cmds, t307))
     finally:
@@ -581,7 +593,8 @@ def _diag(node, diag):
 
 
 def test_inproc_nonfinite_force_and_signals_are_zero_counted_and_error(inproc):
-    n = inproc(signals_every_n=1)
+    # absurd states reach the core (limits off); hand ticks never go stale however slow (timeout off)
+    n = inproc(signals_every_n=1, state_abs_limits=[0.0] * 4, state_timeout_s=0.0)
     cmd, sig, diag = _arm(n)
     n._on_joint_state(js(NEAR))
     n._on_tick()
@@ -625,7 +638,7 @@ def test_inproc_nonfinite_force_and_signals_are_zero_counted_and_error(inproc):
 
 def test_inproc_drive_disabled_holds_the_adaptation_and_says_so(inproc):
     from std_msgs.msg import Bool
-    n = inproc()
+    n = inproc(state_timeout_s=0.0)                   # hand ticks: never stale, however slow
     cmd, _, diag = _arm(n)
     far = (0.2, 0.0, -0.1, 0.0)
     n._on_joint_state(js(far))
@@ -784,3 +797,15 @@ def test_run_unexpected_exception_sends_safe_last_message_and_exits_nonzero(prob
     assert any(m.data[0] == 5.0 for _t, m in rec.snapshot())
     err = capfd.readouterr().err
     assert 'boom from a timer callback' in err and 'RuntimeError' in err, err[-2000:]
+
+
+def test_inproc_throttled_log_can_warn_then_error(inproc):
+    """rclpy refuses a severity change at one logging call site (ValueError): a controller that had
+    logged a throttled warning (a rejected joint state) died at its first throttled error (a failed
+    control step).  Found by the implausible-state test."""
+    n = inproc()
+    n._throttled_warn('a warning first')
+    n._last_err_log = 0.0
+    n._throttled_warn('then an error', error=True)
+    n._last_err_log = 0.0
+    n._throttled_warn('and a warning again')

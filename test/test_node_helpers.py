@@ -36,6 +36,21 @@ def test_joint_state_reader_rejects(names, pos, vel, why):
     assert reader().read(names, pos, vel) == (None, why)
 
 
+def test_joint_state_reader_rejects_implausible_states_per_entry_and_zero_disables():
+    r = JointStateReader(make_plant('seesaw_lagrange').joints, {'cart': 'c', 'wedge': 'w'}, [1.0, 10.0, 1.0, 0.0])
+    assert r.read(['c', 'w'], [0.9, -0.9], [-9.0, 1e6])[1] == ''        # within; wedge velocity unlimited
+    assert r.read(['c', 'w'], [1.0 + 1e-9, 0.0], [0.0, 0.0]) == (None, 'implausible')
+    assert r.read(['c', 'w'], [0.0, -1.5], [0.0, 0.0]) == (None, 'implausible')
+    assert r.read(['c', 'w'], [0.0, 0.0], [-10.5, 0.0]) == (None, 'implausible')
+    assert r.read(['c', 'w'], [1e300, 0.0], [0.0, 0.0]) == (None, 'implausible')
+    r.set_limits([0.0] * 4)
+    assert r.read(['c', 'w'], [1e300, 0.0], [0.0, 0.0])[1] == ''
+    shipped = CONTROLLER_SPECS['state_abs_limits'].default          # generous: no paper plant comes near
+    for name in ('seesaw_lagrange', 'seesaw_paper', 'cart_pole', 'ball_beam', 'tora'):
+        x0 = make_plant(name).x0_paper()
+        assert all(abs(v) <= lim / 5 for v, lim in zip(x0, shipped)), name
+
+
 def test_joint_state_reader_rename():
     r = reader()
     r.read(['c', 'w'], [0, 0], [0, 0])

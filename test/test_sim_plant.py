@@ -30,16 +30,27 @@ def test_sim_plant_states_commands_reset_params(launch, probe):
     assert abs(snap[-1][1].position[0] - 0.25) > 0.01 or abs(snap[-1][1].position[1] + math.radians(10)) > 0.01
     assert all(abs(m.position[1]) <= math.radians(12.0) + 1e-9 and abs(m.position[0]) <= 0.4 + 1e-9 for _t, m in snap)
     pub = probe.publisher('/effort_controller/commands', Float64MultiArray, matched=1)
+
+    def report():
+        st = latest_diag(diags, NODE)
+        return diag_values(st) if st else None
+
+    # best effort: the plant drops what arrives before it has matched us too, so first a valid 0 N
+    # command until the plant reports one received, then the bad ones, counted from there
+    def received():
+        pub.publish(Float64MultiArray(data=[0.0]))
+        v = report()
+        return v if v and int(v['commands_received']) >= 1 else None
+    base = wait_until(received, 10, interval=0.05, what='a command received by the plant')
     for data in ([1.0, 2.0], [], [float('nan')], [float('inf')]):
         pub.publish(Float64MultiArray(data=data))
         time.sleep(0.01)
     pub.publish(Float64MultiArray(data=[1.5]))
 
     def counted():
-        st = latest_diag(diags, NODE)
-        v = diag_values(st) if st else {}
-        return v if v and int(v['rejected_malformed']) == 2 and int(v['rejected_nonfinite']) == 2 \
-            and int(v['commands_received']) >= 1 else None
+        v = report()
+        return v if v and int(v['rejected_malformed']) == int(base['rejected_malformed']) + 2 \
+            and int(v['rejected_nonfinite']) == int(base['rejected_nonfinite']) + 2 else None
     v = wait_until(counted, 5, what='rejection counters')
     assert v['plant'] == 'seesaw_lagrange'
     # parameter checks: invalid plant parameter and disturbance refused; plant is read-only
