@@ -387,3 +387,44 @@ def test_sigkill_bridge_drive_disables_within_50_ms(rig):
     assert_drive_rule(trip, 'bridge SIGKILL')
     assert latency <= WATCHDOG_S + SLACK_S             # secondary: wall time from the kill (test's clock)
     assert all(r[3] == 0.0 for r in rig.truth_rows(trip['t_mono'] + 0.002))
+
+
+def test_latched_fault_holds_the_adaptation_until_the_operator_rearms(rig, probe):
+    """The rig setting (auto_rearm false): a link loss trips the drive, the fault stays latched after
+    the link is back, the controller watches the wedge fall onto its stop with fresh states -- and,
+    told by the bridge's ~/drive_enabled, learns nothing meanwhile (K_hat, |Theta| unchanged on
+    ~/signals).  After ~/rearm the loop settles again within the bound."""
+    from std_msgs.msg import Float64MultiArray
+    from std_srvs.srv import Trigger
+
+    from dsmfnnc_ros.control.base import SIGNAL_NAMES
+    sigs = probe.record('/dsmfnnc_controller/signals', Float64MultiArray)
+    t_rel = _close_loop(rig)
+    time.sleep(2.0)
+    assert all(r.successful for r in probe.set_params('seesaw_can_bridge', {'auto_rearm': False}))
+    rig.link.break_link('bridge', 'vanish')
+    t_break = time.monotonic()
+    rig.wait_drive(2, t_break, 2.0, 'drive watchdog trip while the link is down')
+    time.sleep(0.3)
+    rig.link.restore('bridge')
+    t_restore = time.monotonic()
+    time.sleep(2.5)                                   # link back, states flowing, fault latched
+    assert not rig.drive_events(t_restore, 1), 'auto_rearm false: the drive must stay disabled'
+    k, th = SIGNAL_NAMES.index('k_hat'), SIGNAL_NAMES.index('theta_norm')
+    held = [(m.data[k], m.data[th]) for t, m in sigs.snapshot() if t_restore + 1.0 <= t <= t_restore + 2.5]
+    assert len(held) > 50, 'the controller kept stepping on fresh states while the drive was off'
+    assert len(set(held)) == 1, f'adaptation moved while the drive was off: {held[0]} .. {held[-1]}'
+    tilt = [r for r in rig.truth_rows(t_restore + 2.0, t_restore + 2.5)]
+    print(f'drive off for {time.monotonic() - t_break:.1f} s: wedge at {math.degrees(tilt[-1][2]):+.1f} deg, '
+          f'K_hat {held[0][0]:.3f} N and |Theta| {held[0][1]:.3f} N held over {len(held)} steps')
+    t_rearm = time.monotonic()                        # the drive may be enabled before the answer is back
+    res = probe.call(Trigger, '/seesaw_can_bridge/rearm')
+    assert res.success, res.message
+    again = rig.wait_drive(1, t_rearm, 3.0, 'drive enabled after ~/rearm')
+    time.sleep(4.5)
+    rows = rig.truth_rows(again['t_mono'], again['t_mono'] + 4.5)
+    ts = settling_time(rows, again['t_mono'])
+    moved = [(m.data[k], m.data[th]) for t, m in sigs.snapshot() if t > again['t_mono'] + 0.2]
+    print(f're-armed: drive enabled {again["t_mono"] - t_rearm:.3f} s after ~/rearm, settled {ts} s later')
+    assert ts is not None and ts <= SETTLE_BOUND_S
+    assert len(set(moved)) > 1, 'learning resumed once the drive applied the force again'
