@@ -46,7 +46,7 @@ def test_packaged_profile_offers_only_udpv4_locators_as_default_profile():
     locators = parts[0].findall('f:rtps/f:defaultUnicastLocatorList/f:locator', ns)
     kinds = [child.tag.split('}')[1] for loc in locators for child in loc]
     assert kinds == ['udpv4']
-    assert locators[0].find('f:udpv4/f:address', ns).text == '0.0.0.0'   # every interface: works across machines
+    assert locators[0].find('f:udpv4/f:address', ns).text == '0.0.0.0'   # every interface, not loopback only: a rig may span machines
 
 
 def _shm_ports(pid: int) -> set[str]:
