@@ -7,9 +7,10 @@ bridge's command-timeout thread included (docs/can.md, "The bridge and DDS").
 
 Two settings, each only if the user has not set it:
 
-* ``FASTDDS_BUILTIN_TRANSPORTS=UDPv4``: Fast DDS's built-in transports without SHM.  Honoured with the
-  default discovery range (SUBNET); rmw_fastrtps 8.4 configures its own transports (SHM + UDPv4) when
-  ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and then this variable has no effect.
+* ``FASTDDS_BUILTIN_TRANSPORTS=UDPv4``: Fast DDS's built-in transports without SHM.  Read only for a
+  participant on the built-in transports (the default SUBNET range; not exercised on the development
+  machines, which allow no multicast); rmw_fastrtps 8.4 configures its own transports (SHM + UDPv4)
+  under ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, and then this variable has no effect.
 * ``FASTRTPS_DEFAULT_PROFILES_FILE`` = the packaged ``data/fastdds_udp_user_traffic.xml``: user data
   offered on UDPv4 unicast locators only, which keeps topics off SHM in every discovery range.
 
