@@ -33,9 +33,11 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from conftest import CONFIG, diag_values, latest_diag, node_env, wait_until
+from dsmfnnc_ros.experiments.metrics import joint_settling_time
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -188,14 +190,13 @@ def in_band(row):
 
 
 def settling_time(rows, t_start):
-    """Latest entry into the bands after t_start (None if the last sample is outside)."""
-    last_out = None
-    for r in rows:
-        if not in_band(r):
-            last_out = r[0]
-    if rows and not in_band(rows[-1]):
+    """Seconds from t_start to the last entry into both bands (metrics.joint_settling_time, the one
+    definition the simulations and the ROS closed loop use); None if the last sample is outside."""
+    if not rows:
         return None
-    return 0.0 if last_out is None else last_out - t_start
+    t, x, th = (np.array(col) for col in list(zip(*rows))[:3])
+    ts = joint_settling_time(t, [(x, X_BAND), (th, TH_BAND)])
+    return None if ts is None else max(0.0, ts - t_start)
 
 
 @pytest.fixture
@@ -399,7 +400,7 @@ def test_latched_fault_holds_the_adaptation_until_the_operator_rearms(rig, probe
 
     from dsmfnnc_ros.control.base import SIGNAL_NAMES
     sigs = probe.record('/dsmfnnc_controller/signals', Float64MultiArray)
-    t_rel = _close_loop(rig)
+    _close_loop(rig)
     time.sleep(2.0)
     assert all(r.successful for r in probe.set_params('seesaw_can_bridge', {'auto_rearm': False}))
     rig.link.break_link('bridge', 'vanish')
