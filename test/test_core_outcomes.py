@@ -126,30 +126,18 @@ def _drive_outage_recovery_s(hold: bool, outage_s: float = 3.0, t_off: float = 6
     waiting for a re-arm); ``hold`` = adaptation_hold during the outage, as the node does when the
     bridge reports the drive disabled.  Returns (settling time after the drive is back, K_hat at
     t_off, K_hat when the drive is back)."""
+    from dsmfnnc_ros.control import SIGNAL_NAMES
+    from dsmfnnc_ros.experiments.metrics import joint_settling_time
     from sim_plant_node.plants.seesaw_lagrange import X0_PAPER
     plant = make_plant('seesaw_lagrange')
-    ctrl = build_controller({}, model=plant)
-    rate, sub = 500.0, 4
-    ts = 1.0 / rate
-    x = np.array(X0_PAPER, dtype=float)
-    plant.apply_contacts(x)
     t_on = t_off + outage_s
-    last_out, k_off, k_on = None, None, None
-    for k in range(int((t_on + 5.0) * rate)):
-        t = k * ts
-        off = t_off <= t < t_on
-        if k_off is None and off:
-            k_off = ctrl.k_hat
-        if k_on is None and t >= t_on:
-            k_on = ctrl.k_hat
-        ctrl.adaptation_hold = hold and off
-        u = ctrl.step(x, ts)
-        for _ in range(sub):
-            x = plant.rk4_step(x, 0.0 if off else u, 0.0, ts / sub)
-            plant.apply_contacts(x)
-        if t >= t_on and not (abs(x[0]) <= 0.01 and abs(x[2]) <= np.radians(0.5)):
-            last_out = t
-    return (0.0 if last_out is None else last_out + ts - t_on), k_off, k_on
+    r = simulate(plant, build_controller({}, model=plant), X0_PAPER,
+                 SimConfig(t_final_s=t_on + 5.0, actuator_off=(t_off, t_on), hold_adaptation_when_off=hold))
+    k_hat = r.signals[:, SIGNAL_NAMES.index('k_hat')]
+    k_off, k_on = int(np.searchsorted(r.t, t_off)), int(np.searchsorted(r.t, t_on))
+    after = slice(k_on, None)
+    ts = joint_settling_time(r.t[after], [(r.x[after, 0], 0.01), (r.x[after, 2], np.radians(0.5))])
+    return ts - t_on, k_hat[k_off - 1], k_hat[k_on - 1]       # K_hat as it was before those steps
 
 
 def test_holding_the_adaptation_while_the_drive_is_off_makes_the_recovery_faster():

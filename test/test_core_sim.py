@@ -103,3 +103,17 @@ def test_disturbance_reaches_the_plant():
     pushed = simulate(plant, ctrl, np.zeros(4), SimConfig(t_final_s=0.5, disturbance='const:0.5'))
     assert np.abs(quiet.x).max() == 0.0
     assert np.abs(pushed.x[:, 0]).max() > 1e-4 and pushed.d[0] == 0.5
+
+
+def test_actuator_outage_applies_no_force_and_holds_the_adaptation_meanwhile():
+    from dsmfnnc_ros.control import SIGNAL_NAMES
+    plant = make_plant('seesaw_lagrange')
+    r = simulate(plant, build_controller({}, model=plant), (0.25, 0.0, math.radians(-10), 0.0),
+                 SimConfig(t_final_s=1.0, actuator_off=(0.2, 0.6)))
+    off = (r.t >= 0.2) & (r.t < 0.6)
+    assert not r.u[off].any() and r.u[~off].any()
+    k_hat = r.signals[:, SIGNAL_NAMES.index('k_hat')]
+    assert len(set(k_hat[off])) == 1 and len(set(k_hat[~off])) > 1
+    for bad in ((0.5, 0.2), (-1.0, 0.1), (0.1, math.inf)):
+        with pytest.raises(ValueError):
+            SimConfig(actuator_off=bad).check()

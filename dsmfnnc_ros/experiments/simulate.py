@@ -1,5 +1,6 @@
 """Closed-loop simulator: fixed-step RK4 physics with sub-steps, zero-order-hold control at the
-controller rate, optional sensor noise/quantisation and a one-sample measurement delay.
+controller rate, optional sensor noise/quantisation, a one-sample measurement delay and an actuator
+outage (a tripped drive: no force applied while the controller keeps stepping).
 
 The same plant models and control laws as the ROS nodes; no ROS.  ``simulate`` returns the
 trajectory and the metrics of control.md section 6 (see ``metrics.py``).
@@ -25,6 +26,9 @@ class SimConfig:
     disturbance: str = 'none'          # spec of sim_plant_node.disturbance
     sensor: SensorModel | None = None
     delay_samples: int = 0             # 0 or 1: the controller sees the previous sample's measurement
+    actuator_off: tuple[float, float] | None = None   # [t0, t1) s: the drive applies no force
+    hold_adaptation_when_off: bool = True   # meanwhile Controller.adaptation_hold, as the node does when
+                                            # the CAN bridge reports the drive disabled
 
     def check(self) -> None:
         if not (math.isfinite(self.t_final_s) and self.t_final_s > 0):
@@ -39,6 +43,10 @@ class SimConfig:
                              'more than 5e7, shorten the run')
         if self.delay_samples not in (0, 1):
             raise ValueError(f'delay_samples must be 0 or 1, got {self.delay_samples!r}')
+        if self.actuator_off is not None:
+            t0, t1 = self.actuator_off
+            if not (math.isfinite(t0) and math.isfinite(t1) and 0.0 <= t0 < t1):
+                raise ValueError(f'actuator_off must be [t0, t1) with 0 <= t0 < t1, got {self.actuator_off!r}')
 
 
 @dataclass
@@ -80,7 +88,11 @@ def simulate(plant, controller, x0, cfg: SimConfig | None = None) -> SimResult:
         y = cfg.sensor.measure(x) if cfg.sensor is not None else x
         y_used = y if (cfg.delay_samples == 0 or y_prev is None) else y_prev
         y_prev = y
+        off = cfg.actuator_off is not None and cfg.actuator_off[0] <= t < cfg.actuator_off[1]
+        controller.adaptation_hold = off and cfg.hold_adaptation_when_off
         u = controller.step(y_used, ts)
+        if off:
+            u = 0.0
         U[k] = u
         S[k] = controller.signals
         D[k] = dist(t)
