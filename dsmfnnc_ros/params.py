@@ -108,8 +108,12 @@ def _number(name: str, value: Any):
     return value
 
 
-def _d(name, default, description, unit='', **kw):
+def double_spec(name, default, description, unit='', **kw) -> ParamSpec:
+    """A 'double' ParamSpec (the common case of every schema)."""
     return ParamSpec(name, 'double', default, description, unit, **kw)
+
+
+_d = double_spec
 
 
 CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (

@@ -15,12 +15,9 @@ import yaml
 from sim_plant_node.plants.seesaw_lagrange import X0_PAPER
 
 from ..params import ParamError, ParamSpec, markdown_table
+from ..params import double_spec as _d
 
 WEDGE_COUNTS_PER_RAD = 4096 * 4 / (2 * math.pi)
-
-
-def _d(name, default, description, unit='', **kw):
-    return ParamSpec(name, 'double', default, description, unit, **kw)
 
 
 def _s(name, default, description, **kw):
