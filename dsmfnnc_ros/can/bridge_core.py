@@ -108,6 +108,7 @@ class EncoderPipeline:
         self.wedge = FilteredDifferentiator(bandwidth_hz, reset_gap_s)
         self.max_age_s = max_age_s
         self.late = 0
+        self.last_age_s = 0.0         # age of the sample of the last ``update``
         self.age_max_s = 0.0          # largest age since the last ``take_age_max``
 
     def update(self, s: EncoderSample, arrival: float) -> tuple[float, float, float, float, float]:
