@@ -125,3 +125,24 @@ def test_encoder_pipeline_flags_a_backlog_after_a_reconnect_as_late_but_keeps_th
     off.update(EncoderSample(0, 0, 0.0, 0.0, 0.0), 5.0)
     off.update(EncoderSample(0, 0, 0.0, 0.0, 0.001), 10.0)
     assert not off.is_late()
+
+
+def test_fixed_rate_paces_drops_a_long_lag_and_stops_at_once():
+    import threading
+    import time
+
+    from dsmfnnc_ros.can.timing import FixedRate
+    stop = threading.Event()
+    rate = FixedRate(0.005, stop)
+    t0 = time.monotonic()
+    for _ in range(20):
+        assert rate.wait()
+    assert 0.095 <= time.monotonic() - t0 < 0.3 and rate.overruns == 0
+    time.sleep(0.15)                                  # the loop was not scheduled for 150 ms
+    assert rate.wait() and rate.overruns == 1         # the lost time is dropped, not raced through
+    t1 = time.monotonic()
+    assert rate.wait() and time.monotonic() - t1 >= 0.004
+    threading.Timer(0.02, stop.set).start()
+    slow = FixedRate(10.0, stop)
+    t2 = time.monotonic()
+    assert slow.wait() is False and time.monotonic() - t2 < 1.0

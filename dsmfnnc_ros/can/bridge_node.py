@@ -41,6 +41,7 @@ from .frames import (DRIVE_ENABLED, DRIVE_FAULT, DRIVE_STATE_NAMES, FAULT_NAMES,
                      FrameMap, FrameMapError, Rejected, REJECT_REASONS)
 from .link import CanLink
 from .params import BRIDGE_PARAMS, BRIDGE_SPECS, check_consistency, parse_mapping
+from .timing import FixedRate
 
 NODE_NAME = 'seesaw_can_bridge'
 OK, WARN, ERROR, STALE = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR, DiagnosticStatus.STALE
@@ -95,10 +96,7 @@ class CanBridgeNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.create_service(Trigger, '~/rearm', self._on_rearm)
 
-        self.link = CanLink(values['interface'], values['channel'], values['bitrate'], bus_kwargs, self._on_frame,
-                            reopen_min_s=values['reopen_min_s'], reopen_max_s=values['reopen_max_s'],
-                            tx_error_reopen_s=values['tx_error_reopen_s'],
-                            rx_silence_reopen_s=values['rx_silence_reopen_s'], log=self._link_log)
+        self.link = CanLink.from_params(values, bus_kwargs, self._on_frame, log=self._link_log)
         self.link.start()
         self._stop = threading.Event()
         self._last_send_mono = 0.0
@@ -142,16 +140,8 @@ class CanBridgeNode(Node):
         return d.state
 
     def _send_loop(self) -> None:
-        period = 1.0 / self._values['command_rate_hz']
-        t_next = time.monotonic()
-        while not self._stop.is_set():
-            t_next += period
-            now = time.monotonic()
-            if t_next > now:
-                if self._stop.wait(t_next - now):
-                    break
-            elif now - t_next > 0.1:
-                t_next = now
+        rate = FixedRate(1.0 / self._values['command_rate_hz'], self._stop)
+        while rate.wait():
             now = time.monotonic()
             gap = now - self._last_send_mono if self._last_send_mono else 0.0
             self._send_period_max = max(self._send_period_max, gap)

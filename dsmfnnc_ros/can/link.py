@@ -55,6 +55,17 @@ class CanLink:
     ``bus_factory(**config)`` replaces ``can.Bus`` (tests).
     """
 
+    #: the bus parameters both nodes share (dsmfnnc_ros.can.params.BUS_PARAMS) that CanLink takes by name
+    TIMING_PARAMS = ('reopen_min_s', 'reopen_max_s', 'tx_error_reopen_s', 'rx_silence_reopen_s')
+
+    @classmethod
+    def from_params(cls, values: Mapping[str, Any], bus_kwargs: Mapping[str, Any],
+                    on_message: Callable[[can.Message, float], None], **kw) -> 'CanLink':
+        """A link from a node's validated parameter values (interface, channel, bitrate and the
+        re-open timings) and its parsed ``bus_kwargs``; ``kw`` as for the constructor."""
+        return cls(values['interface'], values['channel'], values['bitrate'], bus_kwargs, on_message,
+                   **{k: values[k] for k in cls.TIMING_PARAMS}, **kw)
+
     def __init__(self, interface: str, channel: str, bitrate: int | None = None,
                  bus_kwargs: Optional[Mapping[str, Any]] = None,
                  on_message: Callable[[can.Message, float], None] | None = None, *,

@@ -42,6 +42,7 @@ from .frames import (DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_FAULT, FAULT_COMMAND_T
                      FAULT_NONE, DriveCommand, FrameMap, FrameMapError, Rejected, counter_next)
 from .link import CanLink
 from .params import EMULATOR_PARAMS, check_consistency, parse_mapping
+from .timing import FixedRate
 
 NAME = 'rig_emulator'
 
@@ -213,14 +214,9 @@ class RigEmulator:
         self.lock = threading.Lock()
         self.rejected: dict[str, int] = {}
         self.stop = threading.Event()
-        self.link = CanLink(values['interface'], values['channel'], values['bitrate'],
-                            parse_mapping('bus_kwargs', values['bus_kwargs']), self._on_frame,
-                            reopen_min_s=values['reopen_min_s'], reopen_max_s=values['reopen_max_s'],
-                            tx_error_reopen_s=values['tx_error_reopen_s'],
-                            rx_silence_reopen_s=values['rx_silence_reopen_s'], bus_factory=bus_factory,
-                            log=lambda level, text: _emit('link', text=text))
+        self.link = CanLink.from_params(values, parse_mapping('bus_kwargs', values['bus_kwargs']), self._on_frame,
+                                        bus_factory=bus_factory, log=lambda level, text: _emit('link', text=text))
         self.status_counter = 0
-        self.overruns = 0
         self.late_ticks = 0
         self.command_gap_max = 0.0
 
@@ -250,7 +246,7 @@ class RigEmulator:
             csv.write('t_mono_s,x,x_dot,theta,theta_dot,force_n,drive_state\n')
         self.link.start()
         origin = time.monotonic()
-        t_next = origin
+        rate = FixedRate(tick, self.stop, start=origin)
         last_flush = origin
         k = 0
         end = origin + v['duration_s'] if v['duration_s'] > 0 else math.inf
@@ -258,14 +254,8 @@ class RigEmulator:
         held = bool(v['hold_until_enabled'])
         last_late_emit = 0.0
         _emit('start', x0=list(map(float, self.x)), channel=v['channel'], interface=v['interface'])
-        while not self.stop.is_set():
-            t_next += tick
-            now = time.monotonic()
-            if t_next > now:
-                time.sleep(t_next - now)
-            elif now - t_next > 0.1:                 # overloaded: drop the lost time, do not race
-                self.overruns += 1
-                t_next = now
+        while rate.wait():                           # overloaded by > 0.1 s: the lost time is dropped
+            t_next = rate.deadline
             now = time.monotonic()
             if now >= end:
                 break
@@ -312,7 +302,7 @@ class RigEmulator:
         self.link.close()
         if csv:
             csv.close()
-        _emit('stop', ticks=k, overruns=self.overruns, late_ticks=self.late_ticks,
+        _emit('stop', ticks=k, overruns=rate.overruns, late_ticks=self.late_ticks,
               command_gap_max_s=self.command_gap_max, rejected=self.rejected, link=self.link.snapshot(),
               drive={'commands': self.drive.commands, 'frozen_frames': self.drive.frozen_frames,
                      'trips': self.drive.trips})

@@ -1,9 +1,12 @@
-"""Pure timing helpers of the bridge: a filtered differentiator on frame timestamps, and the map
-from a frame's own clock to the host clock.  No I/O, no ROS; all times in seconds.
+"""Timing helpers of the CAN side: a filtered differentiator on frame timestamps, the map from a
+frame's own clock to the host clock, and the fixed-rate pacing of the bridge's command thread and the
+emulator's tick.  No I/O, no ROS; all times in seconds.
 """
 from __future__ import annotations
 
 import math
+import threading
+import time
 
 
 class FilteredDifferentiator:
@@ -88,3 +91,31 @@ class ClockMap:
         else:
             self.offset += (d - self.offset) * self.drift
         return frame_ts + self.offset
+
+
+class FixedRate:
+    """Deadlines every ``period_s`` on CLOCK_MONOTONIC from ``start`` (default: now).
+
+    ``wait()`` advances the deadline by one period and sleeps until it; it returns False as soon as
+    ``stop`` is set.  A loop more than ``max_lag_s`` behind drops the lost time (counted in
+    ``overruns``) instead of racing through the missed periods.  ``deadline`` is the time the current
+    iteration was due (its lateness is ``time.monotonic() - deadline``)."""
+
+    def __init__(self, period_s: float, stop: threading.Event, max_lag_s: float = 0.1,
+                 start: float | None = None):
+        self.period_s = period_s
+        self.stop = stop
+        self.max_lag_s = max_lag_s
+        self.deadline = time.monotonic() if start is None else start
+        self.overruns = 0
+
+    def wait(self) -> bool:
+        self.deadline += self.period_s
+        now = time.monotonic()
+        if self.deadline > now:
+            if self.stop.wait(self.deadline - now):
+                return False
+        elif now - self.deadline > self.max_lag_s:
+            self.overruns += 1
+            self.deadline = now
+        return not self.stop.is_set()
