@@ -1,13 +1,16 @@
 """Transport layer: a bus that raises (vanished adapter, transmit buffer full, garbled frames,
 bus-off) is counted, backed off and re-opened; the link never raises to its user."""
 import errno
+import struct
 import threading
 import time
 
 import can
 import pytest
+import serial
 
-from dsmfnnc_ros.can.link import CanLink
+from dsmfnnc_ros.can.link import CanLink, is_framing_error
+from dsmfnnc_ros.can.ptylink import serial_frame
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -62,10 +65,10 @@ class Script:
         return FlakyBus(script=self, **cfg)
 
 
-def make(script, **kw):
+def make(script, interface='flaky', **kw):
     got = []
     kw.setdefault('rx_silence_reopen_s', 0)
-    link = CanLink('flaky', 'x', None, {}, lambda m, a: got.append(m), reopen_min_s=0.01, reopen_max_s=0.08,
+    link = CanLink(interface, 'x', None, {}, lambda m, a: got.append(m), reopen_min_s=0.01, reopen_max_s=0.08,
                    bus_factory=script.factory, **kw)
     return link, got
 
@@ -109,9 +112,20 @@ def test_vanished_adapter_reopens_and_frames_flow_again():
     link.close()
 
 
+def raised_from(exc, cause):
+    """``exc`` as python-can raises it: ``raise exc from cause``."""
+    try:
+        try:
+            raise cause
+        except BaseException as c:
+            raise exc from c
+    except BaseException as e:
+        return e
+
+
 def test_garbled_frames_are_counted_not_reconnected():
     s = Script()
-    link, got = make(s)
+    link, got = make(s, interface='serial')        # FlakyBus raising what python-can's SerialBus raises
     link.start()
     assert link.wait_up(2.0)
     for exc in (ValueError('received DLC may not exceed 8 bytes'),
@@ -121,7 +135,96 @@ def test_garbled_frames_are_counted_not_reconnected():
     assert wait(lambda: link.stats['rx_framing_errors'] == 2)
     time.sleep(0.05)
     assert link.stats['link_losses'] == 0 and link.stats['opens'] == 1
+    # SerialBus's read error: a CanOperationError raised from pyserial's SerialException (an OSError)
+    s.rx_raise = raised_from(can.CanOperationError('could not read from serial'),
+                             serial.SerialException('device reports readiness to read but returned no data'))
+    s.rx_raise_once = True
+    assert wait(lambda: link.stats['reconnects'] == 1)
+    assert link.stats['rx_errors'] >= 1 and link.stats['rx_framing_errors'] == 2
     link.close()
+
+
+def test_framing_error_classified_by_exception_type_and_cause_not_message_text():
+    """Review: is_framing_error matched python-can's message text ('delimiter', 'dlc').  Now: the type,
+    what it was raised from, and the interface; the text plays no part."""
+    serial_io = raised_from(can.CanOperationError('invalid delimiter, dlc'),        # text says framing
+                            serial.SerialException('read failed'))
+    socket_io = raised_from(can.CanOperationError('Failed to receive: dlc', errno.ENETDOWN),
+                            OSError(errno.ENETDOWN, 'Network is down'))
+    slcan_undecodable = raised_from(can.CanOperationError('Could not read from serial device'),
+                                    UnicodeDecodeError('utf-8', b'\xff', 0, 1, 'invalid start byte'))
+    uncaused = can.CanOperationError('could not read from serial')                  # text says I/O
+    for iface in ('serial', 'slcan', 'socketcan', 'pcan'):
+        assert is_framing_error(ValueError('received DLC may not exceed 8 bytes'), iface)
+        assert is_framing_error(struct.error('unpack requires a buffer of 4 bytes'), iface)
+        assert is_framing_error(IndexError('string index out of range'), iface)
+        assert not is_framing_error(serial_io, iface)
+        assert not is_framing_error(socket_io, iface)
+        assert not is_framing_error(slcan_undecodable, iface)
+        assert not is_framing_error(OSError(errno.EIO, 'Input/output error'), iface)
+        assert not is_framing_error(can.CanInitializationError('adapter not found'), iface)
+        assert not is_framing_error(RuntimeError('bug'), iface)
+        # serial: SerialBus's only uncaused receive error is the bad end delimiter, and a TypeError is
+        # ord(b'') on a frame cut short; elsewhere an uncaused CanOperationError is a driver error
+        assert is_framing_error(uncaused, iface) is (iface == 'serial')
+        assert is_framing_error(TypeError('ord() expected a character'), iface) is (iface == 'serial')
+
+
+def test_real_serial_bus_garbage_is_counted_and_a_read_error_reopens():
+    """python-can's own SerialBus over pyserial's loop:// (bytes written come back as received): what it
+    raises for garbage (DLC 12, bad end delimiter, frames cut short by the read timeout) is counted and
+    skipped; closing its port (what a vanished adapter looks like to it) re-opens the bus."""
+    got = []
+    link = CanLink('serial', 'loop://', None, {'timeout': 0.02}, lambda m, a: got.append(m),
+                   reopen_min_s=0.01, reopen_max_s=0.05, rx_silence_reopen_s=0).start()
+    try:
+        assert link.wait_up(2.0)
+        good = serial_frame(0x101, bytes(range(8)))
+        garbage = [serial_frame(0x101, bytes(12)),                 # ValueError (DLC > 8)
+                   good[:-1] + b'\x03',                             # CanOperationError (delimiter)
+                   good[:3],                                        # struct.error (timestamp cut short)
+                   good[:5],                                        # TypeError: ord(b'') (no DLC byte)
+                   good[:-1]]                                       # TypeError: ord(b'') (no delimiter)
+        for n, data in enumerate(garbage, 1):
+            link._bus._ser.write(data)
+            assert wait(lambda: link.stats['rx_framing_errors'] == n), (n, link.snapshot())
+        link._bus._ser.write(b'\x01\x02' + good)                    # non-frame bytes: skipped, not counted
+        assert wait(lambda: len(got) == 1)
+        assert bytes(got[0].data) == bytes(range(8)) and got[0].arbitration_id == 0x101
+        assert link.stats['rx_framing_errors'] == 5 and link.stats['rx_errors'] == 0
+        assert link.stats['link_losses'] == 0 and link.stats['opens'] == 1
+        link._bus._ser.close()                                      # CanOperationError from PortNotOpenError
+        assert wait(lambda: link.stats['reconnects'] == 1 and link.is_up)
+        assert link.stats['rx_errors'] >= 1 and 'could not read from serial' in link.last_error
+        link._bus._ser.write(good)                                  # the new bus receives again
+        assert wait(lambda: len(got) == 2)
+        assert link.stats['rx_framing_errors'] == 5
+    finally:
+        link.close()
+
+
+def test_real_slcan_bus_bad_line_is_counted_and_undecodable_bytes_reopen():
+    """python-can's slcanBus over loop://: a line with a bad hex digit or too short is skipped (the next
+    line is read); a non-ASCII byte stays in slcan's buffer and fails every later read, so it must
+    re-open the bus (a fresh buffer) rather than be counted and skipped forever."""
+    got = []
+    link = CanLink('slcan', 'loop://', None, {'sleep_after_open': 0}, lambda m, a: got.append(m),
+                   reopen_min_s=0.01, reopen_max_s=0.05, rx_silence_reopen_s=0).start()
+    try:
+        assert link.wait_up(2.0)
+        for n, line in enumerate((b't10Z2aabb\r', b't1\r', b't1012aab\r'), 1):   # ValueError, IndexError, ValueError
+            link._bus.serialPortOrig.write(line)
+            assert wait(lambda: link.stats['rx_framing_errors'] == n), (n, link.snapshot())
+        link._bus.serialPortOrig.write(b't1012aabb\r')
+        assert wait(lambda: len(got) == 1) and bytes(got[0].data) == b'\xaa\xbb'
+        assert link.stats['link_losses'] == 0
+        link._bus.serialPortOrig.write(b'\xff\xfe\r')
+        assert wait(lambda: link.stats['reconnects'] == 1 and link.is_up)
+        assert link.stats['rx_errors'] >= 1 and link.stats['rx_framing_errors'] == 3
+        link._bus.serialPortOrig.write(b't1012ccdd\r')
+        assert wait(lambda: len(got) == 2) and bytes(got[1].data) == b'\xcc\xdd'
+    finally:
+        link.close()
 
 
 def test_transmit_buffer_full_is_counted_and_persisting_errors_reopen():

@@ -24,14 +24,46 @@ SEND_TIMEOUT_S = 0.005
 _log = logging.getLogger('dsmfnnc_ros.can.link')
 
 
-def is_framing_error(exc: BaseException) -> bool:
-    """A garbled frame on a byte-stream interface (serial, slcan): count it, keep the bus."""
-    if isinstance(exc, (ValueError, struct.error, IndexError)):
+#: what python-can's byte-stream readers raise for bytes that are not a frame, after which they read on
+#: from the next start byte: serial (DLC > 8: ValueError; timestamp or id cut short by the read timeout:
+#: struct.error) and slcan (a bad hex digit: ValueError; a line too short for its id/DLC: IndexError)
+_GARBLED_FRAME_TYPES = (ValueError, struct.error, IndexError)
+#: interfaces whose uncaused CanOperationError / TypeError on receive can only come from a bad frame
+_SERIAL_INTERFACES = frozenset({'serial'})
+
+
+def _causes(exc: BaseException):
+    """The exceptions ``exc`` was raised from (``raise ... from``, or while handling), innermost last."""
+    seen = {id(exc)}
+    e = exc.__cause__ or exc.__context__
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        yield e
+        e = e.__cause__ or e.__context__
+
+
+def is_framing_error(exc: BaseException, interface: str = '') -> bool:
+    """A garbled frame on a byte-stream interface: count it and keep the bus (the reader resynchronises
+    on the next frame); anything else means the device failed and the bus is re-opened.
+
+    Decided on the exception's type and what it was raised from, as python-can (4.x) raises them:
+
+    * ValueError, struct.error, IndexError: a bad frame (see ``_GARBLED_FRAME_TYPES``).
+    * CanOperationError raised from an OSError (pyserial's SerialException is one; socketcan's socket
+      errors): the device failed.  Raised from anything else (slcan's UnicodeDecodeError for a non-ASCII
+      byte: slcan keeps those bytes in its buffer, so every later read fails the same way until the bus
+      is re-opened; a driver's own error): not a framing error either.
+    * CanOperationError raised from nothing, on the ``serial`` interface: the only one SerialBus raises
+      on receive is the bad end delimiter of a frame.  On other interfaces it is a driver error.
+    * TypeError on the ``serial`` interface: a frame cut short by the read timeout where SerialBus reads
+      a single byte (DLC, end delimiter) and calls ``ord(b'')`` on the empty read.
+    """
+    if isinstance(exc, _GARBLED_FRAME_TYPES):
         return True
+    serial_like = interface in _SERIAL_INTERFACES
     if isinstance(exc, can.CanOperationError):
-        text = str(exc).lower()
-        return 'delimiter' in text or 'dlc' in text
-    return False
+        return serial_like and next(_causes(exc), None) is None
+    return serial_like and isinstance(exc, TypeError)
 
 
 class _Listener(can.Listener):
@@ -55,7 +87,7 @@ class CanLink:
     ``bus_factory(**config)`` replaces ``can.Bus`` (tests).
     """
 
-    #: the bus parameters both nodes share (dsmfnnc_ros.can.params.BUS_PARAMS) that CanLink takes by name
+    #: the bus parameters both nodes share (dsmfnnc_ros.params.can_common.BUS_PARAMS) that CanLink takes by name
     TIMING_PARAMS = ('reopen_min_s', 'reopen_max_s', 'tx_error_reopen_s', 'rx_silence_reopen_s')
 
     @classmethod
@@ -87,8 +119,6 @@ class CanLink:
         self._user_log = log or (lambda level, text: _log.log(level, text))
         self.stats: Counter = Counter()
         self.last_error = ''
-        self.last_up_time: float | None = None     # time.monotonic() of the last successful open
-        self.last_down_time: float | None = None
         self._bus: can.BusABC | None = None
         self._notifier: can.Notifier | None = None
         self._generation = 0
@@ -196,7 +226,7 @@ class CanLink:
         if generation != self._generation:
             time.sleep(0.01)
             return
-        if is_framing_error(exc):
+        if is_framing_error(exc, self.config['interface']):
             self.stats['rx_framing_errors'] += 1
             self.last_error = f'receive: {exc.__class__.__name__}: {exc}'
             return
@@ -234,7 +264,6 @@ class CanLink:
         self.stats['opens'] += 1
         if self.stats['opens'] > 1:
             self.stats['reconnects'] += 1
-        self.last_up_time = time.monotonic()
         self._log(logging.INFO, f'CAN bus up: {self._describe()}')
         self._notify_state(True)
         return True
@@ -284,7 +313,6 @@ class CanLink:
             self.stats['rx_silence'] += 1
         if reason:
             self.stats['link_losses'] += 1
-            self.last_down_time = now
             self._log(logging.WARNING, f'CAN bus down ({reason}); re-opening in {self._backoff:.3f} s')
             self._teardown()
             self._notify_state(False)
