@@ -9,7 +9,7 @@ import pytest
 from dsmfnnc_ros.control import build_controller
 from dsmfnnc_ros.experiments.presets import preset
 from dsmfnnc_ros.experiments.simulate import SimConfig, simulate
-from sim_plant_node.plants import make_plant
+from dsmfnnc_ros.models import make_plant
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -30,7 +30,7 @@ def test_paper_seesaw_paper_structure_settles_within_3s():
     assert m['stable'] and m['settling_time_s'] <= 3.0
 
 
-def test_lagrangian_seesaw_dsmfnnc_within_2s_and_16x_lqr():
+def test_lagrangian_seesaw_dsmfnnc_within_2s_and_within_1_6_times_lqr():
     dsmfnnc = run('seesaw_lagrange', 'dsmfnnc')
     g = preset('seesaw_lagrange', 'lqr', 10.0)
     assert g['lqr_q'] == [100.0, 1.0, 100.0, 1.0] and g['lqr_r'] == 0.1
@@ -55,7 +55,7 @@ def test_settles_under_a_bounded_disturbance():
 
 
 def test_reference_lqr_fails_where_the_adaptive_law_does_not():
-    """control.md: LQR designed on nominal does not settle at I = 0.08 with B <= 5 (the gap an
+    """docs/control_law.md section 8.2: LQR designed on nominal does not settle at I = 0.08 with B <= 5 (the gap an
     adaptive law is for); DSMFNNC with the same gains does (previous tests)."""
     assert not run('seesaw_lagrange', 'lqr', I=0.08, B=2.0)['stable']
 
@@ -103,6 +103,12 @@ def test_experiment_cli_writes_the_contracted_outputs(tmp_path):
     (['--disturbance', 'sin:a'], '--disturbance'),
     (['--t-final', '-1'], 't_final'),
     (['--t-final', 'x'], 't-final'),
+    (['--x0', '-1,2,3'], 'expected 4'),                 # negative values reach our checks, not argparse's
+    (['--noise', '-0.1,0,0,0'], 'noise_std must be'),
+    (['--quantum', '-1,0,0,0'], 'position_quantum and'),
+    (['--rate', '-5'], 'control_rate_hz'),
+    (['--substeps', '-2'], 'physics_substeps'),
+    (['--x0', '--plant', 'tora'], 'expected one argument'),   # a missing value is still reported
     (['--weights-in', '/nonexistent.npz'], 'weights'),
 ])
 def test_experiment_cli_bad_arguments_exit_nonzero_with_one_line(args, needle):
@@ -111,6 +117,53 @@ def test_experiment_cli_bad_arguments_exit_nonzero_with_one_line(args, needle):
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and 'Traceback' not in p.stderr
     assert needle in lines[0]
+
+
+def _summary(stdout):
+    line = stdout.strip().splitlines()[-1]
+    return line, dict(kv.split('=', 1) for kv in line.split(' -- ')[0].split() if '=' in kv)
+
+
+def test_experiment_cli_takes_negative_values_as_written():
+    from dsmfnnc_ros.experiments.cli import build_parser, join_negative_values, parse_args
+    joined = join_negative_values(build_parser(), ['--x0', '-0.2,0,0.12,0', '--t-fin', '-1', '--quantum', '-1e-3,0,0,0',
+                                                   '--noise=-1,0,0,0', '--delay', '--x0', '--plant', 'tora'])
+    assert joined == ['--x0=-0.2,0,0.12,0', '--t-fin=-1', '--quantum=-1e-3,0,0,0', '--noise=-1,0,0,0', '--delay',
+                      '--x0', '--plant', 'tora']
+    args = parse_args(['--x0', '-0.2,0,0.12,0', '--noise', '-0.5,0,0,0', '--quantum', '-1,0,0,0', '--param', 'B=-1'])
+    assert (args.x0, args.noise, args.quantum, args.param) == ('-0.2,0,0.12,0', '-0.5,0,0,0', '-1,0,0,0', ['B=-1'])
+    spaced = _cli('--x0', '-0.2,0,0.12,0', '--t-final', '3')
+    equals = _cli('--x0=-0.2,0,0.12,0', '--t-final=3')
+    assert spaced.returncode == 0 and equals.returncode == 0, spaced.stderr + equals.stderr
+    assert spaced.stdout == equals.stdout and _summary(spaced.stdout)[1]['stable'] == 'True'
+
+
+def test_experiment_cli_default_duration_is_the_reproductions_per_plant():
+    from dsmfnnc_ros.experiments import presets, reproduce
+    from dsmfnnc_ros.experiments.cli import configure, parse_args
+    assert reproduce.T_FINAL_S is presets.T_FINAL_S and set(presets.T_FINAL_S) == set(presets.PRESETS)
+    for plant_name, t_final in presets.T_FINAL_S.items():
+        assert configure(parse_args(['--plant', plant_name]))[3].t_final_s == t_final
+    assert configure(parse_args(['--plant', 'tora', '--t-final', '7']))[3].t_final_s == 7.0   # explicit wins
+
+
+@pytest.mark.parametrize('plant_name', ['tora', 'cart_pole'])
+def test_experiment_cli_paper_plants_settle_with_the_default_duration(plant_name):
+    """tora settles at ~26.5 s and cart_pole at ~5.1 s: the old 5 s default reported both as unstable."""
+    from dsmfnnc_ros.experiments.presets import T_FINAL_S
+    p = _cli('--plant', plant_name)
+    assert p.returncode == 0, p.stderr
+    line, kv = _summary(p.stdout)
+    assert kv['stable'] == 'True', line
+    assert 5.0 < float(kv['settling_time_s']) < T_FINAL_S[plant_name] and 'not settled' not in line
+
+
+def test_experiment_cli_says_not_settled_within_t_when_time_runs_out():
+    p = _cli('--plant', 'tora', '--t-final', '5')
+    assert p.returncode == 0, p.stderr
+    line, kv = _summary(p.stdout)
+    assert kv['stable'] == 'False' and kv['settling_time_s'] == 'none'
+    assert 'not settled within 5 s' in line and 'violations=' not in line
 
 
 def test_warm_start_resumes_learning_and_settles_faster():
@@ -128,7 +181,7 @@ def _drive_outage_recovery_s(hold: bool, outage_s: float = 3.0, t_off: float = 6
     t_off, K_hat when the drive is back)."""
     from dsmfnnc_ros.control import SIGNAL_NAMES
     from dsmfnnc_ros.experiments.metrics import joint_settling_time
-    from sim_plant_node.plants.seesaw_lagrange import X0_PAPER
+    from dsmfnnc_ros.models.seesaw_lagrange import X0_PAPER
     plant = make_plant('seesaw_lagrange')
     t_on = t_off + outage_s
     r = simulate(plant, build_controller({}, model=plant), X0_PAPER,

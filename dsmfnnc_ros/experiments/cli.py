@@ -7,7 +7,10 @@
 
 ``--param`` overrides a parameter of the simulated plant (the truth); controllers keep their gains
 and model-based laws keep the nominal model.  ``--gain`` overrides a controller parameter by its ROS
-name.  Exit status 0 when the run completed (stable or not); 2 with a one-line reason for bad input.
+name.  ``--t-final`` defaults to the plant's duration in the reproduction (``presets.T_FINAL_S``:
+seesaws 6 s, cart_pole and ball_beam 10 s, tora 40 s); a run that has not settled by then says so.
+Values may be negative as written (``--x0 -0.2,0,0.12,0``).  Exit status 0 when the run completed
+(stable or not); 2 with a one-line reason for bad input.
 """
 from __future__ import annotations
 
@@ -19,13 +22,13 @@ import sys
 
 import numpy as np
 
-from sim_plant_node.disturbance import parse_disturbance
-from sim_plant_node.plants import PLANTS, make_plant
-from sim_plant_node.sensor import SensorModel
+from dsmfnnc_ros.models.disturbance import parse_disturbance
+from dsmfnnc_ros.models import PLANTS, make_plant
+from dsmfnnc_ros.models.sensor import SensorModel
 
 from ..control import SIGNAL_NAMES, build_controller
 from ..params import CONTROLLER_SPECS, LAWS, ParamError, parse_text_value
-from .presets import preset
+from .presets import T_FINAL_S, preset
 from .simulate import SimConfig, simulate
 
 
@@ -44,7 +47,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--controller', default='dsmfnnc', help=f'one of {", ".join(LAWS)}')
     ap.add_argument('--x0', help="initial state in the plant's order, SI, comma separated "
                     '(default: the paper\'s initial state)')
-    ap.add_argument('--t-final', type=float, default=5.0, help='simulated time, s (default 5)')
+    ap.add_argument('--t-final', type=float, default=None,
+                    help='simulated time, s (default: per plant, as in the reproduction: '
+                    + ', '.join(f'{p} {t:g}' for p, t in T_FINAL_S.items()) + ')')
     ap.add_argument('--param', action='append', default=[], metavar='NAME=VALUE',
                     help='plant parameter of the simulated truth, e.g. I=0.1')
     ap.add_argument('--gain', action='append', default=[], metavar='NAME=VALUE',
@@ -61,6 +66,51 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--reproduce', metavar='DIR', help='run the paper comparison and the robustness grid, '
                     'write figures and results.md into DIR')
     return ap
+
+
+def _looks_negative(token: str) -> bool:
+    """'-0.2,0,0.12,0', '-1', '-1e-3', '-inf': a value, not an option."""
+    if not token.startswith('-'):
+        return False
+    try:
+        float(token.split(',')[0])
+    except ValueError:
+        return False
+    return True
+
+
+def join_negative_values(parser: argparse.ArgumentParser, argv: list[str]) -> list[str]:
+    """Rewrite ``--opt -VALUE`` as ``--opt=-VALUE`` for every option that takes a value.
+
+    argparse reads a token starting with '-' as an option unless it matches its own negative-number
+    pattern (which a comma list such as -0.2,0,0.12,0 does not), and then fails with "expected one
+    argument".  Only tokens that read as numbers are joined, so ``--x0 --plant tora`` still reports the
+    missing value; unique prefixes (``--t-fin -1``) count as argparse allows them; nothing after ``--``.
+    """
+    takes_value = [opt for action in parser._actions if action.nargs is None
+                   for opt in action.option_strings if opt.startswith('--')]
+    out, i = [], 0
+    while i < len(argv):
+        tok = argv[i]
+        if tok == '--':
+            out.extend(argv[i:])
+            break
+        if tok.startswith('--') and '=' not in tok and i + 1 < len(argv) and _looks_negative(argv[i + 1]):
+            matches = [opt for opt in takes_value if opt == tok] or \
+                      [opt for opt in takes_value if opt.startswith(tok)]
+            if len(matches) == 1:
+                out.append(f'{tok}={argv[i + 1]}')
+                i += 2
+                continue
+        out.append(tok)
+        i += 1
+    return out
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    return parser.parse_args(join_negative_values(parser, argv))
 
 
 def _floats(text: str, n: int, what: str) -> list[float]:
@@ -128,7 +178,8 @@ def configure(args):
         except ValueError as exc:
             raise UsageError(f'--noise/--quantum: {exc}') from None
     rate = args.rate if args.rate is not None else values['rate_hz']
-    cfg = SimConfig(t_final_s=args.t_final, control_rate_hz=rate, physics_substeps=args.substeps,
+    t_final = args.t_final if args.t_final is not None else T_FINAL_S[args.plant]
+    cfg = SimConfig(t_final_s=t_final, control_rate_hz=rate, physics_substeps=args.substeps,
                     disturbance=args.disturbance, sensor=sensor, delay_samples=1 if args.delay else 0)
     try:
         cfg.check()
@@ -156,38 +207,49 @@ def write_outputs(out_dir: str, plant, result, title: str) -> None:
     plot_run(os.path.join(out_dir, 'plot.png'), plant, result, title)
 
 
-def run_single(args) -> dict:
+def run_single(args) -> tuple[dict, float]:
+    """Run one experiment; return (metrics, simulated time in s)."""
     plant, controller, x0, cfg = configure(args)
     result = simulate(plant, controller, x0, cfg)
     if args.weights_out:
         controller.save_weights(args.weights_out)
     if args.out:
         write_outputs(args.out, plant, result, f'{args.controller} on {args.plant}')
-    return result.metrics
+    return result.metrics, cfg.t_final_s
 
 
-def summary_line(m: dict) -> str:
+def summary_line(m: dict, t_final_s: float | None = None) -> str:
+    """One line of key=value pairs.  A violated limit or a divergence is listed under violations=; a run
+    that violated nothing but ended with a state outside its settling band says 'not settled within
+    T s' and names those states (the simulated time may have been too short; a longer --t-final tells)."""
     ts = m['settling_time_s']
-    return (f"stable={m['stable']} settling_time_s={'none' if ts is None else f'{ts:.3f}'} "
-            f"max_abs_force_n={m['max_abs_force_n']:.3f} tv_force={m['tv_force']:.2f} itae={m['itae']:.4f}"
-            + (f" violations={m['limit_violations']}" if m['limit_violations'] else ''))
+    line = (f"stable={m['stable']} settling_time_s={'none' if ts is None else f'{ts:.3f}'} "
+            f"max_abs_force_n={m['max_abs_force_n']:.3f} tv_force={m['tv_force']:.2f} itae={m['itae']:.4f}")
+    if m['limit_violations']:
+        line += f" violations={m['limit_violations']}"
+    elif ts is None and t_final_s is not None:
+        outside = [name for name, st in m.get('states', {}).items() if st['settling_time_s'] is None]
+        line += (f' -- not settled within {t_final_s:g} s'
+                 + (f" ({', '.join(outside)} outside their settling bands at the end; no limit violated)"
+                    if outside else ' (no limit violated)'))
+    return line
 
 
 def main(argv=None) -> int:
     try:
-        args = build_parser().parse_args(argv)
+        args = parse_args(argv)
         if args.reproduce:
             from .reproduce import reproduce
             reproduce(args.reproduce)
             return 0
-        metrics = run_single(args)
+        metrics, t_final_s = run_single(args)
     except UsageError as exc:
         print(f'dsmfnnc-experiment: error: {exc}', file=sys.stderr)
         return 2
     except OSError as exc:
         print(f'dsmfnnc-experiment: error: {exc}', file=sys.stderr)
         return 2
-    print(summary_line(metrics))
+    print(summary_line(metrics, t_final_s))
     return 0
 
 

@@ -42,7 +42,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         'dsmc_gain_n': 20.0, 'dfsmc_gain_n': 50.0, 'dfsmc_phi': 2.0, 'smc_gain_n': 20.0, 'smc_phi': 0.5,
     },
     # eqs. 42-44; the rotor (x3, x4) is main (the paper's cart-main pairing has b1 = 0), the cart is
-    # the sub pair, sigma = -1 (control.md section 3).  The paper's c1 = 4.5; c2 = 0.1, phi_z = 0.3 and
+    # the sub pair, sigma = -1 (docs/control_law.md section 6.4).  The paper's c1 = 4.5; c2 = 0.1, phi_z = 0.3 and
     # z_max = 1.5 rad: with eps = 0.1 the rotor can push the cart with at most eps*sin(z), so the
     # cart is damped fastest with a large rotor swing (settles in ~27 s; c2 = 1, phi_z = 5 did not).
     'tora': {
@@ -52,6 +52,14 @@ PRESETS: dict[str, dict[str, Any]] = {
         'fnn_s1_range': 5.0, 'fnn_s1_dot_range': 20.0,
         'dsmc_gain_n': 2.0, 'dfsmc_gain_n': 5.0, 'dfsmc_phi': 2.0, 'smc_gain_n': 2.0, 'smc_phi': 0.5,
     },
+}
+
+
+# Simulated time per plant, s: the reproduction's durations (``--reproduce``) and the default of
+# ``dsmfnnc-experiment --t-final``.  Long enough for the presets above to settle from the paper's
+# initial state (tora ~27 s, cart_pole ~5 s, the seesaws < 3 s, ball_beam ~3.5 s).
+T_FINAL_S: dict[str, float] = {
+    'seesaw_lagrange': 6.0, 'seesaw_paper': 6.0, 'cart_pole': 10.0, 'ball_beam': 10.0, 'tora': 40.0,
 }
 
 

@@ -10,16 +10,15 @@ import time
 
 import numpy as np
 
-from sim_plant_node.plants import PLANTS, make_plant
-from sim_plant_node.sensor import SensorModel
+from dsmfnnc_ros.models import PLANTS, make_plant
+from dsmfnnc_ros.models.sensor import SensorModel
 
 from ..control import build_controller
 from ..params import LAWS
 from .plots import plot_comparison
-from .presets import preset
+from .presets import T_FINAL_S, preset
 from .simulate import SimConfig, simulate
 
-T_FINAL_S = {'seesaw_lagrange': 6.0, 'seesaw_paper': 6.0, 'cart_pole': 10.0, 'ball_beam': 10.0, 'tora': 40.0}
 GRID_I = (0.08, 0.15, 0.25)
 GRID_B = (2.0, 5.0, 10.0)
 DISTURBANCE = 'sin:0.5,3'
