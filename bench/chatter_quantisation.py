@@ -5,7 +5,7 @@ The rig's encoders (``cart_counts_per_m`` 20000, ``wedge_counts_per_rad`` 4096*4
 frames); the controller steps at 500 Hz on those states.  The quantised velocities go through s1
 into the hitting term K_hat sat(s1 / phi1), so the force chatters around equilibrium although the
 plant has settled.  A wider boundary layer (phi1) or a lower velocity bandwidth calms it; the price
-is paid in the robustness grid (control.md: I x B with the same gains).  Prints one line per
+is paid in the robustness grid (docs/control_law.md section 8.2: I x B, same gains).  Prints one line per
 setting.  Not a test.
 
     python bench/chatter_quantisation.py
@@ -21,8 +21,8 @@ from dsmfnnc_ros.can.timing import FilteredDifferentiator
 from dsmfnnc_ros.control import build_controller
 from dsmfnnc_ros.experiments.simulate import SimConfig, simulate
 from dsmfnnc_ros.params import CONTROLLER_SPECS
-from sim_plant_node.plants import make_plant
-from sim_plant_node.plants.seesaw_lagrange import X0_PAPER
+from dsmfnnc_ros.models import make_plant
+from dsmfnnc_ros.models.seesaw_lagrange import X0_PAPER
 
 CART_COUNTS_PER_M = 20000.0
 WEDGE_COUNTS_PER_RAD = 4096 * 4 / (2 * math.pi)

@@ -19,7 +19,7 @@ import numpy as np
 from dsmfnnc_ros.control import build_controller
 from dsmfnnc_ros.control.surfaces import design_decoupled_surface
 from dsmfnnc_ros.experiments.simulate import SimConfig, simulate
-from sim_plant_node.plants import make_plant
+from dsmfnnc_ros.models import make_plant
 
 NOMINAL = {}
 HARD = [dict(I=0.08, B=2.0), dict(I=0.25, B=10.0), dict(I=0.08, B=10.0)]

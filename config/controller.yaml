@@ -1,4 +1,4 @@
-# dsmfnnc_controller: the shipped defaults (generated from dsmfnnc_ros/params.py by
+# dsmfnnc_controller: the shipped defaults (generated from dsmfnnc_ros/params/controller.py by
 # scripts/gen_controller_config.py; see docs/ros_nodes.md for units and ranges).
 dsmfnnc_controller:
   ros__parameters:
@@ -10,6 +10,8 @@ dsmfnnc_controller:
     # -- safety
     state_timeout_s: 0.05  # s
     state_abs_limits: [10.0, 100.0, 10.0, 1000.0]  # plant units
+    state_stamp_check: true
+    state_future_tolerance_s: 0.01  # s
     # -- wiring
     cart_joint: 'cart_joint'
     wedge_joint: 'wedge_joint'

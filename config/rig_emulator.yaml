@@ -31,7 +31,6 @@ rig_emulator:
     wedge_counts_per_rad: 2607.5945876176133  # counts/rad
     # -- plant
     plant: 'seesaw_lagrange'
-    plant_params: '{}'
     x0: [0.25, 0.0, -0.17453292519943295, 0.0]  # m, m/s, rad, rad/s
     hold_until_enabled: true
     physics_rate_hz: 2000.0  # Hz

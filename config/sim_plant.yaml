@@ -16,5 +16,5 @@ seesaw_sim:
     sensor_seed: 0
     start_on_command: true          # hold x0 until the first non-zero command (then t = 0)
     trajectory_file: ''
-    # plant parameter overrides, e.g. (nominal values of sim_plant_node/plants/seesaw_lagrange.py if absent)
+    # plant parameter overrides, e.g. (nominal values of dsmfnnc_ros/models/seesaw_lagrange.py if absent)
     # plant_params:  {I: 0.1, B: 3.0}

@@ -6,7 +6,7 @@ import scipy.signal
 
 from dsmfnnc_ros.control.surfaces import design_decoupled_surface, linear_surface_row, sliding_poles
 from dsmfnnc_ros.params import defaults
-from sim_plant_node.plants import make_plant
+from dsmfnnc_ros.models import make_plant
 
 
 def main():

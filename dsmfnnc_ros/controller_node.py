@@ -1,17 +1,17 @@
 """The ``controller`` executable: lifecycle node ``dsmfnnc_controller`` (wiring only).
 
-Parameters come from ``dsmfnnc_ros.params.CONTROLLER_PARAMS`` plus the node's own ``NODE_PARAMS``.
-Each control tick (fixed rate ``rate_hz`` on the steady clock, ROS time when ``use_sim_time``):
-latest joint state, matched by name -> state vector in the model plant's order -> one
-``Controller.step`` -> one Float64MultiArray ``[force_N]`` on ``command_topic``.  Safety: stale or
-absent joint state, core errors and non-finite outputs publish 0 N (the last two make the
-diagnostics window ERROR); ``~/signals`` never carries NaN/inf (such a sample is dropped and
-counted); 0 N on deactivate, on SIGINT/SIGTERM and on an unexpected exception before the process
-exits.  See docs/ros_nodes.md.
+Parameters: ``dsmfnnc_ros.params.controller`` (``CONTROLLER_PARAMS`` for the law and the loop,
+``NODE_PARAMS`` for the node).  The loop itself is the ROS-free ``ControlLoop``
+(``dsmfnnc_ros.control.loop``), the same object the offline simulator steps: this node feeds it the
+joint states (matched by name, stamped) and the drive state, ticks it at ``rate_hz`` and publishes what
+it returns - one Float64MultiArray ``[force_N]`` on ``command_topic`` per tick, ``~/signals`` when due,
+and ``/diagnostics`` with its counters.  0 N on deactivate, on SIGINT/SIGTERM and on an unexpected
+exception before the process exits.  See docs/ros_nodes.md.
 
-Time: the loop timer, dt and the receipt time used for staleness all come from one clock, chosen at
+Time: the loop timer, dt and the arrival time used for staleness come from one clock, chosen at
 configure and at activate: the node's ROS clock when ``use_sim_time`` is true (so a paused or slowed
-simulation does not make states look stale), the steady clock otherwise.
+simulation does not make states look stale), the steady clock otherwise.  A state's ``header.stamp``
+(ROS time) is mapped onto that clock by its age on the ROS clock.
 
 Parameter changes are checked as a whole: while unconfigured, or when a ``reconfigure`` parameter
 changes, the merged set (current + pending + new) must build a controller; when configured, live
@@ -19,12 +19,12 @@ changes go through the running core's ``set_gains``.  Either way a refusal carri
 """
 from __future__ import annotations
 
-import math
 import os
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import qos_profile_sensor_data
@@ -32,42 +32,34 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension
 from std_srvs.srv import Trigger
 
-from .node_common import (JointStateReader, LoopStats, StartupError, declare_from_schema, latched_qos, run,
-                          validate_changes)
-from .params import CONTROLLER_PARAMS, CONTROLLER_SPECS, ParamError, ParamSpec
+from .control import build_controller
+from .control.base import SIGNAL_NAMES
+from .control.loop import CORE_ERROR, FRESH_AGAIN, NONFINITE_OUTPUT, NONFINITE_SIGNALS, STALE, ControlLoop, LoopConfig
+from .models import make_plant
+from .node_common import LoopStats, StartupError, declare_from_schema, latched_qos, run, validate_changes
+from .params import ALL_SPECS, CONTROLLER_PARAMS, CONTROLLER_SPECS, NODE_PARAMS, ParamError
 
 NODE_NAME = 'dsmfnnc_controller'
 
-#: parameters of the node itself (not of the control law), same schema form as CONTROLLER_PARAMS
-NODE_PARAMS: tuple[ParamSpec, ...] = (
-    ParamSpec('autostart', 'bool', True, 'configure and activate at start (false: wait for the lifecycle '
-              'services, the way an operator arms a rig)', apply='reconfigure', group='node'),
-    ParamSpec('signals_every_n', 'int', 5, 'publish ~/signals every n-th control step (0 = never)', min=0,
-              max=100000, group='node'),
-    ParamSpec('diagnostics_period_s', 'double', 1.0, 'period of the /diagnostics status', 's', min=0.05,
-              max=60.0, apply='reconfigure', group='node'),
-)
-NODE_SPECS = {p.name: p for p in NODE_PARAMS}
-ALL_SPECS = {**CONTROLLER_SPECS, **NODE_SPECS}
-
-OK, WARN, ERROR, STALE = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR,
-                          DiagnosticStatus.STALE)
+OK, WARN, ERROR, STALE_LEVEL = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR,
+                                DiagnosticStatus.STALE)
+#: lifecycle state after each of our transition callbacks succeeded
+_AFTER = {'configure': 'inactive', 'activate': 'active', 'deactivate': 'inactive', 'cleanup': 'unconfigured',
+          'shutdown': 'finalized', 'error': 'unconfigured'}
+_THROTTLE_S = 1.0
 
 
 def _steady_ns() -> int:
     return time.monotonic_ns()
 
 
-def _check_combination(values) -> None:
-    """Build a throwaway controller from a full set of values: raises ParamError / ValueError with the
+def build_core(values):
+    """The law and its nominal model from a full set of values: raises ParamError / ValueError with the
     core's reason if the combination is inconsistent (e.g. k_hat_init_n > k_hat_max_n, state_timeout_s
-    shorter than two periods)."""
-    from sim_plant_node.plants import make_plant
-
-    from .control import build_controller
-
+    shorter than two periods).  Returns (controller, model)."""
     gains = {k: v for k, v in values.items() if k in CONTROLLER_SPECS}
-    build_controller(gains, model=make_plant(gains['model_plant']))
+    model = make_plant(gains['model_plant'])
+    return build_controller(gains, model=model), model
 
 
 class ControllerNode(LifecycleNode):
@@ -77,37 +69,24 @@ class ControllerNode(LifecycleNode):
         if errors:
             raise StartupError('dsmfnnc_controller: invalid parameters, not starting:\n  ' + '\n  '.join(errors))
         try:
-            _check_combination(values)
+            build_core(values)
         except ValueError as exc:     # ParamError is a ValueError
             raise StartupError(f'dsmfnnc_controller: invalid parameters, not starting:\n  {exc}') from None
         self._values = values                       # last valid value of every param
         self._pending: dict[str, object] = {}       # 'reconfigure' changes waiting for configure
-        self._ctrl = None
-        self._reader: JointStateReader | None = None
-        self._cmd_pub = None
-        self._sig_pub = None
-        self._js_sub = None
-        self._act_sub = None
-        self._actuator_enabled: bool | None = None   # from actuator_enabled_topic; None: nothing heard
+        self.lifecycle_state = 'unconfigured'
+        self.loop: ControlLoop | None = None
+        self._cmd_pub = self._sig_pub = self._js_sub = self._act_sub = None
         self._timer = None
         self._active = False
-        self._latest_state = None
-        self._latest_rx_ns = 0
         self._clock_ns = _steady_ns                 # loop clock: steady, or the ROS clock with use_sim_time
         self._clock_is_ros = False
-        self._stale = False
-        self._stale_reaction_ms = float('nan')
-        self._last_step_ns: int | None = None
-        self._step_count = 0
-        self._counters = dict.fromkeys(('rejected_nonfinite', 'rejected_missing_joint', 'rejected_malformed',
-                                        'rejected_implausible',
-                                        'stale_events', 'core_errors', 'nonfinite_outputs', 'nonfinite_signals',
-                                        'commands_published', 'zero_commands_published', 'actuator_off_events'), 0)
-        self._window_errors = 0                    # core errors + non-finite outputs since the last diagnostics
-        self._last_err_log = 0.0
+        self._published = dict.fromkeys(('commands_published', 'zero_commands_published'), 0)
         self._stats = LoopStats(1.0 / values['rate_hz'])
         self._cmd_msg = Float64MultiArray()
-        self._sig_msg = self._make_signals_msg()
+        self._sig_msg = Float64MultiArray()
+        # one dimension per signal, labelled in order, size 1: data[i] is the signal named by dim[i]
+        self._sig_msg.layout.dim = [MultiArrayDimension(label=name, size=1, stride=1) for name in SIGNAL_NAMES]
 
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
@@ -118,79 +97,92 @@ class ControllerNode(LifecycleNode):
         self.create_service(Trigger, '~/load_weights', self._srv_load_weights)
         self.get_logger().info(f"law {values['law']} at {values['rate_hz']:g} Hz on {values['command_topic']}; "
                                f"autostart {values['autostart']}")
-        if values['autostart']:
-            self.trigger_configure()
-            if self._state_machine.current_state[1] == 'inactive':
-                self.trigger_activate()
+        if values['autostart'] and self.trigger_configure() == TransitionCallbackReturn.SUCCESS:
+            self.trigger_activate()
 
     # -- lifecycle ------------------------------------------------------------------------------------
-    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
-        from sim_plant_node.plants import make_plant
-
-        from .control import build_controller
-
-        merged = {**self._values, **self._pending}
-        gains = {k: v for k, v in merged.items() if k in CONTROLLER_SPECS}
+    def _LifecycleNodeMixin__on_change_state(self, request, response):
+        """The ``~/change_state`` service (rclpy's own callback, by its mangled name): a transition id that
+        is not valid from the current state makes rclpy raise RCLError out of the executor, which would
+        end the process; here it is refused (success false) and the node keeps running."""
         try:
-            model = make_plant(gains['model_plant'])
-            ctrl = build_controller(gains, model=model)
+            return super()._LifecycleNodeMixin__on_change_state(request, response)
+        except RCLError as exc:
+            self.get_logger().warning(f'lifecycle transition id {request.transition.id} '
+                                      f'({request.transition.label or "no label"}) refused in state '
+                                      f'{self.lifecycle_state}: {exc}'.replace('\n', ' '))
+            response.success = False
+            return response
+
+    def _transition_done(self, name: str) -> TransitionCallbackReturn:
+        self.lifecycle_state = _AFTER[name]
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        merged = {**self._values, **self._pending}
+        try:
+            ctrl, model = build_core(merged)
         except (ParamError, ValueError) as exc:
             self.get_logger().error(f'configure failed: {exc}')
             return TransitionCallbackReturn.FAILURE
-        # the pending values are applied only once they built a controller
-        self._values = merged
+        wf = merged['weights_file']
+        if wf and os.path.exists(wf) and hasattr(ctrl, 'load_weights'):
+            try:
+                ctrl.load_weights(wf)
+                self.get_logger().info(f'warm start: FNN weights loaded from {wf}')
+            except Exception as exc:  # noqa: BLE001 - a bad file is reported, the cold start goes on
+                self.get_logger().error(f'weights_file {wf}: not loaded ({exc}); cold start')
+        try:
+            self.loop = ControlLoop(ctrl, LoopConfig.from_values(merged), model.joints)
+            self._cmd_pub = self.create_publisher(Float64MultiArray, merged['command_topic'], 10)
+            self._sig_pub = self.create_publisher(Float64MultiArray, '~/signals', 10)
+            self._js_sub = self.create_subscription(JointState, '/joint_states', self._on_joint_state,
+                                                    qos_profile_sensor_data)
+            if merged['actuator_enabled_topic']:
+                self._act_sub = self.create_subscription(Bool, merged['actuator_enabled_topic'],
+                                                         self._on_actuator_state, latched_qos())
+        except Exception as exc:  # noqa: BLE001 - whatever failed, nothing half-built stays behind
+            self._teardown()
+            self.get_logger().error(f'configure failed: {type(exc).__name__}: {exc}')
+            return TransitionCallbackReturn.FAILURE
+        # the pending values are applied only once they built a controller and its wiring
         applied = sorted(self._pending)
+        self._values = merged
         self._pending = {}
         self._make_diag_timer()                # diagnostics_period_s applies at (re)configure
         self._select_clock()
-        wf = gains['weights_file']
-        if wf and os.path.exists(wf):
-            if hasattr(ctrl, 'load_weights'):
-                try:
-                    ctrl.load_weights(wf)
-                    self.get_logger().info(f'warm start: FNN weights loaded from {wf}')
-                except Exception as exc:  # noqa: BLE001 - a bad file is reported, the cold start goes on
-                    self.get_logger().error(f'weights_file {wf}: not loaded ({exc}); cold start')
-        self._ctrl = ctrl                      # adaptation_hold follows actuator_enabled_topic from here on
-        self._reader = JointStateReader(model.joints, {'cart': gains['cart_joint'], 'wedge': gains['wedge_joint']},
-                                        gains['state_abs_limits'])
-        self._cmd_pub = self.create_publisher(Float64MultiArray, gains['command_topic'], 10)
-        self._sig_pub = self.create_publisher(Float64MultiArray, '~/signals', 10)
-        self._js_sub = self.create_subscription(JointState, '/joint_states', self._on_joint_state,
-                                                qos_profile_sensor_data)
-        self._actuator_enabled = None
-        if gains['actuator_enabled_topic']:
-            self._act_sub = self.create_subscription(Bool, gains['actuator_enabled_topic'], self._on_actuator_state,
-                                                     latched_qos())
         if applied:
             self.get_logger().info(f'configure applied pending parameters: {", ".join(applied)}')
-        return TransitionCallbackReturn.SUCCESS
+        return self._transition_done('configure')
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._active = True
-        self._last_step_ns = None
-        self._resume_core()                    # no s1 derivative across the inactive gap
+        self.loop.resume()                     # no s1 derivative across the inactive gap
         self._make_timer()
         self.get_logger().info('active: control loop running')
-        return TransitionCallbackReturn.SUCCESS
+        return self._transition_done('activate')
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._stop_loop()
         self.get_logger().info('inactive: published 0 N, control loop stopped')
-        return TransitionCallbackReturn.SUCCESS
+        return self._transition_done('deactivate')
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._teardown()
-        return TransitionCallbackReturn.SUCCESS
+        return self._transition_done('cleanup')
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._stop_loop()
         self._teardown()
-        return TransitionCallbackReturn.SUCCESS
+        return self._transition_done('shutdown')
 
     def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """A transition callback raised: 0 N, tear down what configure built, back to unconfigured."""
+        self.get_logger().error(f'error during a transition from {state.label}: publishing 0 N and tearing '
+                                'down; configure again to resume')
         self._stop_loop()
-        return TransitionCallbackReturn.SUCCESS
+        self._teardown()
+        return self._transition_done('error')
 
     def _stop_loop(self) -> None:
         if self._timer is not None:
@@ -206,8 +198,7 @@ class ControllerNode(LifecycleNode):
             if ent is not None:
                 destroy(ent)
         self._js_sub = self._act_sub = self._cmd_pub = self._sig_pub = None
-        self._ctrl = None
-        self._latest_state = None
+        self.loop = None
 
     def on_exit(self, executor) -> None:
         """SIGINT/SIGTERM: 0 N on the wire, give DDS a moment to deliver it, then return."""
@@ -223,14 +214,13 @@ class ControllerNode(LifecycleNode):
             time.sleep(0.1)
             self.get_logger().info('published 0 N before exit')
 
-    # -- loop -----------------------------------------------------------------------------------------
+    # -- wiring: clock, topics, timer -------------------------------------------------------------------
     def _select_clock(self) -> None:
         """The loop's clock: the node's ROS clock with use_sim_time, the steady clock otherwise.  A state
         received on the other clock cannot be aged on this one, so it is dropped on a change."""
         use_ros = bool(self.get_parameter('use_sim_time').value)
-        if use_ros != self._clock_is_ros:
-            self._latest_state = None
-            self._stale = False
+        if use_ros != self._clock_is_ros and self.loop is not None:
+            self.loop.forget_state()
         self._clock_is_ros = use_ros
         if use_ros:
             ros_clock = self.get_clock()
@@ -244,28 +234,6 @@ class ControllerNode(LifecycleNode):
         self._diag_timer = self.create_timer(self._values['diagnostics_period_s'], self._publish_diagnostics,
                                              clock=Clock(clock_type=ClockType.STEADY_TIME))
 
-    def _on_actuator_state(self, msg: Bool) -> None:
-        """actuator_enabled_topic: the drive applies the force (true) or not (false, e.g. disabled or
-        faulted): while not, the law's adaptation is held (Controller.adaptation_hold)."""
-        enabled = bool(msg.data)
-        if enabled == self._actuator_enabled:
-            return
-        if not enabled and self._actuator_enabled is None:      # at start the drive waits for our commands
-            self.get_logger().info('the drive is not enabled (yet): adaptation held until it is')
-        elif not enabled:
-            self._counters['actuator_off_events'] += 1
-            self.get_logger().warning('the drive reports it does not apply the force: adaptation held')
-        elif self._actuator_enabled is not None:
-            self.get_logger().info('the drive applies the force again: adaptation resumed')
-        self._actuator_enabled = enabled
-        if self._ctrl is not None:
-            self._ctrl.adaptation_hold = not enabled
-
-    def _resume_core(self) -> None:
-        # Controller.resume (core): forget the filters, keep the adaptation
-        if self._ctrl is not None:
-            self._ctrl.resume()
-
     def _make_timer(self) -> None:
         if self._timer is not None:
             self.destroy_timer(self._timer)
@@ -274,141 +242,99 @@ class ControllerNode(LifecycleNode):
         clock = self.get_clock() if self._clock_is_ros else Clock(clock_type=ClockType.STEADY_TIME)
         self._timer = self.create_timer(period, self._on_tick, clock=clock)
         self._stats.set_period(period)
-        self._last_step_ns = None
+        if self.loop is not None:
+            self.loop.resume()
+
+    def _on_actuator_state(self, msg: Bool) -> None:
+        change = self.loop.set_actuator_enabled(msg.data)
+        if change == 'first_off':                  # at start the drive waits for our commands
+            self.get_logger().info('the drive is not enabled (yet): adaptation held until it is')
+        elif change == 'off':
+            self.get_logger().warning('the drive reports it does not apply the force: adaptation held')
+        elif change == 'on':
+            self.get_logger().info('the drive applies the force: adaptation running')
 
     def _on_joint_state(self, msg: JointState) -> None:
-        state, why = self._reader.read(msg.name, msg.position, msg.velocity)
-        if state is None:
-            key = {'missing': 'rejected_missing_joint', 'malformed': 'rejected_malformed',
-                   'nonfinite': 'rejected_nonfinite', 'implausible': 'rejected_implausible'}[why]
-            self._counters[key] += 1
-            self._throttled_warn(f'joint state rejected ({why}); names {list(msg.name)}'
-                                 + (f", limits {self._values['state_abs_limits']}" if why == 'implausible' else ''))
-            return
-        self._latest_state = state
-        self._latest_rx_ns = self._clock_ns()
+        now = self._clock_ns()
+        stamp = msg.header.stamp
+        # the stamp's age on the ROS clock, carried over to the loop clock
+        stamp_ns = now - (self.get_clock().now().nanoseconds - (stamp.sec * 1_000_000_000 + stamp.nanosec))
+        why = self.loop.measure(msg.name, msg.position, msg.velocity, stamp_ns, now)
+        if why:
+            hint = ''
+            if why == 'implausible':
+                hint = f", limits {self._values['state_abs_limits']}"
+            elif why in ('old_stamp', 'future_stamp'):
+                hint = (f', stamp {stamp.sec}.{stamp.nanosec:09d} is {(now - stamp_ns) * 1e-9:+.3f} s old '
+                        '(a source without synchronised clock or stamps: state_stamp_check false)')
+            self.get_logger().warning(f'joint state rejected ({why}); names {list(msg.name)}{hint}',
+                                      throttle_duration_sec=_THROTTLE_S)
 
     def _on_tick(self) -> None:
         now = self._clock_ns()
         self._stats.tick(now)
-        timeout = self._values['state_timeout_s']
-        state = self._latest_state
-        period_ns = 1e9 / self._values['rate_hz']
-        # A command is held for one period, so the state it is computed from must still be younger than
-        # the timeout at the next tick: stale when age + period > timeout.
-        if state is None or (timeout > 0.0 and now - self._latest_rx_ns + period_ns > timeout * 1e9):
-            self._last_step_ns = None
-            self._publish_force(0.0)
-            if state is not None and not self._stale:
-                self._stale = True
-                self._counters['stale_events'] += 1
-                # time from the receipt of the last fresh state to this first 0 N on the wire
-                self._stale_reaction_ms = (self._clock_ns() - self._latest_rx_ns) * 1e-6
-                self.get_logger().error(f'joint state older than state_timeout_s={timeout:g} s: publishing 0 N '
-                                        f'({self._stale_reaction_ms:.1f} ms after the last state)')
-            return
-        if self._stale:
-            self._stale = False
-            self._resume_core()                # the first step after the gap: no derivative spike
-            self.get_logger().info('joint state fresh again: control resumed')
-        dt_ns = period_ns if self._last_step_ns is None else now - self._last_step_ns
-        if not 0 < dt_ns < 10 * period_ns:
-            dt_ns = period_ns
-        self._last_step_ns = now
         t0 = time.perf_counter_ns()
-        try:
-            u = self._ctrl.step(state, dt_ns * 1e-9)
-        except (ValueError, ArithmeticError) as exc:
-            self._counters['core_errors'] += 1
-            self._window_errors += 1
-            self._throttled_warn(f'control step failed ({exc}): publishing 0 N', error=True)
-            u = 0.0
+        out = self.loop.tick(now)
         self._stats.computed(time.perf_counter_ns() - t0)
-        u = float(u)
-        lim = self._values['force_limit_n']
-        if not math.isfinite(u):
-            self._counters['nonfinite_outputs'] += 1
-            self._window_errors += 1
-            self._throttled_warn('non-finite force from the control law: publishing 0 N', error=True)
-            u = 0.0
-        elif u > lim or u < -lim:                  # belt and braces; the law saturates already
-            u = lim if u > 0 else -lim
-        self._publish_force(u)
-        n = self._values['signals_every_n']
-        self._step_count += 1
-        if n and self._step_count % n == 0:
-            sig = [float(v) for v in self._ctrl.signals]
-            if all(math.isfinite(v) for v in sig):
-                self._sig_msg.data = sig
-                self._sig_pub.publish(self._sig_msg)
-            else:                              # never on the wire; the law is broken: ERROR
-                self._counters['nonfinite_signals'] += 1
-                self._window_errors += 1
-                self._throttled_warn('non-finite internal signals: ~/signals sample dropped', error=True)
+        self._publish_force(out.force_n)
+        if out.signals_due:
+            self._sig_msg.data = self.loop.controller.signals.tolist()
+            self._sig_pub.publish(self._sig_msg)
+        if out.event:
+            self._log_event(out.event, out.detail)
+
+    def _log_event(self, event: str, detail: str) -> None:
+        """One call site per event kind: rclpy throttles per call site, and refuses a severity change at one."""
+        log = self.get_logger()
+        if event == STALE:
+            log.error(detail)
+        elif event == FRESH_AGAIN:
+            log.info('joint state fresh again: control resumed')
+        elif event == CORE_ERROR:
+            log.error(detail, throttle_duration_sec=_THROTTLE_S)
+        elif event == NONFINITE_OUTPUT:
+            log.error(detail, throttle_duration_sec=_THROTTLE_S)
+        elif event == NONFINITE_SIGNALS:
+            log.error(detail, throttle_duration_sec=_THROTTLE_S)
 
     def _publish_force(self, u: float) -> None:
         if self._cmd_pub is None:
             return
         self._cmd_msg.data = [u]
         self._cmd_pub.publish(self._cmd_msg)
-        self._counters['commands_published'] += 1
+        self._published['commands_published'] += 1
         if u == 0.0:
-            self._counters['zero_commands_published'] += 1
-
-    def _throttled_warn(self, text: str, error: bool = False) -> None:
-        t = time.monotonic()
-        if t - self._last_err_log >= 1.0:
-            self._last_err_log = t
-            # one call site per severity: rclpy refuses (ValueError) a severity change at the same site
-            if error:
-                self.get_logger().error(text)
-            else:
-                self.get_logger().warning(text)
-
-    @staticmethod
-    def _make_signals_msg() -> Float64MultiArray:
-        from .control.base import SIGNAL_NAMES
-        msg = Float64MultiArray()
-        # one dimension per signal, labelled in order, size 1: data[i] is the signal named by dim[i]
-        msg.layout.dim = [MultiArrayDimension(label=name, size=1, stride=1) for name in SIGNAL_NAMES]
-        msg.data = [0.0] * len(SIGNAL_NAMES)
-        return msg
+            self._published['zero_commands_published'] += 1
 
     # -- parameters -----------------------------------------------------------------------------------
     def _on_set_parameters(self, params) -> SetParametersResult:
-        values, reason = validate_changes(params, ALL_SPECS)
+        values, reason = validate_changes(self, params, ALL_SPECS)
         if values is None:
             self.get_logger().warning(f'parameter change refused: {reason}')
             return SetParametersResult(successful=False, reason=reason)
         reconf = {k: v for k, v in values.items() if ALL_SPECS[k].apply == 'reconfigure'}
         now = {k: v for k, v in values.items() if k not in reconf}
         gains = {k: v for k, v in now.items() if k in CONTROLLER_SPECS}
-        if self._ctrl is None or reconf:
-            # the whole set as the next configure will see it must build a controller
-            try:
-                _check_combination({**self._values, **self._pending, **values})
-            except ValueError as exc:          # ParamError is a ValueError
-                self.get_logger().warning(f'parameter change refused: {exc}')
-                return SetParametersResult(successful=False, reason=str(exc))
-        if gains and self._ctrl is not None:
-            try:
-                self._ctrl.set_gains(gains)
-            except ParamError as exc:
-                self.get_logger().warning(f'parameter change refused: {exc}')
-                return SetParametersResult(successful=False, reason=str(exc))
+        try:
+            if self.loop is None or reconf:
+                # the whole set as the next configure will see it must build a controller
+                build_core({**self._values, **self._pending, **values})
+            if gains and self.loop is not None:
+                self.loop.controller.set_gains(gains)
+        except ValueError as exc:          # ParamError is a ValueError
+            self.get_logger().warning(f'parameter change refused: {exc}')
+            return SetParametersResult(successful=False, reason=str(exc))
         old_rate = self._values['rate_hz']
         self._values.update(now)
         self._pending.update(reconf)
-        if self._reader is not None and ('cart_joint' in now or 'wedge_joint' in now):
-            self._reader.set_names({'cart': self._values['cart_joint'], 'wedge': self._values['wedge_joint']})
-        if self._reader is not None and 'state_abs_limits' in now:
-            self._reader.set_limits(self._values['state_abs_limits'])
+        if self.loop is not None and now:
+            self.loop.configure(LoopConfig.from_values(self._values))
         if 'rate_hz' in now and now['rate_hz'] != old_rate and self._timer is not None:
             self._make_timer()
         msg = ''
         if reconf:
-            msg = f'stored; {", ".join(sorted(reconf))} take{"s" if len(reconf) == 1 else ""} effect at the next configure ' \
-                  '(deactivate, cleanup, configure, activate)'
+            msg = f'stored; {", ".join(sorted(reconf))} take{"s" if len(reconf) == 1 else ""} effect at the next ' \
+                  'configure (deactivate, cleanup, configure, activate)'
             self.get_logger().info(f'parameters {msg}')
         if now:
             self.get_logger().info('parameters applied: ' + ', '.join(f'{k}={v}' for k, v in now.items()))
@@ -416,73 +342,84 @@ class ControllerNode(LifecycleNode):
 
     # -- services -------------------------------------------------------------------------------------
     def _srv_reset_adaptation(self, request, response):
-        if self._ctrl is None:
+        ctrl = self.loop.controller if self.loop is not None else None
+        if ctrl is None:
             response.success, response.message = False, 'not configured'
-        elif hasattr(self._ctrl, 'reset_adaptation'):
-            self._ctrl.reset_adaptation()
+        elif hasattr(ctrl, 'reset_adaptation'):
+            ctrl.reset_adaptation()
             response.success, response.message = True, ('adaptation reset (Theta, K_hat back to 0, k_hat_init_n '
                                                          'or to the loaded warm start)')
         else:
-            self._ctrl.reset()
+            ctrl.reset()
             response.success, response.message = True, f'law {self._values["law"]} has no adaptation; state reset'
         return response
 
-    def _weights_call(self, response, op: str):
-        path = self._values['weights_file'] if 'weights_file' not in self._pending else self._pending['weights_file']
-        if self._ctrl is None:
+    def _weights_call(self, response, op: str, done: str):
+        path = self._pending.get('weights_file', self._values['weights_file'])
+        ctrl = self.loop.controller if self.loop is not None else None
+        if ctrl is None:
             response.success, response.message = False, 'not configured'
-        elif not hasattr(self._ctrl, f'{op}_weights'):
+        elif not hasattr(ctrl, f'{op}_weights'):
             response.success, response.message = False, f'law {self._values["law"]} has no FNN weights'
         elif not path:
             response.success, response.message = False, 'parameter weights_file is empty'
         else:
             try:
-                getattr(self._ctrl, f'{op}_weights')(path)
-                response.success, response.message = True, f'{op}d FNN weights {"to" if op == "save" else "from"} {path}'
+                getattr(ctrl, f'{op}_weights')(path)
+                response.success, response.message = True, f'{done} FNN weights {"to" if op == "save" else "from"} {path}'
             except Exception as exc:  # noqa: BLE001 - reported to the caller, controller unchanged
                 response.success, response.message = False, f'{op} {path} failed: {exc}'
         self.get_logger().info(response.message)
         return response
 
     def _srv_save_weights(self, request, response):
-        return self._weights_call(response, 'save')
+        return self._weights_call(response, 'save', 'saved')
 
     def _srv_load_weights(self, request, response):
-        return self._weights_call(response, 'load')
+        return self._weights_call(response, 'load', 'loaded')
 
     # -- diagnostics ----------------------------------------------------------------------------------
     def _publish_diagnostics(self) -> None:
         w = self._stats.window()
-        lc = self._state_machine.current_state[1] if hasattr(self, '_state_machine') else '?'
+        lc = self.lifecycle_state
         st = DiagnosticStatus(name=f'{self.get_name()}: control loop', hardware_id=self.get_fully_qualified_name())
         rate = self._values['rate_hz']
-        if not self._active:
-            st.level, st.message = STALE, f'{lc}: not controlling'
-        elif self._stale:
+        loop = self.loop
+        errors, stale_events = loop.window() if loop is not None else (0, 0)
+        if not self._active or loop is None:
+            st.level, st.message = STALE_LEVEL, f'{lc}: not controlling'
+        elif loop.stale:
             st.level, st.message = ERROR, 'joint state stale: publishing 0 N'
-        elif self._latest_state is None:
+        elif stale_events:
+            st.level, st.message = ERROR, (f'joint state went stale {stale_events} time(s) in this window: '
+                                           '0 N published meanwhile')
+        elif loop.state is None:
             st.level, st.message = WARN, 'waiting for joint states: publishing 0 N'
-        elif self._window_errors:
-            st.level, st.message = ERROR, (f'{self._window_errors} control step errors or non-finite outputs '
+        elif errors:
+            st.level, st.message = ERROR, (f'{errors} control step errors or non-finite outputs '
                                            'in this window: 0 N published for them')
-        elif self._actuator_enabled is False:
+        elif loop.actuator_enabled is False:
             st.level, st.message = WARN, 'the drive does not apply the force: adaptation held'
         elif w['rate_hz'] < 0.9 * rate:
             st.level, st.message = WARN, f'loop rate {w["rate_hz"]:.0f} Hz below 90 % of {rate:g} Hz'
         else:
             st.level, st.message = OK, 'controlling'
-        self._window_errors = 0
         kv = [('lifecycle_state', lc), ('law', self._values['law']), ('rate_hz_set', f'{rate:g}'),
               ('rate_hz_achieved', f'{w["rate_hz"]:.1f}'),
               ('period_error_p99_ms', f'{w["period_error_p99_ms"]:.3f}'),
               ('period_max_ms', f'{w["period_max_ms"]:.3f}'),
               ('compute_mean_us', f'{w["compute_mean_us"]:.1f}'), ('compute_max_us', f'{w["compute_max_us"]:.1f}'),
-              ('state_age_ms', f'{(self._clock_ns() - self._latest_rx_ns) * 1e-6:.1f}' if self._latest_state else 'none'),
-              ('clock', 'ros' if self._clock_is_ros else 'steady'),
-              ('actuator_enabled', 'unknown' if self._actuator_enabled is None else str(self._actuator_enabled).lower()),
-              ('adaptation_held', str(bool(self._ctrl is not None and self._ctrl.adaptation_hold)).lower())]
-        kv.append(('last_stale_reaction_ms', f'{self._stale_reaction_ms:.2f}'))
-        kv += [(k, str(v)) for k, v in self._counters.items()]
+              ('clock', 'ros' if self._clock_is_ros else 'steady')]
+        if loop is not None:
+            age = f'{(self._clock_ns() - loop.state_ref_ns) * 1e-6:.1f}' if loop.state is not None else 'none'
+            kv += [('state_age_ms', age),
+                   ('actuator_enabled', 'unknown' if loop.actuator_enabled is None
+                    else str(loop.actuator_enabled).lower()),
+                   ('adaptation_held', str(bool(loop.controller.adaptation_hold)).lower()),
+                   ('stale_events_in_window', str(stale_events)),
+                   ('last_stale_reaction_ms', f'{loop.last_stale_reaction_ms:.2f}')]
+            kv += [(k, str(v)) for k, v in loop.counters.items()]
+        kv += [(k, str(v)) for k, v in self._published.items()]
         if self._pending:
             kv.append(('pending_reconfigure', ','.join(sorted(self._pending))))
         st.values = [KeyValue(key=k, value=v) for k, v in kv]

@@ -1,9 +1,9 @@
-"""Shared plumbing of the ROS nodes (controller, sim_plant): parameter descriptors from a
-``ParamSpec`` schema, loop timing statistics for ``/diagnostics``, joint-state parsing and a
-``main`` runner that publishes a last safe message on SIGINT/SIGTERM before ROS shuts down.
+"""Shared plumbing of the ROS nodes (controller, sim_plant, can_bridge): parameter descriptors from a
+``ParamSpec`` schema, loop timing statistics for ``/diagnostics`` and a ``main`` runner that publishes
+a last safe message on SIGINT/SIGTERM before ROS shuts down.
 
-The pure helpers (``LoopStats``, ``JointStateReader``, ``descriptor_text``) import no rclpy, so they
-are unit-tested without ROS.  No control arithmetic lives here.
+The pure helpers (``LoopStats``, ``descriptor_text``) need no ROS graph; rclpy is imported where a
+function needs it, so they are unit-tested without it.  No control arithmetic lives here.
 """
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import signal
 import sys
 import time
 import traceback
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import Any, Callable, Iterable, Mapping
 
 from .dds import apply_transport_defaults
 from .params import ParamError, ParamSpec
@@ -39,15 +39,19 @@ def descriptor_text(spec: ParamSpec) -> str:
     return ' '.join(parts)
 
 
-def make_descriptor(spec: ParamSpec, read_only: bool = False):
+#: rcl_interfaces ParameterType of each schema type
+ROS_PARAMETER_TYPE = {'bool': 1, 'int': 2, 'double': 3, 'string': 4, 'double_array': 8}
+
+
+def make_descriptor(spec: ParamSpec):
     """rcl_interfaces ParameterDescriptor for a spec: description with unit and range, a
-    FloatingPointRange / IntegerRange where both bounds exist, and dynamic typing so that an int in
-    YAML for a double parameter reaches the schema (which coerces it, and refuses bools/strings with
-    its own reason)."""
+    FloatingPointRange / IntegerRange where both bounds exist, ``read_only`` for a ``restart`` parameter,
+    and dynamic typing so that an int in YAML for a double parameter reaches the schema (which coerces
+    it, and refuses bools/strings with its own reason)."""
     from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
-    d = ParameterDescriptor(name=spec.name, description=descriptor_text(spec), read_only=read_only,
-                            dynamic_typing=True)
+    d = ParameterDescriptor(name=spec.name, description=descriptor_text(spec), read_only=spec.apply == 'restart',
+                            dynamic_typing=True, type=ROS_PARAMETER_TYPE[spec.type])
     rng = spec.range_text()
     if rng:
         d.additional_constraints = rng
@@ -60,7 +64,7 @@ def make_descriptor(spec: ParamSpec, read_only: bool = False):
     return d
 
 
-def declare_from_schema(node, specs: Iterable[ParamSpec], read_only: Iterable[str] = ()) -> tuple[dict, list]:
+def declare_from_schema(node, specs: Iterable[ParamSpec]) -> tuple[dict, list]:
     """Declare every spec on ``node`` and validate the values it got (defaults or params file).
 
     Returns (validated values by name, list of 'name: reason' errors).  Call before registering the
@@ -70,11 +74,10 @@ def declare_from_schema(node, specs: Iterable[ParamSpec], read_only: Iterable[st
 
     values: dict[str, Any] = {}
     errors: list[str] = []
-    ro = set(read_only)
     for spec in specs:
         default = list(spec.default) if isinstance(spec.default, list) else spec.default
         try:
-            p = node.declare_parameter(spec.name, default, make_descriptor(spec, spec.name in ro))
+            p = node.declare_parameter(spec.name, default, make_descriptor(spec))
             raw = p.value
         except InvalidParameterValueException as exc:   # e.g. outside the descriptor's range
             errors.append(f'{spec.name}: {exc}')
@@ -98,9 +101,23 @@ def _plain(value: Any) -> Any:
         return value
 
 
-def validate_changes(params, specs: Mapping[str, ParamSpec]) -> tuple[dict | None, str]:
-    """Validate a list of rclpy ``Parameter`` against the schema.  Returns (values, '') or (None, reason).
-    Parameters not in ``specs`` (use_sim_time, ...) are passed over (returned values omit them)."""
+def restore_declared_types(node, params, specs: Mapping[str, ParamSpec]) -> None:
+    """Put the declared type back into the stored descriptors of ``params``.
+
+    With ``dynamic_typing`` rclpy writes the type of a requested value into the stored descriptor before
+    the on-set callbacks run, so a refused ``SetParameters`` of another type would leave
+    ``describe_parameters`` reporting that type.  Called at the start of every on-set callback."""
+    for p in params:
+        spec = specs.get(p.name)
+        if spec is not None and node.has_parameter(p.name):
+            node.describe_parameter(p.name).type = ROS_PARAMETER_TYPE[spec.type]
+
+
+def validate_changes(node, params, specs: Mapping[str, ParamSpec]) -> tuple[dict | None, str]:
+    """The first step of an on-set callback: restore the declared descriptor types, then validate a list of
+    rclpy ``Parameter`` against the schema.  Returns (values, '') or (None, reason).  Parameters not in
+    ``specs`` (use_sim_time, ...) are passed over (returned values omit them)."""
+    restore_declared_types(node, params, specs)
     out = {}
     for p in params:
         spec = specs.get(p.name)
@@ -162,59 +179,6 @@ class LoopStats:
             'compute_mean_us': (sum(comp) / len(comp) * 1e-3) if comp else float('nan'),
             'compute_max_us': (max(comp) * 1e-3) if comp else float('nan'),
         }
-
-
-# -- joint states -------------------------------------------------------------------------------------
-class JointStateReader:
-    """Turns a JointState (names, positions, velocities) into the plant's state vector.
-
-    ``joint_maps`` are the plant's ``JointMap`` (role, position_index, velocity_index); ``names`` maps a
-    role ('cart', 'wedge') to the joint name to look for; ``abs_limits`` (4 values in plant state order,
-    0 = no limit) bound a plausible state.  ``read`` returns (state, '') or (None, kind) with kind one
-    of 'missing', 'malformed', 'nonfinite', 'implausible'."""
-
-    def __init__(self, joint_maps, names: Mapping[str, str], abs_limits: Sequence[float] | None = None):
-        self.joint_maps = tuple(joint_maps)
-        self.set_names(names)
-        self.set_limits(abs_limits)
-
-    def set_limits(self, abs_limits: Sequence[float] | None) -> None:
-        self.abs_limits = [(i, float(v)) for i, v in enumerate(abs_limits or ()) if v > 0.0]
-
-    def set_names(self, names: Mapping[str, str]) -> None:
-        self.names = dict(names)
-        self._cache_key: tuple | None = None
-        self._cache_idx: list[int] | None = None
-
-    def read(self, msg_names: Sequence[str], position: Sequence[float], velocity: Sequence[float]):
-        key = tuple(msg_names)
-        if key != self._cache_key:
-            idx = []
-            for jm in self.joint_maps:
-                want = self.names[jm.role]
-                try:
-                    idx.append(key.index(want))
-                except ValueError:
-                    idx = None
-                    break
-            self._cache_key, self._cache_idx = key, idx
-        idx = self._cache_idx
-        if idx is None:
-            return None, 'missing'
-        n = len(key)
-        if len(position) != n or len(velocity) != n:
-            return None, 'malformed'
-        state = [0.0, 0.0, 0.0, 0.0]
-        for jm, i in zip(self.joint_maps, idx):
-            p, v = position[i], velocity[i]
-            if not (math.isfinite(p) and math.isfinite(v)):
-                return None, 'nonfinite'
-            state[jm.position_index] = float(p)
-            state[jm.velocity_index] = float(v)
-        for i, lim in self.abs_limits:
-            if abs(state[i]) > lim:
-                return None, 'implausible'
-        return state, ''
 
 
 # -- process main -------------------------------------------------------------------------------------

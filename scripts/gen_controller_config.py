@@ -7,8 +7,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from dsmfnnc_ros.controller_node import NODE_PARAMS  # noqa: E402
-from dsmfnnc_ros.params import CONTROLLER_PARAMS  # noqa: E402
+from dsmfnnc_ros.params import CONTROLLER_PARAMS, NODE_PARAMS  # noqa: E402
 
 
 def fmt(spec):
@@ -25,7 +24,7 @@ def fmt(spec):
 
 
 def main():
-    out = ['# dsmfnnc_controller: the shipped defaults (generated from dsmfnnc_ros/params.py by',
+    out = ['# dsmfnnc_controller: the shipped defaults (generated from dsmfnnc_ros/params/controller.py by',
            '# scripts/gen_controller_config.py; see docs/ros_nodes.md for units and ranges).',
            'dsmfnnc_controller:', '  ros__parameters:']
     group = None

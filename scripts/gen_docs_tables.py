@@ -13,14 +13,11 @@ sys.path.insert(0, str(REPO))
 
 def tables() -> dict:
     """{file: {marker key: markdown table}}"""
-    from dsmfnnc_ros.can.params import BRIDGE_PARAMS, EMULATOR_PARAMS
-    from dsmfnnc_ros.controller_node import NODE_PARAMS
-    from dsmfnnc_ros.params import CONTROLLER_PARAMS, markdown_table
-    from sim_plant_node.node import SIM_PARAMS
-    return {'README.md': {'controller-params': markdown_table(CONTROLLER_PARAMS + NODE_PARAMS),
-                          'sim-params': markdown_table(SIM_PARAMS)},
-            'docs/can.md': {'can-bridge-params': markdown_table(BRIDGE_PARAMS),
-                            'rig-emulator-params': markdown_table(EMULATOR_PARAMS)}}
+    from dsmfnnc_ros.params import SCHEMAS, markdown_table
+    return {'README.md': {'controller-params': markdown_table(SCHEMAS['controller']),
+                          'sim-params': markdown_table(SCHEMAS['sim_plant'])},
+            'docs/can.md': {'can-bridge-params': markdown_table(SCHEMAS['can_bridge']),
+                            'rig-emulator-params': markdown_table(SCHEMAS['rig_emulator'])}}
 
 
 def render(text: str, blocks: dict, name: str) -> str:

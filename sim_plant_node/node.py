@@ -15,7 +15,6 @@ defaulting to the plant's nominal value; changes are validated at once and appli
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 
@@ -29,70 +28,28 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
-from dsmfnnc_ros.node_common import (LoopStats, StartupError, declare_from_schema, make_descriptor, run,
-                                     validate_changes)
-from dsmfnnc_ros.params import PLANT_NAMES, ParamSpec
-
-from .disturbance import parse_disturbance
-from .plants import make_plant
-from .plants.seesaw_lagrange import X0_PAPER
-from .sensor import SensorModel
+from dsmfnnc_ros.models import make_plant
+from dsmfnnc_ros.models.disturbance import parse_disturbance
+from dsmfnnc_ros.models.sensor import SensorModel
+from dsmfnnc_ros.node_common import LoopStats, StartupError, declare_from_schema, run, validate_changes
+from dsmfnnc_ros.params.sim_plant import PLANT_PARAM_PREFIX, SIM_PARAMS, SIM_SPECS, plant_param_specs
 
 NODE_NAME = 'seesaw_sim'
-_X0 = list(X0_PAPER)
 
-SIM_PARAMS: tuple[ParamSpec, ...] = (
-    ParamSpec('plant', 'string', 'seesaw_lagrange', 'plant model (read-only: restart to change)',
-              choices=PLANT_NAMES, apply='reconfigure'),
-    ParamSpec('publish_rate_hz', 'double', 1000.0, 'joint state publish rate (= physics tick)', 'Hz', min=1.0,
-              max=5000.0),
-    ParamSpec('physics_substeps', 'int', 2, 'RK4 steps per publish period', min=1, max=100),
-    ParamSpec('max_catchup_s', 'double', 0.1, 'largest lag behind the wall clock that is caught up; more is '
-              'dropped and counted as an overrun', 's', min=0.0, min_exclusive=True, max=10.0),
-    ParamSpec('command_topic', 'string', '/effort_controller/commands',
-              'Float64MultiArray force command, data = [cart_force_N] (read-only)', apply='reconfigure'),
-    ParamSpec('command_timeout_s', 'double', 0.1, 'commands older than this -> 0 N applied; 0 disables', 's',
-              min=0.0, max=10.0),
-    ParamSpec('cart_joint', 'string', 'cart_joint', 'joint name published for the cart role'),
-    ParamSpec('wedge_joint', 'string', 'wedge_joint', 'joint name published for the wedge role'),
-    ParamSpec('x0', 'double_array', list(_X0), 'initial state in the plant order, SI (default: the paper\'s '
-              'x = 0.25 m, theta = -10 deg); applied at the next ~/reset', 'SI', length=4, apply='reset'),
-    ParamSpec('disturbance', 'string', 'none', 'disturbance d(t) spec, e.g. sin:0.5,3 (see '
-              'sim_plant_node/disturbance.py); t counts from the last reset', apply='reset'),
-    ParamSpec('sensor_position_quantum', 'double_array', [0.0, 0.0, 0.0, 0.0],
-              'measurement quantum per state (plant order), 0 = none', 'SI', length=4, min=0.0, apply='reset'),
-    ParamSpec('sensor_noise_std', 'double_array', [0.0, 0.0, 0.0, 0.0],
-              'measurement noise standard deviation per state (plant order)', 'SI', length=4, min=0.0,
-              apply='reset'),
-    ParamSpec('sensor_seed', 'int', 0, 'seed of the measurement noise', min=0, max=2**31 - 1, apply='reset'),
-    ParamSpec('start_on_command', 'bool', True, 'hold x0 (and keep publishing it) until the first non-zero force '
-              'command, then start the clock: the loop starts from exactly x0, as the offline simulation and a '
-              'rig released by its operator; false: integrate from the start (0 N until commands arrive)',
-              apply='reset'),
-    ParamSpec('trajectory_file', 'string', '', 'if set, CSV of the true state and applied force at every '
-              'publish tick, written on exit (t_s, state..., u_N, d)', apply='reconfigure'),
-)
-SIM_SPECS = {p.name: p for p in SIM_PARAMS}
-_READ_ONLY = ('plant', 'command_topic', 'trajectory_file')
 
 
 class SimPlantNode(Node):
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
-        values, errors = declare_from_schema(self, SIM_PARAMS, read_only=_READ_ONLY)
+        values, errors = declare_from_schema(self, SIM_PARAMS)
+        if not errors:           # the plant's own parameters, once the plant is known
+            plant_specs = plant_param_specs(values['plant'], 'reset')
+            plant_values, errors = declare_from_schema(self, plant_specs)
         if errors:
             raise StartupError('seesaw_sim: invalid parameters, not starting:\n  ' + '\n  '.join(errors))
-        plant = make_plant(values['plant'])
-        self._plant_fields = [f.name for f in dataclasses.fields(plant.Params)]
-        overrides = {}
-        for name in self._plant_fields:
-            default = float(getattr(plant.params, name))
-            p = self.declare_parameter(f'plant_params.{name}', default, make_descriptor(ParamSpec(
-                f'plant_params.{name}', 'double', default, f'{values["plant"]} parameter {name} (applied at ~/reset)',
-                apply='reset')))
-            overrides[name] = p.value
+        self._specs = {**SIM_SPECS, **{sp.name: sp for sp in plant_specs}}
         self._values = values
-        self._overrides = overrides
+        self._overrides = {k[len(PLANT_PARAM_PREFIX):]: v for k, v in plant_values.items()}
         self._counters = dict.fromkeys(('rejected_malformed', 'rejected_nonfinite', 'commands_received',
                                         'command_timeouts', 'overruns', 'resets'), 0)
         self._u = 0.0
@@ -221,18 +178,11 @@ class SimPlantNode(Node):
 
     # -- parameters / services ------------------------------------------------------------------------
     def _on_set_parameters(self, params) -> SetParametersResult:
-        new_vals, new_over = {}, {}
-        for p in params:
-            if p.name.startswith('plant_params.'):
-                field = p.name.split('.', 1)[1]
-                if isinstance(p.value, bool) or not isinstance(p.value, (int, float)):
-                    return SetParametersResult(successful=False, reason=f'{p.name}: expected a number, got {p.value!r}')
-                new_over[field] = float(p.value)
-                continue
-            vals, reason = validate_changes([p], SIM_SPECS)      # one at a time: the first error is reported
-            if vals is None:
-                return SetParametersResult(successful=False, reason=reason)
-            new_vals.update(vals)
+        vals, reason = validate_changes(self, params, self._specs)
+        if vals is None:
+            return SetParametersResult(successful=False, reason=reason)
+        new_over = {k[len(PLANT_PARAM_PREFIX):]: v for k, v in vals.items() if k.startswith(PLANT_PARAM_PREFIX)}
+        new_vals = {k: v for k, v in vals.items() if not k.startswith(PLANT_PARAM_PREFIX)}
         try:
             if new_over:
                 make_plant(self._values['plant'], **{**self._overrides, **new_over})
@@ -251,7 +201,7 @@ class SimPlantNode(Node):
         if rate_changed:
             self._make_timer()
             self._stats.set_period(1.0 / self._values['publish_rate_hz'])
-        later = [k for k in new_vals if SIM_SPECS[k].apply == 'reset'] + [f'plant_params.{k}' for k in new_over]
+        later = [k for k in vals if self._specs[k].apply == 'reset']
         return SetParametersResult(successful=True,
                                    reason=f'{", ".join(later)} apply at the next ~/reset' if later else '')
 

@@ -292,3 +292,39 @@ def test_drive_enabled_topic_follows_fresh_drive_status(bridge, probe):
     assert time.monotonic() - t_stop <= STATUS_STALE_S + 0.2
     v = values()
     assert all(a != b for a, b in zip(v, v[1:])), f'published on changes only: {v}'
+
+
+def test_clock_and_velocity_restarts_reach_diagnostics(bridge, probe):
+    """Review: ClockMap.restarts and the velocity filter's restarts / ignored counters never reached
+    /diagnostics, so an operator could not see a rig (clock) restart.  Now they are KeyValues of
+    'seesaw_can_bridge: can link': encoder_clock_restarts, velocity_restarts, velocity_samples_ignored."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    node, rig = bridge
+    diag = probe.record('/diagnostics', DiagnosticArray)
+    keys = ('encoder_clock_restarts', 'velocity_restarts', 'velocity_samples_ignored')
+    first = wait_until(lambda: latest_diag(diag, 'seesaw_can_bridge: can link'), 3.0, what='link diagnostics')
+    assert {k: diag_values(first)[k] for k in keys} == dict.fromkeys(keys, '0')
+
+    def enc(ts, k):
+        rig.send(0x101, struct.pack('<ii', 2000 + k, -130), ts=ts)
+
+    for k in range(10):                               # steady: 1 kHz on the rig's clock (s)
+        enc(5.0 + k * 0.001, k)
+    enc(5.009, 10)                                    # repeated timestamp: ignored
+    enc(5.004, 11)                                    # older timestamp: ignored
+    time.sleep(0.3)                                   # the rig goes quiet for 0.3 s (> velocity_reset_gap_s
+    enc(5.309, 12)                                    # 0.1 s): the velocity filter restarts; rig and host
+    enc(5.310, 13)                                    # clocks advanced alike: the clock map keeps going
+    enc(7.0, 14)                                      # the rig's clock jumps 1.69 s with no host time
+    enc(7.001, 15)                                    # passing (> jump_s 0.5 s): clock map + filter restart
+    wait_until(lambda: node.counters['encoder_frames'] == 16, 3.0, what='16 encoder frames at the bridge')
+    expected = {'encoder_clock_restarts': '1', 'velocity_restarts': '2', 'velocity_samples_ignored': '2'}
+
+    def counted():
+        st = latest_diag(diag, 'seesaw_can_bridge: can link')
+        v = diag_values(st) if st is not None else {}
+        return v if {k: v.get(k) for k in keys} == expected else None
+    wait_until(counted, 3.0, what=f'{expected} in /diagnostics')
+    assert node.encoder.clock.restarts == 1
+    assert node.encoder.cart.restarts == node.encoder.wedge.restarts == 2
+    assert node.encoder.cart.ignored == node.encoder.wedge.ignored == 2

@@ -189,5 +189,5 @@ def test_emulator_bad_argument_exits_2_with_one_line(capsys):
     assert main(['--ros-args', '-p', 'x0:=[1,2]']) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith('rig_emulator: parameter x0:') and '\n' not in err
-    assert main(['--ros-args', '-p', 'plant_params:={I: -1}', '-p', 'interface:=virtual']) == 2
+    assert main(['--ros-args', '-p', 'plant_params.I:=-1', '-p', 'interface:=virtual']) == 2
     assert 'plant_params' in capsys.readouterr().err

@@ -8,7 +8,7 @@ import pytest
 
 from dsmfnnc_ros.can.frames import (DriveCommand, DriveStatus, EncoderSample, FrameMap, FrameMapError, Rejected,
                                     counter_delta, counter_next, default_dbc_path)
-from dsmfnnc_ros.can.params import WEDGE_COUNTS_PER_RAD
+from dsmfnnc_ros.params.can_common import WEDGE_COUNTS_PER_RAD
 
 pytestmark = pytest.mark.timeout(30)
 

@@ -10,7 +10,7 @@ from dsmfnnc_ros.control.surfaces import (decoupled_surfaces, design_decoupled_s
                                           pair_indices, sliding_poles)
 from dsmfnnc_ros.experiments.presets import PRESETS, preset
 from dsmfnnc_ros.params import LAWS, ParamError
-from sim_plant_node.plants import PLANTS, make_plant
+from dsmfnnc_ros.models import PLANTS, make_plant
 
 
 def test_fnn_rules_are_gaussian_products_bounded_by_one():
@@ -104,11 +104,11 @@ def test_design_helper_places_the_sliding_poles():
     assert d.c1 > 0 and d.c2 > 0
     C = linear_surface_row(d.c1, d.c2, d.k, 1)
     assert np.allclose(sorted(sliding_poles(A, B, C).real), [-5.0, -4.0, -3.0], atol=1e-6)
-    assert (d.c1, d.c2, d.k) == pytest.approx((3.50, 8.03, -0.2245), rel=1e-2)   # control.md section 5
+    assert (d.c1, d.c2, d.k) == pytest.approx((3.50, 8.03, -0.2245), rel=1e-2)   # docs/control_law.md section 3.2
 
 
 def test_paper_gains_on_the_lagrangian_seesaw_have_unstable_sliding_dynamics():
-    """control.md section 5: the paper's theta-main surfaces (c1 = 5, c2 = 0.5, phi_z = 15,
+    """docs/control_law.md section 3.3: the paper's theta-main surfaces (c1 = 5, c2 = 0.5, phi_z = 15,
     Z_upper = 0.9425) have a right-half-plane sliding pole on the physical model, for either sigma."""
     A, B = make_plant('seesaw_lagrange').linearize()
     for sigma in (-1, 1):

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from sim_plant_node.plants import PLANTS, make_plant
+from dsmfnnc_ros.models import PLANTS, make_plant
 
 
 def _integrate(plant, x, seconds, h=5e-4):

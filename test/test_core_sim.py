@@ -7,9 +7,9 @@ import pytest
 from dsmfnnc_ros.control import build_controller
 from dsmfnnc_ros.experiments.metrics import compute_metrics, settling_time
 from dsmfnnc_ros.experiments.simulate import SimConfig, SimResult, simulate
-from sim_plant_node.disturbance import parse_disturbance
-from sim_plant_node.plants import make_plant
-from sim_plant_node.sensor import SensorModel
+from dsmfnnc_ros.models.disturbance import parse_disturbance
+from dsmfnnc_ros.models import make_plant
+from dsmfnnc_ros.models.sensor import SensorModel
 
 
 def test_settling_time_is_the_last_entry_into_the_band():
@@ -63,9 +63,13 @@ class _Recorder:
     def __init__(self):
         self.seen = []
         self.signals = np.zeros(10)
+        self.gains = {}                  # the loop takes its defaults
+        self.adaptation_hold = False
 
     def reset(self):
         pass
+
+    resume = reset
 
     def step(self, y, dt):
         self.seen.append(np.array(y))

@@ -12,7 +12,7 @@ from dsmfnnc_ros.controller_node import ALL_SPECS, NODE_PARAMS
 from dsmfnnc_ros.node_common import JointStateReader, LoopStats, descriptor_text, make_descriptor
 from dsmfnnc_ros.params import CONTROLLER_SPECS
 from sim_plant_node.node import SIM_SPECS
-from sim_plant_node.plants import make_plant
+from dsmfnnc_ros.models import make_plant
 
 
 def reader():

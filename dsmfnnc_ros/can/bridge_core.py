@@ -126,6 +126,17 @@ class EncoderPipeline:
         self.late += late
         return late
 
+    def restart_counters(self) -> dict[str, int]:
+        """For /diagnostics: ``encoder_clock_restarts`` (the frame-clock -> host-clock map restarted on
+        a jump larger than its ``jump_s``: the rig restarted or a clock stepped),
+        ``velocity_restarts`` (a gap longer than ``reset_gap_s`` between two samples restarted the
+        velocity filter at 0) and ``velocity_samples_ignored`` (a sample with a repeated or older
+        timestamp).  The cart and wedge filters see the same timestamps, so they count alike; the
+        larger count is reported."""
+        return {'encoder_clock_restarts': self.clock.restarts,
+                'velocity_restarts': max(self.cart.restarts, self.wedge.restarts),
+                'velocity_samples_ignored': max(self.cart.ignored, self.wedge.ignored)}
+
     def take_age_max(self) -> float:
         """The largest sample age since the previous call (for a diagnostics window), then reset."""
         a, self.age_max_s = self.age_max_s, 0.0

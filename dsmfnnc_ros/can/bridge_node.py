@@ -1,6 +1,6 @@
 """The ``can_bridge`` executable: ROS 2 node ``seesaw_can_bridge`` (wiring only).
 
-params (``dsmfnnc_ros.can.params.BRIDGE_PARAMS``) -> ``CanLink`` (transport) + ``FrameMap``
+params (``dsmfnnc_ros.params.can_bridge.BRIDGE_PARAMS``) -> ``CanLink`` (transport) + ``FrameMap``
 (protocol, from the DBC) -> topics:
 
 * ``EncoderState`` -> ``/joint_states`` (cart and wedge joints, position + filtered velocity,
@@ -36,11 +36,12 @@ from std_srvs.srv import Trigger
 from ..dds import describe as describe_dds
 from ..node_common import StartupError, declare_from_schema, latched_qos, run, validate_changes
 from ..params import ParamError
+from ..params.can_bridge import BRIDGE_PARAMS, BRIDGE_SPECS
+from ..params.can_common import check_consistency, parse_mapping
 from .bridge_core import CommandGate, EncoderPipeline
 from .frames import (DRIVE_ENABLED, DRIVE_FAULT, DRIVE_STATE_NAMES, FAULT_NAMES, DriveStatus, EncoderSample,
                      FrameMap, FrameMapError, Rejected, REJECT_REASONS)
 from .link import CanLink
-from .params import BRIDGE_PARAMS, BRIDGE_SPECS, check_consistency, parse_mapping
 from .timing import FixedRate
 
 NODE_NAME = 'seesaw_can_bridge'
@@ -223,13 +224,10 @@ class CanBridgeNode(Node):
 
     # -- parameters ---------------------------------------------------------------------------------------
     def _on_set_parameters(self, params) -> SetParametersResult:
-        values, reason = validate_changes(params, BRIDGE_SPECS)
+        # 'restart' parameters are read-only: rclpy refuses a change of them before this callback
+        values, reason = validate_changes(self, params, BRIDGE_SPECS)
         if values is None:
             return SetParametersResult(successful=False, reason=reason)
-        fixed = sorted(k for k in values if BRIDGE_SPECS[k].apply == 'reconfigure' and values[k] != self._values[k])
-        if fixed:
-            return SetParametersResult(successful=False, reason=f'{", ".join(fixed)}: applies at start only '
-                                       '(restart the bridge with the new value)')
         merged = {**self._values, **values}
         try:
             check_consistency(merged)
@@ -270,6 +268,7 @@ class CanBridgeNode(Node):
               ('encoder_age_ms', 'none' if enc_age is None else f'{enc_age * 1e3:.1f}'),
               ('encoder_sample_age_max_ms', f'{self.encoder.take_age_max() * 1e3:.1f}'),
               ('encoder_samples_late', str(self.encoder.late)),
+              *((k, str(v)) for k, v in self.encoder.restart_counters().items()),
               ('command_age_ms', 'none' if cmd_age is None else f'{cmd_age * 1e3:.1f}'),
               ('command_fresh', str(fresh)), ('command_period_max_ms', f'{self._send_period_max * 1e3:.1f}'),
               ('tx_stall_max_ms', f'{self.tx_stall_max_s * 1e3:.1f}'), ('auto_rearm', str(self.gate.auto_rearm)),

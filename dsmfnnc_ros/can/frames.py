@@ -17,6 +17,8 @@ from typing import Any, Mapping, Union
 import can
 import cantools
 
+from ..params.can_common import FRAME_PARAMS
+
 ENCODER, STATUS, COMMAND = 'encoder', 'status', 'command'
 
 DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_FAULT = 0, 1, 2
@@ -131,11 +133,10 @@ class FrameMap:
     """Encode/decode of the three frames of the rig, from a DBC and the names in ``params``.
 
     ``params`` holds (at least) the frame/signal-name and scale parameters of
-    :mod:`dsmfnnc_ros.can.params` (``FRAME_PARAMS``); missing ones take their defaults.
+    :mod:`dsmfnnc_ros.params.can_common` (``FRAME_PARAMS``); missing ones take their defaults.
     """
 
     def __init__(self, params: Mapping[str, Any] | None = None):
-        from .params import FRAME_PARAMS
         p = {s.name: s.default for s in FRAME_PARAMS}
         p.update(params or {})
         path = p['dbc_file'] or default_dbc_path()

@@ -23,7 +23,7 @@ the last one with enable = 1) and ``tick_late_s`` (how late the tick that saw th
 
 Parameters: ``--name value`` options, or ROS style ``--ros-args -p name:=value --params-file FILE``
 (section ``rig_emulator: ros__parameters:`` or ``/**: ros__parameters:``).  See
-``dsmfnnc_ros.can.params.EMULATOR_PARAMS``.
+``dsmfnnc_ros.params.rig_emulator.EMULATOR_PARAMS``.
 """
 from __future__ import annotations
 
@@ -35,13 +35,17 @@ import threading
 import time
 from typing import Any, Sequence
 
+import numpy as np
 import yaml
 
+from ..models import make_plant
 from ..params import ParamError, ParamSpec, parse_text_value
+from ..params.can_common import check_consistency, parse_mapping
+from ..params.rig_emulator import EMULATOR_PARAMS
+from ..params.sim_plant import PLANT_PARAM_PREFIX, plant_param_specs
 from .frames import (DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_FAULT, FAULT_COMMAND_TIMEOUT, FAULT_COUNTER_FROZEN,
                      FAULT_NONE, DriveCommand, FrameMap, FrameMapError, Rejected, counter_next)
 from .link import CanLink
-from .params import EMULATOR_PARAMS, check_consistency, parse_mapping
 from .timing import FixedRate
 
 NAME = 'rig_emulator'
@@ -120,8 +124,12 @@ class DriveModel:
 
 # -- parameters from the command line -----------------------------------------------------------------
 def load_params(argv: Sequence[str], specs: Sequence[ParamSpec] = EMULATOR_PARAMS, node: str = NAME) -> dict:
-    """Defaults < params files (in order) < ``-p name:=value`` / ``--name value``.  Raises ParamError."""
+    """Defaults < params files (in order) < ``-p name:=value`` / ``--name value``.  Raises ParamError.
+
+    The plant's parameters are ``plant_params.<field>`` (YAML ``plant_params: {I: 0.1}`` or
+    ``-p plant_params.I:=0.1``), checked against the chosen plant once every source is read."""
     by_name = {s.name: s for s in specs}
+    plant_texts: dict[str, Any] = {}          # plant_params.<field> -> value (files) or text (overrides)
     values = {s.name: (list(s.default) if isinstance(s.default, list) else s.default) for s in specs}
     files: list[str] = []
     overrides: list[tuple[str, str]] = []
@@ -175,20 +183,43 @@ def load_params(argv: Sequence[str], specs: Sequence[ParamSpec] = EMULATOR_PARAM
             params = body.get('ros__parameters', {}) if isinstance(body, dict) else None
             if not isinstance(params, dict):
                 raise ParamError('--params-file', f'{path}: {section} has no ros__parameters mapping')
-            for name, value in params.items():
+            for name, value in _flatten(params).items():
+                if name.startswith(PLANT_PARAM_PREFIX):
+                    plant_texts[name] = value
+                    continue
                 spec = by_name.get(name)
                 if spec is None:
                     raise ParamError(name, f'unknown parameter (in {path})')
                 values[name] = spec.validate(value)
     for name, text in overrides:
+        if name.startswith(PLANT_PARAM_PREFIX):
+            plant_texts[name] = text
+            continue
         spec = by_name.get(name)
         if spec is None:
             raise ParamError(name, 'unknown parameter')
         if spec.type == 'string' and len(text) >= 2 and text[0] == text[-1] and text[0] in '\'"':
             text = text[1:-1]
         values[name] = parse_text_value(spec, text)
+    plant_specs = {sp.name: sp for sp in plant_param_specs(values['plant'], 'restart')}
+    for name, value in plant_texts.items():
+        spec = plant_specs.get(name)
+        if spec is None:
+            raise ParamError(name, f'not a parameter of plant {values["plant"]}; known: {sorted(plant_specs)}')
+        values[name] = parse_text_value(spec, value) if isinstance(value, str) else spec.validate(value)
     check_consistency(values)
     return values
+
+
+def _flatten(params: dict, prefix: str = '') -> dict:
+    """Nested YAML mappings as dotted names, the way rclpy reads a params file."""
+    out = {}
+    for key, value in params.items():
+        if isinstance(value, dict):
+            out.update(_flatten(value, f'{prefix}{key}.'))
+        else:
+            out[f'{prefix}{key}'] = value
+    return out
 
 
 # -- the emulator ---------------------------------------------------------------------------------
@@ -199,13 +230,11 @@ def _emit(event: str, **fields: Any) -> None:
 
 class RigEmulator:
     def __init__(self, values: dict, bus_factory=None):
-        from sim_plant_node.plants import make_plant
-        import numpy as np
-
         self.v = values
         self.frames = FrameMap(values)
         try:
-            self.plant = make_plant(values['plant'], **parse_mapping('plant_params', values['plant_params']))
+            self.plant = make_plant(values['plant'], **{k[len(PLANT_PARAM_PREFIX):]: v for k, v in values.items()
+                                                        if k.startswith(PLANT_PARAM_PREFIX)})
         except ValueError as exc:
             raise ParamError('plant_params', str(exc)) from None
         self.x = np.array(values['x0'], dtype=float)

@@ -16,8 +16,6 @@ from ..params import ParamError, validate
 
 #: order of ``Controller.signals`` (also the order of the controller node's signals topic)
 SIGNAL_NAMES = ('s1', 's1_dot', 's2', 'z', 'u_eq', 'u_hit', 'k_hat', 'theta_norm', 'u_unsat', 'u')
-SIGNAL_UNITS = ('unit of s1', 'unit of s1 per s', 'unit of s2', 'unit of main position', 'N', 'N', 'N', 'N',
-                'N', 'N')
 
 
 def check_loop_params(g: Mapping[str, Any]) -> None:
@@ -76,7 +74,8 @@ class Controller:
             if not math.isfinite(state[i]):
                 raise ValueError(f'state[{i}] is not finite: {state[i]!r}')
         u = self._step(state, dt)
-        if not (math.isfinite(u) and math.isfinite(float(self.signals.sum()))):
+        # each element: a sum of large finite signals can overflow and look non-finite
+        if not (math.isfinite(u) and np.isfinite(self.signals).all()):
             # e.g. a huge but finite state overflowed a derivative: never hand on a NaN, start clean
             bad = [n for n, v in zip(SIGNAL_NAMES, self.signals) if not math.isfinite(v)]
             self.reset()

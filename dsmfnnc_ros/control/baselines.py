@@ -64,8 +64,7 @@ class Dsmc(_Decoupled):
         g = self.gains
         s1, s2, _ = self._surfaces(state, dt)
         im, vm, is_, vs = self.idx
-        f = self.model._accelerations(state, 0.0, 0.0)      # (f of pair 0, f of pair 1)
-        b = self.model.input_gain(state, f)
+        f, b = self.model.affine_terms(state)      # per pair: drift at u = 0, input gain
         fm, fs = (f[0], f[1]) if g['main_pair'] == 0 else (f[1], f[0])
         bm, bs = (b[0], b[1]) if g['main_pair'] == 0 else (b[1], b[0])
         kz = g['z_sign'] * g['z_max'] / g['phi_z'] if abs(s2) < g['phi_z'] else 0.0

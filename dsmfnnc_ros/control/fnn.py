@@ -67,7 +67,7 @@ class FuzzyNeuralNetwork:
                 self.theta += self._dtheta
 
     def adapt(self, s1: float, b1_sign: float, eta_per_s: float, dt: float, theta_max: float) -> None:
-        """Theta_dot = -eta * sgn(b1) * s1 * W (eq. 28, sign corrected, see docs/seesaw_analysis.md),
+        """Theta_dot = -eta * sgn(b1) * s1 * W (eq. 28, sign corrected, see docs/control_law.md section 4.3),
         integrated over dt with W from the last ``output``, then projected onto ||Theta|| <= theta_max."""
         np.multiply(self.W, -eta_per_s * b1_sign * s1 * dt, out=self._dtheta)
         self.theta += self._dtheta

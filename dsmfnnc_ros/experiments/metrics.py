@@ -1,4 +1,4 @@
-"""Measures to compare controllers (control.md section 6) on one simulated run."""
+"""Measures to compare controllers (docs/control_law.md section 8.1) on one simulated run."""
 from __future__ import annotations
 
 import math

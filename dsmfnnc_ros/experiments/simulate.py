@@ -3,7 +3,7 @@ controller rate, optional sensor noise/quantisation, a one-sample measurement de
 outage (a tripped drive: no force applied while the controller keeps stepping).
 
 The same plant models and control laws as the ROS nodes; no ROS.  ``simulate`` returns the
-trajectory and the metrics of control.md section 6 (see ``metrics.py``).
+trajectory and the metrics of docs/control_law.md section 8.1 (see ``metrics.py``).
 """
 from __future__ import annotations
 
@@ -12,9 +12,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sim_plant_node.disturbance import parse_disturbance
-from sim_plant_node.sensor import SensorModel
-
+from ..control.loop import ControlLoop, LoopConfig
+from ..models.disturbance import parse_disturbance
+from ..models.sensor import SensorModel
 from .metrics import compute_metrics
 
 
@@ -23,8 +23,8 @@ class SimConfig:
     t_final_s: float = 5.0
     control_rate_hz: float = 500.0
     physics_substeps: int = 4          # physics step = 1/(control_rate_hz * physics_substeps)
-    disturbance: str = 'none'          # spec of sim_plant_node.disturbance
-    sensor: SensorModel | None = None
+    disturbance: str = 'none'          # spec of dsmfnnc_ros.models.disturbance
+    sensor: SensorModel | None = None  # anything with measure(x) -> measured state, or None for no sample
     delay_samples: int = 0             # 0 or 1: the controller sees the previous sample's measurement
     actuator_off: tuple[float, float] | None = None   # [t0, t1) s: the drive applies no force
     hold_adaptation_when_off: bool = True   # meanwhile Controller.adaptation_hold, as the node does when
@@ -56,12 +56,18 @@ class SimResult:
     u: np.ndarray                 # (N,) force applied over [t_k, t_k+1)
     d: np.ndarray                 # (N,) disturbance at t_k
     signals: np.ndarray           # (N, len(SIGNAL_NAMES))
+    loop_counters: dict = field(default_factory=dict)   # ControlLoop.counters at the end
     contacts: list = field(default_factory=list)   # (time, contact name) when a stop is first touched
     diverged: bool = False
     metrics: dict = field(default_factory=dict)
 
 
-def simulate(plant, controller, x0, cfg: SimConfig | None = None) -> SimResult:
+def simulate(plant, controller, x0, cfg: SimConfig | None = None, loop_config: LoopConfig | None = None) -> SimResult:
+    """Closed loop of ``plant`` and ``controller`` from ``x0``, stepped by the ``ControlLoop`` the controller
+    node uses.  Sample k is measured at t_k = k / control_rate_hz and handed to the loop with stamp and
+    arrival t_k (with ``delay_samples`` = 1: sample k-1 at tick k, stamp and arrival t_(k-1)); the loop then
+    ticks at t_k.  The loop's parameters: ``loop_config``, by default from the controller's gains at
+    ``control_rate_hz``."""
     cfg = cfg or SimConfig()
     cfg.check()
     x = np.array(x0, dtype=float)
@@ -77,20 +83,31 @@ def simulate(plant, controller, x0, cfg: SimConfig | None = None) -> SimResult:
     D = np.zeros(n)
     S = np.zeros((n, controller.signals.size))
     controller.reset()
+    if loop_config is None:
+        loop_config = LoopConfig.from_values(controller.gains, rate_hz=cfg.control_rate_hz)
+    loop = ControlLoop(controller, loop_config, plant.joints)
+    period_ns = 1e9 / cfg.control_rate_hz
     plant.apply_contacts(x)
     touched: set[str] = set()
     contacts = []
-    y_prev = None
+    prev = None                                      # (sample, its time) one period ago
     diverged = False
     for k in range(n):
         t = T[k]
+        t_ns = k * period_ns
         X[k] = x
         y = cfg.sensor.measure(x) if cfg.sensor is not None else x
-        y_used = y if (cfg.delay_samples == 0 or y_prev is None) else y_prev
-        y_prev = y
+        sample = (y, t_ns)
+        if cfg.delay_samples and prev is not None:
+            sample, prev = prev, sample
+        elif cfg.delay_samples:
+            prev = sample
+        if sample[0] is not None:
+            loop.measure_state(sample[0], sample[1], sample[1])
         off = cfg.actuator_off is not None and cfg.actuator_off[0] <= t < cfg.actuator_off[1]
-        controller.adaptation_hold = off and cfg.hold_adaptation_when_off
-        u = controller.step(y_used, ts)
+        if cfg.hold_adaptation_when_off:
+            loop.set_actuator_enabled(not off)
+        u = loop.tick(t_ns).force_n
         if off:
             u = 0.0
         U[k] = u
@@ -108,6 +125,7 @@ def simulate(plant, controller, x0, cfg: SimConfig | None = None) -> SimResult:
             diverged = True
             X = X[:k + 1]; U = U[:k + 1]; D = D[:k + 1]; S = S[:k + 1]; T = T[:k + 1]
             break
-    result = SimResult(t=T, x=X, u=U, d=D, signals=S, contacts=contacts, diverged=diverged)
+    result = SimResult(t=T, x=X, u=U, d=D, signals=S, contacts=contacts, diverged=diverged,
+                       loop_counters=dict(loop.counters))
     result.metrics = compute_metrics(plant, result, cfg.t_final_s)
     return result

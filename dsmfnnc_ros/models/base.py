@@ -46,7 +46,7 @@ class Contact:
 
 class Plant:
     """Base class.  Subclasses define ``Params`` (a frozen dataclass), the class attributes below,
-    ``_accelerations`` and, where they have one, an analytic ``linearize``."""
+    ``free_accelerations`` and, where they have one, an analytic ``linearize``."""
 
     name: ClassVar[str]
     state_names: ClassVar[tuple[str, str, str, str]]
@@ -99,7 +99,7 @@ class Plant:
         """Absolute settling bands: {state index: half-width} for the regulated position states."""
         raise NotImplementedError
 
-    def _accelerations(self, x: Sequence[float], u: float, d: float) -> tuple[float, float]:
+    def free_accelerations(self, x: Sequence[float], u: float, d: float) -> tuple[float, float]:
         """Free (unconstrained) accelerations (dx2/dt, dx4/dt)."""
         raise NotImplementedError
 
@@ -107,7 +107,7 @@ class Plant:
         """Accelerations while the pairs flagged in ``blocked`` rest on a stop (their acceleration is 0).
 
         Default: just zero the blocked pair (exact for decoupled pairs); coupled plants override."""
-        a2, a4 = self._accelerations(x, u, d)
+        a2, a4 = self.free_accelerations(x, u, d)
         return (0.0 if blocked[0] else a2), (0.0 if blocked[1] else a4)
 
     # -- shared machinery ---------------------------------------------------------------------------
@@ -115,7 +115,7 @@ class Plant:
         """dx/dt with actuator saturation and stop contacts applied."""
         lim = self.force_limit_n
         u = -lim if u < -lim else (lim if u > lim else u)
-        a2, a4 = self._accelerations(x, u, d)
+        a2, a4 = self.free_accelerations(x, u, d)
         if self.contacts:
             blocked = [False, False]
             acc = (a2, a4)
@@ -163,14 +163,22 @@ class Plant:
         """(d(dx2/dt)/du, d(dx4/dt)/du) at x, ignoring saturation and contacts (plants are affine in u);
         ``a0``: the free accelerations at u = d = 0 if the caller has them already."""
         if a0 is None:
-            a0 = self._accelerations(x, 0.0, 0.0)
-        a1 = self._accelerations(x, 1.0, 0.0)
+            a0 = self.free_accelerations(x, 0.0, 0.0)
+        a1 = self.free_accelerations(x, 1.0, 0.0)
         return a1[0] - a0[0], a1[1] - a0[1]
+
+    def affine_terms(self, x: Sequence[float]) -> tuple[tuple[float, float], tuple[float, float]]:
+        """The control-affine form of the free dynamics at x (eq. 1): dx2/dt = f1 + b1 u, dx4/dt = f2 + b2 u.
+
+        Returns ``((f1, f2), (b1, b2))``: the drift at u = d = 0 and the input gain, what the model-based
+        laws (DSMC's equivalent control, eq. 9) need from the nominal model."""
+        f = self.free_accelerations(x, 0.0, 0.0)
+        return f, self.input_gain(x, f)
 
     def numeric_linearization(self, eps: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
         """(A, B) at the origin by central finite differences of the free dynamics."""
         def f(x, u):
-            a2, a4 = self._accelerations(x, u, 0.0)
+            a2, a4 = self.free_accelerations(x, u, 0.0)
             return np.array((x[1], a2, x[3], a4))
         A = np.zeros((4, 4))
         z = np.zeros(4)

@@ -1,120 +1,18 @@
-"""One schema of every controller parameter: name, type, default, unit, range, description.
+"""Schema of the ``controller`` node (``dsmfnnc_controller``): the law, the loop and the node.
 
-Read by the controller node (declare with descriptors + validate), by ``dsmfnnc-experiment``
-(``--gain NAME=VALUE``) and by the README table (``python -m dsmfnnc_ros.params`` prints it).
-Other nodes keep their own schema in the same form (``ParamSpec``), next to their code.
-
-``apply`` says when a new value takes effect in a running controller:
-``live`` at the next control step, ``reset`` at the next adaptation reset (service or reconfigure),
-``reconfigure`` at the next lifecycle configure (deactivate, cleanup, configure, activate).
+``CONTROLLER_PARAMS`` are what ``build_controller`` and the ROS-free ``ControlLoop`` read (also
+``dsmfnnc-experiment --gain NAME=VALUE``); ``NODE_PARAMS`` are the node's own.  Both are documented in
+the README's table (``python -m dsmfnnc_ros.params controller`` prints it).
 """
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
-from typing import Any, Iterable, Mapping
-
-LAWS = ('dsmfnnc', 'dsmc', 'dfsmc', 'smc', 'lqr')
-PLANT_NAMES = ('seesaw_lagrange', 'seesaw_paper', 'cart_pole', 'ball_beam', 'tora')
-
-
-class ParamError(ValueError):
-    """A parameter value was refused; ``name`` is the parameter, the message says why."""
-
-    def __init__(self, name: str, reason: str):
-        super().__init__(f'parameter {name}: {reason}')
-        self.name = name
-        self.reason = reason
-
-
-@dataclass(frozen=True)
-class ParamSpec:
-    name: str
-    type: str                    # 'double' | 'int' | 'bool' | 'string' | 'double_array'
-    default: Any
-    description: str
-    unit: str = ''
-    min: float | None = None     # inclusive unless min_exclusive
-    max: float | None = None     # inclusive
-    min_exclusive: bool = False
-    choices: tuple | None = None
-    length: int | None = None    # for double_array
-    apply: str = 'live'          # 'live' | 'reset' | 'reconfigure'
-    group: str = ''
-
-    def range_text(self) -> str:
-        if self.choices is not None:
-            return ' | '.join(str(c) for c in self.choices)
-        if self.min is None and self.max is None:
-            return ''
-        lo = '' if self.min is None else ('(' if self.min_exclusive else '[') + f'{self.min:g}'
-        hi = '' if self.max is None else f'{self.max:g}]'
-        if self.min is not None and self.max is None:
-            return ('> ' if self.min_exclusive else '>= ') + f'{self.min:g}'
-        if self.min is None:
-            return f'<= {self.max:g}'
-        return f'{lo}, {hi}'
-
-    def validate(self, value: Any) -> Any:
-        """Return the value coerced to this type, or raise ParamError with the reason."""
-        t = self.type
-        if t == 'bool':
-            if not isinstance(value, bool):
-                raise ParamError(self.name, f'expected a bool, got {value!r}')
-            return value
-        if t == 'string':
-            if not isinstance(value, str):
-                raise ParamError(self.name, f'expected a string, got {value!r}')
-            if self.choices is not None and value not in self.choices:
-                raise ParamError(self.name, f'{value!r} is not one of {list(self.choices)}')
-            return value
-        if t == 'double_array':
-            try:
-                seq = [float(_number(self.name, v)) for v in value]
-            except TypeError:
-                raise ParamError(self.name, f'expected a list of numbers, got {value!r}') from None
-            if self.length is not None and len(seq) != self.length:
-                raise ParamError(self.name, f'expected {self.length} numbers, got {len(seq)}')
-            for v in seq:
-                self._check_range(v)
-            return seq
-        v = _number(self.name, value)
-        if t == 'int':
-            if isinstance(v, float):
-                if not v.is_integer():
-                    raise ParamError(self.name, f'expected an integer, got {value!r}')
-                v = int(v)
-        elif t == 'double':
-            v = float(v)
-        else:  # pragma: no cover - schema error
-            raise ParamError(self.name, f'unknown schema type {t}')
-        if self.choices is not None and v not in self.choices:
-            raise ParamError(self.name, f'{v!r} is not one of {list(self.choices)}')
-        self._check_range(v)
-        return v
-
-    def _check_range(self, v: float) -> None:
-        if self.min is not None and (v <= self.min if self.min_exclusive else v < self.min):
-            raise ParamError(self.name, f'{v!r} is out of range {self.range_text()}')
-        if self.max is not None and v > self.max:
-            raise ParamError(self.name, f'{v!r} is out of range {self.range_text()}')
-
-
-def _number(name: str, value: Any):
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ParamError(name, f'expected a number, got {value!r}')
-    if isinstance(value, float) and not math.isfinite(value):
-        raise ParamError(name, f'must be finite, got {value!r}')
-    return value
-
-
-def double_spec(name, default, description, unit='', **kw) -> ParamSpec:
-    """A 'double' ParamSpec (the common case of every schema)."""
-    return ParamSpec(name, 'double', default, description, unit, **kw)
-
+from ..models import PLANTS
+from .schema import ParamSpec, double_spec, specs_by_name
 
 _d = double_spec
 
+LAWS = ('dsmfnnc', 'dsmc', 'dfsmc', 'smc', 'lqr')
+PLANT_NAMES = tuple(PLANTS)
 
 CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
     # -- loop, wiring, safety -------------------------------------------------------------------------
@@ -133,15 +31,29 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
               'rejected_implausible and never stepped, so it cannot saturate the force; no fresh state -> 0 N '
               'after state_timeout_s.  0 disables an entry', 'plant units', length=4, min=0.0, max=1e12,
               group='safety'),
-    ParamSpec('cart_joint', 'string', 'cart_joint', 'joint name of the cart (prismatic, m)', group='wiring'),
-    ParamSpec('wedge_joint', 'string', 'wedge_joint', 'joint name of the wedge (revolute, rad)', group='wiring'),
+    ParamSpec('state_stamp_check', 'bool', True,
+              'judge the freshness of a joint state by its header.stamp (the measurement time) as well as by its '
+              'arrival: a state whose stamp is older than state_timeout_s is rejected (rejected_old_stamp), one '
+              'stamped more than state_future_tolerance_s ahead of this node\'s clock is rejected '
+              '(rejected_future_stamp).  Needs the source\'s clock synchronised with this node\'s (same host, '
+              'NTP/PTP, or sim time); false: by arrival only, for a source whose clock is not synchronised',
+              group='safety'),
+    _d('state_future_tolerance_s', 0.01, 'largest lead of a joint state\'s stamp over this node\'s clock that '
+       'is accepted (clock offsets between hosts); more -> rejected_future_stamp', 's', min=0.0, max=10.0,
+       group='safety'),
+    ParamSpec('cart_joint', 'string', 'cart_joint', 'joint name of the cart (prismatic, m)', group='wiring',
+              kind='joint'),
+    ParamSpec('wedge_joint', 'string', 'wedge_joint', 'joint name of the wedge (revolute, rad)', group='wiring',
+              kind='joint'),
     ParamSpec('command_topic', 'string', '/effort_controller/commands',
-              'Float64MultiArray force command topic, data = [cart_force_N]', apply='reconfigure', group='wiring'),
+              'Float64MultiArray force command topic, data = [cart_force_N]', apply='reconfigure', group='wiring',
+              kind='topic'),
     ParamSpec('actuator_enabled_topic', 'string', '/seesaw_can_bridge/drive_enabled',
               'std_msgs/Bool: whether the drive applies the force (the CAN bridge publishes it, reliable + '
               'transient local).  While it says false the law keeps computing and publishing but learns '
               'nothing (Controller.adaptation_hold).  No publisher or no message yet: assumed true (the '
-              'simulated plant has no drive).  Empty: not subscribed', apply='reconfigure', group='wiring'),
+              'simulated plant has no drive).  Empty: not subscribed', apply='reconfigure', group='wiring',
+              kind='topic_or_empty'),
     # -- decoupled sliding surfaces (eqs. 2, 3, 12) -----------------------------------------------------
     ParamSpec('main_pair', 'int', 1, 'which state pair forms the main surface s1: 0 -> (x1, x2), '
               '1 -> (x3, x4) of the plant state vector (seesaw: 0 cart, 1 wedge)', choices=(0, 1),
@@ -215,58 +127,17 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
        apply='reconfigure', group='lqr'),
 )
 
-CONTROLLER_SPECS: dict[str, ParamSpec] = {p.name: p for p in CONTROLLER_PARAMS}
+CONTROLLER_SPECS: dict[str, ParamSpec] = specs_by_name(CONTROLLER_PARAMS)
 
-#: parameters that belong to the control law (the rest is node wiring / loop)
-GAIN_GROUPS = ('surface', 'dsmfnnc', 'fnn', 'dsmc', 'dfsmc', 'smc', 'lqr')
-
-
-def defaults(specs: Iterable[ParamSpec] = CONTROLLER_PARAMS) -> dict[str, Any]:
-    return {p.name: (list(p.default) if isinstance(p.default, list) else p.default) for p in specs}
-
-
-def validate(values: Mapping[str, Any], specs: Mapping[str, ParamSpec] = CONTROLLER_SPECS) -> dict[str, Any]:
-    """Validate every entry; unknown names are refused.  Returns a new dict of coerced values."""
-    out = {}
-    for name, value in values.items():
-        spec = specs.get(name)
-        if spec is None:
-            raise ParamError(name, 'unknown parameter')
-        out[name] = spec.validate(value)
-    return out
-
-
-def parse_text_value(spec: ParamSpec, text: str) -> Any:
-    """Parse a command-line string (``--gain NAME=VALUE``) into the spec's type, then validate."""
-    t = spec.type
-    try:
-        if t == 'double':
-            value: Any = float(text)
-        elif t == 'int':
-            value = int(text)
-        elif t == 'bool':
-            low = text.strip().lower()
-            if low not in ('true', 'false', '1', '0'):
-                raise ValueError
-            value = low in ('true', '1')
-        elif t == 'double_array':
-            value = [float(v) for v in text.strip('[]').split(',')]
-        else:
-            value = text
-    except ValueError:
-        raise ParamError(spec.name, f'cannot parse {text!r} as {t}') from None
-    return spec.validate(value)
-
-
-def markdown_table(specs: Iterable[ParamSpec] = CONTROLLER_PARAMS) -> str:
-    rows = ['| param | type | default | unit | range | applies | description |',
-            '|---|---|---|---|---|---|---|']
-    for p in specs:
-        default = p.default if p.default != '' else "''"
-        cells = [f'`{p.name}`', p.type, f'`{default}`', p.unit, p.range_text(), p.apply, p.description]
-        rows.append('| ' + ' | '.join(c.replace('|', '\\|') for c in cells) + ' |')
-    return '\n'.join(rows)
-
-
-if __name__ == '__main__':  # pragma: no cover
-    print(markdown_table())
+#: parameters of the node itself (not of the law or the loop)
+NODE_PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec('autostart', 'bool', True, 'configure and activate at start (false: wait for the lifecycle '
+              'services, the way an operator arms a rig)', apply='reconfigure', group='node'),
+    ParamSpec('signals_every_n', 'int', 5, 'publish ~/signals every n-th control step (0 = never)', min=0,
+              max=100000, group='node'),
+    _d('diagnostics_period_s', 1.0, 'period of the /diagnostics status', 's', min=0.05, max=60.0,
+       apply='reconfigure', group='node'),
+)
+NODE_SPECS: dict[str, ParamSpec] = specs_by_name(NODE_PARAMS)
+#: everything the node declares
+ALL_SPECS: dict[str, ParamSpec] = specs_by_name(CONTROLLER_PARAMS + NODE_PARAMS)

@@ -47,7 +47,7 @@ class Tora(Plant):
     def settle_bands(self):
         return {0: 0.01, 2: math.radians(2.0)}
 
-    def _accelerations(self, x, u, d):
+    def free_accelerations(self, x, u, d):
         e = self.params.eps
         x1, x3, x4 = x[0], x[2], x[3]
         c = math.cos(x3)

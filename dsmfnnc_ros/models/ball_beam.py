@@ -41,6 +41,6 @@ class BallBeam(Plant):
     def settle_bands(self):
         return {0: math.radians(0.5), 2: 0.01}
 
-    def _accelerations(self, x, u, d):
+    def free_accelerations(self, x, u, d):
         p = self.params
         return u + d, p.B * (x[2] * x[1] * x[1] - p.g * math.sin(x[0]))

@@ -63,7 +63,7 @@ class SeesawLagrange(Plant):
     def settle_bands(self) -> dict[int, float]:
         return {0: 0.01, 2: math.radians(0.5)}
 
-    def _accelerations(self, x, u, d):
+    def free_accelerations(self, x, u, d):
         p = self.params
         pos, vel, th, om = x[0], x[1], x[2], x[3]
         s, c = math.sin(th), math.cos(th)

@@ -8,7 +8,7 @@ CoM mp L^2/3).  Disturbance d (rad/s^2) adds to the pole's angular acceleration 
     x''  = [(4/3)(u + mp L th'^2 sin th) - mp g sin th cos th] / [(4/3)(mc + mp) - mp cos^2 th]
 
 The centripetal term in x'' comes out +(4/3) mp L th'^2 sin th with this sign convention (the note
-in control.md has a minus; that belongs to the opposite angle convention).  Energy check in tests.
+in docs/control_law.md section 6.2: the paper's minus is the opposite angle convention).  Energy check in tests.
 """
 from __future__ import annotations
 
@@ -44,7 +44,7 @@ class CartPole(Plant):
     def settle_bands(self):
         return {0: math.radians(0.5), 2: 0.01}
 
-    def _accelerations(self, x, u, d):
+    def free_accelerations(self, x, u, d):
         p = self.params
         th, om = x[0], x[1]
         s, c = math.sin(th), math.cos(th)

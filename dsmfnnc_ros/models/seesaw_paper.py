@@ -19,7 +19,7 @@ from .seesaw_lagrange import SeesawLagrange
 class SeesawPaper(SeesawLagrange):
     name = 'seesaw_paper'
 
-    def _accelerations(self, x, u, d):
+    def free_accelerations(self, x, u, d):
         p = self.params
         pos, vel, th, om = x[0], x[1], x[2], x[3]
         s, c = math.sin(th), math.cos(th)
@@ -28,7 +28,7 @@ class SeesawPaper(SeesawLagrange):
         return x_dd, th_dd
 
     def _constrained_accelerations(self, x, u, d, blocked):
-        a2, a4 = self._accelerations(x, u, d)   # the printed model has no inertial coupling
+        a2, a4 = self.free_accelerations(x, u, d)   # the printed model has no inertial coupling
         return (0.0 if blocked[0] else a2), (0.0 if blocked[1] else a4)
 
     energy = None

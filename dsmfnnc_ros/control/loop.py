@@ -1,0 +1,289 @@
+"""The control loop, ROS-free: what runs between a measurement and the force on the wire.
+
+One ``ControlLoop`` serves the controller node (fed by ``/joint_states`` and its timer) and the offline
+simulator ``simulate()`` (fed by the sensor model at the sample times), so stale inputs, input guards,
+saturation and the output guard behave offline exactly as on the rig.
+
+    loop = ControlLoop(controller, LoopConfig.from_values(values), plant.joints)
+    loop.measure(names, positions, velocities, stamp_ns, now_ns)   # a JointState; or measure_state(...)
+    out = loop.tick(now_ns)                                        # once per control period
+    out.force_n, out.signals_due, out.event, loop.counters
+
+Time: every ``*_ns`` argument is on one clock, the loop's (the node's steady clock, or ROS time with
+``use_sim_time``; simulated time offline).  ``stamp_ns`` is the measurement time (``header.stamp``)
+mapped onto that clock by the caller.
+
+Per tick: freshness (a state whose reference time - its arrival, or the older of arrival and stamp
+with ``state_stamp_check`` - plus one period is older than ``state_timeout_s`` is stale: 0 N), dt from
+the loop clock (clamped to one period when absurd), the law's step (``Controller.step``; an error
+answers 0 N), saturation to ``force_limit_n``, a non-finite force -> 0 N, and the gating of the
+signals (every ``signals_every_n`` steps, never non-finite).  The state estimator between the
+measurement and the law is ``estimate``: today the identity.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any, Mapping, Sequence
+
+from .base import Controller
+
+#: counters of the loop (all monotonic)
+COUNTERS = ('rejected_nonfinite', 'rejected_missing_joint', 'rejected_malformed', 'rejected_implausible',
+            'rejected_old_stamp', 'rejected_future_stamp', 'stale_events', 'core_errors', 'nonfinite_outputs',
+            'nonfinite_signals', 'actuator_off_events', 'steps')
+
+#: rejection kind (``measure``'s answer) -> counter
+REJECTION_COUNTER = {'missing': 'rejected_missing_joint', 'malformed': 'rejected_malformed',
+                     'nonfinite': 'rejected_nonfinite', 'implausible': 'rejected_implausible',
+                     'old_stamp': 'rejected_old_stamp', 'future_stamp': 'rejected_future_stamp'}
+
+# events of a tick (``TickOutput.event``), for the caller to log
+STALE, FRESH_AGAIN, CORE_ERROR, NONFINITE_OUTPUT, NONFINITE_SIGNALS = (
+    'stale', 'fresh_again', 'core_error', 'nonfinite_output', 'nonfinite_signals')
+
+
+@dataclass
+class LoopConfig:
+    """The loop's parameters (names and units as in ``dsmfnnc_ros.params.controller``)."""
+
+    rate_hz: float = 500.0
+    force_limit_n: float = 10.0
+    state_timeout_s: float = 0.05
+    state_abs_limits: Sequence[float] = (10.0, 100.0, 10.0, 1000.0)
+    state_stamp_check: bool = True
+    state_future_tolerance_s: float = 0.01
+    signals_every_n: int = 5
+    cart_joint: str = 'cart_joint'
+    wedge_joint: str = 'wedge_joint'
+
+    @classmethod
+    def from_values(cls, values: Mapping[str, Any], **overrides: Any) -> 'LoopConfig':
+        """From a parameter dict (extra names are ignored, missing ones take the defaults above)."""
+        names = {f.name for f in fields(cls)}
+        return cls(**{**{k: v for k, v in values.items() if k in names}, **overrides})
+
+    @property
+    def period_ns(self) -> float:
+        return 1e9 / self.rate_hz
+
+
+class JointStateReader:
+    """Turns a JointState's (names, positions, velocities) into the plant's state vector.
+
+    ``joint_maps`` are the plant's ``JointMap`` (role, position_index, velocity_index); ``names`` maps a
+    role ('cart', 'wedge') to the joint name to look for.  ``read`` returns (state, '') or (None, kind)
+    with kind 'missing' (a joint is not in the message) or 'malformed' (array lengths differ from the
+    names, or a name appears twice).  Finiteness and plausibility are the loop's checks."""
+
+    def __init__(self, joint_maps, names: Mapping[str, str]):
+        self.joint_maps = tuple(joint_maps)
+        self.set_names(names)
+
+    def set_names(self, names: Mapping[str, str]) -> None:
+        self.names = dict(names)
+        self._cache_key: tuple | None = None
+        self._cache: tuple[list[int] | None, str] = (None, 'missing')
+
+    def read(self, msg_names: Sequence[str], position: Sequence[float], velocity: Sequence[float]):
+        key = tuple(msg_names)
+        if key != self._cache_key:
+            if len(set(key)) != len(key):
+                self._cache = (None, 'malformed')       # which of two cart positions is the cart?
+            else:
+                try:
+                    self._cache = ([key.index(self.names[jm.role]) for jm in self.joint_maps], '')
+                except ValueError:
+                    self._cache = (None, 'missing')
+            self._cache_key = key
+        idx, why = self._cache
+        if idx is None:
+            return None, why
+        n = len(key)
+        if len(position) != n or len(velocity) != n:
+            return None, 'malformed'
+        state = [0.0, 0.0, 0.0, 0.0]
+        for jm, i in zip(self.joint_maps, idx):
+            state[jm.position_index] = float(position[i])
+            state[jm.velocity_index] = float(velocity[i])
+        return state, ''
+
+
+class TickOutput:
+    """What one tick hands to the publisher (one object, reused: no allocation per tick)."""
+
+    __slots__ = ('force_n', 'signals_due', 'event', 'detail')
+
+    def __init__(self):
+        self.force_n = 0.0
+        self.signals_due = False     # publish controller.signals now (finite, every signals_every_n steps)
+        self.event = ''              # one of the event names above, or ''
+        self.detail = ''             # text for the log line of the event
+
+
+class ControlLoop:
+    """Measurements in, one force per tick out; see the module docstring."""
+
+    def __init__(self, controller: Controller, config: LoopConfig, joint_maps=()):
+        self.controller = controller
+        self.counters = dict.fromkeys(COUNTERS, 0)
+        self.reader = JointStateReader(joint_maps, {'cart': config.cart_joint, 'wedge': config.wedge_joint})
+        self.out = TickOutput()
+        self.configure(config)
+        self.state: list[float] | None = None     # the latest accepted state (estimator output)
+        self.state_ref_ns = 0.0                   # the time its freshness counts from
+        self.state_arrival_ns = 0.0
+        self.stale = False
+        self.last_stale_reaction_ms = float('nan')
+        self.actuator_enabled: bool | None = None  # None: never told (no drive, e.g. the simulator)
+        self._last_step_ns: float | None = None
+        self._window_errors = 0
+        self._window_stale = 0
+
+    def configure(self, config: LoopConfig) -> None:
+        """New loop parameters (live); the law's own gains go through ``controller.set_gains``."""
+        self.config = config
+        self._limits = [(i, float(v)) for i, v in enumerate(config.state_abs_limits) if v > 0.0]
+        self.reader.set_names({'cart': config.cart_joint, 'wedge': config.wedge_joint})
+
+    # -- inputs -------------------------------------------------------------------------------------
+    def measure(self, names: Sequence[str], positions: Sequence[float], velocities: Sequence[float],
+                stamp_ns: float, now_ns: float) -> str:
+        """A JointState: matched by name, then ``measure_state``.  Returns '' or the rejection kind."""
+        state, why = self.reader.read(names, positions, velocities)
+        if state is None:
+            self.counters[REJECTION_COUNTER[why]] += 1
+            return why
+        return self.measure_state(state, stamp_ns, now_ns)
+
+    def measure_state(self, state: Sequence[float], stamp_ns: float, now_ns: float) -> str:
+        """A state in plant order (SI) measured at ``stamp_ns``, arrived at ``now_ns``.  Rejected (counted,
+        never stepped, the previous state stays the latest): a non-finite entry, an entry beyond
+        ``state_abs_limits``, and with ``state_stamp_check`` a stamp older than ``state_timeout_s`` or
+        ahead of ``now_ns`` by more than ``state_future_tolerance_s``.  Returns '' or the rejection kind."""
+        why = ''
+        for i in range(4):
+            if not math.isfinite(state[i]):
+                why = 'nonfinite'
+                break
+        else:
+            for i, lim in self._limits:
+                if abs(state[i]) > lim:
+                    why = 'implausible'
+                    break
+        cfg = self.config
+        ref = now_ns
+        if not why and cfg.state_stamp_check:
+            if stamp_ns - now_ns > cfg.state_future_tolerance_s * 1e9:
+                why = 'future_stamp'
+            elif cfg.state_timeout_s > 0.0 and now_ns - stamp_ns > cfg.state_timeout_s * 1e9:
+                why = 'old_stamp'
+            elif stamp_ns < now_ns:
+                ref = stamp_ns
+        if why:
+            self.counters[REJECTION_COUNTER[why]] += 1
+            return why
+        self.state = self.estimate(state, stamp_ns)
+        self.state_ref_ns = ref
+        self.state_arrival_ns = now_ns
+        return ''
+
+    def estimate(self, state: Sequence[float], stamp_ns: float) -> list[float]:
+        """The state estimator between measurement and law (the identity for now)."""
+        return state if isinstance(state, list) else [float(v) for v in state]
+
+    def set_actuator_enabled(self, enabled: bool) -> str:
+        """Whether the actuator applies the force (the CAN bridge's ``drive_enabled``).  While not, the law
+        holds its adaptation (``Controller.adaptation_hold``) and keeps commanding, so the drive can be
+        re-armed.  Returns '' (no change), 'first_off' (off before it was ever on: a drive waiting for
+        commands), 'off' (counted in ``actuator_off_events``) or 'on'."""
+        enabled = bool(enabled)
+        if enabled == self.actuator_enabled:
+            return ''
+        if not enabled:
+            change = 'first_off' if self.actuator_enabled is None else 'off'
+            if change == 'off':
+                self.counters['actuator_off_events'] += 1
+        else:
+            change = 'on'
+        self.actuator_enabled = enabled
+        self.controller.adaptation_hold = not enabled
+        return change
+
+    # -- the tick ----------------------------------------------------------------------------------
+    def resume(self) -> None:
+        """After a gap in the loop (inactive, stale): no dt and no derivative across it."""
+        self._last_step_ns = None
+        self.controller.resume()
+
+    def forget_state(self) -> None:
+        """Drop the latest state (its times are on a clock no longer in use)."""
+        self.state = None
+        self.stale = False
+
+    def tick(self, now_ns: float) -> TickOutput:
+        out = self.out
+        out.signals_due = False
+        out.event = out.detail = ''
+        cfg = self.config
+        period_ns = cfg.period_ns
+        timeout = cfg.state_timeout_s
+        state = self.state
+        # A command is held for one period, so the state it is computed from must still be younger than
+        # the timeout at the next tick: stale when age + period > timeout.
+        if state is None or (timeout > 0.0 and now_ns - self.state_ref_ns + period_ns > timeout * 1e9):
+            self._last_step_ns = None
+            out.force_n = 0.0
+            if state is not None and not self.stale:
+                self.stale = True
+                self.counters['stale_events'] += 1
+                self._window_stale += 1
+                self.last_stale_reaction_ms = (now_ns - self.state_ref_ns) * 1e-6
+                out.event = STALE
+                out.detail = (f'joint state older than state_timeout_s={timeout:g} s: 0 N '
+                              f'({self.last_stale_reaction_ms:.1f} ms after the last state)')
+            return out
+        if self.stale:
+            self.stale = False
+            self.controller.resume()              # the first step after the gap: no derivative spike
+            out.event = FRESH_AGAIN
+        dt_ns = period_ns if self._last_step_ns is None else now_ns - self._last_step_ns
+        if not 0 < dt_ns < 10 * period_ns:
+            dt_ns = period_ns
+        self._last_step_ns = now_ns
+        try:
+            u = float(self.controller.step(state, dt_ns / 1e9))
+        except (ValueError, ArithmeticError) as exc:
+            self.counters['core_errors'] += 1
+            self._window_errors += 1
+            out.event, out.detail = CORE_ERROR, f'control step failed ({exc}): 0 N'
+            u = 0.0
+        lim = cfg.force_limit_n
+        if not math.isfinite(u):
+            self.counters['nonfinite_outputs'] += 1
+            self._window_errors += 1
+            out.event, out.detail = NONFINITE_OUTPUT, 'non-finite force from the control law: 0 N'
+            u = 0.0
+        elif u > lim or u < -lim:                  # belt and braces; the law saturates already
+            u = lim if u > 0 else -lim
+        out.force_n = u
+        self.counters['steps'] += 1
+        n = cfg.signals_every_n
+        if n and self.counters['steps'] % n == 0:
+            for v in self.controller.signals:
+                if not math.isfinite(v):
+                    self.counters['nonfinite_signals'] += 1
+                    self._window_errors += 1
+                    out.event, out.detail = NONFINITE_SIGNALS, 'non-finite internal signals: sample dropped'
+                    break
+            else:
+                out.signals_due = True
+        return out
+
+    def window(self) -> tuple[int, int]:
+        """(errors, stale events) since the previous call: core errors, non-finite forces and signals;
+        the times the state went stale (each answered with 0 N) - so a diagnostics window in which
+        anything went wrong says so even if it recovered before the report."""
+        w = (self._window_errors, self._window_stale)
+        self._window_errors = self._window_stale = 0
+        return w

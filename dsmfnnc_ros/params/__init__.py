@@ -1,0 +1,40 @@
+"""Every parameter schema of the package, one module per node kind, in one form (``schema.ParamSpec``).
+
+- ``controller``: the law, the control loop and the controller node (``dsmfnnc_controller``);
+- ``sim_plant``: the simulated plant node (``seesaw_sim``) and the plant parameters ``plant_params.<field>``;
+- ``can_bridge`` and ``rig_emulator``: the two ends of the CAN link, sharing ``can_common``.
+
+``python -m dsmfnnc_ros.params NAME`` prints a schema's markdown table (README.md, docs/can.md).
+"""
+from __future__ import annotations
+
+from typing import Any, Iterable, Mapping
+
+from . import schema
+from .can_bridge import BRIDGE_PARAMS
+from .controller import (ALL_SPECS, CONTROLLER_PARAMS, CONTROLLER_SPECS, LAWS, NODE_PARAMS, NODE_SPECS,
+                         PLANT_NAMES)
+from .rig_emulator import EMULATOR_PARAMS
+from .schema import (APPLY, KINDS, TYPES, ParamError, ParamSpec, double_spec, joint_name_problem, markdown_table,
+                     parse_text_value, specs_by_name, string_spec, topic_name_problem)
+from .sim_plant import SIM_PARAMS
+
+#: every schema by node kind, in the order of the docs' tables
+SCHEMAS: dict[str, tuple[ParamSpec, ...]] = {'controller': CONTROLLER_PARAMS + NODE_PARAMS, 'sim_plant': SIM_PARAMS,
+                                             'can_bridge': BRIDGE_PARAMS, 'rig_emulator': EMULATOR_PARAMS}
+
+
+def defaults(specs: Iterable[ParamSpec] = CONTROLLER_PARAMS) -> dict[str, Any]:
+    """{name: default} of a schema (default: the controller's law and loop parameters)."""
+    return schema.defaults(specs)
+
+
+def validate(values: Mapping[str, Any], specs: Mapping[str, ParamSpec] = CONTROLLER_SPECS) -> dict[str, Any]:
+    """Validate every entry against a schema (default: the controller's); unknown names are refused."""
+    return schema.validate(values, specs)
+
+
+__all__ = ['ALL_SPECS', 'APPLY', 'CONTROLLER_PARAMS', 'CONTROLLER_SPECS', 'KINDS', 'LAWS', 'NODE_PARAMS',
+           'NODE_SPECS', 'PLANT_NAMES', 'SCHEMAS', 'TYPES', 'ParamError', 'ParamSpec', 'defaults', 'double_spec',
+           'joint_name_problem', 'markdown_table', 'parse_text_value', 'specs_by_name', 'string_spec',
+           'topic_name_problem', 'validate']

@@ -1,0 +1,58 @@
+"""Schema of the ``sim_plant`` node (``seesaw_sim``), and the plant parameters it shares with the
+rig emulator: every field of the chosen plant's parameter dataclass is ``plant_params.<field>``.
+
+``python -m dsmfnnc_ros.params sim_plant`` prints the README's table.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+from ..models import PLANTS
+from ..models.seesaw_lagrange import X0_PAPER
+from .controller import PLANT_NAMES
+from .schema import ParamSpec, specs_by_name
+
+PLANT_PARAM_PREFIX = 'plant_params.'
+
+
+def plant_param_specs(plant: str, apply: str) -> tuple[ParamSpec, ...]:
+    """One double spec ``plant_params.<field>`` per field of ``plant``'s parameter dataclass, defaulting to
+    the nominal value; the plant's own constructor checks the physics (e.g. I > 0)."""
+    cls = PLANTS[plant]
+    return tuple(ParamSpec(PLANT_PARAM_PREFIX + f.name, 'double', float(f.default), f'{plant} parameter {f.name} '
+                           f'(applies: {apply})', apply=apply, group='plant')
+                 for f in dataclasses.fields(cls.Params))
+
+
+SIM_PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec('plant', 'string', 'seesaw_lagrange', 'plant model (read-only: restart to change)',
+              choices=PLANT_NAMES, apply='restart'),
+    ParamSpec('publish_rate_hz', 'double', 1000.0, 'joint state publish rate (= physics tick)', 'Hz', min=1.0,
+              max=5000.0),
+    ParamSpec('physics_substeps', 'int', 2, 'RK4 steps per publish period', min=1, max=100),
+    ParamSpec('max_catchup_s', 'double', 0.1, 'largest lag behind the wall clock that is caught up; more is '
+              'dropped and counted as an overrun', 's', min=0.0, min_exclusive=True, max=10.0),
+    ParamSpec('command_topic', 'string', '/effort_controller/commands',
+              'Float64MultiArray force command, data = [cart_force_N] (read-only)', apply='restart', kind='topic'),
+    ParamSpec('command_timeout_s', 'double', 0.1, 'commands older than this -> 0 N applied; 0 disables', 's',
+              min=0.0, max=10.0),
+    ParamSpec('cart_joint', 'string', 'cart_joint', 'joint name published for the cart role', kind='joint'),
+    ParamSpec('wedge_joint', 'string', 'wedge_joint', 'joint name published for the wedge role', kind='joint'),
+    ParamSpec('x0', 'double_array', list(X0_PAPER), 'initial state in the plant order, SI (default: the paper\'s '
+              'x = 0.25 m, theta = -10 deg); applied at the next ~/reset', 'SI', length=4, apply='reset'),
+    ParamSpec('disturbance', 'string', 'none', 'disturbance d(t) spec, e.g. sin:0.5,3 (see '
+              'dsmfnnc_ros/models/disturbance.py); t counts from the last reset', apply='reset'),
+    ParamSpec('sensor_position_quantum', 'double_array', [0.0, 0.0, 0.0, 0.0],
+              'measurement quantum per state (plant order), 0 = none', 'SI', length=4, min=0.0, apply='reset'),
+    ParamSpec('sensor_noise_std', 'double_array', [0.0, 0.0, 0.0, 0.0],
+              'measurement noise standard deviation per state (plant order)', 'SI', length=4, min=0.0,
+              apply='reset'),
+    ParamSpec('sensor_seed', 'int', 0, 'seed of the measurement noise', min=0, max=2**31 - 1, apply='reset'),
+    ParamSpec('start_on_command', 'bool', True, 'hold x0 (and keep publishing it) until the first non-zero force '
+              'command, then start the clock: the loop starts from exactly x0, as the offline simulation and a '
+              'rig released by its operator; false: integrate from the start (0 N until commands arrive)',
+              apply='reset'),
+    ParamSpec('trajectory_file', 'string', '', 'if set, CSV of the true state and applied force at every '
+              'publish tick, written on exit (t_s, state..., u_N, d)', apply='restart'),
+)
+SIM_SPECS = specs_by_name(SIM_PARAMS)
