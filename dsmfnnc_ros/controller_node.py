@@ -390,14 +390,15 @@ class ControllerNode(LifecycleNode):
             st.level, st.message = STALE_LEVEL, f'{lc}: not controlling'
         elif loop.stale:
             st.level, st.message = ERROR, 'joint state stale: publishing 0 N'
-        elif stale_events:
-            st.level, st.message = ERROR, (f'joint state went stale {stale_events} time(s) in this window: '
-                                           '0 N published meanwhile')
+        elif stale_events or errors:
+            parts = [f'joint state went stale {stale_events} time(s) in this window (0 N meanwhile)'] \
+                if stale_events else []
+            if errors:
+                parts.append(f'{errors} control step errors or non-finite outputs in this window: 0 N published '
+                             'for them')
+            st.level, st.message = ERROR, '; '.join(parts)
         elif loop.state is None:
             st.level, st.message = WARN, 'waiting for joint states: publishing 0 N'
-        elif errors:
-            st.level, st.message = ERROR, (f'{errors} control step errors or non-finite outputs '
-                                           'in this window: 0 N published for them')
         elif loop.actuator_enabled is False:
             st.level, st.message = WARN, 'the drive does not apply the force: adaptation held'
         elif w['rate_hz'] < 0.9 * rate:

@@ -34,12 +34,19 @@ ZERO = (0.0, 0.0, 0.0, 0.0)                           # s1 = 0: inside the dead 
 WIRE_SLACK_S = 0.030
 
 
-def js(x=TILTED, names=('cart_joint', 'wedge_joint')):
+def stamp(m, t_ns=None):
+    """header.stamp = t_ns (default: now on the system clock, the controller's ROS clock without sim time)."""
+    t_ns = time.time_ns() if t_ns is None else int(t_ns)
+    m.header.stamp.sec, m.header.stamp.nanosec = divmod(t_ns, 1_000_000_000)
+    return m
+
+
+def js(x=TILTED, names=('cart_joint', 'wedge_joint'), t_ns=None):
     m = JointState()
     m.name = list(names)
     m.position = [float(x[0]), float(x[2])][:len(names)]
     m.velocity = [float(x[1]), float(x[3])][:len(names)]
-    return m
+    return stamp(m, t_ns)
 
 
 class Feeder:
@@ -63,10 +70,10 @@ class Feeder:
             with self.lock:
                 if self.cycle:
                     self.cycle.append(self.cycle.pop(0))
-                self.pub.publish(self.cycle[-1] if self.cycle else self.msg)
+                self.pub.publish(stamp(self.cycle[-1] if self.cycle else self.msg))
                 self.last_pub = time.monotonic()
                 if self.extra:
-                    self.pub.publish(self.extra.pop(0))
+                    self.pub.publish(stamp(self.extra.pop(0)))
             nxt += self.period
             time.sleep(max(0.0, nxt - time.monotonic()))
 
@@ -242,6 +249,10 @@ def test_bad_joint_states_rejected_counted_never_published(launch, probe):
             m = js(NEAR)
             m.velocity = [0.0]                                        # malformed: 2 names, 1 velocity
             bad.append(m)
+            bad.append(js((0.1, 0.0, 0.0, 0.0), names=('cart_joint', 'wedge_joint', 'cart_joint')))  # duplicate
+            m = js((0.1, 0.0, 0.05, 0.0))
+            m.name, m.position, m.velocity = ['cart_joint', 'wedge_joint', 'cart_joint'], [0.1, 0.05, 0.2], [0.0] * 3
+            bad.append(m)
         feeder.inject(bad)
         wait_until(lambda: not feeder.extra, 5, what='bad messages sent')
         time.sleep(1.5)
@@ -255,6 +266,7 @@ def test_bad_joint_states_rejected_counted_never_published(launch, probe):
                     and int(v['rejected_malformed']) >= 1) and v
         v = wait_until(counted, 4, what='rejection counters')
         assert int(v['rejected_nonfinite']) <= 40 and int(v['rejected_missing_joint']) <= 20
+        assert int(v['rejected_malformed']) <= 60
         # only NaN states for a while: the controller goes stale, publishes 0 N, never NaN
         feeder.stop()
         pub = probe.publisher('/joint_states', JointState)
@@ -266,6 +278,63 @@ def test_bad_joint_states_rejected_counted_never_published(launch, probe):
         assert all(math.isfinite(f) and n == 1 for _t, f, n in allf)
         assert any(f != 0.0 for _t, f, _n in allf)
         assert allf[-1][1] == 0.0
+    finally:
+        feeder.stop()
+
+
+@pytest.mark.timeout(90)
+def test_states_with_old_or_future_stamps_are_rejected_and_never_controlled_on(launch, probe):
+    """Freshness by header.stamp as well as arrival: a state stamped 10 s ago or 10 s ahead arrives now but
+    is rejected and counted, so only those states means 0 N after state_timeout_s; with
+    state_stamp_check false the same old stamps are controlled on (a source with its own clock)."""
+    proc, cmds, diags, feeder = start_controller(launch, probe, feeder_state=NEAR)
+    feeder.stop()
+    pub = probe.publisher('/joint_states', JointState)
+    for offset_s, key in ((-10.0, 'rejected_old_stamp'), (10.0, 'rejected_future_stamp')):
+        t0 = time.monotonic()
+        for _ in range(100):
+            pub.publish(js(NEAR, t_ns=time.time_ns() + offset_s * 1e9))
+            time.sleep(0.004)
+        got = forces(cmds, t0 + 0.15)
+        assert got and all(f == 0.0 for _t, f, _n in got), got[:5]
+        v = wait_until(lambda: (st := latest_diag(diags, NODE)) is not None and int(diag_values(st)[key]) >= 90
+                       and diag_values(st), 4, what=key)
+        assert int(v[key]) <= 100
+    (r,) = probe.set_params(NODE, {'state_stamp_check': False})
+    assert r.successful, r.reason
+    t0 = time.monotonic()
+    for _ in range(100):
+        pub.publish(js(NEAR, t_ns=time.time_ns() - 10e9))
+        time.sleep(0.004)
+    assert any(f != 0.0 for _t, f, _n in forces(cmds, t0))
+    assert proc.alive()
+
+
+@pytest.mark.timeout(90)
+def test_invalid_lifecycle_transitions_by_id_are_refused_and_the_controller_keeps_running(launch, probe):
+    """ChangeState by id with a transition not valid from the current state (and ids that exist nowhere)
+    answers success=false; the controller keeps running and commanding.  Two concurrent activates too."""
+    import concurrent.futures
+
+    from lifecycle_msgs.srv import ChangeState
+    proc, cmds, diags, feeder = start_controller(launch, probe, feeder_state=NEAR)
+    try:
+        for tid in (Transition.TRANSITION_ACTIVATE, Transition.TRANSITION_CONFIGURE, 0, 99,
+                    Transition.TRANSITION_CLEANUP):
+            assert probe.change_state(NODE, tid) is False, tid
+            assert proc.alive(), f'controller died on transition id {tid}:\n{proc.output()[-2000:]}'
+        assert probe.get_state(NODE) == 'active'
+        t0 = time.monotonic()
+        time.sleep(0.3)
+        assert any(f != 0.0 for _t, f, _n in forces(cmds, t0)), 'no longer commanding'
+        assert probe.change_state(NODE, Transition.TRANSITION_DEACTIVATE)
+        req = ChangeState.Request(transition=Transition(id=Transition.TRANSITION_ACTIVATE))
+        with concurrent.futures.ThreadPoolExecutor(2) as pool:
+            done = list(pool.map(lambda _: probe.call(ChangeState, f'/{NODE}/change_state', req).success, range(2)))
+        assert sorted(done) == [False, True], done
+        assert proc.alive() and probe.get_state(NODE) == 'active'
+        wait_until(lambda: any(f != 0.0 for _t, f, _n in forces(cmds, time.monotonic() - 0.2)), 3,
+                   what='commanding after the concurrent activates')
     finally:
         feeder.stop()
 
@@ -513,7 +582,7 @@ def test_sim_time_staleness_follows_the_ros_clock(launch, probe):
             with lock:
                 sim[0] += 0.002
                 publish_clock(sim[0])
-                state_pub.publish(js(TILTED))
+                state_pub.publish(js(TILTED, t_ns=round(sim[0] * 1e9)))
             time.sleep(0.002)
     th = threading.Thread(target=loop, daemon=True)
     proc = launch('controller', params_file=CONFIG / 'controller.yaml', params={'use_sim_time': True})
@@ -544,16 +613,8 @@ def test_sim_time_staleness_follows_the_ros_clock(launch, probe):
 
 
 # ---------------------------------------------------------------------------------------------------
-# In-process tests: a ControllerNode in the test's own rclpy context, never spun; its callbacks are
-# called directly and its publishers replaced by recorders, so these checks do not depend on timing.
-class _Pub:
-    def __init__(self):
-        self.msgs = []
-
-    def publish(self, msg):
-        self.msgs.append(list(msg.data) if hasattr(msg, 'data') else msg)
-
-
+# In-process tests: a ControllerNode in the test's own rclpy context, never spun: what the node itself
+# decides (parameters, transitions, teardown).  The loop's behaviour is test_control_loop.py's.
 @pytest.fixture
 def inproc(rclpy_context):
     from rclpy.parameter import Parameter
@@ -574,158 +635,14 @@ def inproc(rclpy_context):
         n.destroy_node()
 
 
+def _topics(node):
+    return {p.topic_name for p in node.publishers} | {s.topic_name for s in node.subscriptions}
+
+
 def _arm(node):
-    """configure + activate, then swap the publishers for recorders; returns (cmd, signals, diag)."""
-    node.trigger_configure()
-    assert node._state_machine.current_state[1] == 'inactive'
-    node.trigger_activate()
-    assert node._state_machine.current_state[1] == 'active'
-    # the node is never spun: its timers do not fire, the test ticks by hand
-    cmd, sig, diag = _Pub(), _Pub(), _Pub()
-    node._cmd_pub, node._sig_pub, node._diag_pub = cmd, sig, diag
-    return cmd, sig, diag
-
-
-def _diag(node, diag):
-    node._publish_diagnostics()
-    st = diag.msgs[-1].status[0]
-    return st, diag_values(st)
-
-
-def test_inproc_nonfinite_force_and_signals_are_zero_counted_and_error(inproc):
-    # absurd states reach the core (limits off); hand ticks never go stale however slow (timeout off)
-    n = inproc(signals_every_n=1, state_abs_limits=[0.0] * 4, state_timeout_s=0.0)
-    cmd, sig, diag = _arm(n)
-    n._on_joint_state(js(NEAR))
-    n._on_tick()
-    assert cmd.msgs[-1][0] != 0.0 and math.isfinite(cmd.msgs[-1][0]) and len(sig.msgs) == 1
-    # (hand-ticked: the achieved rate is low, so WARN, never ERROR)
-    assert _diag(n, diag)[0].level != DiagnosticStatus.ERROR
-    real_step = n._ctrl.step
-    # a law answering NaN: 0 N, counted, and the window is ERROR
-    n._ctrl.step = lambda state, dt: float('nan')
-    n._on_tick()
-    assert cmd.msgs[-1] == [0.0]
-    st, v = _diag(n, diag)
-    assert st.level == DiagnosticStatus.ERROR and v['nonfinite_outputs'] == '1', (st.message, v)
-    # non-finite internal signals: the sample is dropped (never NaN on ~/signals), counted, ERROR
-    def step_bad_signals(state, dt):
-        u = real_step(state, dt)
-        n._ctrl.signals[0] = float('inf')
-        return u
-    n._ctrl.step = step_bad_signals
-    n_sig = len(sig.msgs)
-    n._on_tick()
-    assert len(sig.msgs) == n_sig
-    st, v = _diag(n, diag)
-    assert st.level == DiagnosticStatus.ERROR and v['nonfinite_signals'] == '1'
-    # the real core on a huge but finite state whose derivative overflows: ValueError -> 0 N, ERROR
-    n._ctrl.step = real_step
-    n._on_tick()
-    n._on_joint_state(js((1e307, 0.0, 1e307, 0.0)))
-    n._on_tick()
-    assert cmd.msgs[-1] == [0.0]
-    st, v = _diag(n, diag)
-    assert st.level == DiagnosticStatus.ERROR and int(v['core_errors']) >= 1
-    assert all(math.isfinite(x) for m in cmd.msgs for x in m)
-    assert all(math.isfinite(x) for m in sig.msgs for x in m)
-    # the window after: a normal state, normal force, OK again
-    n._on_joint_state(js(NEAR))
-    n._on_tick()
-    assert cmd.msgs[-1][0] != 0.0
-    assert _diag(n, diag)[0].level != DiagnosticStatus.ERROR
-
-
-def test_inproc_drive_disabled_holds_the_adaptation_and_says_so(inproc):
-    from std_msgs.msg import Bool
-    n = inproc(state_timeout_s=0.0)                   # hand ticks: never stale, however slow
-    cmd, _, diag = _arm(n)
-    far = (0.2, 0.0, -0.1, 0.0)
-    n._on_joint_state(js(far))
-    n._on_tick()
-    st, v = _diag(n, diag)
-    assert v['actuator_enabled'] == 'unknown' and v['adaptation_held'] == 'false'   # sim_plant: no drive
-    n._on_actuator_state(Bool(data=True))             # the bridge: drive enabled ...
-    n._on_actuator_state(Bool(data=False))            # ... then disabled or faulted
-    k_hat, theta = n._ctrl.k_hat, n._ctrl.fnn.theta.copy()
-    for _ in range(50):
-        n._on_joint_state(js(far))
-        n._on_tick()
-    assert n._ctrl.k_hat == k_hat and (n._ctrl.fnn.theta == theta).all()
-    assert cmd.msgs[-1][0] != 0.0                      # still commanding: the bridge needs fresh commands to re-arm
-    st, v = _diag(n, diag)
-    assert st.level == DiagnosticStatus.WARN and 'adaptation held' in st.message
-    assert v['actuator_enabled'] == 'false' and v['adaptation_held'] == 'true' and v['actuator_off_events'] == '1'
-    n._on_actuator_state(Bool(data=True))
-    for _ in range(50):
-        n._on_joint_state(js(far))
-        n._on_tick()
-    assert n._ctrl.k_hat != k_hat
-    st, v = _diag(n, diag)
-    assert v['actuator_enabled'] == 'true' and v['adaptation_held'] == 'false'
-
-
-def test_inproc_sim_time_drives_dt_staleness_and_resume(inproc):
-    """use_sim_time: the receipt time and the staleness are on the ROS clock (here set by hand), so
-    wall time spent while the simulation is paused does not make a state stale; after a stale gap
-    the first step has no s1 derivative (Controller.resume)."""
-    from rclpy.time import Time
-    n = inproc(use_sim_time=True, signals_every_n=1, state_timeout_s=0.05, rate_hz=500.0)
-    cmd, sig, diag = _arm(n)
-    assert n._clock_is_ros and _diag(n, diag)[1]['clock'] == 'ros'
-    clock = n.get_clock()
-    t = [100.0]
-
-    def at(sec):
-        t[0] = sec
-        clock.set_ros_time_override(Time(nanoseconds=int(sec * 1e9), clock_type=clock.clock_type))
-    s1_dot = SIGNAL_NAMES.index('s1_dot')
-    at(100.0)
-    n._on_joint_state(js(TILTED))
-    for k in range(1, 6):
-        at(100.0 + 0.002 * k)
-        n._on_tick()
-    assert cmd.msgs[-1][0] != 0.0
-    time.sleep(0.2)                      # wall time passes; ROS time does not: still fresh
-    at(100.0 + 0.012)
-    n._on_tick()
-    assert cmd.msgs[-1][0] != 0.0 and not n._stale
-    at(100.0 + 0.060)                    # 60 ms of ROS time since the state: stale
-    n._on_tick()
-    assert cmd.msgs[-1] == [0.0] and n._stale
-    assert float(_diag(n, diag)[1]['last_stale_reaction_ms']) == pytest.approx(60.0, abs=0.01)
-    # fresh again with a different state: no derivative spike on the first step after the gap
-    at(101.0)
-    n._on_joint_state(js(NEAR))
-    at(101.002)
-    n._on_tick()
-    assert cmd.msgs[-1][0] != 0.0 and not n._stale
-    assert sig.msgs[-1][s1_dot] == 0.0, sig.msgs[-1]
-    # dt comes from the ROS clock: a 2 ms ROS step gives the same s1_dot whatever the wall time was
-    at(101.004)
-    n._on_joint_state(js((0.02, 0.0, 0.012, 0.0)))
-    time.sleep(0.05)
-    n._on_tick()
-    ref = build_ref_s1_dot(NEAR, (0.02, 0.0, 0.012, 0.0), 0.002)
-    assert sig.msgs[-1][s1_dot] == pytest.approx(ref, rel=1e-9)
-
-
-def build_ref_s1_dot(a, b, dt):
-    """s1_dot after one step on a, resume, and one step on b dt later, computed by a fresh core."""
-    from dsmfnnc_ros.control import build_controller
-    c = build_controller({})
-    c.step(list(a), dt)
-    c.step(list(b), dt)
-    return float(c.signals[SIGNAL_NAMES.index('s1_dot')])
-
-
-def test_inproc_steady_clock_without_sim_time(inproc):
-    from dsmfnnc_ros.controller_node import _steady_ns
-    n = inproc()
-    _arm(n)
-    assert not n._clock_is_ros and n._clock_ns is _steady_ns
-    n._on_joint_state(js(NEAR))
-    assert abs(n._latest_rx_ns - time.monotonic_ns()) < 1e9
+    from rclpy.lifecycle import TransitionCallbackReturn
+    assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS and node.lifecycle_state == 'inactive'
+    assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS and node.lifecycle_state == 'active'
 
 
 def test_inproc_diagnostics_period_rebuilt_at_configure_and_combination_checks(inproc):
@@ -746,11 +663,85 @@ def test_inproc_diagnostics_period_rebuilt_at_configure_and_combination_checks(i
     assert not res.successful and 'state_timeout_s' in res.reason, res.reason
     res = n.set_parameters_atomically([Parameter('rate_hz', value=20.0), Parameter('state_timeout_s', value=0.2)])
     assert res.successful, res.reason
-    assert n._ctrl.gains['rate_hz'] == 20.0 and n._timer.timer_period_ns == 50_000_000
-    # a reconfigure param is checked against the merged set too (and refused when it cannot build)
+    assert n.loop.controller.gains['rate_hz'] == 20.0 and n.loop.config.rate_hz == 20.0
+    assert n.loop.config.state_timeout_s == 0.2 and n._timer.timer_period_ns == 50_000_000
+    # a reconfigure param is checked against the merged set too, and waits for configure
     (res,) = n.set_parameters([Parameter('law', value='lqr')])
-    assert res.successful
-    assert n._pending == {'law': 'lqr'}
+    assert res.successful and n.loop.controller.name == 'dsmfnnc'      # pending until configure
+
+
+@pytest.mark.parametrize('name,value', [
+    ('command_topic', 'bad topic!'), ('command_topic', '/ends/with/'), ('command_topic', '1leading_digit'),
+    ('command_topic', ' /x'), ('actuator_enabled_topic', 'bad topic!'), ('cart_joint', ''), ('wedge_joint', '  '),
+    ('cart_joint', 'cart joint'),
+])
+def test_inproc_invalid_names_refused_with_a_reason(inproc, name, value):
+    from rclpy.parameter import Parameter
+    n = inproc()
+    (res,) = n.set_parameters([Parameter(name, value=value)])
+    assert not res.successful and name in res.reason and 'name' in res.reason, res.reason
+    _arm(n)                                     # the refused value never reaches configure
+    assert '/inproc_test/commands' in _topics(n)
+
+
+def test_inproc_invalid_names_in_the_params_file_refuse_to_start(rclpy_context):
+    from rclpy.parameter import Parameter
+
+    from dsmfnnc_ros.controller_node import ControllerNode
+    from dsmfnnc_ros.node_common import StartupError
+    with pytest.raises(StartupError, match='command_topic'):
+        ControllerNode(context=rclpy_context, namespace='inproc_test',
+                       parameter_overrides=[Parameter('command_topic', value='bad topic!')])
+
+
+def test_inproc_failed_configure_leaves_nothing_behind_and_says_why(inproc, monkeypatch, caplog):
+    """A configure that fails after creating some of its publishers tears them down again: the next
+    successful configure has one of each."""
+    from rclpy.lifecycle import TransitionCallbackReturn
+    n = inproc()
+    before = _topics(n)
+    real = n.create_subscription
+    calls = []
+
+    def failing(msg_type, topic, *a, **kw):
+        calls.append(topic)
+        if msg_type is JointState:
+            raise RuntimeError('subscription refused (test)')
+        return real(msg_type, topic, *a, **kw)
+    monkeypatch.setattr(n, 'create_subscription', failing)
+    assert n.trigger_configure() == TransitionCallbackReturn.FAILURE
+    assert n.lifecycle_state == 'unconfigured' and n.loop is None
+    assert _topics(n) == before, _topics(n) - before
+    monkeypatch.setattr(n, 'create_subscription', real)
+    _arm(n)
+    assert sum(p.topic_name == '/inproc_test/commands' for p in n.publishers) == 1
+    assert sum(s.topic_name == '/joint_states' for s in n.subscriptions) == 1
+
+
+def test_inproc_refused_set_keeps_the_declared_descriptor_types(inproc):
+    """rclpy writes the requested type into a dynamic-typing descriptor before the callback refuses."""
+    from rcl_interfaces.msg import ParameterType
+    from rclpy.parameter import Parameter
+    n = inproc()
+    for name, bad, declared in (('c1', 'fast', ParameterType.PARAMETER_DOUBLE),
+                                ('law', True, ParameterType.PARAMETER_STRING),
+                                ('fnn_terms_s1', 2.5, ParameterType.PARAMETER_INTEGER)):
+        (res,) = n.set_parameters([Parameter(name, value=bad)])
+        assert not res.successful
+        assert n.describe_parameter(name).type == declared, name
+    assert n.get_parameter('c1').value == pytest.approx(3.51)
+
+
+def test_inproc_on_error_tears_down_to_unconfigured(inproc, monkeypatch):
+    from rclpy.lifecycle import TransitionCallbackReturn
+    n = inproc()
+    _arm(n)
+    monkeypatch.setattr(n.loop, 'resume', None)           # on_deactivate -> _stop_loop is fine; make activate raise
+    assert n.trigger_deactivate() == TransitionCallbackReturn.SUCCESS
+    assert n.trigger_activate() == TransitionCallbackReturn.ERROR       # the callback raised
+    assert n.lifecycle_state == 'unconfigured' and n.loop is None
+    assert '/inproc_test/commands' not in _topics(n)
+    _arm(n)                                                  # and it can be configured again
 
 
 @pytest.mark.timeout(60)
@@ -799,13 +790,15 @@ def test_run_unexpected_exception_sends_safe_last_message_and_exits_nonzero(prob
     assert 'boom from a timer callback' in err and 'RuntimeError' in err, err[-2000:]
 
 
-def test_inproc_throttled_log_can_warn_then_error(inproc):
-    """rclpy refuses a severity change at one logging call site (ValueError): a controller that had
-    logged a throttled warning (a rejected joint state) died at its first throttled error (a failed
-    control step).  Found by the implausible-state test."""
-    n = inproc()
-    n._throttled_warn('a warning first')
-    n._last_err_log = 0.0
-    n._throttled_warn('then an error', error=True)
-    n._last_err_log = 0.0
-    n._throttled_warn('and a warning again')
+def test_inproc_warnings_then_errors_from_one_node_do_not_kill_it(inproc):
+    """rclpy refuses a severity change at one logging call site (ValueError): the controller once died at
+    its first throttled error after a throttled warning.  Every event has its own call site now."""
+    from dsmfnnc_ros.control.loop import CORE_ERROR, NONFINITE_OUTPUT
+    n = inproc(state_abs_limits=[1.0, 1.0, 1.0, 1.0])
+    _arm(n)
+    for _ in range(2):
+        n._on_joint_state(js((5.0, 0.0, 0.0, 0.0)))            # warning: rejected (implausible)
+        n._log_event(CORE_ERROR, 'an error')
+        n._log_event(NONFINITE_OUTPUT, 'another error')
+        n._on_joint_state(js((0.0, 0.0, 0.0, 0.0), names=('cart_joint',)))   # warning, another reason
+    assert n.loop.counters['rejected_implausible'] == 2 and n.loop.counters['rejected_missing_joint'] == 2

@@ -1,5 +1,5 @@
-"""Pure helpers of the nodes (no ROS graph): joint-state parsing, loop statistics, descriptors, and the
-shipped config files against the schemas."""
+"""Pure helpers of the nodes (no ROS graph): loop statistics, the parameter schemas and their descriptors,
+and the shipped config files against the schemas."""
 from __future__ import annotations
 
 import math
@@ -8,55 +8,12 @@ import pytest
 import yaml
 from conftest import CONFIG
 
-from dsmfnnc_ros.controller_node import ALL_SPECS, NODE_PARAMS
-from dsmfnnc_ros.node_common import JointStateReader, LoopStats, descriptor_text, make_descriptor
-from dsmfnnc_ros.params import CONTROLLER_SPECS
-from sim_plant_node.node import SIM_SPECS
 from dsmfnnc_ros.models import make_plant
-
-
-def reader():
-    return JointStateReader(make_plant('seesaw_lagrange').joints, {'cart': 'c', 'wedge': 'w'})
-
-
-def test_joint_state_reader_matches_by_name_any_order():
-    r = reader()
-    assert r.read(['w', 'c'], [0.1, 0.2], [1.0, 2.0]) == ([0.2, 2.0, 0.1, 1.0], '')
-    assert r.read(['x', 'c', 'w'], [9.0, 0.2, 0.1], [9.0, 2.0, 1.0]) == ([0.2, 2.0, 0.1, 1.0], '')
-
-
-@pytest.mark.parametrize('names,pos,vel,why', [
-    (['c'], [0.1], [0.1], 'missing'),
-    (['c', 'w'], [0.1], [0.1, 0.2], 'malformed'),
-    (['c', 'w'], [0.1, 0.2], [], 'malformed'),
-    (['c', 'w'], [math.nan, 0.2], [0.0, 0.0], 'nonfinite'),
-    (['c', 'w'], [0.1, 0.2], [0.0, math.inf], 'nonfinite'),
-])
-def test_joint_state_reader_rejects(names, pos, vel, why):
-    assert reader().read(names, pos, vel) == (None, why)
-
-
-def test_joint_state_reader_rejects_implausible_states_per_entry_and_zero_disables():
-    r = JointStateReader(make_plant('seesaw_lagrange').joints, {'cart': 'c', 'wedge': 'w'}, [1.0, 10.0, 1.0, 0.0])
-    assert r.read(['c', 'w'], [0.9, -0.9], [-9.0, 1e6])[1] == ''        # within; wedge velocity unlimited
-    assert r.read(['c', 'w'], [1.0 + 1e-9, 0.0], [0.0, 0.0]) == (None, 'implausible')
-    assert r.read(['c', 'w'], [0.0, -1.5], [0.0, 0.0]) == (None, 'implausible')
-    assert r.read(['c', 'w'], [0.0, 0.0], [-10.5, 0.0]) == (None, 'implausible')
-    assert r.read(['c', 'w'], [1e300, 0.0], [0.0, 0.0]) == (None, 'implausible')
-    r.set_limits([0.0] * 4)
-    assert r.read(['c', 'w'], [1e300, 0.0], [0.0, 0.0])[1] == ''
-    shipped = CONTROLLER_SPECS['state_abs_limits'].default          # generous: no paper plant comes near
-    for name in ('seesaw_lagrange', 'seesaw_paper', 'cart_pole', 'ball_beam', 'tora'):
-        x0 = make_plant(name).x0_paper()
-        assert all(abs(v) <= lim / 5 for v, lim in zip(x0, shipped)), name
-
-
-def test_joint_state_reader_rename():
-    r = reader()
-    r.read(['c', 'w'], [0, 0], [0, 0])
-    r.set_names({'cart': 'a', 'wedge': 'b'})
-    assert r.read(['c', 'w'], [0, 0], [0, 0]) == (None, 'missing')
-    assert r.read(['a', 'b'], [1, 2], [3, 4])[0] == [1.0, 3.0, 2.0, 4.0]
+from dsmfnnc_ros.node_common import ROS_PARAMETER_TYPE, LoopStats, descriptor_text, make_descriptor
+from dsmfnnc_ros.params import (ALL_SPECS, CONTROLLER_SPECS, NODE_PARAMS, SCHEMAS, ParamError, ParamSpec,
+                                topic_name_problem)
+from dsmfnnc_ros.params.can_bridge import BRIDGE_SPECS
+from dsmfnnc_ros.params.sim_plant import SIM_SPECS, plant_param_specs
 
 
 def test_loop_stats_rate_jitter_compute():
@@ -81,6 +38,77 @@ def test_descriptors_carry_unit_range_and_dynamic_typing():
     assert make_descriptor(CONTROLLER_SPECS['fnn_terms_s1']).integer_range[0].to_value == 15
     assert not make_descriptor(CONTROLLER_SPECS['z_sign']).integer_range      # choices, no range
     assert 'reconfigure' in descriptor_text(CONTROLLER_SPECS['law'])
+    assert make_descriptor(CONTROLLER_SPECS['c1']).type == ROS_PARAMETER_TYPE['double']
+
+
+def test_restart_parameters_are_read_only_descriptors_everywhere():
+    for name, specs in SCHEMAS.items():
+        for spec in specs:
+            assert make_descriptor(spec).read_only == (spec.apply == 'restart'), (name, spec.name)
+    assert SIM_SPECS['plant'].apply == 'restart' and BRIDGE_SPECS['interface'].apply == 'restart'
+    assert not [s.name for s in SCHEMAS['controller'] if s.apply == 'restart']   # lifecycle: reconfigure
+
+
+@pytest.mark.parametrize('kw,word', [
+    (dict(type='float'), 'type'), (dict(apply='livee'), 'apply'), (dict(kind='topik'), 'kind'),
+    (dict(min=2.0, max=1.0), 'min'), (dict(default='x'), 'default'), (dict(length=3), 'length'),
+    (dict(type='string', default='a b', kind='topic'), 'default'), (dict(type='bool', default=True, min=0.0), 'range'),
+])
+def test_param_spec_validates_its_own_fields(kw, word):
+    fields = dict(name='p', type='double', default=1.0, description='d')
+    fields.update(kw)
+    with pytest.raises(ValueError, match=word):
+        ParamSpec(**fields)
+
+
+@pytest.mark.parametrize('name', ['bad topic!', '/ends/with/', '1leading_digit', ' /x', '/x ', 'a//b', '', '~x',
+                                  '/a/1b', 'tab\there', '/'])
+def test_invalid_topic_names_refused_with_a_reason(name):
+    with pytest.raises(ParamError) as exc:
+        CONTROLLER_SPECS['command_topic'].validate(name)
+    assert 'command_topic' in str(exc.value) and 'not a valid topic name' in exc.value.reason
+
+
+@pytest.mark.parametrize('name', ['/effort_controller/commands', 'relative/topic', '~/private', '_x/y_1',
+                                  '/ns/{node}/cmd'])
+def test_valid_topic_names_accepted(name):
+    assert CONTROLLER_SPECS['command_topic'].validate(name) == name
+
+
+def test_topic_name_rules_agree_with_rcl():
+    """Our ROS-free check against rcl's own validation (expanded with a node name and namespace)."""
+    from rclpy.exceptions import InvalidTopicNameException
+    from rclpy.expand_topic_name import expand_topic_name
+    from rclpy.validate_full_topic_name import validate_full_topic_name
+    from rclpy.validate_topic_name import validate_topic_name
+    # ('~x' is refused by us, accepted by rcl of Jazzy, which expands it to /ns/nodex: a typo of '~/x')
+    names = ['bad topic!', '/ends/with/', '1leading_digit', 'a//b', '/a/1b', '/', 'ok', '/a/b_c', '~/p',
+             'x y', '/x/~', 'a-b', '/é']
+    for name in names:
+        try:
+            validate_topic_name(name)
+            validate_full_topic_name(expand_topic_name(name, 'node', '/ns'))
+            rcl_ok = True
+        except (InvalidTopicNameException, ValueError, RuntimeError):
+            rcl_ok = False
+        assert rcl_ok == (topic_name_problem(name) is None), (name, topic_name_problem(name))
+
+
+def test_topic_or_empty_and_joint_names():
+    assert CONTROLLER_SPECS['actuator_enabled_topic'].validate('') == ''
+    with pytest.raises(ParamError):
+        CONTROLLER_SPECS['actuator_enabled_topic'].validate('bad topic!')
+    for bad in ('', '   ', 'cart joint', '\tcart'):
+        with pytest.raises(ParamError, match='joint name'):
+            CONTROLLER_SPECS['cart_joint'].validate(bad)
+    assert CONTROLLER_SPECS['wedge_joint'].validate('seesaw/wedge_joint') == 'seesaw/wedge_joint'
+
+
+def test_plant_param_specs_follow_the_plant():
+    specs = {s.name: s for s in plant_param_specs('seesaw_lagrange', 'reset')}
+    assert specs['plant_params.I'].default == make_plant('seesaw_lagrange').params.I
+    assert all(s.apply == 'reset' for s in specs.values())
+    assert 'plant_params.L' in {s.name for s in plant_param_specs('cart_pole', 'restart')}
 
 
 def test_node_params_do_not_clash_with_controller_params():

@@ -1,0 +1,223 @@
+"""The ROS-free control loop (dsmfnnc_ros.control.loop): input guards, staleness by arrival and by stamp,
+dt, the output guard, signal gating, adaptation hold and the diagnostics window - the behaviour the
+controller node and simulate() share."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from dsmfnnc_ros.control import build_controller
+from dsmfnnc_ros.control.base import SIGNAL_NAMES
+from dsmfnnc_ros.control.loop import CORE_ERROR, FRESH_AGAIN, NONFINITE_OUTPUT, NONFINITE_SIGNALS, STALE, \
+    ControlLoop, JointStateReader, LoopConfig
+from dsmfnnc_ros.models import make_plant
+from dsmfnnc_ros.params import CONTROLLER_SPECS
+
+MS = 1_000_000
+NAMES = ['cart_joint', 'wedge_joint']
+NEAR = (0.02, 0.0, 0.01, 0.0)
+JOINTS = make_plant('seesaw_lagrange').joints
+
+
+def make_loop(**cfg) -> ControlLoop:
+    gains = {k: v for k, v in cfg.items() if k in CONTROLLER_SPECS and k not in LoopConfig.__dataclass_fields__}
+    return ControlLoop(build_controller(gains), LoopConfig(**{k: v for k, v in cfg.items() if k not in gains}), JOINTS)
+
+
+def js(x):
+    return NAMES, [x[0], x[2]], [x[1], x[3]]
+
+
+def reader():
+    return JointStateReader(JOINTS, {'cart': 'c', 'wedge': 'w'})
+
+
+def test_joint_state_reader_matches_by_name_any_order():
+    r = reader()
+    assert r.read(['w', 'c'], [0.1, 0.2], [1.0, 2.0]) == ([0.2, 2.0, 0.1, 1.0], '')
+    assert r.read(['x', 'c', 'w'], [9.0, 0.2, 0.1], [9.0, 2.0, 1.0]) == ([0.2, 2.0, 0.1, 1.0], '')
+
+
+@pytest.mark.parametrize('names,pos,vel,why', [
+    (['c'], [0.1], [0.1], 'missing'),
+    (['c', 'w'], [0.1], [0.1, 0.2], 'malformed'),
+    (['c', 'w'], [0.1, 0.2], [], 'malformed'),
+    (['c', 'w', 'c'], [0.1, 0.2, 0.3], [0.0, 0.0, 0.0], 'malformed'),      # which cart position is it?
+    (['x', 'c', 'w', 'x'], [0.0, 0.1, 0.2, 0.3], [0.0] * 4, 'malformed'),
+])
+def test_joint_state_reader_rejects(names, pos, vel, why):
+    assert reader().read(names, pos, vel) == (None, why)
+
+
+def test_joint_state_reader_rename():
+    r = reader()
+    r.read(['c', 'w'], [0, 0], [0, 0])
+    r.set_names({'cart': 'a', 'wedge': 'b'})
+    assert r.read(['c', 'w'], [0, 0], [0, 0]) == (None, 'missing')
+    assert r.read(['a', 'b'], [1, 2], [3, 4])[0] == [1.0, 3.0, 2.0, 4.0]
+
+
+@pytest.mark.parametrize('pos,vel,why,counter', [
+    ([math.nan, 0.2], [0.0, 0.0], 'nonfinite', 'rejected_nonfinite'),
+    ([0.1, 0.2], [0.0, math.inf], 'nonfinite', 'rejected_nonfinite'),
+    ([1e300, 0.0], [0.0, 0.0], 'implausible', 'rejected_implausible'),
+])
+def test_bad_states_rejected_counted_and_never_stepped(pos, vel, why, counter):
+    loop = make_loop()
+    assert loop.measure(NAMES, *js(NEAR)[1:], 0, 0) == ''
+    assert loop.measure(NAMES, pos, vel, MS, MS) == why
+    assert loop.counters[counter] == 1 and loop.state == [0.02, 0.0, 0.01, 0.0]    # the previous one stays
+    assert loop.tick(2 * MS).force_n != 0.0
+
+
+def test_duplicate_joint_names_counted_as_malformed():
+    loop = make_loop()
+    assert loop.measure(['cart_joint', 'wedge_joint', 'cart_joint'], [0.1, 0.0, 0.3], [0.0] * 3, 0, 0) == 'malformed'
+    assert loop.counters['rejected_malformed'] == 1 and loop.state is None
+
+
+def test_implausible_limits_per_entry_and_zero_disables():
+    loop = make_loop(state_abs_limits=[1.0, 10.0, 1.0, 0.0])
+    assert loop.measure_state([0.9, -9.0, -0.9, 1e6], 0, 0) == ''        # within; wedge velocity unlimited
+    for bad in ([1.0 + 1e-9, 0, 0, 0], [0, 0, -1.5, 0], [0, -10.5, 0, 0]):
+        assert loop.measure_state(bad, 0, 0) == 'implausible'
+    loop.configure(LoopConfig(state_abs_limits=[0.0] * 4))
+    assert loop.measure_state([1e300, 0, 0, 0], 0, 0) == ''
+    shipped = CONTROLLER_SPECS['state_abs_limits'].default          # generous: no paper plant comes near
+    for name in ('seesaw_lagrange', 'seesaw_paper', 'cart_pole', 'ball_beam', 'tora'):
+        x0 = make_plant(name).x0_paper()
+        assert all(abs(v) <= lim / 5 for v, lim in zip(x0, shipped)), name
+
+
+def test_stale_by_arrival_zero_force_once_counted_then_resume_without_derivative_spike():
+    loop = make_loop(state_timeout_s=0.05, rate_hz=500.0, signals_every_n=1)
+    s1_dot = SIGNAL_NAMES.index('s1_dot')
+    assert loop.tick(0).force_n == 0.0 and loop.counters['stale_events'] == 0   # nothing yet: 0 N, no event
+    loop.measure_state(NEAR, 0, 0)
+    for k in range(1, 24):                       # age + period <= 50 ms: fresh
+        out = loop.tick(k * 2 * MS)
+        assert out.force_n != 0.0 and out.event == '', k
+    out = loop.tick(49 * MS)                     # 49 + 2 > 50: stale
+    assert out.force_n == 0.0 and out.event == STALE and 'state_timeout_s' in out.detail
+    assert loop.stale and loop.counters['stale_events'] == 1 and loop.last_stale_reaction_ms == pytest.approx(49.0)
+    assert loop.tick(60 * MS).event == '' and loop.counters['stale_events'] == 1     # counted once
+    assert loop.window() == (0, 1) and loop.window() == (0, 0)       # the window says so, once
+    loop.measure_state((0.03, 0.0, 0.02, 0.0), 100 * MS, 100 * MS)
+    out = loop.tick(100 * MS)
+    assert out.event == FRESH_AGAIN and out.force_n != 0.0 and not loop.stale
+    assert loop.controller.signals[s1_dot] == 0.0                  # no derivative across the gap
+
+
+def test_timeout_zero_disables_staleness():
+    loop = make_loop(state_timeout_s=0.0)
+    loop.measure_state(NEAR, 0, 0)
+    assert loop.tick(10_000 * MS).force_n != 0.0
+
+
+def test_stamp_check_old_and_future_stamps_rejected_and_freshness_counts_from_the_stamp():
+    loop = make_loop(state_timeout_s=0.05, state_future_tolerance_s=0.01)
+    now = 1000 * MS
+    assert loop.measure_state(NEAR, now - 51 * MS, now) == 'old_stamp'
+    assert loop.measure_state(NEAR, now + 11 * MS, now) == 'future_stamp'
+    assert loop.counters['rejected_old_stamp'] == 1 and loop.counters['rejected_future_stamp'] == 1
+    assert loop.state is None
+    assert loop.measure_state(NEAR, now + 5 * MS, now) == ''      # within the tolerance: aged from arrival
+    assert loop.state_ref_ns == now
+    assert loop.measure_state(NEAR, now - 40 * MS, now) == ''     # 40 ms old on arrival: ages from the stamp
+    assert loop.tick(now).force_n != 0.0
+    assert loop.tick(now + 9 * MS).force_n == 0.0 and loop.stale  # 49 + 2 > 50 ms by the stamp
+    # a source without synchronised clocks: by arrival only
+    loop = make_loop(state_stamp_check=False)
+    assert loop.measure_state(NEAR, 0, now) == '' and loop.tick(now + 2 * MS).force_n != 0.0
+
+
+def test_dt_from_the_loop_clock_and_clamped():
+    loop = make_loop(rate_hz=500.0, signals_every_n=1, state_timeout_s=0.0)
+    ref = build_controller({})
+    a, b = NEAR, (0.03, 0.0, 0.015, 0.0)
+    loop.measure_state(a, 0, 0)
+    loop.tick(0)
+    loop.measure_state(b, 3 * MS, 3 * MS)
+    loop.tick(3 * MS)                             # dt 3 ms, not the nominal 2 ms
+    ref.step(list(a), 0.002)
+    ref.step(list(b), 0.003)
+    assert np.array_equal(loop.controller.signals, ref.signals)
+    loop.tick(3 * MS + 100 * MS)                  # 100 ms > 10 periods: dt clamped to one period
+    ref.step(list(b), 0.002)
+    assert np.array_equal(loop.controller.signals, ref.signals)
+
+
+class _Fake:
+    """A law whose step answers what the test says."""
+
+    def __init__(self):
+        self.answer = 1.0
+        self.signals = np.zeros(len(SIGNAL_NAMES))
+        self.adaptation_hold = False
+        self.resumed = 0
+
+    def step(self, state, dt):
+        if isinstance(self.answer, Exception):
+            raise self.answer
+        return self.answer
+
+    def resume(self):
+        self.resumed += 1
+
+
+def test_output_guard_core_errors_and_nonfinite_signals_never_on_the_wire():
+    fake = _Fake()
+    loop = ControlLoop(fake, LoopConfig(state_timeout_s=0.0, force_limit_n=10.0, signals_every_n=1), JOINTS)
+    loop.measure_state(NEAR, 0, 0)
+    out = loop.tick(0)
+    assert out.force_n == 1.0 and out.signals_due
+    fake.answer = 25.0
+    assert loop.tick(2 * MS).force_n == 10.0                       # saturated to force_limit_n
+    fake.answer = -math.inf
+    out = loop.tick(4 * MS)
+    assert out.force_n == 0.0 and out.event == NONFINITE_OUTPUT and loop.counters['nonfinite_outputs'] == 1
+    fake.answer = ValueError('law failed')
+    out = loop.tick(6 * MS)
+    assert out.force_n == 0.0 and out.event == CORE_ERROR and 'law failed' in out.detail
+    fake.answer, fake.signals[3] = 1.0, math.nan
+    out = loop.tick(8 * MS)
+    assert out.force_n == 1.0 and not out.signals_due and out.event == NONFINITE_SIGNALS
+    assert loop.counters['nonfinite_signals'] == 1 and loop.counters['core_errors'] == 1
+    assert loop.window() == (3, 0) and loop.window() == (0, 0)
+
+
+def test_signals_gated_every_n_steps():
+    loop = make_loop(signals_every_n=3, state_timeout_s=0.0)
+    loop.measure_state(NEAR, 0, 0)
+    due = [loop.tick(k * 2 * MS).signals_due for k in range(9)]
+    assert due == [False, False, True] * 3
+    loop.configure(LoopConfig(signals_every_n=0, state_timeout_s=0.0))
+    assert not any(loop.tick(k * 2 * MS).signals_due for k in range(9, 20))
+
+
+def test_drive_disabled_holds_the_adaptation_and_keeps_commanding():
+    loop = make_loop(state_timeout_s=0.0)
+    ctrl = loop.controller
+    far = (0.2, 0.0, -0.1, 0.0)
+    assert loop.actuator_enabled is None and not ctrl.adaptation_hold        # no drive known: learning
+    assert loop.set_actuator_enabled(False) == 'first_off' and loop.counters['actuator_off_events'] == 0
+    assert loop.set_actuator_enabled(True) == 'on' and loop.set_actuator_enabled(True) == ''
+    assert loop.set_actuator_enabled(False) == 'off' and loop.counters['actuator_off_events'] == 1
+    loop.measure_state(far, 0, 0)
+    k_hat, theta = ctrl.k_hat, ctrl.fnn.theta.copy()
+    for k in range(50):
+        assert loop.tick(k * 2 * MS).force_n != 0.0        # still commanding: the bridge re-arms on fresh commands
+    assert ctrl.k_hat == k_hat and (ctrl.fnn.theta == theta).all()
+    loop.set_actuator_enabled(True)
+    for k in range(50, 100):
+        loop.tick(k * 2 * MS)
+    assert ctrl.k_hat != k_hat
+
+
+def test_forget_state_after_a_clock_change():
+    loop = make_loop()
+    loop.measure_state(NEAR, 0, 0)
+    loop.forget_state()
+    assert loop.state is None and loop.tick(2 * MS).force_n == 0.0 and loop.counters['stale_events'] == 0
