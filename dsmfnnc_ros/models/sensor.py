@@ -31,3 +31,20 @@ class SensorModel:
             if q[i] > 0:
                 y[i] = np.round(y[i] / q[i]) * q[i]
         return y
+
+
+class ReplaySensor:
+    """Recorded measurements instead of a sensor: ``measure(x)`` ignores the true state and returns the next
+    recorded sample (plant order), or None where the record has none (a gap: the loop gets no state then).
+    Replays a recorded run offline, faults and all, through ``simulate()``'s loop."""
+
+    def __init__(self, samples):
+        self.samples = list(samples)
+        self.k = 0
+
+    def measure(self, x):
+        if self.k >= len(self.samples):
+            raise IndexError(f'ReplaySensor: only {len(self.samples)} samples recorded')
+        y = self.samples[self.k]
+        self.k += 1
+        return None if y is None else np.array(y, dtype=float)
