@@ -85,6 +85,17 @@ def test_clock_map_uses_fastest_frame():
     assert cm.stamp(2.0, host0 + 2.0 + 0.040) == pytest.approx(host0 + 2.0 + 0.001, abs=0.0005)
 
 
+def test_differentiator_restarts_when_the_device_clock_goes_back():
+    """A rig restart sets its clock back: the filter restarts instead of ignoring every sample until the
+    clock passes the old value (the velocity would stay frozen meanwhile)."""
+    f = FilteredDifferentiator(40.0, reset_gap_s=0.1)
+    for k in range(100):
+        f.update(500.0 + k * 0.001, 0.002 * k)                   # 2 m/s at t = 500 s
+    assert f.update(0.01, 0.5) == 0.0 and f.restarts == 1        # back to t = 0.01 s
+    v = [f.update(0.01 + k * 0.001, 0.5 - 0.001 * k) for k in range(1, 200)]
+    assert v[-1] == pytest.approx(-1.0, rel=0.02) and f.ignored == 0
+
+
 def test_clock_map_restarts_on_jump():
     cm = ClockMap(jump_s=0.5)
     cm.stamp(10.0, 1000.0)

@@ -19,7 +19,8 @@ class FilteredDifferentiator:
     loop's band, delays the velocity by about 2 / (2 pi bandwidth_hz) (8 ms at the default 40 Hz).
 
     A sample with dt <= 0 (a repeated or reordered timestamp) is ignored; a gap longer than
-    ``reset_gap_s`` restarts the filter at the new sample with velocity 0.
+    ``reset_gap_s``, forward or backward (the rig's clock restarted), restarts the filter at the new sample
+    with velocity 0.
     """
 
     def __init__(self, bandwidth_hz: float, reset_gap_s: float = 0.1):
@@ -44,13 +45,13 @@ class FilteredDifferentiator:
             self.t, self.p, self.v = t, position, 0.0
             return 0.0
         dt = t - self.t
-        if not dt > 0.0:
-            self.ignored += 1
-            return self.v
-        if dt > self.reset_gap_s:
+        if abs(dt) > self.reset_gap_s:       # a gap, or the device's clock went back (a rig restart)
             self.restarts += 1
             self.t, self.p, self.v = t, position, 0.0
             return 0.0
+        if not dt > 0.0:
+            self.ignored += 1
+            return self.v
         theta = math.exp(-self.omega * dt)
         alpha = 1.0 - theta * theta
         beta = (1.0 - theta) * (1.0 - theta)
