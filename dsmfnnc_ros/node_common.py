@@ -183,15 +183,23 @@ class LoopStats:
 
 # -- process main -------------------------------------------------------------------------------------
 class StopRequest:
-    """Set by SIGINT/SIGTERM; the spin loop checks it between callbacks."""
+    """Set by SIGINT/SIGTERM; the spin loop checks it between callbacks.
+
+    A second signal within ``repeat_window_s`` of the first is the same request delivered twice (``ros2
+    launch`` forwards SIGINT to a process group that got it already) and is ignored, so the safe last
+    message still goes out; a later one means "leave at once"."""
+
+    repeat_window_s = 1.0
 
     def __init__(self):
         self.signum: int | None = None
+        self._t = 0.0
 
     def __call__(self, signum, _frame):
+        now = time.monotonic()
         if self.signum is None:
-            self.signum = signum
-        else:                      # a second signal: leave at once
+            self.signum, self._t = signum, now
+        elif now - self._t > self.repeat_window_s:
             raise SystemExit(128 + signum)
 
 

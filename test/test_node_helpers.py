@@ -139,3 +139,22 @@ def test_sim_plant_yaml_is_valid():
     for k, v in values.items():
         SIM_SPECS[k].validate(v)
     assert values['x0'] == pytest.approx(list(make_plant('seesaw_lagrange').x0_paper()))
+
+
+def test_stop_request_ignores_the_same_signal_delivered_twice(monkeypatch):
+    """ros2 launch forwards SIGINT to a process group that already got it: the repeat within 1 s must not
+    cut the safe last message short; a later signal still means leave at once."""
+    import signal
+
+    from dsmfnnc_ros import node_common
+    t = [100.0]
+    monkeypatch.setattr(node_common.time, 'monotonic', lambda: t[0])
+    stop = node_common.StopRequest()
+    stop(signal.SIGINT, None)
+    t[0] += 0.2
+    stop(signal.SIGINT, None)                      # the forwarded copy: ignored
+    assert stop.signum == signal.SIGINT
+    t[0] += 2.0
+    with pytest.raises(SystemExit) as exc:
+        stop(signal.SIGINT, None)
+    assert exc.value.code == 128 + signal.SIGINT
