@@ -1,4 +1,5 @@
-"""dsmfnnc_ros: ament_python package that also installs with plain pip.
+"""
+dsmfnnc_ros: ament_python package that also installs with plain pip.
 
 ROS 2 itself is not an install requirement: on a machine with ROS 2 Jazzy sourced, rclpy and the
 message packages come from there.  In a plain venv, ``pip install .[ros]`` brings the ROS 2 Jazzy

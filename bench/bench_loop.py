@@ -1,4 +1,5 @@
-"""Loop benchmark (not a test): the controller at rate_hz 1000 against a bare rclpy node, same load.
+"""
+Loop benchmark (not a test): the controller at rate_hz 1000 against a bare rclpy node, same load.
 
     python bench/bench_loop.py [--seconds 10] [--rate 1000]
 
@@ -22,20 +23,20 @@ from dsmfnnc_ros.dds import apply_transport_defaults  # noqa: E402
 
 apply_transport_defaults()
 
-import argparse  # noqa: E402
+import argparse  # noqa: E402, I100
+from pathlib import Path  # noqa: E402
 import statistics  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import threading  # noqa: E402
 import time  # noqa: E402
-from pathlib import Path  # noqa: E402
 
 from dsmfnnc_ros.proc import stop_processes  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 
-FEEDER = r'''
+FEEDER = r"""
 import sys, rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -52,9 +53,9 @@ try:
     rclpy.spin(n)
 except BaseException:
     pass
-'''
+"""
 
-BARE = r'''
+BARE = r"""
 import sys, time, rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -90,7 +91,7 @@ try:
     rclpy.spin(n)
 except BaseException:
     pass
-'''
+"""
 
 
 def _env():

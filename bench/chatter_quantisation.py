@@ -1,4 +1,5 @@
-"""Force chatter at equilibrium from encoder quantisation, and what the boundary layer phi1 trades for it.
+"""
+Force chatter at equilibrium from encoder quantisation, and what the boundary layer phi1 trades for it.
 
 The rig's encoders (``cart_counts_per_m`` 20000, ``wedge_counts_per_rad`` 4096*4/2pi: 50 um and
 0.022 deg per count) feed the CAN bridge's velocity filter (``FilteredDifferentiator``, 1 kHz
@@ -15,19 +16,18 @@ from __future__ import annotations
 import argparse
 import math
 
-import numpy as np
-
 from dsmfnnc_ros.can.timing import FilteredDifferentiator
 from dsmfnnc_ros.control import build_controller
 from dsmfnnc_ros.experiments.simulate import SimConfig, simulate
-from dsmfnnc_ros.params import CONTROLLER_SPECS
 from dsmfnnc_ros.models import make_plant
 from dsmfnnc_ros.models.seesaw_lagrange import X0_PAPER
+from dsmfnnc_ros.params import CONTROLLER_SPECS
+import numpy as np
 
 CART_COUNTS_PER_M = 20000.0
 WEDGE_COUNTS_PER_RAD = 4096 * 4 / (2 * math.pi)
 ENCODER_DT_S, CONTROL_EVERY = 1e-3, 2          # 1 kHz frames, 500 Hz control
-GRID = [dict(I=I, B=B) for I in (0.08, 0.15, 0.25) for B in (2.0, 5.0, 10.0)]
+GRID = [{'I': I, 'B': B} for I in (0.08, 0.15, 0.25) for B in (2.0, 5.0, 10.0)]  # noqa: E741
 
 
 def chatter(gains: dict, bandwidth_hz: float, t_final_s: float = 8.0, t_settled_s: float = 3.0):
@@ -62,7 +62,7 @@ def settling(gains: dict, **plant_params) -> float:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     ap.add_argument('--phi1-factors', default='1,1.5,2', help='multiples of the shipped phi1')
     ap.add_argument('--bandwidths', default='20,40,80', help='velocity_bandwidth_hz values')
     a = ap.parse_args()

@@ -1,4 +1,5 @@
-"""Force bursts at equilibrium on the HIL rehearsal (docs/seesaw_analysis.md section 7).
+"""
+Force bursts at equilibrium on the HIL rehearsal (docs/seesaw_analysis.md section 7).
 
 Starts the three processes of ``test/test_can_hil.py`` (rig_emulator, can_bridge, controller over the
 pty serial link, its ``Rig``), closes the loop from the paper's state and counts, on the emulator's
@@ -13,10 +14,10 @@ from __future__ import annotations
 
 import argparse
 import importlib
+from pathlib import Path
 import sys
 import tempfile
 import time
-from pathlib import Path
 
 TEST_DIR = Path(__file__).resolve().parents[1] / 'test'
 sys.path.insert(0, str(TEST_DIR))
@@ -39,7 +40,7 @@ def one_run(seconds: float) -> tuple[int, float | None]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     ap.add_argument('--seconds', type=float, default=25.0)
     ap.add_argument('--runs', type=int, default=2)
     ap.add_argument('--config', type=Path, help='directory with controller.yaml and can_bridge.yaml')

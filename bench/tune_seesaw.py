@@ -1,4 +1,5 @@
-"""Random search of DSMFNNC gains on the Lagrangian seesaw (how the shipped defaults were chosen).
+"""
+Random search of DSMFNNC gains on the Lagrangian seesaw (how the shipped defaults were chosen).
 
 Surfaces come from the pole-placement design helper (``design_decoupled_surface`` on the nominal
 linearisation); the search draws the three sliding poles, phi_z (z_max follows from the designed
@@ -14,16 +15,15 @@ import argparse
 import json
 from multiprocessing import Pool
 
-import numpy as np
-
 from dsmfnnc_ros.control import build_controller
 from dsmfnnc_ros.control.surfaces import design_decoupled_surface
 from dsmfnnc_ros.experiments.simulate import SimConfig, simulate
 from dsmfnnc_ros.models import make_plant
+import numpy as np
 
 NOMINAL = {}
-HARD = [dict(I=0.08, B=2.0), dict(I=0.25, B=10.0), dict(I=0.08, B=10.0)]
-GRID = [dict(I=I, B=B) for I in (0.08, 0.15, 0.25) for B in (2.0, 5.0, 10.0)]
+HARD = [{'I': 0.08, 'B': 2.0}, {'I': 0.25, 'B': 10.0}, {'I': 0.08, 'B': 10.0}]
+GRID = [{'I': I, 'B': B} for I in (0.08, 0.15, 0.25) for B in (2.0, 5.0, 10.0)]  # noqa: E741
 FAIL = 10.0
 
 
@@ -52,7 +52,7 @@ def score(draw):
     first = [settle(g, NOMINAL)] + [settle(g, c) for c in HARD]
     if max(first) >= FAIL:
         return max(first) + sum(first) / 10, first, draw
-    rest = [settle(g, c) for c in GRID if c not in HARD and c != dict(I=0.15, B=5.0)]
+    rest = [settle(g, c) for c in GRID if c not in HARD and c != {'I': 0.15, 'B': 5.0}]
     rest.append(settle(g, NOMINAL, 'sin:0.5,3'))
     allv = first + rest
     return max(allv) + 0.3 * first[0], allv, draw
@@ -67,7 +67,7 @@ def random_draw(rng):
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     ap.add_argument('--draws', type=int, default=100)
     ap.add_argument('--seed', type=int, default=1)
     ap.add_argument('--jobs', type=int, default=2)

@@ -1,12 +1,15 @@
-"""Print the numbers of docs/seesaw_analysis.md sections 1-3 (open-loop poles, u->theta zeros, the
+"""
+Print the numbers of docs/seesaw_analysis.md sections 1-3.
+
+Print the numbers of docs/seesaw_analysis.md sections 1-3 (open-loop poles, u->theta zeros, the
 sliding poles of the paper's gains on both models, the design helper's reference case and the shipped
-surfaces).   python docs/seesaw_numbers.py"""
+surfaces).   python docs/seesaw_numbers.py
+"""
+from dsmfnnc_ros.control.surfaces import design_decoupled_surface, linear_surface_row, sliding_poles
+from dsmfnnc_ros.models import make_plant
+from dsmfnnc_ros.params import defaults
 import numpy as np
 import scipy.signal
-
-from dsmfnnc_ros.control.surfaces import design_decoupled_surface, linear_surface_row, sliding_poles
-from dsmfnnc_ros.params import defaults
-from dsmfnnc_ros.models import make_plant
 
 
 def main():

@@ -1,4 +1,5 @@
-"""The ``controller`` executable: lifecycle node ``dsmfnnc_controller`` (wiring only).
+"""
+The ``controller`` executable: lifecycle node ``dsmfnnc_controller`` (wiring only).
 
 Parameters: ``dsmfnnc_ros.params.controller`` (``CONTROLLER_PARAMS`` for the law and the loop,
 ``NODE_PARAMS`` for the node).  The loop itself is the ROS-free ``ControlLoop``
@@ -34,9 +35,9 @@ from std_srvs.srv import Trigger
 
 from .control import build_controller
 from .control.base import SIGNAL_NAMES
-from .control.loop import CORE_ERROR, FRESH_AGAIN, NONFINITE_OUTPUT, NONFINITE_SIGNALS, STALE, ControlLoop, LoopConfig
+from .control.loop import ControlLoop, CORE_ERROR, FRESH_AGAIN, LoopConfig, NONFINITE_OUTPUT, NONFINITE_SIGNALS, STALE
 from .models import make_plant
-from .node_common import LoopStats, StartupError, declare_from_schema, latched_qos, run, validate_changes
+from .node_common import declare_from_schema, latched_qos, LoopStats, run, StartupError, validate_changes
 from .params import ALL_SPECS, CONTROLLER_PARAMS, CONTROLLER_SPECS, NODE_PARAMS, ParamError
 
 NODE_NAME = 'dsmfnnc_controller'
@@ -54,9 +55,13 @@ def _steady_ns() -> int:
 
 
 def build_core(values):
-    """The law and its nominal model from a full set of values: raises ParamError / ValueError with the
+    """
+    Build the law and its nominal model from a full set of values.
+
+    Raises ParamError / ValueError with the
     core's reason if the combination is inconsistent (e.g. k_hat_init_n > k_hat_max_n, state_timeout_s
-    shorter than two periods).  Returns (controller, model)."""
+    shorter than two periods).  Returns (controller, model).
+    """
     gains = {k: v for k, v in values.items() if k in CONTROLLER_SPECS}
     model = make_plant(gains['model_plant'])
     return build_controller(gains, model=model), model
@@ -102,9 +107,13 @@ class ControllerNode(LifecycleNode):
 
     # -- lifecycle ------------------------------------------------------------------------------------
     def _LifecycleNodeMixin__on_change_state(self, request, response):
-        """The ``~/change_state`` service (rclpy's own callback, by its mangled name): a transition id that
+        """
+        Serve the ``~/change_state`` service (rclpy's own callback, by its mangled name).
+
+        A transition id that
         is not valid from the current state makes rclpy raise RCLError out of the executor, which would
-        end the process; here it is refused (success false) and the node keeps running."""
+        end the process; here it is refused (success false) and the node keeps running.
+        """
         try:
             return super()._LifecycleNodeMixin__on_change_state(request, response)
         except RCLError as exc:
@@ -177,7 +186,7 @@ class ControllerNode(LifecycleNode):
         return self._transition_done('shutdown')
 
     def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
-        """A transition callback raised: 0 N, tear down what configure built, back to unconfigured."""
+        """Handle a transition callback that raised: 0 N, tear down what configure built, back to unconfigured."""
         self.get_logger().error(f'error during a transition from {state.label}: publishing 0 N and tearing '
                                 'down; configure again to resume')
         self._stop_loop()
@@ -216,8 +225,12 @@ class ControllerNode(LifecycleNode):
 
     # -- wiring: clock, topics, timer -------------------------------------------------------------------
     def _select_clock(self) -> None:
-        """The loop's clock: the node's ROS clock with use_sim_time, the steady clock otherwise.  A state
-        received on the other clock cannot be aged on this one, so it is dropped on a change."""
+        """
+        Select the loop's clock: the node's ROS clock with use_sim_time, the steady clock otherwise.
+
+        A state
+        received on the other clock cannot be aged on this one, so it is dropped on a change.
+        """
         use_ros = bool(self.get_parameter('use_sim_time').value)
         if use_ros != self._clock_is_ros and self.loop is not None:
             self.loop.forget_state()
@@ -242,8 +255,6 @@ class ControllerNode(LifecycleNode):
         clock = self.get_clock() if self._clock_is_ros else Clock(clock_type=ClockType.STEADY_TIME)
         self._timer = self.create_timer(period, self._on_tick, clock=clock)
         self._stats.set_period(period)
-        if self.loop is not None:
-            self.loop.resume()
 
     def _on_actuator_state(self, msg: Bool) -> None:
         change = self.loop.set_actuator_enabled(msg.data)
@@ -348,7 +359,7 @@ class ControllerNode(LifecycleNode):
         elif hasattr(ctrl, 'reset_adaptation'):
             ctrl.reset_adaptation()
             response.success, response.message = True, ('adaptation reset (Theta, K_hat back to 0, k_hat_init_n '
-                                                         'or to the loaded warm start)')
+                                                        'or to the loaded warm start)')
         else:
             ctrl.reset()
             response.success, response.message = True, f'law {self._values["law"]} has no adaptation; state reset'
@@ -366,7 +377,8 @@ class ControllerNode(LifecycleNode):
         else:
             try:
                 getattr(ctrl, f'{op}_weights')(path)
-                response.success, response.message = True, f'{done} FNN weights {"to" if op == "save" else "from"} {path}'
+                direction = 'to' if op == 'save' else 'from'
+                response.success, response.message = True, f'{done} FNN weights {direction} {path}'
             except Exception as exc:  # noqa: BLE001 - reported to the caller, controller unchanged
                 response.success, response.message = False, f'{op} {path} failed: {exc}'
         self.get_logger().info(response.message)

@@ -1,4 +1,5 @@
-"""The DDS transport defaults of every dsmfnnc_ros process (no rclpy import: applied before ROS starts).
+"""
+The DDS transport defaults of every dsmfnnc_ros process (no rclpy import: applied before ROS starts).
 
 Why: with Fast DDS's shared-memory (SHM) transport, a peer SIGKILLed while it held the interprocess
 mutex of an SHM port blocks every publish() into that port for 1 s (Fast DDS's boost lock timeout),

@@ -1,4 +1,7 @@
-"""Shared plumbing of the ROS nodes (controller, sim_plant, can_bridge): parameter descriptors from a
+"""
+Shared plumbing of the ROS nodes (controller, sim_plant, can_bridge).
+
+Parameter descriptors from a
 ``ParamSpec`` schema, loop timing statistics for ``/diagnostics`` and a ``main`` runner that publishes
 a last safe message on SIGINT/SIGTERM before ROS shuts down.
 
@@ -20,15 +23,19 @@ from .params import ParamError, ParamSpec
 
 # -- QoS ----------------------------------------------------------------------------------------------
 def latched_qos():
-    """Reliable, transient local, depth 1: a state topic whose last value a late subscriber still gets
-    (the bridge's ~/drive_enabled and the controller's subscription to it use the same)."""
+    """
+    Return the QoS: reliable, transient local, depth 1.
+
+    A state topic whose last value a late subscriber still gets
+    (the bridge's ~/drive_enabled and the controller's subscription to it use the same).
+    """
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     return QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 # -- parameters ---------------------------------------------------------------------------------------
 def descriptor_text(spec: ParamSpec) -> str:
-    """The human description of a parameter: text, unit, range and when a change applies."""
+    """Return the human description of a parameter: text, unit, range and when a change applies."""
     parts = [spec.description]
     if spec.unit:
         parts.append(f'[{spec.unit}]')
@@ -44,10 +51,14 @@ ROS_PARAMETER_TYPE = {'bool': 1, 'int': 2, 'double': 3, 'string': 4, 'double_arr
 
 
 def make_descriptor(spec: ParamSpec):
-    """rcl_interfaces ParameterDescriptor for a spec: description with unit and range, a
+    """
+    Return the rcl_interfaces ParameterDescriptor for a spec.
+
+    Description with unit and range, a
     FloatingPointRange / IntegerRange where both bounds exist, ``read_only`` for a ``restart`` parameter,
     and dynamic typing so that an int in YAML for a double parameter reaches the schema (which coerces
-    it, and refuses bools/strings with its own reason)."""
+    it, and refuses bools/strings with its own reason).
+    """
     from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
     d = ParameterDescriptor(name=spec.name, description=descriptor_text(spec), read_only=spec.apply == 'restart',
@@ -65,11 +76,13 @@ def make_descriptor(spec: ParamSpec):
 
 
 def declare_from_schema(node, specs: Iterable[ParamSpec]) -> tuple[dict, list]:
-    """Declare every spec on ``node`` and validate the values it got (defaults or params file).
+    """
+    Declare every spec on ``node`` and validate the values it got (defaults or params file).
 
     Returns (validated values by name, list of 'name: reason' errors).  Call before registering the
     on-set callback, so that a bad value from the params file is reported with the schema's reason
-    instead of an exception from rclpy."""
+    instead of an exception from rclpy.
+    """
     from rclpy.exceptions import InvalidParameterValueException
 
     values: dict[str, Any] = {}
@@ -90,23 +103,29 @@ def declare_from_schema(node, specs: Iterable[ParamSpec]) -> tuple[dict, list]:
 
 
 def _plain(value: Any) -> Any:
-    """rclpy returns arrays as array.array / numpy; the schema wants plain Python values."""
+    """
+    Convert an rclpy parameter value to plain Python values.
+
+    rclpy returns arrays as array.array / numpy; the schema wants plain Python values.
+    """
     if value is None:
         return None
     if isinstance(value, (str, bool, int, float)):
         return value
     try:
-        return [v for v in value]
+        return list(value)
     except TypeError:
         return value
 
 
 def restore_declared_types(node, params, specs: Mapping[str, ParamSpec]) -> None:
-    """Put the declared type back into the stored descriptors of ``params``.
+    """
+    Put the declared type back into the stored descriptors of ``params``.
 
     With ``dynamic_typing`` rclpy writes the type of a requested value into the stored descriptor before
     the on-set callbacks run, so a refused ``SetParameters`` of another type would leave
-    ``describe_parameters`` reporting that type.  Called at the start of every on-set callback."""
+    ``describe_parameters`` reporting that type.  Called at the start of every on-set callback.
+    """
     for p in params:
         spec = specs.get(p.name)
         if spec is not None and node.has_parameter(p.name):
@@ -114,9 +133,13 @@ def restore_declared_types(node, params, specs: Mapping[str, ParamSpec]) -> None
 
 
 def validate_changes(node, params, specs: Mapping[str, ParamSpec]) -> tuple[dict | None, str]:
-    """The first step of an on-set callback: restore the declared descriptor types, then validate a list of
+    """
+    Run the first step of an on-set callback.
+
+    Restore the declared descriptor types, then validate a list of
     rclpy ``Parameter`` against the schema.  Returns (values, '') or (None, reason).  Parameters not in
-    ``specs`` (use_sim_time, ...) are passed over (returned values omit them)."""
+    ``specs`` (use_sim_time, ...) are passed over (returned values omit them).
+    """
     restore_declared_types(node, params, specs)
     out = {}
     for p in params:
@@ -132,10 +155,12 @@ def validate_changes(node, params, specs: Mapping[str, ParamSpec]) -> tuple[dict
 
 # -- loop timing ----------------------------------------------------------------------------------------
 class LoopStats:
-    """Per-window timing of a fixed-rate loop: achieved rate, period error p99, compute time.
+    """
+    Per-window timing of a fixed-rate loop: achieved rate, period error p99, compute time.
 
     ``tick(t_ns)`` at the start of every cycle (steady clock), ``computed(ns)`` after the work;
-    ``window()`` returns the figures since the previous call and starts a new window."""
+    ``window()`` returns the figures since the previous call and starts a new window.
+    """
 
     def __init__(self, nominal_period_s: float):
         self.nominal_ns = nominal_period_s * 1e9
@@ -183,11 +208,13 @@ class LoopStats:
 
 # -- process main -------------------------------------------------------------------------------------
 class StopRequest:
-    """Set by SIGINT/SIGTERM; the spin loop checks it between callbacks.
+    """
+    Set by SIGINT/SIGTERM; the spin loop checks it between callbacks.
 
     A second signal within ``repeat_window_s`` of the first is the same request delivered twice (``ros2
     launch`` forwards SIGINT to a process group that got it already) and is ignored, so the safe last
-    message still goes out; a later one means "leave at once"."""
+    message still goes out; a later one means "leave at once".
+    """
 
     repeat_window_s = 1.0
 
@@ -205,12 +232,16 @@ class StopRequest:
 
 #: Fast DDS transport of our nodes unless the environment says otherwise (see ``run``)
 def run(make_node: Callable[[], Any], args: list[str] | None = None) -> int:
-    """Create the node and spin a SingleThreadedExecutor until SIGINT/SIGTERM, then call the node's
+    """
+    Create the node and spin it until SIGINT/SIGTERM.
+
+    Create the node and spin a SingleThreadedExecutor until SIGINT/SIGTERM, then call the node's
     ``on_exit()`` (which publishes its safe last message and returns after it left the process),
     destroy the node and shut ROS down.  Returns the process exit code: 0 after a signal, 2 when the
     node refused to start (StartupError), 1 after an unexpected exception from a callback, which is
     logged with its traceback and still gets the safe last message (``on_exit(None)``: the executor is
-    not spun again, so the failing callback cannot run a second time on the way out)."""
+    not spun again, so the failing callback cannot run a second time on the way out).
+    """
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions

@@ -8,8 +8,12 @@ from typing import Iterable
 
 def stop_processes(procs: Iterable[subprocess.Popen], sig: int = signal.SIGINT,
                    timeout_s: float = 10.0) -> list[bool]:
-    """Send ``sig`` to every process still running, then wait up to ``timeout_s`` for each; kill the
-    ones that did not exit.  Returns, per process, whether it exited by itself."""
+    """
+    Send ``sig`` to every process still running, then wait, then kill.
+
+    Wait up to ``timeout_s`` for each; kill the
+    ones that did not exit.  Returns, per process, whether it exited by itself.
+    """
     procs = list(procs)
     for p in procs:
         if p.poll() is None:

@@ -1,32 +1,35 @@
-"""Closed-loop demo: the sim_plant and controller executables (shipped configs) for a few seconds in
+"""
+Closed-loop demo: sim_plant and controller in real time, then settling metrics and a plot.
+
+Closed-loop demo: the sim_plant and controller executables (shipped configs) for a few seconds in
 real time, then the settling metrics and a PNG plot from the plant's own trajectory log.
 
     python scripts/demo_closed_loop.py [--seconds 5] [--out demo_out] [--controller-params FILE]
 
 Runs the nodes with localhost-only discovery on a private ROS_DOMAIN_ID (this script sets both for
-its child processes; it does not start rclpy itself)."""
+its child processes; it does not start rclpy itself).
+"""
 from __future__ import annotations
 
 import argparse
 import json
 import math
 import os
+from pathlib import Path
 import random
 import subprocess
 import sys
 import time
-from pathlib import Path
-
-import numpy as np
 
 from dsmfnnc_ros.experiments.metrics import joint_settling_time
 from dsmfnnc_ros.proc import stop_processes
+import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 def config_file(name: str) -> Path:
-    """The shipped config: the repo's, else the installed share/dsmfnnc_ros/config."""
+    """Return the shipped config: the repo's, else the installed share/dsmfnnc_ros/config."""
     p = REPO / 'config' / name
     if p.exists():
         return p
@@ -34,7 +37,7 @@ def config_file(name: str) -> Path:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     ap.add_argument('--seconds', type=float, default=5.0, help='closed-loop run time (s), default 5')
     ap.add_argument('--out', default='demo_out', help='output directory (plot, trajectory, metrics)')
     ap.add_argument('--controller-params', default=str(config_file('controller.yaml')))
@@ -77,7 +80,8 @@ def main(argv=None) -> int:
     metrics = {'settling_time_s': settle, 'bands': {'cart_m': 0.01, 'wedge_deg': 0.5},
                'max_abs_force_n': float(np.abs(u).max()), 'max_abs_cart_m': float(np.abs(x).max()),
                'max_abs_angle_deg': float(np.degrees(np.abs(th).max())),
-               'final_state': {'x_m': float(x[-1]), 'x_dot_m_s': float(d[-1, 2]), 'theta_deg': float(np.degrees(th[-1])),
+               'final_state': {'x_m': float(x[-1]), 'x_dot_m_s': float(d[-1, 2]),
+                               'theta_deg': float(np.degrees(th[-1])),
                                'theta_dot_deg_s': float(np.degrees(d[-1, 4]))},
                'run_time_s': float(t[-1]), 'time_origin': 'first non-zero force command applied by the plant'}
     (out / 'metrics.json').write_text(json.dumps(metrics, indent=2))

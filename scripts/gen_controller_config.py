@@ -1,9 +1,10 @@
-"""Write config/controller.yaml from the parameter schema (the shipped defaults).
+"""
+Write config/controller.yaml from the parameter schema (the shipped defaults).
 
     python scripts/gen_controller_config.py > config/controller.yaml
 """
-import sys
 from pathlib import Path
+import sys
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 

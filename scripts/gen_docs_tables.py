@@ -1,18 +1,19 @@
-"""Regenerate the parameter tables in README.md and docs/can.md from the schemas (one source of truth).
+"""
+Regenerate the parameter tables in README.md and docs/can.md from the schemas (one source of truth).
 
     python scripts/gen_docs_tables.py          # rewrite the files in place
     python scripts/gen_docs_tables.py --check  # exit 1 if a file is out of date (used by the tests)
 """
+from pathlib import Path
 import re
 import sys
-from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 
 def tables() -> dict:
-    """{file: {marker key: markdown table}}"""
+    """Return {file: {marker key: markdown table}}."""
     from dsmfnnc_ros.params import SCHEMAS, markdown_table
     return {'README.md': {'controller-params': markdown_table(SCHEMAS['controller']),
                           'sim-params': markdown_table(SCHEMAS['sim_plant'])},

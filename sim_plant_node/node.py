@@ -1,4 +1,5 @@
-"""The ``sim_plant`` executable: node ``seesaw_sim``, a plant of the core integrated in real time.
+"""
+The ``sim_plant`` executable: node ``seesaw_sim``, a plant of the core integrated in real time.
 
 A steady-clock timer at ``publish_rate_hz`` advances the plant by ``physics_substeps`` RK4 steps per
 publish period (the simulation stays locked to the wall clock: a late tick is caught up with extra
@@ -18,8 +19,13 @@ from __future__ import annotations
 import math
 import time
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from dsmfnnc_ros.models import make_plant
+from dsmfnnc_ros.models.disturbance import parse_disturbance
+from dsmfnnc_ros.models.sensor import SensorModel
+from dsmfnnc_ros.node_common import declare_from_schema, LoopStats, run, StartupError, validate_changes
+from dsmfnnc_ros.params.sim_plant import PLANT_PARAM_PREFIX, plant_param_specs, SIM_PARAMS, SIM_SPECS
+import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -28,14 +34,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
-from dsmfnnc_ros.models import make_plant
-from dsmfnnc_ros.models.disturbance import parse_disturbance
-from dsmfnnc_ros.models.sensor import SensorModel
-from dsmfnnc_ros.node_common import LoopStats, StartupError, declare_from_schema, run, validate_changes
-from dsmfnnc_ros.params.sim_plant import PLANT_PARAM_PREFIX, SIM_PARAMS, SIM_SPECS, plant_param_specs
-
 NODE_NAME = 'seesaw_sim'
-
 
 
 class SimPlantNode(Node):
@@ -234,7 +233,8 @@ class SimPlantNode(Node):
             st.level, st.message = DiagnosticStatus.OK, 'simulating'
         kv = [('plant', self._values['plant']), ('sim_time_s', f'{self._t:.3f}'),
               ('tick_rate_hz', f'{w["rate_hz"]:.1f}'), ('period_error_p99_ms', f'{w["period_error_p99_ms"]:.3f}'),
-              ('physics_mean_us', f'{w["compute_mean_us"]:.1f}'), ('force_applied_n', f'{self._u if not self._cmd_stale else 0.0:.4f}'),
+              ('physics_mean_us', f'{w["compute_mean_us"]:.1f}'),
+              ('force_applied_n', f'{self._u if not self._cmd_stale else 0.0:.4f}'),
               ('state', ' '.join(f'{v:.5f}' for v in self._x))]
         kv += [(k, str(v)) for k, v in self._counters.items()]
         st.values = [KeyValue(key=k, value=v) for k, v in kv]

@@ -1,4 +1,5 @@
-"""Test harness: a private ROS network, the real executables as subprocesses, and an rclpy probe.
+"""
+Test harness: a private ROS network, the real executables as subprocesses, and an rclpy probe.
 
 Network rule: every process that starts rclpy runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a
 private ROS_DOMAIN_ID (random per test session unless DSMFNNC_TEST_DOMAIN_ID is given).  Both are set
@@ -18,17 +19,16 @@ from dsmfnnc_ros.dds import apply_transport_defaults  # noqa: E402
 
 apply_transport_defaults()
 
+from pathlib import Path  # noqa: E402, I100
 import signal  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import threading  # noqa: E402
 import time  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import pytest  # noqa: E402
 
 from dsmfnnc_ros.proc import stop_processes  # noqa: E402
+import pytest  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / 'config'
@@ -111,8 +111,12 @@ def _ros_value(v) -> str:
 
 @pytest.fixture
 def launch():
-    """``launch('controller', params_file=..., params={...})`` -> NodeProcess; all are stopped after the test
-    (SIGINT, then SIGKILL) and the output of the failed ones is printed."""
+    """
+    Start the package executables as NodeProcess fixtures.
+
+    ``launch('controller', params_file=..., params={...})`` -> NodeProcess; all are stopped after the test
+    (SIGINT, then SIGKILL) and the output of the failed ones is printed.
+    """
     procs: list[NodeProcess] = []
 
     def start(exe, params_file=None, params=None, ros_args=None):
@@ -137,11 +141,15 @@ def rclpy_context():
 
 
 class Recorder:
-    """Messages of one topic as (receipt time on time.monotonic, msg); ``wall`` has the receipt times on
+    """
+    Messages of one topic with their receipt times.
+
+    Messages of one topic as (receipt time on time.monotonic, msg); ``wall`` has the receipt times on
     the system clock (to compare with header stamps).  Recorded ``with_info``, ``dds`` has per message
     (source_timestamp, received_timestamp) in ns on the system clock, both taken inside the middleware
     (the writer's and the reader's DDS threads), so they do not include the delay of this Python
-    process in running the callback."""
+    process in running the callback.
+    """
 
     def __init__(self):
         self.items: list[tuple[float, object]] = []
@@ -212,8 +220,12 @@ class Probe:
         return rec
 
     def publisher(self, topic: str, msg_type, matched: int = 0, timeout: float = 10.0):
-        """A publisher; with ``matched`` > 0, wait until that many subscriptions are matched, so that
-        nothing published right after is lost to discovery."""
+        """
+        Make a publisher, optionally waiting for matched subscriptions.
+
+        A publisher; with ``matched`` > 0, wait until that many subscriptions are matched, so that
+        nothing published right after is lost to discovery.
+        """
         pub = self.node.create_publisher(msg_type, topic, 10)
         if matched:
             wait_until(lambda: pub.get_subscription_count() >= matched, timeout,
@@ -281,7 +293,7 @@ def diag_values(status) -> dict[str, str]:
 
 
 def latest_diag(rec: Recorder, name_prefix: str):
-    """The latest DiagnosticStatus whose name starts with ``name_prefix`` (or None)."""
+    """Return the latest DiagnosticStatus whose name starts with ``name_prefix`` (or None)."""
     for _t, arr in reversed(rec.snapshot()):
         for st in arr.status:
             if st.name.startswith(name_prefix):

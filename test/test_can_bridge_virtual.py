@@ -1,7 +1,9 @@
-"""The bridge node in this process on python-can's virtual bus: frames <-> topics exactly.
+"""
+The bridge node in this process on python-can's virtual bus: frames <-> topics exactly.
 
 The test plays the rig on the other end of the virtual bus: it sends EncoderState / DriveStatus and
-garbage, and reads the DriveCommand frames the bridge sends."""
+garbage, and reads the DriveCommand frames the bridge sends.
+"""
 import math
 import os
 import struct
@@ -9,9 +11,8 @@ import threading
 import time
 
 import can
-import pytest
-
 from conftest import diag_values, latest_diag, wait_until
+import pytest
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -183,8 +184,12 @@ def test_bad_commands_and_bad_frames_counted_and_drive_fault_rearmed(bridge, pro
 @pytest.mark.parametrize('bridge', [{'auto_rearm': True}, {'auto_rearm': False}], indirect=True,
                          ids=['auto_rearm', 'manual_rearm'])
 def test_fault_rearm_policy_auto_or_by_the_rearm_service(bridge, probe):
-    """auto_rearm true: after a latched fault the drive gets enable 0 until it reports the fault
-    cleared, then enable 1 by itself.  false: enable stays 0 until ~/rearm (std_srvs/Trigger)."""
+    """
+    Check auto_rearm true and false after a latched fault.
+
+    auto_rearm true: after a latched fault the drive gets enable 0 until it reports the fault
+    cleared, then enable 1 by itself.  false: enable stays 0 until ~/rearm (std_srvs/Trigger).
+    """
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
     from std_msgs.msg import Float64MultiArray
     from std_srvs.srv import Trigger
@@ -259,9 +264,13 @@ def test_shutdown_sends_zero_disable_before_closing(bridge, probe):
 
 
 def test_drive_enabled_topic_follows_fresh_drive_status(bridge, probe):
-    """~/drive_enabled (std_msgs/Bool, latched): true only while fresh DriveStatus frames say enabled;
+    """
+    Check ~/drive_enabled follows the fresh DriveStatus frames.
+
+    ~/drive_enabled (std_msgs/Bool, latched): true only while fresh DriveStatus frames say enabled;
     a fault, or status frames that stop (STATUS_STALE_S), make it false.  The controller holds its
-    adaptation while it is false (actuator_enabled_topic)."""
+    adaptation while it is false (actuator_enabled_topic).
+    """
     from std_msgs.msg import Bool
 
     from dsmfnnc_ros.can.bridge_node import STATUS_STALE_S
@@ -295,9 +304,13 @@ def test_drive_enabled_topic_follows_fresh_drive_status(bridge, probe):
 
 
 def test_clock_and_velocity_restarts_reach_diagnostics(bridge, probe):
-    """Review: ClockMap.restarts and the velocity filter's restarts / ignored counters never reached
+    """
+    Check the clock and velocity-filter restart counters reach /diagnostics.
+
+    Review: ClockMap.restarts and the velocity filter's restarts / ignored counters never reached
     /diagnostics, so an operator could not see a rig (clock) restart.  Now they are KeyValues of
-    'seesaw_can_bridge: can link': encoder_clock_restarts, velocity_restarts, velocity_samples_ignored."""
+    'seesaw_can_bridge: can link': encoder_clock_restarts, velocity_restarts, velocity_samples_ignored.
+    """
     from diagnostic_msgs.msg import DiagnosticArray
     node, rig = bridge
     diag = probe.record('/diagnostics', DiagnosticArray)

@@ -1,14 +1,19 @@
-"""The emulated drive's state machine and watchdog, the bridge's command gate, and the emulator's
-parameter parsing (pure: explicit times, no bus)."""
+"""
+The emulated drive, the bridge's command gate and the emulator's parameters (pure).
+
+The emulated drive's state machine and watchdog, the bridge's command gate, and the emulator's
+parameter parsing (pure: explicit times, no bus).
+"""
 import math
 
-import pytest
-
 from dsmfnnc_ros.can.bridge_core import CommandGate
-from dsmfnnc_ros.can.frames import (DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_FAULT, FAULT_COMMAND_TIMEOUT,
-                                    FAULT_COUNTER_FROZEN, FAULT_NONE)
+from dsmfnnc_ros.can.frames import (
+    DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_FAULT, FAULT_COMMAND_TIMEOUT, FAULT_COUNTER_FROZEN,
+    FAULT_NONE,
+)
 from dsmfnnc_ros.can.rig_emulator import DriveModel, load_params, main
 from dsmfnnc_ros.params import ParamError
+import pytest
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -191,3 +196,22 @@ def test_emulator_bad_argument_exits_2_with_one_line(capsys):
     assert err.startswith('rig_emulator: parameter x0:') and '\n' not in err
     assert main(['--ros-args', '-p', 'plant_params.I:=-1', '-p', 'interface:=virtual']) == 2
     assert 'plant_params' in capsys.readouterr().err
+
+
+def test_emulator_plant_params_as_in_sim_plant(tmp_path):
+    """The rig's plant: ``plant`` has choices, its parameters are ``plant_params.<field>`` as sim_plant's."""
+    from dsmfnnc_ros.can.rig_emulator import RigEmulator
+    f = tmp_path / 'p.yaml'
+    f.write_text('rig_emulator:\n  ros__parameters:\n    interface: virtual\n    plant_params:\n      I: 0.1\n')
+    v = load_params(['--ros-args', '--params-file', str(f), '-p', 'plant_params.B:=3', '-p', 'channel:=emu_pp'])
+    assert v['plant_params.I'] == 0.1 and v['plant_params.B'] == 3.0
+    emu = RigEmulator(v)
+    try:
+        assert emu.plant.params.I == 0.1 and emu.plant.params.B == 3.0 and emu.plant.params.m == 0.46
+    finally:
+        emu.link.close()
+    with pytest.raises(ParamError, match='not a parameter of plant seesaw_lagrange'):
+        load_params(['--ros-args', '-p', 'plant_params.L:=1'])
+    assert load_params(['--ros-args', '-p', 'plant:=cart_pole', '-p', 'plant_params.L:=1'])['plant_params.L'] == 1.0
+    with pytest.raises(ParamError, match='plant'):
+        load_params(['--ros-args', '-p', 'plant:=seesaw'])

@@ -1,14 +1,19 @@
-"""Protocol layer: the shipped DBC encodes/decodes exactly, counts <-> SI scaling, counters wrap,
-bad frames are rejected with a reason, a wrong frame/signal name is refused at build time."""
+"""
+Protocol layer: DBC encoding/decoding, scaling, counters and frame rejection.
+
+Protocol layer: the shipped DBC encodes/decodes exactly, counts <-> SI scaling, counters wrap,
+bad frames are rejected with a reason, a wrong frame/signal name is refused at build time.
+"""
 import math
 import struct
 
 import can
-import pytest
-
-from dsmfnnc_ros.can.frames import (DriveCommand, DriveStatus, EncoderSample, FrameMap, FrameMapError, Rejected,
-                                    counter_delta, counter_next, default_dbc_path)
+from dsmfnnc_ros.can.frames import (
+    counter_delta, counter_next, default_dbc_path, DriveCommand, DriveStatus, EncoderSample,
+    FrameMap, FrameMapError, Rejected,
+)
 from dsmfnnc_ros.params.can_common import WEDGE_COUNTS_PER_RAD
+import pytest
 
 pytestmark = pytest.mark.timeout(30)
 

@@ -1,4 +1,7 @@
-"""CAN hardware-in-the-loop without hardware: rig_emulator, can_bridge and controller as three
+"""
+CAN hardware-in-the-loop without hardware: emulator, bridge and controller as processes.
+
+CAN hardware-in-the-loop without hardware: rig_emulator, can_bridge and controller as three
 processes; emulator and bridge joined by python-can's ``serial`` interface over a pty pair
 (``dsmfnnc_ros.can.ptylink``, relayed by this test process).
 
@@ -11,7 +14,8 @@ load), so a wall-clock latency bound gets +20 ms (``SLACK_S``) on top of the rul
 the emulator's own clock (``since_last_*_s`` in its drive events, measured by the drive model itself)
 get only one tick plus ``TICK_EPS_S``: the tick that sees the deadline runs late by its own scheduling
 lateness (time.sleep overshoot and the tick's work; the event reports it as ``tick_late_s``, measured
-at 0.09-0.17 ms in the bridge-kill trips here, under load), and the exact rule ``<= watchdog + tick + tick_late_s`` is asserted as well.
+at 0.09-0.17 ms in the bridge-kill trips here, under load), and the exact rule
+``<= watchdog + tick + tick_late_s`` is asserted as well.
 The emulator and the pty relay, which stand in for hardware, bridge and controller run at nice -10
 when allowed (as real-time processes on a rig PC would), the relay in its own process.
 
@@ -25,19 +29,18 @@ import csv
 import json
 import math
 import os
+from pathlib import Path
 import re
 import signal
 import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
-
-import numpy as np
-import pytest
 
 from conftest import CONFIG, diag_values, latest_diag, node_env, wait_until
 from dsmfnnc_ros.experiments.metrics import joint_settling_time
+import numpy as np
+import pytest
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -177,8 +180,12 @@ def bridge_stalls(rig: Rig, t0: float, t1: float) -> list[tuple[float, float]]:
 
 
 def assert_drive_rule(ev: dict, what: str) -> None:
-    """The drive disabled itself (or was disabled) within the watchdog of the last enable = 1 frame,
-    on the emulator's clock: the safety property that holds whatever the bridge did."""
+    """
+    Check the drive disabled itself within the watchdog of the last enable = 1 frame.
+
+    The drive disabled itself (or was disabled) within the watchdog of the last enable = 1 frame,
+    on the emulator's clock: the safety property that holds whatever the bridge did.
+    """
     since = ev['since_last_enable_s']
     assert since is not None
     assert since <= WATCHDOG_S + TICK_S + ev['tick_late_s'] + 1e-4, f'{what}: the drive rule itself: {ev}'
@@ -190,8 +197,12 @@ def in_band(row):
 
 
 def settling_time(rows, t_start):
-    """Seconds from t_start to the last entry into both bands (metrics.joint_settling_time, the one
-    definition the simulations and the ROS closed loop use); None if the last sample is outside."""
+    """
+    Return the seconds from t_start to the last entry into both bands.
+
+    Seconds from t_start to the last entry into both bands (metrics.joint_settling_time, the one
+    definition the simulations and the ROS closed loop use); None if the last sample is outside.
+    """
     if not rows:
         return None
     t, x, th = (np.array(col) for col in list(zip(*rows))[:3])
@@ -219,9 +230,13 @@ def _stalls(rig: Rig, t0: float, t1: float) -> list:
 
 
 def _settle_run(tmp: Path, probe_diag_rec=None, attempts: int = 2):
-    """Start rig + controller and check the settling; a failed attempt is repeated (fresh processes)
+    """
+    Start rig + controller and check the settling, repeating only starved runs.
+
+    Start rig + controller and check the settling; a failed attempt is repeated (fresh processes)
     only when the emulator itself reported being starved of CPU (late ticks) meanwhile: then the run
-    was not real time and says nothing about the loop."""
+    was not real time and says nothing about the loop.
+    """
     for attempt in range(attempts):
         rig = Rig(tmp / f'attempt{attempt}')
         try:
@@ -310,7 +325,7 @@ def test_closed_loop_over_can_settles_then_survives_garbage_link_loss_and_contro
     wait_until(counted, 5.0, what='injected frames counted in the bridge diagnostics')
     t_c = time.monotonic()
     v = wait_until(lambda: link_diag_after(t_c + 0.05), 3.0, what='a later bridge report')   # nothing more came
-    print(f'before the garbage: {dict((k, base.get(k)) for k in keys)}; counted: {delta(v)}')
+    print(f'before the garbage: { {k: base.get(k) for k in keys} }; counted: {delta(v)}')
     assert delta(v) == expected
     garbage_rows = rig.truth_rows(t_g0, t_g1)
     worst_x = max(abs(r[1]) for r in garbage_rows)
@@ -342,8 +357,8 @@ def test_closed_loop_over_can_settles_then_survives_garbage_link_loss_and_contro
     assert ts is not None and ts <= SETTLE_BOUND_S
     st = latest_diag(diag, 'seesaw_can_bridge: can link')
     v = diag_values(st)
-    print(f"encoder samples too old to publish (max_sample_age_s): {v['encoder_samples_late']} "
-          "(frames the tty held while the bridge re-opened it)")
+    print(f'encoder samples too old to publish (max_sample_age_s): {v["encoder_samples_late"]} '
+          '(frames the tty held while the bridge re-opened it)')
     assert int(v['reconnects']) >= 1 and int(v['link_losses']) >= 1 and rig.bridge.alive()
 
     # 4. kill the controller: the bridge sends force 0 / enable 0 within command_timeout_s (0.05 s).
@@ -391,10 +406,14 @@ def test_sigkill_bridge_drive_disables_within_50_ms(rig):
 
 
 def test_latched_fault_holds_the_adaptation_until_the_operator_rearms(rig, probe):
-    """The rig setting (auto_rearm false): a link loss trips the drive, the fault stays latched after
+    """
+    Check the rig setting (auto_rearm false) through a link loss and a re-arm.
+
+    The rig setting (auto_rearm false): a link loss trips the drive, the fault stays latched after
     the link is back, the controller watches the wedge fall onto its stop with fresh states -- and,
     told by the bridge's ~/drive_enabled, learns nothing meanwhile (K_hat, |Theta| unchanged on
-    ~/signals).  After ~/rearm the loop settles again within the bound."""
+    ~/signals).  After ~/rearm the loop settles again within the bound.
+    """
     from std_msgs.msg import Float64MultiArray
     from std_srvs.srv import Trigger
 
@@ -415,7 +434,7 @@ def test_latched_fault_holds_the_adaptation_until_the_operator_rearms(rig, probe
     held = [(m.data[k], m.data[th]) for t, m in sigs.snapshot() if t_restore + 1.0 <= t <= t_restore + 2.5]
     assert len(held) > 50, 'the controller kept stepping on fresh states while the drive was off'
     assert len(set(held)) == 1, f'adaptation moved while the drive was off: {held[0]} .. {held[-1]}'
-    tilt = [r for r in rig.truth_rows(t_restore + 2.0, t_restore + 2.5)]
+    tilt = list(rig.truth_rows(t_restore + 2.0, t_restore + 2.5))
     print(f'drive off for {time.monotonic() - t_break:.1f} s: wedge at {math.degrees(tilt[-1][2]):+.1f} deg, '
           f'K_hat {held[0][0]:.3f} N and |Theta| {held[0][1]:.3f} N held over {len(held)} steps')
     t_rearm = time.monotonic()                        # the drive may be enabled before the answer is back

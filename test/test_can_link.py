@@ -1,16 +1,19 @@
-"""Transport layer: a bus that raises (vanished adapter, transmit buffer full, garbled frames,
-bus-off) is counted, backed off and re-opened; the link never raises to its user."""
+"""
+Transport layer: a bus that raises is counted, backed off and re-opened.
+
+Transport layer: a bus that raises (vanished adapter, transmit buffer full, garbled frames,
+bus-off) is counted, backed off and re-opened; the link never raises to its user.
+"""
 import errno
 import struct
 import threading
 import time
 
 import can
-import pytest
-import serial
-
 from dsmfnnc_ros.can.link import CanLink, is_framing_error
 from dsmfnnc_ros.can.ptylink import serial_frame
+import pytest
+import serial
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -145,8 +148,12 @@ def test_garbled_frames_are_counted_not_reconnected():
 
 
 def test_framing_error_classified_by_exception_type_and_cause_not_message_text():
-    """Review: is_framing_error matched python-can's message text ('delimiter', 'dlc').  Now: the type,
-    what it was raised from, and the interface; the text plays no part."""
+    """
+    Check is_framing_error does not depend on the message text.
+
+    Review: is_framing_error matched python-can's message text ('delimiter', 'dlc').  Now: the type,
+    what it was raised from, and the interface; the text plays no part.
+    """
     serial_io = raised_from(can.CanOperationError('invalid delimiter, dlc'),        # text says framing
                             serial.SerialException('read failed'))
     socket_io = raised_from(can.CanOperationError('Failed to receive: dlc', errno.ENETDOWN),
@@ -171,9 +178,13 @@ def test_framing_error_classified_by_exception_type_and_cause_not_message_text()
 
 
 def test_real_serial_bus_garbage_is_counted_and_a_read_error_reopens():
-    """python-can's own SerialBus over pyserial's loop:// (bytes written come back as received): what it
+    """
+    Check python-can's SerialBus over loop:// with garbage and a closed port.
+
+    python-can's own SerialBus over pyserial's loop:// (bytes written come back as received): what it
     raises for garbage (DLC 12, bad end delimiter, frames cut short by the read timeout) is counted and
-    skipped; closing its port (what a vanished adapter looks like to it) re-opens the bus."""
+    skipped; closing its port (what a vanished adapter looks like to it) re-opens the bus.
+    """
     got = []
     link = CanLink('serial', 'loop://', None, {'timeout': 0.02}, lambda m, a: got.append(m),
                    reopen_min_s=0.01, reopen_max_s=0.05, rx_silence_reopen_s=0).start()
@@ -204,9 +215,13 @@ def test_real_serial_bus_garbage_is_counted_and_a_read_error_reopens():
 
 
 def test_real_slcan_bus_bad_line_is_counted_and_undecodable_bytes_reopen():
-    """python-can's slcanBus over loop://: a line with a bad hex digit or too short is skipped (the next
+    """
+    Check python-can's slcanBus over loop:// with bad lines and non-ASCII bytes.
+
+    python-can's slcanBus over loop://: a line with a bad hex digit or too short is skipped (the next
     line is read); a non-ASCII byte stays in slcan's buffer and fails every later read, so it must
-    re-open the bus (a fresh buffer) rather than be counted and skipped forever."""
+    re-open the bus (a fresh buffer) rather than be counted and skipped forever.
+    """
     got = []
     link = CanLink('slcan', 'loop://', None, {'sleep_after_open': 0}, lambda m, a: got.append(m),
                    reopen_min_s=0.01, reopen_max_s=0.05, rx_silence_reopen_s=0).start()
@@ -325,7 +340,11 @@ def test_virtual_bus_end_to_end():
 
 
 def test_failing_log_and_state_callbacks_do_not_stop_the_supervisor():
-    """rclpy's logger raised 'Logger severity cannot be changed between calls' from the link thread."""
+    """
+    Check failing log and state callbacks do not stop the supervisor.
+
+    rclpy's logger raised 'Logger severity cannot be changed between calls' from the link thread.
+    """
     s = Script()
 
     def bad(*a):

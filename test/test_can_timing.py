@@ -2,9 +2,8 @@
 import math
 import random
 
-import pytest
-
 from dsmfnnc_ros.can.timing import ClockMap, FilteredDifferentiator
+import pytest
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -36,8 +35,12 @@ def test_quantisation_noise_is_filtered():
 
 
 def test_delay_in_control_band_is_about_two_over_omega():
-    """At 0.5-5 Hz (the loop's band) the estimate is the true velocity delayed by ~2/(2 pi bw) = 8 ms
-    at 40 Hz, with the amplitude kept within 2 %."""
+    """
+    Check the velocity estimate in the loop's band: delay and amplitude.
+
+    At 0.5-5 Hz (the loop's band) the estimate is the true velocity delayed by ~2/(2 pi bw) = 8 ms
+    at 40 Hz, with the amplitude kept within 2 %.
+    """
     f = FilteredDifferentiator(40.0)
     for hz in (0.5, 2.0, 5.0):
         f.reset()
@@ -86,8 +89,12 @@ def test_clock_map_uses_fastest_frame():
 
 
 def test_differentiator_restarts_when_the_device_clock_goes_back():
-    """A rig restart sets its clock back: the filter restarts instead of ignoring every sample until the
-    clock passes the old value (the velocity would stay frozen meanwhile)."""
+    """
+    Check a rig restart (clock set back) restarts the filter.
+
+    A rig restart sets its clock back: the filter restarts instead of ignoring every sample until the
+    clock passes the old value (the velocity would stay frozen meanwhile).
+    """
     f = FilteredDifferentiator(40.0, reset_gap_s=0.1)
     for k in range(100):
         f.update(500.0 + k * 0.001, 0.002 * k)                   # 2 m/s at t = 500 s
@@ -104,9 +111,13 @@ def test_clock_map_restarts_on_jump():
 
 
 def test_encoder_pipeline_flags_a_backlog_after_a_reconnect_as_late_but_keeps_the_velocity():
-    """Frames that queued (in a tty or an adapter) while the bridge was away arrive in a burst: their
+    """
+    Check frames that queued while the bridge was away.
+
+    Frames that queued (in a tty or an adapter) while the bridge was away arrive in a burst: their
     age at arrival is the backlog's length, they must not be published as the current state, and the
-    first frames that travel normally again are not late."""
+    first frames that travel normally again are not late.
+    """
     from dsmfnnc_ros.can.bridge_core import EncoderPipeline
     from dsmfnnc_ros.can.frames import EncoderSample
     p = EncoderPipeline(40.0, 0.1, max_age_s=0.03)

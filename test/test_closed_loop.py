@@ -1,16 +1,20 @@
-"""sim_plant + controller, both with the shipped config, in closed loop in real time; then the plant
-is killed and the controller must fall back to 0 N and report ERROR."""
+"""
+Closed loop in real time of sim_plant + controller, then the plant is killed.
+
+sim_plant + controller, both with the shipped config, in closed loop in real time; then the plant
+is killed and the controller must fall back to 0 N and report ERROR.
+"""
 from __future__ import annotations
 
 import math
 import signal
 import time
 
+from conftest import CONFIG, diag_values, latest_diag, wait_until
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from dsmfnnc_ros.experiments.metrics import joint_settling_time
 import numpy as np
 import pytest
-from conftest import CONFIG, diag_values, latest_diag, wait_until
-from dsmfnnc_ros.experiments.metrics import joint_settling_time
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from std_msgs.msg import Float64MultiArray
 
 SETTLE_BOUND_S = 2.0 + 0.5          # control-core bound for seesaw_lagrange + the issue's real-time slack
@@ -75,11 +79,15 @@ KILL_UPPER_S = 5.0                  # SIGKILL: Fast DDS was seen to stall the co
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGKILL], ids=['SIGTERM', 'SIGKILL'])
 def test_stopped_plant_commands_zero_within_timeout(launch, probe, sig):
-    """Stop the plant (SIGTERM: it leaves the DDS graph cleanly; SIGKILL: it vanishes).  Asserted: the
+    """
+    Stop the plant and check the controller falls back to 0 N in time.
+
+    Stop the plant (SIGTERM: it leaves the DDS graph cleanly; SIGKILL: it vanishes).  Asserted: the
     controller's own measure (receipt of the last state to the first 0 N published, in /diagnostics) and
     the wire's (DDS source time of the plant's last joint state to the DDS receipt of the first 0 N by the
     probe) within state_timeout_s + 2 periods (+ WIRE_SLACK_S on the wire); the stream ends in 0 N,
-    diagnostics ERROR.  SIGKILL: the same, but the timing only within KILL_UPPER_S (see below)."""
+    diagnostics ERROR.  SIGKILL: the same, but the timing only within KILL_UPPER_S (see below).
+    """
     from sensor_msgs.msg import JointState
     cmds = probe.record('/effort_controller/commands', Float64MultiArray, with_info=True)
     states = probe.record('/joint_states', JointState, with_info=True)

@@ -1,19 +1,24 @@
-"""The ROS-free control loop (dsmfnnc_ros.control.loop): input guards, staleness by arrival and by stamp,
+"""
+The ROS-free control loop (dsmfnnc_ros.control.loop).
+
+The ROS-free control loop (dsmfnnc_ros.control.loop): input guards, staleness by arrival and by stamp,
 dt, the output guard, signal gating, adaptation hold and the diagnostics window - the behaviour the
-controller node and simulate() share."""
+controller node and simulate() share.
+"""
 from __future__ import annotations
 
 import math
 
-import numpy as np
-import pytest
-
 from dsmfnnc_ros.control import build_controller
 from dsmfnnc_ros.control.base import SIGNAL_NAMES
-from dsmfnnc_ros.control.loop import CORE_ERROR, FRESH_AGAIN, NONFINITE_OUTPUT, NONFINITE_SIGNALS, STALE, \
-    ControlLoop, JointStateReader, LoopConfig
+from dsmfnnc_ros.control.loop import (
+    ControlLoop, CORE_ERROR, FRESH_AGAIN, JointStateReader, LoopConfig, NONFINITE_OUTPUT,
+    NONFINITE_SIGNALS, STALE,
+)
 from dsmfnnc_ros.models import make_plant
 from dsmfnnc_ros.params import CONTROLLER_SPECS
+import numpy as np
+import pytest
 
 MS = 1_000_000
 NAMES = ['cart_joint', 'wedge_joint']

@@ -1,5 +1,9 @@
-"""The controller executable as a subprocess, fed joint states by the test probe: parameters through
-the parameter services, lifecycle, services, signals topic and every safety reaction."""
+"""
+The controller executable as a subprocess, fed joint states by the test probe.
+
+The controller executable as a subprocess, fed joint states by the test probe: parameters through
+the parameter services, lifecycle, services, signals topic and every safety reaction.
+"""
 from __future__ import annotations
 
 import math
@@ -7,16 +11,15 @@ import signal
 import threading
 import time
 
-import pytest
-import yaml
 from conftest import CONFIG, diag_values, latest_diag, wait_until
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from dsmfnnc_ros.control.base import SIGNAL_NAMES
 from lifecycle_msgs.msg import Transition
+import pytest
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
-
-from dsmfnnc_ros.control.base import SIGNAL_NAMES
+import yaml
 
 NODE = 'dsmfnnc_controller'
 CMD = '/effort_controller/commands'
@@ -101,9 +104,13 @@ def forces(rec, since=0.0):
 
 
 def wire_reaction_s(js_rec, cmd_rec) -> tuple[float, int]:
-    """(seconds from the DDS source timestamp of the last joint state sent to the DDS receipt of the
+    """
+    Return the fallback delay and the number of commands from ``with_info`` recorders.
+
+    (seconds from the DDS source timestamp of the last joint state sent to the DDS receipt of the
     first command of the final all-zero run, number of commands in between) from recorders made
-    ``with_info``."""
+    ``with_info``.
+    """
     states = js_rec.snapshot_dds()
     assert states, 'the probe recorded no joint states'
     t_sent = states[-1][0]
@@ -140,7 +147,7 @@ def test_invalid_params_file_refused_at_start(launch, tmp_path):
     assert rc == 2, out
     assert 'c1' in out and 'out of range' in out, out
     assert 'rate_hz' in out and 'expected a number' in out, out
-    assert "law" in out and 'pid' in out, out
+    assert 'law' in out and 'pid' in out, out
 
 
 @pytest.mark.timeout(90)
@@ -175,7 +182,8 @@ def test_parameters_invalid_refused_valid_applied(launch, probe):
         assert res.successful, res.reason   # (rclpy does not forward the reason of a success)
         wait_until(lambda: 'law takes effect at the next configure' in proc.output(), 3, what='log of the pending law')
         wait_until(lambda: (st := latest_diag(diags, NODE)) is not None
-                   and diag_values(st).get('pending_reconfigure') == 'law', 3, what='pending_reconfigure in diagnostics')
+                   and diag_values(st).get('pending_reconfigure') == 'law', 3,
+                   what='pending_reconfigure in diagnostics')
         # rate change recreates the timer: the achieved rate follows
         (res,) = probe.set_params(NODE, {'rate_hz': 200.0})
         assert res.successful, res.reason
@@ -284,9 +292,13 @@ def test_bad_joint_states_rejected_counted_never_published(launch, probe):
 
 @pytest.mark.timeout(90)
 def test_states_with_old_or_future_stamps_are_rejected_and_never_controlled_on(launch, probe):
-    """Freshness by header.stamp as well as arrival: a state stamped 10 s ago or 10 s ahead arrives now but
+    """
+    Check freshness by header.stamp as well as by arrival.
+
+    Freshness by header.stamp as well as arrival: a state stamped 10 s ago or 10 s ahead arrives now but
     is rejected and counted, so only those states means 0 N after state_timeout_s; with
-    state_stamp_check false the same old stamps are controlled on (a source with its own clock)."""
+    state_stamp_check false the same old stamps are controlled on (a source with its own clock).
+    """
     proc, cmds, diags, feeder = start_controller(launch, probe, feeder_state=NEAR)
     feeder.stop()
     pub = probe.publisher('/joint_states', JointState)
@@ -312,8 +324,12 @@ def test_states_with_old_or_future_stamps_are_rejected_and_never_controlled_on(l
 
 @pytest.mark.timeout(90)
 def test_invalid_lifecycle_transitions_by_id_are_refused_and_the_controller_keeps_running(launch, probe):
-    """ChangeState by id with a transition not valid from the current state (and ids that exist nowhere)
-    answers success=false; the controller keeps running and commanding.  Two concurrent activates too."""
+    """
+    Check invalid ChangeState transitions answer success=false.
+
+    ChangeState by id with a transition not valid from the current state (and ids that exist nowhere)
+    answers success=false; the controller keeps running and commanding.  Two concurrent activates too.
+    """
     import concurrent.futures
 
     from lifecycle_msgs.srv import ChangeState
@@ -399,8 +415,12 @@ def _theta_norms(sigs, since):
 
 @pytest.mark.timeout(120)
 def test_services_and_signals_topic(launch, probe, tmp_path):
-    """The services by their effect on the adaptation as ~/signals shows it (theta_norm = ||Theta||), the
-    weights file's content, and the warm start from weights_file at configure."""
+    """
+    Check the services by their effect on the adaptation.
+
+    The services by their effect on the adaptation as ~/signals shows it (theta_norm = ||Theta||), the
+    weights file's content, and the warm start from weights_file at configure.
+    """
     import shutil
 
     import numpy as np
@@ -472,12 +492,16 @@ def test_services_and_signals_topic(launch, probe, tmp_path):
 
 @pytest.mark.timeout(90)
 def test_absurd_states_are_rejected_and_without_limits_never_nan_on_the_wire(launch, probe):
-    """Finite but absurd joint states (1e300 m/rad: an encoder glitch).  With the default
+    """
+    Check finite but absurd joint states (1e300 m/rad: an encoder glitch).
+
+    Finite but absurd joint states (1e300 m/rad: an encoder glitch).  With the default
     state_abs_limits they are rejected as implausible, so the force goes to 0 N after state_timeout_s
     and the report is ERROR.  With the limits off (set live): 1e300 gives a finite force within the
     limit; 1e307 alternating with a normal state overflows the s1 derivative, the core raises (and
     resets), the node publishes 0 N for that step, counts core_errors and reports ERROR; nothing
-    non-finite on any topic in either case."""
+    non-finite on any topic in either case.
+    """
     sigs = probe.record(f'/{NODE}/signals', Float64MultiArray)
     proc, cmds, diags, feeder = start_controller(launch, probe, feeder_state=NEAR, signals_every_n=1)
 
@@ -560,9 +584,13 @@ def test_combinations_checked_unconfigured_and_diagnostics_period_at_reconfigure
 
 @pytest.mark.timeout(90)
 def test_sim_time_staleness_follows_the_ros_clock(launch, probe):
-    """use_sim_time: /clock published by the test.  While the simulation is paused no time passes for
+    """
+    Check use_sim_time with /clock published by the test.
+
+    use_sim_time: /clock published by the test.  While the simulation is paused no time passes for
     the controller, so a state received just before the pause is still fresh when the clock moves on
-    by 10 ms, however long the pause was in wall time; 200 ms of ROS time later it is stale (0 N)."""
+    by 10 ms, however long the pause was in wall time; 200 ms of ROS time later it is stale (0 N).
+    """
     from rosgraph_msgs.msg import Clock as ClockMsg
     cmds = probe.record(CMD, Float64MultiArray)
     clock_pub = probe.publisher('/clock', ClockMsg)
@@ -695,8 +723,12 @@ def test_inproc_invalid_names_in_the_params_file_refuse_to_start(rclpy_context):
 
 
 def test_inproc_failed_configure_leaves_nothing_behind_and_says_why(inproc, monkeypatch, caplog):
-    """A configure that fails after creating some of its publishers tears them down again: the next
-    successful configure has one of each."""
+    """
+    Check a configure that fails part-way tears its publishers down again.
+
+    A configure that fails after creating some of its publishers tears them down again: the next
+    successful configure has one of each.
+    """
     from rclpy.lifecycle import TransitionCallbackReturn
     n = inproc()
     before = _topics(n)
@@ -719,7 +751,11 @@ def test_inproc_failed_configure_leaves_nothing_behind_and_says_why(inproc, monk
 
 
 def test_inproc_refused_set_keeps_the_declared_descriptor_types(inproc):
-    """rclpy writes the requested type into a dynamic-typing descriptor before the callback refuses."""
+    """
+    Check a refused set keeps the declared descriptor types.
+
+    rclpy writes the requested type into a dynamic-typing descriptor before the callback refuses.
+    """
     from rcl_interfaces.msg import ParameterType
     from rclpy.parameter import Parameter
     n = inproc()
@@ -746,9 +782,13 @@ def test_inproc_on_error_tears_down_to_unconfigured(inproc, monkeypatch):
 
 @pytest.mark.timeout(60)
 def test_run_unexpected_exception_sends_safe_last_message_and_exits_nonzero(probe, capfd):
-    """node_common.run in this process (default rclpy context; the probe has its own): a callback that
+    """
+    Check node_common.run when a callback raises an unexpected exception.
+
+    node_common.run in this process (default rclpy context; the probe has its own): a callback that
     raises something other than StartupError / KeyboardInterrupt still gets on_exit (its safe 0 N on the
-    wire), the exception is logged, ROS is shut down and the exit code is non-zero."""
+    wire), the exception is logged, ROS is shut down and the exit code is non-zero.
+    """
     import rclpy
     from rclpy.node import Node
 
@@ -791,8 +831,12 @@ def test_run_unexpected_exception_sends_safe_last_message_and_exits_nonzero(prob
 
 
 def test_inproc_warnings_then_errors_from_one_node_do_not_kill_it(inproc):
-    """rclpy refuses a severity change at one logging call site (ValueError): the controller once died at
-    its first throttled error after a throttled warning.  Every event has its own call site now."""
+    """
+    Check a severity change at one logging call site cannot kill the controller.
+
+    rclpy refuses a severity change at one logging call site (ValueError): the controller once died at
+    its first throttled error after a throttled warning.  Every event has its own call site now.
+    """
     from dsmfnnc_ros.control.loop import CORE_ERROR, NONFINITE_OUTPUT
     n = inproc(state_abs_limits=[1.0, 1.0, 1.0, 1.0])
     _arm(n)

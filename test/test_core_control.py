@@ -1,16 +1,16 @@
 """Control laws: FNN and adaptive-law signs, surfaces and their design, input validation, warm start."""
 import math
 
+from dsmfnnc_ros.control import build_controller, SIGNAL_NAMES
+from dsmfnnc_ros.control.fnn import FuzzyNeuralNetwork
+from dsmfnnc_ros.control.surfaces import (
+    decoupled_surfaces, design_decoupled_surface, linear_surface_row, pair_indices, sliding_poles,
+)
+from dsmfnnc_ros.experiments.presets import preset, PRESETS
+from dsmfnnc_ros.models import make_plant, PLANTS
+from dsmfnnc_ros.params import LAWS, ParamError
 import numpy as np
 import pytest
-
-from dsmfnnc_ros.control import SIGNAL_NAMES, build_controller
-from dsmfnnc_ros.control.fnn import FuzzyNeuralNetwork
-from dsmfnnc_ros.control.surfaces import (decoupled_surfaces, design_decoupled_surface, linear_surface_row,
-                                          pair_indices, sliding_poles)
-from dsmfnnc_ros.experiments.presets import PRESETS, preset
-from dsmfnnc_ros.params import LAWS, ParamError
-from dsmfnnc_ros.models import PLANTS, make_plant
 
 
 def test_fnn_rules_are_gaussian_products_bounded_by_one():
@@ -30,9 +30,13 @@ def test_fnn_rules_are_gaussian_products_bounded_by_one():
 
 @pytest.mark.parametrize('b', [2.0, -0.8])
 def test_adaptive_law_sign_makes_lyapunov_derivative_nonpositive(b):
-    """Plant s_dot = b (u_FNN - u*) with u* = Theta*^T W; V = s^2/(2|b|) + |Theta - Theta*|^2/(2 eta).
+    """
+    Check the sign of the adaptive law by the Lyapunov function.
+
+    Plant s_dot = b (u_FNN - u*) with u* = Theta*^T W; V = s^2/(2|b|) + |Theta - Theta*|^2/(2 eta).
     With the corrected law Theta_dot = -eta sgn(b) s W, V_dot = 0 (<= 0 with the hitting term); the
-    paper's printed + sign gives V_dot = 2 sgn(b) s Theta_tilde^T W > 0 for some states."""
+    paper's printed + sign gives V_dot = 2 sgn(b) s Theta_tilde^T W > 0 for some states.
+    """
     rng = np.random.default_rng(0)
     eta, dt = 50.0, 1e-6
     worst_corrected, worst_printed = -np.inf, -np.inf
@@ -108,8 +112,12 @@ def test_design_helper_places_the_sliding_poles():
 
 
 def test_paper_gains_on_the_lagrangian_seesaw_have_unstable_sliding_dynamics():
-    """docs/control_law.md section 3.3: the paper's theta-main surfaces (c1 = 5, c2 = 0.5, phi_z = 15,
-    Z_upper = 0.9425) have a right-half-plane sliding pole on the physical model, for either sigma."""
+    """
+    Check the paper's theta-main surfaces have a right-half-plane sliding pole.
+
+    docs/control_law.md section 3.3: the paper's theta-main surfaces (c1 = 5, c2 = 0.5, phi_z = 15,
+    Z_upper = 0.9425) have a right-half-plane sliding pole on the physical model, for either sigma.
+    """
     A, B = make_plant('seesaw_lagrange').linearize()
     for sigma in (-1, 1):
         C = linear_surface_row(5.0, 0.5, sigma * 0.9425 / 15.0, 1)
@@ -126,8 +134,12 @@ def test_shipped_default_surfaces_are_the_designed_ones():
 
 @pytest.mark.parametrize('plant_name', sorted(PLANTS))
 def test_preset_signs_match_the_plant(plant_name):
-    """b1_sign = sign of d(s1_dot)/du by finite differences of the plant in the linear region, and
-    the linearised sliding dynamics of the chosen surfaces are stable."""
+    """
+    Check b1_sign and the stability of the linearised sliding dynamics.
+
+    b1_sign = sign of d(s1_dot)/du by finite differences of the plant in the linear region, and
+    the linearised sliding dynamics of the chosen surfaces are stable.
+    """
     plant = make_plant(plant_name)
     g = preset(plant_name, 'dsmfnnc', plant.force_limit_n)
     k = g['z_sign'] * g['z_max'] / g['phi_z']
@@ -215,8 +227,12 @@ def test_readme_parameter_tables_match_the_schemas():
 
 @pytest.mark.parametrize('law', LAWS)
 def test_huge_finite_state_never_yields_nan_and_resets_the_law(law):
-    """A finite but absurd state may overflow a law: it must answer a finite force or raise ValueError
-    (the node then publishes 0 N), and the next normal state gets a normal answer."""
+    """
+    Check a finite but absurd state gives a finite force or ValueError, then normal answers.
+
+    A finite but absurd state may overflow a law: it must answer a finite force or raise ValueError
+    (the node then publishes 0 N), and the next normal state gets a normal answer.
+    """
     ctrl = build_controller({'law': law})
     ctrl.step([0.1, 0.0, -0.05, 0.0], 0.002)
     for x in ([1e300, 0.0, 1e300, 0.0], [1e307, 1e307, 1e307, 1e307]):
@@ -287,8 +303,12 @@ def test_changing_the_fnn_structure_drops_a_loaded_warm_start(tmp_path):
 
 
 def test_leakage_bounds_the_drift_of_the_adaptation_on_noise():
-    """Noise just outside the dead zone for 100 s at 500 Hz: without leakage (the paper's eqs. 28, 30)
-    K_hat and ||Theta|| keep growing; leakage holds them near their initial values."""
+    """
+    Check leakage holds K_hat and ||Theta|| under noise outside the dead zone.
+
+    Noise just outside the dead zone for 100 s at 500 Hz: without leakage (the paper's eqs. 28, 30)
+    K_hat and ||Theta|| keep growing; leakage holds them near their initial values.
+    """
     rng = np.random.default_rng(1)
     noise = rng.normal(0.0, 0.01, (50000, 4)) * np.array([0.0, 1.0, 0.0, 1.0])
     k0 = build_controller({}).gains['k_hat_init_n']

@@ -3,13 +3,12 @@ import json
 import subprocess
 import sys
 
-import numpy as np
-import pytest
-
 from dsmfnnc_ros.control import build_controller
 from dsmfnnc_ros.experiments.presets import preset
 from dsmfnnc_ros.experiments.simulate import SimConfig, simulate
 from dsmfnnc_ros.models import make_plant
+import numpy as np
+import pytest
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -43,7 +42,7 @@ def test_lagrangian_seesaw_dsmfnnc_within_2s_and_within_1_6_times_lqr():
 
 @pytest.mark.parametrize('I', [0.08, 0.15, 0.25])
 @pytest.mark.parametrize('B', [2.0, 5.0, 10.0])
-def test_same_gains_settle_over_the_inertia_friction_grid(I, B):
+def test_same_gains_settle_over_the_inertia_friction_grid(I, B):  # noqa: E741
     m = run('seesaw_lagrange', I=I, B=B)
     assert m['stable'], m['limit_violations']
     assert m['settling_time_s'] <= 3.5
@@ -55,8 +54,12 @@ def test_settles_under_a_bounded_disturbance():
 
 
 def test_reference_lqr_fails_where_the_adaptive_law_does_not():
-    """docs/control_law.md section 8.2: LQR designed on nominal does not settle at I = 0.08 with B <= 5 (the gap an
-    adaptive law is for); DSMFNNC with the same gains does (previous tests)."""
+    """
+    Check LQR designed on nominal does not settle at I = 0.08 with B <= 5.
+
+    docs/control_law.md section 8.2: LQR designed on nominal does not settle at I = 0.08 with B <= 5 (the gap an
+    adaptive law is for); DSMFNNC with the same gains does (previous tests).
+    """
     assert not run('seesaw_lagrange', 'lqr', I=0.08, B=2.0)['stable']
 
 
@@ -149,7 +152,11 @@ def test_experiment_cli_default_duration_is_the_reproductions_per_plant():
 
 @pytest.mark.parametrize('plant_name', ['tora', 'cart_pole'])
 def test_experiment_cli_paper_plants_settle_with_the_default_duration(plant_name):
-    """tora settles at ~26.5 s and cart_pole at ~5.1 s: the old 5 s default reported both as unstable."""
+    """
+    Check the paper plants settle within the default duration.
+
+    tora settles at ~26.5 s and cart_pole at ~5.1 s: the old 5 s default reported both as unstable.
+    """
     from dsmfnnc_ros.experiments.presets import T_FINAL_S
     p = _cli('--plant', plant_name)
     assert p.returncode == 0, p.stderr
@@ -174,11 +181,15 @@ def test_warm_start_resumes_learning_and_settles_faster():
 
 
 def _drive_outage_recovery_s(hold: bool, outage_s: float = 3.0, t_off: float = 6.0) -> tuple[float, float, float]:
-    """Lagrangian seesaw from the paper's x0 with the shipped gains; the drive applies no force during
+    """
+    Simulate the Lagrangian seesaw with a drive outage.
+
+    Lagrangian seesaw from the paper's x0 with the shipped gains; the drive applies no force during
     [t_off, t_off + outage_s) while the controller keeps running on fresh states (a tripped drive
     waiting for a re-arm); ``hold`` = adaptation_hold during the outage, as the node does when the
     bridge reports the drive disabled.  Returns (settling time after the drive is back, K_hat at
-    t_off, K_hat when the drive is back)."""
+    t_off, K_hat when the drive is back).
+    """
     from dsmfnnc_ros.control import SIGNAL_NAMES
     from dsmfnnc_ros.experiments.metrics import joint_settling_time
     from dsmfnnc_ros.models.seesaw_lagrange import X0_PAPER
@@ -194,8 +205,12 @@ def _drive_outage_recovery_s(hold: bool, outage_s: float = 3.0, t_off: float = 6
 
 
 def test_holding_the_adaptation_while_the_drive_is_off_makes_the_recovery_faster():
-    """A drive off for 3 s (the wedge falls onto its stop while the controller watches): learning from
-    errors the force did not cause winds K_hat and Theta up, and the re-armed loop overshoots."""
+    """
+    Check adaptation hold during a 3 s drive outage avoids the wind-up.
+
+    A drive off for 3 s (the wedge falls onto its stop while the controller watches): learning from
+    errors the force did not cause winds K_hat and Theta up, and the re-armed loop overshoots.
+    """
     held, k_off, k_on = _drive_outage_recovery_s(hold=True)
     running, _, k_on_running = _drive_outage_recovery_s(hold=False)
     print(f'recovery after a 3 s drive outage: {held:.2f} s with adaptation held, {running:.2f} s learning '

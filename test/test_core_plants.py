@@ -1,10 +1,9 @@
 """Plant models: energy, linearisation, input signs, contacts."""
 import math
 
+from dsmfnnc_ros.models import make_plant, PLANTS
 import numpy as np
 import pytest
-
-from dsmfnnc_ros.models import PLANTS, make_plant
 
 
 def _integrate(plant, x, seconds, h=5e-4):
@@ -47,7 +46,8 @@ def test_analytic_linearisation_matches_finite_differences(name):
     # and against finite differences of the full derivative (saturation and contacts inactive near 0)
     z = np.zeros(4)
     for j in range(4):
-        e = np.zeros(4); e[j] = 1e-6
+        e = np.zeros(4)
+        e[j] = 1e-6
         col = (plant.deriv(z + e, 0.0) - plant.deriv(z - e, 0.0)) / 2e-6
         assert np.allclose(col, A[:, j], atol=1e-5)
 
@@ -65,7 +65,11 @@ def test_lagrangian_input_pushes_cart_forward_and_tips_wedge_back():
 
 
 def test_sign_convention_gravity():
-    """theta > 0 accelerates the cart toward +x; a cart at x > 0 tips the wedge toward +theta."""
+    """
+    Check the sign convention of gravity.
+
+    theta > 0 accelerates the cart toward +x; a cart at x > 0 tips the wedge toward +theta.
+    """
     plant = make_plant('seesaw_lagrange')
     assert plant.deriv([0.0, 0.0, 0.05, 0.0], 0.0)[1] > 0
     assert plant.deriv([0.1, 0.0, 0.0, 0.0], 0.0)[3] > 0

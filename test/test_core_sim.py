@@ -1,15 +1,14 @@
 """Simulator pieces with known answers: metrics, sensor model, delay, disturbance specs."""
 import math
 
-import numpy as np
-import pytest
-
 from dsmfnnc_ros.control import build_controller
 from dsmfnnc_ros.experiments.metrics import compute_metrics, settling_time
 from dsmfnnc_ros.experiments.simulate import SimConfig, SimResult, simulate
-from dsmfnnc_ros.models.disturbance import parse_disturbance
 from dsmfnnc_ros.models import make_plant
+from dsmfnnc_ros.models.disturbance import parse_disturbance
 from dsmfnnc_ros.models.sensor import SensorModel
+import numpy as np
+import pytest
 
 
 def test_settling_time_is_the_last_entry_into_the_band():

@@ -1,4 +1,5 @@
-"""The DDS transport defaults (dsmfnnc_ros.dds): topics never go through a Fast DDS shared-memory port.
+"""
+The DDS transport defaults (dsmfnnc_ros.dds): topics never go through a Fast DDS shared-memory port.
 
 Why it matters: a peer SIGKILLed while it held an SHM port's mutex froze every publisher into that
 port for 1 s with the GIL held (docs/can.md, "The bridge and DDS"); in the HIL test that was the CAN
@@ -14,11 +15,10 @@ import sys
 import time
 import xml.etree.ElementTree as ET
 
-import pytest
-
 from conftest import CONFIG, node_env, wait_until
 from dsmfnnc_ros import dds
 from dsmfnnc_ros.proc import stop_processes
+import pytest
 
 DDS_VARS = (dds.BUILTIN_TRANSPORTS_ENV, dds.PROFILES_FILE_ENV, dds.PROFILES_FILE_ENV_NEW)
 
@@ -46,7 +46,8 @@ def test_packaged_profile_offers_only_udpv4_locators_as_default_profile():
     locators = parts[0].findall('f:rtps/f:defaultUnicastLocatorList/f:locator', ns)
     kinds = [child.tag.split('}')[1] for loc in locators for child in loc]
     assert kinds == ['udpv4']
-    assert locators[0].find('f:udpv4/f:address', ns).text == '0.0.0.0'   # every interface, not loopback only: a rig may span machines
+    # every interface, not loopback only: a rig may span machines
+    assert locators[0].find('f:udpv4/f:address', ns).text == '0.0.0.0'
 
 
 def _shm_ports(pid: int) -> set[str]:
@@ -61,8 +62,12 @@ BARE_NODE = ('import rclpy, time\nfrom std_msgs.msg import Float64\nrclpy.init()
 
 @pytest.mark.skipif(not os.path.exists('/proc/self/maps'), reason='needs /proc/<pid>/maps')
 def test_a_node_started_by_run_has_no_shared_memory_port_while_a_bare_rclpy_process_has_one(tmp_path):
-    """A process maps its own SHM receive port and the ports of the peers it sends to over SHM, so the
-    node is checked alone first (with no peer in the domain), the bare process afterwards."""
+    """
+    Check the SHM ports of the node alone first, the bare process afterwards.
+
+    A process maps its own SHM receive port and the ports of the peers it sends to over SHM, so the
+    node is checked alone first (with no peer in the domain), the bare process afterwards.
+    """
     env = node_env()
     for k in DDS_VARS:                    # the node must apply the defaults itself, not inherit them
         env.pop(k, None)

@@ -1,27 +1,30 @@
-"""One loop offline and on the wire: the same recorded measurement sequence - with a stale gap, a NaN
+"""
+One loop offline and on the wire gives the same forces and counters.
+
+One loop offline and on the wire: the same recorded measurement sequence - with a stale gap, a NaN
 and an implausible sample - fed to the ControlLoop inside simulate() and to the controller node over
 ROS (sim time, the test owning /clock) gives the same forces and the same counters.
 
 And the package's structure: dsmfnnc_ros never imports sim_plant_node, and no import sits inside a
-function to dodge a cycle."""
+function to dodge a cycle.
+"""
 from __future__ import annotations
 
 import ast
 import math
-import time
 from pathlib import Path
+import time
 
-import numpy as np
-import pytest
 from conftest import CONFIG, diag_values, wait_until
 from diagnostic_msgs.msg import DiagnosticArray
-from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
-
 from dsmfnnc_ros.control import build_controller
 from dsmfnnc_ros.experiments.simulate import SimConfig, simulate
 from dsmfnnc_ros.models import make_plant
 from dsmfnnc_ros.models.sensor import ReplaySensor, SensorModel
+import numpy as np
+import pytest
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
 
 NODE = 'dsmfnnc_controller'
 CMD = '/effort_controller/commands'
@@ -33,9 +36,13 @@ COUNTER_KEYS = ('rejected_nonfinite', 'rejected_implausible', 'rejected_old_stam
 
 
 def recorded_sequence(n=120):
-    """Measurements of a settling seesaw (a simulated run with the rig's encoder quanta), then damaged:
+    """
+    Build the measurements of a settling seesaw, then damage them.
+
+    Measurements of a settling seesaw (a simulated run with the rig's encoder quanta), then damaged:
     sample 0 missing (nothing before the first tick), a NaN at 30, an implausible 1e300 at 31,
-    samples 50-79 missing (a 60 ms gap: stale with state_timeout_s = 0.05)."""
+    samples 50-79 missing (a 60 ms gap: stale with state_timeout_s = 0.05).
+    """
     plant = make_plant('seesaw_lagrange')
     run = simulate(plant, build_controller({}), plant.x0_paper(),
                    SimConfig(t_final_s=(n - 1) / RATE_HZ, sensor=SensorModel((5e-5, 0, 3.835e-4, 0))))
@@ -95,6 +102,7 @@ def test_same_measurements_same_forces_and_counters_offline_and_over_ros(launch,
         ok = wait_until(lambda: len(cmds) > n, 5, what=f'a command for sim time {t_ns * 1e-9:.3f} s')
         t_ns += PERIOD_NS
         return ok
+
     def ticking():
         clock_pub.publish(_clock_msg(t_ns))
         time.sleep(0.05)
@@ -150,8 +158,12 @@ LAZY = {('experiments/cli.py', 'plots'), ('experiments/cli.py', 'reproduce')}
 
 
 def test_no_package_import_inside_a_function():
-    """Function-level imports of our own modules are how the old cycles were dodged; rclpy and optional
-    tools may still be imported where they are used."""
+    """
+    Check there are no function-level imports of our own modules.
+
+    Function-level imports of our own modules are how the old cycles were dodged; rclpy and optional
+    tools may still be imported where they are used.
+    """
     for path in list(PKG.rglob('*.py')) + list((PKG.parent / 'sim_plant_node').rglob('*.py')):
         _top, nested = _imports(path)
         rel = path.relative_to(PKG).as_posix() if PKG in path.parents else path.name

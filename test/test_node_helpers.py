@@ -1,19 +1,23 @@
-"""Pure helpers of the nodes (no ROS graph): loop statistics, the parameter schemas and their descriptors,
-and the shipped config files against the schemas."""
+"""
+Pure helpers of the nodes (no ROS graph).
+
+Pure helpers of the nodes (no ROS graph): loop statistics, the parameter schemas and their descriptors,
+and the shipped config files against the schemas.
+"""
 from __future__ import annotations
 
 import math
 
+from conftest import CONFIG
+from dsmfnnc_ros.models import make_plant
+from dsmfnnc_ros.node_common import descriptor_text, LoopStats, make_descriptor, ROS_PARAMETER_TYPE
+from dsmfnnc_ros.params import (
+    ALL_SPECS, CONTROLLER_SPECS, NODE_PARAMS, ParamError, ParamSpec, SCHEMAS, topic_name_problem,
+)
+from dsmfnnc_ros.params.can_bridge import BRIDGE_SPECS
+from dsmfnnc_ros.params.sim_plant import plant_param_specs, SIM_SPECS
 import pytest
 import yaml
-from conftest import CONFIG
-
-from dsmfnnc_ros.models import make_plant
-from dsmfnnc_ros.node_common import ROS_PARAMETER_TYPE, LoopStats, descriptor_text, make_descriptor
-from dsmfnnc_ros.params import (ALL_SPECS, CONTROLLER_SPECS, NODE_PARAMS, SCHEMAS, ParamError, ParamSpec,
-                                topic_name_problem)
-from dsmfnnc_ros.params.can_bridge import BRIDGE_SPECS
-from dsmfnnc_ros.params.sim_plant import SIM_SPECS, plant_param_specs
 
 
 def test_loop_stats_rate_jitter_compute():
@@ -50,12 +54,13 @@ def test_restart_parameters_are_read_only_descriptors_everywhere():
 
 
 @pytest.mark.parametrize('kw,word', [
-    (dict(type='float'), 'type'), (dict(apply='livee'), 'apply'), (dict(kind='topik'), 'kind'),
-    (dict(min=2.0, max=1.0), 'min'), (dict(default='x'), 'default'), (dict(length=3), 'length'),
-    (dict(type='string', default='a b', kind='topic'), 'default'), (dict(type='bool', default=True, min=0.0), 'range'),
+    ({'type': 'float'}, 'type'), ({'apply': 'livee'}, 'apply'), ({'kind': 'topik'}, 'kind'),
+    ({'min': 2.0, 'max': 1.0}, 'min'), ({'default': 'x'}, 'default'), ({'length': 3}, 'length'),
+    ({'type': 'string', 'default': 'a b', 'kind': 'topic'}, 'default'),
+    ({'type': 'bool', 'default': True, 'min': 0.0}, 'range'),
 ])
 def test_param_spec_validates_its_own_fields(kw, word):
-    fields = dict(name='p', type='double', default=1.0, description='d')
+    fields = {'name': 'p', 'type': 'double', 'default': 1.0, 'description': 'd'}
     fields.update(kw)
     with pytest.raises(ValueError, match=word):
         ParamSpec(**fields)
@@ -142,8 +147,12 @@ def test_sim_plant_yaml_is_valid():
 
 
 def test_stop_request_ignores_the_same_signal_delivered_twice(monkeypatch):
-    """ros2 launch forwards SIGINT to a process group that already got it: the repeat within 1 s must not
-    cut the safe last message short; a later signal still means leave at once."""
+    """
+    Check a repeated SIGINT within 1 s does not cut the safe last message short.
+
+    ros2 launch forwards SIGINT to a process group that already got it: the repeat within 1 s must not
+    cut the safe last message short; a later signal still means leave at once.
+    """
     import signal
 
     from dsmfnnc_ros import node_common

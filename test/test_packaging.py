@@ -1,30 +1,34 @@
-"""Install paths: (a) colcon build into a temporary workspace and check the installed layout, and run
+"""
+Install paths: colcon build and pip install.
+
+Install paths: (a) colcon build into a temporary workspace and check the installed layout, and run
 an installed executable; (b) pip install into a fresh venv (slow: only with DSMFNNC_TEST_PIP=1; .ci/run
-itself is a pip install into a fresh venv)."""
+itself is a pip install into a fresh venv).
+"""
 from __future__ import annotations
 
 import os
+from pathlib import Path
 import shutil
 import subprocess
 import sys
-from pathlib import Path
 
+from conftest import node_env, REPO
 import pytest
-from conftest import REPO, node_env
 
 EXECUTABLES = ('controller', 'sim_plant', 'can_bridge', 'rig_emulator', 'dsmfnnc-experiment')
 CONFIGS = ('controller.yaml', 'sim_plant.yaml')
 
 
 def _copy_sources(dst: Path) -> None:
-    """The tracked files (what a clone has), not build leftovers of the working tree."""
+    """Copy the tracked files (what a clone has), not build leftovers of the working tree."""
     try:
         files = subprocess.run(['git', 'ls-files'], cwd=REPO, capture_output=True, text=True, check=True).stdout.split()
     except (OSError, subprocess.CalledProcessError):
         files = []
     if not files:
         shutil.copytree(REPO, dst, ignore=shutil.ignore_patterns('.git', '.venv', 'build', 'install', 'log',
-                                                                   '*.egg-info', '__pycache__'))
+                                                                 '*.egg-info', '__pycache__'))
         return
     for f in files:
         src = REPO / f
@@ -75,7 +79,8 @@ def test_colcon_build_installs_ros_layout(tmp_path):
 
 
 @pytest.mark.timeout(900)
-@pytest.mark.skipif(os.environ.get('DSMFNNC_TEST_PIP') != '1', reason="slow; .ci/run already pip-installs into a fresh venv; DSMFNNC_TEST_PIP=1 runs it here")
+@pytest.mark.skipif(os.environ.get('DSMFNNC_TEST_PIP') != '1',
+                    reason='slow; .ci/run already pip-installs into a fresh venv; DSMFNNC_TEST_PIP=1 runs it here')
 def test_pip_install_fresh_venv_puts_scripts_on_path(tmp_path):
     venv = tmp_path / 'venv'
     subprocess.run([sys.executable, '-m', 'venv', str(venv)], check=True)
@@ -98,9 +103,13 @@ def test_pip_install_fresh_venv_puts_scripts_on_path(tmp_path):
 
 
 def test_console_scripts_in_this_environment_are_ours():
-    """In a pip-installed venv (what .ci/run makes) every console script of the package is on PATH and
+    """
+    Check every console script in a pip-installed venv runs our code.
+
+    In a pip-installed venv (what .ci/run makes) every console script of the package is on PATH and
     runs our code.  ``can_bridge`` is also the name of a python-can (>= 4.5) script: pip installs
-    python-can first, so ours must be the one left in bin/."""
+    python-can first, so ours must be the one left in bin/.
+    """
     from importlib import metadata
     try:
         dist = metadata.distribution('dsmfnnc_ros')

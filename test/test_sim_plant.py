@@ -4,9 +4,9 @@ from __future__ import annotations
 import math
 import time
 
-import pytest
 from conftest import CONFIG, diag_values, latest_diag, wait_until
 from diagnostic_msgs.msg import DiagnosticArray
+import pytest
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
@@ -19,7 +19,7 @@ def test_sim_plant_states_commands_reset_params(launch, probe):
     states = probe.record('/joint_states', JointState, sensor=True)
     diags = probe.record('/diagnostics', DiagnosticArray)
     launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml', params={'cart_joint': 'cart', 'plant_params.B': 3.0,
-                                                                'start_on_command': False})
+                                                                       'start_on_command': False})
     wait_until(lambda: len(states) > 20, 30, what='joint states')
     _t, m = states.snapshot()[-1]
     assert list(m.name) == ['cart', 'wedge_joint'] and len(m.position) == 2 and len(m.velocity) == 2

@@ -1,4 +1,5 @@
-"""The bridge's logic without ROS and without a bus (unit-tested directly).
+"""
+The bridge's logic without ROS and without a bus (unit-tested directly).
 
 ``CommandGate``: the latest force command from ROS -> what each DriveCommand frame carries
 (force 0 / enable 0 when the command is stale; after the drive latched a fault, enable 0 until the
@@ -11,12 +12,13 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
-from .frames import DRIVE_FAULT, EncoderSample, counter_next
+from .frames import counter_next, DRIVE_FAULT, EncoderSample
 from .timing import ClockMap, FilteredDifferentiator
 
 
 class CommandGate:
-    """Times are seconds on one monotonic clock.
+    """
+    Times are seconds on one monotonic clock.
 
     A drive that reports a latched fault (watchdog) gets enable 0 frames, which clear its latch.
     ``auto_rearm`` True: once the drive no longer reports the fault and commands are fresh, frames
@@ -41,7 +43,7 @@ class CommandGate:
         self._fault_seen = False
 
     def accept(self, data: Sequence[float], now: float) -> str:
-        """A ROS command ``data = [cart_force_N]``: '' if taken, else the rejection reason (counted)."""
+        """Take a ROS command ``data = [cart_force_N]``: '' if taken, else the rejection reason (counted)."""
         if len(data) != 1:
             self.counters['rejected_wrong_length'] += 1
             return f'expected 1 value [cart_force_N], got {len(data)}'
@@ -96,11 +98,15 @@ class CommandGate:
 
 
 class EncoderPipeline:
-    """``max_age_s``: a sample whose age at arrival (arrival - its stamp on the host clock) exceeds this
+    """
+    EncoderState samples to stamped positions and velocities.
+
+    ``max_age_s``: a sample whose age at arrival (arrival - its stamp on the host clock) exceeds this
     is *late*: it still feeds the differentiators (velocity stays continuous) but must not be
     published as the current state.  The stamp is the measurement time plus the smallest transport
     latency seen (``ClockMap``), so the age is the extra delay of this frame: ~0 in steady flow, the
-    backlog's length for frames that queued in an adapter or a tty during a reconnect.  0 disables."""
+    backlog's length for frames that queued in an adapter or a tty during a reconnect.  0 disables.
+    """
 
     def __init__(self, bandwidth_hz: float, reset_gap_s: float, max_age_s: float = 0.0):
         self.clock = ClockMap()
@@ -127,17 +133,21 @@ class EncoderPipeline:
         return late
 
     def restart_counters(self) -> dict[str, int]:
-        """For /diagnostics: ``encoder_clock_restarts`` (the frame-clock -> host-clock map restarted on
+        """
+        Return the restart counters for /diagnostics.
+
+        For /diagnostics: ``encoder_clock_restarts`` (the frame-clock -> host-clock map restarted on
         a jump larger than its ``jump_s``: the rig restarted or a clock stepped),
         ``velocity_restarts`` (a gap longer than ``reset_gap_s`` between two samples restarted the
         velocity filter at 0) and ``velocity_samples_ignored`` (a sample with a repeated or older
         timestamp).  The cart and wedge filters see the same timestamps, so they count alike; the
-        larger count is reported."""
+        larger count is reported.
+        """
         return {'encoder_clock_restarts': self.clock.restarts,
                 'velocity_restarts': max(self.cart.restarts, self.wedge.restarts),
                 'velocity_samples_ignored': max(self.cart.ignored, self.wedge.ignored)}
 
     def take_age_max(self) -> float:
-        """The largest sample age since the previous call (for a diagnostics window), then reset."""
+        """Return the largest sample age since the previous call (for a diagnostics window), then reset."""
         a, self.age_max_s = self.age_max_s, 0.0
         return a

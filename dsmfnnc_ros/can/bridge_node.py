@@ -1,4 +1,5 @@
-"""The ``can_bridge`` executable: ROS 2 node ``seesaw_can_bridge`` (wiring only).
+"""
+The ``can_bridge`` executable: ROS 2 node ``seesaw_can_bridge`` (wiring only).
 
 params (``dsmfnnc_ros.params.can_bridge.BRIDGE_PARAMS``) -> ``CanLink`` (transport) + ``FrameMap``
 (protocol, from the DBC) -> topics:
@@ -33,16 +34,16 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray
 from std_srvs.srv import Trigger
 
+from .bridge_core import CommandGate, EncoderPipeline
+from .frames import (DRIVE_ENABLED, DRIVE_FAULT, DRIVE_STATE_NAMES, DriveStatus, EncoderSample, FAULT_NAMES, FrameMap,
+                     FrameMapError, REJECT_REASONS, Rejected)
+from .link import CanLink
+from .timing import FixedRate
 from ..dds import describe as describe_dds
-from ..node_common import StartupError, declare_from_schema, latched_qos, run, validate_changes
+from ..node_common import declare_from_schema, latched_qos, run, StartupError, validate_changes
 from ..params import ParamError
 from ..params.can_bridge import BRIDGE_PARAMS, BRIDGE_SPECS
 from ..params.can_common import check_consistency, parse_mapping
-from .bridge_core import CommandGate, EncoderPipeline
-from .frames import (DRIVE_ENABLED, DRIVE_FAULT, DRIVE_STATE_NAMES, FAULT_NAMES, DriveStatus, EncoderSample,
-                     FrameMap, FrameMapError, Rejected, REJECT_REASONS)
-from .link import CanLink
-from .timing import FixedRate
 
 NODE_NAME = 'seesaw_can_bridge'
 OK, WARN, ERROR, STALE = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR, DiagnosticStatus.STALE
@@ -111,7 +112,7 @@ class CanBridgeNode(Node):
             f"{values['interface']}:{values['channel']} DBC {self.frames.dbc_path}; "
             f"{values['command_topic']} -> {self.frames.command.message.name} at {values['command_rate_hz']:g} Hz, "
             f"timeout {values['command_timeout_s']:g} s; auto_rearm {values['auto_rearm']}; "
-            f"{describe_dds()}")
+            f'{describe_dds()}')
 
     # -- logging from the link thread -----------------------------------------------------------------
     def _link_log(self, level: int, text: str) -> None:
@@ -199,7 +200,8 @@ class CanBridgeNode(Node):
             self.drive, self.drive_rx_mono = d, time.monotonic()
             self._update_drive_enabled(self.drive_rx_mono)
             if prev is None or prev.state != d.state:
-                text = f'drive {DRIVE_STATE_NAMES.get(d.state, d.state)} (fault {FAULT_NAMES.get(d.fault_code, d.fault_code)})'
+                text = (f'drive {DRIVE_STATE_NAMES.get(d.state, d.state)} '
+                        f'(fault {FAULT_NAMES.get(d.fault_code, d.fault_code)})')
                 if d.state == DRIVE_FAULT:
                     self.get_logger().warning(text)
                 else:
@@ -255,7 +257,8 @@ class CanBridgeNode(Node):
             gate_counters = dict(self.gate.counters)
             rearm_required = self.gate.rearm_required
         enc_age = now - self.encoder_rx_mono if self.encoder_rx_mono else None
-        b = DiagnosticStatus(name=f'{NODE_NAME}: can link', hardware_id=f"{self._values['interface']}:{self._values['channel']}")
+        b = DiagnosticStatus(name=f'{NODE_NAME}: can link',
+                             hardware_id=f"{self._values['interface']}:{self._values['channel']}")
         if not link['up']:
             b.level, b.message = ERROR, f"bus down, re-opening ({link['last_error']})"
         elif enc_age is None or enc_age > self._values['encoder_timeout_s']:
@@ -285,7 +288,8 @@ class CanBridgeNode(Node):
         b.values = [KeyValue(key=k, value=v) for k, v in kv]
 
         d = self.drive
-        dr = DiagnosticStatus(name=f'{NODE_NAME}: drive', hardware_id=f"{self._values['interface']}:{self._values['channel']}")
+        dr = DiagnosticStatus(name=f'{NODE_NAME}: drive',
+                              hardware_id=f"{self._values['interface']}:{self._values['channel']}")
         if rearm_required:
             dr.level, dr.message = ERROR, 'fault latched: sending enable 0 until ~/rearm is called'
         elif d is None or now - self.drive_rx_mono > STATUS_STALE_S:
@@ -313,7 +317,8 @@ class CanBridgeNode(Node):
         self._stop.set()
         self._sender.join(timeout=1.0)
         with self._lock:
-            frames = [self.frames.encode_command(*self.gate.zero_frame()) for _ in range(self._values['shutdown_frames'])]
+            frames = [self.frames.encode_command(*self.gate.zero_frame())
+                      for _ in range(self._values['shutdown_frames'])]
         up = self.link.is_up
         self.link.close(final_messages=tuple(frames))
         self.get_logger().info('sent force 0 / enable 0 and closed the bus' if up

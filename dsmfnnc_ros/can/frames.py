@@ -1,4 +1,5 @@
-"""Protocol layer: the rig's frame map (a DBC file loaded with cantools) and counts <-> SI scaling.
+"""
+Protocol layer: the rig's frame map (a DBC file loaded with cantools) and counts <-> SI scaling.
 
 No transport, no ROS.  Frame and signal names come from parameters, so another rig's DBC works
 without code changes.  ``FrameMap.decode`` never raises on bad input: it returns a ``Rejected``
@@ -7,11 +8,11 @@ with a short reason (``unknown_id``, ``wrong_dlc``, ``out_of_range``, ``error_fr
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 import math
 import os
-import sys
-from dataclasses import dataclass
 from pathlib import Path
+import sys
 from typing import Any, Mapping, Union
 
 import can
@@ -71,7 +72,7 @@ Decoded = Union[EncoderSample, DriveStatus, DriveCommand, Rejected]
 
 
 def default_dbc_path() -> str:
-    """The shipped ``config/seesaw_rig.dbc``: from the ament index, the install prefix, or the source tree."""
+    """Return the shipped ``config/seesaw_rig.dbc``: from the ament index, the install prefix, or the source tree."""
     candidates = []
     try:  # installed with colcon or pip (data_files under <prefix>/share/dsmfnnc_ros)
         from ament_index_python.packages import get_package_share_directory
@@ -130,7 +131,8 @@ class _Signals:
 
 
 class FrameMap:
-    """Encode/decode of the three frames of the rig, from a DBC and the names in ``params``.
+    """
+    Encode/decode of the three frames of the rig, from a DBC and the names in ``params``.
 
     ``params`` holds (at least) the frame/signal-name and scale parameters of
     :mod:`dsmfnnc_ros.params.can_common` (``FRAME_PARAMS``); missing ones take their defaults.

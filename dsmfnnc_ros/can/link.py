@@ -1,4 +1,5 @@
-"""Transport layer: one python-can bus that stays up.
+"""
+Transport layer: one python-can bus that stays up.
 
 ``CanLink`` opens a bus from (interface, channel, bitrate, extra kwargs), receives on a
 ``can.Notifier`` thread, sends without ever raising, and supervises the bus from its own thread:
@@ -9,11 +10,11 @@ Nothing here knows about frames or ROS; any python-can interface works.
 """
 from __future__ import annotations
 
+from collections import Counter
 import logging
 import struct
 import threading
 import time
-from collections import Counter
 from typing import Any, Callable, Mapping, Optional
 
 import can
@@ -33,7 +34,7 @@ _SERIAL_INTERFACES = frozenset({'serial'})
 
 
 def _causes(exc: BaseException):
-    """The exceptions ``exc`` was raised from (``raise ... from``, or while handling), innermost last."""
+    """Return the exceptions ``exc`` was raised from (``raise ... from``, or while handling), innermost last."""
     seen = {id(exc)}
     e = exc.__cause__ or exc.__context__
     while e is not None and id(e) not in seen:
@@ -43,7 +44,10 @@ def _causes(exc: BaseException):
 
 
 def is_framing_error(exc: BaseException, interface: str = '') -> bool:
-    """A garbled frame on a byte-stream interface: count it and keep the bus (the reader resynchronises
+    """
+    Tell whether ``exc`` is a garbled frame on a byte-stream interface.
+
+    A garbled frame on a byte-stream interface: count it and keep the bus (the reader resynchronises
     on the next frame); anything else means the device failed and the bus is re-opened.
 
     Decided on the exception's type and what it was raised from, as python-can (4.x) raises them:
@@ -79,7 +83,8 @@ class _Listener(can.Listener):
 
 
 class CanLink:
-    """A self-healing python-can bus.
+    """
+    A self-healing python-can bus.
 
     ``on_message(msg, arrival)`` is called on the receive thread for every data frame
     (``arrival`` = ``time.time()`` at reception); error frames are counted, not forwarded.
@@ -93,8 +98,12 @@ class CanLink:
     @classmethod
     def from_params(cls, values: Mapping[str, Any], bus_kwargs: Mapping[str, Any],
                     on_message: Callable[[can.Message, float], None], **kw) -> 'CanLink':
-        """A link from a node's validated parameter values (interface, channel, bitrate and the
-        re-open timings) and its parsed ``bus_kwargs``; ``kw`` as for the constructor."""
+        """
+        Make a link from a node's validated parameter values.
+
+        The values give interface, channel, bitrate and the re-open timings; ``bus_kwargs`` are
+        the parsed ``bus_kwargs``; ``kw`` as for the constructor.
+        """
         return cls(values['interface'], values['channel'], values['bitrate'], bus_kwargs, on_message,
                    **{k: values[k] for k in cls.TIMING_PARAMS}, **kw)
 

@@ -1,4 +1,5 @@
-"""A serial "CAN cable" between two processes without hardware: two pseudo-terminals and a relay.
+"""
+A serial "CAN cable" between two processes without hardware: two pseudo-terminals and a relay.
 
 Each end is a pty whose slave side is reached through a stable symlink (``<dir>/rig``,
 ``<dir>/bridge``); open them with python-can's ``serial`` interface
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import os
+from pathlib import Path
 import select
 import signal
 import struct
@@ -21,7 +23,6 @@ import sys
 import threading
 import time
 import tty
-from pathlib import Path
 
 ENDS = ('rig', 'bridge')
 
@@ -42,7 +43,7 @@ class _End:
         self.inject = bytearray()    # bytes queued toward this end's opener
         self.dropped = 0
 
-    def open(self) -> None:
+    def open(self) -> None:  # noqa: A003
         self.master, self.slave = os.openpty()
         tty.setraw(self.slave)       # no echo, no line discipline, before anyone opens it
         os.set_blocking(self.master, False)
@@ -106,7 +107,7 @@ class PtyLink:
         self.dir.mkdir(parents=True, exist_ok=True)
         self.ends = {name: _End(name, self.dir / name) for name in ENDS}
         self.silenced = False
-        self.relayed = {name: 0 for name in ENDS}
+        self.relayed = dict.fromkeys(ENDS, 0)
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -202,9 +203,13 @@ class PtyLink:
 
 
 class PtyLinkProcess:
-    """The same link run in its own process (``python -m dsmfnnc_ros.can.ptylink --control``), so
+    """
+    The same link run in its own process (``python -m dsmfnnc_ros.can.ptylink --control``).
+
+    Run in its own process so
     that the relay does not share a GIL or a scheduling priority with the caller; controlled by lines
-    on its stdin.  Same methods as PtyLink."""
+    on its stdin.  Same methods as PtyLink.
+    """
 
     def __init__(self, directory: str | os.PathLike, nice: int = 0, python: str = sys.executable,
                  env: dict | None = None):

@@ -1,4 +1,5 @@
-"""``rig_emulator``: the seesaw rig's CAN side in software (not a ROS node).
+"""
+``rig_emulator``: the seesaw rig's CAN side in software (not a ROS node).
 
 A plant of the core (``seesaw_lagrange`` by default) integrated in real time with RK4
 (``physics_rate_hz``), an encoder model (positions quantised to counts, one ``EncoderState`` per
@@ -38,15 +39,15 @@ from typing import Any, Sequence
 import numpy as np
 import yaml
 
+from .frames import (counter_next, DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_FAULT, DriveCommand, FAULT_COMMAND_TIMEOUT,
+                     FAULT_COUNTER_FROZEN, FAULT_NONE, FrameMap, FrameMapError, Rejected)
+from .link import CanLink
+from .timing import FixedRate
 from ..models import make_plant
 from ..params import ParamError, ParamSpec, parse_text_value
 from ..params.can_common import check_consistency, parse_mapping
 from ..params.rig_emulator import EMULATOR_PARAMS
 from ..params.sim_plant import PLANT_PARAM_PREFIX, plant_param_specs
-from .frames import (DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_FAULT, FAULT_COMMAND_TIMEOUT, FAULT_COUNTER_FROZEN,
-                     FAULT_NONE, DriveCommand, FrameMap, FrameMapError, Rejected, counter_next)
-from .link import CanLink
-from .timing import FixedRate
 
 NAME = 'rig_emulator'
 
@@ -105,13 +106,18 @@ class DriveModel:
             self.state, self._force = DRIVE_FAULT, 0.0
             self.trips += 1
             self.last_trip = {'t_mono': now, 'fault_code': self.fault_code,
-                              'since_last_command_s': None if self.last_command_t is None else now - self.last_command_t,
+                              'since_last_command_s': (None if self.last_command_t is None
+                                                       else now - self.last_command_t),
                               'since_last_fresh_s': None if self.last_fresh_t is None else now - self.last_fresh_t}
         return self.state
 
     def timing(self, now: float) -> dict:
-        """Ages at ``now`` on the drive's clock (None = never): since any command frame, since the
-        last one with a changed counter, since the last one with enable = 1."""
+        """
+        Return the ages at ``now`` on the drive's clock (None = never).
+
+        Since any command frame, since the
+        last one with a changed counter, since the last one with enable = 1.
+        """
         def age(t):
             return None if t is None else now - t
         return {'since_last_command_s': age(self.last_command_t), 'since_last_fresh_s': age(self.last_fresh_t),
@@ -124,10 +130,12 @@ class DriveModel:
 
 # -- parameters from the command line -----------------------------------------------------------------
 def load_params(argv: Sequence[str], specs: Sequence[ParamSpec] = EMULATOR_PARAMS, node: str = NAME) -> dict:
-    """Defaults < params files (in order) < ``-p name:=value`` / ``--name value``.  Raises ParamError.
+    """
+    Defaults < params files (in order) < ``-p name:=value`` / ``--name value``.  Raises ParamError.
 
     The plant's parameters are ``plant_params.<field>`` (YAML ``plant_params: {I: 0.1}`` or
-    ``-p plant_params.I:=0.1``), checked against the chosen plant once every source is read."""
+    ``-p plant_params.I:=0.1``), checked against the chosen plant once every source is read.
+    """
     by_name = {s.name: s for s in specs}
     plant_texts: dict[str, Any] = {}          # plant_params.<field> -> value (files) or text (overrides)
     values = {s.name: (list(s.default) if isinstance(s.default, list) else s.default) for s in specs}
@@ -341,7 +349,7 @@ class RigEmulator:
 def main(argv: Sequence[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if any(a in ('-h', '--help') for a in argv):
-        print(__doc__)
+        print(__doc__.lstrip('\n'))
         print('parameters:')
         for s in EMULATOR_PARAMS:
             print(f'  --{s.name} ({s.type}, default {s.default!r}{", " + s.unit if s.unit else ""}): {s.description}')

@@ -1,4 +1,7 @@
-"""Timing helpers of the CAN side: a filtered differentiator on frame timestamps, the map from a
+"""
+Timing helpers of the CAN side.
+
+A filtered differentiator on frame timestamps, the map from a
 frame's own clock to the host clock, and the fixed-rate pacing of the bridge's command thread and the
 emulator's tick.  No I/O, no ROS; all times in seconds.
 """
@@ -10,7 +13,8 @@ import time
 
 
 class FilteredDifferentiator:
-    """Velocity from quantised position samples at their own timestamps (non-uniform steps allowed).
+    """
+    Velocity from quantised position samples at their own timestamps (non-uniform steps allowed).
 
     A critically damped alpha-beta tracker (the discrete form of the second-order observer
     p' = v + 2 w e, v' = w^2 e with e = p - p_hat) whose gains are recomputed from each step dt:
@@ -64,7 +68,8 @@ class FilteredDifferentiator:
 
 
 class ClockMap:
-    """Map a frame's timestamp (the interface's or the device's clock) onto the host clock.
+    """
+    Map a frame's timestamp (the interface's or the device's clock) onto the host clock.
 
     offset = min over recent frames of (arrival - frame timestamp): the frame that travelled fastest
     bounds the offset, so the mapped stamp is the measurement time plus the smallest transport
@@ -95,12 +100,14 @@ class ClockMap:
 
 
 class FixedRate:
-    """Deadlines every ``period_s`` on CLOCK_MONOTONIC from ``start`` (default: now).
+    """
+    Deadlines every ``period_s`` on CLOCK_MONOTONIC from ``start`` (default: now).
 
     ``wait()`` advances the deadline by one period and sleeps until it; it returns False as soon as
     ``stop`` is set.  A loop more than ``max_lag_s`` behind drops the lost time (counted in
     ``overruns``) instead of racing through the missed periods.  ``deadline`` is the time the current
-    iteration was due (its lateness is ``time.monotonic() - deadline``)."""
+    iteration was due (its lateness is ``time.monotonic() - deadline``).
+    """
 
     def __init__(self, period_s: float, stop: threading.Event, max_lag_s: float = 0.1,
                  start: float | None = None):

@@ -1,4 +1,5 @@
-"""ROS-free control laws.  ``build_controller(values)`` makes the law named by ``values['law']``.
+"""
+ROS-free control laws.  ``build_controller(values)`` makes the law named by ``values['law']``.
 
     from dsmfnnc_ros.control import build_controller
     ctrl = build_controller({'law': 'dsmfnnc', 'c1': 3.5})   # missing names take schema defaults
@@ -9,22 +10,24 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
-from ..models import Plant, make_plant
-from ..params import ParamError, defaults
-from .base import SIGNAL_NAMES, Controller
+from .base import Controller, SIGNAL_NAMES
 from .baselines import Dfsmc, Dsmc, Lqr, Smc
 from .dsmfnnc import Dsmfnnc
+from ..models import make_plant, Plant
+from ..params import defaults, ParamError
 
 LAW_CLASSES: dict[str, type[Controller]] = {'dsmfnnc': Dsmfnnc, 'dsmc': Dsmc, 'dfsmc': Dfsmc, 'smc': Smc,
                                             'lqr': Lqr}
 
 
 def build_controller(values: Mapping[str, Any] | None = None, model: Plant | None = None) -> Controller:
-    """Build the law ``values['law']`` from parameter values (schema defaults fill the rest).
+    """
+    Build the law ``values['law']`` from parameter values (schema defaults fill the rest).
 
     ``model`` is the nominal plant for the model-based laws (dsmc, smc, lqr); by default
     ``make_plant(values['model_plant'])`` with nominal parameters.  Raises ParamError (a ValueError)
-    naming the parameter when a value or combination is invalid."""
+    naming the parameter when a value or combination is invalid.
+    """
     merged = defaults()
     merged.update(values or {})
     law = merged['law']

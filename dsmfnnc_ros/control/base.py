@@ -1,4 +1,5 @@
-"""The controller interface every law shares (DSMFNNC and the four baselines).
+"""
+The controller interface every law shares (DSMFNNC and the four baselines).
 
 A controller is built from a dict of parameter values (names and meanings in
 ``dsmfnnc_ros.params``) and, for model-based laws, a nominal ``Plant``.  ``step`` takes the state in
@@ -19,8 +20,12 @@ SIGNAL_NAMES = ('s1', 's1_dot', 's2', 'z', 'u_eq', 'u_hit', 'k_hat', 'theta_norm
 
 
 def check_loop_params(g: Mapping[str, Any]) -> None:
-    """Consistency of the loop parameters: a command is held for one period, so the state it comes from
-    must be allowed to be at least one period old when the next tick checks it."""
+    """
+    Check the consistency of the loop parameters.
+
+    A command is held for one period, so the state it comes from
+    must be allowed to be at least one period old when the next tick checks it.
+    """
     timeout, rate = g.get('state_timeout_s'), g.get('rate_hz')
     if timeout is not None and rate is not None and 0.0 < timeout < 2.0 / rate:
         raise ParamError('state_timeout_s', f'{timeout:g} s is shorter than two control periods (2/rate_hz = '
@@ -28,11 +33,13 @@ def check_loop_params(g: Mapping[str, Any]) -> None:
 
 
 class Controller:
-    """Base class: validation of the inputs of ``step`` and the signals buffer.
+    """
+    Base class: validation of the inputs of ``step`` and the signals buffer.
 
     ``adaptation_hold``: set True while the actuator does not apply the force (a disabled or faulted
     drive): an adaptive law then keeps what it learned unchanged (no update, no leakage), because
-    the error it sees is not the answer to its force.  Laws without adaptation ignore it."""
+    the error it sees is not the answer to its force.  Laws without adaptation ignore it.
+    """
 
     name = 'base'
 
@@ -44,8 +51,12 @@ class Controller:
 
     # -- public API --------------------------------------------------------------------------------
     def set_gains(self, gains: Mapping[str, Any]) -> None:
-        """Validate and take new parameter values (a full or partial dict).  Raises ParamError naming
-        the parameter and leaves the controller unchanged if any value or combination is invalid."""
+        """
+        Validate and take new parameter values (a full or partial dict).
+
+        Raises ParamError naming
+        the parameter and leaves the controller unchanged if any value or combination is invalid.
+        """
         merged = dict(self.gains)
         merged.update(validate(gains))
         check_loop_params(merged)
@@ -64,8 +75,12 @@ class Controller:
         """Back to the initial internal state (filters, adaptation)."""
 
     def step(self, state: Sequence[float], dt: float) -> float:
-        """One control step: state in plant order (SI), dt > 0 in s.  Returns the force (N), saturated
-        to ``force_limit_n``.  Raises ValueError naming the bad value for non-finite input or dt <= 0."""
+        """
+        One control step: state in plant order (SI), dt > 0 in s.
+
+        Returns the force (N), saturated
+        to ``force_limit_n``.  Raises ValueError naming the bad value for non-finite input or dt <= 0.
+        """
         if not (dt > 0.0 and math.isfinite(dt)):
             raise ValueError(f'dt must be finite and > 0 s, got {dt!r}')
         if len(state) != 4:
@@ -85,8 +100,12 @@ class Controller:
         return u
 
     def resume(self) -> None:
-        """After a gap in the measurements: forget the filters (no derivative across the gap), keep what
-        was learned."""
+        """
+        Resume after a gap in the measurements.
+
+        Forget the filters (no derivative across the gap), keep what
+        was learned.
+        """
 
     # -- for subclasses ----------------------------------------------------------------------------
     def _check(self, g: Mapping[str, Any]) -> None:

@@ -1,4 +1,5 @@
-"""Baseline laws behind the same interface: DSMC, DFSMC, boundary-layer SMC, LQR.
+"""
+Baseline laws behind the same interface: DSMC, DFSMC, boundary-layer SMC, LQR.
 
 - DSMC (Lo & Kuo's decoupled SMC, eqs. 2-13): u = u_eq - P sgn(b) sat(s1/phi1), with the
   equivalent control from the nominal model: s1_dot = a(x) + b(x) u (z's slope included while
@@ -17,10 +18,10 @@ import math
 import numpy as np
 import scipy.linalg
 
-from ..params import ParamError
 from .base import Controller
 from .dsmfnnc import SurfaceState
 from .surfaces import linear_surface_row, pair_indices, sat
+from ..params import ParamError
 
 
 class _Decoupled(Controller):
@@ -85,8 +86,12 @@ _DFSMC_OUT = np.array([1.0, 0.8, 0.45, 0.0, -0.45, -0.8, -1.0])    # IF s is PB 
 
 
 def fuzzy_rule_table(v: float) -> float:
-    """Output of the DFSMC rule table for the normalised surface v (triangular terms, COG of
-    singletons; saturates outside [-1, 1])."""
+    """
+    Return the output of the DFSMC rule table for the normalised surface v.
+
+    Triangular terms, COG of
+    singletons; saturates outside [-1, 1].
+    """
     if v <= _DFSMC_IN[0]:
         return float(_DFSMC_OUT[0])
     if v >= _DFSMC_IN[-1]:

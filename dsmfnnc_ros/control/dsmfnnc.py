@@ -1,4 +1,5 @@
-"""DSMFNNC: decoupled sliding mode with a fuzzy-neural network (Hung & Chung 2007, eqs. 19-30).
+"""
+DSMFNNC: decoupled sliding mode with a fuzzy-neural network (Hung & Chung 2007, eqs. 19-30).
 
     u     = u_FNN + u_h                                   (eq. 21)
     u_FNN = Theta^T W(s1, s1_dot)                         (eq. 18)
@@ -24,10 +25,10 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ..params import ParamError
 from .base import Controller
 from .fnn import FuzzyNeuralNetwork
 from .surfaces import decoupled_surfaces, pair_indices, sat
+from ..params import ParamError
 
 _FNN_KEYS = ('fnn_terms_s1', 'fnn_terms_s1_dot', 'fnn_s1_range', 'fnn_s1_dot_range', 'fnn_width_scale')
 
@@ -88,7 +89,7 @@ class Dsmfnnc(Controller):
 
     # -- adaptation state ------------------------------------------------------------------------
     def reset(self) -> None:
-        """Filters and adaptation back to Theta(0) = 0 (or the loaded warm start), K_hat(0)."""
+        """Reset filters and adaptation back to Theta(0) = 0 (or the loaded warm start), K_hat(0)."""
         self.surf.reset()
         self.reset_adaptation()
 
@@ -109,8 +110,12 @@ class Dsmfnnc(Controller):
         os.replace(tmp, path)
 
     def load_weights(self, path: str) -> None:
-        """Warm start from a file written by ``save_weights``: the weights apply now and after every
-        ``reset_adaptation``.  Raises ValueError if the file does not fit this network."""
+        """
+        Warm start from a file written by ``save_weights``.
+
+        The weights apply now and after every
+        ``reset_adaptation``.  Raises ValueError if the file does not fit this network.
+        """
         try:
             with np.load(path) as data:
                 theta = np.array(data['theta'], dtype=float)

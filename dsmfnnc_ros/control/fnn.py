@@ -1,4 +1,5 @@
-"""Four-layer fuzzy-neural network of the paper (eqs. 14-18) and its adaptive law (eq. 28).
+"""
+Four-layer fuzzy-neural network of the paper (eqs. 14-18) and its adaptive law (eq. 28).
 
 Inputs (s1, s1_dot) (eq. 14); Gaussian memberships mu_ij = exp(-(x_i - c_ij)^2 / sigma_ij^2) with
 fixed centres evenly spaced on [-range_i, range_i] and widths = width_scale * spacing (eq. 15);
@@ -67,8 +68,12 @@ class FuzzyNeuralNetwork:
                 self.theta += self._dtheta
 
     def adapt(self, s1: float, b1_sign: float, eta_per_s: float, dt: float, theta_max: float) -> None:
-        """Theta_dot = -eta * sgn(b1) * s1 * W (eq. 28, sign corrected, see docs/control_law.md section 4.3),
-        integrated over dt with W from the last ``output``, then projected onto ||Theta|| <= theta_max."""
+        """
+        Adapt Theta over one step.
+
+        Theta_dot = -eta * sgn(b1) * s1 * W (eq. 28, sign corrected, see docs/control_law.md section 4.3),
+        integrated over dt with W from the last ``output``, then projected onto ||Theta|| <= theta_max.
+        """
         np.multiply(self.W, -eta_per_s * b1_sign * s1 * dt, out=self._dtheta)
         self.theta += self._dtheta
         norm = math.sqrt(float(self.theta.dot(self.theta)))

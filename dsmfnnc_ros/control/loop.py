@@ -1,4 +1,5 @@
-"""The control loop, ROS-free: what runs between a measurement and the force on the wire.
+"""
+The control loop, ROS-free: what runs between a measurement and the force on the wire.
 
 One ``ControlLoop`` serves the controller node (fed by ``/joint_states`` and its timer) and the offline
 simulator ``simulate()`` (fed by the sensor model at the sample times), so stale inputs, input guards,
@@ -22,8 +23,8 @@ measurement and the law is ``estimate``: today the identity.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields
+import math
 from typing import Any, Mapping, Sequence
 
 from .base import Controller
@@ -69,12 +70,14 @@ class LoopConfig:
 
 
 class JointStateReader:
-    """Turns a JointState's (names, positions, velocities) into the plant's state vector.
+    """
+    Turns a JointState's (names, positions, velocities) into the plant's state vector.
 
     ``joint_maps`` are the plant's ``JointMap`` (role, position_index, velocity_index); ``names`` maps a
     role ('cart', 'wedge') to the joint name to look for.  ``read`` returns (state, '') or (None, kind)
     with kind 'missing' (a joint is not in the message) or 'malformed' (array lengths differ from the
-    names, or a name appears twice).  Finiteness and plausibility are the loop's checks."""
+    names, or a name appears twice).  Finiteness and plausibility are the loop's checks.
+    """
 
     def __init__(self, joint_maps, names: Mapping[str, str]):
         self.joint_maps = tuple(joint_maps)
@@ -141,7 +144,7 @@ class ControlLoop:
         self._window_stale = 0
 
     def configure(self, config: LoopConfig) -> None:
-        """New loop parameters (live); the law's own gains go through ``controller.set_gains``."""
+        """Take new loop parameters (live); the law's own gains go through ``controller.set_gains``."""
         self.config = config
         self._limits = [(i, float(v)) for i, v in enumerate(config.state_abs_limits) if v > 0.0]
         self.reader.set_names({'cart': config.cart_joint, 'wedge': config.wedge_joint})
@@ -149,7 +152,7 @@ class ControlLoop:
     # -- inputs -------------------------------------------------------------------------------------
     def measure(self, names: Sequence[str], positions: Sequence[float], velocities: Sequence[float],
                 stamp_ns: float, now_ns: float) -> str:
-        """A JointState: matched by name, then ``measure_state``.  Returns '' or the rejection kind."""
+        """Take a JointState: matched by name, then ``measure_state``.  Returns '' or the rejection kind."""
         state, why = self.reader.read(names, positions, velocities)
         if state is None:
             self.counters[REJECTION_COUNTER[why]] += 1
@@ -157,10 +160,14 @@ class ControlLoop:
         return self.measure_state(state, stamp_ns, now_ns)
 
     def measure_state(self, state: Sequence[float], stamp_ns: float, now_ns: float) -> str:
-        """A state in plant order (SI) measured at ``stamp_ns``, arrived at ``now_ns``.  Rejected (counted,
+        """
+        Take a state in plant order (SI) measured at ``stamp_ns``, arrived at ``now_ns``.
+
+        Rejected (counted,
         never stepped, the previous state stays the latest): a non-finite entry, an entry beyond
         ``state_abs_limits``, and with ``state_stamp_check`` a stamp older than ``state_timeout_s`` or
-        ahead of ``now_ns`` by more than ``state_future_tolerance_s``.  Returns '' or the rejection kind."""
+        ahead of ``now_ns`` by more than ``state_future_tolerance_s``.  Returns '' or the rejection kind.
+        """
         why = ''
         for i in range(4):
             if not math.isfinite(state[i]):
@@ -189,14 +196,18 @@ class ControlLoop:
         return ''
 
     def estimate(self, state: Sequence[float], stamp_ns: float) -> list[float]:
-        """The state estimator between measurement and law (the identity for now)."""
+        """Estimate the state between measurement and law (the identity for now)."""
         return state if isinstance(state, list) else [float(v) for v in state]
 
     def set_actuator_enabled(self, enabled: bool) -> str:
-        """Whether the actuator applies the force (the CAN bridge's ``drive_enabled``).  While not, the law
+        """
+        Whether the actuator applies the force (the CAN bridge's ``drive_enabled``).
+
+        While not, the law
         holds its adaptation (``Controller.adaptation_hold``) and keeps commanding, so the drive can be
         re-armed.  Returns '' (no change), 'first_off' (off before it was ever on: a drive waiting for
-        commands), 'off' (counted in ``actuator_off_events``) or 'on'."""
+        commands), 'off' (counted in ``actuator_off_events``) or 'on'.
+        """
         enabled = bool(enabled)
         if enabled == self.actuator_enabled:
             return ''
@@ -281,9 +292,13 @@ class ControlLoop:
         return out
 
     def window(self) -> tuple[int, int]:
-        """(errors, stale events) since the previous call: core errors, non-finite forces and signals;
+        """
+        Return (errors, stale events) since the previous call.
+
+        Core errors, non-finite forces and signals;
         the times the state went stale (each answered with 0 N) - so a diagnostics window in which
-        anything went wrong says so even if it recovered before the report."""
+        anything went wrong says so even if it recovered before the report.
+        """
         w = (self._window_errors, self._window_stale)
         self._window_errors = self._window_stale = 0
         return w

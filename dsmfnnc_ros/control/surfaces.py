@@ -1,4 +1,5 @@
-"""Decoupled sliding surfaces (eqs. 2, 3, 12) and their design from a linearisation.
+"""
+Decoupled sliding surfaces (eqs. 2, 3, 12) and their design from a linearisation.
 
     s2 = c2 x_sub + x_sub_dot                      (eq. 3)
     z  = sigma sat(s2 / phi_z) z_max                (eq. 12, sigma = z_sign)
@@ -11,19 +12,23 @@ the requested poles: see docs/seesaw_analysis.md.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 
 import numpy as np
 
 
 def sat(v: float) -> float:
-    """sat(v) = clip(v, -1, 1) (eq. 13)."""
+    """
+    Saturate v to [-1, 1] (eq. 13).
+
+    sat(v) = clip(v, -1, 1).
+    """
     return -1.0 if v < -1.0 else (1.0 if v > 1.0 else v)
 
 
 def pair_indices(main_pair: int) -> tuple[int, int, int, int]:
-    """(main position, main velocity, sub position, sub velocity) indices into the plant state."""
+    """Return the (main position, main velocity, sub position, sub velocity) indices into the plant state."""
     return (0, 1, 2, 3) if main_pair == 0 else (2, 3, 0, 1)
 
 
@@ -71,11 +76,13 @@ class SurfaceDesign:
 
 
 def design_decoupled_surface(A: np.ndarray, B: np.ndarray, poles, main_pair: int) -> SurfaceDesign:
-    """Choose c1, c2 and k so that the linear-region surface has sliding poles ``poles`` (3 values).
+    """
+    Choose c1, c2 and k so that the linear-region surface has sliding poles ``poles`` (3 values).
 
     The numerator of C (sI - A)^-1 B is linear in C; with the main-velocity coefficient fixed to 1
     the three others follow from matching it to (C B) * prod(s - p).  Raises ValueError if the
-    result is not a decoupled surface (needs c1 > 0 and c2 > 0)."""
+    result is not a decoupled surface (needs c1 > 0 and c2 > 0).
+    """
     poles = np.asarray(poles, dtype=complex)
     if poles.shape != (3,) or (poles.real >= 0).any():
         raise ValueError('need three poles with negative real part')

@@ -1,7 +1,8 @@
-"""``dsmfnnc-experiment``: closed-loop simulations with the same plant and control code as the nodes.
+r"""
+``dsmfnnc-experiment``: closed-loop simulations with the same plant and control code as the nodes.
 
-    dsmfnnc-experiment --plant seesaw_lagrange --controller dsmfnnc \\
-        [--x0 X,XDOT,THETA,THETADOT] [--t-final S] [--param NAME=VALUE ...] \\
+    dsmfnnc-experiment --plant seesaw_lagrange --controller dsmfnnc \
+        [--x0 X,XDOT,THETA,THETADOT] [--t-final S] [--param NAME=VALUE ...] \
         [--gain NAME=VALUE ...] [--disturbance SPEC] [--out DIR]
     dsmfnnc-experiment --reproduce DIR      # the paper's comparison + the robustness grid
 
@@ -20,16 +21,15 @@ import math
 import os
 import sys
 
+from dsmfnnc_ros.models import make_plant, PLANTS
+from dsmfnnc_ros.models.disturbance import parse_disturbance
+from dsmfnnc_ros.models.sensor import SensorModel
 import numpy as np
 
-from dsmfnnc_ros.models.disturbance import parse_disturbance
-from dsmfnnc_ros.models import PLANTS, make_plant
-from dsmfnnc_ros.models.sensor import SensorModel
-
-from ..control import SIGNAL_NAMES, build_controller
-from ..params import CONTROLLER_SPECS, LAWS, ParamError, parse_text_value
-from .presets import T_FINAL_S, preset
+from .presets import preset, T_FINAL_S
 from .simulate import SimConfig, simulate
+from ..control import build_controller, SIGNAL_NAMES
+from ..params import CONTROLLER_SPECS, LAWS, ParamError, parse_text_value
 
 
 class UsageError(Exception):
@@ -42,11 +42,11 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = _Parser(prog='dsmfnnc-experiment', description=__doc__.splitlines()[0])
+    ap = _Parser(prog='dsmfnnc-experiment', description=__doc__.strip().splitlines()[0])
     ap.add_argument('--plant', default='seesaw_lagrange', help=f'one of {", ".join(PLANTS)}')
     ap.add_argument('--controller', default='dsmfnnc', help=f'one of {", ".join(LAWS)}')
     ap.add_argument('--x0', help="initial state in the plant's order, SI, comma separated "
-                    '(default: the paper\'s initial state)')
+                    "(default: the paper's initial state)")
     ap.add_argument('--t-final', type=float, default=None,
                     help='simulated time, s (default: per plant, as in the reproduction: '
                     + ', '.join(f'{p} {t:g}' for p, t in T_FINAL_S.items()) + ')')
@@ -80,7 +80,8 @@ def _looks_negative(token: str) -> bool:
 
 
 def join_negative_values(parser: argparse.ArgumentParser, argv: list[str]) -> list[str]:
-    """Rewrite ``--opt -VALUE`` as ``--opt=-VALUE`` for every option that takes a value.
+    """
+    Rewrite ``--opt -VALUE`` as ``--opt=-VALUE`` for every option that takes a value.
 
     argparse reads a token starting with '-' as an option unless it matches its own negative-number
     pattern (which a comma list such as -0.2,0,0.12,0 does not), and then fails with "expected one
@@ -219,9 +220,13 @@ def run_single(args) -> tuple[dict, float]:
 
 
 def summary_line(m: dict, t_final_s: float | None = None) -> str:
-    """One line of key=value pairs.  A violated limit or a divergence is listed under violations=; a run
+    """
+    One line of key=value pairs.
+
+    A violated limit or a divergence is listed under violations=; a run
     that violated nothing but ended with a state outside its settling band says 'not settled within
-    T s' and names those states (the simulated time may have been too short; a longer --t-final tells)."""
+    T s' and names those states (the simulated time may have been too short; a longer --t-final tells).
+    """
     ts = m['settling_time_s']
     line = (f"stable={m['stable']} settling_time_s={'none' if ts is None else f'{ts:.3f}'} "
             f"max_abs_force_n={m['max_abs_force_n']:.3f} tv_force={m['tv_force']:.2f} itae={m['itae']:.4f}")

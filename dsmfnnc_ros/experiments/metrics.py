@@ -7,8 +7,12 @@ import numpy as np
 
 
 def settling_time(t: np.ndarray, e: np.ndarray, band: float) -> float | None:
-    """Time of the last entry into |e| <= band, staying until the end (t[0] if never outside); None if it
-    ends outside."""
+    """
+    Return the time of the last entry into |e| <= band, staying until the end.
+
+    t[0] if never outside; None if it
+    ends outside.
+    """
     inside = np.abs(e) <= band
     if inside.size == 0 or not inside[-1]:
         return None

@@ -1,4 +1,5 @@
-"""Per-plant controller configurations for the offline experiments (parameter names of the schema).
+"""
+Per-plant controller configurations for the offline experiments (parameter names of the schema).
 
 ``seesaw_lagrange`` uses the shipped defaults of ``dsmfnnc_ros.params`` unchanged (the ROS
 controller's configuration).  The paper plants get their pairing, signs and gains here; where the

@@ -1,6 +1,10 @@
-"""Reproduction mode of ``dsmfnnc-experiment``: every plant from the paper's initial state with all
+"""
+Reproduction mode of ``dsmfnnc-experiment``.
+
+Every plant from the paper's initial state with all
 five controllers (one figure per plant), the Lagrangian seesaw robustness grid (I x B and a 0.5 N
-disturbance) for every controller, and one markdown table of the metrics (results.md)."""
+disturbance) for every controller, and one markdown table of the metrics (results.md).
+"""
 from __future__ import annotations
 
 import os
@@ -8,16 +12,15 @@ import platform
 import tempfile
 import time
 
+from dsmfnnc_ros.models import make_plant, PLANTS
+from dsmfnnc_ros.models.sensor import SensorModel
 import numpy as np
 
-from dsmfnnc_ros.models import PLANTS, make_plant
-from dsmfnnc_ros.models.sensor import SensorModel
-
+from .plots import plot_comparison
+from .presets import preset, T_FINAL_S
+from .simulate import SimConfig, simulate
 from ..control import build_controller
 from ..params import LAWS
-from .plots import plot_comparison
-from .presets import T_FINAL_S, preset
-from .simulate import SimConfig, simulate
 
 GRID_I = (0.08, 0.15, 0.25)
 GRID_B = (2.0, 5.0, 10.0)
@@ -35,8 +38,12 @@ def run_case(plant_name, law, overrides=None, disturbance='none', sensor=None, d
 
 
 def warm_start_runs(plant_name, overrides, n_runs):
-    """Metrics of n_runs consecutive DSMFNNC runs, each (after the first) warm-started from the weights
-    the previous run ended with."""
+    """
+    Return the metrics of n_runs consecutive DSMFNNC runs.
+
+    Each run (after the first) is warm-started from the weights
+    the previous run ended with.
+    """
     nominal = make_plant(plant_name)
     plant = make_plant(plant_name, **overrides)
     out, weights = [], None
@@ -72,9 +79,9 @@ def reproduce(out_dir: str) -> str:
              'means not settled by the end, a limit violated (track end) or divergence.  Control at 500 Hz',
              '(zero-order hold), RK4 physics at 2 kHz, |u| limited as each plant states.', '']
     # -- 1. the paper's comparison -----------------------------------------------------------------------
-    lines += ['## 1. Every plant from the paper\'s initial state', '',
-              '| plant | x0 | controller | settling [s] | max abs u | TV(u) | ITAE | max abs cart | max abs angle [deg] | '
-              'tilt-stop contacts | violations |',
+    lines += ["## 1. Every plant from the paper's initial state", '',
+              '| plant | x0 | controller | settling [s] | max abs u | TV(u) | ITAE | max abs cart | '
+              'max abs angle [deg] | tilt-stop contacts | violations |',
               '|---|---|---|---|---|---|---|---|---|---|---|']
     for plant_name in PLANTS:
         plant = make_plant(plant_name)
@@ -89,7 +96,7 @@ def reproduce(out_dir: str) -> str:
                          f"{_fmt(np.degrees(m['max_abs_angle_rad']) if 'max_abs_angle_rad' in m else None, 1)} | "
                          f"{len(m['contacts'])} | {'; '.join(m['limit_violations']) or '—'} |")
         plot_comparison(os.path.join(out_dir, f'{plant_name}.png'), plant, results,
-                        f'{plant_name} from the paper\'s initial state')
+                        f"{plant_name} from the paper's initial state")
     lines += ['', 'Figures: ' + ', '.join(f'[{p}]({p}.png)' for p in PLANTS) + '.', '']
     # -- 2. robustness on the physical model -----------------------------------------------------------
     lines += ['## 2. Robustness on the Lagrangian seesaw (same gains, nominal-model baselines)', '',
@@ -98,7 +105,7 @@ def reproduce(out_dir: str) -> str:
               f'the truth changes.  "dist" = nominal plant with d(t) = {DISTURBANCE} N on the drive force.  '
               'A `*` marks a run in which the wedge touched a tilt stop (a contact the rig is built for, not '
               'counted as a violation).', '']
-    cases = [(f'I={I:g} B={B:g}', {'I': I, 'B': B}, 'none') for I in GRID_I for B in GRID_B]
+    cases = [(f'I={I:g} B={B:g}', {'I': I, 'B': B}, 'none') for I in GRID_I for B in GRID_B]  # noqa: E741
     cases.append(('dist', {}, DISTURBANCE))
     lines.append('| controller | ' + ' | '.join(c[0] for c in cases) + ' | worst |')
     lines.append('|---|' + '---|' * (len(cases) + 1))
@@ -115,7 +122,7 @@ def reproduce(out_dir: str) -> str:
     nominal = {law: run_case('seesaw_lagrange', law).metrics['settling_time_s'] for law in ('dsmfnnc', 'lqr')}
     ratio = (nominal['dsmfnnc'] / nominal['lqr']) if nominal['dsmfnnc'] and nominal['lqr'] else None
     lines += ['', f"**DSMFNNC vs LQR, nominal:** {_fmt(nominal['dsmfnnc'])} s vs {_fmt(nominal['lqr'])} s "
-              f"(ratio {_fmt(ratio)}); **worst case over the grid and the disturbance:** DSMFNNC "
+              f'(ratio {_fmt(ratio)}); **worst case over the grid and the disturbance:** DSMFNNC '
               f"{_fmt(worst['dsmfnnc']) if worst['dsmfnnc'] else 'fail'} s, LQR "
               f"{_fmt(worst['lqr']) if worst['lqr'] else 'fail'}.", '']
     # -- 3. sensor realism ---------------------------------------------------------------------------------
@@ -126,13 +133,13 @@ def reproduce(out_dir: str) -> str:
                                  ('quantisation + noise + one-sample delay', enc, 1)):
         m = run_case('seesaw_lagrange', 'dsmfnnc', sensor=sensor, delay=delay).metrics
         lines.append(f'| {label} | {_settle_cell(m)} | {m["tv_force"]:.1f} |')
-    lines += ['', 'Quantisation: cart 1/20000 m, wedge 2π/16384 rad (the rig\'s encoders); velocity noise '
+    lines += ['', "Quantisation: cart 1/20000 m, wedge 2π/16384 rad (the rig's encoders); velocity noise "
               'σ = 0.002 (m/s, rad/s).', '']
     # -- 4. warm start ------------------------------------------------------------------------------------
     lines += ['## 4. Warm start: the next run starts where the last one stopped', '',
-              'DSMFNNC on the grid\'s slowest case (I = 0.25, B = 2), three runs in a row from the same initial '
+              "DSMFNNC on the grid's slowest case (I = 0.25, B = 2), three runs in a row from the same initial "
               'state; runs 2 and 3 load the FNN weights and K̂ the previous run saved '
-              '(`--weights-out` / `--weights-in`, the controller node\'s `weights_file`).', '',
+              "(`--weights-out` / `--weights-in`, the controller node's `weights_file`).", '',
               '| run | Θ(0) | settling [s] |', '|---|---|---|']
     for i, m in enumerate(warm_start_runs('seesaw_lagrange', {'I': 0.25, 'B': 2.0}, 3), start=1):
         lines.append(f"| {i} | {'0' if i == 1 else f'from run {i - 1}'} | {_settle_cell(m)} |")

@@ -1,4 +1,7 @@
-"""Closed-loop simulator: fixed-step RK4 physics with sub-steps, zero-order-hold control at the
+"""
+Closed-loop simulator.
+
+Fixed-step RK4 physics with sub-steps, zero-order-hold control at the
 controller rate, optional sensor noise/quantisation, a one-sample measurement delay and an actuator
 outage (a tripped drive: no force applied while the controller keeps stepping).
 
@@ -7,15 +10,15 @@ trajectory and the metrics of docs/control_law.md section 8.1 (see ``metrics.py`
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
+import math
 
 import numpy as np
 
+from .metrics import compute_metrics
 from ..control.loop import ControlLoop, LoopConfig
 from ..models.disturbance import parse_disturbance
 from ..models.sensor import SensorModel
-from .metrics import compute_metrics
 
 
 @dataclass
@@ -27,8 +30,8 @@ class SimConfig:
     sensor: SensorModel | None = None  # anything with measure(x) -> measured state, or None for no sample
     delay_samples: int = 0             # 0 or 1: the controller sees the previous sample's measurement
     actuator_off: tuple[float, float] | None = None   # [t0, t1) s: the drive applies no force
-    hold_adaptation_when_off: bool = True   # meanwhile Controller.adaptation_hold, as the node does when
-                                            # the CAN bridge reports the drive disabled
+    # meanwhile Controller.adaptation_hold, as the node does when the CAN bridge reports the drive disabled
+    hold_adaptation_when_off: bool = True
 
     def check(self) -> None:
         if not (math.isfinite(self.t_final_s) and self.t_final_s > 0):
@@ -63,11 +66,15 @@ class SimResult:
 
 
 def simulate(plant, controller, x0, cfg: SimConfig | None = None, loop_config: LoopConfig | None = None) -> SimResult:
-    """Closed loop of ``plant`` and ``controller`` from ``x0``, stepped by the ``ControlLoop`` the controller
+    """
+    Simulate the closed loop of ``plant`` and ``controller`` from ``x0``.
+
+    Stepped by the ``ControlLoop`` the controller
     node uses.  Sample k is measured at t_k = k / control_rate_hz and handed to the loop with stamp and
     arrival t_k (with ``delay_samples`` = 1: sample k-1 at tick k, stamp and arrival t_(k-1)); the loop then
     ticks at t_k.  The loop's parameters: ``loop_config``, by default from the controller's gains at
-    ``control_rate_hz``."""
+    ``control_rate_hz``.
+    """
     cfg = cfg or SimConfig()
     cfg.check()
     x = np.array(x0, dtype=float)
@@ -123,7 +130,11 @@ def simulate(plant, controller, x0, cfg: SimConfig | None = None, loop_config: L
                     contacts.append((float(t + (j + 1) * h), name))
         if not np.isfinite(x).all() or np.abs(x).max() > 1e6:
             diverged = True
-            X = X[:k + 1]; U = U[:k + 1]; D = D[:k + 1]; S = S[:k + 1]; T = T[:k + 1]
+            X = X[:k + 1]
+            U = U[:k + 1]
+            D = D[:k + 1]
+            S = S[:k + 1]
+            T = T[:k + 1]
             break
     result = SimResult(t=T, x=X, u=U, d=D, signals=S, contacts=contacts, diverged=diverged,
                        loop_counters=dict(loop.counters))

@@ -1,4 +1,5 @@
-"""Ball and beam (the paper's eq. 40).
+"""
+Ball and beam (the paper's eq. 40).
 
 State (phi, phi_dot, r, r_dot): beam angle (rad), its rate, ball position along the beam (m) and
 velocity.  The input u is the beam's angular acceleration (rad/s^2), as in the paper; d (rad/s^2)
@@ -9,8 +10,8 @@ adds to it.  B = M/(Jb/R^2 + M) = 0.7143 for a solid ball.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 
 import numpy as np
 

@@ -1,4 +1,5 @@
-"""Common plant interface: parameters, dynamics, contacts, linearisation, fixed-step RK4.
+"""
+Common plant interface: parameters, dynamics, contacts, linearisation, fixed-step RK4.
 
 Every plant is a fourth-order system in the paper's form (eq. 1): two second-order pairs
 ``(x1, x2)`` and ``(x3, x4)`` with ``x2 = d(x1)/dt`` and ``x4 = d(x3)/dt``, one scalar input ``u``
@@ -9,8 +10,8 @@ derivative works on Python floats.
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
+import math
 from typing import ClassVar, Sequence
 
 import numpy as np
@@ -18,7 +19,8 @@ import numpy as np
 
 @dataclass(frozen=True)
 class JointMap:
-    """How a plant pair is published as a ROS joint.
+    """
+    How a plant pair is published as a ROS joint.
 
     ``role`` is ``'cart'`` (prismatic, published under the ``cart_joint`` name) or ``'wedge'``
     (revolute, published under ``wedge_joint``); ``position_index``/``velocity_index`` index the
@@ -32,7 +34,8 @@ class JointMap:
 
 @dataclass(frozen=True)
 class Contact:
-    """A one-sided stop on a position state: the state rests on it and does not pass through.
+    """
+    A one-sided stop on a position state: the state rests on it and does not pass through.
 
     ``limit`` is the absolute position of the stop (symmetric, ±limit), in the state's unit.
     Hitting it is plastic: the velocity into the stop is removed.
@@ -45,8 +48,12 @@ class Contact:
 
 
 class Plant:
-    """Base class.  Subclasses define ``Params`` (a frozen dataclass), the class attributes below,
-    ``free_accelerations`` and, where they have one, an analytic ``linearize``."""
+    """
+    Base class.
+
+    Subclasses define ``Params`` (a frozen dataclass), the class attributes below,
+    ``free_accelerations`` and, where they have one, an analytic ``linearize``.
+    """
 
     name: ClassVar[str]
     state_names: ClassVar[tuple[str, str, str, str]]
@@ -88,11 +95,11 @@ class Plant:
 
     @property
     def force_limit_n(self) -> float:
-        """Actuator saturation |u| <= force_limit_n (unit: ``input_unit``)."""
+        """Return the actuator saturation |u| <= force_limit_n, in the unit ``input_unit``."""
         return float(self.params.force_limit)
 
     def x0_paper(self) -> np.ndarray:
-        """The paper's initial state for this plant (plant state order, SI)."""
+        """Return the paper's initial state for this plant (plant state order, SI)."""
         raise NotImplementedError
 
     def settle_bands(self) -> dict[int, float]:
@@ -104,9 +111,11 @@ class Plant:
         raise NotImplementedError
 
     def _constrained_accelerations(self, x, u, d, blocked: tuple[bool, bool]) -> tuple[float, float]:
-        """Accelerations while the pairs flagged in ``blocked`` rest on a stop (their acceleration is 0).
+        """
+        Accelerations while the pairs flagged in ``blocked`` rest on a stop (their acceleration is 0).
 
-        Default: just zero the blocked pair (exact for decoupled pairs); coupled plants override."""
+        Default: just zero the blocked pair (exact for decoupled pairs); coupled plants override.
+        """
         a2, a4 = self.free_accelerations(x, u, d)
         return (0.0 if blocked[0] else a2), (0.0 if blocked[1] else a4)
 
@@ -129,9 +138,11 @@ class Plant:
         return np.array((x[1], a2, x[3], a4))
 
     def apply_contacts(self, x: np.ndarray) -> list[str]:
-        """Project x onto the admissible set after an integration step (plastic impact).
+        """
+        Project x onto the admissible set after an integration step (plastic impact).
 
-        Returns the names of the contacts that are active (resting or hit)."""
+        Returns the names of the contacts that are active (resting or hit).
+        """
         active = []
         for c in self.contacts:
             p = x[c.position_index]
@@ -144,8 +155,12 @@ class Plant:
         return active
 
     def _impact(self, x: np.ndarray, contact: Contact) -> None:
-        """Plastic impact on ``contact``: remove the velocity into the stop (in place).  Coupled plants
-        override this to conserve the momentum the stop's impulse does not act on."""
+        """
+        Plastic impact on ``contact``: remove the velocity into the stop (in place).
+
+        Coupled plants
+        override this to conserve the momentum the stop's impulse does not act on.
+        """
         x[contact.velocity_index] = 0.0
 
     def rk4_step(self, x: np.ndarray, u: float, d: float, h: float) -> np.ndarray:
@@ -160,23 +175,29 @@ class Plant:
         return out
 
     def input_gain(self, x: Sequence[float], a0: tuple[float, float] | None = None) -> tuple[float, float]:
-        """(d(dx2/dt)/du, d(dx4/dt)/du) at x, ignoring saturation and contacts (plants are affine in u);
-        ``a0``: the free accelerations at u = d = 0 if the caller has them already."""
+        """
+        Return the input gains (d(dx2/dt)/du, d(dx4/dt)/du) at x.
+
+        At x, ignoring saturation and contacts (plants are affine in u);
+        ``a0``: the free accelerations at u = d = 0 if the caller has them already.
+        """
         if a0 is None:
             a0 = self.free_accelerations(x, 0.0, 0.0)
         a1 = self.free_accelerations(x, 1.0, 0.0)
         return a1[0] - a0[0], a1[1] - a0[1]
 
     def affine_terms(self, x: Sequence[float]) -> tuple[tuple[float, float], tuple[float, float]]:
-        """The control-affine form of the free dynamics at x (eq. 1): dx2/dt = f1 + b1 u, dx4/dt = f2 + b2 u.
+        """
+        Return the control-affine form of the free dynamics at x (eq. 1): dx2/dt = f1 + b1 u, dx4/dt = f2 + b2 u.
 
         Returns ``((f1, f2), (b1, b2))``: the drift at u = d = 0 and the input gain, what the model-based
-        laws (DSMC's equivalent control, eq. 9) need from the nominal model."""
+        laws (DSMC's equivalent control, eq. 9) need from the nominal model.
+        """
         f = self.free_accelerations(x, 0.0, 0.0)
         return f, self.input_gain(x, f)
 
     def numeric_linearization(self, eps: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
-        """(A, B) at the origin by central finite differences of the free dynamics."""
+        """Return (A, B) at the origin by central finite differences of the free dynamics."""
         def f(x, u):
             a2, a4 = self.free_accelerations(x, u, 0.0)
             return np.array((x[1], a2, x[3], a4))
@@ -190,7 +211,7 @@ class Plant:
         return A, B
 
     def linearize(self) -> tuple[np.ndarray, np.ndarray]:
-        """(A, B) of the free dynamics at the origin; analytic where the subclass provides it."""
+        """Return (A, B) of the free dynamics at the origin; analytic where the subclass provides it."""
         return self.numeric_linearization()
 
     def limit_violations(self, x: Sequence[float]) -> list[str]:

@@ -1,4 +1,5 @@
-"""Cart-pole (the paper's eq. 36), re-derived by Lagrange.
+"""
+Cart-pole (the paper's eq. 36), re-derived by Lagrange.
 
 State (theta, theta_dot, x, x_dot) as in the paper: pole angle from upright (rad, + leaning toward
 +x), its rate, cart position (m) and velocity.  Pole of half length L, uniform (inertia about the
@@ -12,8 +13,8 @@ in docs/control_law.md section 6.2: the paper's minus is the opposite angle conv
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 
 import numpy as np
 
@@ -54,7 +55,7 @@ class CartPole(Plant):
         return th_dd, x_dd
 
     def energy(self, x) -> float:
-        """Mechanical energy (J) for u = d = 0 (pole CoM at x + L sin th, height L cos th)."""
+        """Return the mechanical energy in J for u = d = 0 (pole CoM at x + L sin th, height L cos th)."""
         p = self.params
         th, om, _, v = x
         vx = v + p.L * om * math.cos(th)

@@ -1,4 +1,5 @@
-"""Disturbance signals d(t) from a one-line spec, shared by the simulator, the CLI and sim_plant.
+"""
+Disturbance signals d(t) from a one-line spec, shared by the simulator, the CLI and sim_plant.
 
 Spec grammar (units are the plant's disturbance unit, time in s):
     none                      d = 0

@@ -1,4 +1,5 @@
-"""Seesaw (inverted wedge with a motorised cart), derived by Lagrange from first principles.
+"""
+Seesaw (inverted wedge with a motorised cart), derived by Lagrange from first principles.
 
 State (x, x_dot, theta, theta_dot): cart position along the track (m, + toward the right end),
 wedge angle (rad, + when the right end goes down).  The drive force u acts between cart and track
@@ -14,13 +15,12 @@ has +r1/I).  See docs/seesaw_analysis.md.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 
 import numpy as np
 
 from .base import Contact, JointMap, Plant
-
 
 #: the paper's experiment (Fig. 17): x = 0.25 m, theta = -10 deg, at rest
 X0_PAPER = (0.25, 0.0, math.radians(-10.0), 0.0)
@@ -88,11 +88,13 @@ class SeesawLagrange(Plant):
         return 0.0, th_dd
 
     def _impact(self, x, contact) -> None:
-        """Plastic impact that conserves the generalised momentum the stop does not act on.
+        """
+        Plastic impact that conserves the generalised momentum the stop does not act on.
 
         Tilt stop (impulse on theta only): p_x = m (x' + r1 th') is conserved, so x'+ = x'- + r1 th'-.
         Track end (impulse on x only): p_th = m r1 x' + (I + m r1^2 + m x^2) th' is conserved, so
-        th'+ = th'- + m r1 x'- / (I + m r1^2 + m x^2)."""
+        th'+ = th'- + m r1 x'- / (I + m r1^2 + m x^2).
+        """
         p = self.params
         if contact.position_index == 2:
             x[1] += p.r1 * x[3]
@@ -102,7 +104,7 @@ class SeesawLagrange(Plant):
             x[1] = 0.0
 
     def energy(self, x) -> float:
-        """Total mechanical energy (J); conserved when u = d = B = mu = 0 and no stop is touched."""
+        """Return the total mechanical energy in J; conserved when u = d = B = mu = 0 and no stop is touched."""
         p = self.params
         pos, vel, th, om = x
         kinetic = 0.5 * p.m * ((vel + p.r1 * om) ** 2 + (pos * om) ** 2) + 0.5 * p.I * om * om

@@ -1,4 +1,7 @@
-"""Seesaw as printed in the paper (eq. 48), same state order and sign convention as
+"""
+Seesaw as printed in the paper (eq. 48).
+
+Same state order and sign convention as
 ``seesaw_lagrange``: (x, x_dot, theta, theta_dot).
 
     m x'' = u + d + m g sin th - B x'

@@ -1,15 +1,21 @@
-"""Sensor model shared by the offline simulator and the sim_plant node: additive Gaussian noise and
-encoder quantisation on the position states, velocities by the plant (noise only)."""
+"""
+Sensor model shared by the offline simulator and the sim_plant node.
+
+Additive Gaussian noise and
+encoder quantisation on the position states, velocities by the plant (noise only).
+"""
 from __future__ import annotations
 
 import numpy as np
 
 
 class SensorModel:
-    """``measure(x)`` -> what a sensor reports for the true state x (plant order).
+    """
+    ``measure(x)`` -> what a sensor reports for the true state x (plant order).
 
     position_quantum: per-state quantum (0 = none), e.g. 1/20000 m for the cart encoder;
-    noise_std: per-state standard deviation of additive white noise (0 = none)."""
+    noise_std: per-state standard deviation of additive white noise (0 = none).
+    """
 
     def __init__(self, position_quantum=(0.0, 0.0, 0.0, 0.0), noise_std=(0.0, 0.0, 0.0, 0.0), seed: int = 0):
         self.quantum = np.asarray(position_quantum, dtype=float)
@@ -34,9 +40,13 @@ class SensorModel:
 
 
 class ReplaySensor:
-    """Recorded measurements instead of a sensor: ``measure(x)`` ignores the true state and returns the next
+    """
+    Recorded measurements instead of a sensor.
+
+    ``measure(x)`` ignores the true state and returns the next
     recorded sample (plant order), or None where the record has none (a gap: the loop gets no state then).
-    Replays a recorded run offline, faults and all, through ``simulate()``'s loop."""
+    Replays a recorded run offline, faults and all, through ``simulate()``'s loop.
+    """
 
     def __init__(self, samples):
         self.samples = list(samples)

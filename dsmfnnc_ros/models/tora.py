@@ -1,4 +1,5 @@
-"""TORA, translational oscillator with a rotational actuator (the paper's eqs. 41-44), normalised.
+"""
+TORA, translational oscillator with a rotational actuator (the paper's eqs. 41-44), normalised.
 
 State (x1, x2, x3, x4) as in the paper: x1 = xi + eps sin(theta), x2 = its rate (xi the normalised
 cart position), x3 = theta (rotor angle, rad), x4 = its rate.  Input u: normalised rotor torque;
@@ -12,8 +13,8 @@ extracted text shows a leading minus that the derivation does not give.)
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 
 import numpy as np
 

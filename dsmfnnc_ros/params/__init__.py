@@ -1,4 +1,5 @@
-"""Every parameter schema of the package, one module per node kind, in one form (``schema.ParamSpec``).
+"""
+Every parameter schema of the package, one module per node kind, in one form (``schema.ParamSpec``).
 
 - ``controller``: the law, the control loop and the controller node (``dsmfnnc_controller``);
 - ``sim_plant``: the simulated plant node (``seesaw_sim``) and the plant parameters ``plant_params.<field>``;
@@ -12,11 +13,10 @@ from typing import Any, Iterable, Mapping
 
 from . import schema
 from .can_bridge import BRIDGE_PARAMS
-from .controller import (ALL_SPECS, CONTROLLER_PARAMS, CONTROLLER_SPECS, LAWS, NODE_PARAMS, NODE_SPECS,
-                         PLANT_NAMES)
+from .controller import ALL_SPECS, CONTROLLER_PARAMS, CONTROLLER_SPECS, LAWS, NODE_PARAMS, NODE_SPECS, PLANT_NAMES
 from .rig_emulator import EMULATOR_PARAMS
-from .schema import (APPLY, KINDS, TYPES, ParamError, ParamSpec, double_spec, joint_name_problem, markdown_table,
-                     parse_text_value, specs_by_name, string_spec, topic_name_problem)
+from .schema import (APPLY, double_spec, joint_name_problem, KINDS, markdown_table, ParamError, ParamSpec,
+                     parse_text_value, specs_by_name, string_spec, topic_name_problem, TYPES)
 from .sim_plant import SIM_PARAMS
 
 #: every schema by node kind, in the order of the docs' tables

@@ -1,7 +1,7 @@
 """``python -m dsmfnnc_ros.params [controller|sim_plant|can_bridge|rig_emulator]``: a schema's markdown table."""
 import sys
 
-from . import SCHEMAS, markdown_table
+from . import markdown_table, SCHEMAS
 
 if __name__ == '__main__':
     for name in sys.argv[1:] or list(SCHEMAS):

@@ -1,4 +1,7 @@
-"""Schema of the ``can_bridge`` node (``seesaw_can_bridge``): the shared bus and frame parameters plus the
+"""
+Schema of the ``can_bridge`` node (``seesaw_can_bridge``).
+
+The shared bus and frame parameters plus the
 bridge's own.  ``restart`` parameters are read-only (the bridge is not a lifecycle node).
 
 ``python -m dsmfnnc_ros.params can_bridge`` prints the table of docs/can.md.
@@ -6,10 +9,9 @@ bridge's own.  ``restart`` parameters are read-only (the bridge is not a lifecyc
 from __future__ import annotations
 
 from .can_common import BUS_PARAMS, FRAME_PARAMS
-from .schema import ParamSpec, specs_by_name
 from .schema import double_spec as _d
+from .schema import ParamSpec, specs_by_name
 from .schema import string_spec as _s
-
 
 BRIDGE_ONLY: tuple[ParamSpec, ...] = (
     _s('cart_joint', 'cart_joint', 'joint name of the cart in /joint_states (m, m/s)', apply='restart',
@@ -41,9 +43,9 @@ BRIDGE_ONLY: tuple[ParamSpec, ...] = (
     _d('max_sample_age_s', 0.03, 'an encoder sample that reached the bridge more than this after it was '
        'measured (age = arrival - stamp on the host clock: a backlog in the adapter or the tty after a '
        'reconnect, a stalled bridge) is not published on /joint_states and counted as encoder_samples_late; '
-       'the controller then sees no fresh state rather than an old one.  Above an adapter\'s batching '
-       'delay (USB adapters: a few ms), well below the controller\'s state_timeout_s (0 disables)', 's', min=0.0, max=1.0,
-       group='safety'),
+       "the controller then sees no fresh state rather than an old one.  Above an adapter's batching "
+       "delay (USB adapters: a few ms), well below the controller's state_timeout_s (0 disables)", 's',
+       min=0.0, max=1.0, group='safety'),
     _d('velocity_bandwidth_hz', 40.0, 'bandwidth of the filtered differentiator (counts -> velocity)', 'Hz',
        min=0.1, max=1000.0, apply='restart', group='velocity'),
     _d('velocity_reset_gap_s', 0.1, 'gap between encoder frames beyond which the differentiator restarts',

@@ -1,4 +1,7 @@
-"""The parameters both ends of the CAN link share (``can_bridge`` and ``rig_emulator``): bus, DBC frame
+"""
+The parameters both ends of the CAN link share (``can_bridge`` and ``rig_emulator``).
+
+Bus, DBC frame
 map, signal names and scales, defined once; the two schemas (``can_bridge.py``, ``rig_emulator.py``)
 add their own.  All apply at the next start of the process (``restart``: read-only on the bridge).
 """
@@ -9,8 +12,8 @@ from typing import Any
 
 import yaml
 
-from .schema import ParamError, ParamSpec
 from .schema import double_spec as _d
+from .schema import ParamError, ParamSpec
 from .schema import string_spec as _s
 
 WEDGE_COUNTS_PER_RAD = 4096 * 4 / (2 * math.pi)
@@ -71,10 +74,8 @@ FRAME_PARAMS: tuple[ParamSpec, ...] = (
 )
 
 
-
-
 def parse_mapping(name: str, text: str) -> dict[str, Any]:
-    """A YAML/JSON mapping given as a string parameter (``bus_kwargs``, ``plant_params``)."""
+    """Parse a YAML/JSON mapping given as a string parameter (``bus_kwargs``, ``plant_params``)."""
     if text is None or str(text).strip() == '':
         return {}
     try:

@@ -1,4 +1,5 @@
-"""Schema of the ``controller`` node (``dsmfnnc_controller``): the law, the loop and the node.
+"""
+Schema of the ``controller`` node (``dsmfnnc_controller``): the law, the loop and the node.
 
 ``CONTROLLER_PARAMS`` are what ``build_controller`` and the ROS-free ``ControlLoop`` read (also
 ``dsmfnnc-experiment --gain NAME=VALUE``); ``NODE_PARAMS`` are the node's own.  Both are documented in
@@ -6,8 +7,8 @@ the README's table (``python -m dsmfnnc_ros.params controller`` prints it).
 """
 from __future__ import annotations
 
+from .schema import double_spec, ParamSpec, specs_by_name
 from ..models import PLANTS
-from .schema import ParamSpec, double_spec, specs_by_name
 
 _d = double_spec
 
@@ -34,11 +35,11 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('state_stamp_check', 'bool', True,
               'judge the freshness of a joint state by its header.stamp (the measurement time) as well as by its '
               'arrival: a state whose stamp is older than state_timeout_s is rejected (rejected_old_stamp), one '
-              'stamped more than state_future_tolerance_s ahead of this node\'s clock is rejected '
-              '(rejected_future_stamp).  Needs the source\'s clock synchronised with this node\'s (same host, '
+              "stamped more than state_future_tolerance_s ahead of this node's clock is rejected "
+              "(rejected_future_stamp).  Needs the source's clock synchronised with this node's (same host, "
               'NTP/PTP, or sim time); false: by arrival only, for a source whose clock is not synchronised',
               group='safety'),
-    _d('state_future_tolerance_s', 0.01, 'largest lead of a joint state\'s stamp over this node\'s clock that '
+    _d('state_future_tolerance_s', 0.01, "largest lead of a joint state's stamp over this node's clock that "
        'is accepted (clock offsets between hosts); more -> rejected_future_stamp', 's', min=0.0, max=10.0,
        group='safety'),
     ParamSpec('cart_joint', 'string', 'cart_joint', 'joint name of the cart (prismatic, m)', group='wiring',

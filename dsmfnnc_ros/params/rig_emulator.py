@@ -1,4 +1,7 @@
-"""Schema of the ``rig_emulator`` (not a ROS node; it reads ROS-style params files and ``-p`` overrides):
+"""
+Schema of the ``rig_emulator``.
+
+Not a ROS node; it reads ROS-style params files and ``-p`` overrides:
 the shared bus and frame parameters plus the emulated rig's own.  Everything applies at start.  The
 plant's parameters are ``plant_params.<field>`` (``sim_plant.plant_param_specs``).
 
@@ -6,20 +9,19 @@ plant's parameters are ``plant_params.<field>`` (``sim_plant.plant_param_specs``
 """
 from __future__ import annotations
 
-from ..models.seesaw_lagrange import X0_PAPER
 from .can_common import BUS_PARAMS, FRAME_PARAMS
 from .controller import PLANT_NAMES
-from .schema import ParamSpec, specs_by_name
 from .schema import double_spec as _d
+from .schema import ParamSpec, specs_by_name
 from .schema import string_spec as _s
-
+from ..models.seesaw_lagrange import X0_PAPER
 
 EMULATOR_ONLY: tuple[ParamSpec, ...] = (
     _s('plant', 'seesaw_lagrange', 'plant model of the rig (dsmfnnc_ros.models); its parameters are '
        'plant_params.<field> as in sim_plant (-p plant_params.I:=0.1, YAML plant_params: {I: 0.1})',
        choices=PLANT_NAMES, group='plant', apply='restart'),
     ParamSpec('x0', 'double_array', list(X0_PAPER),
-              'initial state (x, x_dot, theta, theta_dot), default the paper\'s x = 0.25 m, theta = -10 deg',
+              "initial state (x, x_dot, theta, theta_dot), default the paper's x = 0.25 m, theta = -10 deg",
               'm, m/s, rad, rad/s', length=4, group='plant', apply='restart'),
     ParamSpec('hold_until_enabled', 'bool', True, 'hold the plant at x0 (an operator holding the wedge) '
               'until the drive is enabled for the first time, so a run starts from x0 when the loop closes',
@@ -39,7 +41,8 @@ EMULATOR_ONLY: tuple[ParamSpec, ...] = (
        group='run', apply='restart'),
     _s('log_csv', '', 'write the true state to this CSV (t_mono_s, x, x_dot, theta, theta_dot, force_n, '
        'drive_state); empty = none', group='run', apply='restart'),
-    ParamSpec('log_every', 'int', 5, 'CSV row every n encoder samples', min=1, max=100000, group='run', apply='restart'),
+    ParamSpec('log_every', 'int', 5, 'CSV row every n encoder samples', min=1, max=100000, group='run',
+              apply='restart'),
 )
 
 EMULATOR_PARAMS: tuple[ParamSpec, ...] = BUS_PARAMS + FRAME_PARAMS + EMULATOR_ONLY

@@ -1,4 +1,5 @@
-"""The parameter schema form every node and tool shares: ``ParamSpec`` and its checks.
+"""
+The parameter schema form every node and tool shares: ``ParamSpec`` and its checks.
 
 A ``ParamSpec`` is one parameter: name, type, default, unit, range or choices, description, and when a
 new value takes effect (``apply``):
@@ -17,9 +18,9 @@ ROS-free: the nodes turn specs into descriptors (``dsmfnnc_ros.node_common``).
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 import math
 import re
-from dataclasses import dataclass
 from typing import Any, Iterable, Mapping
 
 TYPES = ('double', 'int', 'bool', 'string', 'double_array')
@@ -39,12 +40,12 @@ class ParamError(ValueError):
 @dataclass(frozen=True)
 class ParamSpec:
     name: str
-    type: str                    # 'double' | 'int' | 'bool' | 'string' | 'double_array'
+    type: str  # noqa: A003  'double' | 'int' | 'bool' | 'string' | 'double_array'
     default: Any
     description: str
     unit: str = ''
-    min: float | None = None     # inclusive unless min_exclusive
-    max: float | None = None     # inclusive
+    min: float | None = None  # noqa: A003  inclusive unless min_exclusive
+    max: float | None = None  # noqa: A003  inclusive
     min_exclusive: bool = False
     choices: tuple | None = None
     length: int | None = None    # for double_array
@@ -53,7 +54,7 @@ class ParamSpec:
     kind: str = ''               # one of KINDS (strings only)
 
     def __post_init__(self):
-        """A schema error is a programming error: raised at import, naming the parameter."""
+        """Check the spec; a schema error is a programming error: raised at import, naming the parameter."""
         def bad(why):
             raise ValueError(f'schema of parameter {self.name!r}: {why}')
         if self.type not in TYPES:
@@ -152,24 +153,27 @@ def _number(name: str, value: Any):
 
 
 def double_spec(name, default, description, unit='', **kw) -> ParamSpec:
-    """A 'double' ParamSpec (the common case of every schema)."""
+    """Make a 'double' ParamSpec (the common case of every schema)."""
     return ParamSpec(name, 'double', default, description, unit, **kw)
 
 
 def string_spec(name, default, description, **kw) -> ParamSpec:
-    """A 'string' ParamSpec."""
+    """Make a 'string' ParamSpec."""
     return ParamSpec(name, 'string', default, description, **kw)
+
 
 # -- names --------------------------------------------------------------------------------------------
 _TOKEN = re.compile(r'[A-Za-z_][A-Za-z0-9_]*|\{[A-Za-z_][A-Za-z0-9_]*\}')
 
 
 def topic_name_problem(name: str) -> str | None:
-    """Why ``name`` is not a valid ROS 2 topic name (relative, absolute or private ``~/``), or None.
+    """
+    Why ``name`` is not a valid ROS 2 topic name (relative, absolute or private ``~/``), or None.
 
     The rules of rcl's topic name validation: tokens of letters, digits and underscores (or a ``{sub}``
     substitution) separated by single slashes, no token starting with a digit, no trailing slash, a
-    ``~`` only as the first character and followed by a slash."""
+    ``~`` only as the first character and followed by a slash.
+    """
     if not name:
         return 'empty'
     if any(c.isspace() for c in name):

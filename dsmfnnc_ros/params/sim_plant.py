@@ -1,4 +1,7 @@
-"""Schema of the ``sim_plant`` node (``seesaw_sim``), and the plant parameters it shares with the
+"""
+Schema of the ``sim_plant`` node (``seesaw_sim``), and the plant parameters it shares.
+
+The plant parameters are shared with the
 rig emulator: every field of the chosen plant's parameter dataclass is ``plant_params.<field>``.
 
 ``python -m dsmfnnc_ros.params sim_plant`` prints the README's table.
@@ -7,17 +10,21 @@ from __future__ import annotations
 
 import dataclasses
 
-from ..models import PLANTS
-from ..models.seesaw_lagrange import X0_PAPER
 from .controller import PLANT_NAMES
 from .schema import ParamSpec, specs_by_name
+from ..models import PLANTS
+from ..models.seesaw_lagrange import X0_PAPER
 
 PLANT_PARAM_PREFIX = 'plant_params.'
 
 
 def plant_param_specs(plant: str, apply: str) -> tuple[ParamSpec, ...]:
-    """One double spec ``plant_params.<field>`` per field of ``plant``'s parameter dataclass, defaulting to
-    the nominal value; the plant's own constructor checks the physics (e.g. I > 0)."""
+    """
+    Make one double spec ``plant_params.<field>`` per field of ``plant``'s parameter dataclass.
+
+    Each defaults to
+    the nominal value; the plant's own constructor checks the physics (e.g. I > 0).
+    """
     cls = PLANTS[plant]
     return tuple(ParamSpec(PLANT_PARAM_PREFIX + f.name, 'double', float(f.default), f'{plant} parameter {f.name} '
                            f'(applies: {apply})', apply=apply, group='plant')
@@ -38,7 +45,7 @@ SIM_PARAMS: tuple[ParamSpec, ...] = (
               min=0.0, max=10.0),
     ParamSpec('cart_joint', 'string', 'cart_joint', 'joint name published for the cart role', kind='joint'),
     ParamSpec('wedge_joint', 'string', 'wedge_joint', 'joint name published for the wedge role', kind='joint'),
-    ParamSpec('x0', 'double_array', list(X0_PAPER), 'initial state in the plant order, SI (default: the paper\'s '
+    ParamSpec('x0', 'double_array', list(X0_PAPER), "initial state in the plant order, SI (default: the paper's "
               'x = 0.25 m, theta = -10 deg); applied at the next ~/reset', 'SI', length=4, apply='reset'),
     ParamSpec('disturbance', 'string', 'none', 'disturbance d(t) spec, e.g. sin:0.5,3 (see '
               'dsmfnnc_ros/models/disturbance.py); t counts from the last reset', apply='reset'),
