@@ -58,9 +58,8 @@ def build_core(values):
     """
     Build the law and its nominal model from a full set of values.
 
-    Raises ParamError / ValueError with the
-    core's reason if the combination is inconsistent (e.g. k_hat_init_n > k_hat_max_n, state_timeout_s
-    shorter than two periods).  Returns (controller, model).
+    Raises ParamError / ValueError with the core's reason if the combination is inconsistent (e.g. k_hat_init_n >
+    k_hat_max_n, state_timeout_s shorter than two periods).  Returns (controller, model).
     """
     gains = {k: v for k, v in values.items() if k in CONTROLLER_SPECS}
     model = make_plant(gains['model_plant'])
@@ -110,9 +109,8 @@ class ControllerNode(LifecycleNode):
         """
         Serve the ``~/change_state`` service (rclpy's own callback, by its mangled name).
 
-        A transition id that
-        is not valid from the current state makes rclpy raise RCLError out of the executor, which would
-        end the process; here it is refused (success false) and the node keeps running.
+        A transition id that is not valid from the current state makes rclpy raise RCLError out of the executor, which
+        would end the process; here it is refused (success false) and the node keeps running.
         """
         try:
             return super()._LifecycleNodeMixin__on_change_state(request, response)
@@ -228,8 +226,7 @@ class ControllerNode(LifecycleNode):
         """
         Select the loop's clock: the node's ROS clock with use_sim_time, the steady clock otherwise.
 
-        A state
-        received on the other clock cannot be aged on this one, so it is dropped on a change.
+        A state received on the other clock cannot be aged on this one, so it is dropped on a change.
         """
         use_ros = bool(self.get_parameter('use_sim_time').value)
         if use_ros != self._clock_is_ros and self.loop is not None:

@@ -1,9 +1,8 @@
 """
 Shared plumbing of the ROS nodes (controller, sim_plant, can_bridge).
 
-Parameter descriptors from a
-``ParamSpec`` schema, loop timing statistics for ``/diagnostics`` and a ``main`` runner that publishes
-a last safe message on SIGINT/SIGTERM before ROS shuts down.
+Parameter descriptors from a ``ParamSpec`` schema, loop timing statistics for ``/diagnostics`` and a ``main`` runner
+that publishes a last safe message on SIGINT/SIGTERM before ROS shuts down.
 
 The pure helpers (``LoopStats``, ``descriptor_text``) need no ROS graph; rclpy is imported where a
 function needs it, so they are unit-tested without it.  No control arithmetic lives here.
@@ -26,8 +25,8 @@ def latched_qos():
     """
     Return the QoS: reliable, transient local, depth 1.
 
-    A state topic whose last value a late subscriber still gets
-    (the bridge's ~/drive_enabled and the controller's subscription to it use the same).
+    A state topic whose last value a late subscriber still gets (the bridge's ~/drive_enabled and the controller's
+    subscription to it use the same).
     """
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     return QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -54,10 +53,9 @@ def make_descriptor(spec: ParamSpec):
     """
     Return the rcl_interfaces ParameterDescriptor for a spec.
 
-    Description with unit and range, a
-    FloatingPointRange / IntegerRange where both bounds exist, ``read_only`` for a ``restart`` parameter,
-    and dynamic typing so that an int in YAML for a double parameter reaches the schema (which coerces
-    it, and refuses bools/strings with its own reason).
+    Description with unit and range, a FloatingPointRange / IntegerRange where both bounds exist, ``read_only`` for a
+    ``restart`` parameter, and dynamic typing so that an int in YAML for a double parameter reaches the schema (which
+    coerces it, and refuses bools/strings with its own reason).
     """
     from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
@@ -136,9 +134,9 @@ def validate_changes(node, params, specs: Mapping[str, ParamSpec]) -> tuple[dict
     """
     Run the first step of an on-set callback.
 
-    Restore the declared descriptor types, then validate a list of
-    rclpy ``Parameter`` against the schema.  Returns (values, '') or (None, reason).  Parameters not in
-    ``specs`` (use_sim_time, ...) are passed over (returned values omit them).
+    Restore the declared descriptor types, then validate a list of rclpy ``Parameter`` against the schema.  Returns
+    (values, '') or (None, reason).  Parameters not in ``specs`` (use_sim_time, ...) are passed over (returned values
+    omit them).
     """
     restore_declared_types(node, params, specs)
     out = {}

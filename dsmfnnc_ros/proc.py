@@ -11,8 +11,8 @@ def stop_processes(procs: Iterable[subprocess.Popen], sig: int = signal.SIGINT,
     """
     Send ``sig`` to every process still running, then wait, then kill.
 
-    Wait up to ``timeout_s`` for each; kill the
-    ones that did not exit.  Returns, per process, whether it exited by itself.
+    Wait up to ``timeout_s`` for each; kill the ones that did not exit.  Returns, per process, whether it exited by
+    itself.
     """
     procs = list(procs)
     for p in procs:

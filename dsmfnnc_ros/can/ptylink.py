@@ -206,9 +206,8 @@ class PtyLinkProcess:
     """
     The same link run in its own process (``python -m dsmfnnc_ros.can.ptylink --control``).
 
-    Run in its own process so
-    that the relay does not share a GIL or a scheduling priority with the caller; controlled by lines
-    on its stdin.  Same methods as PtyLink.
+    Run in its own process so that the relay does not share a GIL or a scheduling priority with the caller; controlled
+    by lines on its stdin.  Same methods as PtyLink.
     """
 
     def __init__(self, directory: str | os.PathLike, nice: int = 0, python: str = sys.executable,

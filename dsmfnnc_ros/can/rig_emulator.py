@@ -115,8 +115,7 @@ class DriveModel:
         """
         Return the ages at ``now`` on the drive's clock (None = never).
 
-        Since any command frame, since the
-        last one with a changed counter, since the last one with enable = 1.
+        Since any command frame, since the last one with a changed counter, since the last one with enable = 1.
         """
         def age(t):
             return None if t is None else now - t

@@ -1,9 +1,8 @@
 """
 Timing helpers of the CAN side.
 
-A filtered differentiator on frame timestamps, the map from a
-frame's own clock to the host clock, and the fixed-rate pacing of the bridge's command thread and the
-emulator's tick.  No I/O, no ROS; all times in seconds.
+A filtered differentiator on frame timestamps, the map from a frame's own clock to the host clock, and the fixed-rate
+pacing of the bridge's command thread and the emulator's tick.  No I/O, no ROS; all times in seconds.
 """
 from __future__ import annotations
 

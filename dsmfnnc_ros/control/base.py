@@ -23,8 +23,8 @@ def check_loop_params(g: Mapping[str, Any]) -> None:
     """
     Check the consistency of the loop parameters.
 
-    A command is held for one period, so the state it comes from
-    must be allowed to be at least one period old when the next tick checks it.
+    A command is held for one period, so the state it comes from must be allowed to be at least one period old when the
+    next tick checks it.
     """
     timeout, rate = g.get('state_timeout_s'), g.get('rate_hz')
     if timeout is not None and rate is not None and 0.0 < timeout < 2.0 / rate:
@@ -54,8 +54,8 @@ class Controller:
         """
         Validate and take new parameter values (a full or partial dict).
 
-        Raises ParamError naming
-        the parameter and leaves the controller unchanged if any value or combination is invalid.
+        Raises ParamError naming the parameter and leaves the controller unchanged if any value or combination is
+        invalid.
         """
         merged = dict(self.gains)
         merged.update(validate(gains))
@@ -78,8 +78,8 @@ class Controller:
         """
         One control step: state in plant order (SI), dt > 0 in s.
 
-        Returns the force (N), saturated
-        to ``force_limit_n``.  Raises ValueError naming the bad value for non-finite input or dt <= 0.
+        Returns the force (N), saturated to ``force_limit_n``.  Raises ValueError naming the bad value for non-finite
+        input or dt <= 0.
         """
         if not (dt > 0.0 and math.isfinite(dt)):
             raise ValueError(f'dt must be finite and > 0 s, got {dt!r}')
@@ -103,8 +103,7 @@ class Controller:
         """
         Resume after a gap in the measurements.
 
-        Forget the filters (no derivative across the gap), keep what
-        was learned.
+        Forget the filters (no derivative across the gap), keep what was learned.
         """
 
     # -- for subclasses ----------------------------------------------------------------------------

@@ -64,7 +64,7 @@ class Dsmc(_Decoupled):
     def _step(self, state, dt):
         g = self.gains
         s1, s2, _ = self._surfaces(state, dt)
-        im, vm, is_, vs = self.idx
+        _, vm, _, vs = self.idx                    # velocity indices of the main and the sub pair
         f, b = self.model.affine_terms(state)      # per pair: drift at u = 0, input gain
         fm, fs = (f[0], f[1]) if g['main_pair'] == 0 else (f[1], f[0])
         bm, bs = (b[0], b[1]) if g['main_pair'] == 0 else (b[1], b[0])
@@ -89,8 +89,7 @@ def fuzzy_rule_table(v: float) -> float:
     """
     Return the output of the DFSMC rule table for the normalised surface v.
 
-    Triangular terms, COG of
-    singletons; saturates outside [-1, 1].
+    Triangular terms, COG of singletons; saturates outside [-1, 1].
     """
     if v <= _DFSMC_IN[0]:
         return float(_DFSMC_OUT[0])

@@ -113,8 +113,8 @@ class Dsmfnnc(Controller):
         """
         Warm start from a file written by ``save_weights``.
 
-        The weights apply now and after every
-        ``reset_adaptation``.  Raises ValueError if the file does not fit this network.
+        The weights apply now and after every ``reset_adaptation``.  Raises ValueError if the file does not fit this
+        network.
         """
         try:
             with np.load(path) as data:

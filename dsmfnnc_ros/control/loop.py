@@ -163,10 +163,9 @@ class ControlLoop:
         """
         Take a state in plant order (SI) measured at ``stamp_ns``, arrived at ``now_ns``.
 
-        Rejected (counted,
-        never stepped, the previous state stays the latest): a non-finite entry, an entry beyond
-        ``state_abs_limits``, and with ``state_stamp_check`` a stamp older than ``state_timeout_s`` or
-        ahead of ``now_ns`` by more than ``state_future_tolerance_s``.  Returns '' or the rejection kind.
+        Rejected (counted, never stepped, the previous state stays the latest): a non-finite entry, an entry beyond
+        ``state_abs_limits``, and with ``state_stamp_check`` a stamp older than ``state_timeout_s`` or ahead of
+        ``now_ns`` by more than ``state_future_tolerance_s``.  Returns '' or the rejection kind.
         """
         why = ''
         for i in range(4):
@@ -203,10 +202,9 @@ class ControlLoop:
         """
         Whether the actuator applies the force (the CAN bridge's ``drive_enabled``).
 
-        While not, the law
-        holds its adaptation (``Controller.adaptation_hold``) and keeps commanding, so the drive can be
-        re-armed.  Returns '' (no change), 'first_off' (off before it was ever on: a drive waiting for
-        commands), 'off' (counted in ``actuator_off_events``) or 'on'.
+        While not, the law holds its adaptation (``Controller.adaptation_hold``) and keeps commanding, so the drive can
+        be re-armed.  Returns '' (no change), 'first_off' (off before it was ever on: a drive waiting for commands),
+        'off' (counted in ``actuator_off_events``) or 'on'.
         """
         enabled = bool(enabled)
         if enabled == self.actuator_enabled:
@@ -295,9 +293,8 @@ class ControlLoop:
         """
         Return (errors, stale events) since the previous call.
 
-        Core errors, non-finite forces and signals;
-        the times the state went stale (each answered with 0 N) - so a diagnostics window in which
-        anything went wrong says so even if it recovered before the report.
+        Core errors, non-finite forces and signals; the times the state went stale (each answered with 0 N) - so a
+        diagnostics window in which anything went wrong says so even if it recovered before the report.
         """
         w = (self._window_errors, self._window_stale)
         self._window_errors = self._window_stale = 0

@@ -223,9 +223,9 @@ def summary_line(m: dict, t_final_s: float | None = None) -> str:
     """
     One line of key=value pairs.
 
-    A violated limit or a divergence is listed under violations=; a run
-    that violated nothing but ended with a state outside its settling band says 'not settled within
-    T s' and names those states (the simulated time may have been too short; a longer --t-final tells).
+    A violated limit or a divergence is listed under violations=; a run that violated nothing but ended with a state
+    outside its settling band says 'not settled within T s' and names those states (the simulated time may have been too
+    short; a longer --t-final tells).
     """
     ts = m['settling_time_s']
     line = (f"stable={m['stable']} settling_time_s={'none' if ts is None else f'{ts:.3f}'} "

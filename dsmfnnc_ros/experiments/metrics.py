@@ -10,8 +10,7 @@ def settling_time(t: np.ndarray, e: np.ndarray, band: float) -> float | None:
     """
     Return the time of the last entry into |e| <= band, staying until the end.
 
-    t[0] if never outside; None if it
-    ends outside.
+    t[0] if never outside; None if it ends outside.
     """
     inside = np.abs(e) <= band
     if inside.size == 0 or not inside[-1]:

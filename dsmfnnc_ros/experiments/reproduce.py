@@ -1,9 +1,9 @@
 """
 Reproduction mode of ``dsmfnnc-experiment``.
 
-Every plant from the paper's initial state with all
-five controllers (one figure per plant), the Lagrangian seesaw robustness grid (I x B and a 0.5 N
-disturbance) for every controller, and one markdown table of the metrics (results.md).
+Every plant from the paper's initial state with all five controllers (one figure per plant), the Lagrangian seesaw
+robustness grid (I x B and a 0.5 N disturbance) for every controller, and one markdown table of the metrics
+(results.md).
 """
 from __future__ import annotations
 
@@ -41,8 +41,7 @@ def warm_start_runs(plant_name, overrides, n_runs):
     """
     Return the metrics of n_runs consecutive DSMFNNC runs.
 
-    Each run (after the first) is warm-started from the weights
-    the previous run ended with.
+    Each run (after the first) is warm-started from the weights the previous run ended with.
     """
     nominal = make_plant(plant_name)
     plant = make_plant(plant_name, **overrides)

@@ -1,9 +1,9 @@
 """
 Closed-loop simulator.
 
-Fixed-step RK4 physics with sub-steps, zero-order-hold control at the
-controller rate, optional sensor noise/quantisation, a one-sample measurement delay and an actuator
-outage (a tripped drive: no force applied while the controller keeps stepping).
+Fixed-step RK4 physics with sub-steps, zero-order-hold control at the controller rate, optional sensor
+noise/quantisation, a one-sample measurement delay and an actuator outage (a tripped drive: no force applied while the
+controller keeps stepping).
 
 The same plant models and control laws as the ROS nodes; no ROS.  ``simulate`` returns the
 trajectory and the metrics of docs/control_law.md section 8.1 (see ``metrics.py``).
@@ -69,11 +69,10 @@ def simulate(plant, controller, x0, cfg: SimConfig | None = None, loop_config: L
     """
     Simulate the closed loop of ``plant`` and ``controller`` from ``x0``.
 
-    Stepped by the ``ControlLoop`` the controller
-    node uses.  Sample k is measured at t_k = k / control_rate_hz and handed to the loop with stamp and
-    arrival t_k (with ``delay_samples`` = 1: sample k-1 at tick k, stamp and arrival t_(k-1)); the loop then
-    ticks at t_k.  The loop's parameters: ``loop_config``, by default from the controller's gains at
-    ``control_rate_hz``.
+    Stepped by the ``ControlLoop`` the controller node uses.  Sample k is measured at t_k = k / control_rate_hz and
+    handed to the loop with stamp and arrival t_k (with ``delay_samples`` = 1: sample k-1 at tick k, stamp and arrival
+    t_(k-1)); the loop then ticks at t_k.  The loop's parameters: ``loop_config``, by default from the controller's
+    gains at ``control_rate_hz``.
     """
     cfg = cfg or SimConfig()
     cfg.check()

@@ -158,8 +158,7 @@ class Plant:
         """
         Plastic impact on ``contact``: remove the velocity into the stop (in place).
 
-        Coupled plants
-        override this to conserve the momentum the stop's impulse does not act on.
+        Coupled plants override this to conserve the momentum the stop's impulse does not act on.
         """
         x[contact.velocity_index] = 0.0
 
@@ -178,8 +177,8 @@ class Plant:
         """
         Return the input gains (d(dx2/dt)/du, d(dx4/dt)/du) at x.
 
-        At x, ignoring saturation and contacts (plants are affine in u);
-        ``a0``: the free accelerations at u = d = 0 if the caller has them already.
+        At x, ignoring saturation and contacts (plants are affine in u); ``a0``: the free accelerations at u = d = 0 if
+        the caller has them already.
         """
         if a0 is None:
             a0 = self.free_accelerations(x, 0.0, 0.0)

@@ -1,8 +1,7 @@
 """
 Seesaw as printed in the paper (eq. 48).
 
-Same state order and sign convention as
-``seesaw_lagrange``: (x, x_dot, theta, theta_dot).
+Same state order and sign convention as ``seesaw_lagrange``: (x, x_dot, theta, theta_dot).
 
     m x'' = u + d + m g sin th - B x'
     I th'' = M g r2 sin th + m g (r1 sin th + x cos th) + r1 (u + d) - mu th'

@@ -1,8 +1,7 @@
 """
 Sensor model shared by the offline simulator and the sim_plant node.
 
-Additive Gaussian noise and
-encoder quantisation on the position states, velocities by the plant (noise only).
+Additive Gaussian noise and encoder quantisation on the position states, velocities by the plant (noise only).
 """
 from __future__ import annotations
 
@@ -43,9 +42,9 @@ class ReplaySensor:
     """
     Recorded measurements instead of a sensor.
 
-    ``measure(x)`` ignores the true state and returns the next
-    recorded sample (plant order), or None where the record has none (a gap: the loop gets no state then).
-    Replays a recorded run offline, faults and all, through ``simulate()``'s loop.
+    ``measure(x)`` ignores the true state and returns the next recorded sample (plant order), or None where the record
+    has none (a gap: the loop gets no state then). Replays a recorded run offline, faults and all, through
+    ``simulate()``'s loop.
     """
 
     def __init__(self, samples):

@@ -1,8 +1,8 @@
 """
 Schema of the ``can_bridge`` node (``seesaw_can_bridge``).
 
-The shared bus and frame parameters plus the
-bridge's own.  ``restart`` parameters are read-only (the bridge is not a lifecycle node).
+The shared bus and frame parameters plus the bridge's own.  ``restart`` parameters are read-only (the bridge is not a
+lifecycle node).
 
 ``python -m dsmfnnc_ros.params can_bridge`` prints the table of docs/can.md.
 """

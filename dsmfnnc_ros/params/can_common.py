@@ -1,9 +1,8 @@
 """
 The parameters both ends of the CAN link share (``can_bridge`` and ``rig_emulator``).
 
-Bus, DBC frame
-map, signal names and scales, defined once; the two schemas (``can_bridge.py``, ``rig_emulator.py``)
-add their own.  All apply at the next start of the process (``restart``: read-only on the bridge).
+Bus, DBC frame map, signal names and scales, defined once; the two schemas (``can_bridge.py``, ``rig_emulator.py``) add
+their own.  All apply at the next start of the process (``restart``: read-only on the bridge).
 """
 from __future__ import annotations
 

@@ -1,8 +1,8 @@
 """
 Schema of the ``sim_plant`` node (``seesaw_sim``), and the plant parameters it shares.
 
-The plant parameters are shared with the
-rig emulator: every field of the chosen plant's parameter dataclass is ``plant_params.<field>``.
+The plant parameters are shared with the rig emulator: every field of the chosen plant's parameter dataclass is
+``plant_params.<field>``.
 
 ``python -m dsmfnnc_ros.params sim_plant`` prints the README's table.
 """
@@ -22,8 +22,7 @@ def plant_param_specs(plant: str, apply: str) -> tuple[ParamSpec, ...]:
     """
     Make one double spec ``plant_params.<field>`` per field of ``plant``'s parameter dataclass.
 
-    Each defaults to
-    the nominal value; the plant's own constructor checks the physics (e.g. I > 0).
+    Each defaults to the nominal value; the plant's own constructor checks the physics (e.g. I > 0).
     """
     cls = PLANTS[plant]
     return tuple(ParamSpec(PLANT_PARAM_PREFIX + f.name, 'double', float(f.default), f'{plant} parameter {f.name} '
