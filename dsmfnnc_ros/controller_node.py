@@ -265,8 +265,11 @@ class ControllerNode(LifecycleNode):
     def _on_joint_state(self, msg: JointState) -> None:
         now = self._clock_ns()
         stamp = msg.header.stamp
-        # the stamp's age on the ROS clock, carried over to the loop clock
-        stamp_ns = now - (self.get_clock().now().nanoseconds - (stamp.sec * 1_000_000_000 + stamp.nanosec))
+        stamp_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+        if not self._clock_is_ros:
+            # the stamp's age on the ROS clock (system time without use_sim_time), carried over to the steady
+            # loop clock
+            stamp_ns = now - (time.time_ns() - stamp_ns)
         why = self.loop.measure(msg.name, msg.position, msg.velocity, stamp_ns, now)
         if why:
             hint = ''

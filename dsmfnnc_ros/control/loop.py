@@ -133,7 +133,7 @@ class ControlLoop:
         self.reader = JointStateReader(joint_maps, {'cart': config.cart_joint, 'wedge': config.wedge_joint})
         self.out = TickOutput()
         self.configure(config)
-        self.state: list[float] | None = None     # the latest accepted state (estimator output)
+        self.state: Sequence[float] | None = None  # the latest accepted state (estimator output)
         self.state_ref_ns = 0.0                   # the time its freshness counts from
         self.state_arrival_ns = 0.0
         self.stale = False
@@ -168,10 +168,9 @@ class ControlLoop:
         ``now_ns`` by more than ``state_future_tolerance_s``.  Returns '' or the rejection kind.
         """
         why = ''
-        for i in range(4):
-            if not math.isfinite(state[i]):
-                why = 'nonfinite'
-                break
+        isfinite = math.isfinite
+        if not (isfinite(state[0]) and isfinite(state[1]) and isfinite(state[2]) and isfinite(state[3])):
+            why = 'nonfinite'
         else:
             for i, lim in self._limits:
                 if abs(state[i]) > lim:
@@ -194,9 +193,9 @@ class ControlLoop:
         self.state_arrival_ns = now_ns
         return ''
 
-    def estimate(self, state: Sequence[float], stamp_ns: float) -> list[float]:
-        """Estimate the state between measurement and law (the identity for now)."""
-        return state if isinstance(state, list) else [float(v) for v in state]
+    def estimate(self, state: Sequence[float], stamp_ns: float) -> Sequence[float]:
+        """Estimate the state between measurement and law (the identity for now: the measurement itself)."""
+        return state
 
     def set_actuator_enabled(self, enabled: bool) -> str:
         """
