@@ -2,7 +2,7 @@
 import math
 
 from dsmfnnc_ros.control import build_controller
-from dsmfnnc_ros.experiments.metrics import compute_metrics, settling_time
+from dsmfnnc_ros.experiments.metrics import at_rest_chatter, compute_metrics, settling_time
 from dsmfnnc_ros.experiments.simulate import SimConfig, SimResult, simulate
 from dsmfnnc_ros.models import make_plant
 from dsmfnnc_ros.models.disturbance import parse_disturbance
@@ -42,6 +42,19 @@ def test_metrics_on_a_made_up_run():
     dt = 0.5
     assert m['states']['x']['itae'] == pytest.approx(sum(ti * abs(xi) * dt for ti, xi in zip(t[:-1], x[:-1, 0])))
     assert m['max_abs_cart_m'] == 0.25 and m['max_abs_angle_rad'] == pytest.approx(0.1)
+    assert m['force_std_at_rest_n'] is None                 # 2 s run: nothing after 3 s
+
+
+def test_at_rest_chatter_after_the_settling_time_or_3_s():
+    t = np.arange(0, 6.0001, 0.5)
+    u = np.where(t >= 3.0, np.where(np.arange(t.size) % 2 == 0, 0.2, -0.2), 5.0)   # +-0.2 N toggling from 3 s
+    m = at_rest_chatter(t, u, 1.2)                          # settled at 1.2 s: the window starts at 3 s
+    assert m['force_std_at_rest_n'] == pytest.approx(np.std(u[t >= 3.0]))
+    assert m['max_abs_force_at_rest_n'] == pytest.approx(0.2)
+    assert m['tv_force_per_s_at_rest'] == pytest.approx(0.4 * 6 / 3.0)
+    late = at_rest_chatter(t, u, 4.0)                       # settled later: from the settling time
+    assert late['tv_force_per_s_at_rest'] == pytest.approx(0.4 * 4 / 2.0)
+    assert at_rest_chatter(t, u, None) == dict.fromkeys(late)   # not settled: no figures
 
 
 def test_sensor_quantises_positions_and_adds_noise():

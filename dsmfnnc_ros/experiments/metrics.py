@@ -25,6 +25,30 @@ def joint_settling_time(t: np.ndarray, signals_and_bands) -> float | None:
     return None if any(v is None for v in times) else max(times)
 
 
+#: the at-rest window starts at the settling time, or at this time when the run settled earlier (s)
+AT_REST_EARLIEST_S = 3.0
+
+
+def at_rest_chatter(t: np.ndarray, u: np.ndarray, settling_time_s: float | None) -> dict:
+    """
+    Measure the force at rest: std, max |u| and total variation per second after the run settled.
+
+    "At rest" is from the settling time on, or from ``AT_REST_EARLIEST_S`` when the run settled earlier (the
+    adaptation still moves right after the entry into the bands), to the end.  All three are None when the run did
+    not settle or the window holds fewer than two samples.
+    """
+    keys = ('force_std_at_rest_n', 'max_abs_force_at_rest_n', 'tv_force_per_s_at_rest')
+    if settling_time_s is None:
+        return dict.fromkeys(keys)
+    rest = t >= max(settling_time_s, AT_REST_EARLIEST_S)
+    if np.count_nonzero(rest) < 2:
+        return dict.fromkeys(keys)
+    tr, ur = t[rest], u[rest]
+    span = float(tr[-1] - tr[0])
+    return {'force_std_at_rest_n': float(np.std(ur)), 'max_abs_force_at_rest_n': float(np.abs(ur).max()),
+            'tv_force_per_s_at_rest': float(np.sum(np.abs(np.diff(ur))) / span) if span > 0 else None}
+
+
 def compute_metrics(plant, result, t_final_s: float) -> dict:
     t, x, u = result.t, result.x, result.u
     bands = plant.settle_bands()
@@ -75,6 +99,7 @@ def compute_metrics(plant, result, t_final_s: float) -> dict:
         'contacts': [f'{name} touched at t={tc:.3f} s' for tc, name in result.contacts if name in benign],
         'states': per_state,
     }
+    metrics.update(at_rest_chatter(t, u, settling))
     for jm in plant.joints:
         key = 'max_abs_cart_m' if jm.role == 'cart' else 'max_abs_angle_rad'
         metrics[key] = float(np.abs(x[:, jm.position_index]).max()) if x.size else 0.0
