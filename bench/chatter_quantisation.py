@@ -3,7 +3,8 @@ Force chatter at equilibrium from encoder quantisation, and what the boundary la
 
 The rig's encoders (``cart_counts_per_m`` 20000, ``wedge_counts_per_rad`` 4096*4/2pi: 50 um and
 0.022 deg per count) feed the CAN bridge's velocity filter (``FilteredDifferentiator``, 1 kHz
-frames); the controller steps at 500 Hz on those states.  The quantised velocities go through s1
+frames); the controller steps at 500 Hz on those states (``RigSensor`` in ``simulate()``, the same as
+``dsmfnnc-experiment --sensor rig``).  The quantised velocities go through s1
 into the hitting term K_hat sat(s1 / phi1), so the force chatters around equilibrium although the
 plant has settled.  A wider boundary layer (phi1) or a lower velocity bandwidth calms it; the price
 is paid in the robustness grid (docs/control_law.md section 8.2: I x B, same gains).  Prints one line per
@@ -16,41 +17,24 @@ from __future__ import annotations
 import argparse
 import math
 
-from dsmfnnc_ros.can.timing import FilteredDifferentiator
 from dsmfnnc_ros.control import build_controller
 from dsmfnnc_ros.experiments.simulate import SimConfig, simulate
 from dsmfnnc_ros.models import make_plant
 from dsmfnnc_ros.models.seesaw_lagrange import X0_PAPER
+from dsmfnnc_ros.models.sensor import RigSensor
 from dsmfnnc_ros.params import CONTROLLER_SPECS
 import numpy as np
 
-CART_COUNTS_PER_M = 20000.0
-WEDGE_COUNTS_PER_RAD = 4096 * 4 / (2 * math.pi)
-ENCODER_DT_S, CONTROL_EVERY = 1e-3, 2          # 1 kHz frames, 500 Hz control
 GRID = [{'I': I, 'B': B} for I in (0.08, 0.15, 0.25) for B in (2.0, 5.0, 10.0)]  # noqa: E741
 
 
 def chatter(gains: dict, bandwidth_hz: float, t_final_s: float = 8.0, t_settled_s: float = 3.0):
-    """(std, max |F|) of the force after t_settled_s with quantised encoders and the bridge's filter."""
+    """(std, max |F|) of the force after t_settled_s with the rig's sensing path (RigSensor)."""
     plant = make_plant('seesaw_lagrange')
-    ctrl = build_controller(gains, model=plant)
-    x = np.array(X0_PAPER, dtype=float)
-    plant.apply_contacts(x)
-    fx, fth = FilteredDifferentiator(bandwidth_hz), FilteredDifferentiator(bandwidth_hz)
-    u, forces = 0.0, []
-    for k in range(int(t_final_s / ENCODER_DT_S)):
-        t = k * ENCODER_DT_S
-        qx = round(x[0] * CART_COUNTS_PER_M) / CART_COUNTS_PER_M
-        qth = round(x[2] * WEDGE_COUNTS_PER_RAD) / WEDGE_COUNTS_PER_RAD
-        y = (qx, fx.update(t, qx), qth, fth.update(t, qth))
-        if k % CONTROL_EVERY == 0:
-            u = ctrl.step(y, ENCODER_DT_S * CONTROL_EVERY)
-            if t >= t_settled_s:
-                forces.append(u)
-        for _ in range(2):
-            x = plant.rk4_step(x, u, 0.0, ENCODER_DT_S / 2)
-            plant.apply_contacts(x)
-    f = np.asarray(forces)
+    r = simulate(plant, build_controller(gains, model=plant), X0_PAPER,
+                 SimConfig(t_final_s=t_final_s, control_rate_hz=500.0, physics_substeps=4,
+                           sensor=RigSensor(velocity_bandwidth_hz=bandwidth_hz)))
+    f = r.u[r.t >= t_settled_s]
     return float(f.std()), float(np.abs(f).max())
 
 

@@ -113,6 +113,9 @@ def test_experiment_cli_writes_the_contracted_outputs(tmp_path):
     (['--substeps', '-2'], 'physics_substeps'),
     (['--x0', '--plant', 'tora'], 'expected one argument'),   # a missing value is still reported
     (['--weights-in', '/nonexistent.npz'], 'weights'),
+    (['--sensor', 'rig', '--quantum', '1e-3,0,0,0'], '--sensor rig'),
+    (['--sensor', 'rig', '--plant', 'tora'], '--sensor rig'),
+    (['--sensor', 'perfect'], '--sensor'),
 ])
 def test_experiment_cli_bad_arguments_exit_nonzero_with_one_line(args, needle):
     p = _cli(*args)
@@ -120,6 +123,23 @@ def test_experiment_cli_bad_arguments_exit_nonzero_with_one_line(args, needle):
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and 'Traceback' not in p.stderr
     assert needle in lines[0]
+
+
+def test_experiment_cli_rig_sensor_shows_the_chatter_at_rest(tmp_path):
+    """
+    Check that --sensor rig shows the chatter at rest that exact states do not have.
+
+    Integer counts and the bridge's velocity filter: the force chatters at rest where exact states leave it
+    still (the baseline issue 8 starts from: results.md section 3).
+    """
+    at_rest = {}
+    for sensor in ('exact', 'rig'):
+        p = _cli('--sensor', sensor, '--t-final', '6', '--out', str(tmp_path / sensor))
+        assert p.returncode == 0, p.stderr
+        m = json.loads((tmp_path / sensor / 'metrics.json').read_text())
+        assert m['stable'] and m['settling_time_s'] <= 1.5
+        at_rest[sensor] = m['force_std_at_rest_n']
+    assert at_rest['exact'] < 0.01 and at_rest['rig'] > 0.1, at_rest
 
 
 def _summary(stdout):

@@ -133,3 +133,52 @@ def test_actuator_outage_applies_no_force_and_holds_the_adaptation_meanwhile():
     for bad in ((0.5, 0.2), (-1.0, 0.1), (0.1, math.inf)):
         with pytest.raises(ValueError):
             SimConfig(actuator_off=bad).check()
+
+
+def test_rig_sensor_integer_counts_at_the_encoder_rate():
+    from dsmfnnc_ros.models.sensor import CART_COUNTS_PER_M, WEDGE_COUNTS_PER_RAD, RigSensor
+    s = RigSensor(encoder_rate_hz=1000.0)
+    x = np.array([0.123456, 0.0, -0.0123456, 0.0])
+    s.observe(0.0, x)
+    y = s.measure(x)
+    assert y[0] * CART_COUNTS_PER_M == pytest.approx(round(0.123456 * CART_COUNTS_PER_M), abs=1e-9)
+    assert y[2] * WEDGE_COUNTS_PER_RAD == pytest.approx(round(-0.0123456 * WEDGE_COUNTS_PER_RAD), abs=1e-9)
+    assert s.samples == 1
+    s.observe(0.0005, x)                                   # between frames: no new sample
+    assert s.samples == 1
+    for k in range(1, 400):                                # the cart moving at 0.1 m/s
+        s.observe(k * 1e-3, np.array([0.123456 + 0.1 * k * 1e-3, 0.1, -0.0123456, 0.0]))
+    assert s.samples == 400 and s.measure(x)[1] == pytest.approx(0.1, rel=0.05) and s.measure(x)[3] == 0.0
+
+
+def test_simulate_with_the_rig_sensor_matches_a_reference_loop_of_the_rig_path():
+    """
+    Check simulate() with RigSensor against a reference loop of the rig path.
+
+    RigSensor (1 kHz frames, the bridge's differentiator, 500 Hz control) in simulate() against the loop the
+    chatter benchmark used before: the same forces.
+    """
+    import math as m
+
+    from dsmfnnc_ros.can.timing import FilteredDifferentiator
+    from dsmfnnc_ros.control import build_controller
+    from dsmfnnc_ros.models.sensor import CART_COUNTS_PER_M, WEDGE_COUNTS_PER_RAD, RigSensor
+    plant = make_plant('seesaw_lagrange')
+    x = plant.x0_paper()
+    ctrl = build_controller({}, model=plant)
+    fx, fth = FilteredDifferentiator(40.0), FilteredDifferentiator(40.0)
+    u, ref = 0.0, []
+    for k in range(4000):                                  # 4 s of 1 ms encoder frames
+        t = k * 1e-3
+        qx = round(x[0] * CART_COUNTS_PER_M) / CART_COUNTS_PER_M
+        qth = round(x[2] * WEDGE_COUNTS_PER_RAD) / WEDGE_COUNTS_PER_RAD
+        y = (qx, fx.update(t, qx), qth, fth.update(t, qth))
+        if k % 2 == 0:
+            u = ctrl.step(y, 0.002)
+            ref.append(u)
+        for _ in range(2):
+            x = plant.rk4_step(x, u, 0.0, 0.5e-3)
+    res = simulate(make_plant('seesaw_lagrange'), build_controller({}), make_plant('seesaw_lagrange').x0_paper(),
+                   SimConfig(t_final_s=3.998, control_rate_hz=500.0, physics_substeps=4, sensor=RigSensor()))
+    assert len(res.u) == len(ref) and m.isclose(np.abs(res.u - np.array(ref)).max(), 0.0, abs_tol=1e-12)
+    assert res.metrics['force_std_at_rest_n'] is not None

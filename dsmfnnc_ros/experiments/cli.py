@@ -23,7 +23,7 @@ import sys
 
 from dsmfnnc_ros.models import make_plant, PLANTS
 from dsmfnnc_ros.models.disturbance import parse_disturbance
-from dsmfnnc_ros.models.sensor import SensorModel
+from dsmfnnc_ros.models.sensor import RigSensor, SensorModel
 import numpy as np
 
 from .presets import preset, T_FINAL_S
@@ -57,6 +57,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--disturbance', default='none', help='disturbance spec, e.g. sin:0.5,3 (see docs)')
     ap.add_argument('--rate', type=float, default=None, help='control rate, Hz (default: rate_hz)')
     ap.add_argument('--substeps', type=int, default=4, help='RK4 physics steps per control step')
+    ap.add_argument('--sensor', choices=('exact', 'rig'), default='exact',
+                    help="'rig': the seesaw rig's encoders as integer counts at 1 kHz and the CAN bridge's "
+                    "velocity filter (RigSensor); 'exact': the true state (default)")
     ap.add_argument('--noise', default=None, metavar='S1,S2,S3,S4', help='sensor noise std per state')
     ap.add_argument('--quantum', default=None, metavar='Q1,Q2,Q3,Q4', help='sensor quantum per state')
     ap.add_argument('--delay', action='store_true', help='one-sample measurement delay')
@@ -171,7 +174,14 @@ def configure(args):
     except ValueError as exc:
         raise UsageError(f'--disturbance: {exc}') from None
     sensor = None
-    if args.noise or args.quantum:
+    if args.sensor == 'rig':
+        if args.noise or args.quantum:
+            raise UsageError('--sensor rig has its own quantisation and no noise: drop --noise/--quantum')
+        if not args.plant.startswith('seesaw'):
+            raise UsageError(f"--sensor rig models the seesaw rig's encoders, not a {args.plant}")
+        roles = {jm.role: jm.position_index for jm in plant.joints}
+        sensor = RigSensor(position_indices=(roles['cart'], roles['wedge']))
+    elif args.noise or args.quantum:
         noise = _floats(args.noise, 4, '--noise') if args.noise else [0.0] * 4
         quantum = _floats(args.quantum, 4, '--quantum') if args.quantum else [0.0] * 4
         try:

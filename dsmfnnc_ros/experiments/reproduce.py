@@ -13,7 +13,7 @@ import tempfile
 import time
 
 from dsmfnnc_ros.models import make_plant, PLANTS
-from dsmfnnc_ros.models.sensor import SensorModel
+from dsmfnnc_ros.models.sensor import RigSensor
 import numpy as np
 
 from .plots import plot_comparison
@@ -125,15 +125,20 @@ def reproduce(out_dir: str) -> str:
               f"{_fmt(worst['dsmfnnc']) if worst['dsmfnnc'] else 'fail'} s, LQR "
               f"{_fmt(worst['lqr']) if worst['lqr'] else 'fail'}.", '']
     # -- 3. sensor realism ---------------------------------------------------------------------------------
-    enc = SensorModel((1 / 20000.0, 0.0, 2 * np.pi / (4096 * 4), 0.0), (0.0, 0.002, 0.0, 0.002), seed=1)
-    lines += ['## 3. DSMFNNC on the nominal Lagrangian seesaw with sensor effects', '',
-              '| sensor | settling [s] | TV(u) |', '|---|---|---|']
-    for label, sensor, delay in (('ideal', None, 0), ('encoder quantisation + velocity noise', enc, 0),
-                                 ('quantisation + noise + one-sample delay', enc, 1)):
-        m = run_case('seesaw_lagrange', 'dsmfnnc', sensor=sensor, delay=delay).metrics
-        lines.append(f'| {label} | {_settle_cell(m)} | {m["tv_force"]:.1f} |')
-    lines += ['', "Quantisation: cart 1/20000 m, wedge 2π/16384 rad (the rig's encoders); velocity noise "
-              'σ = 0.002 (m/s, rad/s).', '']
+    lines += ["## 3. Chatter on the rig's sensing path (nominal Lagrangian seesaw, all five laws)", '',
+              "`exact`: the true state.  `rig`: `dsmfnnc-experiment --sensor rig` - the rig's encoders as integer "
+              'counts (cart 20000 counts/m, wedge 16384 counts/rev) in 1 kHz frames, velocities by the CAN '
+              "bridge's filtered difference (40 Hz), control at 500 Hz; `rig + delay`: one more control period "
+              'of delay.  At rest: from the settling time, or from 3 s when the run settled earlier, to the end '
+              '(6 s); TV(u) over the whole run.', '',
+              '| law | sensor | settling [s] | TV(u) | force std at rest [N] | max \\|F\\| at rest [N] |',
+              '|---|---|---|---|---|---|']
+    for law in LAWS:
+        for label, rig, delay in (('exact', False, 0), ('rig', True, 0), ('rig + delay', True, 1)):
+            m = run_case('seesaw_lagrange', law, sensor=RigSensor() if rig else None, delay=delay).metrics
+            lines.append(f'| {law} | {label} | {_settle_cell(m)} | {m["tv_force"]:.1f} | '
+                         f'{_fmt(m["force_std_at_rest_n"], 3)} | {_fmt(m["max_abs_force_at_rest_n"], 2)} |')
+    lines.append('')
     # -- 4. warm start ------------------------------------------------------------------------------------
     lines += ['## 4. Warm start: the next run starts where the last one stopped', '',
               "DSMFNNC on the grid's slowest case (I = 0.25, B = 2), three runs in a row from the same initial "

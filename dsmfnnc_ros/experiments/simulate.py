@@ -27,7 +27,7 @@ class SimConfig:
     control_rate_hz: float = 500.0
     physics_substeps: int = 4          # physics step = 1/(control_rate_hz * physics_substeps)
     disturbance: str = 'none'          # spec of dsmfnnc_ros.models.disturbance
-    sensor: SensorModel | None = None  # anything with measure(x) -> measured state, or None for no sample
+    sensor: SensorModel | None = None  # measure(x) -> measured state or None (no sample); optional observe(t, x)
     delay_samples: int = 0             # 0 or 1: the controller sees the previous sample's measurement
     actuator_off: tuple[float, float] | None = None   # [t0, t1) s: the drive applies no force
     # meanwhile Controller.adaptation_hold, as the node does when the CAN bridge reports the drive disabled
@@ -97,11 +97,14 @@ def simulate(plant, controller, x0, cfg: SimConfig | None = None, loop_config: L
     touched: set[str] = set()
     contacts = []
     prev = None                                      # (sample, its time) one period ago
+    observe = getattr(cfg.sensor, 'observe', None)
     diverged = False
     for k in range(n):
         t = T[k]
         t_ns = k * period_ns
         X[k] = x
+        if observe is not None:
+            observe(t, x)
         y = cfg.sensor.measure(x) if cfg.sensor is not None else x
         sample = (y, t_ns)
         if cfg.delay_samples and prev is not None:
@@ -123,6 +126,8 @@ def simulate(plant, controller, x0, cfg: SimConfig | None = None, loop_config: L
             break
         for j in range(cfg.physics_substeps):
             x = plant.rk4_step(x, u, dist(t + j * h), h)
+            if observe is not None:              # a sensor with its own sample rate (RigSensor's encoder frames)
+                observe(t + (j + 1) * h, x)
             for name in plant.active_contacts:        # checked every physics step: a bounce is short
                 if name not in touched:
                     touched.add(name)

@@ -1,11 +1,21 @@
 """
-Sensor model shared by the offline simulator and the sim_plant node.
+Sensor models shared by the offline simulator and the sim_plant node.
 
-Additive Gaussian noise and encoder quantisation on the position states, velocities by the plant (noise only).
+``SensorModel``: additive Gaussian noise and quantisation on the position states, velocities by the plant
+(noise only).  ``RigSensor``: the seesaw rig's sensing path - integer encoder counts sampled at the encoder
+frame rate, velocities by the CAN bridge's own differentiator.  ``ReplaySensor``: recorded samples.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+from ..can.timing import FilteredDifferentiator
+
+#: the rig's encoders: cart 20000 counts/m (50 um), wedge 4096 lines x4 per turn (0.022 deg)
+CART_COUNTS_PER_M = 20000.0
+WEDGE_COUNTS_PER_RAD = 4096 * 4 / (2 * math.pi)
 
 
 class SensorModel:
@@ -57,3 +67,51 @@ class ReplaySensor:
         y = self.samples[self.k]
         self.k += 1
         return None if y is None else np.array(y, dtype=float)
+
+
+class RigSensor:
+    """
+    The rig's sensing path, as the controller sees it through the CAN bridge (seesaw plant order).
+
+    Every ``1 / encoder_rate_hz`` of simulated time (``observe``, called by ``simulate()`` at every physics
+    step) the positions become integer counts the way the rig's frames carry them (``FrameMap``: counts =
+    round(position * counts per unit), position = counts / counts per unit) and the velocities come from the
+    bridge's ``FilteredDifferentiator`` (``velocity_bandwidth_hz``, ``velocity_reset_gap_s``) on those counts,
+    one update per encoder frame.  ``measure`` returns the latest sample.  No noise is added: a real encoder has
+    none.  Not modelled (yet): the transport latency between an encoder frame and the controller's tick beyond
+    the sample timing (``SimConfig.delay_samples`` adds one control period).
+    """
+
+    def __init__(self, cart_counts_per_m: float = CART_COUNTS_PER_M, wedge_counts_per_rad: float = WEDGE_COUNTS_PER_RAD,
+                 encoder_rate_hz: float = 1000.0, velocity_bandwidth_hz: float = 40.0,
+                 velocity_reset_gap_s: float = 0.1, position_indices: tuple[int, int] = (0, 2)):
+        for name, v in (('cart_counts_per_m', cart_counts_per_m), ('wedge_counts_per_rad', wedge_counts_per_rad),
+                        ('encoder_rate_hz', encoder_rate_hz)):
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f'{name} must be finite and > 0, got {v!r}')
+        self.scales = (float(cart_counts_per_m), float(wedge_counts_per_rad))
+        self.period_s = 1.0 / encoder_rate_hz
+        self.position_indices = tuple(position_indices)
+        self.velocity = tuple(FilteredDifferentiator(velocity_bandwidth_hz, velocity_reset_gap_s) for _ in range(2))
+        self.samples = 0
+        self.latest: np.ndarray | None = None
+
+    def observe(self, t: float, x) -> None:
+        """Take an encoder sample if one is due at simulated time ``t`` (s) for the true state ``x``."""
+        if t < self.samples * self.period_s - 1e-9:
+            return
+        t_sample = self.samples * self.period_s
+        self.samples += 1
+        y = np.zeros(4)
+        for k, i in enumerate(self.position_indices):
+            scale = self.scales[k]
+            position = int(round(x[i] * scale)) / scale
+            y[i] = position
+            y[i + 1] = self.velocity[k].update(t_sample, position)
+        self.latest = y
+
+    def measure(self, x) -> np.ndarray:
+        """Return the latest encoder sample (the first ``observe`` takes one at once)."""
+        if self.latest is None:
+            raise RuntimeError('RigSensor: measure before any observe (simulate() observes first)')
+        return self.latest.copy()

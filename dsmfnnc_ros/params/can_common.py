@@ -6,7 +6,6 @@ their own.  All apply at the next start of the process (``restart``: read-only o
 """
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import yaml
@@ -14,8 +13,7 @@ import yaml
 from .schema import double_spec as _d
 from .schema import ParamError, ParamSpec
 from .schema import string_spec as _s
-
-WEDGE_COUNTS_PER_RAD = 4096 * 4 / (2 * math.pi)
+from ..models.sensor import CART_COUNTS_PER_M, WEDGE_COUNTS_PER_RAD
 
 
 # -- shared: bus, frame map, scales ------------------------------------------------------------------
@@ -66,7 +64,7 @@ FRAME_PARAMS: tuple[ParamSpec, ...] = (
        min=0.0, min_exclusive=True, max=1e6, apply='restart', group='frames'),
     _d('current_a_per_unit', 0.001, 'amperes per unit of the current signal (mA -> 0.001)', 'A',
        min=0.0, min_exclusive=True, max=1e6, apply='restart', group='frames'),
-    _d('cart_counts_per_m', 20000.0, 'cart encoder scale', 'counts/m', min=0.0, min_exclusive=True,
+    _d('cart_counts_per_m', CART_COUNTS_PER_M, 'cart encoder scale', 'counts/m', min=0.0, min_exclusive=True,
        max=1e9, apply='restart', group='frames'),
     _d('wedge_counts_per_rad', WEDGE_COUNTS_PER_RAD, 'wedge encoder scale (4096 lines x4 per turn)',
        'counts/rad', min=0.0, min_exclusive=True, max=1e9, apply='restart', group='frames'),
