@@ -11,6 +11,7 @@ seesaw_sim:
     wedge_joint: 'wedge_joint'
     x0: [0.25, 0.0, -0.17453292519943295, 0.0]   # x m, x_dot m/s, theta rad (-10 deg), theta_dot rad/s
     disturbance: 'none'              # e.g. 'sin:0.5,3' (N)
+    sensor_model: 'exact'            # 'rig': integer encoder counts + the CAN bridge's velocity filter
     sensor_position_quantum: [0.0, 0.0, 0.0, 0.0]
     sensor_noise_std: [0.0, 0.0, 0.0, 0.0]
     sensor_seed: 0

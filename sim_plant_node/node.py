@@ -22,7 +22,7 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from dsmfnnc_ros.models import make_plant
 from dsmfnnc_ros.models.disturbance import parse_disturbance
-from dsmfnnc_ros.models.sensor import SensorModel
+from dsmfnnc_ros.models.sensor import RigSensor, SensorModel
 from dsmfnnc_ros.node_common import declare_from_schema, LoopStats, run, StartupError, validate_changes
 from dsmfnnc_ros.params.sim_plant import PLANT_PARAM_PREFIX, plant_param_specs, SIM_PARAMS, SIM_SPECS
 import numpy as np
@@ -35,6 +35,19 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 NODE_NAME = 'seesaw_sim'
+
+
+def build_sensor(values, plant):
+    """Build the sensor model the parameters ask for (``sensor_model``); raise ValueError with the reason."""
+    if values['sensor_model'] == 'rig':
+        if any(values['sensor_position_quantum']) or any(values['sensor_noise_std']):
+            raise ValueError('sensor_model rig has its own quantisation and no noise: set sensor_position_quantum '
+                             'and sensor_noise_std to 0')
+        if not plant.name.startswith('seesaw'):
+            raise ValueError(f"sensor_model rig models the seesaw rig's encoders, not a {plant.name}")
+        roles = {jm.role: jm.position_index for jm in plant.joints}
+        return RigSensor(encoder_rate_hz=values['publish_rate_hz'], position_indices=(roles['cart'], roles['wedge']))
+    return SensorModel(values['sensor_position_quantum'], values['sensor_noise_std'], values['sensor_seed'])
 
 
 class SimPlantNode(Node):
@@ -79,7 +92,8 @@ class SimPlantNode(Node):
         v = self._values
         self._plant = make_plant(v['plant'], **self._overrides)
         self._dist = parse_disturbance(v['disturbance'])
-        self._sensor = SensorModel(v['sensor_position_quantum'], v['sensor_noise_std'], v['sensor_seed'])
+        self._sensor = build_sensor(v, self._plant)
+        self._sensor_observe = getattr(self._sensor, 'observe', None)   # RigSensor samples on sim time
         self._x = np.array(v['x0'], dtype=float)
         self._plant.apply_contacts(self._x)
         self._t = 0.0
@@ -150,6 +164,8 @@ class SimPlantNode(Node):
         self._publish_state(x)
 
     def _publish_state(self, x) -> None:
+        if self._sensor_observe is not None:
+            self._sensor_observe(self._t, x)
         y = self._sensor.measure(x)
         js = self._js
         js.header.stamp = self.get_clock().now().to_msg()
@@ -182,13 +198,11 @@ class SimPlantNode(Node):
             return SetParametersResult(successful=False, reason=reason)
         new_over = {k[len(PLANT_PARAM_PREFIX):]: v for k, v in vals.items() if k.startswith(PLANT_PARAM_PREFIX)}
         new_vals = {k: v for k, v in vals.items() if not k.startswith(PLANT_PARAM_PREFIX)}
-        try:
-            if new_over:
-                make_plant(self._values['plant'], **{**self._overrides, **new_over})
+        try:                         # what the next ~/reset will build must build
+            plant = make_plant(self._values['plant'], **{**self._overrides, **new_over})
             if 'disturbance' in new_vals:
                 parse_disturbance(new_vals['disturbance'])
-            merged = {**self._values, **new_vals}
-            SensorModel(merged['sensor_position_quantum'], merged['sensor_noise_std'], merged['sensor_seed'])
+            build_sensor({**self._values, **new_vals}, plant)
         except ValueError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         rate_changed = 'publish_rate_hz' in new_vals and new_vals['publish_rate_hz'] != self._values['publish_rate_hz']

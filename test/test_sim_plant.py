@@ -87,3 +87,26 @@ def test_sim_plant_holds_x0_until_first_nonzero_command(launch, probe):
     pub.publish(Float64MultiArray(data=[2.0]))
     wait_until(lambda: any(abs(mm.position[1] + math.radians(10.0)) > 1e-4 for t, mm in states.snapshot()
                            if t > t_rel), 3, what='simulation released')
+
+
+@pytest.mark.timeout(60)
+def test_sim_plant_rig_sensor_publishes_integer_counts(launch, probe):
+    """
+    Check that sensor_model rig publishes what the rig's bridge publishes.
+
+    Positions in whole encoder counts, velocities from the bridge's filter; a quantum or noise on top is refused.
+    """
+    from dsmfnnc_ros.models.sensor import CART_COUNTS_PER_M, WEDGE_COUNTS_PER_RAD
+    states = probe.record('/joint_states', JointState, sensor=True)
+    launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml', params={'sensor_model': 'rig',
+                                                                       'start_on_command': False})
+    wait_until(lambda: len(states) > 200, 30, what='joint states')
+    snap = states.snapshot()
+    for _t, m in snap[-100:]:
+        cart, wedge = m.position
+        assert abs(cart * CART_COUNTS_PER_M - round(cart * CART_COUNTS_PER_M)) < 1e-6
+        assert abs(wedge * WEDGE_COUNTS_PER_RAD - round(wedge * WEDGE_COUNTS_PER_RAD)) < 1e-6
+        assert all(math.isfinite(v) for v in m.velocity)
+    assert any(m.velocity[1] != 0.0 for _t, m in snap[-100:])        # the wedge falls: the filter sees it
+    (r,) = probe.set_params(NODE, {'sensor_position_quantum': [1e-3, 0.0, 0.0, 0.0]})
+    assert not r.successful and 'sensor_model rig' in r.reason, r.reason

@@ -93,15 +93,16 @@ class RigSensor:
         self.period_s = 1.0 / encoder_rate_hz
         self.position_indices = tuple(position_indices)
         self.velocity = tuple(FilteredDifferentiator(velocity_bandwidth_hz, velocity_reset_gap_s) for _ in range(2))
-        self.samples = 0
+        self.samples = 0              # index of the next frame due
         self.latest: np.ndarray | None = None
 
     def observe(self, t: float, x) -> None:
         """Take an encoder sample if one is due at simulated time ``t`` (s) for the true state ``x``."""
-        if t < self.samples * self.period_s - 1e-9:
+        n = math.floor(t / self.period_s + 1e-9)       # the latest frame due by t
+        if n < self.samples:
             return
-        t_sample = self.samples * self.period_s
-        self.samples += 1
+        t_sample = n * self.period_s                   # (observed late, e.g. a lagging node: frames were lost)
+        self.samples = n + 1
         y = np.zeros(4)
         for k, i in enumerate(self.position_indices):
             scale = self.scales[k]

@@ -48,6 +48,10 @@ SIM_PARAMS: tuple[ParamSpec, ...] = (
               'x = 0.25 m, theta = -10 deg); applied at the next ~/reset', 'SI', length=4, apply='reset'),
     ParamSpec('disturbance', 'string', 'none', 'disturbance d(t) spec, e.g. sin:0.5,3 (see '
               'dsmfnnc_ros/models/disturbance.py); t counts from the last reset', apply='reset'),
+    ParamSpec('sensor_model', 'string', 'exact', "'exact': the true state through sensor_position_quantum and "
+              "sensor_noise_std; 'rig' (seesaw plants): the rig's encoders as integer counts sampled at "
+              "publish_rate_hz and velocities by the CAN bridge's 40 Hz filter (RigSensor, as dsmfnnc-experiment "
+              '--sensor rig; quantum and noise must then be 0)', choices=('exact', 'rig'), apply='reset'),
     ParamSpec('sensor_position_quantum', 'double_array', [0.0, 0.0, 0.0, 0.0],
               'measurement quantum per state (plant order), 0 = none', 'SI', length=4, min=0.0, apply='reset'),
     ParamSpec('sensor_noise_std', 'double_array', [0.0, 0.0, 0.0, 0.0],
