@@ -24,7 +24,7 @@ from dsmfnnc_ros.models import make_plant
 from dsmfnnc_ros.models.disturbance import parse_disturbance
 from dsmfnnc_ros.models.sensor import RigSensor, SensorModel
 from dsmfnnc_ros.node_common import declare_from_schema, LoopStats, run, StartupError, validate_changes
-from dsmfnnc_ros.params.sim_plant import PLANT_PARAM_PREFIX, plant_param_specs, SIM_PARAMS, SIM_SPECS
+from dsmfnnc_ros.params.sim_plant import plant_overrides, PLANT_PARAM_PREFIX, plant_param_specs, SIM_PARAMS, SIM_SPECS
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
@@ -43,10 +43,10 @@ def build_sensor(values, plant):
         if any(values['sensor_position_quantum']) or any(values['sensor_noise_std']):
             raise ValueError('sensor_model rig has its own quantisation and no noise: set sensor_position_quantum '
                              'and sensor_noise_std to 0')
-        if not plant.name.startswith('seesaw'):
-            raise ValueError(f"sensor_model rig models the seesaw rig's encoders, not a {plant.name}")
-        roles = {jm.role: jm.position_index for jm in plant.joints}
-        return RigSensor(encoder_rate_hz=values['publish_rate_hz'], position_indices=(roles['cart'], roles['wedge']))
+        try:
+            return RigSensor.for_plant(plant, encoder_rate_hz=values['publish_rate_hz'])
+        except ValueError as exc:
+            raise ValueError(f'sensor_model rig: {exc}') from None
     return SensorModel(values['sensor_position_quantum'], values['sensor_noise_std'], values['sensor_seed'])
 
 
@@ -61,7 +61,7 @@ class SimPlantNode(Node):
             raise StartupError('seesaw_sim: invalid parameters, not starting:\n  ' + '\n  '.join(errors))
         self._specs = {**SIM_SPECS, **{sp.name: sp for sp in plant_specs}}
         self._values = values
-        self._overrides = {k[len(PLANT_PARAM_PREFIX):]: v for k, v in plant_values.items()}
+        self._overrides = plant_overrides(plant_values)
         self._counters = dict.fromkeys(('rejected_malformed', 'rejected_nonfinite', 'commands_received',
                                         'command_timeouts', 'overruns', 'resets'), 0)
         self._u = 0.0
@@ -196,7 +196,7 @@ class SimPlantNode(Node):
         vals, reason = validate_changes(self, params, self._specs)
         if vals is None:
             return SetParametersResult(successful=False, reason=reason)
-        new_over = {k[len(PLANT_PARAM_PREFIX):]: v for k, v in vals.items() if k.startswith(PLANT_PARAM_PREFIX)}
+        new_over = plant_overrides(vals)
         new_vals = {k: v for k, v in vals.items() if not k.startswith(PLANT_PARAM_PREFIX)}
         try:                         # what the next ~/reset will build must build
             plant = make_plant(self._values['plant'], **{**self._overrides, **new_over})

@@ -47,7 +47,7 @@ from ..models import make_plant
 from ..params import ParamError, ParamSpec, parse_text_value
 from ..params.can_common import check_consistency, parse_mapping
 from ..params.rig_emulator import EMULATOR_PARAMS
-from ..params.sim_plant import PLANT_PARAM_PREFIX, plant_param_specs
+from ..params.sim_plant import plant_overrides, PLANT_PARAM_PREFIX, plant_param_specs
 
 NAME = 'rig_emulator'
 
@@ -240,8 +240,7 @@ class RigEmulator:
         self.v = values
         self.frames = FrameMap(values)
         try:
-            self.plant = make_plant(values['plant'], **{k[len(PLANT_PARAM_PREFIX):]: v for k, v in values.items()
-                                                        if k.startswith(PLANT_PARAM_PREFIX)})
+            self.plant = make_plant(values['plant'], **plant_overrides(values))
         except ValueError as exc:
             raise ParamError('plant_params', str(exc)) from None
         self.x = np.array(values['x0'], dtype=float)

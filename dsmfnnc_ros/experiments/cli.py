@@ -177,10 +177,10 @@ def configure(args):
     if args.sensor == 'rig':
         if args.noise or args.quantum:
             raise UsageError('--sensor rig has its own quantisation and no noise: drop --noise/--quantum')
-        if not args.plant.startswith('seesaw'):
-            raise UsageError(f"--sensor rig models the seesaw rig's encoders, not a {args.plant}")
-        roles = {jm.role: jm.position_index for jm in plant.joints}
-        sensor = RigSensor(position_indices=(roles['cart'], roles['wedge']))
+        try:
+            sensor = RigSensor.for_plant(plant)
+        except ValueError as exc:
+            raise UsageError(f'--sensor rig: {exc}') from None
     elif args.noise or args.quantum:
         noise = _floats(args.noise, 4, '--noise') if args.noise else [0.0] * 4
         quantum = _floats(args.quantum, 4, '--quantum') if args.quantum else [0.0] * 4

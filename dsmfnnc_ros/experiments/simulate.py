@@ -107,10 +107,8 @@ def simulate(plant, controller, x0, cfg: SimConfig | None = None, loop_config: L
             observe(t, x)
         y = cfg.sensor.measure(x) if cfg.sensor is not None else x
         sample = (y, t_ns)
-        if cfg.delay_samples and prev is not None:
-            sample, prev = prev, sample
-        elif cfg.delay_samples:
-            prev = sample
+        if cfg.delay_samples:                        # the previous sample (the first one at the first tick)
+            sample, prev = prev or sample, sample
         if sample[0] is not None:
             loop.measure_state(sample[0], sample[1], sample[1])
         off = cfg.actuator_off is not None and cfg.actuator_off[0] <= t < cfg.actuator_off[1]

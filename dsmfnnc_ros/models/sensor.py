@@ -96,6 +96,14 @@ class RigSensor:
         self.samples = 0              # index of the next frame due
         self.latest: np.ndarray | None = None
 
+    @classmethod
+    def for_plant(cls, plant, **kw) -> 'RigSensor':
+        """Build the rig sensor on a seesaw plant's cart and wedge states; raise ValueError for another plant."""
+        if not plant.name.startswith('seesaw'):
+            raise ValueError(f"it models the seesaw rig's encoders, not a {plant.name}")
+        roles = {jm.role: jm.position_index for jm in plant.joints}
+        return cls(position_indices=(roles['cart'], roles['wedge']), **kw)
+
     def observe(self, t: float, x) -> None:
         """Take an encoder sample if one is due at simulated time ``t`` (s) for the true state ``x``."""
         n = math.floor(t / self.period_s + 1e-9)       # the latest frame due by t

@@ -18,6 +18,12 @@ from ..models.seesaw_lagrange import X0_PAPER
 PLANT_PARAM_PREFIX = 'plant_params.'
 
 
+def plant_overrides(values) -> dict:
+    """Return {field: value} of the ``plant_params.<field>`` entries of ``values`` (for ``make_plant``)."""
+    n = len(PLANT_PARAM_PREFIX)
+    return {k[n:]: v for k, v in values.items() if k.startswith(PLANT_PARAM_PREFIX)}
+
+
 def plant_param_specs(plant: str, apply: str) -> tuple[ParamSpec, ...]:
     """
     Make one double spec ``plant_params.<field>`` per field of ``plant``'s parameter dataclass.
