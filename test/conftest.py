@@ -171,6 +171,17 @@ class Recorder:
         with self.lock:
             return list(self.items)
 
+    def snapshot_sent(self):
+        """
+        Return [(send time on time.monotonic, msg)] of a recorder made ``with_info``.
+
+        The writer's DDS source timestamp carried over to the monotonic clock by the callback's two readings, so
+        a message delivered late to this process (a reliable retransmission after a lost datagram, this process
+        starved) keeps the time it was sent at.
+        """
+        with self.lock:
+            return [(t - (w - s * 1e-9), m) for (s, _r), (t, m), w in zip(self.dds, self.items, self.wall)]
+
     def snapshot_dds(self):
         """[(source_ns, received_ns, msg)] of a recorder made ``with_info``."""
         with self.lock:

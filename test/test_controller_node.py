@@ -100,7 +100,14 @@ class Feeder:
 
 
 def forces(rec, since=0.0):
-    return [(t, m.data[0] if len(m.data) == 1 else float('nan'), len(m.data)) for t, m in rec.snapshot() if t >= since]
+    """
+    Return (time, force, n) of the commands recorded since ``since`` (time.monotonic).
+
+    With a recorder made ``with_info`` the time is when the controller sent the command, not when this process
+    received it: a burst of commands retransmitted after a lost datagram is not a late command.
+    """
+    items = rec.snapshot_sent() if rec.dds else rec.snapshot()
+    return [(t, m.data[0] if len(m.data) == 1 else float('nan'), len(m.data)) for t, m in items if t >= since]
 
 
 def wire_reaction_s(js_rec, cmd_rec) -> tuple[float, int]:
