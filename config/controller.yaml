@@ -12,6 +12,15 @@ dsmfnnc_controller:
     state_abs_limits: [10.0, 100.0, 10.0, 1000.0]  # plant units
     state_stamp_check: true
     state_future_tolerance_s: 0.01  # s
+    # -- estimator
+    state_estimator: 'none'
+    cart_counts_per_m: 20000.0  # counts/m
+    wedge_counts_per_rad: 2607.5945876176133  # counts/rad
+    estimator_velocity_bandwidth_hz: 40.0  # Hz
+    estimator_accel_psd: [0.001, 0.01]  # (m/s^2)^2 s, (rad/s^2)^2 s
+    estimator_force_psd_n2s: 10.0  # N^2 s
+    estimator_actuation_delay_s: 0.0  # s
+    levant_accel_bound: [50.0, 200.0]  # m/s^2, rad/s^2
     # -- wiring
     cart_joint: 'cart_joint'
     wedge_joint: 'wedge_joint'

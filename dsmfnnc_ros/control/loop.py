@@ -18,8 +18,10 @@ Per tick: freshness (a state whose reference time - its arrival, or the older of
 with ``state_stamp_check`` - plus one period is older than ``state_timeout_s`` is stale: 0 N), dt from
 the loop clock (clamped to one period when absurd), the law's step (``Controller.step``; an error
 answers 0 N), saturation to ``force_limit_n``, a non-finite force -> 0 N, and the gating of the
-signals (every ``signals_every_n`` steps, never non-finite).  The state estimator between the
-measurement and the law is ``estimate``: today the identity.
+signals (every ``signals_every_n`` steps, never non-finite).  Between the measurements and the law sits the
+state estimator ``state_estimator`` (``estimators.py``): it takes each accepted measurement at its stamp, each
+force at its tick, and gives the law the state predicted to the tick; ``none`` hands the measurement on as it
+came.
 """
 from __future__ import annotations
 
@@ -28,6 +30,7 @@ import math
 from typing import Any, Mapping, Sequence
 
 from .base import Controller
+from .estimators import build_estimator, StateEstimator
 
 #: counters of the loop (all monotonic)
 COUNTERS = ('rejected_nonfinite', 'rejected_missing_joint', 'rejected_malformed', 'rejected_implausible',
@@ -57,6 +60,16 @@ class LoopConfig:
     signals_every_n: int = 5
     cart_joint: str = 'cart_joint'
     wedge_joint: str = 'wedge_joint'
+    # the state estimator (dsmfnnc_ros.control.estimators, docs/estimators.md)
+    state_estimator: str = 'none'
+    model_plant: str = 'seesaw_lagrange'
+    cart_counts_per_m: float = 20000.0
+    wedge_counts_per_rad: float = 16384 / (2 * math.pi)
+    estimator_velocity_bandwidth_hz: float = 40.0
+    estimator_accel_psd: Sequence[float] = (1e-3, 1e-2)
+    estimator_force_psd_n2s: float = 10.0
+    estimator_actuation_delay_s: float = 0.0
+    levant_accel_bound: Sequence[float] = (50.0, 200.0)
 
     @classmethod
     def from_values(cls, values: Mapping[str, Any], **overrides: Any) -> 'LoopConfig':
@@ -67,6 +80,12 @@ class LoopConfig:
     @property
     def period_ns(self) -> float:
         return 1e9 / self.rate_hz
+
+    def estimator_key(self) -> tuple:
+        """What the estimator is built from: a change of any of these rebuilds (restarts) it."""
+        return (self.state_estimator, self.model_plant, self.cart_counts_per_m, self.wedge_counts_per_rad,
+                self.estimator_velocity_bandwidth_hz, tuple(self.estimator_accel_psd), self.estimator_force_psd_n2s,
+                self.estimator_actuation_delay_s, tuple(self.levant_accel_bound))
 
 
 class JointStateReader:
@@ -132,8 +151,11 @@ class ControlLoop:
         self.counters = dict.fromkeys(COUNTERS, 0)
         self.reader = JointStateReader(joint_maps, {'cart': config.cart_joint, 'wedge': config.wedge_joint})
         self.out = TickOutput()
+        self.joint_maps = tuple(joint_maps)
+        self.estimator: StateEstimator | None = None   # None: the measurement is the state
+        self._estimator_key: tuple | None = None
         self.configure(config)
-        self.state: Sequence[float] | None = None  # the latest accepted state (estimator output)
+        self.state: Sequence[float] | None = None  # the latest accepted measurement
         self.state_ref_ns = 0.0                   # the time its freshness counts from
         self.state_arrival_ns = 0.0
         self.stale = False
@@ -148,6 +170,10 @@ class ControlLoop:
         self.config = config
         self._limits = [(i, float(v)) for i, v in enumerate(config.state_abs_limits) if v > 0.0]
         self.reader.set_names({'cart': config.cart_joint, 'wedge': config.wedge_joint})
+        key = config.estimator_key()
+        if key != self._estimator_key:
+            self.set_estimator(build_estimator(config, self.joint_maps))
+            self._estimator_key = key
 
     # -- inputs -------------------------------------------------------------------------------------
     def measure(self, names: Sequence[str], positions: Sequence[float], velocities: Sequence[float],
@@ -188,14 +214,18 @@ class ControlLoop:
         if why:
             self.counters[REJECTION_COUNTER[why]] += 1
             return why
-        self.state = self.estimate(state, stamp_ns)
+        if self.estimator is not None:
+            self.estimator.update(state, stamp_ns * 1e-9)
+        self.state = state
         self.state_ref_ns = ref
         self.state_arrival_ns = now_ns
         return ''
 
-    def estimate(self, state: Sequence[float], stamp_ns: float) -> Sequence[float]:
-        """Estimate the state between measurement and law (the identity for now: the measurement itself)."""
-        return state
+    def set_estimator(self, estimator: StateEstimator | None) -> None:
+        """Put a state estimator between the measurements and the law (None: the measurement itself)."""
+        self.estimator = estimator
+        if estimator is not None:
+            estimator.reset()
 
     def set_actuator_enabled(self, enabled: bool) -> str:
         """
@@ -228,6 +258,8 @@ class ControlLoop:
         """Drop the latest state (its times are on a clock no longer in use)."""
         self.state = None
         self.stale = False
+        if self.estimator is not None:
+            self.estimator.reset()
 
     def tick(self, now_ns: float) -> TickOutput:
         out = self.out
@@ -242,6 +274,8 @@ class ControlLoop:
         if state is None or (timeout > 0.0 and now_ns - self.state_ref_ns + period_ns > timeout * 1e9):
             self._last_step_ns = None
             out.force_n = 0.0
+            if self.estimator is not None:
+                self.estimator.command(0.0, now_ns * 1e-9)
             if state is not None and not self.stale:
                 self.stale = True
                 self.counters['stale_events'] += 1
@@ -259,6 +293,8 @@ class ControlLoop:
         if not 0 < dt_ns < 10 * period_ns:
             dt_ns = period_ns
         self._last_step_ns = now_ns
+        if self.estimator is not None:
+            state = self.estimator.output(now_ns * 1e-9)
         try:
             u = float(self.controller.step(state, dt_ns / 1e9))
         except (ValueError, ArithmeticError) as exc:
@@ -275,6 +311,8 @@ class ControlLoop:
         elif u > lim or u < -lim:                  # belt and braces; the law saturates already
             u = lim if u > 0 else -lim
         out.force_n = u
+        if self.estimator is not None:
+            self.estimator.command(u if self.actuator_enabled is not False else 0.0, now_ns * 1e-9)
         self.counters['steps'] += 1
         n = cfg.signals_every_n
         if n and self.counters['steps'] % n == 0:

@@ -7,12 +7,16 @@ the README's table (``python -m dsmfnnc_ros.params controller`` prints it).
 """
 from __future__ import annotations
 
+import math
+
 from .schema import double_spec, ParamSpec, specs_by_name
 from ..models import PLANTS
 
 _d = double_spec
 
 LAWS = ('dsmfnnc', 'dsmc', 'dfsmc', 'smc', 'lqr')
+#: state estimators of ``dsmfnnc_ros.control.estimators`` (docs/estimators.md)
+ESTIMATORS = ('none', 'filtered_difference', 'kinematic', 'model', 'levant')
 PLANT_NAMES = tuple(PLANTS)
 
 CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
@@ -42,6 +46,32 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
     _d('state_future_tolerance_s', 0.01, "largest lead of a joint state's stamp over this node's clock that "
        'is accepted (clock offsets between hosts); more -> rejected_future_stamp', 's', min=0.0, max=10.0,
        group='safety'),
+    # -- state estimation between the measured positions and the law (docs/estimators.md) -------------
+    ParamSpec('state_estimator', 'string', 'none',
+              'what the law steps on: none = the joint state as it came (positions and the source\'s velocities); '
+              'filtered_difference, kinematic, model, levant = an estimate from the positions alone at their '
+              'header.stamp (the source\'s velocities are ignored).  A change restarts the estimator',
+              choices=ESTIMATORS, group='estimator'),
+    _d('cart_counts_per_m', 20000.0, 'resolution of the cart (first) joint\'s encoder the estimator assumes: '
+       'measurement noise R = q^2/12 with q = 1/counts; diagnostics report position steps in these counts',
+       'counts/m', min=0.0, min_exclusive=True, max=1e9, group='estimator'),
+    _d('wedge_counts_per_rad', 16384 / (2 * math.pi), 'resolution of the wedge (second) joint\'s encoder the '
+       'estimator assumes (4096 lines x 4 per turn)', 'counts/rad', min=0.0, min_exclusive=True, max=1e9,
+       group='estimator'),
+    _d('estimator_velocity_bandwidth_hz', 40.0, 'filtered_difference: bandwidth of the differentiator (as the '
+       'CAN bridge\'s velocity_bandwidth_hz)', 'Hz', min=0.0, min_exclusive=True, max=1e4, group='estimator'),
+    ParamSpec('estimator_accel_psd', 'double_array', [1e-3, 1e-2],
+              'kinematic and model: spectral density of the white acceleration noise per joint (cart (m/s^2)^2 s, '
+              'wedge (rad/s^2)^2 s); larger = faster and noisier', '(m/s^2)^2 s, (rad/s^2)^2 s', length=2, min=0.0,
+              min_exclusive=True, max=1e9, group='estimator'),
+    _d('estimator_force_psd_n2s', 10.0, 'model: spectral density of the white force disturbance that covers the '
+       'model\'s error', 'N^2 s', min=0.0, min_exclusive=True, max=1e9, group='estimator'),
+    _d('estimator_actuation_delay_s', 0.0, 'model: time from a command leaving the controller to the drive '
+       'applying it', 's', min=0.0, max=0.1, group='estimator'),
+    ParamSpec('levant_accel_bound', 'double_array', [50.0, 200.0],
+              'levant: Lipschitz constant L of each joint\'s velocity (a bound of |acceleration|: cart m/s^2, '
+              'wedge rad/s^2)', 'm/s^2, rad/s^2', length=2, min=0.0, min_exclusive=True, max=1e9,
+              group='estimator'),
     ParamSpec('cart_joint', 'string', 'cart_joint', 'joint name of the cart (prismatic, m)', group='wiring',
               kind='joint'),
     ParamSpec('wedge_joint', 'string', 'wedge_joint', 'joint name of the wedge (revolute, rad)', group='wiring',

@@ -1,0 +1,117 @@
+"""
+The state estimators side by side on the rig's sensing path (docs/estimators.md prints its table).
+
+Each row: one ``state_estimator`` (and law gains), DSMFNNC on seesaw_lagrange from the paper's initial state,
+|u| <= 10 N, 500 Hz, ``RigSensor`` (integer encoder counts in 1 kHz frames, the bridge's differentiator for
+``none``) and a one-sample delay, 8 s.  Columns: settling time and the force at rest (std, max |F|, after
+max(settling, 3 s)) nominal; TV(u) over the run against the same run on exact states without an estimator;
+the worst settling time and at-rest figures over the I x B grid and the 0.5 N disturbance (the disturbance case
+is left out of the at-rest columns: the force there must follow d); the median cost of one estimator step
+(update + output + command, in process).  Not a test.
+
+    python bench/estimators.py            # the markdown table
+"""
+from __future__ import annotations
+
+import argparse
+import math
+from multiprocessing import Pool
+import time
+
+from dsmfnnc_ros.control import build_controller
+from dsmfnnc_ros.control.estimators import build_estimator
+from dsmfnnc_ros.control.loop import LoopConfig
+from dsmfnnc_ros.experiments.reproduce import DISTURBANCE, GRID_B, GRID_I
+from dsmfnnc_ros.experiments.simulate import SimConfig, simulate
+from dsmfnnc_ros.models import make_plant
+from dsmfnnc_ros.models.seesaw_lagrange import X0_PAPER
+from dsmfnnc_ros.models.sensor import RigSensor
+import numpy as np
+
+CASES = [({'I': I, 'B': B}, 'none') for I in GRID_I for B in GRID_B] + [({}, DISTURBANCE)]  # noqa: E741
+
+#: (label, parameter overrides)
+ROWS = [
+    ('none (bridge filter, today)', {}),
+    ('filtered_difference 40 Hz', {'state_estimator': 'filtered_difference'}),
+    ('filtered_difference 20 Hz', {'state_estimator': 'filtered_difference', 'estimator_velocity_bandwidth_hz': 20.0}),
+    ('kinematic q_a = 1e-3, 1e-2', {'state_estimator': 'kinematic'}),
+    ('kinematic q_a = 1e-1, 1', {'state_estimator': 'kinematic', 'estimator_accel_psd': [0.1, 1.0]}),
+    ('model q_F = 10', {'state_estimator': 'model'}),
+    ('model q_F = 1000', {'state_estimator': 'model', 'estimator_force_psd_n2s': 1000.0}),
+    ('model q_F = 10, q_a = 1e-9', {'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9]}),
+    ('levant L = 50, 200', {'state_estimator': 'levant'}),
+    ('levant L = 10, 50', {'state_estimator': 'levant', 'levant_accel_bound': [10.0, 50.0]}),
+    ('none, phi1 = 0.2', {'phi1': 0.2}),
+    ('model q_F = 10, phi1 = 0.2', {'state_estimator': 'model', 'phi1': 0.2}),
+    ('model q_F = 10, q_a = 1e-9, phi1 = 0.2', {'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9],
+                                                'phi1': 0.2}),
+    ('kinematic 1e-3, 1e-2, phi1 = 0.2', {'state_estimator': 'kinematic', 'phi1': 0.2}),
+]
+
+
+def run(values: dict, case=({}, 'none'), rig: bool = True) -> dict:
+    overrides, dist = case
+    plant = make_plant('seesaw_lagrange', **overrides)
+    ctrl = build_controller(values, model=make_plant('seesaw_lagrange'))
+    cfg = SimConfig(t_final_s=8.0, disturbance=dist, sensor=RigSensor.for_plant(plant) if rig else None,
+                    delay_samples=1 if rig else 0)
+    m = simulate(plant, ctrl, X0_PAPER, cfg).metrics
+    settled = m['stable'] and m['settling_time_s'] is not None
+    return {'ts': m['settling_time_s'] if settled else math.inf,
+            'std': m['force_std_at_rest_n'] if settled else math.inf,
+            'max': m['max_abs_force_at_rest_n'] if settled else math.inf, 'tv': m['tv_force']}
+
+
+def step_cost_us(values: dict) -> float:
+    est = build_estimator(LoopConfig.from_values(values), make_plant('seesaw_lagrange').joints)
+    if est is None:
+        return 0.0
+    state = [0.0, 0.0, 0.0, 0.0]
+    times = []
+    for k in range(5000):
+        t = k * 0.002
+        state[0] = round(0.01 * math.sin(t) * 20000) / 20000
+        state[2] = round(0.02 * math.cos(t) * 2607.6) / 2607.6
+        t0 = time.perf_counter_ns()
+        est.update(state, t)
+        est.output(t + 0.002)
+        est.command(0.1 * math.sin(t), t + 0.002)
+        times.append(time.perf_counter_ns() - t0)
+    return float(np.median(times)) / 1000.0
+
+
+def _job(args):
+    values, case, rig = args
+    return run(values, case, rig)
+
+
+def _f(v: float, nd: int = 2) -> str:
+    return 'fail' if not math.isfinite(v) else f'{v:.{nd}f}'
+
+
+def main() -> None:
+    argparse.ArgumentParser(description=__doc__.strip().splitlines()[0]).parse_args()
+    exact_tv = run({}, rig=False)['tv']
+    jobs = []
+    for _, values in ROWS:
+        jobs.append((values, ({}, 'none'), True))
+        jobs += [(values, c, True) for c in CASES]
+    with Pool(2) as pool:
+        res = pool.map(_job, jobs)
+    print(f'TV(u) of the same run on exact states without an estimator: {exact_tv:.1f} N\n')
+    print('| estimator, gains | settling nominal [s] | at rest std [N] | at rest max [N] | TV / exact | '
+          'grid worst settling [s] | grid worst at-rest std [N] | grid worst at-rest max [N] | step [µs] |')
+    print('|---|---|---|---|---|---|---|---|---|')
+    n = 1 + len(CASES)
+    for k, (label, values) in enumerate(ROWS):
+        nom, grid = res[k * n], res[k * n + 1:(k + 1) * n]
+        rest = grid[:-1]                      # the disturbance case holds a force by design
+        print(f"| {label} | {_f(nom['ts'])} | {_f(nom['std'], 3)} | {_f(nom['max'])} | "
+              f"{nom['tv'] / exact_tv:.1f} | {_f(max(g['ts'] for g in grid))} | "
+              f"{_f(max(g['std'] for g in rest), 3)} | {_f(max(g['max'] for g in rest))} | "
+              f'{step_cost_us(values):.1f} |')
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,467 @@
+"""
+State estimators between the measured joint positions and the control law (ROS-free).
+
+The loop hands every accepted measurement to ``update(state, t_s)`` at its own timestamp (``header.stamp``), every
+force it commands to ``command(u, t_s)``, and asks ``output(t_s)`` for the state the law steps on at the tick.
+All of them work from the positions alone (the source's velocities are ignored, except by ``none``):
+
+- ``none``: the measurement as it came (the source's own velocities: the CAN bridge's filtered difference).
+- ``filtered_difference``: the bridge's differentiator (``can.timing.FilteredDifferentiator``) on the positions.
+- ``kinematic``: a steady-state Kalman filter per joint on a constant-velocity model (an alpha-beta tracker)
+  with the encoder quantum as measurement noise (R = q^2/12) and white acceleration noise.
+- ``model``: a steady-state Kalman filter on the linearised plant driven by the force actually applied (the
+  commands, shifted by ``actuation_delay_s``), with a force disturbance as process noise; it predicts the state
+  forward to the tick.
+- ``levant``: Levant's first-order robust exact differentiator per joint, discretised with its homogeneous
+  explicit step.
+
+Gains come from ``scipy.linalg.solve_discrete_are`` (the dual of LQR, as ``control.dlqe``) for each sample
+interval, once, and are cached; the per-step code is float arithmetic, allocation-free apart from the
+cache misses.  Each estimator keeps innovation statistics (``stats()``) so a mis-set encoder scale shows at once.
+"""
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+import scipy.linalg
+
+from ..can.timing import FilteredDifferentiator
+from ..models import make_plant
+from ..params.controller import ESTIMATORS
+
+__all__ = ['ESTIMATORS', 'StateEstimator', 'FilteredDifference', 'KinematicKalman', 'ModelKalman',
+           'LevantDifferentiator', 'build_estimator']
+
+#: sample intervals are rounded to this for the gain and discretisation caches (s)
+_DT_RESOLUTION_S = 1e-5
+_CACHE_LIMIT = 4096
+
+
+class InnovationStats:
+    """Per joint: innovation (measured - predicted position) RMS and the smallest position step seen."""
+
+    def __init__(self, n: int):
+        self.n = n
+        self.reset()
+
+    def reset(self) -> None:
+        self.count = 0
+        self.sum_sq = [0.0] * self.n
+        self.max_abs = [0.0] * self.n
+        self.min_step = [math.inf] * self.n
+
+    def add(self, j: int, innovation: float, step: float) -> None:
+        self.sum_sq[j] += innovation * innovation
+        a = abs(innovation)
+        if a > self.max_abs[j]:
+            self.max_abs[j] = a
+        s = abs(step)
+        if 0.0 < s < self.min_step[j]:
+            self.min_step[j] = s
+
+
+class StateEstimator:
+    """
+    Base: ``update`` at the measurement's stamp, ``command`` per force sent, ``output`` at the tick.
+
+    ``position_indices``/``velocity_indices``: per joint, into the plant-order state; ``quanta``: per joint, the
+    encoder resolution (position unit per count) the filter assumes.
+    """
+
+    name = 'none'
+
+    def __init__(self, position_indices: Sequence[int], velocity_indices: Sequence[int], quanta: Sequence[float],
+                 reset_gap_s: float = 0.1):
+        self.pos_idx = tuple(int(i) for i in position_indices)
+        self.vel_idx = tuple(int(i) for i in velocity_indices)
+        self.quanta = tuple(float(q) for q in quanta)
+        self.reset_gap_s = float(reset_gap_s)
+        self.stats = InnovationStats(len(self.pos_idx))
+        self.restarts = 0
+        self._out = [0.0, 0.0, 0.0, 0.0]
+        self._last_pos = [math.nan] * len(self.pos_idx)
+        self.t = None
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the state (the next measurement starts the filter)."""
+        self.t = None
+        self._last_pos = [math.nan] * len(self.pos_idx)
+
+    def command(self, u: float, t_s: float) -> None:
+        """Record the force commanded at ``t_s`` (used by the model-based filter)."""
+
+    def update(self, state: Sequence[float], t_s: float) -> None:
+        """Take a measurement (plant order, only positions are used except by ``none``) taken at ``t_s``."""
+        out = self._out
+        for i in range(4):
+            out[i] = float(state[i])
+        self._record(state, [0.0] * len(self.pos_idx))
+        self.t = t_s
+
+    def output(self, t_s: float) -> list[float]:
+        """Return the estimated state (plant order) for time ``t_s`` (a list reused between calls)."""
+        return self._out
+
+    def _record(self, state, innovations) -> None:
+        st = self.stats
+        st.count += 1
+        for j, i in enumerate(self.pos_idx):
+            p = float(state[i])
+            st.add(j, innovations[j], p - self._last_pos[j] if self._last_pos[j] == self._last_pos[j] else 0.0)
+            self._last_pos[j] = p
+
+    def _gap(self, t_s: float) -> bool:
+        """Whether the filter must (re)start at this measurement (first one, a gap, or time going back)."""
+        if self.t is None or abs(t_s - self.t) > self.reset_gap_s:
+            if self.t is not None:
+                self.restarts += 1
+            return True
+        return False
+
+    def summary(self) -> dict[str, float]:
+        """Innovation statistics since the last call, per joint, in encoder counts; then reset."""
+        st = self.stats
+        d: dict[str, float] = {'samples': float(st.count), 'restarts': float(self.restarts)}
+        for j, q in enumerate(self.quanta):
+            n = max(st.count, 1)
+            d[f'innovation_rms_counts_{j}'] = math.sqrt(st.sum_sq[j] / n) / q
+            d[f'innovation_max_counts_{j}'] = st.max_abs[j] / q
+            d[f'smallest_step_counts_{j}'] = st.min_step[j] / q if math.isfinite(st.min_step[j]) else math.nan
+        st.reset()
+        return d
+
+
+class FilteredDifference(StateEstimator):
+    """The CAN bridge's velocity filter on the positions (``FilteredDifferentiator``, ``bandwidth_hz``)."""
+
+    name = 'filtered_difference'
+
+    def __init__(self, position_indices, velocity_indices, quanta, bandwidth_hz: float = 40.0, reset_gap_s=0.1):
+        self.diff = [FilteredDifferentiator(bandwidth_hz, reset_gap_s) for _ in position_indices]
+        super().__init__(position_indices, velocity_indices, quanta, reset_gap_s)
+
+    def reset(self) -> None:
+        super().reset()
+        for d in self.diff:
+            d.reset()
+
+    def update(self, state, t_s):
+        out = self._out
+        inn = [0.0] * len(self.pos_idx)
+        for j, (i, iv) in enumerate(zip(self.pos_idx, self.vel_idx)):
+            d = self.diff[j]
+            p = float(state[i])
+            if d.t is not None:
+                inn[j] = p - (d.p + d.v * (t_s - d.t))
+            out[i] = p
+            out[iv] = d.update(t_s, p)
+        self._record(state, inn)
+        self.t = t_s
+
+
+def _steady_gain(F: np.ndarray, H: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Steady-state Kalman gain (measurement update form, K = P H' (H P H' + R)^-1) for x+ = F x + w, y = H x + v."""
+    P = scipy.linalg.solve_discrete_are(F.T, H.T, Q, R)
+    S = H @ P @ H.T + R
+    return np.linalg.solve(S, H @ P).T
+
+
+class KinematicKalman(StateEstimator):
+    """
+    Per joint a constant-velocity steady-state Kalman filter (alpha-beta tracker).
+
+    Model p' = v, v' = w with white acceleration noise of spectral density ``accel_psd[j]`` ((unit/s^2)^2 s);
+    measurement noise R = q^2/12 (the encoder quantum as uniform noise).  The gain is solved per sample
+    interval (cached).  ``output`` extrapolates to the tick: p + v (t - t_meas).
+    """
+
+    name = 'kinematic'
+
+    def __init__(self, position_indices, velocity_indices, quanta, accel_psd: Sequence[float], reset_gap_s=0.1):
+        self.accel_psd = tuple(float(a) for a in accel_psd)
+        self._gains: dict[tuple[int, int], tuple[float, float]] = {}
+        super().__init__(position_indices, velocity_indices, quanta, reset_gap_s)
+        n = len(self.pos_idx)
+        self.p = [0.0] * n
+        self.v = [0.0] * n
+
+    def gains(self, j: int, dt: float) -> tuple[float, float]:
+        key = (j, int(round(dt / _DT_RESOLUTION_S)))
+        g = self._gains.get(key)
+        if g is None:
+            h = key[1] * _DT_RESOLUTION_S
+            F = np.array([[1.0, h], [0.0, 1.0]])
+            qa = self.accel_psd[j]
+            Q = qa * np.array([[h ** 3 / 3, h ** 2 / 2], [h ** 2 / 2, h]])
+            R = np.array([[self.quanta[j] ** 2 / 12.0]])
+            K = _steady_gain(F, np.array([[1.0, 0.0]]), Q, R)
+            g = (float(K[0, 0]), float(K[1, 0]))
+            if len(self._gains) > _CACHE_LIMIT:
+                self._gains.clear()
+            self._gains[key] = g
+        return g
+
+    def update(self, state, t_s):
+        out = self._out
+        n = len(self.pos_idx)
+        inn = [0.0] * n
+        start = self._gap(t_s)
+        dt = 0.0 if start else t_s - self.t
+        if not start and not dt > 0.0:
+            return                                   # a repeated or reordered stamp: nothing new
+        for j, (i, iv) in enumerate(zip(self.pos_idx, self.vel_idx)):
+            y = float(state[i])
+            if start:
+                self.p[j], self.v[j] = y, 0.0
+            else:
+                k_p, k_v = self.gains(j, dt)
+                pred = self.p[j] + self.v[j] * dt
+                r = y - pred
+                inn[j] = r
+                self.p[j] = pred + k_p * r
+                self.v[j] += k_v * r
+            out[i], out[iv] = self.p[j], self.v[j]
+        self._record(state, inn)
+        self.t = t_s
+
+    def output(self, t_s):
+        out = self._out
+        if self.t is not None:
+            dt = t_s - self.t
+            if 0.0 < dt < self.reset_gap_s:
+                for j, (i, iv) in enumerate(zip(self.pos_idx, self.vel_idx)):
+                    out[i] = self.p[j] + self.v[j] * dt
+        return out
+
+
+class ModelKalman(StateEstimator):
+    """
+    Steady-state Kalman filter on the linearised plant x' = A x + B (u + w), driven by the applied force.
+
+    The force applied at time t is the command sent at t - ``actuation_delay_s`` (zero-order hold; 0 before any
+    command); w is a white force disturbance of spectral density ``force_psd`` (N^2 s) that covers the model's
+    error, plus white accelerations ``accel_psd`` per joint.  Measurement: the positions, R = q^2/12.  Between
+    samples the state is propagated exactly for the piecewise-constant force (matrix exponentials per interval,
+    cached); ``output(t)`` predicts to the tick.
+    """
+
+    name = 'model'
+
+    def __init__(self, position_indices, velocity_indices, quanta, A, B, force_psd: float,
+                 accel_psd: Sequence[float], actuation_delay_s: float = 0.0, reset_gap_s=0.1):
+        self.A = np.asarray(A, dtype=float).reshape(4, 4)
+        self.B = np.asarray(B, dtype=float).reshape(4)
+        self.force_psd = float(force_psd)
+        self.accel_psd = tuple(float(a) for a in accel_psd)
+        self.delay_s = float(actuation_delay_s)
+        self._disc: dict[int, tuple[tuple, tuple]] = {}
+        self._gains: dict[int, tuple] = {}
+        self._cmd_t = [-math.inf] * 16                  # ring of (apply time, force)
+        self._cmd_u = [0.0] * 16
+        self._cmd_n = 0
+        super().__init__(position_indices, velocity_indices, quanta, reset_gap_s)
+        self.x = [0.0, 0.0, 0.0, 0.0]
+        self._tmp = [0.0, 0.0, 0.0, 0.0]
+        H = np.zeros((len(self.pos_idx), 4))
+        for j, i in enumerate(self.pos_idx):
+            H[j, i] = 1.0
+        self.H = H
+        qc = np.zeros((4, 4))
+        qc += self.force_psd * np.outer(self.B, self.B)
+        for j, iv in enumerate(self.vel_idx):
+            qc[iv, iv] += self.accel_psd[j]
+        self.Qc = qc
+
+    def reset(self) -> None:
+        super().reset()
+        self._cmd_t = [-math.inf] * 16
+        self._cmd_u = [0.0] * 16
+        self._cmd_n = 0
+
+    def command(self, u, t_s):
+        k = self._cmd_n % 16
+        self._cmd_t[k] = t_s + self.delay_s
+        self._cmd_u[k] = float(u)
+        self._cmd_n += 1
+
+    def _discrete(self, dt: float):
+        key = int(round(dt / _DT_RESOLUTION_S))
+        d = self._disc.get(key)
+        if d is None:
+            h = key * _DT_RESOLUTION_S
+            M = np.zeros((5, 5))
+            M[:4, :4] = self.A * h
+            M[:4, 4] = self.B * h
+            E = scipy.linalg.expm(M)
+            d = (tuple(tuple(float(v) for v in row) for row in E[:4, :4]), tuple(float(v) for v in E[:4, 4]))
+            if len(self._disc) > _CACHE_LIMIT:
+                self._disc.clear()
+            self._disc[key] = d
+        return d
+
+    def gain(self, dt: float):
+        key = int(round(dt / _DT_RESOLUTION_S))
+        K = self._gains.get(key)
+        if K is None:
+            h = max(key, 1) * _DT_RESOLUTION_S
+            F = scipy.linalg.expm(self.A * h)
+            # Q = int_0^h e^(A s) Qc e^(A' s) ds by Van Loan's method
+            n = 4
+            M = np.zeros((2 * n, 2 * n))
+            M[:n, :n] = -self.A * h
+            M[:n, n:] = self.Qc * h
+            M[n:, n:] = self.A.T * h
+            E = scipy.linalg.expm(M)
+            Q = E[n:, n:].T @ E[:n, n:]
+            Q = 0.5 * (Q + Q.T)
+            R = np.diag([q * q / 12.0 for q in self.quanta])
+            Km = _steady_gain(F, self.H, Q, R)
+            K = tuple(tuple(float(v) for v in row) for row in Km)
+            if len(self._gains) > _CACHE_LIMIT:
+                self._gains.clear()
+            self._gains[key] = K
+        return K
+
+    def _force_at(self, t: float) -> tuple[float, float]:
+        """(force applied at t, the time the next command takes effect after t or inf)."""
+        u, t_u, t_next = 0.0, -math.inf, math.inf
+        for k in range(min(self._cmd_n, 16)):
+            tk = self._cmd_t[k]
+            if tk <= t:
+                if tk >= t_u:
+                    t_u, u = tk, self._cmd_u[k]
+            elif tk < t_next:
+                t_next = tk
+        return u, t_next
+
+    def _propagate(self, x, t0: float, t1: float, out) -> None:
+        """out = the state at t1 from x at t0 under the applied forces (piecewise constant)."""
+        tmp = self._tmp
+        for i in range(4):
+            out[i] = x[i]
+        t = t0
+        while t < t1:
+            u, t_next = self._force_at(t)
+            seg_end = t_next if t_next < t1 else t1
+            F, G = self._discrete(seg_end - t)
+            for i in range(4):
+                row = F[i]
+                tmp[i] = row[0] * out[0] + row[1] * out[1] + row[2] * out[2] + row[3] * out[3] + G[i] * u
+            for i in range(4):
+                out[i] = tmp[i]
+            t = seg_end
+
+    def update(self, state, t_s):
+        n = len(self.pos_idx)
+        inn = [0.0] * n
+        x = self.x
+        if self._gap(t_s):
+            for i in range(4):
+                x[i] = 0.0
+            for i in self.pos_idx:
+                x[i] = float(state[i])
+        else:
+            dt = t_s - self.t
+            if not dt > 0.0:
+                return
+            self._propagate(x, self.t, t_s, x)
+            K = self.gain(dt)
+            for j, i in enumerate(self.pos_idx):
+                inn[j] = float(state[i]) - x[i]
+            for i in range(4):
+                row = K[i]
+                c = 0.0
+                for j in range(n):
+                    c += row[j] * inn[j]
+                x[i] += c
+        self._record(state, inn)
+        self.t = t_s
+
+    def output(self, t_s):
+        out = self._out
+        if self.t is None:
+            return out
+        dt = t_s - self.t
+        if 0.0 < dt < self.reset_gap_s:
+            self._propagate(self.x, self.t, t_s, out)
+        else:
+            for i in range(4):
+                out[i] = self.x[i]
+        return out
+
+
+class LevantDifferentiator(StateEstimator):
+    """
+    Levant's robust exact differentiator (first order) per joint, explicit homogeneous discretisation.
+
+        z0' = -l1 L^(1/2) |z0 - p|^(1/2) sgn(z0 - p) + z1,   z1' = -l0 L sgn(z0 - p)
+
+    with l1 = 1.5, l0 = 1.1 (Levant 2003) and ``lipschitz[j]`` = L, the bound of the joint's acceleration.
+    Between samples z0 is advanced by z1 dt.
+    """
+
+    name = 'levant'
+
+    def __init__(self, position_indices, velocity_indices, quanta, lipschitz: Sequence[float], reset_gap_s=0.1):
+        self.L = tuple(float(v) for v in lipschitz)
+        super().__init__(position_indices, velocity_indices, quanta, reset_gap_s)
+        n = len(self.pos_idx)
+        self.z0 = [0.0] * n
+        self.z1 = [0.0] * n
+
+    def update(self, state, t_s):
+        out = self._out
+        n = len(self.pos_idx)
+        inn = [0.0] * n
+        start = self._gap(t_s)
+        dt = 0.0 if start else t_s - self.t
+        if not start and not dt > 0.0:
+            return
+        for j, (i, iv) in enumerate(zip(self.pos_idx, self.vel_idx)):
+            y = float(state[i])
+            if start:
+                self.z0[j], self.z1[j] = y, 0.0
+            else:
+                e = self.z0[j] - y
+                inn[j] = -e
+                L = self.L[j]
+                sg = 1.0 if e > 0 else (-1.0 if e < 0 else 0.0)
+                self.z0[j] += dt * (-1.5 * math.sqrt(L * abs(e)) * sg + self.z1[j])
+                self.z1[j] += dt * (-1.1 * L * sg)
+            out[i], out[iv] = self.z0[j], self.z1[j]
+        self._record(state, inn)
+        self.t = t_s
+
+
+def build_estimator(config, joint_maps) -> StateEstimator | None:
+    """
+    Build ``config.state_estimator`` (a ``LoopConfig``) for the plant's ``joint_maps``; None for ``none``.
+
+    The joint with role 'cart' takes ``cart_counts_per_m``, the other ``wedge_counts_per_rad``; ``model`` uses
+    the linearisation of ``make_plant(config.model_plant)`` (nominal parameters) at the origin.  Raises ValueError
+    for an unknown name.
+    """
+    kind = config.state_estimator
+    if kind not in ESTIMATORS:
+        raise ValueError(f'state_estimator: {kind!r} is not one of {list(ESTIMATORS)}')
+    if kind == 'none':
+        return None
+    joint_maps = tuple(joint_maps)
+    pos = [jm.position_index for jm in joint_maps]
+    vel = [jm.velocity_index for jm in joint_maps]
+    quanta = [1.0 / (config.cart_counts_per_m if jm.role == 'cart' else config.wedge_counts_per_rad)
+              for jm in joint_maps]
+    per_joint = [0 if jm.role == 'cart' else 1 for jm in joint_maps]
+    if kind == 'filtered_difference':
+        return FilteredDifference(pos, vel, quanta, config.estimator_velocity_bandwidth_hz)
+    accel = [config.estimator_accel_psd[k] for k in per_joint]
+    if kind == 'kinematic':
+        return KinematicKalman(pos, vel, quanta, accel)
+    if kind == 'model':
+        A, B = make_plant(config.model_plant).linearize()
+        return ModelKalman(pos, vel, quanta, A, B, config.estimator_force_psd_n2s, accel,
+                           config.estimator_actuation_delay_s)
+    return LevantDifferentiator(pos, vel, quanta, [config.levant_accel_bound[k] for k in per_joint])
