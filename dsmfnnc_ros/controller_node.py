@@ -35,6 +35,7 @@ from std_srvs.srv import Trigger
 
 from .control import build_controller
 from .control.base import SIGNAL_NAMES
+from .control.estimators import scale_warning
 from .control.loop import ControlLoop, CORE_ERROR, FRESH_AGAIN, LoopConfig, NONFINITE_OUTPUT, NONFINITE_SIGNALS, STALE
 from .models import make_plant
 from .node_common import declare_from_schema, latched_qos, LoopStats, run, StartupError, validate_changes
@@ -398,6 +399,9 @@ class ControllerNode(LifecycleNode):
         rate = self._values['rate_hz']
         loop = self.loop
         errors, stale_events = loop.window() if loop is not None else (0, 0)
+        estimator = loop.estimator if loop is not None else None
+        est_summary = estimator.summary() if estimator is not None else {}
+        scale_problem = scale_warning(est_summary, estimator.joint_names) if estimator is not None else ''
         if not self._active or loop is None:
             st.level, st.message = STALE_LEVEL, f'{lc}: not controlling'
         elif loop.stale:
@@ -415,6 +419,9 @@ class ControllerNode(LifecycleNode):
             st.level, st.message = WARN, 'the drive does not apply the force: adaptation held'
         elif w['rate_hz'] < 0.9 * rate:
             st.level, st.message = WARN, f'loop rate {w["rate_hz"]:.0f} Hz below 90 % of {rate:g} Hz'
+        elif scale_problem:
+            st.level, st.message = WARN, (f'{scale_problem}: the encoder scale of the joint state source and '
+                                          'cart_counts_per_m / wedge_counts_per_rad disagree')
         else:
             st.level, st.message = OK, 'controlling'
         kv = [('lifecycle_state', lc), ('law', self._values['law']), ('rate_hz_set', f'{rate:g}'),
@@ -432,6 +439,8 @@ class ControllerNode(LifecycleNode):
                    ('stale_events_in_window', str(stale_events)),
                    ('last_stale_reaction_ms', f'{loop.last_stale_reaction_ms:.2f}')]
             kv += [(k, str(v)) for k, v in loop.counters.items()]
+            kv.append(('state_estimator', self._values['state_estimator']))
+            kv += [(f'estimator_{k}', f'{v:.4g}') for k, v in est_summary.items()]
         kv += [(k, str(v)) for k, v in self._published.items()]
         if self._pending:
             kv.append(('pending_reconfigure', ','.join(sorted(self._pending))))

@@ -129,3 +129,41 @@ def test_stopped_plant_commands_zero_within_timeout(launch, probe, sig):
         return
     assert internal <= bound
     assert wire <= bound + WIRE_SLACK_S
+
+
+# The model filter with a wider boundary layer on integer encoder counts (docs/estimators.md): offline the force
+# at rest has std 0.017 N and max 0.08 N on the nominal seesaw; through ROS in real time it must stay as quiet.
+# It does not yet (measured 0.22-0.32 N std, 1.3-1.9 N max in 3 runs, with estimator_actuation_delay_s 0, 1 and
+# 3 ms): an open defect of issue 8, kept visible here - strict, so the test fails once the loop is quiet.
+QUIET = {'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9], 'phi1': 0.2}
+AT_REST_STD_BOUND_N = 0.05          # issue 8's target at rest, nominal
+AT_REST_MAX_BOUND_N = 0.5
+
+
+@pytest.mark.xfail(strict=True, reason='issue 8: over ROS the model filter is 15x louder at rest than offline')
+@pytest.mark.timeout(120)
+def test_closed_loop_on_encoder_counts_is_quiet_at_rest(launch, probe, tmp_path):
+    traj = tmp_path / 'traj.csv'
+    diags = probe.record('/diagnostics', DiagnosticArray)
+    launch('controller', params_file=CONFIG / 'controller.yaml', params=QUIET)
+    plant = launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml',
+                   params={'trajectory_file': str(traj), 'sensor_model': 'rig'})
+    wait_until(lambda: latest_diag(diags, 'dsmfnnc_controller') is not None, 30, what='controller diagnostics')
+    time.sleep(8.0)
+    assert plant.stop(signal.SIGINT) == 0, plant.output()
+    data = np.loadtxt(traj, delimiter=',', skiprows=1)
+    t, x, th, u = data[:, 0], data[:, 1], data[:, 3], data[:, 5]
+    first_cmd = int(np.nonzero(u != 0.0)[0][0])
+    ts = settling_time(t[first_cmd:], x[first_cmd:], th[first_cmd:])
+    assert ts is not None, f'not settled: final state {data[-1, 1:5]}'
+    rest = t >= max(ts, t[first_cmd] + 3.0)
+    assert rest.sum() > 500, f'{rest.sum()} samples at rest'
+    std, peak = float(u[rest].std()), float(np.abs(u[rest]).max())
+    print(f'encoder counts over ROS, model filter: settled {ts - t[first_cmd]:.2f} s, at rest std {std:.4f} N, '
+          f'max |F| {peak:.3f} N over {t[rest][-1] - t[rest][0]:.1f} s')
+    assert std <= AT_REST_STD_BOUND_N and peak <= AT_REST_MAX_BOUND_N
+    st = latest_diag(diags, 'dsmfnnc_controller')
+    values = diag_values(st)
+    assert values['state_estimator'] == 'model'
+    # whole counts: the rig's scales and the controller's agree, and the diagnostics say so
+    assert float(values['estimator_smallest_step_counts_wedge']) == pytest.approx(1.0, rel=1e-3)

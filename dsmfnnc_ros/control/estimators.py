@@ -32,7 +32,7 @@ from ..models import make_plant
 from ..params.controller import ESTIMATORS
 
 __all__ = ['ESTIMATORS', 'StateEstimator', 'FilteredDifference', 'KinematicKalman', 'ModelKalman',
-           'LevantDifferentiator', 'build_estimator']
+           'LevantDifferentiator', 'build_estimator', 'scale_warning']
 
 #: sample intervals are rounded to this for the gain and discretisation caches (s)
 _DT_RESOLUTION_S = 1e-5
@@ -51,6 +51,7 @@ class InnovationStats:
         self.sum_sq = [0.0] * self.n
         self.max_abs = [0.0] * self.n
         self.min_step = [math.inf] * self.n
+        self.steps = [0] * self.n
 
     def add(self, j: int, innovation: float, step: float) -> None:
         self.sum_sq[j] += innovation * innovation
@@ -58,8 +59,10 @@ class InnovationStats:
         if a > self.max_abs[j]:
             self.max_abs[j] = a
         s = abs(step)
-        if 0.0 < s < self.min_step[j]:
-            self.min_step[j] = s
+        if s > 0.0:
+            self.steps[j] += 1
+            if s < self.min_step[j]:
+                self.min_step[j] = s
 
 
 class StateEstimator:
@@ -79,6 +82,7 @@ class StateEstimator:
         self.quanta = tuple(float(q) for q in quanta)
         self.reset_gap_s = float(reset_gap_s)
         self.stats = InnovationStats(len(self.pos_idx))
+        self.joint_names = tuple(str(j) for j in range(len(self.pos_idx)))   # build_estimator: the roles
         self.restarts = 0
         self._out = [0.0, 0.0, 0.0, 0.0]
         self._last_pos = [math.nan] * len(self.pos_idx)
@@ -122,16 +126,40 @@ class StateEstimator:
         return False
 
     def summary(self) -> dict[str, float]:
-        """Innovation statistics since the last call, per joint, in encoder counts; then reset."""
+        """
+        Return the statistics since the last call, per joint (``joint_names``), in encoder counts; then reset.
+
+        ``innovation_rms_counts_<joint>`` and ``innovation_max_counts_<joint>``: measured - predicted position;
+        ``smallest_step_counts_<joint>``: the smallest change between two positions (1.0 when the source's
+        scale and ``*_counts_per_*`` agree: an encoder moves by whole counts), ``position_steps_<joint>``: how
+        many changes there were.
+        """
         st = self.stats
         d: dict[str, float] = {'samples': float(st.count), 'restarts': float(self.restarts)}
-        for j, q in enumerate(self.quanta):
-            n = max(st.count, 1)
-            d[f'innovation_rms_counts_{j}'] = math.sqrt(st.sum_sq[j] / n) / q
-            d[f'innovation_max_counts_{j}'] = st.max_abs[j] / q
-            d[f'smallest_step_counts_{j}'] = st.min_step[j] / q if math.isfinite(st.min_step[j]) else math.nan
+        n = max(st.count, 1)
+        for j, (name, q) in enumerate(zip(self.joint_names, self.quanta)):
+            d[f'innovation_rms_counts_{name}'] = math.sqrt(st.sum_sq[j] / n) / q
+            d[f'innovation_max_counts_{name}'] = st.max_abs[j] / q
+            d[f'smallest_step_counts_{name}'] = st.min_step[j] / q if math.isfinite(st.min_step[j]) else math.nan
+            d[f'position_steps_{name}'] = float(st.steps[j])
         st.reset()
         return d
+
+
+def scale_warning(summary: dict[str, float], joint_names, min_steps: int = 20, tolerance: float = 0.1) -> str:
+    """
+    Say which joint's positions do not move in whole counts of the assumed resolution ('' if all do).
+
+    A joint with at least ``min_steps`` position changes in the window whose smallest change is not within
+    ``tolerance`` of one count: the source's encoder scale and ``cart_counts_per_m``/``wedge_counts_per_rad``
+    disagree (a factor 2 shows as 0.5 or 2.0 counts).
+    """
+    bad = []
+    for name in joint_names:
+        step = summary.get(f'smallest_step_counts_{name}', math.nan)
+        if summary.get(f'position_steps_{name}', 0.0) >= min_steps and abs(step - 1.0) > tolerance:
+            bad.append(f'{name} positions move in steps of {step:.3g} counts, not 1')
+    return '; '.join(bad)
 
 
 class FilteredDifference(StateEstimator):
@@ -338,7 +366,7 @@ class ModelKalman(StateEstimator):
         return u, t_next
 
     def _propagate(self, x, t0: float, t1: float, out) -> None:
-        """out = the state at t1 from x at t0 under the applied forces (piecewise constant)."""
+        """Write into ``out`` the state at t1 from ``x`` at t0 under the applied forces (piecewise constant)."""
         tmp = self._tmp
         for i in range(4):
             out[i] = x[i]
@@ -455,13 +483,16 @@ def build_estimator(config, joint_maps) -> StateEstimator | None:
     quanta = [1.0 / (config.cart_counts_per_m if jm.role == 'cart' else config.wedge_counts_per_rad)
               for jm in joint_maps]
     per_joint = [0 if jm.role == 'cart' else 1 for jm in joint_maps]
-    if kind == 'filtered_difference':
-        return FilteredDifference(pos, vel, quanta, config.estimator_velocity_bandwidth_hz)
     accel = [config.estimator_accel_psd[k] for k in per_joint]
-    if kind == 'kinematic':
-        return KinematicKalman(pos, vel, quanta, accel)
-    if kind == 'model':
+    if kind == 'filtered_difference':
+        est: StateEstimator = FilteredDifference(pos, vel, quanta, config.estimator_velocity_bandwidth_hz)
+    elif kind == 'kinematic':
+        est = KinematicKalman(pos, vel, quanta, accel)
+    elif kind == 'model':
         A, B = make_plant(config.model_plant).linearize()
-        return ModelKalman(pos, vel, quanta, A, B, config.estimator_force_psd_n2s, accel,
-                           config.estimator_actuation_delay_s)
-    return LevantDifferentiator(pos, vel, quanta, [config.levant_accel_bound[k] for k in per_joint])
+        est = ModelKalman(pos, vel, quanta, A, B, config.estimator_force_psd_n2s, accel,
+                          config.estimator_actuation_delay_s)
+    else:
+        est = LevantDifferentiator(pos, vel, quanta, [config.levant_accel_bound[k] for k in per_joint])
+    est.joint_names = tuple(jm.role for jm in joint_maps)
+    return est

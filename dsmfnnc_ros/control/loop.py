@@ -82,7 +82,7 @@ class LoopConfig:
         return 1e9 / self.rate_hz
 
     def estimator_key(self) -> tuple:
-        """What the estimator is built from: a change of any of these rebuilds (restarts) it."""
+        """Return what the estimator is built from: a change of any of these rebuilds (restarts) it."""
         return (self.state_estimator, self.model_plant, self.cart_counts_per_m, self.wedge_counts_per_rad,
                 self.estimator_velocity_bandwidth_hz, tuple(self.estimator_accel_psd), self.estimator_force_psd_n2s,
                 self.estimator_actuation_delay_s, tuple(self.levant_accel_bound))

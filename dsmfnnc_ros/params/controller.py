@@ -48,28 +48,28 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
        group='safety'),
     # -- state estimation between the measured positions and the law (docs/estimators.md) -------------
     ParamSpec('state_estimator', 'string', 'none',
-              'what the law steps on: none = the joint state as it came (positions and the source\'s velocities); '
+              "what the law steps on: none = the joint state as it came (positions and the source's velocities); "
               'filtered_difference, kinematic, model, levant = an estimate from the positions alone at their '
-              'header.stamp (the source\'s velocities are ignored).  A change restarts the estimator',
+              "header.stamp (the source's velocities are ignored).  A change restarts the estimator",
               choices=ESTIMATORS, group='estimator'),
-    _d('cart_counts_per_m', 20000.0, 'resolution of the cart (first) joint\'s encoder the estimator assumes: '
+    _d('cart_counts_per_m', 20000.0, "resolution of the cart (first) joint's encoder the estimator assumes: "
        'measurement noise R = q^2/12 with q = 1/counts; diagnostics report position steps in these counts',
        'counts/m', min=0.0, min_exclusive=True, max=1e9, group='estimator'),
-    _d('wedge_counts_per_rad', 16384 / (2 * math.pi), 'resolution of the wedge (second) joint\'s encoder the '
+    _d('wedge_counts_per_rad', 16384 / (2 * math.pi), "resolution of the wedge (second) joint's encoder the "
        'estimator assumes (4096 lines x 4 per turn)', 'counts/rad', min=0.0, min_exclusive=True, max=1e9,
        group='estimator'),
     _d('estimator_velocity_bandwidth_hz', 40.0, 'filtered_difference: bandwidth of the differentiator (as the '
-       'CAN bridge\'s velocity_bandwidth_hz)', 'Hz', min=0.0, min_exclusive=True, max=1e4, group='estimator'),
+       "CAN bridge's velocity_bandwidth_hz)", 'Hz', min=0.0, min_exclusive=True, max=1e4, group='estimator'),
     ParamSpec('estimator_accel_psd', 'double_array', [1e-3, 1e-2],
               'kinematic and model: spectral density of the white acceleration noise per joint (cart (m/s^2)^2 s, '
               'wedge (rad/s^2)^2 s); larger = faster and noisier', '(m/s^2)^2 s, (rad/s^2)^2 s', length=2, min=0.0,
               min_exclusive=True, max=1e9, group='estimator'),
     _d('estimator_force_psd_n2s', 10.0, 'model: spectral density of the white force disturbance that covers the '
-       'model\'s error', 'N^2 s', min=0.0, min_exclusive=True, max=1e9, group='estimator'),
+       "model's error", 'N^2 s', min=0.0, min_exclusive=True, max=1e9, group='estimator'),
     _d('estimator_actuation_delay_s', 0.0, 'model: time from a command leaving the controller to the drive '
        'applying it', 's', min=0.0, max=0.1, group='estimator'),
     ParamSpec('levant_accel_bound', 'double_array', [50.0, 200.0],
-              'levant: Lipschitz constant L of each joint\'s velocity (a bound of |acceleration|: cart m/s^2, '
+              "levant: Lipschitz constant L of each joint's velocity (a bound of |acceleration|: cart m/s^2, "
               'wedge rad/s^2)', 'm/s^2, rad/s^2', length=2, min=0.0, min_exclusive=True, max=1e9,
               group='estimator'),
     ParamSpec('cart_joint', 'string', 'cart_joint', 'joint name of the cart (prismatic, m)', group='wiring',

@@ -1,0 +1,146 @@
+"""The state estimators (dsmfnnc_ros.control.estimators) alone and in the control loop, ROS-free."""
+import math
+
+from dsmfnnc_ros.control import build_controller
+from dsmfnnc_ros.control.estimators import build_estimator, ESTIMATORS, scale_warning
+from dsmfnnc_ros.control.loop import ControlLoop, LoopConfig
+from dsmfnnc_ros.experiments.simulate import SimConfig, simulate
+from dsmfnnc_ros.models import make_plant
+from dsmfnnc_ros.models.seesaw_lagrange import X0_PAPER
+from dsmfnnc_ros.models.sensor import CART_COUNTS_PER_M, RigSensor, WEDGE_COUNTS_PER_RAD
+from dsmfnnc_ros.params import CONTROLLER_SPECS, ParamError
+import numpy as np
+import pytest
+
+SEESAW = make_plant('seesaw_lagrange')
+
+
+def quantise(x: float, counts_per_unit: float) -> float:
+    return round(x * counts_per_unit) / counts_per_unit
+
+
+def estimator(name: str, **kw):
+    return build_estimator(LoopConfig(state_estimator=name, **kw), SEESAW.joints)
+
+
+@pytest.mark.parametrize('name', ['filtered_difference', 'kinematic'])
+def test_velocity_of_a_quantised_ramp_is_recovered(name):
+    # constant velocities 0.05 m/s and 0.2 rad/s seen through the rig's encoders at 1 kHz (the model-free
+    # filters; for the model filter a drift without force is a model error, see the next test)
+    est = estimator(name)
+    errors = []
+    for k in range(3000):
+        t = k * 1e-3
+        est.update([quantise(0.05 * t, CART_COUNTS_PER_M), 0.0, quantise(0.2 * t, WEDGE_COUNTS_PER_RAD), 0.0], t)
+        out = est.output(t)
+        if t > 1.0:
+            errors.append((out[1] - 0.05, out[3] - 0.2))
+    rms = np.sqrt(np.mean(np.square(errors), axis=0))
+    assert rms[0] < 0.05 * 0.05 and rms[1] < 0.05 * 0.2, rms
+
+
+def test_model_filter_predicts_the_plant_from_the_applied_force():
+    # the linearised seesaw under a known force, positions quantised: the model filter's wedge velocity is
+    # far closer to the truth than the filtered difference's (the force tells it what the counts cannot)
+    A, B = SEESAW.linearize()
+    x = np.array([0.01, 0.0, 0.005, 0.0])
+    model, fd = estimator('model'), estimator('filtered_difference')
+    h = 1e-4
+    err_model, err_fd = [], []
+    for k in range(2000):                       # 0.4 s at 500 Hz
+        t = k * 0.002
+        y = [quantise(x[0], CART_COUNTS_PER_M), 0.0, quantise(x[2], WEDGE_COUNTS_PER_RAD), 0.0]
+        u = 0.5 * math.sin(2 * math.pi * 1.5 * t) - 60.0 * x[2] - 10.0 * x[3]
+        for e in (model, fd):
+            e.update(y, t)
+        if k > 250:
+            err_model.append(model.output(t)[3] - x[3])
+            err_fd.append(fd.output(t)[3] - x[3])
+        model.command(u, t)
+        for _ in range(20):
+            x = x + h * (A @ x + B.ravel() * u)
+    rms_model, rms_fd = float(np.sqrt(np.mean(np.square(err_model)))), float(np.sqrt(np.mean(np.square(err_fd))))
+    assert rms_model < 0.3 * rms_fd, (rms_model, rms_fd)
+
+
+def test_output_is_predicted_to_the_tick_from_the_stamp():
+    est = estimator('kinematic')
+    for k in range(2000):
+        t = k * 1e-3
+        est.update([quantise(0.1 * t, CART_COUNTS_PER_M), 0.0, 0.0, 0.0], t)
+    t_last = 1.999
+    ahead = est.output(t_last + 0.003)[0]       # three ms after the last sample
+    assert ahead == pytest.approx(0.1 * (t_last + 0.003), abs=2 / CART_COUNTS_PER_M)
+
+
+@pytest.mark.parametrize('scale, expected', [(1.0, 1.0), (0.5, 0.5), (2.0, 2.0)])
+def test_a_wrong_encoder_scale_shows_in_the_smallest_step(scale, expected):
+    # the source converts counts with a scale `scale` times the true one: its positions move in steps of scale
+    # counts of the estimator's resolution, which the summary reports at once
+    est = estimator('kinematic')
+    for k in range(500):
+        t = k * 2e-3
+        counts = round(3 * math.sin(2 * math.pi * 3 * t))      # wanders over a few counts at rest
+        est.update([0.0, 0.0, scale * counts / WEDGE_COUNTS_PER_RAD, 0.0], t)
+    s = est.summary()
+    assert s['smallest_step_counts_wedge'] == pytest.approx(expected, rel=1e-6)
+    assert s['samples'] == 500 and s['innovation_rms_counts_wedge'] > 0.0
+    warning = scale_warning(s, est.joint_names)
+    assert ('wedge positions move in steps of' in warning) == (scale != 1.0), warning
+    assert est.summary()['samples'] == 0        # a window: reset by the call
+
+
+def test_gap_restarts_the_filter():
+    est = estimator('model')
+    est.update([0.0, 0.0, 0.0, 0.0], 0.0)
+    est.update([0.001, 0.0, 0.0, 0.0], 0.002)
+    est.update([0.2, 0.0, 0.1, 0.0], 5.0)       # 5 s later (a rig restart): no velocity from the jump
+    out = est.output(5.0)
+    assert out[0] == 0.2 and out[2] == 0.1 and out[1] == 0.0 and out[3] == 0.0 and est.restarts == 1
+
+
+def test_bad_estimator_parameters_are_refused_with_their_name():
+    with pytest.raises(ParamError, match='state_estimator'):
+        CONTROLLER_SPECS['state_estimator'].validate('ukf')
+    for name, bad in (('estimator_force_psd_n2s', 0.0), ('estimator_accel_psd', [1e-3, -1.0]),
+                      ('cart_counts_per_m', 0.0), ('levant_accel_bound', [0.0, 1.0]),
+                      ('estimator_velocity_bandwidth_hz', -5.0)):
+        with pytest.raises(ParamError, match=name):
+            CONTROLLER_SPECS[name].validate(bad)
+    with pytest.raises(ValueError, match='state_estimator'):
+        build_estimator(LoopConfig(state_estimator='ukf'), SEESAW.joints)
+    assert set(ESTIMATORS) == set(CONTROLLER_SPECS['state_estimator'].choices)
+
+
+def test_loop_rebuilds_the_estimator_when_its_parameters_change():
+    loop = ControlLoop(build_controller({}), LoopConfig(), SEESAW.joints)
+    assert loop.estimator is None
+    loop.configure(LoopConfig(state_estimator='model'))
+    first = loop.estimator
+    assert first.name == 'model'
+    loop.configure(LoopConfig(state_estimator='model', rate_hz=250.0))      # not an estimator parameter
+    assert loop.estimator is first
+    loop.configure(LoopConfig(state_estimator='model', estimator_force_psd_n2s=100.0))
+    assert loop.estimator is not first and loop.estimator.force_psd == 100.0
+
+
+def test_nonfinite_measurements_never_reach_the_estimator():
+    loop = ControlLoop(build_controller({}), LoopConfig(state_estimator='kinematic'), SEESAW.joints)
+    assert loop.measure_state([0.0, 0.0, 0.01, 0.0], 0.0, 0.0) == ''
+    assert loop.measure_state([math.nan, 0.0, 0.01, 0.0], 2e6, 2e6) == 'nonfinite'
+    out = loop.tick(2e6)
+    assert math.isfinite(out.force_n) and loop.estimator.stats.count == 1
+
+
+def test_model_filter_quiets_the_force_at_rest_on_the_nominal_rig():
+    # the measured mechanism of docs/estimators.md: on the rig's integer counts the model filter with a wider
+    # boundary layer holds the nominal seesaw at rest with a force >10x quieter than the bridge's filter
+    def at_rest(values):
+        r = simulate(SEESAW, build_controller(values, model=SEESAW), X0_PAPER,
+                     SimConfig(t_final_s=6.0, sensor=RigSensor.for_plant(SEESAW), delay_samples=1))
+        assert r.metrics['stable']
+        return r.metrics['force_std_at_rest_n'], r.metrics['max_abs_force_at_rest_n']
+    std_model, max_model = at_rest({'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9], 'phi1': 0.2})
+    std_none, _ = at_rest({'phi1': 0.2})
+    assert std_model <= 0.05 and max_model <= 0.5
+    assert std_model < std_none / 5
