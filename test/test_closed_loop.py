@@ -27,6 +27,16 @@ def settling_time(t, x, th):
     return joint_settling_time(t, [(x, CART_BAND_M), (th, WEDGE_BAND_RAD)])
 
 
+def read_trajectory(path):
+    """Return (rows, t, u, index of the first command, settling time) of a sim_plant trajectory; assert it settled."""
+    data = np.loadtxt(path, delimiter=',', skiprows=1)
+    t, x, th, u = data[:, 0], data[:, 1], data[:, 3], data[:, 5]
+    first_cmd = int(np.nonzero(u != 0.0)[0][0])
+    ts = settling_time(t[first_cmd:], x[first_cmd:], th[first_cmd:])
+    assert ts is not None, f'not settled: final state {data[-1, 1:5]}'
+    return data, t, u, first_cmd, ts
+
+
 def test_settling_time_helper():
     t = np.arange(5.0)
     assert settling_time(t, np.array([1, 0.5, 0, 0, 0]), np.zeros(5)) == 2.0
@@ -47,11 +57,7 @@ def test_closed_loop_settles_and_plant_loss_zeroes_force(launch, probe, tmp_path
     time.sleep(5.0)
     # ---- stop the plant gracefully (it writes its trajectory) and check the loop
     assert plant.stop(signal.SIGINT) == 0, plant.output()
-    data = np.loadtxt(traj, delimiter=',', skiprows=1)
-    t, x, th, u = data[:, 0], data[:, 1], data[:, 3], data[:, 5]
-    first_cmd = int(np.nonzero(u != 0.0)[0][0])
-    ts = settling_time(t[first_cmd:], x[first_cmd:], th[first_cmd:])
-    assert ts is not None, f'not settled: final state {data[-1, 1:5]}'
+    data, t, u, first_cmd, ts = read_trajectory(traj)
     settle = ts - t[first_cmd]
     forces = np.array([m.data[0] for _t, m in cmds.snapshot()])
     print(f'closed loop: settled {settle:.3f} s after the first command (bound {SETTLE_BOUND_S} s); '
@@ -151,11 +157,7 @@ def test_closed_loop_on_encoder_counts_is_quiet_at_rest(launch, probe, tmp_path)
     wait_until(lambda: latest_diag(diags, 'dsmfnnc_controller') is not None, 30, what='controller diagnostics')
     time.sleep(8.0)
     assert plant.stop(signal.SIGINT) == 0, plant.output()
-    data = np.loadtxt(traj, delimiter=',', skiprows=1)
-    t, x, th, u = data[:, 0], data[:, 1], data[:, 3], data[:, 5]
-    first_cmd = int(np.nonzero(u != 0.0)[0][0])
-    ts = settling_time(t[first_cmd:], x[first_cmd:], th[first_cmd:])
-    assert ts is not None, f'not settled: final state {data[-1, 1:5]}'
+    data, t, u, first_cmd, ts = read_trajectory(traj)
     rest = t >= max(ts, t[first_cmd] + 3.0)
     assert rest.sum() > 500, f'{rest.sum()} samples at rest'
     std, peak = float(u[rest].std()), float(np.abs(u[rest]).max())

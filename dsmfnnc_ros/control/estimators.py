@@ -16,8 +16,9 @@ All of them work from the positions alone (the source's velocities are ignored, 
   explicit step.
 
 Gains come from ``scipy.linalg.solve_discrete_are`` (the dual of LQR, as ``control.dlqe``) for each sample
-interval, once, and are cached; the per-step code is float arithmetic, allocation-free apart from the
-cache misses.  Each estimator keeps innovation statistics (``stats()``) so a mis-set encoder scale shows at once.
+interval, once, and are cached; the per-step code is float arithmetic on preallocated lists (a cache miss
+computes a new gain once).  Each estimator keeps innovation statistics (``summary()``) so a mis-set encoder
+scale shows at once.
 """
 from __future__ import annotations
 
@@ -85,6 +86,7 @@ class StateEstimator:
         self.joint_names = tuple(str(j) for j in range(len(self.pos_idx)))   # build_estimator: the roles
         self.restarts = 0
         self._out = [0.0, 0.0, 0.0, 0.0]
+        self._inn = [0.0] * len(self.pos_idx)      # innovations of the last update (reused)
         self._last_pos = [math.nan] * len(self.pos_idx)
         self.t = None
         self.reset()
@@ -102,7 +104,7 @@ class StateEstimator:
         out = self._out
         for i in range(4):
             out[i] = float(state[i])
-        self._record(state, [0.0] * len(self.pos_idx))
+        self._record(state, self._inn)
         self.t = t_s
 
     def output(self, t_s: float) -> list[float]:
@@ -116,6 +118,13 @@ class StateEstimator:
             p = float(state[i])
             st.add(j, innovations[j], p - self._last_pos[j] if self._last_pos[j] == self._last_pos[j] else 0.0)
             self._last_pos[j] = p
+
+    def _interval(self, t_s: float) -> float | None:
+        """Return the time since the last measurement: 0.0 to (re)start at this one, None for a repeated stamp."""
+        if self._gap(t_s):
+            return 0.0
+        dt = t_s - self.t
+        return dt if dt > 0.0 else None
 
     def _gap(self, t_s: float) -> bool:
         """Whether the filter must (re)start at this measurement (first one, a gap, or time going back)."""
@@ -177,13 +186,11 @@ class FilteredDifference(StateEstimator):
             d.reset()
 
     def update(self, state, t_s):
-        out = self._out
-        inn = [0.0] * len(self.pos_idx)
+        out, inn = self._out, self._inn
         for j, (i, iv) in enumerate(zip(self.pos_idx, self.vel_idx)):
             d = self.diff[j]
             p = float(state[i])
-            if d.t is not None:
-                inn[j] = p - (d.p + d.v * (t_s - d.t))
+            inn[j] = p - (d.p + d.v * (t_s - d.t)) if d.t is not None else 0.0
             out[i] = p
             out[iv] = d.update(t_s, p)
         self._record(state, inn)
@@ -233,17 +240,14 @@ class KinematicKalman(StateEstimator):
         return g
 
     def update(self, state, t_s):
-        out = self._out
-        n = len(self.pos_idx)
-        inn = [0.0] * n
-        start = self._gap(t_s)
-        dt = 0.0 if start else t_s - self.t
-        if not start and not dt > 0.0:
+        dt = self._interval(t_s)
+        if dt is None:
             return                                   # a repeated or reordered stamp: nothing new
+        out, inn, start = self._out, self._inn, dt == 0.0
         for j, (i, iv) in enumerate(zip(self.pos_idx, self.vel_idx)):
             y = float(state[i])
             if start:
-                self.p[j], self.v[j] = y, 0.0
+                self.p[j], self.v[j], inn[j] = y, 0.0, 0.0
             else:
                 k_p, k_v = self.gains(j, dt)
                 pred = self.p[j] + self.v[j] * dt
@@ -384,9 +388,11 @@ class ModelKalman(StateEstimator):
 
     def update(self, state, t_s):
         n = len(self.pos_idx)
-        inn = [0.0] * n
+        inn = self._inn
         x = self.x
         if self._gap(t_s):
+            for j in range(n):
+                inn[j] = 0.0
             for i in range(4):
                 x[i] = 0.0
             for i in self.pos_idx:
@@ -441,17 +447,14 @@ class LevantDifferentiator(StateEstimator):
         self.z1 = [0.0] * n
 
     def update(self, state, t_s):
-        out = self._out
-        n = len(self.pos_idx)
-        inn = [0.0] * n
-        start = self._gap(t_s)
-        dt = 0.0 if start else t_s - self.t
-        if not start and not dt > 0.0:
-            return
+        dt = self._interval(t_s)
+        if dt is None:
+            return                                   # a repeated or reordered stamp: nothing new
+        out, inn, start = self._out, self._inn, dt == 0.0
         for j, (i, iv) in enumerate(zip(self.pos_idx, self.vel_idx)):
             y = float(state[i])
             if start:
-                self.z0[j], self.z1[j] = y, 0.0
+                self.z0[j], self.z1[j], inn[j] = y, 0.0, 0.0
             else:
                 e = self.z0[j] - y
                 inn[j] = -e
