@@ -7,7 +7,7 @@ from dsmfnnc_ros.control.loop import ControlLoop, LoopConfig
 from dsmfnnc_ros.experiments.simulate import SimConfig, simulate
 from dsmfnnc_ros.models import make_plant
 from dsmfnnc_ros.models.seesaw_lagrange import X0_PAPER
-from dsmfnnc_ros.models.sensor import CART_COUNTS_PER_M, RigSensor, WEDGE_COUNTS_PER_RAD
+from dsmfnnc_ros.models.sensor import CART_COUNTS_PER_M, RIG_MEASUREMENT_LATENCY_S, RigSensor, WEDGE_COUNTS_PER_RAD
 from dsmfnnc_ros.params import CONTROLLER_SPECS, ParamError
 import numpy as np
 import pytest
@@ -144,3 +144,32 @@ def test_model_filter_quiets_the_force_at_rest_on_the_nominal_rig():
     std_none, _ = at_rest({'phi1': 0.2})
     assert std_model <= 0.05 and max_model <= 0.5
     assert std_model < std_none / 5
+
+
+def test_rig_sensor_frames_reach_the_controller_after_their_latency():
+    sensor = RigSensor.for_plant(SEESAW, latency_s=RIG_MEASUREMENT_LATENCY_S)
+    x = np.array([0.01, 0.0, 0.02, 0.0])
+    sensor.observe(0.0, x)
+    assert sensor.measure(x) is None                    # the first frame is on its way
+    sensor.observe(RIG_MEASUREMENT_LATENCY_S, x)
+    assert sensor.measure(x)[0] == quantise(0.01, CART_COUNTS_PER_M) and sensor.stamp_s == 0.0
+    sensor.observe(0.0012, x)                           # frame 1 (t = 1 ms) not delivered before 1.3 ms
+    assert sensor.stamp_s == 0.0
+    sensor.observe(0.0013, x)
+    assert sensor.stamp_s == pytest.approx(0.001)
+
+
+def test_actuation_delay_holds_the_previous_force():
+    # a command reaches the plant actuation_delay_s after its tick: with one control period of delay the first
+    # period runs without force (the drive had none before), the next one with the first command
+    x0 = np.array(X0_PAPER)
+    ctrl = build_controller({'law': 'lqr'}, model=SEESAW)
+    r = simulate(SEESAW, ctrl, x0, SimConfig(t_final_s=0.01, actuation_delay_s=0.002))
+    free = x0.copy()
+    for _ in range(4):
+        free = SEESAW.rk4_step(free, 0.0, 0.0, 0.0005)
+    assert r.u[0] != 0.0 and np.allclose(r.x[1], free, rtol=0, atol=1e-12)
+    pushed = r.x[1].copy()
+    for _ in range(4):
+        pushed = SEESAW.rk4_step(pushed, r.u[0], 0.0, 0.0005)
+    assert np.allclose(r.x[2], pushed, rtol=0, atol=1e-12)

@@ -15,10 +15,10 @@ All of them work from the positions alone (the source's velocities are ignored, 
 - ``levant``: Levant's first-order robust exact differentiator per joint, discretised with its homogeneous
   explicit step.
 
-Gains come from ``scipy.linalg.solve_discrete_are`` (the dual of LQR, as ``control.dlqe``) for each sample
-interval, once, and are cached; the per-step code is float arithmetic on preallocated lists (a cache miss
-computes a new gain once).  Each estimator keeps innovation statistics (``summary()``) so a mis-set encoder
-scale shows at once.
+Gains come from ``scipy.linalg.solve_discrete_are`` (the dual of LQR, as ``control.dlqe``), solved at construction
+on a grid of sample intervals (``GainTable``: no solver in the loop); the per-step code is float arithmetic on
+preallocated lists (a new sample interval costs one 5 x 5 matrix exponential, cached).  Each estimator keeps
+innovation statistics (``summary()``) so a mis-set encoder scale shows at once.
 """
 from __future__ import annotations
 
@@ -35,9 +35,26 @@ from ..params.controller import ESTIMATORS
 __all__ = ['ESTIMATORS', 'StateEstimator', 'FilteredDifference', 'KinematicKalman', 'ModelKalman',
            'LevantDifferentiator', 'build_estimator', 'scale_warning']
 
-#: sample intervals are rounded to this for the gain and discretisation caches (s)
+#: sample intervals are rounded to this for the discretisation cache (s)
 _DT_RESOLUTION_S = 1e-5
 _CACHE_LIMIT = 4096
+#: steady-state gains are solved at construction on a geometric grid of sample intervals from _GAIN_DT_MIN_S to
+#: the reset gap, _GAIN_STEPS_PER_OCTAVE per factor 2 (a sample interval takes the nearest: within 4.5 %)
+_GAIN_DT_MIN_S = 1e-4
+_GAIN_STEPS_PER_OCTAVE = 8
+
+
+class GainTable:
+    """Steady-state gains ``solve(h)`` solved once per interval of a geometric grid; ``at(dt)`` the nearest."""
+
+    def __init__(self, solve, dt_max_s: float):
+        n = max(1, int(math.ceil(math.log2(max(dt_max_s, _GAIN_DT_MIN_S) / _GAIN_DT_MIN_S) * _GAIN_STEPS_PER_OCTAVE)))
+        self.gains = [solve(_GAIN_DT_MIN_S * 2.0 ** (k / _GAIN_STEPS_PER_OCTAVE)) for k in range(n + 1)]
+        self._scale = _GAIN_STEPS_PER_OCTAVE / math.log(2.0)
+
+    def at(self, dt: float):
+        k = int(round(math.log(dt / _GAIN_DT_MIN_S) * self._scale)) if dt > _GAIN_DT_MIN_S else 0
+        return self.gains[k if k < len(self.gains) else -1]
 
 
 class InnovationStats:
@@ -210,34 +227,29 @@ class KinematicKalman(StateEstimator):
 
     Model p' = v, v' = w with white acceleration noise of spectral density ``accel_psd[j]`` ((unit/s^2)^2 s);
     measurement noise R = q^2/12 (the encoder quantum as uniform noise).  The gain is solved per sample
-    interval (cached).  ``output`` extrapolates to the tick: p + v (t - t_meas).
+    interval (``GainTable``).  ``output`` extrapolates to the tick: p + v (t - t_meas).
     """
 
     name = 'kinematic'
 
     def __init__(self, position_indices, velocity_indices, quanta, accel_psd: Sequence[float], reset_gap_s=0.1):
         self.accel_psd = tuple(float(a) for a in accel_psd)
-        self._gains: dict[tuple[int, int], tuple[float, float]] = {}
         super().__init__(position_indices, velocity_indices, quanta, reset_gap_s)
         n = len(self.pos_idx)
+        self._tables = [GainTable(lambda h, j=j: self._solve(j, h), self.reset_gap_s) for j in range(n)]
         self.p = [0.0] * n
         self.v = [0.0] * n
 
+    def _solve(self, j: int, h: float) -> tuple[float, float]:
+        F = np.array([[1.0, h], [0.0, 1.0]])
+        Q = self.accel_psd[j] * np.array([[h ** 3 / 3, h ** 2 / 2], [h ** 2 / 2, h]])
+        R = np.array([[self.quanta[j] ** 2 / 12.0]])
+        K = _steady_gain(F, np.array([[1.0, 0.0]]), Q, R)
+        return float(K[0, 0]), float(K[1, 0])
+
     def gains(self, j: int, dt: float) -> tuple[float, float]:
-        key = (j, int(round(dt / _DT_RESOLUTION_S)))
-        g = self._gains.get(key)
-        if g is None:
-            h = key[1] * _DT_RESOLUTION_S
-            F = np.array([[1.0, h], [0.0, 1.0]])
-            qa = self.accel_psd[j]
-            Q = qa * np.array([[h ** 3 / 3, h ** 2 / 2], [h ** 2 / 2, h]])
-            R = np.array([[self.quanta[j] ** 2 / 12.0]])
-            K = _steady_gain(F, np.array([[1.0, 0.0]]), Q, R)
-            g = (float(K[0, 0]), float(K[1, 0]))
-            if len(self._gains) > _CACHE_LIMIT:
-                self._gains.clear()
-            self._gains[key] = g
-        return g
+        """(position gain, velocity gain 1/s) for a sample interval dt."""
+        return self._tables[j].at(dt)
 
     def update(self, state, t_s):
         dt = self._interval(t_s)
@@ -290,7 +302,6 @@ class ModelKalman(StateEstimator):
         self.accel_psd = tuple(float(a) for a in accel_psd)
         self.delay_s = float(actuation_delay_s)
         self._disc: dict[int, tuple[tuple, tuple]] = {}
-        self._gains: dict[int, tuple] = {}
         self._cmd_t = [-math.inf] * 16                  # ring of (apply time, force)
         self._cmd_u = [0.0] * 16
         self._cmd_n = 0
@@ -306,6 +317,7 @@ class ModelKalman(StateEstimator):
         for j, iv in enumerate(self.vel_idx):
             qc[iv, iv] += self.accel_psd[j]
         self.Qc = qc
+        self._table = GainTable(self._solve, self.reset_gap_s)
 
     def reset(self) -> None:
         super().reset()
@@ -334,28 +346,23 @@ class ModelKalman(StateEstimator):
             self._disc[key] = d
         return d
 
+    def _solve(self, h: float):
+        F = scipy.linalg.expm(self.A * h)
+        # Q = int_0^h e^(A s) Qc e^(A' s) ds by Van Loan's method
+        n = 4
+        M = np.zeros((2 * n, 2 * n))
+        M[:n, :n] = -self.A * h
+        M[:n, n:] = self.Qc * h
+        M[n:, n:] = self.A.T * h
+        E = scipy.linalg.expm(M)
+        Q = E[n:, n:].T @ E[:n, n:]
+        Q = 0.5 * (Q + Q.T)
+        R = np.diag([q * q / 12.0 for q in self.quanta])
+        return tuple(tuple(float(v) for v in row) for row in _steady_gain(F, self.H, Q, R))
+
     def gain(self, dt: float):
-        key = int(round(dt / _DT_RESOLUTION_S))
-        K = self._gains.get(key)
-        if K is None:
-            h = max(key, 1) * _DT_RESOLUTION_S
-            F = scipy.linalg.expm(self.A * h)
-            # Q = int_0^h e^(A s) Qc e^(A' s) ds by Van Loan's method
-            n = 4
-            M = np.zeros((2 * n, 2 * n))
-            M[:n, :n] = -self.A * h
-            M[:n, n:] = self.Qc * h
-            M[n:, n:] = self.A.T * h
-            E = scipy.linalg.expm(M)
-            Q = E[n:, n:].T @ E[:n, n:]
-            Q = 0.5 * (Q + Q.T)
-            R = np.diag([q * q / 12.0 for q in self.quanta])
-            Km = _steady_gain(F, self.H, Q, R)
-            K = tuple(tuple(float(v) for v in row) for row in Km)
-            if len(self._gains) > _CACHE_LIMIT:
-                self._gains.clear()
-            self._gains[key] = K
-        return K
+        """Return the Kalman gain matrix (4 rows, one column per joint) for a sample interval dt."""
+        return self._table.at(dt)
 
     def _force_at(self, t: float) -> tuple[float, float]:
         """(force applied at t, the time the next command takes effect after t or inf)."""

@@ -23,7 +23,7 @@ import sys
 
 from dsmfnnc_ros.models import make_plant, PLANTS
 from dsmfnnc_ros.models.disturbance import parse_disturbance
-from dsmfnnc_ros.models.sensor import RigSensor, SensorModel
+from dsmfnnc_ros.models.sensor import RIG_ACTUATION_DELAY_S, RIG_MEASUREMENT_LATENCY_S, RigSensor, SensorModel
 import numpy as np
 
 from .presets import preset, T_FINAL_S
@@ -57,9 +57,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--disturbance', default='none', help='disturbance spec, e.g. sin:0.5,3 (see docs)')
     ap.add_argument('--rate', type=float, default=None, help='control rate, Hz (default: rate_hz)')
     ap.add_argument('--substeps', type=int, default=4, help='RK4 physics steps per control step')
-    ap.add_argument('--sensor', choices=('exact', 'rig'), default='exact',
+    ap.add_argument('--sensor', choices=('exact', 'rig', 'can'), default='exact',
                     help="'rig': the seesaw rig's encoders as integer counts at 1 kHz and the CAN bridge's "
-                    "velocity filter (RigSensor); 'exact': the true state (default)")
+                    "velocity filter (RigSensor); 'can': the same with the CAN path's latency (frames reach the "
+                    'controller 0.3 ms after their sample, commands the drive 2 ms after their tick: an encoder '
+                    "step reaches the drive's command 2.3-3.3 ms later, as measured over the pty link); "
+                    "'exact': the true state (default)")
     ap.add_argument('--noise', default=None, metavar='S1,S2,S3,S4', help='sensor noise std per state')
     ap.add_argument('--quantum', default=None, metavar='Q1,Q2,Q3,Q4', help='sensor quantum per state')
     ap.add_argument('--delay', action='store_true', help='one-sample measurement delay')
@@ -174,13 +177,14 @@ def configure(args):
     except ValueError as exc:
         raise UsageError(f'--disturbance: {exc}') from None
     sensor = None
-    if args.sensor == 'rig':
+    can = args.sensor == 'can'
+    if args.sensor in ('rig', 'can'):
         if args.noise or args.quantum:
-            raise UsageError('--sensor rig has its own quantisation and no noise: drop --noise/--quantum')
+            raise UsageError(f'--sensor {args.sensor} has its own quantisation and no noise: drop --noise/--quantum')
         try:
-            sensor = RigSensor.for_plant(plant)
+            sensor = RigSensor.for_plant(plant, latency_s=RIG_MEASUREMENT_LATENCY_S if can else 0.0)
         except ValueError as exc:
-            raise UsageError(f'--sensor rig: {exc}') from None
+            raise UsageError(f'--sensor {args.sensor}: {exc}') from None
     elif args.noise or args.quantum:
         noise = _floats(args.noise, 4, '--noise') if args.noise else [0.0] * 4
         quantum = _floats(args.quantum, 4, '--quantum') if args.quantum else [0.0] * 4
@@ -191,7 +195,8 @@ def configure(args):
     rate = args.rate if args.rate is not None else values['rate_hz']
     t_final = args.t_final if args.t_final is not None else T_FINAL_S[args.plant]
     cfg = SimConfig(t_final_s=t_final, control_rate_hz=rate, physics_substeps=args.substeps,
-                    disturbance=args.disturbance, sensor=sensor, delay_samples=1 if args.delay else 0)
+                    disturbance=args.disturbance, sensor=sensor, delay_samples=1 if args.delay else 0,
+                    actuation_delay_s=RIG_ACTUATION_DELAY_S if can else 0.0)
     try:
         cfg.check()
     except ValueError as exc:

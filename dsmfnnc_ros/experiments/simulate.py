@@ -10,6 +10,7 @@ trajectory and the metrics of docs/control_law.md section 8.1 (see ``metrics.py`
 """
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 import math
 
@@ -29,6 +30,7 @@ class SimConfig:
     disturbance: str = 'none'          # spec of dsmfnnc_ros.models.disturbance
     sensor: SensorModel | None = None  # measure(x) -> measured state or None (no sample); optional observe(t, x)
     delay_samples: int = 0             # 0 or 1: the controller sees the previous sample's measurement
+    actuation_delay_s: float = 0.0     # a command is applied this long after its tick (the drive's path), >= 0
     actuator_off: tuple[float, float] | None = None   # [t0, t1) s: the drive applies no force
     # meanwhile Controller.adaptation_hold, as the node does when the CAN bridge reports the drive disabled
     hold_adaptation_when_off: bool = True
@@ -44,6 +46,8 @@ class SimConfig:
             raise ValueError(f't_final_s * control_rate_hz * physics_substeps = '
                              f'{self.t_final_s * self.control_rate_hz * self.physics_substeps:.3g} physics steps: '
                              'more than 5e7, shorten the run')
+        if not (math.isfinite(self.actuation_delay_s) and 0.0 <= self.actuation_delay_s <= 1.0):
+            raise ValueError(f'actuation_delay_s must be in [0, 1] s, got {self.actuation_delay_s!r}')
         if self.delay_samples not in (0, 1):
             raise ValueError(f'delay_samples must be 0 or 1, got {self.delay_samples!r}')
         if self.actuator_off is not None:
@@ -56,7 +60,7 @@ class SimConfig:
 class SimResult:
     t: np.ndarray                 # (N,) s, sample times of the controller
     x: np.ndarray                 # (N, 4) true state at the sample times, plant order
-    u: np.ndarray                 # (N,) force applied over [t_k, t_k+1)
+    u: np.ndarray                 # (N,) force commanded at t_k, applied over [t_k, t_k+1) + actuation_delay_s
     d: np.ndarray                 # (N,) disturbance at t_k
     signals: np.ndarray           # (N, len(SIGNAL_NAMES))
     loop_counters: dict = field(default_factory=dict)   # ControlLoop.counters at the end
@@ -71,8 +75,9 @@ def simulate(plant, controller, x0, cfg: SimConfig | None = None, loop_config: L
 
     Stepped by the ``ControlLoop`` the controller node uses.  Sample k is measured at t_k = k / control_rate_hz and
     handed to the loop with stamp and arrival t_k (with ``delay_samples`` = 1: sample k-1 at tick k, stamp and arrival
-    t_(k-1)); the loop then ticks at t_k.  The loop's parameters: ``loop_config``, by default from the controller's
-    gains at ``control_rate_hz``.
+    t_(k-1)); a sensor with a ``stamp_s`` (``RigSensor``: its newest delivered frame) gives the stamp itself.  The
+    loop then ticks at t_k; its force reaches the plant ``actuation_delay_s`` later.  The loop's parameters:
+    ``loop_config``, by default from the controller's gains at ``control_rate_hz``.
     """
     cfg = cfg or SimConfig()
     cfg.check()
@@ -98,6 +103,9 @@ def simulate(plant, controller, x0, cfg: SimConfig | None = None, loop_config: L
     contacts = []
     prev = None                                      # (sample, its time) one period ago
     observe = getattr(cfg.sensor, 'observe', None)
+    delay_s = cfg.actuation_delay_s
+    pending: deque = deque()                         # (apply time, force) of commands still on their way
+    u_applied = 0.0
     diverged = False
     for k in range(n):
         t = T[k]
@@ -106,11 +114,12 @@ def simulate(plant, controller, x0, cfg: SimConfig | None = None, loop_config: L
         if observe is not None:
             observe(t, x)
         y = cfg.sensor.measure(x) if cfg.sensor is not None else x
-        sample = (y, t_ns)
+        stamp_s = getattr(cfg.sensor, 'stamp_s', None)    # a sensor that stamps its samples (RigSensor)
+        sample = (y, t_ns if stamp_s is None else stamp_s * 1e9)
         if cfg.delay_samples:                        # the previous sample (the first one at the first tick)
             sample, prev = prev or sample, sample
         if sample[0] is not None:
-            loop.measure_state(sample[0], sample[1], sample[1])
+            loop.measure_state(sample[0], sample[1], max(sample[1], t_ns - period_ns if cfg.delay_samples else t_ns))
         off = cfg.actuator_off is not None and cfg.actuator_off[0] <= t < cfg.actuator_off[1]
         if cfg.hold_adaptation_when_off:
             loop.set_actuator_enabled(not off)
@@ -118,12 +127,18 @@ def simulate(plant, controller, x0, cfg: SimConfig | None = None, loop_config: L
         if off:
             u = 0.0
         U[k] = u
+        if delay_s > 0.0:
+            pending.append((t + delay_s, u))
+        else:
+            u_applied = u
         S[k] = controller.signals
         D[k] = dist(t)
         if k == n - 1:
             break
         for j in range(cfg.physics_substeps):
-            x = plant.rk4_step(x, u, dist(t + j * h), h)
+            while pending and pending[0][0] <= t + j * h + 1e-12:
+                u_applied = pending.popleft()[1]
+            x = plant.rk4_step(x, u_applied, dist(t + j * h), h)
             if observe is not None:              # a sensor with its own sample rate (RigSensor's encoder frames)
                 observe(t + (j + 1) * h, x)
             for name in plant.active_contacts:        # checked every physics step: a bounce is short
