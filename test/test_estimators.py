@@ -11,6 +11,7 @@ from dsmfnnc_ros.models.sensor import CART_COUNTS_PER_M, RIG_MEASUREMENT_LATENCY
 from dsmfnnc_ros.params import CONTROLLER_SPECS, ParamError
 import numpy as np
 import pytest
+import scipy.linalg
 
 SEESAW = make_plant('seesaw_lagrange')
 
@@ -173,3 +174,11 @@ def test_actuation_delay_holds_the_previous_force():
     for _ in range(4):
         pushed = SEESAW.rk4_step(pushed, r.u[0], 0.0, 0.0005)
     assert np.allclose(r.x[2], pushed, rtol=0, atol=1e-12)
+
+
+def test_noise_densities_without_a_steady_state_gain_are_refused_by_name(monkeypatch):
+    def no_solution(*args, **kwargs):
+        raise np.linalg.LinAlgError('the pencil has eigenvalues on the unit circle')
+    monkeypatch.setattr(scipy.linalg, 'solve_discrete_are', no_solution)
+    with pytest.raises(ParamError, match='state_estimator: model: no steady-state Kalman gain'):
+        build_estimator(LoopConfig(state_estimator='model'), SEESAW.joints)

@@ -30,6 +30,7 @@ import scipy.linalg
 
 from ..can.timing import FilteredDifferentiator
 from ..models import make_plant
+from ..params import ParamError
 from ..params.controller import ESTIMATORS
 
 __all__ = ['ESTIMATORS', 'StateEstimator', 'FilteredDifference', 'KinematicKalman', 'ModelKalman',
@@ -216,9 +217,22 @@ class FilteredDifference(StateEstimator):
 
 def _steady_gain(F: np.ndarray, H: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
     """Steady-state Kalman gain (measurement update form, K = P H' (H P H' + R)^-1) for x+ = F x + w, y = H x + v."""
-    P = scipy.linalg.solve_discrete_are(F.T, H.T, Q, R)
-    S = H @ P @ H.T + R
-    return np.linalg.solve(S, H @ P).T
+    P = None
+    for balanced in (True, False):          # the balancing that helps usually was seen to fail on some intervals
+        try:
+            P = scipy.linalg.solve_discrete_are(F.T, H.T, Q, R, balanced=balanced)
+            break
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            error = exc
+    if P is None:
+        raise ValueError(f'no steady-state Kalman gain for these noise densities ({error})')
+    try:
+        K = np.linalg.solve(H @ P @ H.T + R, H @ P).T
+    except np.linalg.LinAlgError as exc:
+        raise ValueError(f'no steady-state Kalman gain for these noise densities ({exc})') from None
+    if not np.isfinite(K).all():
+        raise ValueError('no steady-state Kalman gain for these noise densities (non-finite gain)')
+    return K
 
 
 class KinematicKalman(StateEstimator):
@@ -480,8 +494,18 @@ def build_estimator(config, joint_maps) -> StateEstimator | None:
 
     The joint with role 'cart' takes ``cart_counts_per_m``, the other ``wedge_counts_per_rad``; ``model`` uses
     the linearisation of ``make_plant(config.model_plant)`` (nominal parameters) at the origin.  Raises ValueError
-    for an unknown name.
+    for an unknown name and ParamError (a ValueError) naming ``state_estimator`` when its parameters give no
+    steady-state gain (e.g. noise densities 15 decades apart).
     """
+    try:
+        return _build(config, joint_maps)
+    except ParamError:
+        raise
+    except ValueError as exc:
+        raise ParamError('state_estimator', f'{config.state_estimator}: {exc}') from None
+
+
+def _build(config, joint_maps) -> StateEstimator | None:
     kind = config.state_estimator
     if kind not in ESTIMATORS:
         raise ValueError(f'state_estimator: {kind!r} is not one of {list(ESTIMATORS)}')
