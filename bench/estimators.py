@@ -2,12 +2,13 @@
 The state estimators side by side on the rig's sensing path (docs/estimators.md prints its table).
 
 Each row: one ``state_estimator`` (and law gains), DSMFNNC on seesaw_lagrange from the paper's initial state,
-|u| <= 10 N, 500 Hz, ``RigSensor`` (integer encoder counts in 1 kHz frames, the bridge's differentiator for
-``none``) and a one-sample delay, 8 s.  Columns: settling time and the force at rest (std, max |F|, after
-max(settling, 3 s)) nominal; TV(u) over the run against the same run on exact states without an estimator;
-the worst settling time and at-rest figures over the I x B grid and the 0.5 N disturbance (the disturbance case
-is left out of the at-rest columns: the force there must follow d); the median cost of one estimator step
-(update + output + command, in process).  Not a test.
+|u| <= 10 N, 500 Hz, 8 s, on the CAN sensing path of ``dsmfnnc-experiment --sensor can``: ``RigSensor``
+(integer encoder counts in 1 kHz frames, the bridge's differentiator for ``none``) 0.3 ms to the controller,
+commands 2 ms to the drive (model filters are told: ``estimator_actuation_delay_s`` 2 ms).  Columns: settling
+time and the force at rest (std, max |F|, after max(settling, 3 s)) nominal; TV(u) over the run against the
+same run on exact states without an estimator; the worst settling time and at-rest figures over the I x B
+grid and the 0.5 N disturbance (the disturbance case is left out of the at-rest columns: the force there must
+follow d); the median cost of one estimator step (update + output + command, in process).  Not a test.
 
     python bench/estimators.py            # the markdown table
 """
@@ -25,37 +26,46 @@ from dsmfnnc_ros.experiments.reproduce import DISTURBANCE, GRID_B, GRID_I
 from dsmfnnc_ros.experiments.simulate import SimConfig, simulate
 from dsmfnnc_ros.models import make_plant
 from dsmfnnc_ros.models.seesaw_lagrange import X0_PAPER
-from dsmfnnc_ros.models.sensor import RigSensor
+from dsmfnnc_ros.models.sensor import RIG_ACTUATION_DELAY_S, RIG_MEASUREMENT_LATENCY_S, RigSensor
 import numpy as np
 
 CASES = [({'I': I, 'B': B}, 'none') for I in GRID_I for B in GRID_B] + [({}, DISTURBANCE)]  # noqa: E741
 
-#: (label, parameter overrides)
+#: the gains shipped until issue 8 (docs/seesaw_analysis.md section 3), for comparison
+OLD_GAINS = {'c1': 3.51, 'c2': 8.44, 'phi_z': 3.13, 'z_max': 0.619, 'k_hat_init_n': 6.25, 'eta_k_per_s': 1.64,
+             'eta_theta_per_s': 65.3, 'phi1': 0.0926, 'dead_zone': 0.05, 'fnn_s1_range': 2.1, 'fnn_s1_dot_range': 9.2}
+MODEL = {'state_estimator': 'model'}
+QUIET = {'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9]}
+
+#: (label, parameter overrides of the shipped defaults)
 ROWS = [
-    ('none (bridge filter, today)', {}),
+    ('gains until issue 8, none', OLD_GAINS),
+    ('none (shipped: the bridge filter)', {}),
     ('filtered_difference 40 Hz', {'state_estimator': 'filtered_difference'}),
     ('filtered_difference 20 Hz', {'state_estimator': 'filtered_difference', 'estimator_velocity_bandwidth_hz': 20.0}),
     ('kinematic q_a = 1e-3, 1e-2', {'state_estimator': 'kinematic'}),
     ('kinematic q_a = 1e-1, 1', {'state_estimator': 'kinematic', 'estimator_accel_psd': [0.1, 1.0]}),
-    ('model q_F = 10', {'state_estimator': 'model'}),
-    ('model q_F = 1000', {'state_estimator': 'model', 'estimator_force_psd_n2s': 1000.0}),
-    ('model q_F = 10, q_a = 1e-9', {'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9]}),
+    ('model q_F = 10, q_a = 1e-3, 1e-2', MODEL),
+    ('model q_a = 1e-6, 1e-5', {**MODEL, 'estimator_accel_psd': [1e-6, 1e-5]}),
+    ('model q_a = 1e-9', QUIET),
+    ('model q_a = 1e-6, 1e-5, wedge q_d = 1', {**MODEL, 'estimator_accel_psd': [1e-6, 1e-5],
+                                               'estimator_disturbance_psd': [0.0, 1.0]}),
     ('levant L = 50, 200', {'state_estimator': 'levant'}),
     ('levant L = 10, 50', {'state_estimator': 'levant', 'levant_accel_bound': [10.0, 50.0]}),
     ('none, phi1 = 0.2', {'phi1': 0.2}),
-    ('model q_F = 10, phi1 = 0.2', {'state_estimator': 'model', 'phi1': 0.2}),
-    ('model q_F = 10, q_a = 1e-9, phi1 = 0.2', {'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9],
-                                                'phi1': 0.2}),
-    ('kinematic 1e-3, 1e-2, phi1 = 0.2', {'state_estimator': 'kinematic', 'phi1': 0.2}),
+    ('model q_a = 1e-9, phi1 = 0.2', {**QUIET, 'phi1': 0.2}),
 ]
 
 
 def run(values: dict, case=({}, 'none'), rig: bool = True) -> dict:
     overrides, dist = case
+    if values.get('state_estimator') == 'model':
+        values = {'estimator_actuation_delay_s': RIG_ACTUATION_DELAY_S, **values}
     plant = make_plant('seesaw_lagrange', **overrides)
     ctrl = build_controller(values, model=make_plant('seesaw_lagrange'))
-    cfg = SimConfig(t_final_s=8.0, disturbance=dist, sensor=RigSensor.for_plant(plant) if rig else None,
-                    delay_samples=1 if rig else 0)
+    cfg = SimConfig(t_final_s=8.0, disturbance=dist,
+                    sensor=RigSensor.for_plant(plant, latency_s=RIG_MEASUREMENT_LATENCY_S) if rig else None,
+                    actuation_delay_s=RIG_ACTUATION_DELAY_S if rig else 0.0)
     m = simulate(plant, ctrl, X0_PAPER, cfg).metrics
     settled = m['stable'] and m['settling_time_s'] is not None
     return {'ts': m['settling_time_s'] if settled else math.inf,

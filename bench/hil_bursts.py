@@ -3,12 +3,13 @@ Force bursts at equilibrium on the HIL rehearsal (docs/seesaw_analysis.md sectio
 
 Starts the three processes of ``test/test_can_hil.py`` (rig_emulator, can_bridge, controller over the
 pty serial link, its ``Rig``), closes the loop from the paper's state and counts, on the emulator's
-truth, the samples with |F| > 4 N after t = 3 s: one wedge count toggling kicks the hitting term, and
-with the loop's latency that can grow into a burst of +-6-7 N.  ``--config DIR`` runs with the
+truth, the samples with |F| > ``--threshold-n`` (issue 8's bar: 2 N) after t = 3 s, and the force's std and
+peak there: one wedge count toggling kicks the hitting term, and with the loop's latency that grew into bursts
+of +-6-7 N with the gains shipped before issue 8.  ``--config DIR`` runs with the
 controller.yaml / can_bridge.yaml of DIR instead of the shipped ones (e.g. another phi1 or
 velocity_bandwidth_hz).  Localhost-only discovery on a private ROS_DOMAIN_ID.  Not a test.
 
-    python bench/hil_bursts.py [--seconds 25] [--runs 2] [--config DIR]
+    python bench/hil_bursts.py [--seconds 25] [--runs 2] [--threshold-n 2] [--config DIR]
 """
 from __future__ import annotations
 
@@ -19,22 +20,24 @@ import sys
 import tempfile
 import time
 
+import numpy as np
+
 TEST_DIR = Path(__file__).resolve().parents[1] / 'test'
 sys.path.insert(0, str(TEST_DIR))
 # the test environment first: ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, a private domain id, the DDS defaults
 importlib.import_module('conftest')
 import test_can_hil as hil  # noqa: E402
 
-FORCE_BURST_N = 4.0
-
-
-def one_run(seconds: float) -> tuple[int, float | None]:
+def one_run(seconds: float, threshold_n: float) -> tuple[int, float | None, float, float]:
+    """(samples above the threshold after 3 s, first of them after the release, std and max |F| after 3 s)."""
     rig = hil.Rig(Path(tempfile.mkdtemp(prefix='hil_bursts_')))
     try:
         t_rel = hil._close_loop(rig)
         time.sleep(seconds)
-        big = [r for r in rig.truth_rows(t_rel + 3.0) if abs(r[3]) > FORCE_BURST_N]
-        return len(big), (big[0][0] - t_rel if big else None)
+        rows = rig.truth_rows(t_rel + 3.0)
+        force = np.array([r[3] for r in rows])
+        big = [r for r in rows if abs(r[3]) > threshold_n]
+        return len(big), (big[0][0] - t_rel if big else None), float(force.std()), float(np.abs(force).max())
     finally:
         rig.close()
 
@@ -43,14 +46,16 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     ap.add_argument('--seconds', type=float, default=25.0)
     ap.add_argument('--runs', type=int, default=2)
+    ap.add_argument('--threshold-n', type=float, default=2.0, help='|F| counted as a burst, N')
     ap.add_argument('--config', type=Path, help='directory with controller.yaml and can_bridge.yaml')
     a = ap.parse_args()
     if a.config is not None:
         hil.CONFIG = a.config
     for i in range(a.runs):
-        n, first = one_run(a.seconds)
-        print(f'run {i}: {n} samples with |F| > {FORCE_BURST_N:g} N in {a.seconds - 3:g} s; first burst '
-              f'{"none" if first is None else f"{first:.1f} s after the release"}', flush=True)
+        n, first, std, peak = one_run(a.seconds, a.threshold_n)
+        print(f'run {i}: {n} samples with |F| > {a.threshold_n:g} N in {a.seconds - 3:g} s; first burst '
+              f'{"none" if first is None else f"{first:.1f} s after the release"}; force std {std:.3f} N, '
+              f'max |F| {peak:.2f} N', flush=True)
 
 
 if __name__ == '__main__':

@@ -33,15 +33,16 @@ REST = [({'I': I, 'B': B}, 'none') for I in (0.08, 0.15, 0.25) for B in (2.0, 5.
         if ({'I': I, 'B': B}, 'none') not in HARD and not (I == 0.15 and B == 5.0)] + [({}, DISTURBANCE)]
 SETTLE_NOMINAL_S, SETTLE_GRID_S = 1.5, 3.5
 FAIL = 10.0
+EXACT_TOO = False
 
 
-def run(gains: dict, case, t_final_s: float = 6.0) -> dict:
+def run(gains: dict, case, t_final_s: float = 6.0, exact: bool = False) -> dict:
     overrides, dist = case
     plant = make_plant('seesaw_lagrange', **overrides)
     ctrl = build_controller(gains, model=make_plant('seesaw_lagrange'))
-    cfg = SimConfig(t_final_s=t_final_s, disturbance=dist,
-                    sensor=RigSensor.for_plant(plant, latency_s=RIG_MEASUREMENT_LATENCY_S),
-                    actuation_delay_s=RIG_ACTUATION_DELAY_S)
+    cfg = SimConfig(t_final_s=t_final_s, disturbance=dist) if exact else SimConfig(
+        t_final_s=t_final_s, disturbance=dist, sensor=RigSensor.for_plant(plant, latency_s=RIG_MEASUREMENT_LATENCY_S),
+        actuation_delay_s=RIG_ACTUATION_DELAY_S)
     m = simulate(plant, ctrl, plant.x0_paper(), cfg).metrics
     if not (m['stable'] and m['settling_time_s'] is not None):
         return {'ts': FAIL, 'std': math.inf, 'max': math.inf}
@@ -71,6 +72,11 @@ def score(draw: dict):
         return 10.0 + 10.0 * late, {'nominal': nominal, 'hard': hard}, draw
     rest = [run(g, c) for c in REST]
     grid = hard + rest
+    if EXACT_TOO:                                   # the shipped gains must also hold issue 2's bounds on exact states
+        exact = [run(g, c, exact=True) for c in [NOMINAL] + HARD + REST]
+        late_exact = max(0.0, exact[0]['ts'] - SETTLE_NOMINAL_S) + max(0.0, max(r['ts'] for r in exact) - SETTLE_GRID_S)
+        if late_exact > 0.0:
+            return 10.0 + 10.0 * late_exact, {'nominal': nominal, 'exact_late_s': late_exact}, draw
     late = max(0.0, max(r['ts'] for r in grid) - SETTLE_GRID_S)
     quiet = grid[:-1]                               # the disturbance case holds a force by design
     ratio = max(nominal['std'] / 0.05, nominal['max'] / 0.5, max(r['std'] for r in quiet) / 0.1,
@@ -89,6 +95,7 @@ def random_estimator(rng) -> dict:
                 'estimator_accel_psd': [float(10 ** rng.uniform(-6, 0)), float(10 ** rng.uniform(-5, 1))]}
     return {'state_estimator': 'model', 'estimator_force_psd_n2s': float(10 ** rng.uniform(-1, 3)),
             'estimator_accel_psd': [float(10 ** rng.uniform(-9, -2)), float(10 ** rng.uniform(-9, -1))],
+            'estimator_disturbance_psd': [0.0, float(rng.choice([0.0, 10 ** rng.uniform(-2, 2)]))],
             'estimator_actuation_delay_s': RIG_ACTUATION_DELAY_S}
 
 
@@ -113,8 +120,9 @@ def around(base: dict, rng) -> dict:
     for k in PERTURBED:
         if k in base:
             d[k] = float(base[k] * rng.uniform(0.8, 1.25))
-    if 'estimator_accel_psd' in base:
-        d['estimator_accel_psd'] = [float(v * 10 ** rng.uniform(-0.5, 0.5)) for v in base['estimator_accel_psd']]
+    for k in ('estimator_accel_psd', 'estimator_disturbance_psd'):
+        if k in base:
+            d[k] = [float(v * 10 ** rng.uniform(-0.5, 0.5)) for v in base[k]]
     return d
 
 
@@ -124,7 +132,10 @@ def main() -> None:
     ap.add_argument('--seed', type=int, default=1)
     ap.add_argument('--jobs', type=int, default=2)
     ap.add_argument('--around', help='JSON draw to perturb instead of drawing freely')
+    ap.add_argument('--exact-too', action='store_true', help='also require the settling bounds on exact states')
     args = ap.parse_args()
+    global EXACT_TOO
+    EXACT_TOO = args.exact_too
     rng = np.random.default_rng(args.seed)
     if args.around:
         base = json.loads(args.around)

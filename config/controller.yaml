@@ -20,6 +20,7 @@ dsmfnnc_controller:
     estimator_accel_psd: [0.001, 0.01]  # (m/s^2)^2 s, (rad/s^2)^2 s
     estimator_force_psd_n2s: 10.0  # N^2 s
     estimator_actuation_delay_s: 0.0  # s
+    estimator_disturbance_psd: [0.0, 0.0]  # (m/s^3)^2 s, (rad/s^3)^2 s
     levant_accel_bound: [50.0, 200.0]  # m/s^2, rad/s^2
     # -- wiring
     cart_joint: 'cart_joint'
@@ -29,30 +30,30 @@ dsmfnnc_controller:
     # -- surface
     main_pair: 1
     c1: 3.51  # 1/s
-    c2: 8.44  # 1/s
-    phi_z: 3.13  # unit of s2
-    z_max: 0.619  # unit of the main position
+    c2: 8.17  # 1/s
+    phi_z: 4.17  # unit of s2
+    z_max: 0.881  # unit of the main position
     z_sign: -1
     b1_sign: 1
-    phi1: 0.0926  # unit of s1
+    phi1: 0.143  # unit of s1
     s1_dot_filter_tau_s: 0.01  # s
     reach_rate_per_s: 2.0  # 1/s
     # -- dsmfnnc
-    eta_theta_per_s: 65.3  # 1/s
-    eta_k_per_s: 1.64  # 1/s
+    eta_theta_per_s: 67.9  # 1/s
+    eta_k_per_s: 1.62  # 1/s
     theta_leak_per_s: 0.0  # 1/s
     k_hat_leak_per_s: 0.01  # 1/s
-    k_hat_init_n: 6.25  # N
+    k_hat_init_n: 4.2  # N
     k_hat_max_n: 20.0  # N
     theta_max_n: 50.0  # N
-    dead_zone: 0.05
+    dead_zone: 0.035
     adapt_when_saturated: false
     weights_file: ''
     # -- fnn
     fnn_terms_s1: 5
     fnn_terms_s1_dot: 5
-    fnn_s1_range: 2.1  # unit of s1
-    fnn_s1_dot_range: 9.2  # unit of s1 per s
+    fnn_s1_range: 1.55  # unit of s1
+    fnn_s1_dot_range: 10.1  # unit of s1 per s
     fnn_width_scale: 1.0
     # -- dsmc
     dsmc_gain_n: 5.0  # N

@@ -14,6 +14,7 @@ import time
 from conftest import CONFIG, diag_values, latest_diag, wait_until
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from dsmfnnc_ros.control.base import SIGNAL_NAMES
+from dsmfnnc_ros.params import CONTROLLER_SPECS
 from lifecycle_msgs.msg import Transition
 import pytest
 from sensor_msgs.msg import JointState
@@ -558,7 +559,8 @@ def test_combinations_checked_unconfigured_and_diagnostics_period_at_reconfigure
     assert not res.successful and 'k_hat_init_n' in res.reason and 'k_hat_max_n' in res.reason, res.reason
     (res,) = probe.set_params(NODE, {'state_timeout_s': 0.001})        # < 2 / 500 Hz
     assert not res.successful and 'state_timeout_s' in res.reason, res.reason
-    assert probe.get_params(NODE, ['k_hat_init_n', 'state_timeout_s']) == [6.25, 0.05]
+    shipped = CONTROLLER_SPECS['k_hat_init_n'].default
+    assert probe.get_params(NODE, ['k_hat_init_n', 'state_timeout_s']) == [shipped, 0.05]
     assert probe.change_state(NODE, Transition.TRANSITION_CONFIGURE)
     assert probe.change_state(NODE, Transition.TRANSITION_ACTIVATE)
     # configured: a live change that breaks the combination is refused too

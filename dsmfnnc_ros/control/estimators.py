@@ -297,21 +297,25 @@ class KinematicKalman(StateEstimator):
 
 class ModelKalman(StateEstimator):
     """
-    Steady-state Kalman filter on the linearised plant x' = A x + B (u + w), driven by the applied force.
+    Steady-state Kalman filter on the linearised plant x' = A x + B (u + w) + E d, driven by the applied force.
 
     The force applied at time t is the command sent at t - ``actuation_delay_s`` (zero-order hold; 0 before any
     command); w is a white force disturbance of spectral density ``force_psd`` (N^2 s) that covers the model's
-    error, plus white accelerations ``accel_psd`` per joint.  Measurement: the positions, R = q^2/12.  Between
-    samples the state is propagated exactly for the piecewise-constant force (matrix exponentials per interval,
-    cached); ``output(t)`` predicts to the tick.
+    error, plus white accelerations ``accel_psd`` per joint.  With ``disturbance_psd[j]`` > 0 the filter also
+    estimates a random-walk acceleration d_j on joint j (an extended-state observer: what the model misses, e.g.
+    the wedge inertia off by a factor 2).  Measurement: the positions, R = q^2/12.  Between samples the state is
+    propagated exactly for the piecewise-constant force (matrix exponentials per interval, cached); ``output(t)``
+    predicts to the tick.  When the estimate reaches one of ``plant``'s stops (within one count) moving into it,
+    the plant's own plastic impact applies (the linear model does not know the stops).
     """
 
     name = 'model'
 
     def __init__(self, position_indices, velocity_indices, quanta, A, B, force_psd: float,
-                 accel_psd: Sequence[float], actuation_delay_s: float = 0.0, reset_gap_s=0.1):
-        self.A = np.asarray(A, dtype=float).reshape(4, 4)
-        self.B = np.asarray(B, dtype=float).reshape(4)
+                 accel_psd: Sequence[float], actuation_delay_s: float = 0.0, reset_gap_s=0.1, plant=None,
+                 disturbance_psd: Sequence[float] = ()):
+        A = np.asarray(A, dtype=float).reshape(4, 4)
+        B = np.asarray(B, dtype=float).reshape(4)
         self.force_psd = float(force_psd)
         self.accel_psd = tuple(float(a) for a in accel_psd)
         self.delay_s = float(actuation_delay_s)
@@ -320,18 +324,32 @@ class ModelKalman(StateEstimator):
         self._cmd_u = [0.0] * 16
         self._cmd_n = 0
         super().__init__(position_indices, velocity_indices, quanta, reset_gap_s)
-        self.x = [0.0, 0.0, 0.0, 0.0]
-        self._tmp = [0.0, 0.0, 0.0, 0.0]
-        H = np.zeros((len(self.pos_idx), 4))
-        for j, i in enumerate(self.pos_idx):
-            H[j, i] = 1.0
-        self.H = H
-        qc = np.zeros((4, 4))
-        qc += self.force_psd * np.outer(self.B, self.B)
+        dist = [(iv, float(q)) for iv, q in zip(self.vel_idx, disturbance_psd) if float(q) > 0.0]
+        n = self.n = 4 + len(dist)
+        self.A = np.zeros((n, n))
+        self.A[:4, :4] = A
+        self.B = np.zeros(n)
+        self.B[:4] = B
+        qc = np.zeros((n, n))
+        qc[:4, :4] = self.force_psd * np.outer(B, B)
         for j, iv in enumerate(self.vel_idx):
             qc[iv, iv] += self.accel_psd[j]
+        for k, (iv, q) in enumerate(dist):
+            self.A[iv, 4 + k] = 1.0
+            qc[4 + k, 4 + k] = q
         self.Qc = qc
+        self.H = np.zeros((len(self.pos_idx), n))
+        for j, i in enumerate(self.pos_idx):
+            self.H[j, i] = 1.0
+        self.x = [0.0] * n
+        self._tmp = [0.0] * n
+        self._pred = [0.0] * n
         self._table = GainTable(self._solve, self.reset_gap_s)
+        self.plant = plant
+        q_of = dict(zip(self.pos_idx, self.quanta))
+        self._stops = [(c, q_of.get(c.position_index, 0.0)) for c in (plant.contacts if plant is not None else ())]
+        self._xa = np.zeros(4)
+        self.impacts = 0
 
     def reset(self) -> None:
         super().reset()
@@ -350,20 +368,21 @@ class ModelKalman(StateEstimator):
         d = self._disc.get(key)
         if d is None:
             h = key * _DT_RESOLUTION_S
-            M = np.zeros((5, 5))
-            M[:4, :4] = self.A * h
-            M[:4, 4] = self.B * h
+            n = self.n
+            M = np.zeros((n + 1, n + 1))
+            M[:n, :n] = self.A * h
+            M[:n, n] = self.B * h
             E = scipy.linalg.expm(M)
-            d = (tuple(tuple(float(v) for v in row) for row in E[:4, :4]), tuple(float(v) for v in E[:4, 4]))
+            d = (tuple(tuple(float(v) for v in row) for row in E[:n, :n]), tuple(float(v) for v in E[:n, n]))
             if len(self._disc) > _CACHE_LIMIT:
                 self._disc.clear()
             self._disc[key] = d
         return d
 
     def _solve(self, h: float):
+        n = self.n
         F = scipy.linalg.expm(self.A * h)
         # Q = int_0^h e^(A s) Qc e^(A' s) ds by Van Loan's method
-        n = 4
         M = np.zeros((2 * n, 2 * n))
         M[:n, :n] = -self.A * h
         M[:n, n:] = self.Qc * h
@@ -375,7 +394,7 @@ class ModelKalman(StateEstimator):
         return tuple(tuple(float(v) for v in row) for row in _steady_gain(F, self.H, Q, R))
 
     def gain(self, dt: float):
-        """Return the Kalman gain matrix (4 rows, one column per joint) for a sample interval dt."""
+        """Return the Kalman gain matrix (one row per state, one column per joint) for a sample interval dt."""
         return self._table.at(dt)
 
     def _force_at(self, t: float) -> tuple[float, float]:
@@ -391,30 +410,34 @@ class ModelKalman(StateEstimator):
         return u, t_next
 
     def _propagate(self, x, t0: float, t1: float, out) -> None:
-        """Write into ``out`` the state at t1 from ``x`` at t0 under the applied forces (piecewise constant)."""
+        """Write into ``out`` (n states) the state at t1 from ``x`` at t0 under the applied forces."""
         tmp = self._tmp
-        for i in range(4):
+        n = self.n
+        for i in range(n):
             out[i] = x[i]
         t = t0
         while t < t1:
             u, t_next = self._force_at(t)
             seg_end = t_next if t_next < t1 else t1
             F, G = self._discrete(seg_end - t)
-            for i in range(4):
+            for i in range(n):
                 row = F[i]
-                tmp[i] = row[0] * out[0] + row[1] * out[1] + row[2] * out[2] + row[3] * out[3] + G[i] * u
-            for i in range(4):
+                acc = G[i] * u
+                for k in range(n):
+                    acc += row[k] * out[k]
+                tmp[i] = acc
+            for i in range(n):
                 out[i] = tmp[i]
             t = seg_end
 
     def update(self, state, t_s):
-        n = len(self.pos_idx)
+        nj = len(self.pos_idx)
         inn = self._inn
         x = self.x
         if self._gap(t_s):
-            for j in range(n):
+            for j in range(nj):
                 inn[j] = 0.0
-            for i in range(4):
+            for i in range(self.n):
                 x[i] = 0.0
             for i in self.pos_idx:
                 x[i] = float(state[i])
@@ -426,25 +449,41 @@ class ModelKalman(StateEstimator):
             K = self.gain(dt)
             for j, i in enumerate(self.pos_idx):
                 inn[j] = float(state[i]) - x[i]
-            for i in range(4):
+            for i in range(self.n):
                 row = K[i]
                 c = 0.0
-                for j in range(n):
+                for j in range(nj):
                     c += row[j] * inn[j]
                 x[i] += c
+            self._contacts(x)
         self._record(state, inn)
         self.t = t_s
+
+    def _contacts(self, x) -> None:
+        """On a stop (within one count) and moving into it: the model's plastic impact, as the plant has it."""
+        for c, margin in self._stops:
+            p = x[c.position_index]
+            side = 1.0 if p > 0.0 else -1.0
+            if abs(p) >= c.limit - margin and side * x[c.velocity_index] > 0.0:
+                xa = self._xa
+                for i in range(4):
+                    xa[i] = x[i]
+                self.plant._impact(xa, c)
+                for i in range(4):
+                    x[i] = float(xa[i])
+                self.impacts += 1
 
     def output(self, t_s):
         out = self._out
         if self.t is None:
             return out
         dt = t_s - self.t
+        src = self.x
         if 0.0 < dt < self.reset_gap_s:
-            self._propagate(self.x, self.t, t_s, out)
-        else:
-            for i in range(4):
-                out[i] = self.x[i]
+            self._propagate(self.x, self.t, t_s, self._pred)
+            src = self._pred
+        for i in range(4):
+            out[i] = src[i]
         return out
 
 
@@ -523,9 +562,11 @@ def _build(config, joint_maps) -> StateEstimator | None:
     elif kind == 'kinematic':
         est = KinematicKalman(pos, vel, quanta, accel)
     elif kind == 'model':
-        A, B = make_plant(config.model_plant).linearize()
+        model = make_plant(config.model_plant)
+        A, B = model.linearize()
         est = ModelKalman(pos, vel, quanta, A, B, config.estimator_force_psd_n2s, accel,
-                          config.estimator_actuation_delay_s)
+                          config.estimator_actuation_delay_s, plant=model,
+                          disturbance_psd=[config.estimator_disturbance_psd[k] for k in per_joint])
     else:
         est = LevantDifferentiator(pos, vel, quanta, [config.levant_accel_bound[k] for k in per_joint])
     est.joint_names = tuple(jm.role for jm in joint_maps)

@@ -69,6 +69,7 @@ class LoopConfig:
     estimator_accel_psd: Sequence[float] = (1e-3, 1e-2)
     estimator_force_psd_n2s: float = 10.0
     estimator_actuation_delay_s: float = 0.0
+    estimator_disturbance_psd: Sequence[float] = (0.0, 0.0)
     levant_accel_bound: Sequence[float] = (50.0, 200.0)
 
     @classmethod
@@ -85,7 +86,7 @@ class LoopConfig:
         """Return what the estimator is built from: a change of any of these rebuilds (restarts) it."""
         return (self.state_estimator, self.model_plant, self.cart_counts_per_m, self.wedge_counts_per_rad,
                 self.estimator_velocity_bandwidth_hz, tuple(self.estimator_accel_psd), self.estimator_force_psd_n2s,
-                self.estimator_actuation_delay_s, tuple(self.levant_accel_bound))
+                self.estimator_actuation_delay_s, tuple(self.estimator_disturbance_psd), tuple(self.levant_accel_bound))
 
 
 class JointStateReader:

@@ -31,6 +31,8 @@ class SimConfig:
     sensor: SensorModel | None = None  # measure(x) -> measured state or None (no sample); optional observe(t, x)
     delay_samples: int = 0             # 0 or 1: the controller sees the previous sample's measurement
     actuation_delay_s: float = 0.0     # a command is applied this long after its tick (the drive's path), >= 0
+    actuation_jitter_s: float = 0.0    # plus a uniform random [0, jitter) per command (seeded: jitter_seed)
+    jitter_seed: int = 0
     actuator_off: tuple[float, float] | None = None   # [t0, t1) s: the drive applies no force
     # meanwhile Controller.adaptation_hold, as the node does when the CAN bridge reports the drive disabled
     hold_adaptation_when_off: bool = True
@@ -46,8 +48,10 @@ class SimConfig:
             raise ValueError(f't_final_s * control_rate_hz * physics_substeps = '
                              f'{self.t_final_s * self.control_rate_hz * self.physics_substeps:.3g} physics steps: '
                              'more than 5e7, shorten the run')
-        if not (math.isfinite(self.actuation_delay_s) and 0.0 <= self.actuation_delay_s <= 1.0):
-            raise ValueError(f'actuation_delay_s must be in [0, 1] s, got {self.actuation_delay_s!r}')
+        for name in ('actuation_delay_s', 'actuation_jitter_s'):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0.0 <= v <= 1.0):
+                raise ValueError(f'{name} must be in [0, 1] s, got {v!r}')
         if self.delay_samples not in (0, 1):
             raise ValueError(f'delay_samples must be 0 or 1, got {self.delay_samples!r}')
         if self.actuator_off is not None:
@@ -104,6 +108,8 @@ def simulate(plant, controller, x0, cfg: SimConfig | None = None, loop_config: L
     prev = None                                      # (sample, its time) one period ago
     observe = getattr(cfg.sensor, 'observe', None)
     delay_s = cfg.actuation_delay_s
+    jitter_s = cfg.actuation_jitter_s
+    rng = np.random.default_rng(cfg.jitter_seed)
     pending: deque = deque()                         # (apply time, force) of commands still on their way
     u_applied = 0.0
     diverged = False
@@ -127,8 +133,11 @@ def simulate(plant, controller, x0, cfg: SimConfig | None = None, loop_config: L
         if off:
             u = 0.0
         U[k] = u
-        if delay_s > 0.0:
-            pending.append((t + delay_s, u))
+        if delay_s > 0.0 or jitter_s > 0.0:
+            t_apply = t + delay_s + (jitter_s * rng.random() if jitter_s > 0.0 else 0.0)
+            if pending and t_apply < pending[-1][0]:
+                t_apply = pending[-1][0]            # a drive applies commands in order
+            pending.append((t_apply, u))
         else:
             u_applied = u
         S[k] = controller.signals

@@ -68,6 +68,10 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
        "model's error", 'N^2 s', min=0.0, min_exclusive=True, max=1e9, group='estimator'),
     _d('estimator_actuation_delay_s', 0.0, 'model: time from a command leaving the controller to the drive '
        'applying it', 's', min=0.0, max=0.1, group='estimator'),
+    ParamSpec('estimator_disturbance_psd', 'double_array', [0.0, 0.0],
+              'model: spectral density of a random-walk acceleration disturbance per joint that the filter estimates '
+              '(an extended-state observer for what the model misses: cart (m/s^3)^2 s, wedge (rad/s^3)^2 s); '
+              '0 = none', '(m/s^3)^2 s, (rad/s^3)^2 s', length=2, min=0.0, max=1e12, group='estimator'),
     ParamSpec('levant_accel_bound', 'double_array', [50.0, 200.0],
               "levant: Lipschitz constant L of each joint's velocity (a bound of |acceleration|: cart m/s^2, "
               'wedge rad/s^2)', 'm/s^2, rad/s^2', length=2, min=0.0, min_exclusive=True, max=1e9,
@@ -91,26 +95,26 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
               apply='live', group='surface'),
     _d('c1', 3.51, 'slope of the main surface s1 = c1 (x_main - z) + x_main_dot (eq. 2)', '1/s', min=0.0,
        min_exclusive=True, max=1000.0, group='surface'),
-    _d('c2', 8.44, 'slope of the sub surface s2 = c2 x_sub + x_sub_dot (eq. 3)', '1/s', min=0.0,
+    _d('c2', 8.17, 'slope of the sub surface s2 = c2 x_sub + x_sub_dot (eq. 3)', '1/s', min=0.0,
        min_exclusive=True, max=1000.0, group='surface'),
-    _d('phi_z', 3.13, 'boundary layer of s2 in z = z_sign sat(s2/phi_z) z_max (Phi_z, eq. 12)', 'unit of s2',
+    _d('phi_z', 4.17, 'boundary layer of s2 in z = z_sign sat(s2/phi_z) z_max (Phi_z, eq. 12)', 'unit of s2',
        min=0.0, min_exclusive=True, max=1e4, group='surface'),
-    _d('z_max', 0.619, 'bound of the intermediate target |z| <= z_max (Z_upper, eq. 11)',
+    _d('z_max', 0.881, 'bound of the intermediate target |z| <= z_max (Z_upper, eq. 11)',
        'unit of the main position', min=0.0, min_exclusive=True, max=100.0, group='surface'),
     ParamSpec('z_sign', 'int', -1, 'sign sigma of z (eq. 12 with sigma = +1); plant and pairing dependent',
               choices=(-1, 1), group='surface'),
     ParamSpec('b1_sign', 'int', 1, 'sign of d(s1_dot)/du for the chosen surfaces (sgn b1)', choices=(-1, 1),
               group='surface'),
-    _d('phi1', 0.0926, 'boundary layer of s1 in the hitting control sat(s1/phi1) (Phi_1)', 'unit of s1',
+    _d('phi1', 0.143, 'boundary layer of s1 in the hitting control sat(s1/phi1) (Phi_1)', 'unit of s1',
        min=0.0, min_exclusive=True, max=1e4, group='surface'),
     _d('s1_dot_filter_tau_s', 0.01, 'time constant of the first-order filter on the s1 difference '
        '(0: raw backward difference)', 's', min=0.0, max=1.0, group='surface'),
     _d('reach_rate_per_s', 2.0, 'reaching rate r of the equivalent control (eq. 9, dsmc and smc)', '1/s',
        min=0.0, max=1000.0, group='surface'),
     # -- DSMFNNC adaptation (eqs. 21, 28-30) ------------------------------------------------------------
-    _d('eta_theta_per_s', 65.3, 'learning rate of the FNN weights, Theta_dot = -eta b1_sign s1 W (eq. 28)',
+    _d('eta_theta_per_s', 67.9, 'learning rate of the FNN weights, Theta_dot = -eta b1_sign s1 W (eq. 28)',
        '1/s', min=0.0, max=1e5, group='dsmfnnc'),
-    _d('eta_k_per_s', 1.64, 'learning rate of the bound estimate, K_hat_dot = eta |s1| (eq. 30)', '1/s',
+    _d('eta_k_per_s', 1.62, 'learning rate of the bound estimate, K_hat_dot = eta |s1| (eq. 30)', '1/s',
        min=0.0, max=1e5, group='dsmfnnc'),
     _d('theta_leak_per_s', 0.0, 'leakage of the FNN weights toward their initial value (0 or the warm start), '
        'Theta_dot = -eta sgn(b1) s1 W - leak (Theta - Theta(0)): bounds the drift on measurement noise over '
@@ -119,13 +123,13 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
     _d('k_hat_leak_per_s', 0.01, 'leakage of the bound estimate toward k_hat_init_n, K_hat_dot = eta |s1| - '
        'leak (K_hat - k_hat_init_n): without it sensor noise outside the dead zone makes K_hat creep up for ever',
        '1/s', min=0.0, max=100.0, group='dsmfnnc'),
-    _d('k_hat_init_n', 6.25, 'initial bound estimate K_hat(0)', 'N', min=0.0, max=1000.0, apply='reset',
+    _d('k_hat_init_n', 4.2, 'initial bound estimate K_hat(0)', 'N', min=0.0, max=1000.0, apply='reset',
        group='dsmfnnc'),
     _d('k_hat_max_n', 20.0, 'projection bound 0 <= K_hat <= k_hat_max_n', 'N', min=0.0, min_exclusive=True,
        max=1000.0, group='dsmfnnc'),
     _d('theta_max_n', 50.0, 'projection bound on the FNN weights ||Theta||_2 <= theta_max_n', 'N', min=0.0,
        min_exclusive=True, max=1e4, group='dsmfnnc'),
-    _d('dead_zone', 0.05, 'adaptation frozen while |s1| <= dead_zone * phi1', '-', min=0.0, max=1.0,
+    _d('dead_zone', 0.035, 'adaptation frozen while |s1| <= dead_zone * phi1', '-', min=0.0, max=1.0,
        group='dsmfnnc'),
     ParamSpec('adapt_when_saturated', 'bool', False, 'keep adapting while the force saturates '
               '(false = anti-windup: freeze)', group='dsmfnnc'),
@@ -137,9 +141,9 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
               group='fnn'),
     ParamSpec('fnn_terms_s1_dot', 'int', 5, 'Gaussian terms on input s1_dot', min=2, max=15,
               apply='reconfigure', group='fnn'),
-    _d('fnn_s1_range', 2.1, 'centres on s1 evenly spaced over [-range, range]', 'unit of s1', min=0.0,
+    _d('fnn_s1_range', 1.55, 'centres on s1 evenly spaced over [-range, range]', 'unit of s1', min=0.0,
        min_exclusive=True, max=1e4, apply='reconfigure', group='fnn'),
-    _d('fnn_s1_dot_range', 9.2, 'centres on s1_dot evenly spaced over [-range, range]', 'unit of s1 per s',
+    _d('fnn_s1_dot_range', 10.1, 'centres on s1_dot evenly spaced over [-range, range]', 'unit of s1 per s',
        min=0.0, min_exclusive=True, max=1e5, apply='reconfigure', group='fnn'),
     _d('fnn_width_scale', 1.0, 'Gaussian width sigma = scale * centre spacing (eq. 15)', '-', min=0.0,
        min_exclusive=True, max=100.0, apply='reconfigure', group='fnn'),
