@@ -28,8 +28,9 @@ sys.path.insert(0, str(TEST_DIR))
 importlib.import_module('conftest')
 import test_can_hil as hil  # noqa: E402
 
+
 def one_run(seconds: float, threshold_n: float) -> tuple[int, float | None, float, float]:
-    """(samples above the threshold after 3 s, first of them after the release, std and max |F| after 3 s)."""
+    """Return the samples above the threshold after 3 s, the first after the release, std and max |F| after 3 s."""
     rig = hil.Rig(Path(tempfile.mkdtemp(prefix='hil_bursts_')))
     try:
         t_rel = hil._close_loop(rig)
