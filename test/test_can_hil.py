@@ -46,6 +46,9 @@ pytestmark = pytest.mark.timeout(120)
 
 X_BAND, TH_BAND = 0.01, math.radians(0.5)
 SETTLE_BOUND_S = 3.5          # simulated-plant bound 2.5 s + 1 s
+# at rest (from 3 s after the release to the end of the 5 s window) the force stays below issue 8's HIL bar;
+# bench/hil_bursts.py --runs 10 --seconds 30 measured max |F| 0.82-1.08 N after 3 s with the shipped gains
+AT_REST_FORCE_BOUND_N = 2.0
 SLACK_S = 0.02
 WATCHDOG_S = 0.05             # the drive rule (docs/can.md, "Drive rules"), the emulator's default watchdog_s
 TICK_S = 0.001                # the emulator's drive-model tick (encoder_rate_hz 1 kHz)
@@ -285,7 +288,11 @@ def test_closed_loop_over_can_settles_then_survives_garbage_link_loss_and_contro
     rig, t_rel, rows, ts = settled_rig()
     assert rows[0][1] == pytest.approx(0.25, abs=0.002) and rows[0][2] == pytest.approx(math.radians(-10), abs=0.002)
     assert ts is not None and ts <= SETTLE_BOUND_S, f'settling {ts} s > {SETTLE_BOUND_S} s'
-    print(f'drive watchdog trips during the run (load stalls): {len(rig.drive_events(t_rel, 2))}')
+    at_rest = [r[3] for r in rows if r[0] >= t_rel + 3.0]
+    peak = max(abs(f) for f in at_rest)
+    print(f'drive watchdog trips during the run (load stalls): {len(rig.drive_events(t_rel, 2))}; at rest after 3 s '
+          f'({len(at_rest)} samples): max |F| {peak:.2f} N, std {np.std(at_rest):.3f} N')
+    assert peak <= AT_REST_FORCE_BOUND_N, f'force burst at rest: {peak:.2f} N'
     # the controller hears the bridge's ~/drive_enabled over DDS (latched): it learns while the drive is on
     t_d = time.monotonic()
     ctl = wait_until(lambda: next((diag_values(st) for t, arr in diag.snapshot() if t > t_d for st in arr.status
@@ -332,9 +339,10 @@ def test_closed_loop_over_can_settles_then_survives_garbage_link_loss_and_contro
     worst_th = max(abs(r[2]) for r in garbage_rows)
     print(f'during the garbage: |x| <= {worst_x * 1e3:.1f} mm, |theta| <= {math.degrees(worst_th):.2f} deg, '
           f'watchdog trips {len(rig.drive_events(t_g0, 2))}')
-    # stable: near the equilibrium throughout (twice the settling bands, room for a load stall) and
+    # stable: near the equilibrium throughout, inside the settling bands (the quieter loop of issue 8 holds
+    # |x| <= 0.9 mm, |theta| <= 0.05 deg here; twice the bands were allowed for the bursts of the old gains) and
     # back inside the bands at the end
-    assert worst_x <= 2 * X_BAND and worst_th <= 2 * TH_BAND, 'loop disturbed by the garbage'
+    assert worst_x <= X_BAND and worst_th <= TH_BAND, 'loop disturbed by the garbage'
     assert in_band(garbage_rows[-1])
     assert rig.bridge.alive()
 
