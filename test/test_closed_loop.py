@@ -139,8 +139,8 @@ def test_stopped_plant_commands_zero_within_timeout(launch, probe, sig):
 
 # The model filter with a wider boundary layer on integer encoder counts (docs/estimators.md): offline the force
 # at rest has std 0.017 N and max 0.08 N on the nominal seesaw; through ROS in real time it must stay as quiet.
-# It does not yet (measured 0.22-0.32 N std, 1.3-2.0 N max in 5 runs, with estimator_actuation_delay_s 0, 1 and
-# 3 ms; docs/estimators.md): an open defect of issue 8, kept visible here - strict, so it fails once the loop is quiet.
+# It does not yet (measured 0.22-0.36 N std, 1.3-2.8 N max in 6 runs; with the sim at 500 Hz 0.04-0.22 N in 5;
+# docs/estimators.md): an open defect of issue 8, kept visible here - strict, so it fails once the loop is quiet.
 QUIET = {'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9], 'phi1': 0.2}
 AT_REST_STD_BOUND_N = 0.05          # issue 8's target at rest, nominal
 AT_REST_MAX_BOUND_N = 0.5
