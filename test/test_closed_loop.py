@@ -169,3 +169,25 @@ def test_closed_loop_on_encoder_counts_is_quiet_at_rest(launch, probe, tmp_path)
     assert values['state_estimator'] == 'model'
     # whole counts: the rig's scales and the controller's agree, and the diagnostics say so
     assert float(values['estimator_smallest_step_counts_wedge']) == pytest.approx(1.0, rel=1e-3)
+
+
+@pytest.mark.timeout(120)
+def test_a_mis_set_encoder_scale_shows_in_the_controller_diagnostics(launch, probe):
+    # the rig's wedge encoder has 16384 counts/rev; the controller is told twice that: every real count is two
+    # counts of the assumed resolution, which the diagnostics must say at once (WARN, in words)
+    from dsmfnnc_ros.models.sensor import WEDGE_COUNTS_PER_RAD
+    diags = probe.record('/diagnostics', DiagnosticArray)
+    launch('controller', params_file=CONFIG / 'controller.yaml',
+           params={'state_estimator': 'kinematic', 'wedge_counts_per_rad': 2 * WEDGE_COUNTS_PER_RAD})
+    launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml', params={'sensor_model': 'rig'})
+
+    def warned():
+        st = latest_diag(diags, 'dsmfnnc_controller')
+        return st if st is not None and st.level == DiagnosticStatus.WARN and 'steps of' in st.message else None
+    st = wait_until(warned, 20, what='a WARN on the encoder scale')
+    values = diag_values(st)
+    print(f'{st.message}; {[(k, v) for k, v in values.items() if k.startswith("estimator_")]}')
+    assert 'wedge positions move in steps of 2 counts' in st.message
+    assert values['state_estimator'] == 'kinematic'
+    assert float(values['estimator_smallest_step_counts_wedge']) == pytest.approx(2.0, rel=1e-3)
+    assert float(values['estimator_smallest_step_counts_cart']) == pytest.approx(1.0, rel=1e-3)
