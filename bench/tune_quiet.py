@@ -19,12 +19,12 @@ import math
 from multiprocessing import Pool
 
 from dsmfnnc_ros.control import build_controller
-from dsmfnnc_ros.control.surfaces import design_decoupled_surface
 from dsmfnnc_ros.experiments.reproduce import DISTURBANCE
 from dsmfnnc_ros.experiments.simulate import SimConfig, simulate
 from dsmfnnc_ros.models import make_plant
 from dsmfnnc_ros.models.sensor import RIG_ACTUATION_DELAY_S, RIG_MEASUREMENT_LATENCY_S, RigSensor
 import numpy as np
+from tune_seesaw import gains_from_draw      # bench/: the same surface design from a draw
 
 NOMINAL = ({}, 'none')
 HARD = [({'I': 0.08, 'B': 2.0}, 'none'), ({'I': 0.08, 'B': 10.0}, 'none'), ({'I': 0.25, 'B': 2.0}, 'none'),
@@ -47,15 +47,6 @@ def run(gains: dict, case, t_final_s: float = 6.0, exact: bool = False) -> dict:
     if not (m['stable'] and m['settling_time_s'] is not None):
         return {'ts': FAIL, 'std': math.inf, 'max': math.inf}
     return {'ts': m['settling_time_s'], 'std': m['force_std_at_rest_n'], 'max': m['max_abs_force_at_rest_n']}
-
-
-def gains_from_draw(draw: dict) -> dict:
-    A, B = make_plant('seesaw_lagrange').linearize()
-    d = design_decoupled_surface(A, B, draw['poles'], main_pair=1)
-    g = {'law': 'dsmfnnc', 'c1': d.c1, 'c2': d.c2, 'z_sign': d.z_sign, 'b1_sign': d.b1_sign,
-         'phi_z': draw['phi_z'], 'z_max': d.z_max_for(draw['phi_z'])}
-    g.update({k: v for k, v in draw.items() if k not in ('poles', 'phi_z')})
-    return g
 
 
 def score(draw: dict):
