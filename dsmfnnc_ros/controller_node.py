@@ -35,7 +35,7 @@ from std_srvs.srv import Trigger
 
 from .control import build_controller
 from .control.base import SIGNAL_NAMES
-from .control.estimators import build_estimator, scale_warning
+from .control.estimators import scale_warning
 from .control.loop import ControlLoop, CORE_ERROR, FRESH_AGAIN, LoopConfig, NONFINITE_OUTPUT, NONFINITE_SIGNALS, STALE
 from .models import make_plant
 from .node_common import declare_from_schema, latched_qos, LoopStats, run, StartupError, validate_changes
@@ -331,10 +331,10 @@ class ControllerNode(LifecycleNode):
             if self.loop is None or reconf:
                 # the whole set as the next configure will see it must build a controller
                 build_core({**self._values, **self._pending, **values})
+            config = estimator = None
             if self.loop is not None:
                 config = LoopConfig.from_values({**self._values, **now})
-                if config.estimator_key() != self.loop.config.estimator_key():
-                    build_estimator(config, self.loop.joint_maps)     # refused here, not after accepting
+                estimator = self.loop.prepare_estimator(config)      # refused here, not after accepting
             if gains and self.loop is not None:
                 self.loop.controller.set_gains(gains)
         except ValueError as exc:          # ParamError is a ValueError
@@ -344,7 +344,7 @@ class ControllerNode(LifecycleNode):
         self._values.update(now)
         self._pending.update(reconf)
         if self.loop is not None and now:
-            self.loop.configure(LoopConfig.from_values(self._values))
+            self.loop.configure(config, estimator)
         if 'rate_hz' in now and now['rate_hz'] != old_rate and self._timer is not None:
             self._make_timer()
         msg = ''

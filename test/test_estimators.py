@@ -193,3 +193,14 @@ def test_bad_actuation_timing_is_refused():
             SimConfig(**{name: -1e-3}).check()
         with pytest.raises(ValueError, match=name):
             SimConfig(**{name: math.nan}).check()
+
+
+def test_an_estimator_prepared_for_a_change_is_the_one_the_loop_takes():
+    # the node builds the new estimator to refuse a bad one before accepting a live change; the loop then takes
+    # that object instead of building it a second time
+    loop = ControlLoop(build_controller({}), LoopConfig(), SEESAW.joints)
+    config = LoopConfig(state_estimator='kinematic')
+    prepared = loop.prepare_estimator(config)
+    loop.configure(config, prepared)
+    assert loop.estimator is prepared and prepared.name == 'kinematic'
+    assert loop.prepare_estimator(config) is None                 # nothing to change any more

@@ -33,7 +33,7 @@ from ..models import make_plant
 from ..params import ParamError
 from ..params.controller import ESTIMATORS
 
-__all__ = ['ESTIMATORS', 'StateEstimator', 'FilteredDifference', 'KinematicKalman', 'ModelKalman',
+__all__ = ['ESTIMATORS', 'StateEstimator', 'PerJointFilter', 'FilteredDifference', 'KinematicKalman', 'ModelKalman',
            'LevantDifferentiator', 'build_estimator', 'scale_warning']
 
 #: sample intervals are rounded to this for the discretisation cache (s)
@@ -235,7 +235,32 @@ def _steady_gain(F: np.ndarray, H: np.ndarray, Q: np.ndarray, R: np.ndarray) -> 
     return K
 
 
-class KinematicKalman(StateEstimator):
+class PerJointFilter(StateEstimator):
+    """
+    Base of the filters that treat each joint on its own: ``update`` (re)starts or steps every joint.
+
+    Subclasses give ``_start(j, y)`` (restart joint j at position y), ``_step(j, y, dt)`` (one step, returns the
+    innovation) and ``_value(j)`` ((position, velocity) estimate of joint j).
+    """
+
+    def update(self, state, t_s):
+        dt = self._interval(t_s)
+        if dt is None:
+            return                                   # a repeated or reordered stamp: nothing new
+        out, inn = self._out, self._inn
+        for j, (i, iv) in enumerate(zip(self.pos_idx, self.vel_idx)):
+            y = float(state[i])
+            if dt == 0.0:
+                self._start(j, y)
+                inn[j] = 0.0
+            else:
+                inn[j] = self._step(j, y, dt)
+            out[i], out[iv] = self._value(j)
+        self._record(state, inn)
+        self.t = t_s
+
+
+class KinematicKalman(PerJointFilter):
     """
     Per joint a constant-velocity steady-state Kalman filter (alpha-beta tracker).
 
@@ -265,25 +290,19 @@ class KinematicKalman(StateEstimator):
         """(position gain, velocity gain 1/s) for a sample interval dt."""
         return self._tables[j].at(dt)
 
-    def update(self, state, t_s):
-        dt = self._interval(t_s)
-        if dt is None:
-            return                                   # a repeated or reordered stamp: nothing new
-        out, inn, start = self._out, self._inn, dt == 0.0
-        for j, (i, iv) in enumerate(zip(self.pos_idx, self.vel_idx)):
-            y = float(state[i])
-            if start:
-                self.p[j], self.v[j], inn[j] = y, 0.0, 0.0
-            else:
-                k_p, k_v = self.gains(j, dt)
-                pred = self.p[j] + self.v[j] * dt
-                r = y - pred
-                inn[j] = r
-                self.p[j] = pred + k_p * r
-                self.v[j] += k_v * r
-            out[i], out[iv] = self.p[j], self.v[j]
-        self._record(state, inn)
-        self.t = t_s
+    def _start(self, j, y):
+        self.p[j], self.v[j] = y, 0.0
+
+    def _step(self, j, y, dt):
+        k_p, k_v = self.gains(j, dt)
+        pred = self.p[j] + self.v[j] * dt
+        r = y - pred
+        self.p[j] = pred + k_p * r
+        self.v[j] += k_v * r
+        return r
+
+    def _value(self, j):
+        return self.p[j], self.v[j]
 
     def output(self, t_s):
         out = self._out
@@ -431,10 +450,13 @@ class ModelKalman(StateEstimator):
             t = seg_end
 
     def update(self, state, t_s):
+        dt = self._interval(t_s)
+        if dt is None:
+            return                                   # a repeated or reordered stamp: nothing new
         nj = len(self.pos_idx)
         inn = self._inn
         x = self.x
-        if self._gap(t_s):
+        if dt == 0.0:
             for j in range(nj):
                 inn[j] = 0.0
             for i in range(self.n):
@@ -442,9 +464,6 @@ class ModelKalman(StateEstimator):
             for i in self.pos_idx:
                 x[i] = float(state[i])
         else:
-            dt = t_s - self.t
-            if not dt > 0.0:
-                return
             self._propagate(x, self.t, t_s, x)
             K = self.gain(dt)
             for j, i in enumerate(self.pos_idx):
@@ -487,7 +506,7 @@ class ModelKalman(StateEstimator):
         return out
 
 
-class LevantDifferentiator(StateEstimator):
+class LevantDifferentiator(PerJointFilter):
     """
     Levant's robust exact differentiator (first order) per joint, explicit homogeneous discretisation.
 
@@ -506,25 +525,19 @@ class LevantDifferentiator(StateEstimator):
         self.z0 = [0.0] * n
         self.z1 = [0.0] * n
 
-    def update(self, state, t_s):
-        dt = self._interval(t_s)
-        if dt is None:
-            return                                   # a repeated or reordered stamp: nothing new
-        out, inn, start = self._out, self._inn, dt == 0.0
-        for j, (i, iv) in enumerate(zip(self.pos_idx, self.vel_idx)):
-            y = float(state[i])
-            if start:
-                self.z0[j], self.z1[j], inn[j] = y, 0.0, 0.0
-            else:
-                e = self.z0[j] - y
-                inn[j] = -e
-                L = self.L[j]
-                sg = 1.0 if e > 0 else (-1.0 if e < 0 else 0.0)
-                self.z0[j] += dt * (-1.5 * math.sqrt(L * abs(e)) * sg + self.z1[j])
-                self.z1[j] += dt * (-1.1 * L * sg)
-            out[i], out[iv] = self.z0[j], self.z1[j]
-        self._record(state, inn)
-        self.t = t_s
+    def _start(self, j, y):
+        self.z0[j], self.z1[j] = y, 0.0
+
+    def _step(self, j, y, dt):
+        e = self.z0[j] - y
+        L = self.L[j]
+        sg = 1.0 if e > 0 else (-1.0 if e < 0 else 0.0)
+        self.z0[j] += dt * (-1.5 * math.sqrt(L * abs(e)) * sg + self.z1[j])
+        self.z1[j] += dt * (-1.1 * L * sg)
+        return -e
+
+    def _value(self, j):
+        return self.z0[j], self.z1[j]
 
 
 def build_estimator(config, joint_maps) -> StateEstimator | None:

@@ -166,15 +166,30 @@ class ControlLoop:
         self._window_errors = 0
         self._window_stale = 0
 
-    def configure(self, config: LoopConfig) -> None:
-        """Take new loop parameters (live); the law's own gains go through ``controller.set_gains``."""
+    def configure(self, config: LoopConfig, estimator: StateEstimator | None = None) -> None:
+        """
+        Take new loop parameters (live); the law's own gains go through ``controller.set_gains``.
+
+        A change of the estimator's parameters rebuilds it, unless ``estimator`` is one already built from
+        ``config`` (``prepare_estimator``: the node builds it to refuse a bad one before accepting the change).
+        """
         self.config = config
         self._limits = [(i, float(v)) for i, v in enumerate(config.state_abs_limits) if v > 0.0]
         self.reader.set_names({'cart': config.cart_joint, 'wedge': config.wedge_joint})
         key = config.estimator_key()
         if key != self._estimator_key:
-            self.set_estimator(build_estimator(config, self.joint_maps))
+            self.set_estimator(estimator if estimator is not None else build_estimator(config, self.joint_maps))
             self._estimator_key = key
+
+    def prepare_estimator(self, config: LoopConfig) -> StateEstimator | None:
+        """
+        Build the estimator ``config`` asks for if it differs from the running one (None otherwise, or for 'none').
+
+        Raises ParamError naming ``state_estimator`` for parameters without a steady-state gain.
+        """
+        if config.estimator_key() == self._estimator_key:
+            return None
+        return build_estimator(config, self.joint_maps)
 
     # -- inputs -------------------------------------------------------------------------------------
     def measure(self, names: Sequence[str], positions: Sequence[float], velocities: Sequence[float],
