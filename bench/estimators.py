@@ -34,6 +34,8 @@ CASES = [({'I': I, 'B': B}, 'none') for I in GRID_I for B in GRID_B] + [({}, DIS
 #: the gains shipped until issue 8 (docs/seesaw_analysis.md section 3), for comparison
 OLD_GAINS = {'c1': 3.51, 'c2': 8.44, 'phi_z': 3.13, 'z_max': 0.619, 'k_hat_init_n': 6.25, 'eta_k_per_s': 1.64,
              'eta_theta_per_s': 65.3, 'phi1': 0.0926, 'dead_zone': 0.05, 'fnn_s1_range': 2.1, 'fnn_s1_dot_range': 9.2}
+#: a main surface whose input gain C B stays >= 0.57 on the whole I x B grid (bench/model_robustness.py)
+STIFF_SURFACE = {'c1': 2.783, 'c2': 5.06, 'phi_z': 2.77, 'z_max': 0.881}
 MODEL = {'state_estimator': 'model'}
 QUIET = {'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9]}
 
@@ -54,6 +56,9 @@ ROWS = [
     ('levant L = 10, 50', {'state_estimator': 'levant', 'levant_accel_bound': [10.0, 50.0]}),
     ('none, phi1 = 0.2', {'phi1': 0.2}),
     ('model q_a = 1e-9, phi1 = 0.2', {**QUIET, 'phi1': 0.2}),
+    ('model q_a = 1e-9, q_F = 0.01', {**QUIET, 'estimator_force_psd_n2s': 0.01}),
+    ('none, surface with worst C B 0.58 (c1 2.78, c2 5.06)', STIFF_SURFACE),
+    ('model q_a = 1e-9, the same surface', {**QUIET, **STIFF_SURFACE}),
 ]
 
 
