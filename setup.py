@@ -40,6 +40,9 @@ setup(
         'python-can>=4.3',
         'cantools>=39',
         'pyserial>=3.5',
+        'rosbags>=0.10,<0.12',          # dsmfnnc-record: rosbag2 writer (MCAP storage) + the Jazzy type store
+        'mcap>=1.1,<2',                 # reading bags, also those of a killed recorder
+        'mcap-ros2-support>=0.5,<1',    # decoding their CDR from the schemas in the bag
     ],
     extras_require={
         'ros': ROS_WHEELS,
@@ -68,6 +71,7 @@ setup(
             'dsmfnnc-can-bridge = dsmfnnc_ros.can.bridge_node:main',
             'rig_emulator = dsmfnnc_ros.can.rig_emulator:main',
             'dsmfnnc-experiment = dsmfnnc_ros.experiments.cli:main',
+            'dsmfnnc-record = dsmfnnc_ros.record.recorder_node:main',
         ],
     },
 )

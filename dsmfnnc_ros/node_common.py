@@ -238,7 +238,8 @@ def run(make_node: Callable[[], Any], args: list[str] | None = None) -> int:
     destroy the node and shut ROS down.  Returns the process exit code: 0 after a signal, 2 when the
     node refused to start (StartupError), 1 after an unexpected exception from a callback, which is
     logged with its traceback and still gets the safe last message (``on_exit(None)``: the executor is
-    not spun again, so the failing callback cannot run a second time on the way out).
+    not spun again, so the failing callback cannot run a second time on the way out).  A node that sets
+    ``done`` ends the spin itself (then ``on_exit``); its ``exit_code`` attribute, if any, is the exit code.
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -258,11 +259,12 @@ def run(make_node: Callable[[], Any], args: list[str] | None = None) -> int:
         node = make_node()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while stop.signum is None and rclpy.ok():
+        while stop.signum is None and rclpy.ok() and not getattr(node, 'done', False):
             executor.spin_once(timeout_sec=0.05)
         if stop.signum is not None:
             node.get_logger().info(f'signal {signal.Signals(stop.signum).name}: stopping')
         node.on_exit(executor)
+        code = int(getattr(node, 'exit_code', 0))
     except StartupError as exc:
         print(f'[ERROR] {exc}', file=sys.stderr, flush=True)
         code = 2

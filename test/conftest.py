@@ -55,17 +55,18 @@ def node_env(**extra: str) -> dict[str, str]:
 
 
 #: executable name -> module, as in setup.py's console_scripts (``python -m`` works in any venv)
-MODULES = {'controller': 'dsmfnnc_ros.controller_node', 'sim_plant': 'sim_plant_node.node'}
+MODULES = {'controller': 'dsmfnnc_ros.controller_node', 'sim_plant': 'sim_plant_node.node',
+           'dsmfnnc-record': 'dsmfnnc_ros.record.recorder_node'}
 
 
 class NodeProcess:
     """One executable started as ``python -m module --ros-args ...`` with output in a temp file."""
 
     def __init__(self, exe: str, params_file: Path | None = None, params: dict | None = None,
-                 ros_args: list[str] | None = None):
+                 ros_args: list[str] | None = None, cli_args: list[str] | None = None, preexec_fn=None):
         self.exe = exe
         self._log = tempfile.NamedTemporaryFile('w+', prefix=f'{exe}-', suffix='.log', delete=False)
-        cmd = [sys.executable, '-m', MODULES[exe], '--ros-args']
+        cmd = [sys.executable, '-m', MODULES[exe], *(cli_args or []), '--ros-args']
         if params_file is not None:
             cmd += ['--params-file', str(params_file)]
         for k, v in (params or {}).items():
@@ -73,7 +74,7 @@ class NodeProcess:
         cmd += ros_args or []
         self.cmd = cmd
         self.proc = subprocess.Popen(cmd, env=node_env(), cwd=tempfile.gettempdir(), stdout=self._log,
-                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, preexec_fn=preexec_fn)
         self.started = time.monotonic()
 
     def alive(self) -> bool:
@@ -119,8 +120,8 @@ def launch():
     """
     procs: list[NodeProcess] = []
 
-    def start(exe, params_file=None, params=None, ros_args=None):
-        p = NodeProcess(exe, params_file, params, ros_args)
+    def start(exe, params_file=None, params=None, ros_args=None, cli_args=None, preexec_fn=None):
+        p = NodeProcess(exe, params_file, params, ros_args, cli_args, preexec_fn)
         procs.append(p)
         return p
 

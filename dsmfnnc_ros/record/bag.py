@@ -1,0 +1,185 @@
+"""
+Writing and reading the rosbag2 bags of ``dsmfnnc-record`` (MCAP storage), ROS-free.
+
+The writer is rosbags' rosbag2 ``Writer`` with MCAP storage: ``metadata.yaml`` with the offered QoS of every topic,
+one MCAP file whose schemas are the ROS 2 Jazzy message definitions (``ros2msg``) and whose messages are the
+serialised CDR as it came off the wire.  rosbags closes an MCAP chunk only every 1 MiB; ``BagWriter`` also closes
+one (and flushes the file) every ``chunk_period_s``, so a recorder killed without warning loses at most that much.
+Such a bag has no ``metadata.yaml`` and no MCAP summary: ``read_messages`` then scans the MCAP file's records in
+order (``ros2 bag reindex DIR`` restores the metadata for the ROS tools).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+import time
+from typing import Iterator
+
+#: the longest a written message waits in memory for its MCAP chunk to reach the file, s
+DEFAULT_CHUNK_PERIOD_S = 0.5
+
+
+class BagError(Exception):
+    """A bag cannot be written or read; the message is the one-line reason."""
+
+
+def _typestore():
+    from rosbags.typesys import get_typestore, Stores
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def qos_from_rmw(profiles) -> list:
+    """
+    Turn rclpy ``QoSProfile`` objects (a publisher's offered QoS) into rosbags ``Qos`` for the metadata.
+
+    The enum values are rmw's in both; durations are split into (sec, nsec).
+    """
+    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
+    def t(d) -> QosTime:
+        ns = int(d.nanoseconds)
+        return QosTime(ns // 1_000_000_000, ns % 1_000_000_000)
+    return [Qos(QosHistory(int(p.history)), int(p.depth), QosReliability(int(p.reliability)),
+                QosDurability(int(p.durability)), t(p.deadline), t(p.lifespan), QosLiveliness(int(p.liveliness)),
+                t(p.liveliness_lease_duration), bool(p.avoid_ros_namespace_conventions)) for p in profiles]
+
+
+class BagWriter:
+    """
+    A rosbag2 bag with MCAP storage at ``path`` (a directory that must not exist yet).
+
+    ``add_topic(topic, msgtype, qos)`` once per topic (``msgtype`` as ``pkg/msg/Type``; its definition from the
+    Jazzy type store, or ``msgdef`` given), then ``write(topic, t_ns, cdr_bytes)``; ``close()`` writes the last chunk
+    and ``metadata.yaml``.  Raises ``BagError`` with a one-line reason on a path that cannot be created, an unknown
+    message type and a failed write (a full disk).
+    """
+
+    def __init__(self, path, chunk_period_s: float = DEFAULT_CHUNK_PERIOD_S):
+        from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
+        self.path = Path(path)
+        if chunk_period_s <= 0.0:
+            raise BagError(f'chunk_period_s must be > 0, got {chunk_period_s}')
+        self.chunk_period_s = float(chunk_period_s)
+        self._typestore = _typestore()
+        try:
+            self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+            self._writer.open()
+        except WriterError as exc:
+            raise BagError(str(exc)) from None
+        except OSError as exc:
+            raise BagError(f'cannot create the bag {self.path}: {exc.strerror or exc}') from None
+        self._connections: dict[str, object] = {}
+        self.counts: dict[str, int] = {}
+        self._last_flush = time.monotonic()
+        self.closed = False
+
+    def knows_type(self, msgtype: str) -> bool:
+        return msgtype in self._typestore.fielddefs
+
+    def add_topic(self, topic: str, msgtype: str, qos=(), msgdef: str | None = None) -> None:
+        if topic in self._connections:
+            return
+        if msgdef is None and not self.knows_type(msgtype):
+            raise BagError(f'topic {topic}: message type {msgtype} is not a ROS 2 Jazzy type this recorder knows')
+        try:
+            if msgdef is None:
+                conn = self._writer.add_connection(topic, msgtype, typestore=self._typestore,
+                                                   offered_qos_profiles=list(qos))
+            else:
+                conn = self._writer.add_connection(topic, msgtype, msgdef=msgdef, rihs01='',
+                                                   offered_qos_profiles=list(qos))
+        except OSError as exc:
+            raise BagError(f'writing {self.path}: {exc.strerror or exc}') from None
+        self._connections[topic] = conn
+        self.counts[topic] = 0
+
+    def write(self, topic: str, t_ns: int, data: bytes) -> None:
+        try:
+            self._writer.write(self._connections[topic], int(t_ns), data)
+            self.counts[topic] += 1
+            if time.monotonic() - self._last_flush >= self.chunk_period_s:
+                self.flush()
+        except OSError as exc:
+            raise BagError(f'writing {self.path}: {exc.strerror or exc}') from None
+
+    def flush(self) -> None:
+        """Close the pending MCAP chunk and hand the file's buffer to the OS (what a SIGKILL cannot take back)."""
+        storage = self._writer.storage
+        if storage is not None and storage.chunk.bio.tell():
+            storage.close_chunk()
+        if storage is not None:
+            storage.bio.flush()
+        self._last_flush = time.monotonic()
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        try:
+            self._writer.close()
+        except OSError as exc:
+            raise BagError(f'closing {self.path}: {exc.strerror or exc}') from None
+
+
+@dataclass(frozen=True)
+class BagMessage:
+    topic: str
+    msgtype: str
+    log_time_ns: int
+    data: bytes                 # CDR as recorded
+    message: object = None      # decoded by mcap_ros2 from the bag's own schema (``read_messages(decode=True)``)
+
+
+def mcap_files(path) -> list[Path]:
+    p = Path(path)
+    if p.is_file():
+        return [p]
+    files = sorted(p.glob('*.mcap'))
+    if not files:
+        raise BagError(f'{p}: no MCAP file (not a bag of dsmfnnc-record?)')
+    return files
+
+
+def read_messages(path, topics=None, decode: bool = False) -> Iterator[BagMessage]:
+    """
+    Yield the recorded messages of a bag (directory or .mcap file) in file order, with the ``mcap`` library.
+
+    With ``decode`` each message is also decoded by ``mcap_ros2`` from the schema recorded in the bag (attributes
+    as the ROS message's fields).
+
+    Works on a complete bag and on one whose recorder was killed (records are scanned in order; a torn last
+    record ends the scan).  Raises ``BagError`` on a file that is not MCAP.
+    """
+    from mcap.exceptions import EndOfFile, McapError
+    from mcap.records import Channel, Message, Schema
+    from mcap.stream_reader import StreamReader
+    wanted = None if topics is None else set(topics)
+    factory = None
+    if decode:
+        from mcap_ros2.decoder import DecoderFactory
+        factory = DecoderFactory()
+    for f in mcap_files(path):
+        schemas: dict[int, object] = {}
+        channels: dict[int, tuple[str, object]] = {}
+        decoders: dict[int, object] = {}
+        try:
+            with open(f, 'rb') as stream:
+                for rec in StreamReader(stream, skip_magic=False, emit_chunks=False).records:
+                    if isinstance(rec, Schema):
+                        schemas[rec.id] = rec
+                    elif isinstance(rec, Channel):
+                        channels[rec.id] = (rec.topic, schemas.get(rec.schema_id))
+                    elif isinstance(rec, Message):
+                        topic, schema = channels[rec.channel_id]
+                        if wanted is None or topic in wanted:
+                            msg = None
+                            if factory is not None:
+                                dec = decoders.get(rec.channel_id)
+                                if dec is None:
+                                    dec = decoders[rec.channel_id] = factory.decoder_for('cdr', schema)
+                                msg = dec(rec.data)
+                            yield BagMessage(topic, schema.name if schema else '', rec.log_time, bytes(rec.data), msg)
+        except EndOfFile:
+            continue                         # torn tail of a killed recorder: what came before is complete
+        except (McapError, KeyError, ValueError) as exc:
+            raise BagError(f'{f}: not a readable MCAP file ({type(exc).__name__}: {exc})') from None

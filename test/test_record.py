@@ -1,0 +1,158 @@
+"""
+dsmfnnc-record: a rosbag2 bag (MCAP storage) of a closed-loop run, read back with independent readers.
+
+The bag is written by rosbags; it is read back with the ``mcap`` library (records scanned in order) and decoded
+by ``mcap_ros2`` from the schemas in the bag, and its ``metadata.yaml`` with rosbags' reader.
+"""
+from __future__ import annotations
+
+import math
+import resource
+import signal
+import time
+
+from conftest import CONFIG, wait_until
+from dsmfnnc_ros.record.bag import BagError, BagWriter, read_messages
+import pytest
+from sensor_msgs.msg import JointState
+
+TEST_TOPIC = '/record_test/joint_states'
+
+
+def _publish_numbered(pub, n: int, rate_hz: float, first: int = 0) -> list[float]:
+    """Publish JointStates whose position carries the sequence number; return the send times (monotonic)."""
+    sent = []
+    for k in range(first, first + n):
+        msg = JointState(name=['a', 'b'], position=[float(k), math.pi * k], velocity=[-float(k), 0.5])
+        msg.header.stamp.sec, msg.header.stamp.nanosec = k, 1000 * k
+        msg.header.frame_id = f'seq{k}'
+        pub.publish(msg)
+        sent.append(time.monotonic())
+        time.sleep(1.0 / rate_hz)
+    return sent
+
+
+def _wait_recording(rec, topic: str, timeout: float = 20.0) -> None:
+    wait_until(lambda: f'{topic} (' in rec.output(), timeout, what=f'the recorder subscribed to {topic}')
+
+
+def test_a_closed_loop_run_is_recorded_and_reads_back_with_other_readers(launch, probe, tmp_path):
+    from rosbags.rosbag2 import Reader
+    bag = tmp_path / 'run1'
+    launch('controller', params_file=CONFIG / 'controller.yaml')
+    launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml')
+    pub = probe.publisher(TEST_TOPIC, JointState)
+    rec = launch('dsmfnnc-record', cli_args=['--out', str(bag), '--topic', TEST_TOPIC, '--topic', '/joint_states',
+                                             '--topic', '/effort_controller/commands', '--topic', '/parameter_events',
+                                             '--topic', '/dsmfnnc_controller/signals'])
+    for topic in (TEST_TOPIC, '/joint_states', '/effort_controller/commands', '/parameter_events'):
+        _wait_recording(rec, topic)
+    wait_until(lambda: 'parameters recorded on /dsmfnnc_record/parameters' in rec.output(), 20.0,
+               what='the controller parameter snapshot')
+    wait_until(lambda: pub.get_subscription_count() >= 1, 10.0, what='the recorder subscribed to the test topic')
+    _publish_numbered(pub, 200, 200.0)
+    assert probe.set_params('dsmfnnc_controller', {'phi1': 0.15})[0].successful
+    time.sleep(1.0)
+    assert rec.stop(signal.SIGINT) == 0, rec.output()
+
+    msgs = list(read_messages(bag, decode=True))
+    test_msgs = [m.message for m in msgs if m.topic == TEST_TOPIC]
+    assert [int(m.position[0]) for m in test_msgs] == list(range(200))        # every one, in order
+    for k, m in enumerate(test_msgs):                                           # and intact, field by field
+        assert list(m.name) == ['a', 'b'] and list(m.velocity) == [-float(k), 0.5]
+        assert m.position[1] == math.pi * k and m.header.frame_id == f'seq{k}'
+        assert (m.header.stamp.sec, m.header.stamp.nanosec) == (k, 1000 * k)
+    assert {m.msgtype for m in msgs if m.topic == TEST_TOPIC} == {'sensor_msgs/msg/JointState'}
+    # the closed loop itself: joint states and one command per control tick, over the same span
+    t_js = [m.log_time_ns for m in msgs if m.topic == '/joint_states']
+    t_cmd = [m.log_time_ns for m in msgs if m.topic == '/effort_controller/commands']
+    span_s = (t_cmd[-1] - t_cmd[0]) * 1e-9
+    assert span_s > 1.0 and 0.8 * 500 < (len(t_cmd) - 1) / span_s < 1.1 * 500
+    assert len(t_js) > 0.8 * 500 * span_s
+    forces = [m.message.data[0] for m in msgs if m.topic == '/effort_controller/commands']
+    assert all(math.isfinite(f) and abs(f) <= 10.0 for f in forces)
+    # the parameter set at start, and the change made while recording
+    start = [m.message for m in msgs if m.topic == '/dsmfnnc_record/parameters']
+    assert len(start) == 1 and start[0].node == '/dsmfnnc_controller'
+    values = {p.name: p.value for p in start[0].new_parameters}
+    assert values['c1'].double_value == pytest.approx(3.51) and values['law'].string_value == 'dsmfnnc'
+    changes = [p for m in msgs if m.topic == '/parameter_events' and m.message.node == '/dsmfnnc_controller'
+               for p in m.message.changed_parameters]
+    assert [(p.name, p.value.double_value) for p in changes] == [('phi1', 0.15)]
+
+    # metadata.yaml (rosbags' reader): counts agree with the MCAP file, QoS and types as offered
+    with Reader(bag) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        types = {c.topic: c.msgtype for c in reader.connections}
+        qos = {c.topic: c.ext.offered_qos_profiles for c in reader.connections}
+    assert counts[TEST_TOPIC] == 200 and counts['/joint_states'] == len(t_js)
+    assert types['/effort_controller/commands'] == 'std_msgs/msg/Float64MultiArray'
+    # both nodes publish reliable and volatile (history and depth are not told to remote endpoints by DDS)
+    for topic in ('/joint_states', '/effort_controller/commands'):
+        assert qos[topic] and all(q.reliability.name == 'RELIABLE' and q.durability.name == 'VOLATILE'
+                                  for q in qos[topic]), qos
+
+
+def test_a_killed_recorder_loses_at_most_its_last_chunk(launch, probe, tmp_path):
+    bag = tmp_path / 'killed'
+    pub = probe.publisher(TEST_TOPIC, JointState)
+    rec = launch('dsmfnnc-record', cli_args=['--out', str(bag), '--topic', TEST_TOPIC, '--chunk-period', '0.5'])
+    _wait_recording(rec, TEST_TOPIC)
+    wait_until(lambda: pub.get_subscription_count() >= 1, 10.0, what='the recorder subscribed')
+    sent = _publish_numbered(pub, 600, 200.0)           # 3 s
+    t_kill = rec.send(signal.SIGKILL)
+    rec.wait(10.0)
+    assert not (bag / 'metadata.yaml').exists()          # it had no chance to close
+    got = [int(m.message.position[0]) for m in read_messages(bag, decode=True)]
+    assert got == list(range(len(got)))                  # what was written is complete and in order
+    lost_s = t_kill - sent[len(got) - 1] if got else math.inf
+    assert lost_s <= 1.0, f'{len(got)} of {len(sent)} messages survived: the last {lost_s:.2f} s were lost'
+
+
+def test_bad_output_paths_are_refused_with_one_line(launch, tmp_path):
+    existing = tmp_path / 'exists'
+    existing.mkdir()
+    afile = tmp_path / 'afile'
+    afile.write_text('x')
+    for out, reason in ((existing, 'exists already'), (afile / 'bag', 'cannot create the bag')):
+        rec = launch('dsmfnnc-record', cli_args=['--out', str(out)])
+        assert rec.wait(20.0) == 2
+        errors = [line for line in rec.output().splitlines() if 'ERROR' in line]
+        assert len(errors) == 1 and reason in errors[0], rec.output()
+    rec = launch('dsmfnnc-record', cli_args=['--out', str(tmp_path / 'b'), '--duration', '-1'])
+    assert rec.wait(20.0) == 2 and '--duration must be > 0' in rec.output()
+
+
+def _small_disk():
+    """Child process: files may not grow beyond 64 kB (RLIMIT_FSIZE; a full disk to the writer: EFBIG)."""
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (64 * 1024, 64 * 1024))
+
+
+def test_a_full_disk_stops_the_recorder_with_a_reason_and_nonzero_exit(launch, probe, tmp_path):
+    bag = tmp_path / 'full'
+    pub = probe.publisher(TEST_TOPIC, JointState)
+    rec = launch('dsmfnnc-record', cli_args=['--out', str(bag), '--topic', TEST_TOPIC, '--chunk-period', '0.2'],
+                 preexec_fn=_small_disk)
+    _wait_recording(rec, TEST_TOPIC)
+    wait_until(lambda: pub.get_subscription_count() >= 1, 10.0, what='the recorder subscribed')
+    _publish_numbered(pub, 1000, 500.0)
+    assert rec.wait(20.0) == 1, rec.output()
+    errors = [line for line in rec.output().splitlines() if 'ERROR' in line]
+    assert errors and 'File too large' in errors[0] and 'Traceback' not in rec.output(), rec.output()
+    got = [int(m.message.position[0]) for m in read_messages(bag, decode=True)]
+    assert got and got == list(range(len(got)))            # what fitted is readable
+
+
+def test_unknown_types_and_corrupt_bags_are_refused(tmp_path):
+    w = BagWriter(tmp_path / 'b')
+    with pytest.raises(BagError, match='foo_msgs/msg/Bar is not a ROS 2 Jazzy type'):
+        w.add_topic('/x', 'foo_msgs/msg/Bar')
+    w.close()
+    junk = tmp_path / 'junk'
+    junk.mkdir()
+    (junk / 'junk.mcap').write_bytes(b'not an mcap file at all' * 10)
+    with pytest.raises(BagError, match='not a readable MCAP file'):
+        list(read_messages(junk))
+    with pytest.raises(BagError, match='no MCAP file'):
+        list(read_messages(tmp_path / 'b' / 'nothing-here'))
