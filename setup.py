@@ -72,6 +72,7 @@ setup(
             'rig_emulator = dsmfnnc_ros.can.rig_emulator:main',
             'dsmfnnc-experiment = dsmfnnc_ros.experiments.cli:main',
             'dsmfnnc-record = dsmfnnc_ros.record.recorder_node:main',
+            'dsmfnnc-report = dsmfnnc_ros.record.report:main',
         ],
     },
 )

@@ -70,3 +70,4 @@ dsmfnnc_controller:
     autostart: true
     signals_every_n: 5
     diagnostics_period_s: 1.0  # s
+    lockstep_state_wait_s: 0.0  # s

@@ -83,6 +83,8 @@ class ControllerNode(LifecycleNode):
         self.loop: ControlLoop | None = None
         self._cmd_pub = self._sig_pub = self._js_sub = self._act_sub = None
         self._timer = None
+        self._deferred_tick_ns = None               # sim time of a tick waiting for its state (lockstep_state_wait_s)
+        self._deferred_deadline_ns = 0
         self._active = False
         self._clock_ns = _steady_ns                 # loop clock: steady, or the ROS clock with use_sim_time
         self._clock_is_ros = False
@@ -97,6 +99,7 @@ class ControllerNode(LifecycleNode):
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self._diag_timer = None
         self._make_diag_timer()
+        self.create_timer(0.05, self._check_deferred_tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.create_service(Trigger, '~/reset_adaptation', self._srv_reset_adaptation)
         self.create_service(Trigger, '~/save_weights', self._srv_save_weights)
         self.create_service(Trigger, '~/load_weights', self._srv_load_weights)
@@ -193,6 +196,7 @@ class ControllerNode(LifecycleNode):
         return self._transition_done('error')
 
     def _stop_loop(self) -> None:
+        self._deferred_tick_ns = None               # a tick waiting for its state is not run any more
         if self._timer is not None:
             self.destroy_timer(self._timer)
             self._timer = None
@@ -272,6 +276,8 @@ class ControllerNode(LifecycleNode):
             # loop clock
             stamp_ns = now - (time.time_ns() - stamp_ns)
         why = self.loop.measure(msg.name, msg.position, msg.velocity, stamp_ns, now)
+        if self._deferred_tick_ns is not None and self.loop.state_stamp_ns >= self._deferred_tick_ns:
+            self._run_deferred_tick()
         if why:
             hint = ''
             if why == 'implausible':
@@ -284,6 +290,25 @@ class ControllerNode(LifecycleNode):
 
     def _on_tick(self) -> None:
         now = self._clock_ns()
+        if self._deferred_tick_ns is not None:        # the clock moved on while a tick waited: run that one first
+            self._run_deferred_tick()
+        wait_s = self._values['lockstep_state_wait_s']
+        if wait_s > 0.0 and self._clock_is_ros and self.loop.state_stamp_ns < now:
+            self._deferred_tick_ns = now              # run by _on_joint_state, or by _check_deferred_tick
+            self._deferred_deadline_ns = time.monotonic_ns() + int(wait_s * 1e9)
+            return
+        self._tick(now)
+
+    def _run_deferred_tick(self) -> None:
+        now, self._deferred_tick_ns = self._deferred_tick_ns, None
+        self._tick(now)
+
+    def _check_deferred_tick(self) -> None:
+        """Steady timer: a tick that waited ``lockstep_state_wait_s`` for its state runs with what there is."""
+        if self._deferred_tick_ns is not None and time.monotonic_ns() >= self._deferred_deadline_ns:
+            self._run_deferred_tick()
+
+    def _tick(self, now: int) -> None:
         self._stats.tick(now)
         t0 = time.perf_counter_ns()
         out = self.loop.tick(now)
@@ -432,6 +457,7 @@ class ControllerNode(LifecycleNode):
               ('rate_hz_achieved', f'{w["rate_hz"]:.1f}'),
               ('period_error_p99_ms', f'{w["period_error_p99_ms"]:.3f}'),
               ('period_max_ms', f'{w["period_max_ms"]:.3f}'),
+              ('missed_periods', f'{w["missed_periods"]:.0f}'),
               ('compute_mean_us', f'{w["compute_mean_us"]:.1f}'), ('compute_max_us', f'{w["compute_max_us"]:.1f}'),
               ('clock', 'ros' if self._clock_is_ros else 'steady')]
         if loop is not None:

@@ -154,7 +154,7 @@ def validate_changes(node, params, specs: Mapping[str, ParamSpec]) -> tuple[dict
 # -- loop timing ----------------------------------------------------------------------------------------
 class LoopStats:
     """
-    Per-window timing of a fixed-rate loop: achieved rate, period error p99, compute time.
+    Per-window timing of a fixed-rate loop: achieved rate, period error p99, missed periods, compute time.
 
     ``tick(t_ns)`` at the start of every cycle (steady clock), ``computed(ns)`` after the work;
     ``window()`` returns the figures since the previous call and starts a new window.
@@ -193,9 +193,12 @@ class LoopStats:
             prev = t
         errs = sorted(abs(p - self.nominal_ns) for p in periods)
         p99 = errs[min(len(errs) - 1, int(math.ceil(0.99 * len(errs))) - 1)] if errs else float('nan')
+        # a cycle k periods after the previous one (k >= 2, rounded) stands for k - 1 cycles that never ran
+        missed = sum(max(0, int(p / self.nominal_ns + 0.5) - 1) for p in periods) if self.nominal_ns > 0 else 0
         return {
             'window_s': span,
             'cycles': float(len(ticks)),
+            'missed_periods': float(missed),
             'rate_hz': len(ticks) / span if span > 0 else 0.0,
             'period_error_p99_ms': p99 * 1e-6,
             'period_max_ms': (max(periods) * 1e-6) if periods else float('nan'),
@@ -228,7 +231,10 @@ class StopRequest:
             raise SystemExit(128 + signum)
 
 
-#: Fast DDS transport of our nodes unless the environment says otherwise (see ``run``)
+#: longest a SIGINT/SIGTERM waits to be seen by ``run``'s spin, s
+STOP_POLL_S = 0.05
+
+
 def run(make_node: Callable[[], Any], args: list[str] | None = None) -> int:
     """
     Create the node and spin it until SIGINT/SIGTERM.
@@ -242,6 +248,7 @@ def run(make_node: Callable[[], Any], args: list[str] | None = None) -> int:
     ``done`` ends the spin itself (then ``on_exit``); its ``exit_code`` attribute, if any, is the exit code.
     """
     import rclpy
+    from rclpy.clock import Clock, ClockType
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
@@ -259,8 +266,12 @@ def run(make_node: Callable[[], Any], args: list[str] | None = None) -> int:
         node = make_node()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
+        # A wait with a timeout makes rclpy build a timer object per wait; a steady timer on the node wakes the
+        # spin instead, so that a signal (handled in Python between callbacks) is seen within STOP_POLL_S.
+        poll = node.create_timer(STOP_POLL_S, lambda: None, clock=Clock(clock_type=ClockType.STEADY_TIME))
         while stop.signum is None and rclpy.ok() and not getattr(node, 'done', False):
-            executor.spin_once(timeout_sec=0.05)
+            executor.spin_once(timeout_sec=None)
+        node.destroy_timer(poll)
         if stop.signum is not None:
             node.get_logger().info(f'signal {signal.Signals(stop.signum).name}: stopping')
         node.on_exit(executor)

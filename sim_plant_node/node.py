@@ -9,6 +9,18 @@ sensor model, ``header.stamp`` = the time of that sample).  The latest force com
 (zero-order hold) and replaced by 0 N when older than ``command_timeout_s``.  Stops and track ends are
 the plant's contacts.
 
+Lockstep (``lockstep: true``): the node owns the clock instead.  It publishes ``/clock`` and advances the plant one
+period (1/``publish_rate_hz``, ``physics_substeps`` RK4 steps) per force command, with no wall-clock pacing: step k
+publishes its ``/clock`` (sim time k + 1 periods: ROS time 0 means "no clock yet"), then its joint state stamped
+with that time; the controller's command for it (the first one after that) is applied over the period, as
+``simulate()`` applies it, and so on.  The run starts once a controller is there (subscribers on ``/clock`` and
+``/joint_states``, a publisher on ``command_topic``) and has been for ``lockstep_start_delay_s``, so that its
+endpoints, and those of a recorder started before it, are matched.  No command within ``lockstep_timeout_s``
+(wall clock): the simulation holds, says so and resends ``/clock`` until one comes.  With the controller on
+``use_sim_time`` and ``lockstep_state_wait_s`` > 0 (its tick waits for the state of its own time) the closed loop
+is deterministic and steps as ``dsmfnnc-experiment`` does.  ``duration_s`` ends a run (either mode) after that
+much simulated time.
+
 Plant parameters: every field of the chosen plant's parameter dataclass is a ROS parameter
 ``plant_params.<field>`` (YAML ``plant_params: {I: 0.1, B: 3.0}``, CLI ``-p plant_params.I:=0.1``),
 defaulting to the plant's nominal value; changes are validated at once and applied at the next
@@ -29,7 +41,8 @@ import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import qos_profile_sensor_data, QoSProfile
+from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
@@ -43,8 +56,10 @@ def build_sensor(values, plant):
         if any(values['sensor_position_quantum']) or any(values['sensor_noise_std']):
             raise ValueError('sensor_model rig has its own quantisation and no noise: set sensor_position_quantum '
                              'and sensor_noise_std to 0')
+        # real time: one encoder frame per publish tick; lockstep: the rig's own 1 kHz frames, as dsmfnnc-experiment
+        rate = {} if values['lockstep'] else {'encoder_rate_hz': values['publish_rate_hz']}
         try:
-            return RigSensor.for_plant(plant, encoder_rate_hz=values['publish_rate_hz'])
+            return RigSensor.for_plant(plant, **rate)
         except ValueError as exc:
             raise ValueError(f'sensor_model rig: {exc}') from None
     return SensorModel(values['sensor_position_quantum'], values['sensor_noise_std'], values['sensor_seed'])
@@ -63,7 +78,7 @@ class SimPlantNode(Node):
         self._values = values
         self._overrides = plant_overrides(plant_values)
         self._counters = dict.fromkeys(('rejected_malformed', 'rejected_nonfinite', 'commands_received',
-                                        'command_timeouts', 'overruns', 'resets'), 0)
+                                        'command_timeouts', 'overruns', 'resets', 'lockstep_unexpected_commands'), 0)
         self._u = 0.0
         self._u_rx_ns = 0
         self._cmd_stale = True
@@ -75,14 +90,22 @@ class SimPlantNode(Node):
         except ValueError as exc:
             raise StartupError(f'seesaw_sim: invalid parameters, not starting: {exc}') from None
         self._stats = LoopStats(1.0 / values['publish_rate_hz'])
+        self.done = False                     # duration_s reached: run() ends the spin
+        self._lockstep = bool(values['lockstep'])
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._pub = self.create_publisher(JointState, '/joint_states', 10)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        # lockstep: a lost command would stall the run, so commands are taken reliably (the controller offers it)
         self.create_subscription(Float64MultiArray, values['command_topic'], self._on_command,
-                                 qos_profile_sensor_data)
+                                 QoSProfile(depth=10) if self._lockstep else qos_profile_sensor_data)
         self.create_service(Trigger, '~/reset', self._srv_reset)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._make_timer()
+        if self._lockstep:
+            self._clock_pub = self.create_publisher(ClockMsg, '/clock', 10)
+            self._clock_msg = ClockMsg()
+            self.create_timer(0.05, self._lockstep_watchdog, clock=steady)
+        else:
+            self._make_timer()
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
         self.get_logger().info(f'{values["plant"]} at {values["publish_rate_hz"]:g} Hz x {values["physics_substeps"]} '
                                f'substeps, x0 {self._x.tolist()}, disturbance {values["disturbance"]}')
@@ -100,7 +123,11 @@ class SimPlantNode(Node):
         self._ticks_done = 0
         self._t0_ns = time.monotonic_ns()
         self._diverged = False
-        self._holding = bool(v['start_on_command'])
+        self._holding = bool(v['start_on_command']) and not v['lockstep']
+        period_ns = int(round(1e9 / v['publish_rate_hz']))
+        self._ls = {'k': 0, 'period_ns': period_ns, 'k0': 1, 'started': False,
+                    'waiting': False, 'sent_ns': 0, 'ready_since_ns': None, 'held': False,
+                    'last': int(round(v['duration_s'] * v['publish_rate_hz'])) if v['duration_s'] > 0 else None}
         joints = {jm.role: jm for jm in self._plant.joints}
         self._roles = [r for r in ('cart', 'wedge') if r in joints]
         self._jmaps = [joints[r] for r in self._roles]
@@ -162,16 +189,102 @@ class SimPlantNode(Node):
         if v['trajectory_file']:
             self._traj.append((self._t, *x.tolist(), u, self._dist(self._t)))
         self._publish_state(x)
+        if v['duration_s'] > 0.0 and self._t >= v['duration_s'] - 1e-9:
+            self._finish()
 
-    def _publish_state(self, x) -> None:
+    def _finish(self) -> None:
+        self.get_logger().info(f'duration_s {self._values["duration_s"]:g} s of simulated time reached: stopping')
+        self.done = True
+
+    def _publish_state(self, x, stamp_ns: int | None = None) -> None:
         if self._sensor_observe is not None:
             self._sensor_observe(self._t, x)
         y = self._sensor.measure(x)
         js = self._js
-        js.header.stamp = self.get_clock().now().to_msg()
+        if stamp_ns is None:
+            js.header.stamp = self.get_clock().now().to_msg()
+        else:
+            js.header.stamp.sec, js.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
         js.position = [float(y[jm.position_index]) for jm in self._jmaps]
         js.velocity = [float(y[jm.velocity_index]) for jm in self._jmaps]
         self._pub.publish(js)
+
+    # -- lockstep -------------------------------------------------------------------------------------
+    def _lockstep_watchdog(self) -> None:
+        """Steady timer: start once a controller is there; say so (and resend /clock) when its command is late."""
+        ls = self._ls
+        now = time.monotonic_ns()
+        if self._diverged or self.done:
+            return
+        if not ls['started']:
+            present = (self._clock_pub.get_subscription_count() >= 1 and self._pub.get_subscription_count() >= 1
+                       and self.count_publishers(self._values['command_topic']) >= 1)
+            if not present:
+                ls['ready_since_ns'] = None
+            elif ls['ready_since_ns'] is None:
+                ls['ready_since_ns'] = now
+            elif now - ls['ready_since_ns'] >= self._values['lockstep_start_delay_s'] * 1e9:
+                ls['started'] = True
+                self.get_logger().info('lockstep: a controller is there, starting at sim time '
+                                       f'{ls["k0"] * ls["period_ns"] * 1e-9:g} s')
+                self._lockstep_publish()
+            return
+        if ls['waiting'] and now - ls['sent_ns'] > self._values['lockstep_timeout_s'] * 1e9:
+            if not ls['held']:
+                ls['held'] = True
+                self._counters['command_timeouts'] += 1
+                self.get_logger().warning(f'lockstep: no command for sim time {self._lockstep_time_ns() * 1e-9:.3f} s '
+                                          f'within {self._values["lockstep_timeout_s"]:g} s: holding (controller '
+                                          'gone?); resending /clock')
+            self._clock_pub.publish(self._clock_msg)   # the same time again: harmless if it had arrived
+            ls['sent_ns'] = now
+
+    def _lockstep_time_ns(self) -> int:
+        return (self._ls['k'] + self._ls['k0']) * self._ls['period_ns']
+
+    def _lockstep_publish(self) -> None:
+        """Publish step k: its /clock, then its joint state (stamped with that time); wait for the command."""
+        ls = self._ls
+        t_ns = self._lockstep_time_ns()
+        self._clock_msg.clock.sec, self._clock_msg.clock.nanosec = divmod(t_ns, 1_000_000_000)
+        self._clock_pub.publish(self._clock_msg)
+        self._publish_state(self._x, t_ns)
+        ls['waiting'] = True
+        ls['sent_ns'] = time.monotonic_ns()
+
+    def _lockstep_step(self, u: float) -> None:
+        """Apply the command of step k over one period (as simulate() does), then publish step k + 1."""
+        ls = self._ls
+        ls['waiting'] = False
+        if ls['held']:
+            ls['held'] = False
+            self.get_logger().info('lockstep: commands again, resuming')
+        if ls['last'] is not None and ls['k'] >= ls['last']:
+            self._finish()
+            return
+        v = self._values
+        n = v['physics_substeps']
+        period = 1.0 / v['publish_rate_hz']
+        h = period / n
+        t = ls['k'] * period
+        x = self._x
+        t0 = time.perf_counter_ns()
+        for j in range(n):
+            x = self._plant.rk4_step(x, u, self._dist(t + j * h), h)
+            if self._sensor_observe is not None:
+                self._sensor_observe(t + (j + 1) * h, x)
+        self._stats.computed(time.perf_counter_ns() - t0)
+        self._stats.tick(time.monotonic_ns())
+        ls['k'] += 1
+        self._t = ls['k'] * period
+        if not np.isfinite(x).all():
+            self._diverged = True
+            self.get_logger().error('plant state not finite: stopped publishing; call ~/reset')
+            return
+        self._x = x
+        if v['trajectory_file']:
+            self._traj.append((self._t, *x.tolist(), u, self._dist(self._t)))
+        self._lockstep_publish()
 
     def _on_command(self, msg: Float64MultiArray) -> None:
         data = msg.data
@@ -185,6 +298,12 @@ class SimPlantNode(Node):
         self._u = u
         self._u_rx_ns = time.monotonic_ns()
         self._counters['commands_received'] += 1
+        if self._lockstep:
+            if self._ls['waiting'] and not self._diverged and not self.done:
+                self._lockstep_step(u)
+            else:
+                self._counters['lockstep_unexpected_commands'] += 1
+            return
         if self._holding and u != 0.0:
             self._holding = False
             self.get_logger().info(f'first command ({u:.3f} N): released, simulation clock started')
@@ -206,6 +325,9 @@ class SimPlantNode(Node):
         except ValueError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         rate_changed = 'publish_rate_hz' in new_vals and new_vals['publish_rate_hz'] != self._values['publish_rate_hz']
+        if rate_changed and self._lockstep:
+            return SetParametersResult(successful=False, reason='publish_rate_hz is the lockstep period: restart to '
+                                       'change it')
         self._values.update(new_vals)
         self._overrides.update(new_over)
         if 'cart_joint' in new_vals or 'wedge_joint' in new_vals:
@@ -219,6 +341,10 @@ class SimPlantNode(Node):
                                    reason=f'{", ".join(later)} apply at the next ~/reset' if later else '')
 
     def _srv_reset(self, request, response):
+        if self._lockstep:
+            response.success = False
+            response.message = 'lockstep: the clock cannot run backwards under a running controller; restart both'
+            return response
         try:
             self._reset_sim()
         except ValueError as exc:
@@ -237,6 +363,15 @@ class SimPlantNode(Node):
         rate = self._values['publish_rate_hz']
         if self._diverged:
             st.level, st.message = DiagnosticStatus.ERROR, 'plant state not finite; call ~/reset'
+        elif self._lockstep:
+            ls = self._ls
+            if not ls['started']:
+                st.level, st.message = DiagnosticStatus.OK, 'lockstep: waiting for a controller'
+            elif ls['held']:
+                st.level, st.message = DiagnosticStatus.WARN, (f'lockstep: holding, no command for sim time '
+                                                               f'{self._lockstep_time_ns() * 1e-9:.3f} s')
+            else:
+                st.level, st.message = DiagnosticStatus.OK, f'lockstep: {w["rate_hz"]:.0f} steps/s'
         elif self._holding:
             st.level, st.message = DiagnosticStatus.OK, 'holding x0 until the first non-zero command'
         elif self._cmd_stale:

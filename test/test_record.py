@@ -6,6 +6,7 @@ by ``mcap_ros2`` from the schemas in the bag, and its ``metadata.yaml`` with ros
 """
 from __future__ import annotations
 
+import json
 import math
 import resource
 import signal
@@ -13,6 +14,7 @@ import time
 
 from conftest import CONFIG, wait_until
 from dsmfnnc_ros.record.bag import BagError, BagWriter, read_messages
+from dsmfnnc_ros.record.report import main as report_main
 import pytest
 from sensor_msgs.msg import JointState
 
@@ -86,6 +88,10 @@ def test_a_closed_loop_run_is_recorded_and_reads_back_with_other_readers(launch,
         types = {c.topic: c.msgtype for c in reader.connections}
         qos = {c.topic: c.ext.offered_qos_profiles for c in reader.connections}
     assert counts[TEST_TOPIC] == 200 and counts['/joint_states'] == len(t_js)
+    # and dsmfnnc-report reads a real-time bag of sim_plant
+    assert report_main([str(bag), '--out', str(tmp_path / 'report')]) == 0
+    m = json.loads((tmp_path / 'report' / 'run1' / 'metrics.json').read_text())
+    assert m['joint_states'] > 0.8 * 500 * span_s and m['parameters_recorded']
     assert types['/effort_controller/commands'] == 'std_msgs/msg/Float64MultiArray'
     # both nodes publish reliable and volatile (history and depth are not told to remote endpoints by DDS)
     for topic in ('/joint_states', '/effort_controller/commands'):

@@ -159,6 +159,7 @@ class ControlLoop:
         self.state: Sequence[float] | None = None  # the latest accepted measurement
         self.state_ref_ns = 0.0                   # the time its freshness counts from
         self.state_arrival_ns = 0.0
+        self.state_stamp_ns = -math.inf
         self.stale = False
         self.last_stale_reaction_ms = float('nan')
         self.actuator_enabled: bool | None = None  # None: never told (no drive, e.g. the simulator)
@@ -235,6 +236,7 @@ class ControlLoop:
         self.state = state
         self.state_ref_ns = ref
         self.state_arrival_ns = now_ns
+        self.state_stamp_ns = stamp_ns
         return ''
 
     def set_estimator(self, estimator: StateEstimator | None) -> None:

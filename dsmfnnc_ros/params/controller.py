@@ -172,6 +172,10 @@ NODE_PARAMS: tuple[ParamSpec, ...] = (
               max=100000, group='node'),
     _d('diagnostics_period_s', 1.0, 'period of the /diagnostics status', 's', min=0.05, max=60.0,
        apply='reconfigure', group='node'),
+    _d('lockstep_state_wait_s', 0.0, 'with use_sim_time: a tick due at sim time t waits up to this long (wall '
+       'clock) for a joint state stamped t or later before it runs, so that it steps on the state of its own time '
+       "(sim_plant's lockstep publishes it right after its /clock); 0 = tick at once", 's', min=0.0, max=10.0,
+       group='node'),
 )
 NODE_SPECS: dict[str, ParamSpec] = specs_by_name(NODE_PARAMS)
 #: everything the node declares

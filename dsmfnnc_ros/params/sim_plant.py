@@ -70,5 +70,19 @@ SIM_PARAMS: tuple[ParamSpec, ...] = (
               apply='reset'),
     ParamSpec('trajectory_file', 'string', '', 'if set, CSV of the true state and applied force at every '
               'publish tick, written on exit (t_s, state..., u_N, d)', apply='restart'),
+    ParamSpec('lockstep', 'bool', False, 'the node owns the clock: it publishes /clock and advances one period '
+              '(1/publish_rate_hz, physics_substeps RK4 steps) per force command, with no wall-clock pacing; '
+              'step k publishes its /clock (sim time (k + 1) periods), then its joint state with that stamp; run '
+              'the controller with use_sim_time, lockstep_state_wait_s > 0 and rate_hz = publish_rate_hz '
+              '(docs/ros_nodes.md, "Lockstep")', apply='restart'),
+    ParamSpec('lockstep_timeout_s', 'double', 1.0, 'lockstep: no command for this long (wall clock) -> the '
+              'controller is taken as gone: the simulation holds, says so (log, diagnostics) and resends /clock '
+              'until a command comes', 's', min=0.0, min_exclusive=True, max=60.0),
+    ParamSpec('lockstep_start_delay_s', 'double', 1.0, 'lockstep: step 0 comes this long (wall clock) after a '
+              'controller is seen (subscribers on /clock and /joint_states, a publisher on command_topic), so that '
+              'its endpoints and those of a recorder started before it are matched', 's', min=0.0, max=60.0,
+              apply='restart'),
+    ParamSpec('duration_s', 'double', 0.0, 'end the run (the node exits, 0) after this much simulated time; '
+              '0 = run until stopped', 's', min=0.0, max=1e6, apply='restart'),
 )
 SIM_SPECS = specs_by_name(SIM_PARAMS)

@@ -140,17 +140,18 @@ def mcap_files(path) -> list[Path]:
     return files
 
 
-def read_messages(path, topics=None, decode: bool = False) -> Iterator[BagMessage]:
+def read_messages(path, topics=None, decode: bool = False, progress=None, on_torn=None) -> Iterator[BagMessage]:
     """
     Yield the recorded messages of a bag (directory or .mcap file) in file order, with the ``mcap`` library.
 
-    With ``decode`` each message is also decoded by ``mcap_ros2`` from the schema recorded in the bag (attributes
-    as the ROS message's fields).
-
-    Works on a complete bag and on one whose recorder was killed (records are scanned in order; a torn last
-    record ends the scan).  Raises ``BagError`` on a file that is not MCAP.
+    Works on a complete bag and on one whose recorder was killed or ran out of disk: records are scanned in order,
+    and a torn last record ends the scan (``on_torn(file, offset, reason)`` is told).  With ``decode`` each message
+    is also decoded by ``mcap_ros2`` from the schema recorded in the bag (attributes as the ROS message's fields).
+    ``progress(file, bytes_read, bytes_total)`` is called every 4 MiB read.  Raises ``BagError`` on a file that is
+    not MCAP.
     """
-    from mcap.exceptions import EndOfFile, McapError
+    import struct
+    from mcap.exceptions import InvalidMagic, McapError
     from mcap.records import Channel, Message, Schema
     from mcap.stream_reader import StreamReader
     wanted = None if topics is None else set(topics)
@@ -162,24 +163,39 @@ def read_messages(path, topics=None, decode: bool = False) -> Iterator[BagMessag
         schemas: dict[int, object] = {}
         channels: dict[int, tuple[str, object]] = {}
         decoders: dict[int, object] = {}
-        try:
-            with open(f, 'rb') as stream:
-                for rec in StreamReader(stream, skip_magic=False, emit_chunks=False).records:
-                    if isinstance(rec, Schema):
-                        schemas[rec.id] = rec
-                    elif isinstance(rec, Channel):
-                        channels[rec.id] = (rec.topic, schemas.get(rec.schema_id))
-                    elif isinstance(rec, Message):
-                        topic, schema = channels[rec.channel_id]
-                        if wanted is None or topic in wanted:
-                            msg = None
-                            if factory is not None:
-                                dec = decoders.get(rec.channel_id)
-                                if dec is None:
-                                    dec = decoders[rec.channel_id] = factory.decoder_for('cdr', schema)
-                                msg = dec(rec.data)
-                            yield BagMessage(topic, schema.name if schema else '', rec.log_time, bytes(rec.data), msg)
-        except EndOfFile:
-            continue                         # torn tail of a killed recorder: what came before is complete
-        except (McapError, KeyError, ValueError) as exc:
-            raise BagError(f'{f}: not a readable MCAP file ({type(exc).__name__}: {exc})') from None
+        size = f.stat().st_size
+        next_report = 4 << 20
+        records = 0
+        with open(f, 'rb') as stream:
+            reader = StreamReader(stream, skip_magic=False, emit_chunks=False).records
+            while True:
+                try:
+                    rec = next(reader, None)
+                except (InvalidMagic, McapError, struct.error, ValueError, KeyError) as exc:
+                    if records == 0 or isinstance(exc, InvalidMagic):
+                        raise BagError(f'{f}: not a readable MCAP file ({type(exc).__name__}: {exc})') from None
+                    if on_torn is not None:          # a recorder killed, or out of disk: the rest is complete
+                        on_torn(f, stream.tell(), f'{type(exc).__name__}: {exc}')
+                    break
+                if rec is None:
+                    break
+                records += 1
+                if progress is not None and stream.tell() >= next_report:
+                    progress(f, stream.tell(), size)
+                    next_report = stream.tell() + (4 << 20)
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec
+                elif isinstance(rec, Channel):
+                    channels[rec.id] = (rec.topic, schemas.get(rec.schema_id))
+                elif isinstance(rec, Message):
+                    topic, schema = channels.get(rec.channel_id, (None, None))
+                    if topic is None:
+                        raise BagError(f'{f}: message on channel {rec.channel_id}, which the file never defines')
+                    if wanted is None or topic in wanted:
+                        msg = None
+                        if factory is not None:
+                            dec = decoders.get(rec.channel_id)
+                            if dec is None:
+                                dec = decoders[rec.channel_id] = factory.decoder_for('cdr', schema)
+                            msg = dec(rec.data)
+                        yield BagMessage(topic, schema.name if schema else '', rec.log_time, bytes(rec.data), msg)

@@ -4,15 +4,18 @@
     dsmfnnc-record --out DIR [--topic NAME ...] [--duration S] [--params-of NODE ...] [--ros-args ...]
 
 Records ``DEFAULT_TOPICS`` (or the ``--topic`` list) as serialised CDR straight off the wire (raw subscriptions:
-nothing is decoded or re-encoded), each topic from the moment a publisher of it appears, with that publisher's
-type and offered QoS in the bag; the subscription is reliable / transient-local only where every publisher
-offers it (as ``ros2 bag record`` adapts).  Log time = the node's clock at arrival (simulated time under
-``use_sim_time``).  The parameter set of each ``--params-of`` node (default the controller) is written once, as
-soon as its parameter services answer, as an ``rcl_interfaces/msg/ParameterEvent`` listing every parameter on
-``/dsmfnnc_record/parameters``; every later accepted change is on ``/parameter_events``: a run can be reproduced
-from its bag.  Stops on SIGINT/SIGTERM or after ``--duration`` seconds (wall clock) and closes the bag; exits
-non-zero with a one-line reason when the bag cannot be written (path, full disk) or a topic's type is unknown.
-The recorder is never on the control path: it only subscribes.
+nothing is decoded or re-encoded), each topic from the moment a publisher of it appears, with that publisher's type
+and offered QoS in the bag; the subscription is reliable / transient-local only where every publisher offers it (as
+``ros2 bag record`` adapts). Log time = the middleware's receive timestamp (system clock, also under ``use_sim_time``:
+it is taken as the message arrives, so the log times of two topics order them as they arrived; a lockstep bag relates
+them to simulated time through ``/clock`` and the stamps). The subscriptions are drained every ``DRAIN_PERIOD_S``
+outside the executor's wait set: one executor wake per message cost more than the rest of the recorder together. The
+parameter set of each ``--params-of`` node (default the controller) is written once, as soon as its parameter services
+answer, as an ``rcl_interfaces/msg/ParameterEvent`` listing every parameter on ``/dsmfnnc_record/parameters``; every
+later accepted change is on ``/parameter_events``: a run can be reproduced from its bag. Stops on SIGINT/SIGTERM or
+after ``--duration`` seconds (wall clock) and closes the bag; exits non-zero with a one-line reason when the bag
+cannot be written (path, full disk) or a topic's type is unknown. The recorder is never on the control path: it only
+subscribes.
 """
 from __future__ import annotations
 
@@ -25,6 +28,7 @@ from dsmfnnc_ros.node_common import run, StartupError
 from dsmfnnc_ros.record.bag import BagError, BagWriter, DEFAULT_CHUNK_PERIOD_S, qos_from_rmw
 from rcl_interfaces.msg import Parameter, ParameterEvent
 from rcl_interfaces.srv import GetParameters, ListParameters
+from rclpy.callback_groups import CallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -36,6 +40,21 @@ DEFAULT_TOPICS = ('/joint_states', '/effort_controller/commands', '/dsmfnnc_cont
 PARAMETERS_TOPIC = '/dsmfnnc_record/parameters'
 PARAMETERS_TYPE = 'rcl_interfaces/msg/ParameterEvent'
 DISCOVERY_PERIOD_S = 0.1
+#: period of draining the subscriptions (wall-clock mode), s; their history (depth 1000) holds far more than that
+DRAIN_PERIOD_S = 0.02
+
+
+class DrainedGroup(CallbackGroup):
+    """Subscriptions the executor never waits on or runs: the recorder takes their messages itself."""
+
+    def can_execute(self, entity) -> bool:
+        return False
+
+    def beginning_execution(self, entity) -> bool:
+        return False
+
+    def ending_execution(self, entity) -> None:
+        pass
 
 
 def message_class(msgtype: str):
@@ -71,9 +90,11 @@ class RecorderNode(Node):
         self._t0 = time.monotonic()
         self._param_nodes = {n if n.startswith('/') else '/' + n: None for n in params_of}
         self._pending: dict[str, object] = {}
+        self._drained = DrainedGroup()
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(DISCOVERY_PERIOD_S, self._discover, clock=steady)
         self.create_timer(chunk_period_s, self._flush, clock=steady)
+        self.create_timer(DRAIN_PERIOD_S, self._drain, clock=steady)
         self.get_logger().info(f'recording {", ".join(self._wanted)} to {out}'
                                + (f' for {duration_s:g} s' if duration_s else ''))
 
@@ -101,15 +122,22 @@ class RecorderNode(Node):
         cls = message_class(msgtype)
         offered = [i.qos_profile for i in infos]
         self.bag.add_topic(topic, msgtype, qos_from_rmw(offered))
-        self._subs[topic] = self.create_subscription(cls, topic, lambda data, t=topic: self._write(t, data),
-                                                     subscription_qos(offered), raw=True)
+        self._subs[topic] = self.create_subscription(cls, topic, _unused, subscription_qos(offered), raw=True,
+                                                     callback_group=self._drained)
         self.get_logger().info(f'{topic} ({msgtype}): recording')
 
-    def _write(self, topic: str, data: bytes) -> None:
+    def _drain(self) -> None:
+        """Take every waiting message of every subscription, logged at its DDS receive time."""
         if self.done:
             return
         try:
-            self.bag.write(topic, self.get_clock().now().nanoseconds, data)
+            for topic, sub in self._subs.items():
+                with sub.handle:
+                    while True:
+                        taken = sub.handle.take_message(sub.msg_type, True)
+                        if taken is None:
+                            break
+                        self.bag.write(topic, taken[1]['received_timestamp'], taken[0])
         except BagError as exc:
             self._fail(str(exc))
 
@@ -151,7 +179,7 @@ class RecorderNode(Node):
         try:
             if PARAMETERS_TOPIC not in self.bag.counts:
                 self.bag.add_topic(PARAMETERS_TOPIC, PARAMETERS_TYPE)
-            self.bag.write(PARAMETERS_TOPIC, self.get_clock().now().nanoseconds, serialize_message(event))
+            self.bag.write(PARAMETERS_TOPIC, time.time_ns(), serialize_message(event))
         except BagError as exc:
             self._fail(str(exc))
             return
@@ -159,6 +187,8 @@ class RecorderNode(Node):
         self.get_logger().info(f'{node}: {len(names)} parameters recorded on {PARAMETERS_TOPIC}')
 
     def on_exit(self, executor) -> None:
+        if self.exit_code == 0:
+            self._drain()                           # what arrived since the last drain
         try:
             self.bag.close()
         except BagError as exc:
@@ -167,6 +197,10 @@ class RecorderNode(Node):
             return
         counts = ', '.join(f'{t} {n}' for t, n in self.bag.counts.items())
         self.get_logger().info(f'bag {self.bag.path} closed: {counts or "no messages"}')
+
+
+def _unused(_msg) -> None:
+    """Never called: drained subscriptions are taken by ``RecorderNode._drain``."""
 
 
 def parse_args(argv):

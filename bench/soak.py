@@ -1,0 +1,129 @@
+"""
+Soak: sim_plant + controller (+ dsmfnnc-record) at the shipped rate for N minutes.  Not a test.
+
+    python bench/soak.py --minutes 30 [--no-record]
+
+Prints per process the RSS at the start (after a 60 s warm-up, or 10 % of a shorter run) and at the end and its
+growth; the controller's missed periods (its diagnostics, ``missed_periods`` per window) against the periods of the
+run; the p99 period error (worst and median window); the recorder's bag size per minute; whether the loop stayed
+settled (the sim's true state inside the settling bands in every window after the first 10 s; ``~/diagnostics``
+of ``seesaw_sim``).  Localhost-only discovery on a private ROS_DOMAIN_ID.
+"""
+from __future__ import annotations
+
+import os
+import random
+
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ['ROS_DOMAIN_ID'] = os.environ.get('DSMFNNC_DOMAIN_ID') or str(random.SystemRandom().randint(101, 200))
+from dsmfnnc_ros.dds import apply_transport_defaults  # noqa: E402
+
+apply_transport_defaults()
+
+import argparse  # noqa: E402, I100
+import math  # noqa: E402
+from pathlib import Path  # noqa: E402
+import statistics  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from dsmfnnc_ros.proc import stop_processes  # noqa: E402
+import psutil  # noqa: E402
+import rclpy  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+RATE_HZ = 500.0
+CART_BAND_M, WEDGE_BAND_RAD = 0.01, math.radians(0.5)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    ap.add_argument('--minutes', type=float, default=30.0)
+    ap.add_argument('--no-record', action='store_true', help='without dsmfnnc-record')
+    ap.add_argument('--out', help='bag directory (default: a temporary one, removed at the end)')
+    a = ap.parse_args()
+    seconds = a.minutes * 60.0
+    rclpy.init()
+    node = rclpy.create_node('soak_probe')
+    ctl, sim = [], []
+
+    def on_diag(msg):
+        for st in msg.status:
+            values = {kv.key: kv.value for kv in st.values}
+            if st.name.startswith('dsmfnnc_controller'):
+                ctl.append((time.monotonic(), values))
+            elif st.name.startswith('seesaw_sim'):
+                sim.append((time.monotonic(), values))
+    node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 50)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO)] + [os.environ.get('PYTHONPATH', '')]))
+    tmp = tempfile.TemporaryDirectory()
+    bag = Path(a.out) if a.out else Path(tmp.name) / 'soak'
+    cmds = {'sim_plant': ['sim_plant_node.node', '--ros-args', '--params-file',
+                          str(REPO / 'config' / 'sim_plant.yaml')],
+            'controller': ['dsmfnnc_ros.controller_node', '--ros-args', '--params-file',
+                           str(REPO / 'config' / 'controller.yaml')]}
+    if not a.no_record:
+        cmds = {'recorder': ['dsmfnnc_ros.record.recorder_node', '--out', str(bag)], **cmds}
+    procs = {}
+    for name, cmd in cmds.items():
+        procs[name] = subprocess.Popen([sys.executable, '-m', *cmd], env=env, stdout=subprocess.DEVNULL,
+                                       stderr=subprocess.STDOUT)
+        if name == 'recorder':
+            time.sleep(2.0)                       # subscribed before the run starts
+    ps = {k: psutil.Process(p.pid) for k, p in procs.items()}
+    warmup = min(60.0, 0.1 * seconds)
+    t0 = time.monotonic()
+    rss0 = None
+    bag_at_warmup = 0
+    try:
+        while time.monotonic() - t0 < seconds:
+            rclpy.spin_once(node, timeout_sec=0.1)
+            if rss0 is None and time.monotonic() - t0 >= warmup:
+                rss0 = {k: p.memory_info().rss for k, p in ps.items()}
+                bag_at_warmup = sum(f.stat().st_size for f in bag.glob('*.mcap')) if bag.exists() else 0
+        rss1 = {k: p.memory_info().rss for k, p in ps.items()}
+        bag_bytes = sum(f.stat().st_size for f in bag.glob('*.mcap')) if bag.exists() else 0
+    finally:
+        codes = stop_processes(list(procs.values())[::-1])
+    node.destroy_node()
+    rclpy.shutdown()
+    span_min = (seconds - warmup) / 60.0
+    print(f'soak: {a.minutes:g} min, sim_plant + controller{"" if a.no_record else " + dsmfnnc-record"}; '
+          f'exits {codes}')
+    for k in procs:
+        print(f'  RSS {k}: {rss0[k] / 2**20:.1f} MiB after {warmup:.0f} s -> {rss1[k] / 2**20:.1f} MiB at the end '
+              f'({(rss1[k] - rss0[k]) / 2**20:+.2f} MiB)')
+    windows = [v for t, v in ctl if t - t0 > warmup / 2]
+    if not windows:
+        print('no diagnostics from the controller')
+        return 1
+    missed = sum(float(v.get('missed_periods', 0)) for v in windows)
+    covered = sum(float(v['rate_hz_achieved']) for v in windows)      # cycles per ~1 s window
+    p99 = [float(v['period_error_p99_ms']) for v in windows]
+    stale = windows[-1].get('stale_events')
+    print(f'  controller: {len(windows)} windows, missed periods {missed:.0f} of {covered + missed:.0f} '
+          f'({100 * missed / max(covered + missed, 1):.3f} %), p99 period error median '
+          f'{statistics.median(p99):.3f} ms, '
+          f'worst window {max(p99):.3f} ms, lowest rate {min(float(v["rate_hz_achieved"]) for v in windows):.0f} Hz, '
+          f'stale events {stale}')
+    unsettled = 0
+    for t, v in sim:
+        if t - t0 < 10.0 or 'state' not in v:
+            continue
+        x = [float(s) for s in v['state'].split()]
+        if abs(x[0]) > CART_BAND_M or abs(x[2]) > WEDGE_BAND_RAD:
+            unsettled += 1
+    print(f'  loop settled in {len([1 for t, _ in sim if t - t0 >= 10.0]) - unsettled} of '
+          f'{len([1 for t, _ in sim if t - t0 >= 10.0])} sim windows after 10 s')
+    if not a.no_record:
+        per_min = (bag_bytes - bag_at_warmup) / 2**20 / span_min
+        print(f'  bag: {bag_bytes / 2**20:.1f} MiB, {per_min:.2f} MiB per minute')
+    tmp.cleanup()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

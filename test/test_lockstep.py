@@ -1,0 +1,113 @@
+"""
+Lockstep simulated time: sim_plant owns /clock and steps once per command; the controller runs on use_sim_time.
+
+The ROS closed loop in lockstep steps exactly as ``dsmfnnc-experiment`` (the same ControlLoop, plant and RK4
+steps): states and forces agree within 1e-9, and two runs give identical recordings.
+"""
+from __future__ import annotations
+
+import json
+import signal
+import time
+
+from conftest import CONFIG, wait_until
+from dsmfnnc_ros.experiments.cli import build_parser, configure
+from dsmfnnc_ros.experiments.simulate import simulate
+from dsmfnnc_ros.record.bag import read_messages
+from dsmfnnc_ros.record.report import main as report_main
+import numpy as np
+import pytest
+
+SECONDS = 10.0
+RATE_HZ = 500.0
+TOPICS = ('/joint_states', '/effort_controller/commands', '/dsmfnnc_controller/signals', '/clock')
+LOCKSTEP_SIM = {'lockstep': True, 'publish_rate_hz': RATE_HZ, 'physics_substeps': 4}
+SIM_TIME_CONTROLLER = {'use_sim_time': True, 'lockstep_state_wait_s': 0.5}
+
+
+def lockstep_run(launch, bag, extra_sim=None, sensor_args=()):
+    """
+    Run SECONDS simulated seconds in lockstep, recorded; return the wall time from step 0 to the end.
+
+    The order a user follows: the lockstep sim (it waits for a controller), the recorder (it subscribes to the sim's
+    topics), then the controller; the sim starts lockstep_start_delay_s after the controller appears.
+    """
+    sim = launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml',
+                 params={**LOCKSTEP_SIM, 'duration_s': SECONDS, **(extra_sim or {})})
+    rec = launch('dsmfnnc-record', cli_args=['--out', str(bag), *[a for t in TOPICS for a in ('--topic', t)]],
+                 ros_args=['-p', 'use_sim_time:=true'])
+    wait_until(lambda: '/joint_states (' in rec.output() and '/clock (' in rec.output(), 30,
+               what='the recorder on the sim topics')
+    ctl = launch('controller', params_file=CONFIG / 'controller.yaml', params=SIM_TIME_CONTROLLER)
+    wait_until(lambda: 'starting at sim time' in sim.output(), 30, what='the lockstep start')
+    t0 = time.monotonic()
+    assert sim.wait(120) == 0, sim.output()
+    wall = time.monotonic() - t0            # (the exit of the sim and this test's polling included)
+    for p in (rec, ctl):
+        assert p.stop(signal.SIGINT) == 0, p.output()
+    assert 'WARN' not in sim.output() and 'holding' not in sim.output(), sim.output()
+    return wall
+
+
+def by_topic(bag):
+    out = {t: [] for t in TOPICS}
+    for m in read_messages(bag, topics=TOPICS):
+        out[m.topic].append(m.data)
+    return out
+
+
+@pytest.mark.timeout(300)
+def test_lockstep_equals_the_offline_experiment_and_repeats_bit_for_bit(launch, tmp_path):
+    walls = [lockstep_run(launch, tmp_path / f'run{k}') for k in (1, 2)]
+    print(f'lockstep: {SECONDS:g} s simulated in {walls[0]:.2f} / {walls[1]:.2f} s wall including start-up')
+
+    # the offline experiment with the same law, plant, sensor and rate
+    args = build_parser().parse_args(['--t-final', str(SECONDS), '--rate', str(RATE_HZ), '--substeps', '4'])
+    plant, controller, x0, cfg = configure(args)
+    offline = simulate(plant, controller, x0, cfg)
+    n = len(offline.t)
+    msgs = {t: [m.message for m in read_messages(tmp_path / 'run1', topics=[t], decode=True)] for t in TOPICS}
+    js, cmds = msgs['/joint_states'], msgs['/effort_controller/commands']
+    assert len(js) == n and len(cmds) == n, (len(js), len(cmds), n)
+    period_ns = int(1e9 / RATE_HZ)
+    stamps = np.array([m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for m in js])
+    np.testing.assert_array_equal(stamps, (np.arange(n) + 1) * period_ns)         # step k at (k + 1) periods
+    states = np.array([[m.position[0], m.velocity[0], m.position[1], m.velocity[1]] for m in js])
+    np.testing.assert_allclose(states, offline.x, rtol=0, atol=1e-9)
+    np.testing.assert_allclose([m.data[0] for m in cmds], offline.u, rtol=0, atol=1e-9)
+    assert offline.metrics['settling_time_s'] is not None                           # a run that did something
+    clocks = [m.clock.sec * 1_000_000_000 + m.clock.nanosec for m in msgs['/clock']]
+    assert clocks == list(stamps)
+    # dsmfnnc-report on the lockstep bag gives the offline run's metrics
+    assert report_main([str(tmp_path / 'run1'), '--out', str(tmp_path / 'report')]) == 0
+    m = json.loads((tmp_path / 'report' / 'run1' / 'metrics.json').read_text())
+    for key in ('settling_time_s', 'tv_force', 'force_std_at_rest_n', 'max_abs_force_at_rest_n', 'max_abs_cart_m'):
+        assert m[key] == pytest.approx(offline.metrics[key], rel=1e-9, abs=1e-9), key
+
+    # determinism: the second run's messages are the first one's, byte for byte, on every recorded topic
+    # (only the recorder's receipt times and the MCAP chunking, both on the wall clock, may differ)
+    one, two = by_topic(tmp_path / 'run1'), by_topic(tmp_path / 'run2')
+    for topic in TOPICS:
+        assert len(one[topic]) == len(two[topic]) > 0, topic
+        assert one[topic] == two[topic], f'{topic}: the two lockstep runs differ'
+
+
+@pytest.mark.timeout(120)
+def test_lockstep_holds_and_says_so_when_the_controller_is_gone_and_resumes(launch, probe):
+    from rosgraph_msgs.msg import Clock
+    clock = probe.record('/clock', Clock)
+    sim = launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml',
+                 params={**LOCKSTEP_SIM, 'lockstep_timeout_s': 0.5, 'lockstep_start_delay_s': 0.3})
+    ctl = launch('controller', params_file=CONFIG / 'controller.yaml', params=SIM_TIME_CONTROLLER)
+    wait_until(lambda: len(clock) > 500, 30, what='the lockstep run going')
+    ctl.send(signal.SIGKILL)
+    ctl.wait(10)
+    wait_until(lambda: 'holding (controller gone?)' in sim.output(), 5, what='the sim saying it holds')
+    held = clock.snapshot()[-1][1].clock
+    time.sleep(1.0)
+    assert clock.snapshot()[-1][1].clock == held                # sim time stands still (resent, not advanced)
+    launch('controller', params_file=CONFIG / 'controller.yaml', params=SIM_TIME_CONTROLLER)
+    wait_until(lambda: 'lockstep: commands again, resuming' in sim.output(), 30, what='the run resuming')
+    n = len(clock)
+    wait_until(lambda: len(clock) > n + 200, 10, what='sim time advancing again')
+    assert sim.alive()
