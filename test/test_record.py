@@ -12,7 +12,7 @@ import resource
 import signal
 import time
 
-from conftest import CONFIG, wait_until
+from conftest import CONFIG, diag_values, wait_until
 from dsmfnnc_ros.record.bag import BagError, BagWriter, read_messages
 from dsmfnnc_ros.record.report import main as report_main
 import pytest
@@ -162,3 +162,26 @@ def test_unknown_types_and_corrupt_bags_are_refused(tmp_path):
         list(read_messages(junk))
     with pytest.raises(BagError, match='no MCAP file'):
         list(read_messages(tmp_path / 'b' / 'nothing-here'))
+
+
+def test_a_stalled_recorder_does_not_slow_the_control_loop(launch, probe, tmp_path):
+    """The recorder only subscribes: stopped (SIGSTOP) for 4 s, the loop keeps its rate and never goes stale."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    diags = probe.record('/diagnostics', DiagnosticArray)
+    launch('controller', params_file=CONFIG / 'controller.yaml')
+    launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml')
+    rec = launch('dsmfnnc-record', cli_args=['--out', str(tmp_path / 'stalled')])
+    _wait_recording(rec, '/effort_controller/commands')
+    time.sleep(2.0)
+    rec.send(signal.SIGSTOP)
+    t_stop = time.monotonic()
+    time.sleep(4.0)
+    rec.send(signal.SIGCONT)
+    t_cont = time.monotonic()
+    windows = [diag_values(st) for t, arr in diags.snapshot() if t_stop + 1.0 < t < t_cont
+               for st in arr.status if st.name.startswith('dsmfnnc_controller')]
+    assert len(windows) >= 2
+    assert all(float(w['rate_hz_achieved']) > 0.9 * 500 for w in windows), windows
+    assert all(w['stale_events'] == '0' and w['stale_events_in_window'] == '0' for w in windows), windows
+    assert rec.stop(signal.SIGINT) == 0, rec.output()
+    assert sum(1 for m in read_messages(tmp_path / 'stalled', topics=['/effort_controller/commands'])) > 1000
