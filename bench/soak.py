@@ -44,6 +44,9 @@ def main() -> int:
     ap.add_argument('--minutes', type=float, default=30.0)
     ap.add_argument('--no-record', action='store_true', help='without dsmfnnc-record')
     ap.add_argument('--out', help='bag directory (default: a temporary one, removed at the end)')
+    ap.add_argument('--sim-rate', type=float, default=None, help='sim_plant publish_rate_hz (default: its config)')
+    ap.add_argument('--controller-nice', type=int, default=0,
+                    help='niceness of the controller process (negative: ahead of the others; needs the right to)')
     a = ap.parse_args()
     seconds = a.minutes * 60.0
     rclpy.init()
@@ -61,16 +64,19 @@ def main() -> int:
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO)] + [os.environ.get('PYTHONPATH', '')]))
     tmp = tempfile.TemporaryDirectory()
     bag = Path(a.out) if a.out else Path(tmp.name) / 'soak'
+    sim_rate = ['-p', f'publish_rate_hz:={a.sim_rate}'] if a.sim_rate else []
     cmds = {'sim_plant': ['sim_plant_node.node', '--ros-args', '--params-file',
-                          str(REPO / 'config' / 'sim_plant.yaml')],
+                          str(REPO / 'config' / 'sim_plant.yaml'), *sim_rate],
             'controller': ['dsmfnnc_ros.controller_node', '--ros-args', '--params-file',
                            str(REPO / 'config' / 'controller.yaml')]}
     if not a.no_record:
         cmds = {'recorder': ['dsmfnnc_ros.record.recorder_node', '--out', str(bag)], **cmds}
     procs = {}
     for name, cmd in cmds.items():
+        nice = a.controller_nice if name == 'controller' else 0
         procs[name] = subprocess.Popen([sys.executable, '-m', *cmd], env=env, stdout=subprocess.DEVNULL,
-                                       stderr=subprocess.STDOUT)
+                                       stderr=subprocess.STDOUT,
+                                       preexec_fn=(lambda n=nice: os.nice(n)) if nice else None)
         if name == 'recorder':
             time.sleep(2.0)                       # subscribed before the run starts
     ps = {k: psutil.Process(p.pid) for k, p in procs.items()}
@@ -83,24 +89,28 @@ def main() -> int:
             rclpy.spin_once(node, timeout_sec=0.1)
             if rss0 is None and time.monotonic() - t0 >= warmup:
                 rss0 = {k: p.memory_info().rss for k, p in ps.items()}
+                cpu0 = {k: sum(p.cpu_times()[:2]) for k, p in ps.items()}
+                t_cpu0 = time.monotonic()
                 bag_at_warmup = sum(f.stat().st_size for f in bag.glob('*.mcap')) if bag.exists() else 0
         rss1 = {k: p.memory_info().rss for k, p in ps.items()}
+        cpu = {k: (sum(p.cpu_times()[:2]) - cpu0[k]) / (time.monotonic() - t_cpu0) for k, p in ps.items()}
         bag_bytes = sum(f.stat().st_size for f in bag.glob('*.mcap')) if bag.exists() else 0
     finally:
         codes = stop_processes(list(procs.values())[::-1])
     node.destroy_node()
     rclpy.shutdown()
     span_min = (seconds - warmup) / 60.0
-    print(f'soak: {a.minutes:g} min, sim_plant + controller{"" if a.no_record else " + dsmfnnc-record"}; '
-          f'exits {codes}')
+    print(f'soak: {a.minutes:g} min, sim_plant + controller{"" if a.no_record else " + dsmfnnc-record"}'
+          f'{f" (controller nice {a.controller_nice})" if a.controller_nice else ""}; exits {codes}')
     for k in procs:
         print(f'  RSS {k}: {rss0[k] / 2**20:.1f} MiB after {warmup:.0f} s -> {rss1[k] / 2**20:.1f} MiB at the end '
-              f'({(rss1[k] - rss0[k]) / 2**20:+.2f} MiB)')
+              f'({(rss1[k] - rss0[k]) / 2**20:+.2f} MiB); CPU {100 * cpu[k]:.0f} % of a core')
     windows = [v for t, v in ctl if t - t0 > warmup / 2]
     if not windows:
         print('no diagnostics from the controller')
         return 1
     missed = sum(float(v.get('missed_periods', 0)) for v in windows)
+    per_window = sorted((int(float(v.get('missed_periods', 0))) for v in windows), reverse=True)
     covered = sum(float(v['rate_hz_achieved']) for v in windows)      # cycles per ~1 s window
     p99 = [float(v['period_error_p99_ms']) for v in windows]
     stale = windows[-1].get('stale_events')
@@ -108,7 +118,8 @@ def main() -> int:
           f'({100 * missed / max(covered + missed, 1):.3f} %), p99 period error median '
           f'{statistics.median(p99):.3f} ms, '
           f'worst window {max(p99):.3f} ms, lowest rate {min(float(v["rate_hz_achieved"]) for v in windows):.0f} Hz, '
-          f'stale events {stale}')
+          f'stale events {stale}; most missed in one window {per_window[:5]}, windows with none '
+          f'{sum(1 for n in per_window if n == 0)}')
     unsettled = 0
     for t, v in sim:
         if t - t0 < 10.0 or 'state' not in v:
