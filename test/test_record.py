@@ -168,11 +168,12 @@ def test_a_stalled_recorder_does_not_slow_the_control_loop(launch, probe, tmp_pa
     """The recorder only subscribes: stopped (SIGSTOP) for 4 s, the loop keeps its rate and never goes stale."""
     from diagnostic_msgs.msg import DiagnosticArray
     diags = probe.record('/diagnostics', DiagnosticArray)
-    launch('controller', params_file=CONFIG / 'controller.yaml')
+    ctl = launch('controller', params_file=CONFIG / 'controller.yaml')
     launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml')
     rec = launch('dsmfnnc-record', cli_args=['--out', str(tmp_path / 'stalled')])
-    _wait_recording(rec, '/effort_controller/commands')
-    time.sleep(2.0)
+    wait_until(lambda: 'active: control loop running' in ctl.output() and 'recording' in rec.output(), 20,
+               what='controller and recorder up')
+    time.sleep(2.5)                                           # >= 1000 commands recorded before the stall
     rec.send(signal.SIGSTOP)
     t_stop = time.monotonic()
     time.sleep(4.0)

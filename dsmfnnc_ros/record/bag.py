@@ -140,15 +140,16 @@ def mcap_files(path) -> list[Path]:
     return files
 
 
-def read_messages(path, topics=None, decode: bool = False, progress=None, on_torn=None) -> Iterator[BagMessage]:
+def read_messages(path, topics=None, decode: bool = False, progress=None, on_torn=None,
+                  decode_topics=None) -> Iterator[BagMessage]:
     """
     Yield the recorded messages of a bag (directory or .mcap file) in file order, with the ``mcap`` library.
 
     Works on a complete bag and on one whose recorder was killed or ran out of disk: records are scanned in order,
     and a torn last record ends the scan (``on_torn(file, offset, reason)`` is told).  With ``decode`` each message
-    is also decoded by ``mcap_ros2`` from the schema recorded in the bag (attributes as the ROS message's fields).
-    ``progress(file, bytes_read, bytes_total)`` is called every 4 MiB read.  Raises ``BagError`` on a file that is
-    not MCAP.
+    is also decoded by ``mcap_ros2`` from the schema recorded in the bag (attributes as the ROS message's fields);
+    with ``decode_topics`` only the messages of those topics are.  ``progress(file, bytes_read, bytes_total)`` is
+    called every 5 % (at least 4 MiB) read.  Raises ``BagError`` on a file that is not MCAP.
     """
     import struct
     from mcap.exceptions import InvalidMagic, McapError
@@ -156,7 +157,8 @@ def read_messages(path, topics=None, decode: bool = False, progress=None, on_tor
     from mcap.stream_reader import StreamReader
     wanted = None if topics is None else set(topics)
     factory = None
-    if decode:
+    decode_only = None if decode_topics is None else set(decode_topics)
+    if decode or decode_only is not None:
         from mcap_ros2.decoder import DecoderFactory
         factory = DecoderFactory()
     for f in mcap_files(path):
@@ -164,7 +166,8 @@ def read_messages(path, topics=None, decode: bool = False, progress=None, on_tor
         channels: dict[int, tuple[str, object]] = {}
         decoders: dict[int, object] = {}
         size = f.stat().st_size
-        next_report = 4 << 20
+        report_every = max(4 << 20, size // 20)
+        next_report = report_every
         records = 0
         with open(f, 'rb') as stream:
             reader = StreamReader(stream, skip_magic=False, emit_chunks=False).records
@@ -182,7 +185,7 @@ def read_messages(path, topics=None, decode: bool = False, progress=None, on_tor
                 records += 1
                 if progress is not None and stream.tell() >= next_report:
                     progress(f, stream.tell(), size)
-                    next_report = stream.tell() + (4 << 20)
+                    next_report = stream.tell() + report_every
                 if isinstance(rec, Schema):
                     schemas[rec.id] = rec
                 elif isinstance(rec, Channel):
@@ -193,7 +196,7 @@ def read_messages(path, topics=None, decode: bool = False, progress=None, on_tor
                         raise BagError(f'{f}: message on channel {rec.channel_id}, which the file never defines')
                     if wanted is None or topic in wanted:
                         msg = None
-                        if factory is not None:
+                        if factory is not None and (decode_only is None or topic in decode_only):
                             dec = decoders.get(rec.channel_id)
                             if dec is None:
                                 dec = decoders[rec.channel_id] = factory.decoder_for('cdr', schema)

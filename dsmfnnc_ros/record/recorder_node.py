@@ -37,6 +37,17 @@ from rclpy.serialization import serialize_message
 NODE_NAME = 'dsmfnnc_record'
 DEFAULT_TOPICS = ('/joint_states', '/effort_controller/commands', '/dsmfnnc_controller/signals',
                   '/seesaw_can_bridge/drive_enabled', '/diagnostics', '/parameter_events', '/rosout')
+#: topics of this package's interface whose type is known before anyone publishes them: subscribed at start, so
+#: that nothing published after the recorder started is lost to discovery (a lockstep run starts at full speed)
+KNOWN_TYPES = {'/joint_states': 'sensor_msgs/msg/JointState',
+               '/effort_controller/commands': 'std_msgs/msg/Float64MultiArray',
+               '/dsmfnnc_controller/signals': 'std_msgs/msg/Float64MultiArray',
+               '/seesaw_can_bridge/drive_enabled': 'std_msgs/msg/Bool',
+               '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
+               '/parameter_events': 'rcl_interfaces/msg/ParameterEvent', '/rosout': 'rcl_interfaces/msg/Log',
+               '/clock': 'rosgraph_msgs/msg/Clock'}
+#: the QoS a known topic's publishers offer in this package (drive_enabled is latched)
+KNOWN_LATCHED = {'/seesaw_can_bridge/drive_enabled'}
 PARAMETERS_TOPIC = '/dsmfnnc_record/parameters'
 PARAMETERS_TYPE = 'rcl_interfaces/msg/ParameterEvent'
 DISCOVERY_PERIOD_S = 0.1
@@ -86,6 +97,7 @@ class RecorderNode(Node):
         self.done = False
         self._wanted = [self.resolve_topic_name(t) for t in topics]
         self._subs: dict[str, object] = {}
+        self._types: dict[str, str] = {}
         self._duration_s = duration_s
         self._t0 = time.monotonic()
         self._param_nodes = {n if n.startswith('/') else '/' + n: None for n in params_of}
@@ -110,34 +122,66 @@ class RecorderNode(Node):
             for topic in self._wanted:
                 if topic not in self._subs:
                     self._subscribe(topic)
+                elif topic not in self.bag.counts:
+                    self._adapt(topic)
             self._snapshot_parameters()
         except BagError as exc:
             self._fail(str(exc))
 
     def _subscribe(self, topic: str) -> None:
+        """Subscribe when a publisher shows its type and QoS, or at once for a topic of ``KNOWN_TYPES``."""
+        infos = self.get_publishers_info_by_topic(topic)
+        if infos:
+            msgtype = infos[0].topic_type
+            offered = [i.qos_profile for i in infos]
+            qos = subscription_qos(offered)
+        elif topic in KNOWN_TYPES:
+            msgtype = KNOWN_TYPES[topic]
+            qos = QoSProfile(depth=1000, durability=DurabilityPolicy.TRANSIENT_LOCAL if topic in KNOWN_LATCHED
+                             else DurabilityPolicy.VOLATILE)
+        else:
+            return
+        cls = message_class(msgtype)
+        if infos:
+            self.bag.add_topic(topic, msgtype, qos_from_rmw(offered))
+        self._types[topic] = msgtype
+        self._subs[topic] = self.create_subscription(cls, topic, _unused, qos, raw=True, callback_group=self._drained)
+        self.get_logger().info(f'{topic} ({msgtype}): recording')
+
+    def _adapt(self, topic: str) -> None:
+        """Take the QoS of a topic's publishers once they show up (subscribed before them; best effort needs it)."""
         infos = self.get_publishers_info_by_topic(topic)
         if not infos:
             return
-        msgtype = infos[0].topic_type
-        cls = message_class(msgtype)
         offered = [i.qos_profile for i in infos]
-        self.bag.add_topic(topic, msgtype, qos_from_rmw(offered))
-        self._subs[topic] = self.create_subscription(cls, topic, _unused, subscription_qos(offered), raw=True,
-                                                     callback_group=self._drained)
-        self.get_logger().info(f'{topic} ({msgtype}): recording')
+        self.bag.add_topic(topic, self._types[topic], qos_from_rmw(offered))
+        wanted = subscription_qos(offered)
+        sub = self._subs[topic]
+        if wanted.reliability != sub.qos_profile.reliability or wanted.durability != sub.qos_profile.durability:
+            self.destroy_subscription(sub)
+            self._subs[topic] = self.create_subscription(message_class(self._types[topic]), topic, _unused, wanted,
+                                                         raw=True, callback_group=self._drained)
+            self.get_logger().info(f"{topic}: subscription changed to the publishers' QoS")
 
     def _drain(self) -> None:
         """Take every waiting message of every subscription, logged at its DDS receive time."""
         if self.done:
             return
         try:
-            for topic, sub in self._subs.items():
+            for topic, sub in list(self._subs.items()):
                 with sub.handle:
-                    while True:
+                    taken = sub.handle.take_message(sub.msg_type, True)
+                if taken is None:
+                    continue
+                if topic not in self.bag.counts:     # the first message of a topic subscribed before its publisher
+                    self._adapt(topic)
+                    if topic not in self.bag.counts:
+                        self.bag.add_topic(topic, self._types[topic])
+                    sub = self._subs[topic]
+                while taken is not None:
+                    self.bag.write(topic, taken[1]['received_timestamp'], taken[0])
+                    with sub.handle:
                         taken = sub.handle.take_message(sub.msg_type, True)
-                        if taken is None:
-                            break
-                        self.bag.write(topic, taken[1]['received_timestamp'], taken[0])
         except BagError as exc:
             self._fail(str(exc))
 

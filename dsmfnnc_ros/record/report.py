@@ -18,6 +18,7 @@ related as the recorder saw it.
 from __future__ import annotations
 
 import argparse
+from array import array
 import json
 import math
 from pathlib import Path
@@ -51,7 +52,12 @@ def _param_value(v):
 
 
 class RecordedRun:
-    """The states, forces and signals of one bag, on one time axis (s, 0 at the first command)."""
+    """
+    The states, forces and signals of one bag, on one time axis (s, 0 at the first command's state).
+
+    Read in two passes into compact arrays: a 10-minute bag of the loop (135 MB, 960 000 messages) took 22 s
+    and 208 MB of memory here.
+    """
 
     def __init__(self, bag, progress=None):
         self.bag = Path(bag)
@@ -61,45 +67,60 @@ class RecordedRun:
         def torn(f, offset, reason):
             size = Path(f).stat().st_size
             self.end = 'unclosed' if offset >= size else f'torn at byte {offset} of {size}'
-        msgs = list(read_messages(self.bag, decode=True, progress=progress, on_torn=torn))
+        # pass 1: the parameter set and the topics (nothing but the parameters decoded)
         params = dict(DEFAULTS)
         self.parameters: dict = {}
-        for m in msgs:
+        signals_topic = '/dsmfnnc_controller/signals'
+        topics = set()
+        for m in read_messages(self.bag, on_torn=torn, decode_topics=[PARAMETERS_TOPIC]):
+            topics.add(m.topic)
             if m.topic == PARAMETERS_TOPIC and m.message.node.endswith('dsmfnnc_controller'):
                 self.parameters = {p.name: _param_value(p.value) for p in m.message.new_parameters}
                 params.update({k: self.parameters[k] for k in DEFAULTS if self.parameters.get(k) is not None})
+                signals_topic = m.message.node.rstrip('/') + '/signals'
+        self.topics = sorted(topics)
         if params['model_plant'] not in PLANTS:
             raise ReportError(f'{self.bag}: model_plant {params["model_plant"]!r} is not a known plant')
         self.plant = make_plant(params['model_plant'])
         names = {jm.role: params[f'{jm.role}_joint'] for jm in self.plant.joints}
-        stamp, rx, x = [], [], []
-        for m in msgs:
-            if m.topic != '/joint_states':
-                continue
-            js = m.message
-            index = {n: i for i, n in enumerate(js.name)}
-            if not all(n in index for n in names.values()) or len(js.velocity) != len(js.name):
-                continue
-            row = [math.nan] * 4
-            for jm in self.plant.joints:
-                i = index[names[jm.role]]
-                row[jm.position_index], row[jm.velocity_index] = js.position[i], js.velocity[i]
-            stamp.append(js.header.stamp.sec * 1_000_000_000 + js.header.stamp.nanosec)
-            rx.append(m.log_time_ns)
-            x.append(row)
-        cmds = [(m.log_time_ns, m.message.data[0]) for m in msgs
-                if m.topic == params['command_topic'] and len(m.message.data) == 1]
+        # pass 2: states, commands and signals into compact arrays (a 30 min bag has ~3 million messages)
+        stamp, rx, x = array('q'), array('q'), array('d')
+        cmd_rx, cmd_u = array('q'), array('d')
+        sig_rx, sig = array('q'), {name: array('d') for name in SIGNAL_NAMES}
+        wanted = ['/joint_states', params['command_topic'], signals_topic]
+        for m in read_messages(self.bag, topics=wanted, decode=True, progress=progress):
+            msg = m.message
+            if m.topic == '/joint_states':
+                index = {n: i for i, n in enumerate(msg.name)}
+                if not all(n in index for n in names.values()) or len(msg.velocity) != len(msg.name):
+                    continue
+                row = [math.nan] * 4
+                for jm in self.plant.joints:
+                    i = index[names[jm.role]]
+                    row[jm.position_index], row[jm.velocity_index] = msg.position[i], msg.velocity[i]
+                stamp.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+                rx.append(m.log_time_ns)
+                x.extend(row)
+            elif m.topic == params['command_topic']:
+                if len(msg.data) == 1:
+                    cmd_rx.append(m.log_time_ns)
+                    cmd_u.append(msg.data[0])
+            else:
+                sig_rx.append(m.log_time_ns)
+                for name in SIGNAL_NAMES:
+                    sig[name].append(_signal(msg, name))
         if not stamp:
             raise ReportError(f'{self.bag}: no /joint_states with joints {", ".join(names.values())}')
-        if not cmds:
+        if not cmd_u:
             raise ReportError(f'{self.bag}: no commands on {params["command_topic"]}')
-        order = np.argsort(np.array(rx, dtype=np.int64), kind='stable')       # in the order they arrived
-        stamp_ns = np.array(stamp, dtype=np.int64)[order]
-        rx_ns = np.array(rx, dtype=np.int64)[order]
-        x = np.array(x)[order]
-        cmds.sort(key=lambda c: c[0])
-        cmd_rx_ns = np.array([c[0] for c in cmds], dtype=np.int64)
-        u_cmd = np.array([c[1] for c in cmds])
+        x = np.frombuffer(x, dtype=float).reshape(-1, 4)
+        order = np.argsort(np.frombuffer(rx, dtype=np.int64), kind='stable')     # in the order they arrived
+        stamp_ns = np.frombuffer(stamp, dtype=np.int64)[order]
+        rx_ns = np.frombuffer(rx, dtype=np.int64)[order]
+        x = x[order]
+        corder = np.argsort(np.frombuffer(cmd_rx, dtype=np.int64), kind='stable')
+        cmd_rx_ns = np.frombuffer(cmd_rx, dtype=np.int64)[corder]
+        u_cmd = np.frombuffer(cmd_u, dtype=float)[corder]
         # the state each command was computed from: the newest one received before it
         src = np.searchsorted(rx_ns, cmd_rx_ns, side='right') - 1
         if (src < 0).all():
@@ -115,11 +136,10 @@ class RecordedRun:
         ok = src >= first
         self.t_cmd = (stamp_ns[src[ok]] - t0) * 1e-9           # each command at the stamp of its state
         self.u_cmd = u_cmd[ok]
-        state_time = _StateTime(rx_ns, stamp_ns, t0)
-        sig = [(state_time.of(m.log_time_ns), m.message) for m in msgs if m.topic.endswith('/signals')]
-        self.signal_t = np.array([t for t, _ in sig])
-        self.signals = {name: np.array([_signal(msg, name) for _, msg in sig]) for name in SIGNAL_NAMES}
-        self.topics = sorted({m.topic for m in msgs})
+        # each signal sample at the stamp of the newest state received before it
+        j = np.searchsorted(rx_ns, np.frombuffer(sig_rx, dtype=np.int64), side='right') - 1
+        self.signal_t = (stamp_ns[np.clip(j, 0, None)] - t0) * 1e-9
+        self.signals = {name: np.frombuffer(v, dtype=float) for name, v in sig.items()}
 
     def metrics(self) -> dict:
         result = SimResult(t=self.t, x=self.x, u=self.u, d=np.zeros_like(self.u),
@@ -129,17 +149,6 @@ class RecordedRun:
                   'commands': int(self.u_cmd.size), 'command_rate_hz': _rate(self.t_cmd),
                   'topics': self.topics, 'parameters_recorded': bool(self.parameters), 'recording_end': self.end})
         return m
-
-
-class _StateTime:
-    """A receive time carried onto the states' time axis: the stamp of the newest state received by then."""
-
-    def __init__(self, rx_ns, stamp_ns, t0_ns):
-        self.rx, self.stamp, self.t0 = rx_ns, stamp_ns, t0_ns
-
-    def of(self, rx_ns: int) -> float:
-        j = int(np.searchsorted(self.rx, rx_ns, side='right')) - 1
-        return (self.stamp[max(j, 0)] - self.t0) * 1e-9
 
 
 def _signal(msg, name: str) -> float:
