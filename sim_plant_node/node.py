@@ -181,16 +181,22 @@ class SimPlantNode(Node):
                 self._t += h
         self._ticks_done += lag
         self._stats.computed(time.perf_counter_ns() - t0)
-        if not np.isfinite(x).all():
-            self._diverged = True
-            self.get_logger().error('plant state not finite: stopped publishing; call ~/reset')
+        if not self._take_step(x, u):
             return
-        self._x = x
-        if v['trajectory_file']:
-            self._traj.append((self._t, *x.tolist(), u, self._dist(self._t)))
         self._publish_state(x)
         if v['duration_s'] > 0.0 and self._t >= v['duration_s'] - 1e-9:
             self._finish()
+
+    def _take_step(self, x, u: float) -> bool:
+        """Keep the state ``x`` integrated under force ``u`` (and its trajectory row); False if it is not finite."""
+        if not np.isfinite(x).all():
+            self._diverged = True
+            self.get_logger().error('plant state not finite: stopped publishing; call ~/reset')
+            return False
+        self._x = x
+        if self._values['trajectory_file']:
+            self._traj.append((self._t, *x.tolist(), u, self._dist(self._t)))
+        return True
 
     def _finish(self) -> None:
         self.get_logger().info(f'duration_s {self._values["duration_s"]:g} s of simulated time reached: stopping')
@@ -277,14 +283,8 @@ class SimPlantNode(Node):
         self._stats.tick(time.monotonic_ns())
         ls['k'] += 1
         self._t = ls['k'] * period
-        if not np.isfinite(x).all():
-            self._diverged = True
-            self.get_logger().error('plant state not finite: stopped publishing; call ~/reset')
-            return
-        self._x = x
-        if v['trajectory_file']:
-            self._traj.append((self._t, *x.tolist(), u, self._dist(self._t)))
-        self._lockstep_publish()
+        if self._take_step(x, u):
+            self._lockstep_publish()
 
     def _on_command(self, msg: Float64MultiArray) -> None:
         data = msg.data
