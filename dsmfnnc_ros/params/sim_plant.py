@@ -78,10 +78,11 @@ SIM_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('lockstep_timeout_s', 'double', 1.0, 'lockstep: no command for this long (wall clock) -> the '
               'controller is taken as gone: the simulation holds, says so (log, diagnostics) and resends /clock '
               'until a command comes', 's', min=0.0, min_exclusive=True, max=60.0),
-    ParamSpec('lockstep_start_delay_s', 'double', 1.0, 'lockstep: step 0 comes this long (wall clock) after a '
+    ParamSpec('lockstep_start_delay_s', 'double', 3.5, 'lockstep: step 0 comes this long (wall clock) after a '
               'controller is seen (subscribers on /clock and /joint_states, a publisher on command_topic), so that '
-              'its endpoints and those of a recorder started before it are matched', 's', min=0.0, max=60.0,
-              apply='restart'),
+              'its endpoints and those of a recorder started before it are matched (longer than the 3 s '
+              'participant announcement period of Fast DDS: one lost announcement under load delays a match by that much)',
+              's', min=0.0, max=60.0, apply='restart'),
     ParamSpec('duration_s', 'double', 0.0, 'end the run (the node exits, 0) after this much simulated time; '
               '0 = run until stopped', 's', min=0.0, max=1e6, apply='restart'),
 )
