@@ -81,8 +81,8 @@ SIM_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('lockstep_start_delay_s', 'double', 3.5, 'lockstep: step 0 comes this long (wall clock) after a '
               'controller is seen (subscribers on /clock and /joint_states, a publisher on command_topic), so that '
               'its endpoints and those of a recorder started before it are matched (longer than the 3 s '
-              'participant announcement period of Fast DDS: one lost announcement under load delays a match by that much)',
-              's', min=0.0, max=60.0, apply='restart'),
+              'participant announcement period of Fast DDS: one lost announcement under load delays a match by '
+              'that much)', 's', min=0.0, max=60.0, apply='restart'),
     ParamSpec('duration_s', 'double', 0.0, 'end the run (the node exits, 0) after this much simulated time; '
               '0 = run until stopped', 's', min=0.0, max=1e6, apply='restart'),
 )
