@@ -179,6 +179,9 @@ def test_a_mis_set_encoder_scale_shows_in_the_controller_diagnostics(launch, pro
     diags = probe.record('/diagnostics', DiagnosticArray)
     launch('controller', params_file=CONFIG / 'controller.yaml',
            params={'state_estimator': 'kinematic', 'wedge_counts_per_rad': 2 * WEDGE_COUNTS_PER_RAD})
+    # the WARN needs a window with motion (the transient): the probe must hear the controller before the plant
+    # moves - a late DDS match (one lost participant announcement: 3 s) had it miss the transient half the time
+    wait_until(lambda: latest_diag(diags, 'dsmfnnc_controller'), 30, what="the controller's diagnostics")
     launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml', params={'sensor_model': 'rig'})
 
     def warned():
