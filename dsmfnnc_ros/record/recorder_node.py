@@ -25,6 +25,7 @@ import sys
 import time
 
 from dsmfnnc_ros.node_common import run, StartupError
+from dsmfnnc_ros.params.controller import ALL_SPECS
 from dsmfnnc_ros.record.bag import BagError, BagWriter, DEFAULT_CHUNK_PERIOD_S, qos_from_rmw
 from rcl_interfaces.msg import Parameter, ParameterEvent
 from rcl_interfaces.srv import GetParameters, ListParameters
@@ -35,19 +36,20 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.serialization import serialize_message
 
 NODE_NAME = 'dsmfnnc_record'
-DEFAULT_TOPICS = ('/joint_states', '/effort_controller/commands', '/dsmfnnc_controller/signals',
-                  '/seesaw_can_bridge/drive_enabled', '/diagnostics', '/parameter_events', '/rosout')
-#: topics of this package's interface whose type is known before anyone publishes them: subscribed at start, so
-#: that nothing published after the recorder started is lost to discovery (a lockstep run starts at full speed)
+#: topics of this package's interface whose type is known before anyone publishes them (names from the
+#: controller's parameter defaults): subscribed at start, so that nothing published after the recorder started is
+#: lost to discovery (a lockstep run starts at full speed)
 KNOWN_TYPES = {'/joint_states': 'sensor_msgs/msg/JointState',
-               '/effort_controller/commands': 'std_msgs/msg/Float64MultiArray',
+               ALL_SPECS['command_topic'].default: 'std_msgs/msg/Float64MultiArray',
                '/dsmfnnc_controller/signals': 'std_msgs/msg/Float64MultiArray',
-               '/seesaw_can_bridge/drive_enabled': 'std_msgs/msg/Bool',
+               ALL_SPECS['actuator_enabled_topic'].default: 'std_msgs/msg/Bool',
                '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
                '/parameter_events': 'rcl_interfaces/msg/ParameterEvent', '/rosout': 'rcl_interfaces/msg/Log',
                '/clock': 'rosgraph_msgs/msg/Clock'}
+#: recorded unless --topic says otherwise: the known topics but the clock (only lockstep runs have one)
+DEFAULT_TOPICS = tuple(t for t in KNOWN_TYPES if t != '/clock')
 #: the QoS a known topic's publishers offer in this package (drive_enabled is latched)
-KNOWN_LATCHED = {'/seesaw_can_bridge/drive_enabled'}
+KNOWN_LATCHED = {ALL_SPECS['actuator_enabled_topic'].default}
 PARAMETERS_TOPIC = '/dsmfnnc_record/parameters'
 PARAMETERS_TYPE = 'rcl_interfaces/msg/ParameterEvent'
 DISCOVERY_PERIOD_S = 0.1

@@ -29,12 +29,13 @@ from dsmfnnc_ros.experiments.metrics import compute_metrics
 from dsmfnnc_ros.experiments.plots import plt
 from dsmfnnc_ros.experiments.simulate import SimResult
 from dsmfnnc_ros.models import make_plant, PLANTS
+from dsmfnnc_ros.params.controller import ALL_SPECS
 from dsmfnnc_ros.record.bag import BagError, read_messages
 import numpy as np
 
 PARAMETERS_TOPIC = '/dsmfnnc_record/parameters'
-DEFAULTS = {'cart_joint': 'cart_joint', 'wedge_joint': 'wedge_joint', 'command_topic': '/effort_controller/commands',
-            'model_plant': 'seesaw_lagrange'}
+#: what a bag without the controller's parameter set is read with: the controller's parameter defaults
+DEFAULTS = {k: ALL_SPECS[k].default for k in ('cart_joint', 'wedge_joint', 'command_topic', 'model_plant')}
 
 
 class ReportError(Exception):
