@@ -47,6 +47,8 @@ def main() -> int:
     ap.add_argument('--sim-rate', type=float, default=None, help='sim_plant publish_rate_hz (default: its config)')
     ap.add_argument('--controller-nice', type=int, default=0,
                     help='niceness of the controller process (negative: ahead of the others; needs the right to)')
+    ap.add_argument('-p', '--controller-param', action='append', default=[], metavar='NAME:=VALUE',
+                    help='a controller parameter over config/controller.yaml (e.g. realtime_priority:=50)')
     a = ap.parse_args()
     seconds = a.minutes * 60.0
     rclpy.init()
@@ -68,7 +70,8 @@ def main() -> int:
     cmds = {'sim_plant': ['sim_plant_node.node', '--ros-args', '--params-file',
                           str(REPO / 'config' / 'sim_plant.yaml'), *sim_rate],
             'controller': ['dsmfnnc_ros.controller_node', '--ros-args', '--params-file',
-                           str(REPO / 'config' / 'controller.yaml')]}
+                           str(REPO / 'config' / 'controller.yaml'),
+                           *[arg for p in a.controller_param for arg in ('-p', p)]]}
     if not a.no_record:
         cmds = {'recorder': ['dsmfnnc_ros.record.recorder_node', '--out', str(bag)], **cmds}
     procs = {}
@@ -101,7 +104,8 @@ def main() -> int:
     rclpy.shutdown()
     span_min = (seconds - warmup) / 60.0
     print(f'soak: {a.minutes:g} min, sim_plant + controller{"" if a.no_record else " + dsmfnnc-record"}'
-          f'{f" (controller nice {a.controller_nice})" if a.controller_nice else ""}; exits {codes}')
+          f'{f" (controller nice {a.controller_nice})" if a.controller_nice else ""}'
+          f'{f" (controller {a.controller_param})" if a.controller_param else ""}; exits {codes}')
     for k in procs:
         print(f'  RSS {k}: {rss0[k] / 2**20:.1f} MiB after {warmup:.0f} s -> {rss1[k] / 2**20:.1f} MiB at the end '
               f'({(rss1[k] - rss0[k]) / 2**20:+.2f} MiB); CPU {100 * cpu[k]:.0f} % of a core')
@@ -120,6 +124,15 @@ def main() -> int:
           f'worst window {max(p99):.3f} ms, lowest rate {min(float(v["rate_hz_achieved"]) for v in windows):.0f} Hz, '
           f'stale events {stale}; most missed in one window {per_window[:5]}, windows with none '
           f'{sum(1 for n in per_window if n == 0)}')
+    sim_max = [(t, float(v.get('period_max_ms', 'nan'))) for t, v in sim if t - t0 > warmup / 2]
+    if sim_max:
+        worst = sorted((m for _, m in sim_max if math.isfinite(m)), reverse=True)[:5]
+        print(f'  sim_plant: longest tick gaps (ms, worst windows) {[round(m, 1) for m in worst]}, overruns '
+              f'{sim[-1][1].get("overruns")}')
+    for (t, v) in [(t, v) for t, v in ctl if t - t0 > warmup / 2 and v.get('stale_events_in_window', '0') != '0']:
+        near = [round(m, 1) for ts, m in sim_max if abs(ts - t) < 1.5]
+        print(f'  stale event at {t - t0:.1f} s: controller period max {v.get("period_max_ms")} ms, state age '
+              f'{v.get("state_age_ms")} ms, sim tick gaps nearby {near} ms')
     unsettled = 0
     for t, v in sim:
         if t - t0 < 10.0 or 'state' not in v:

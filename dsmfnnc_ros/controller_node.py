@@ -38,7 +38,8 @@ from .control.base import SIGNAL_NAMES
 from .control.estimators import scale_warning
 from .control.loop import ControlLoop, CORE_ERROR, FRESH_AGAIN, LoopConfig, NONFINITE_OUTPUT, NONFINITE_SIGNALS, STALE
 from .models import make_plant
-from .node_common import declare_from_schema, latched_qos, LoopStats, run, StartupError, validate_changes
+from .node_common import (declare_from_schema, drained_group, latched_qos, LoopStats, run, set_realtime_priority,
+                          StartupError, take_waiting, validate_changes)
 from .params import ALL_SPECS, CONTROLLER_PARAMS, CONTROLLER_SPECS, NODE_PARAMS, ParamError
 
 NODE_NAME = 'dsmfnnc_controller'
@@ -83,6 +84,8 @@ class ControllerNode(LifecycleNode):
         self.loop: ControlLoop | None = None
         self._cmd_pub = self._sig_pub = self._js_sub = self._act_sub = None
         self._timer = None
+        self._drained = drained_group()
+        self._states_at_tick = False                # joint states taken at the tick (steady clock) or on arrival
         self._deferred_tick_ns = None               # sim time of a tick waiting for its state (lockstep_state_wait_s)
         self._deferred_deadline_ns = 0
         self._active = False
@@ -105,6 +108,13 @@ class ControllerNode(LifecycleNode):
         self.create_service(Trigger, '~/load_weights', self._srv_load_weights)
         self.get_logger().info(f"law {values['law']} at {values['rate_hz']:g} Hz on {values['command_topic']}; "
                                f"autostart {values['autostart']}")
+        refused = set_realtime_priority(values['realtime_priority'])   # this thread spins the executor
+        self._scheduling = 'SCHED_FIFO {}'.format(values['realtime_priority']) if values['realtime_priority'] \
+            and not refused else 'normal'
+        if refused:
+            self.get_logger().warning(f'realtime_priority: {refused}; the loop runs with normal scheduling')
+        elif values['realtime_priority']:
+            self.get_logger().info(f'control loop thread at {self._scheduling}')
         if values['autostart'] and self.trigger_configure() == TransitionCallbackReturn.SUCCESS:
             self.trigger_activate()
 
@@ -147,8 +157,7 @@ class ControllerNode(LifecycleNode):
             self.loop = ControlLoop(ctrl, LoopConfig.from_values(merged), model.joints)
             self._cmd_pub = self.create_publisher(Float64MultiArray, merged['command_topic'], 10)
             self._sig_pub = self.create_publisher(Float64MultiArray, '~/signals', 10)
-            self._js_sub = self.create_subscription(JointState, '/joint_states', self._on_joint_state,
-                                                    qos_profile_sensor_data)
+            self._select_clock()
             if merged['actuator_enabled_topic']:
                 self._act_sub = self.create_subscription(Bool, merged['actuator_enabled_topic'],
                                                          self._on_actuator_state, latched_qos())
@@ -161,7 +170,6 @@ class ControllerNode(LifecycleNode):
         self._values = merged
         self._pending = {}
         self._make_diag_timer()                # diagnostics_period_s applies at (re)configure
-        self._select_clock()
         if applied:
             self.get_logger().info(f'configure applied pending parameters: {", ".join(applied)}')
         return self._transition_done('configure')
@@ -210,6 +218,7 @@ class ControllerNode(LifecycleNode):
             if ent is not None:
                 destroy(ent)
         self._js_sub = self._act_sub = self._cmd_pub = self._sig_pub = None
+        self._states_at_tick = False
         self.loop = None
 
     def on_exit(self, executor) -> None:
@@ -231,12 +240,22 @@ class ControllerNode(LifecycleNode):
         """
         Select the loop's clock: the node's ROS clock with use_sim_time, the steady clock otherwise.
 
-        A state received on the other clock cannot be aged on this one, so it is dropped on a change.
+        A state received on the other clock cannot be aged on this one, so it is dropped on a change.  The joint
+        state subscription goes with the clock: on the steady clock the tick takes the states that arrived since the
+        last one (no executor wake per 1 kHz message); on the ROS clock each is taken as it arrives (a lockstep tick
+        waits for the state of its time).
         """
         use_ros = bool(self.get_parameter('use_sim_time').value)
         if use_ros != self._clock_is_ros and self.loop is not None:
             self.loop.forget_state()
         self._clock_is_ros = use_ros
+        if self.loop is not None and (self._js_sub is None or self._states_at_tick == use_ros):
+            if self._js_sub is not None:
+                self.destroy_subscription(self._js_sub)
+            self._states_at_tick = not use_ros
+            self._js_sub = self.create_subscription(JointState, '/joint_states', self._on_joint_state,
+                                                    qos_profile_sensor_data,
+                                                    callback_group=self._drained if self._states_at_tick else None)
         if use_ros:
             ros_clock = self.get_clock()
             self._clock_ns = lambda: ros_clock.now().nanoseconds
@@ -268,17 +287,31 @@ class ControllerNode(LifecycleNode):
             self.get_logger().info('the drive applies the force: adaptation running')
 
     def _on_joint_state(self, msg: JointState) -> None:
+        """Take a joint state as it arrives (ROS clock): stamp and arrival on the ROS clock."""
         now = self._clock_ns()
         stamp = msg.header.stamp
-        stamp_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
-        if not self._clock_is_ros:
-            # the stamp's age on the ROS clock (system time without use_sim_time), carried over to the steady
-            # loop clock
-            stamp_ns = now - (time.time_ns() - stamp_ns)
-        why = self.loop.measure(msg.name, msg.position, msg.velocity, stamp_ns, now)
+        self._measure(msg, stamp.sec * 1_000_000_000 + stamp.nanosec, now)
         if self._deferred_tick_ns is not None and self.loop.state_stamp_ns >= self._deferred_tick_ns:
             self._run_deferred_tick()
+
+    def _take_joint_states(self, now: int) -> None:
+        """
+        Take at the tick (steady clock ``now``) the joint states that arrived since the last one, oldest first.
+
+        Each is aged on the system clock (its stamp and its middleware receive time) and carried over to the steady
+        clock, so staleness and the estimator see what they would have seen had it been taken on arrival.
+        """
+        wall = time.time_ns()
+        for msg, received_ns in take_waiting(self._js_sub):
+            stamp = msg.header.stamp
+            stamp_ns = now - (wall - (stamp.sec * 1_000_000_000 + stamp.nanosec))
+            arrival = now - max(0, wall - received_ns) if received_ns else now
+            self._measure(msg, stamp_ns, arrival)
+
+    def _measure(self, msg: JointState, stamp_ns: int, now: int) -> None:
+        why = self.loop.measure(msg.name, msg.position, msg.velocity, stamp_ns, now)
         if why:
+            stamp = msg.header.stamp
             hint = ''
             if why == 'implausible':
                 hint = f", limits {self._values['state_abs_limits']}"
@@ -290,6 +323,8 @@ class ControllerNode(LifecycleNode):
 
     def _on_tick(self) -> None:
         now = self._clock_ns()
+        if self._states_at_tick:
+            self._take_joint_states(now)
         if self._deferred_tick_ns is not None:        # the clock moved on while a tick waited: run that one first
             self._run_deferred_tick()
         wait_s = self._values['lockstep_state_wait_s']
@@ -459,7 +494,7 @@ class ControllerNode(LifecycleNode):
               ('period_max_ms', f'{w["period_max_ms"]:.3f}'),
               ('missed_periods', f'{w["missed_periods"]:.0f}'),
               ('compute_mean_us', f'{w["compute_mean_us"]:.1f}'), ('compute_max_us', f'{w["compute_max_us"]:.1f}'),
-              ('clock', 'ros' if self._clock_is_ros else 'steady')]
+              ('clock', 'ros' if self._clock_is_ros else 'steady'), ('loop_scheduling', self._scheduling)]
         if loop is not None:
             age = f'{(self._clock_ns() - loop.state_ref_ns) * 1e-6:.1f}' if loop.state is not None else 'none'
             kv += [('state_age_ms', age),

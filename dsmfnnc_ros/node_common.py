@@ -32,6 +32,45 @@ def latched_qos():
     return QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
+# -- subscriptions taken at the loop's tick ------------------------------------------------------------
+def drained_group():
+    """
+    Return a callback group whose subscriptions the executor never waits on nor runs.
+
+    Their messages are taken by the node itself with ``take_waiting`` (at its loop tick or on a drain timer): a
+    1 kHz topic in the executor's wait set costs one executor wake, and a few hundred microseconds of rclpy, per
+    message.
+    """
+    from rclpy.callback_groups import CallbackGroup
+
+    class DrainedGroup(CallbackGroup):
+        def can_execute(self, entity) -> bool:
+            return False
+
+        def beginning_execution(self, entity) -> bool:
+            return False
+
+        def ending_execution(self, entity) -> None:
+            pass
+
+    return DrainedGroup()
+
+
+def take_waiting(sub, raw: bool = False):
+    """
+    Yield ``(message, received_ns)`` for every message waiting in ``sub``'s history, oldest first.
+
+    ``received_ns``: the middleware's receive time (system clock, ns since the epoch), 0 where the rmw gives none.
+    """
+    handle, msg_type = sub.handle, sub.msg_type
+    while True:
+        with handle:
+            taken = handle.take_message(msg_type, raw)
+        if taken is None:
+            return
+        yield taken[0], taken[1].get('received_timestamp', 0) if isinstance(taken[1], dict) else 0
+
+
 # -- parameters ---------------------------------------------------------------------------------------
 def descriptor_text(spec: ParamSpec) -> str:
     """Return the human description of a parameter: text, unit, range and when a change applies."""
@@ -205,6 +244,25 @@ class LoopStats:
             'compute_mean_us': (sum(comp) / len(comp) * 1e-3) if comp else float('nan'),
             'compute_max_us': (max(comp) * 1e-3) if comp else float('nan'),
         }
+
+
+# -- scheduling -----------------------------------------------------------------------------------------
+def set_realtime_priority(priority: int) -> str:
+    """
+    Put the calling thread under SCHED_FIFO at ``priority`` (1..99; 0: leave the scheduling as it is).
+
+    As ros2_control's controller manager does for its update thread.  Only this thread (the executor's): the
+    middleware's threads, created before, keep theirs.  Returns '' or why it was not possible (no permission: root,
+    CAP_SYS_NICE or an ``rtprio`` limit in /etc/security/limits.conf is needed).
+    """
+    import os
+    if priority <= 0:
+        return ''
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (AttributeError, OSError) as exc:        # AttributeError: not Linux
+        return f'SCHED_FIFO priority {priority} not set ({getattr(exc, "strerror", None) or exc})'
+    return ''
 
 
 # -- process main -------------------------------------------------------------------------------------

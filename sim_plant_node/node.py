@@ -35,7 +35,8 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from dsmfnnc_ros.models import make_plant
 from dsmfnnc_ros.models.disturbance import parse_disturbance
 from dsmfnnc_ros.models.sensor import RigSensor, SensorModel
-from dsmfnnc_ros.node_common import declare_from_schema, LoopStats, run, StartupError, validate_changes
+from dsmfnnc_ros.node_common import (declare_from_schema, drained_group, LoopStats, run, StartupError, take_waiting,
+                                     validate_changes)
 from dsmfnnc_ros.params.sim_plant import plant_overrides, PLANT_PARAM_PREFIX, plant_param_specs, SIM_PARAMS, SIM_SPECS
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
@@ -95,9 +96,11 @@ class SimPlantNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._pub = self.create_publisher(JointState, '/joint_states', 10)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        # lockstep: a lost command would stall the run, so commands are taken reliably (the controller offers it)
-        self.create_subscription(Float64MultiArray, values['command_topic'], self._on_command,
-                                 QoSProfile(depth=10) if self._lockstep else qos_profile_sensor_data)
+        # lockstep: a lost command would stall the run, so commands are taken reliably (the controller offers it),
+        # each as it arrives (it drives the step); real time: the tick takes those that arrived since the last one
+        self._cmd_sub = self.create_subscription(Float64MultiArray, values['command_topic'], self._on_command,
+                                                 QoSProfile(depth=10) if self._lockstep else qos_profile_sensor_data,
+                                                 callback_group=None if self._lockstep else drained_group())
         self.create_service(Trigger, '~/reset', self._srv_reset)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         if self._lockstep:
@@ -145,6 +148,9 @@ class SimPlantNode(Node):
     def _on_tick(self) -> None:
         now = time.monotonic_ns()
         self._stats.tick(now)
+        wall = time.time_ns()
+        for msg, received_ns in take_waiting(self._cmd_sub):
+            self._take_command(msg, now - max(0, wall - received_ns) if received_ns else now)
         if self._diverged:
             return
         if self._holding:
@@ -287,6 +293,11 @@ class SimPlantNode(Node):
             self._lockstep_publish()
 
     def _on_command(self, msg: Float64MultiArray) -> None:
+        """Lockstep: a command as it arrives."""
+        self._take_command(msg, time.monotonic_ns())
+
+    def _take_command(self, msg: Float64MultiArray, rx_ns: int) -> None:
+        """Take a force command received at ``rx_ns`` (steady clock)."""
         data = msg.data
         if len(data) != 1:
             self._counters['rejected_malformed'] += 1
@@ -296,7 +307,7 @@ class SimPlantNode(Node):
             self._counters['rejected_nonfinite'] += 1
             return
         self._u = u
-        self._u_rx_ns = time.monotonic_ns()
+        self._u_rx_ns = rx_ns
         self._counters['commands_received'] += 1
         if self._lockstep:
             if self._ls['waiting'] and not self._diverged and not self.done:
@@ -382,6 +393,7 @@ class SimPlantNode(Node):
             st.level, st.message = DiagnosticStatus.OK, 'simulating'
         kv = [('plant', self._values['plant']), ('sim_time_s', f'{self._t:.3f}'),
               ('tick_rate_hz', f'{w["rate_hz"]:.1f}'), ('period_error_p99_ms', f'{w["period_error_p99_ms"]:.3f}'),
+              ('period_max_ms', f'{w["period_max_ms"]:.3f}'),
               ('physics_mean_us', f'{w["compute_mean_us"]:.1f}'),
               ('force_applied_n', f'{self._u if not self._cmd_stale else 0.0:.4f}'),
               ('state', ' '.join(f'{v:.5f}' for v in self._x))]

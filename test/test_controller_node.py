@@ -7,6 +7,7 @@ the parameter services, lifecycle, services, signals topic and every safety reac
 from __future__ import annotations
 
 import math
+import os
 import signal
 import threading
 import time
@@ -248,6 +249,73 @@ def test_stale_state_zero_within_timeout_and_error(launch, probe):
         assert all(v == 0.0 for _t, v in after), after[:5]
         wait_until(lambda: (st := latest_diag(diags, NODE)) is not None and st.level == DiagnosticStatus.OK
                    and diags.snapshot()[-1][0] > t_back + 1.1, 6, what='diagnostics OK again')
+    finally:
+        feeder.stop()
+
+
+def _can_use_fifo() -> bool:
+    """Whether this process may put a thread under SCHED_FIFO (root, CAP_SYS_NICE or an rtprio limit)."""
+    result = []
+
+    def attempt():
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+            result.append(True)
+        except (AttributeError, OSError):
+            result.append(False)
+    t = threading.Thread(target=attempt)       # a thread of its own: ours keeps its scheduling
+    t.start()
+    t.join()
+    return result[0]
+
+
+def _without_sys_nice():
+    """preexec_fn: the node without CAP_SYS_NICE (dropped from the bounding set, so root's exec lacks it) nor rtprio."""
+    import ctypes
+    import resource
+    pr_capbset_drop, cap_sys_nice = 24, 23
+    if ctypes.CDLL(None, use_errno=True).prctl(pr_capbset_drop, cap_sys_nice, 0, 0, 0) != 0:
+        raise OSError(ctypes.get_errno(), 'prctl(PR_CAPBSET_DROP, CAP_SYS_NICE)')
+    resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0))
+
+
+@pytest.mark.timeout(90)
+def test_the_loop_thread_runs_under_sched_fifo_or_says_why_not(launch, probe):
+    """
+    ``realtime_priority`` (default 50): the executor's thread under SCHED_FIFO, the middleware's threads not.
+
+    Without the right to it the node warns, says ``normal`` in its diagnostics and controls all the same.
+    """
+    proc, cmds, diags, feeder = start_controller(launch, probe)
+    try:
+        st = wait_until(lambda: latest_diag(diags, NODE), 10, what='diagnostics')
+        fifo = _can_use_fifo()
+        main_policy = os.sched_getscheduler(proc.proc.pid)         # the main thread: tid == pid
+        others = [int(t) for t in os.listdir(f'/proc/{proc.proc.pid}/task') if int(t) != proc.proc.pid]
+        if fifo:
+            assert main_policy == os.SCHED_FIFO
+            assert os.sched_getparam(proc.proc.pid).sched_priority == 50
+            assert others and all(os.sched_getscheduler(t) == os.SCHED_OTHER for t in others)
+            assert diag_values(st)['loop_scheduling'] == 'SCHED_FIFO 50'
+        else:
+            assert main_policy == os.SCHED_OTHER
+            assert 'realtime_priority: SCHED_FIFO priority 50 not set' in proc.output()
+            assert diag_values(st)['loop_scheduling'] == 'normal'
+    finally:
+        feeder.stop()
+    if os.geteuid() != 0:
+        return
+    # as root, also the refusal: the same node without the right to SCHED_FIFO
+    cmds2 = probe.record(CMD, Float64MultiArray, with_info=True)
+    nobody = launch('controller', params_file=CONFIG / 'controller.yaml', preexec_fn=_without_sys_nice)
+    wait_until(lambda: 'realtime_priority' in nobody.output() or not nobody.alive(), 30, what='the warning')
+    assert nobody.alive(), nobody.output()
+    assert 'realtime_priority: SCHED_FIFO priority 50 not set (Operation not permitted); the loop runs with ' \
+           'normal scheduling' in nobody.output()
+    assert os.sched_getscheduler(nobody.proc.pid) == os.SCHED_OTHER
+    feeder = Feeder(probe, 500.0, TILTED)
+    try:
+        wait_until(lambda: any(f != 0.0 for _t, f, _n in forces(cmds2)), 30, what='commands from the unprivileged node')
     finally:
         feeder.stop()
 

@@ -176,6 +176,9 @@ NODE_PARAMS: tuple[ParamSpec, ...] = (
        'clock) for a joint state stamped t or later before it runs, so that it steps on the state of its own time '
        "(sim_plant's lockstep publishes it right after its /clock); 0 = tick at once", 's', min=0.0, max=10.0,
        group='node'),
+    ParamSpec('realtime_priority', 'int', 50, 'SCHED_FIFO priority of the thread that runs the control loop, as '
+              "ros2_control's thread_priority (needs root, CAP_SYS_NICE or an rtprio limit; if refused: a warning "
+              'and normal scheduling); 0 = normal scheduling', min=0, max=99, apply='restart', group='node'),
 )
 NODE_SPECS: dict[str, ParamSpec] = specs_by_name(NODE_PARAMS)
 #: everything the node declares

@@ -24,12 +24,11 @@ import importlib
 import sys
 import time
 
-from dsmfnnc_ros.node_common import run, StartupError
+from dsmfnnc_ros.node_common import drained_group, run, StartupError, take_waiting
 from dsmfnnc_ros.params.controller import ALL_SPECS
 from dsmfnnc_ros.record.bag import BagError, BagWriter, DEFAULT_CHUNK_PERIOD_S, qos_from_rmw
 from rcl_interfaces.msg import Parameter, ParameterEvent
 from rcl_interfaces.srv import GetParameters, ListParameters
-from rclpy.callback_groups import CallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -55,19 +54,6 @@ PARAMETERS_TYPE = 'rcl_interfaces/msg/ParameterEvent'
 DISCOVERY_PERIOD_S = 0.1
 #: period of draining the subscriptions (wall-clock mode), s; their history (depth 1000) holds far more than that
 DRAIN_PERIOD_S = 0.02
-
-
-class DrainedGroup(CallbackGroup):
-    """Subscriptions the executor never waits on or runs: the recorder takes their messages itself."""
-
-    def can_execute(self, entity) -> bool:
-        return False
-
-    def beginning_execution(self, entity) -> bool:
-        return False
-
-    def ending_execution(self, entity) -> None:
-        pass
 
 
 def message_class(msgtype: str):
@@ -104,7 +90,7 @@ class RecorderNode(Node):
         self._t0 = time.monotonic()
         self._param_nodes = {n if n.startswith('/') else '/' + n: None for n in params_of}
         self._pending: dict[str, object] = {}
-        self._drained = DrainedGroup()
+        self._drained = drained_group()
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(DISCOVERY_PERIOD_S, self._discover, clock=steady)
         self.create_timer(chunk_period_s, self._flush, clock=steady)
@@ -171,19 +157,17 @@ class RecorderNode(Node):
             return
         try:
             for topic, sub in list(self._subs.items()):
-                with sub.handle:
-                    taken = sub.handle.take_message(sub.msg_type, True)
-                if taken is None:
-                    continue
-                if topic not in self.bag.counts:     # the first message of a topic subscribed before its publisher
-                    self._adapt(topic)
+                if topic not in self.bag.counts:   # subscribed before its publisher: adapt at its first message
+                    first = next(take_waiting(sub, raw=True), None)
+                    if first is None:
+                        continue
+                    self._adapt(topic)             # may replace the subscription
                     if topic not in self.bag.counts:
                         self.bag.add_topic(topic, self._types[topic])
+                    self.bag.write(topic, first[1], first[0])
                     sub = self._subs[topic]
-                while taken is not None:
-                    self.bag.write(topic, taken[1]['received_timestamp'], taken[0])
-                    with sub.handle:
-                        taken = sub.handle.take_message(sub.msg_type, True)
+                for raw, received_ns in take_waiting(sub, raw=True):
+                    self.bag.write(topic, received_ns, raw)
         except BagError as exc:
             self._fail(str(exc))
 
