@@ -89,6 +89,7 @@ class ControllerNode(LifecycleNode):
         self._deferred_tick_ns = None               # sim time of a tick waiting for its state (lockstep_state_wait_s)
         self._deferred_deadline_ns = 0
         self._active = False
+        self._scheduling = 'normal'                 # of the executor's thread: 'normal' or 'SCHED_FIFO <priority>'
         self._clock_ns = _steady_ns                 # loop clock: steady, or the ROS clock with use_sim_time
         self._clock_is_ros = False
         self._published = dict.fromkeys(('commands_published', 'zero_commands_published'), 0)
@@ -108,13 +109,6 @@ class ControllerNode(LifecycleNode):
         self.create_service(Trigger, '~/load_weights', self._srv_load_weights)
         self.get_logger().info(f"law {values['law']} at {values['rate_hz']:g} Hz on {values['command_topic']}; "
                                f"autostart {values['autostart']}")
-        refused = set_realtime_priority(values['realtime_priority'])   # this thread spins the executor
-        self._scheduling = 'SCHED_FIFO {}'.format(values['realtime_priority']) if values['realtime_priority'] \
-            and not refused else 'normal'
-        if refused:
-            self.get_logger().warning(f'realtime_priority: {refused}; the loop runs with normal scheduling')
-        elif values['realtime_priority']:
-            self.get_logger().info(f'control loop thread at {self._scheduling}')
         if values['autostart'] and self.trigger_configure() == TransitionCallbackReturn.SUCCESS:
             self.trigger_activate()
 
@@ -170,9 +164,20 @@ class ControllerNode(LifecycleNode):
         self._values = merged
         self._pending = {}
         self._make_diag_timer()                # diagnostics_period_s applies at (re)configure
+        self._set_scheduling(merged['realtime_priority'])
         if applied:
             self.get_logger().info(f'configure applied pending parameters: {", ".join(applied)}')
         return self._transition_done('configure')
+
+    def _set_scheduling(self, priority: int) -> None:
+        """realtime_priority, at configure: the transition runs on the thread that spins the executor."""
+        refused = set_realtime_priority(priority)
+        scheduling = f'SCHED_FIFO {priority}' if priority and not refused else 'normal'
+        if refused:
+            self.get_logger().warning(f'realtime_priority: {refused}; the loop runs with normal scheduling')
+        elif scheduling != self._scheduling:
+            self.get_logger().info(f'control loop thread: {scheduling} scheduling')
+        self._scheduling = scheduling
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._active = True

@@ -249,16 +249,18 @@ class LoopStats:
 # -- scheduling -----------------------------------------------------------------------------------------
 def set_realtime_priority(priority: int) -> str:
     """
-    Put the calling thread under SCHED_FIFO at ``priority`` (1..99; 0: leave the scheduling as it is).
+    Put the calling thread under SCHED_FIFO at ``priority`` (1..99; 0: back to normal scheduling, SCHED_OTHER).
 
     As ros2_control's controller manager does for its update thread.  Only this thread (the executor's): the
     middleware's threads, created before, keep theirs.  Returns '' or why it was not possible (no permission: root,
     CAP_SYS_NICE or an ``rtprio`` limit in /etc/security/limits.conf is needed).
     """
     import os
-    if priority <= 0:
-        return ''
     try:
+        if priority <= 0:
+            if os.sched_getscheduler(0) != os.SCHED_OTHER:
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            return ''
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     except (AttributeError, OSError) as exc:        # AttributeError: not Linux
         return f'SCHED_FIFO priority {priority} not set ({getattr(exc, "strerror", None) or exc})'

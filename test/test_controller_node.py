@@ -284,6 +284,8 @@ def test_the_loop_thread_runs_under_sched_fifo_or_says_why_not(launch, probe):
     """
     ``realtime_priority`` (default 50): the executor's thread under SCHED_FIFO, the middleware's threads not.
 
+    0 at a reconfigure: normal scheduling again.
+
     Without the right to it the node warns, says ``normal`` in its diagnostics and controls all the same.
     """
     proc, cmds, diags, feeder = start_controller(launch, probe)
@@ -297,6 +299,12 @@ def test_the_loop_thread_runs_under_sched_fifo_or_says_why_not(launch, probe):
             assert os.sched_getparam(proc.proc.pid).sched_priority == 50
             assert others and all(os.sched_getscheduler(t) == os.SCHED_OTHER for t in others)
             assert diag_values(st)['loop_scheduling'] == 'SCHED_FIFO 50'
+            # 0 at the next configure: back to normal scheduling
+            assert probe.set_params(NODE, {'realtime_priority': 0})[0].successful
+            for tid in (Transition.TRANSITION_DEACTIVATE, Transition.TRANSITION_CLEANUP,
+                        Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
+                assert probe.change_state(NODE, tid), tid
+            assert os.sched_getscheduler(proc.proc.pid) == os.SCHED_OTHER
         else:
             assert main_policy == os.SCHED_OTHER
             assert 'realtime_priority: SCHED_FIFO priority 50 not set' in proc.output()

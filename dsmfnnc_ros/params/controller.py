@@ -178,7 +178,7 @@ NODE_PARAMS: tuple[ParamSpec, ...] = (
        group='node'),
     ParamSpec('realtime_priority', 'int', 50, 'SCHED_FIFO priority of the thread that runs the control loop, as '
               "ros2_control's thread_priority (needs root, CAP_SYS_NICE or an rtprio limit; if refused: a warning "
-              'and normal scheduling); 0 = normal scheduling', min=0, max=99, apply='restart', group='node'),
+              'and normal scheduling); 0 = normal scheduling', min=0, max=99, apply='reconfigure', group='node'),
 )
 NODE_SPECS: dict[str, ParamSpec] = specs_by_name(NODE_PARAMS)
 #: everything the node declares
