@@ -73,6 +73,7 @@ setup(
             'dsmfnnc-experiment = dsmfnnc_ros.experiments.cli:main',
             'dsmfnnc-record = dsmfnnc_ros.record.recorder_node:main',
             'dsmfnnc-report = dsmfnnc_ros.record.report:main',
+            'dsmfnnc-identify = dsmfnnc_ros.experiments.identify:main',
         ],
     },
 )

@@ -22,6 +22,12 @@ dsmfnnc_controller:
     estimator_actuation_delay_s: 0.0  # s
     estimator_disturbance_psd: [0.0, 0.0]  # (m/s^3)^2 s, (rad/s^3)^2 s
     levant_accel_bound: [50.0, 200.0]  # m/s^2, rad/s^2
+    # -- excitation
+    excitation_signal: 'multisine'
+    excitation_amplitude_n: 1.0  # N
+    excitation_band_hz: [0.2, 3.0]  # Hz
+    excitation_duration_s: 30.0  # s
+    excitation_seed: 0
     # -- wiring
     cart_joint: 'cart_joint'
     wedge_joint: 'wedge_joint'

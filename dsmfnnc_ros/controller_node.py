@@ -65,6 +65,7 @@ def build_core(values):
     """
     gains = {k: v for k, v in values.items() if k in CONTROLLER_SPECS}
     model = make_plant(gains['model_plant'])
+    LoopConfig.from_values(values).check()
     return build_controller(gains, model=model), model
 
 
@@ -107,6 +108,8 @@ class ControllerNode(LifecycleNode):
         self.create_service(Trigger, '~/reset_adaptation', self._srv_reset_adaptation)
         self.create_service(Trigger, '~/save_weights', self._srv_save_weights)
         self.create_service(Trigger, '~/load_weights', self._srv_load_weights)
+        self.create_service(Trigger, '~/start_excitation', self._srv_start_excitation)
+        self.create_service(Trigger, '~/stop_excitation', self._srv_stop_excitation)
         self.get_logger().info(f"law {values['law']} at {values['rate_hz']:g} Hz on {values['command_topic']}; "
                                f"autostart {values['autostart']}")
         if values['autostart'] and self.trigger_configure() == TransitionCallbackReturn.SUCCESS:
@@ -210,6 +213,8 @@ class ControllerNode(LifecycleNode):
 
     def _stop_loop(self) -> None:
         self._deferred_tick_ns = None               # a tick waiting for its state is not run any more
+        if self.loop is not None and self.loop.stop_excitation('the control loop stopped'):
+            self.get_logger().info(f'excitation {self.loop.excitation_last}')
         if self._timer is not None:
             self.destroy_timer(self._timer)
             self._timer = None
@@ -359,6 +364,8 @@ class ControllerNode(LifecycleNode):
             self._sig_pub.publish(self._sig_msg)
         if out.event:
             self._log_event(out.event, out.detail)
+        if out.excitation_stopped:
+            self.get_logger().info(f'excitation {self.loop.excitation_last}')
 
     def _log_event(self, event: str, detail: str) -> None:
         """One call site per event kind: rclpy throttles per call site, and refuses a severity change at one."""
@@ -399,6 +406,7 @@ class ControllerNode(LifecycleNode):
             config = estimator = None
             if self.loop is not None:
                 config = LoopConfig.from_values({**self._values, **now})
+                config.check()
                 estimator = self.loop.prepare_estimator(config)      # refused here, not after accepting
             if gains and self.loop is not None:
                 self.loop.controller.set_gains(gains)
@@ -451,6 +459,28 @@ class ControllerNode(LifecycleNode):
                 response.success, response.message = True, f'{done} FNN weights {direction} {path}'
             except Exception as exc:  # noqa: BLE001 - reported to the caller, controller unchanged
                 response.success, response.message = False, f'{op} {path} failed: {exc}'
+        self.get_logger().info(response.message)
+        return response
+
+    def _srv_start_excitation(self, request, response):
+        """Add the identification excitation (``excitation_*``) to the force, for dsmfnnc-identify."""
+        if self.loop is None or not self._active:
+            response.success, response.message = False, f'not controlling ({self.lifecycle_state})'
+        else:
+            refused = self.loop.start_excitation(self._clock_ns())
+            response.success = not refused
+            response.message = (f'excitation refused: {refused}' if refused
+                                else f'excitation {self.loop.excitation_last}')
+        if response.success:                   # one call site per severity (rclpy refuses a change at one)
+            self.get_logger().info(response.message)
+        else:
+            self.get_logger().warning(response.message)
+        return response
+
+    def _srv_stop_excitation(self, request, response):
+        stopped = self.loop is not None and self.loop.stop_excitation('stopped by ~/stop_excitation')
+        response.success = True
+        response.message = 'excitation stopped' if stopped else 'no excitation was running'
         self.get_logger().info(response.message)
         return response
 
@@ -509,6 +539,7 @@ class ControllerNode(LifecycleNode):
                    ('stale_events_in_window', str(stale_events)),
                    ('last_stale_reaction_ms', f'{loop.last_stale_reaction_ms:.2f}')]
             kv += [(k, str(v)) for k, v in loop.counters.items()]
+            kv.append(('excitation', loop.excitation_last))
             kv.append(('state_estimator', self._values['state_estimator']))
             kv += [(f'estimator_{k}', f'{v:.4g}') for k, v in est_summary.items()]
         kv += [(k, str(v)) for k, v in self._published.items()]

@@ -226,3 +226,79 @@ def test_forget_state_after_a_clock_change():
     loop.measure_state(NEAR, 0, 0)
     loop.forget_state()
     assert loop.state is None and loop.tick(2 * MS).force_n == 0.0 and loop.counters['stale_events'] == 0
+
+
+# -- identification excitation ------------------------------------------------------------------------
+def _excited_pair(**cfg):
+    """Two loops, one excited from t = 0, fed the same state: their force difference is the excitation."""
+    loops = [make_loop(law='lqr', **cfg), make_loop(law='lqr', **cfg)]
+    for loop in loops:
+        loop.measure(*js(NEAR), 0, 0)
+    return loops
+
+
+def test_excitation_adds_a_bounded_known_signal_and_stops_after_its_duration():
+    plain, excited = _excited_pair(excitation_amplitude_n=0.5, excitation_duration_s=2.0)
+    assert excited.start_excitation(0) == ''
+    diffs = []
+    for k in range(1500):                       # 3 s at 500 Hz, the state kept fresh
+        t = k * 2 * MS
+        for loop in (plain, excited):
+            loop.measure(*js(NEAR), t, t)
+        u0, u1 = plain.tick(t).force_n, excited.tick(t).force_n
+        diffs.append(u1 - u0)
+        assert abs(u1) <= excited.config.force_limit_n
+        if k == 1000:
+            assert excited.out.excitation_stopped == 'excitation_duration_s 2 s done'
+    d = np.array(diffs)
+    assert 0.45 < np.abs(d[:1000]).max() <= 0.5 + 1e-12          # peak = amplitude
+    assert np.all(d[1000:] == 0.0)                                 # stopped after 2 s
+    assert excited.excitation_last == 'stopped: excitation_duration_s 2 s done'
+    spectrum = np.abs(np.fft.rfft(d[:1000]))
+    f = np.fft.rfftfreq(1000, 0.002)
+    assert spectrum[f > 6.0].max() < 0.05 * spectrum.max()         # inside its 0.2-3 Hz band
+
+
+@pytest.mark.parametrize('fault,why', [('stale', 'joint state stale'),
+                                       ('drive_off', 'the drive does not apply the force')])
+def test_excitation_stops_at_a_fault_and_needs_a_new_request(fault, why):
+    _, loop = _excited_pair(excitation_amplitude_n=0.5)
+    assert loop.start_excitation(0) == ''
+    loop.tick(0)
+    if fault == 'stale':
+        loop.tick(100 * MS)                     # no state for 100 ms > state_timeout_s
+    else:
+        loop.set_actuator_enabled(False)
+        loop.measure(*js(NEAR), 2 * MS, 2 * MS)
+        loop.tick(2 * MS)
+    assert loop.excitation is None and loop.excitation_last == f'stopped: {why}'
+    loop.set_actuator_enabled(True)
+    loop.measure(*js(NEAR), 200 * MS, 200 * MS)
+    loop.tick(200 * MS)
+    assert loop.excitation is None             # not back by itself
+
+
+def test_excitation_refused_without_fresh_state_or_with_zero_amplitude_and_bad_bands_refused():
+    loop = make_loop()
+    assert loop.start_excitation(0) == 'no fresh joint state'
+    loop.measure(*js(NEAR), 0, 0)
+    loop.set_actuator_enabled(False)
+    assert loop.start_excitation(0) == 'the drive does not apply the force'
+    zero = make_loop(excitation_amplitude_n=0.0)
+    zero.measure(*js(NEAR), 0, 0)
+    assert zero.start_excitation(0) == 'excitation_amplitude_n is 0'
+    for band in ((3.0, 1.0), (0.0, 1.0), (1.0, 500.0), (0.01, 0.05)):
+        with pytest.raises(ValueError, match='excitation_band_hz'):
+            LoopConfig(excitation_band_hz=band).check()
+
+
+def test_prbs_excitation_is_plus_minus_its_amplitude():
+    plain, excited = _excited_pair(excitation_signal='prbs', excitation_amplitude_n=0.3)
+    assert excited.start_excitation(0) == ''
+    d = set()
+    for k in range(500):
+        t = k * 2 * MS
+        for loop in (plain, excited):
+            loop.measure(*js(NEAR), t, t)
+        d.add(round(excited.tick(t).force_n - plain.tick(t).force_n, 12))
+    assert d == {0.3, -0.3}

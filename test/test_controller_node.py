@@ -329,6 +329,41 @@ def test_the_loop_thread_runs_under_sched_fifo_or_says_why_not(launch, probe):
 
 
 @pytest.mark.timeout(90)
+def test_identification_excitation_on_request_bounded_and_stopped_by_a_fault(launch, probe):
+    """~/start_excitation adds the excitation to the force (lqr on a constant state: a constant force without it)."""
+    proc, cmds, diags, feeder = start_controller(launch, probe, feeder_state=NEAR, law='lqr',
+                                                 excitation_amplitude_n=0.5, excitation_signal='prbs')
+    try:
+        time.sleep(0.3)
+        base = [f for _t, f, _n in forces(cmds, time.monotonic() - 0.2)]
+        assert max(base) - min(base) < 1e-9, 'lqr on a constant state gives a constant force'
+        r = probe.call(Trigger, f'/{NODE}/start_excitation')
+        assert r.success and r.message.startswith('excitation running: prbs 0.5 N'), r.message
+        t_on = time.monotonic()
+        time.sleep(1.0)
+        excited = [f for _t, f, _n in forces(cmds, t_on + 0.05)]
+        assert {round(f - base[-1], 9) for f in excited} == {0.5, -0.5}, sorted(set(excited))[:5]
+        assert all(abs(f) <= 10.0 for f in excited)
+        feeder.stop()                               # a fault: the joint state goes stale
+        wait_until(lambda: (st := latest_diag(diags, NODE)) is not None
+                   and diag_values(st).get('excitation') == 'stopped: joint state stale', 5,
+                   what='excitation stopped in diagnostics')
+        feeder = Feeder(probe, 500.0, NEAR)
+        t_back = time.monotonic()
+        wait_until(lambda: len(forces(cmds, t_back + 0.3)) > 50, 5, what='commands again')
+        after = [f for _t, f, _n in forces(cmds, t_back + 0.3)]
+        assert max(after) - min(after) < 1e-9, 'the excitation does not come back by itself'
+        assert 'excitation stopped: joint state stale' in proc.output()
+    finally:
+        feeder.stop()
+    r = probe.call(Trigger, f'/{NODE}/stop_excitation')
+    assert r.success and r.message == 'no excitation was running'
+    assert probe.change_state(NODE, Transition.TRANSITION_DEACTIVATE)
+    r = probe.call(Trigger, f'/{NODE}/start_excitation')
+    assert not r.success and r.message == 'not controlling (inactive)'
+
+
+@pytest.mark.timeout(90)
 def test_bad_joint_states_rejected_counted_never_published(launch, probe):
     proc, cmds, diags, feeder = start_controller(launch, probe, feeder_state=NEAR)
     try:

@@ -153,8 +153,10 @@ def test_dsmfnnc_ros_never_imports_sim_plant_node():
             assert not any(n.startswith('sim_plant_node') for n in names), f'{path}:{node.lineno} imports {names}'
 
 
-#: our modules imported where they are used, on purpose: matplotlib only when a plot is asked for
-LAZY = {('experiments/cli.py', 'plots'), ('experiments/cli.py', 'reproduce')}
+#: our modules imported where they are used, on purpose: matplotlib only when a plot is asked for, mcap and the
+#: report's reader (matplotlib) only when dsmfnnc-identify reads a bag
+LAZY = {('experiments/cli.py', 'plots'), ('experiments/cli.py', 'reproduce'), ('experiments/identify.py', 'record.bag'),
+        ('experiments/identify.py', 'record.report')}
 
 
 def test_no_package_import_inside_a_function():

@@ -31,6 +31,8 @@ from typing import Any, Mapping, Sequence
 
 from .base import Controller
 from .estimators import build_estimator, StateEstimator
+from .excitation import Excitation
+from ..params import ParamError
 
 #: counters of the loop (all monotonic)
 COUNTERS = ('rejected_nonfinite', 'rejected_missing_joint', 'rejected_malformed', 'rejected_implausible',
@@ -71,12 +73,29 @@ class LoopConfig:
     estimator_actuation_delay_s: float = 0.0
     estimator_disturbance_psd: Sequence[float] = (0.0, 0.0)
     levant_accel_bound: Sequence[float] = (50.0, 200.0)
+    # identification excitation (excitation.py), added while started (start_excitation)
+    excitation_signal: str = 'multisine'
+    excitation_amplitude_n: float = 1.0
+    excitation_band_hz: Sequence[float] = (0.2, 3.0)
+    excitation_duration_s: float = 30.0
+    excitation_seed: int = 0
 
     @classmethod
     def from_values(cls, values: Mapping[str, Any], **overrides: Any) -> 'LoopConfig':
         """From a parameter dict (extra names are ignored, missing ones take the defaults above)."""
         names = {f.name for f in fields(cls)}
         return cls(**{**{k: v for k, v in values.items() if k in names}, **overrides})
+
+    def check(self) -> None:
+        """Raise ParamError for a combination the loop cannot run (the excitation's band and signal)."""
+        try:
+            self.make_excitation()
+        except ValueError as exc:
+            raise ParamError('excitation_band_hz', str(exc)) from None
+
+    def make_excitation(self) -> Excitation:
+        return Excitation(self.excitation_signal, self.excitation_amplitude_n, self.excitation_band_hz,
+                          seed=self.excitation_seed)
 
     @property
     def period_ns(self) -> float:
@@ -135,10 +154,11 @@ class JointStateReader:
 class TickOutput:
     """What one tick hands to the publisher (one object, reused: no allocation per tick)."""
 
-    __slots__ = ('force_n', 'signals_due', 'event', 'detail')
+    __slots__ = ('force_n', 'signals_due', 'event', 'detail', 'excitation_stopped')
 
     def __init__(self):
         self.force_n = 0.0
+        self.excitation_stopped = ''  # the excitation ended at this tick: why
         self.signals_due = False     # publish controller.signals now (finite, every signals_every_n steps)
         self.event = ''              # one of the event names above, or ''
         self.detail = ''             # text for the log line of the event
@@ -166,6 +186,9 @@ class ControlLoop:
         self._last_step_ns: float | None = None
         self._window_errors = 0
         self._window_stale = 0
+        self.excitation: Excitation | None = None    # running
+        self._excitation_t0_ns = 0.0
+        self.excitation_last = 'never started'     # what the last one did
 
     def configure(self, config: LoopConfig, estimator: StateEstimator | None = None) -> None:
         """
@@ -266,6 +289,41 @@ class ControlLoop:
         self.controller.adaptation_hold = not enabled
         return change
 
+    # -- identification excitation ------------------------------------------------------------------
+    def start_excitation(self, now_ns: float) -> str:
+        """
+        Start adding the configured excitation to the force (``excitation_*``); '' or why it was refused.
+
+        Refused while the state is stale or missing, while the drive reports it does not apply the force, or for a
+        zero amplitude.  It stops by itself after ``excitation_duration_s`` and at any fault (stale state, a failed
+        or non-finite step, the drive off); a stopped one is started again only by another request.
+        """
+        cfg = self.config
+        if self.state is None or self.stale:
+            return 'no fresh joint state'
+        if self.actuator_enabled is False:
+            return 'the drive does not apply the force'
+        if cfg.excitation_amplitude_n <= 0.0:
+            return 'excitation_amplitude_n is 0'
+        try:
+            self.excitation = cfg.make_excitation()
+        except ValueError as exc:
+            return str(exc)
+        self._excitation_t0_ns = now_ns
+        self.excitation_last = (f'running: {cfg.excitation_signal} {cfg.excitation_amplitude_n:g} N, '
+                                f'{cfg.excitation_band_hz[0]:g}-{cfg.excitation_band_hz[1]:g} Hz, '
+                                f'{cfg.excitation_duration_s:g} s')
+        return ''
+
+    def stop_excitation(self, why: str) -> bool:
+        """Stop the excitation (True if one was running); ``why`` is kept in ``excitation_last``."""
+        if self.excitation is None:
+            return False
+        self.excitation = None
+        self.excitation_last = f'stopped: {why}'
+        self.out.excitation_stopped = why
+        return True
+
     # -- the tick ----------------------------------------------------------------------------------
     def resume(self) -> None:
         """After a gap in the loop (inactive, stale): no dt and no derivative across it."""
@@ -282,7 +340,7 @@ class ControlLoop:
     def tick(self, now_ns: float) -> TickOutput:
         out = self.out
         out.signals_due = False
-        out.event = out.detail = ''
+        out.event = out.detail = out.excitation_stopped = ''
         cfg = self.config
         period_ns = cfg.period_ns
         timeout = cfg.state_timeout_s
@@ -302,6 +360,7 @@ class ControlLoop:
                 out.event = STALE
                 out.detail = (f'joint state older than state_timeout_s={timeout:g} s: 0 N '
                               f'({self.last_stale_reaction_ms:.1f} ms after the last state)')
+            self.stop_excitation('joint state stale')
             return out
         if self.stale:
             self.stale = False
@@ -326,7 +385,16 @@ class ControlLoop:
             self._window_errors += 1
             out.event, out.detail = NONFINITE_OUTPUT, 'non-finite force from the control law: 0 N'
             u = 0.0
-        elif u > lim or u < -lim:                  # belt and braces; the law saturates already
+        if self.excitation is not None:
+            if out.event in (CORE_ERROR, NONFINITE_OUTPUT):
+                self.stop_excitation('the control step failed')
+            elif self.actuator_enabled is False:
+                self.stop_excitation('the drive does not apply the force')
+            elif now_ns - self._excitation_t0_ns >= cfg.excitation_duration_s * 1e9:
+                self.stop_excitation(f'excitation_duration_s {cfg.excitation_duration_s:g} s done')
+            else:
+                u += self.excitation.value((now_ns - self._excitation_t0_ns) * 1e-9)
+        if u > lim or u < -lim:                  # belt and braces; the law saturates already
             u = lim if u > 0 else -lim
         out.force_n = u
         if self.estimator is not None:

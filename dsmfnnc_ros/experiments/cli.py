@@ -66,6 +66,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--noise', default=None, metavar='S1,S2,S3,S4', help='sensor noise std per state')
     ap.add_argument('--quantum', default=None, metavar='Q1,Q2,Q3,Q4', help='sensor quantum per state')
     ap.add_argument('--delay', action='store_true', help='one-sample measurement delay')
+    ap.add_argument('--excitation-at', type=float, default=None, metavar='S',
+                    help='start the identification excitation (--gain excitation_amplitude_n=..., excitation_band_hz, '
+                    'excitation_duration_s, excitation_signal) at this simulated time, s; for dsmfnnc-identify')
     ap.add_argument('--weights-in', help='DSMFNNC warm start: weights file to load (.npz)')
     ap.add_argument('--weights-out', help='DSMFNNC: write the learned weights here at the end')
     ap.add_argument('--out', help='directory for metrics.json, trajectory.csv and plot.png')
@@ -196,7 +199,7 @@ def configure(args):
     t_final = args.t_final if args.t_final is not None else T_FINAL_S[args.plant]
     cfg = SimConfig(t_final_s=t_final, control_rate_hz=rate, physics_substeps=args.substeps,
                     disturbance=args.disturbance, sensor=sensor, delay_samples=1 if args.delay else 0,
-                    actuation_delay_s=RIG_ACTUATION_DELAY_S if can else 0.0)
+                    actuation_delay_s=RIG_ACTUATION_DELAY_S if can else 0.0, excitation_at_s=args.excitation_at)
     try:
         cfg.check()
     except ValueError as exc:
@@ -226,7 +229,10 @@ def write_outputs(out_dir: str, plant, result, title: str) -> None:
 def run_single(args) -> tuple[dict, float]:
     """Run one experiment; return (metrics, simulated time in s)."""
     plant, controller, x0, cfg = configure(args)
-    result = simulate(plant, controller, x0, cfg)
+    try:
+        result = simulate(plant, controller, x0, cfg)
+    except ValueError as exc:             # a combination only the run can refuse (e.g. the excitation's)
+        raise UsageError(str(exc)) from None
     if args.weights_out:
         controller.save_weights(args.weights_out)
     if args.out:

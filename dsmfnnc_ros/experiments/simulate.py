@@ -36,6 +36,8 @@ class SimConfig:
     actuator_off: tuple[float, float] | None = None   # [t0, t1) s: the drive applies no force
     # meanwhile Controller.adaptation_hold, as the node does when the CAN bridge reports the drive disabled
     hold_adaptation_when_off: bool = True
+    # identification excitation (loop config excitation_*) requested at this time, s (None: never)
+    excitation_at_s: float | None = None
 
     def check(self) -> None:
         if not (math.isfinite(self.t_final_s) and self.t_final_s > 0):
@@ -52,6 +54,8 @@ class SimConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and 0.0 <= v <= 1.0):
                 raise ValueError(f'{name} must be in [0, 1] s, got {v!r}')
+        if self.excitation_at_s is not None and not (math.isfinite(self.excitation_at_s) and self.excitation_at_s >= 0):
+            raise ValueError(f'excitation_at_s must be >= 0 s, got {self.excitation_at_s!r}')
         if self.delay_samples not in (0, 1):
             raise ValueError(f'delay_samples must be 0 or 1, got {self.delay_samples!r}')
         if self.actuator_off is not None:
@@ -100,6 +104,8 @@ def simulate(plant, controller, x0, cfg: SimConfig | None = None, loop_config: L
     controller.reset()
     if loop_config is None:
         loop_config = LoopConfig.from_values(controller.gains, rate_hz=cfg.control_rate_hz)
+    if cfg.excitation_at_s is not None:
+        loop_config.check()
     loop = ControlLoop(controller, loop_config, plant.joints)
     period_ns = 1e9 / cfg.control_rate_hz
     plant.apply_contacts(x)
@@ -113,6 +119,7 @@ def simulate(plant, controller, x0, cfg: SimConfig | None = None, loop_config: L
     pending: deque = deque()                         # (apply time, force) of commands still on their way
     u_applied = 0.0
     diverged = False
+    excitation_at = cfg.excitation_at_s
     for k in range(n):
         t = T[k]
         t_ns = k * period_ns
@@ -129,6 +136,11 @@ def simulate(plant, controller, x0, cfg: SimConfig | None = None, loop_config: L
         off = cfg.actuator_off is not None and cfg.actuator_off[0] <= t < cfg.actuator_off[1]
         if cfg.hold_adaptation_when_off:
             loop.set_actuator_enabled(not off)
+        if excitation_at is not None and t >= excitation_at - 1e-12:
+            excitation_at = None
+            refused = loop.start_excitation(t_ns)
+            if refused:
+                raise ValueError(f'excitation at {t:g} s refused: {refused}')
         u = loop.tick(t_ns).force_n
         if off:
             u = 0.0

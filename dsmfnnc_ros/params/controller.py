@@ -76,6 +76,19 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
               "levant: Lipschitz constant L of each joint's velocity (a bound of |acceleration|: cart m/s^2, "
               'wedge rad/s^2)', 'm/s^2, rad/s^2', length=2, min=0.0, min_exclusive=True, max=1e9,
               group='estimator'),
+    # -- identification excitation (dsmfnnc_ros/control/excitation.py; started by ~/start_excitation) ----------
+    ParamSpec('excitation_signal', 'string', 'multisine', 'signal added to the force while an excitation runs: '
+              'multisine (Schroeder-phased sines over the band) or prbs (random +-amplitude, switching at most every '
+              '1/(2 f_high))', choices=('multisine', 'prbs'), group='excitation'),
+    _d('excitation_amplitude_n', 1.0, 'peak of the excitation (the sum with the law stays within force_limit_n)',
+       'N', min=0.0, max=100.0, group='excitation'),
+    ParamSpec('excitation_band_hz', 'double_array', [0.2, 3.0], 'band [low, high] of the excitation; '
+              'dsmfnnc-identify low-passes at 3 Hz by default', 'Hz', length=2, min=0.0, min_exclusive=True,
+              max=400.0, group='excitation'),
+    _d('excitation_duration_s', 30.0, 'an excitation stops by itself after this long (and at any fault: stale '
+       'state, a failed step, the drive off, deactivate)', 's', min=0.0, min_exclusive=True, max=3600.0,
+       group='excitation'),
+    ParamSpec('excitation_seed', 'int', 0, 'seed of the prbs sequence', min=0, max=2**31 - 1, group='excitation'),
     ParamSpec('cart_joint', 'string', 'cart_joint', 'joint name of the cart (prismatic, m)', group='wiring',
               kind='joint'),
     ParamSpec('wedge_joint', 'string', 'wedge_joint', 'joint name of the wedge (revolute, rad)', group='wiring',

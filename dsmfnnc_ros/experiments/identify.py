@@ -1,0 +1,439 @@
+"""
+Identification of the seesaw's physical parameters from a recorded closed-loop run (ROS-free core).
+
+The Lagrangian model (``dsmfnnc_ros.models.seesaw_lagrange``, docs/seesaw_analysis.md) is linear in its physical
+parameters.  With theta_p = (m, B, I, M r2, mu) and the geometry r1, g known::
+
+    cart:   m (x'' + r1 th'' - x th'^2 - g sin th) + B x'                                     = u
+    wedge:  m (r1^2 th'' + x^2 th'' + r1 x'' + 2 x x' th' - g (r1 sin th + x cos th))
+            + I th'' - (M r2) g sin th + mu th'                                               = 0
+
+(the wedge equation has no input: its scale comes from the cart's, through m).  Positions are resampled onto a
+uniform grid, low-passed without phase (a Butterworth filter run forwards and backwards, ``cutoff_hz``) and
+differentiated twice by central differences; the force gets the same filter, so that the two sides of each equation
+are filtered alike.  Raw differentiated counts are never used.  Samples near a contact (tilt stop, track end, where a
+force the model does not have acts) and the filter's edges are left out.  The two equations are weighted by the
+inverse of their residual's standard deviation (iterated once) and solved by least squares together.
+
+Confidence intervals: a moving-block bootstrap over the run (blocks of ``block_s``, longer than the filter's
+memory, so that the serial correlation of the filtered residuals is kept), percentile 95 % intervals.  A parameter
+whose interval is wider than ``max_relative_ci`` of its value, or whose estimate is not physical (negative), is not
+identified: it is reported without a value and with the reason (which signal the run did not excite).
+Parameters can be fixed at known values (``known``: e.g. the cart weighed on a scale); r2 is reported from M r2
+with M at its known (by default nominal) value.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..models.seesaw_lagrange import SeesawParams
+
+#: the parameters the regression can estimate, in regressor order; 'Mr2' is reported as the plant's r2
+FREE = ('m', 'B', 'I', 'Mr2', 'mu')
+#: which signal excites each parameter (for the warning when one is not identified)
+EXCITED_BY = {'m': 'cart acceleration (force changes)', 'B': 'cart velocity', 'I': 'wedge acceleration',
+              'Mr2': 'wedge angle away from 0', 'mu': 'wedge velocity'}
+
+
+class IdentifyError(ValueError):
+    """A record or an option that identification cannot use; the message is the one-line reason."""
+
+
+@dataclass
+class Record:
+    """Positions and force of one run: states sampled at ``t`` (s), the force as a zero-order hold."""
+
+    t: np.ndarray                  # (N,) s, sample times of the positions (increasing)
+    x: np.ndarray                  # (N,) m, cart position
+    theta: np.ndarray              # (N,) rad, wedge angle
+    u_start: np.ndarray            # (K,) s, time from which each force value acts
+    u: np.ndarray                  # (K,) N, the force
+    plant: str = 'seesaw_lagrange'
+    source: str = ''
+
+
+@dataclass
+class Estimate:
+    value: float | None
+    ci95: tuple[float, float] | None
+    reason: str = ''               # why there is no value
+
+    def as_dict(self) -> dict:
+        d = {'value': None if self.value is None else float(self.value),
+             'ci95': None if self.ci95 is None else [float(self.ci95[0]), float(self.ci95[1])]}
+        if self.reason:
+            d['reason'] = self.reason
+        return d
+
+
+@dataclass
+class IdentifyResult:
+    estimates: dict[str, Estimate]                       # under the plant's parameter names
+    fixed: dict[str, float]                              # the values held (geometry, known ones)
+    samples_used: int = 0
+    residual_std: tuple[float, float] = (math.nan, math.nan)   # N (cart), N m (wedge)
+    warnings: list[str] = field(default_factory=list)
+    actuation_delay_s: float = 0.0                       # recorded force -> its action, as fitted or given
+
+    def as_dict(self) -> dict:
+        return {name: est.as_dict() for name, est in self.estimates.items()}
+
+
+# -- reading records ------------------------------------------------------------------------------------
+def read_csv(path: Path) -> Record:
+    """
+    Read a trajectory CSV: sim_plant's ``trajectory_file`` or ``dsmfnnc-experiment``'s ``trajectory.csv``.
+
+    sim_plant: ``t_s,x,x_dot,theta,theta_dot,u_n,d``, row k's force acted over the period that ends at t_k;
+    dsmfnnc-experiment: ``t,x,...,u,d,...``, row k's force is commanded at t_k and acts over the next period.
+    """
+    try:
+        with open(path) as fh:
+            header = fh.readline().strip().split(',')
+        data = np.loadtxt(path, delimiter=',', skiprows=1, ndmin=2)
+    except (OSError, ValueError) as exc:
+        raise IdentifyError(f'{path}: not a readable trajectory CSV ({exc})') from None
+    cols: dict[str, int] = {}
+    for i, name in enumerate(header):        # the first of a name: dsmfnnc-experiment's signals repeat 'u'
+        cols.setdefault(name, i)
+    tname, uname = ('t_s', 'u_n') if 't_s' in cols else ('t', 'u')
+    missing = [c for c in (tname, 'x', 'theta', uname) if c not in cols]
+    if missing:
+        raise IdentifyError(f'{path}: no column(s) {", ".join(missing)} (header: {",".join(header)})')
+    if data.shape[0] < 10:
+        raise IdentifyError(f'{path}: {data.shape[0]} rows, too few to identify anything')
+    t = data[:, cols[tname]]
+    u = data[:, cols[uname]]
+    if uname == 'u_n':       # acted over (t_(k-1), t_k]: starts one sample earlier
+        start = np.r_[t[0] - (t[1] - t[0]), t[:-1]]
+    else:
+        start = t.copy()
+    return Record(t=t, x=data[:, cols['x']], theta=data[:, cols['theta']], u_start=start, u=u, source=str(path))
+
+
+def read_bag(path: Path, progress=None) -> Record:
+    """Read a ``dsmfnnc-record`` bag: joint state positions at their stamps, each command from its state's stamp."""
+    from ..record.bag import BagError
+    from ..record.report import RecordedRun, ReportError
+    try:
+        run = RecordedRun(path, progress=progress)
+    except (BagError, ReportError) as exc:
+        raise IdentifyError(str(exc)) from None
+    if run.plant.name != 'seesaw_lagrange':
+        raise IdentifyError(f'{path}: plant {run.plant.name}: identification knows the seesaw_lagrange equations only')
+    return Record(t=run.t, x=run.x[:, 0], theta=run.x[:, 2], u_start=run.t_cmd, u=run.u_cmd,
+                  plant=run.plant.name, source=str(path))
+
+
+def read_record(path, progress=None) -> Record:
+    """Read a bag directory, an ``.mcap`` file or a trajectory ``.csv``."""
+    p = Path(path)
+    if not p.exists():
+        raise IdentifyError(f'{p}: no such file or directory')
+    if p.suffix == '.csv':
+        return read_csv(p)
+    return read_bag(p, progress)
+
+
+# -- signal processing -----------------------------------------------------------------------------------
+def _uniform(rec: Record) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Positions on a uniform grid (the median sample interval; linear interpolation); the force held over each step."""
+    t = np.asarray(rec.t, dtype=float)
+    ok = np.isfinite(t) & np.isfinite(rec.x) & np.isfinite(rec.theta)
+    t, x, th = t[ok], np.asarray(rec.x, float)[ok], np.asarray(rec.theta, float)[ok]
+    if t.size < 10:
+        raise IdentifyError(f'{rec.source}: {t.size} usable samples, too few to identify anything')
+    order = np.argsort(t, kind='stable')
+    t, x, th = t[order], x[order], th[order]
+    keep = np.r_[True, np.diff(t) > 0]
+    t, x, th = t[keep], x[keep], th[keep]
+    dt = round(float(np.median(np.diff(t))) * 1e6) / 1e6        # to the microsecond: no drift over the grid
+    if not dt > 0:
+        raise IdentifyError(f'{rec.source}: sample times do not increase')
+    grid = t[0] + np.arange(int((t[-1] - t[0]) / dt + 0.5) + 1) * dt
+    us = np.asarray(rec.u_start, float)
+    uv = np.asarray(rec.u, float)
+    good = np.isfinite(us) & np.isfinite(uv)
+    us, uv = us[good], uv[good]
+    if uv.size == 0:
+        raise IdentifyError(f'{rec.source}: no force values')
+    o = np.argsort(us, kind='stable')
+    us, uv = us[o], uv[o]
+    # sampled in the middle of each step (a force that starts at a grid point is never read one step late)
+    j = np.searchsorted(us, grid + 0.5 * dt, side='right') - 1
+    u = np.where(j >= 0, uv[np.clip(j, 0, None)], 0.0)
+    return grid, np.interp(grid, t, x), np.interp(grid, t, th), u
+
+
+def _lowpass(signal: np.ndarray, cutoff_hz: float, fs_hz: float) -> np.ndarray:
+    from scipy.signal import butter, sosfiltfilt
+    sos = butter(4, cutoff_hz, fs=fs_hz, output='sos')
+    return sosfiltfilt(sos, signal)
+
+
+# -- the regression ----------------------------------------------------------------------------------------
+def _regressors(x, xd, xdd, th, thd, thdd, r1, g):
+    """Rows of the cart and wedge equations (module docstring), columns in ``FREE`` order."""
+    s, c = np.sin(th), np.cos(th)
+    z = np.zeros_like(x)
+    cart = np.column_stack([xdd + r1 * thdd - x * thd ** 2 - g * s, xd, z, z, z])
+    wedge = np.column_stack([r1 ** 2 * thdd + x ** 2 * thdd + r1 * xdd + 2.0 * x * xd * thd
+                             - g * (r1 * s + x * c), z, thdd, -g * s, thd])
+    return cart, wedge
+
+
+def identify(rec: Record, known: dict[str, float] | None = None, cutoff_hz: float = 3.0,
+             block_s: float = 0.5, bootstrap: int = 400, max_relative_ci: float = 0.2, seed: int = 0,
+             contact_margin: float = 0.9, delay_s: float | None = None, max_delay_s: float = 0.01) -> IdentifyResult:
+    """
+    Estimate (m, B, I, r2, mu) of the seesaw from a record (see the module docstring).
+
+    ``known``: plant parameters held at a value (any of m, B, I, mu, r2, and the geometry r1, g, M; the geometry
+    defaults to the nominal plant's).  ``contact_margin``: samples beyond this fraction of the tilt stop or the track
+    end are left out.  ``delay_s``: the time from a recorded force to its action (the drive's path); by default the
+    delay in [0, ``max_delay_s``] that fits best (a delay left out biases B by about -m w^2 delay).
+    """
+    known = dict(known or {})
+    nominal = SeesawParams()
+    allowed = {'m', 'B', 'I', 'mu', 'r2', 'r1', 'g', 'M'}
+    for name, value in known.items():
+        if name not in allowed:
+            raise IdentifyError(f'--known {name}: not a parameter identification knows ({", ".join(sorted(allowed))})')
+        if not (isinstance(value, (int, float)) and math.isfinite(value)):
+            raise IdentifyError(f'--known {name}={value!r}: not a finite number')
+    for name, value, lo in (('cutoff_hz', cutoff_hz, 0.0), ('block_s', block_s, 0.0),
+                            ('max_relative_ci', max_relative_ci, 0.0)):
+        if not (math.isfinite(value) and value > lo):
+            raise IdentifyError(f'{name} must be a finite number > {lo:g}, got {value!r}')
+    if delay_s is not None and not (math.isfinite(delay_s) and 0.0 <= delay_s <= 1.0):
+        raise IdentifyError(f'delay_s must be in [0, 1] s, got {delay_s!r}')
+    if not (math.isfinite(max_delay_s) and 0.0 <= max_delay_s <= 1.0):
+        raise IdentifyError(f'max_delay_s must be in [0, 1] s, got {max_delay_s!r}')
+    r1 = float(known.get('r1', nominal.r1))
+    g = float(known.get('g', nominal.g))
+    M = float(known.get('M', nominal.M))
+    fixed = {'r1': r1, 'g': g, 'M': M}
+    held = {}                                   # regressor name -> value
+    for name in ('m', 'B', 'I', 'mu'):
+        if name in known:
+            held[name] = float(known[name])
+    if 'r2' in known:
+        held['Mr2'] = M * float(known['r2'])
+    free = [p for p in FREE if p not in held]
+    if not free:
+        raise IdentifyError('every parameter is --known: nothing left to identify')
+    if 'm' in held and held['m'] <= 0:
+        raise IdentifyError('--known m must be > 0')
+
+    t, x, th, u = _uniform(rec)
+    dt = float(t[1] - t[0])
+    fs = 1.0 / dt
+    if cutoff_hz >= 0.45 * fs:
+        raise IdentifyError(f'cutoff_hz {cutoff_hz:g} must be below 0.45 x the sample rate ({fs:.0f} Hz)')
+    edge = int(math.ceil(3.0 / cutoff_hz * fs))         # the filter's memory at each end, left out
+    if t.size < 2 * edge + int(4 * block_s * fs):
+        raise IdentifyError(f'{rec.source}: {t[-1] - t[0]:.2f} s of data, too short (needs > '
+                            f'{(2 * edge + 4 * block_s * fs) * dt:.1f} s at cutoff_hz {cutoff_hz:g})')
+    xf, thf, uf = _lowpass(x, cutoff_hz, fs), _lowpass(th, cutoff_hz, fs), _lowpass(u, cutoff_hz, fs)
+    xd, thd = np.gradient(xf, dt), np.gradient(thf, dt)
+    xdd, thdd = np.gradient(xd, dt), np.gradient(thd, dt)
+    use = np.zeros(t.size, dtype=bool)
+    use[edge:t.size - edge] = True
+    use &= (np.abs(th) < contact_margin * nominal.tilt_limit) & (np.abs(x) < contact_margin * nominal.track_limit)
+    warnings = []
+    if use.sum() < 4 * block_s * fs:
+        raise IdentifyError(f'{rec.source}: {use.sum()} samples away from the stops and the filter edges: too few')
+    cart, wedge = _regressors(xf[use], xd[use], xdd[use], thf[use], thd[use], thdd[use], r1, g)
+    y_cart, y_wedge = uf[use].copy(), np.zeros(int(use.sum()))
+    cols = [FREE.index(p) for p in free]
+    for name, value in held.items():               # known parameters move to the right-hand side
+        k = FREE.index(name)
+        y_cart -= cart[:, k] * value
+        y_wedge -= wedge[:, k] * value
+    A_c, A_w = cart[:, cols], wedge[:, cols]
+    if not np.any(A_c) and not np.any(y_cart):
+        raise IdentifyError(f'{rec.source}: the run has no force and no cart motion: nothing to identify')
+    held_cart = y_cart - uf[use]                     # minus the known parameters' part of the cart equation
+
+    # the force acts delay_s after it is recorded (the drive's path): estimated by the best fit unless given
+    def force_at(delay):          # the held force sampled at each step's start stands for the step's middle
+        return np.interp(t[use] - delay - 0.5 * dt, t, uf)
+    if delay_s is None:
+        grid = np.arange(0.0, max_delay_s + 1e-12, 0.00025)
+        fits = [_weighted_fit(A_c, A_w, force_at(d) + held_cart, y_wedge)[3] for d in grid]
+        delay_s = float(grid[int(np.argmin(fits))])
+        if delay_s >= max_delay_s - 1e-9:
+            warnings.append(f'actuation delay at the end of the range searched ({max_delay_s * 1e3:g} ms): '
+                            "the record's force and states may not be aligned")
+    y_cart = force_at(delay_s) + held_cart
+    theta, w_c, w_w, _ = _weighted_fit(A_c, A_w, y_cart, y_wedge)
+    res_c = y_cart - A_c @ theta
+    res_w = y_wedge - A_w @ theta
+
+    # the two halves of the run, fitted alone: a parameter they disagree on is not determined by the run (an edge,
+    # a transient the model does not follow, or no excitation in one half)
+    half = A_c.shape[0] // 2
+    halves = [_weighted_fit(A_c[sl], A_w[sl], y_cart[sl], y_wedge[sl])[0] for sl in (slice(0, half), slice(half, None))]
+
+    # moving-block bootstrap on per-block normal equations
+    n = A_c.shape[0]
+    L = max(2, int(round(block_s * fs)))
+    nblocks = n // L
+    if nblocks < 4:
+        raise IdentifyError(f'{rec.source}: fewer than 4 blocks of {block_s:g} s: too short for intervals')
+    Ac_w, Aw_w = A_c * w_c, A_w * w_w
+    yc_w, yw_w = y_cart * w_c, y_wedge * w_w
+    p = len(free)
+    G = np.empty((nblocks, p, p))
+    h = np.empty((nblocks, p))
+    for i in range(nblocks):
+        sl = slice(i * L, (i + 1) * L)
+        G[i] = Ac_w[sl].T @ Ac_w[sl] + Aw_w[sl].T @ Aw_w[sl]
+        h[i] = Ac_w[sl].T @ yc_w[sl] + Aw_w[sl].T @ yw_w[sl]
+    rng = np.random.default_rng(seed)
+    draws = []
+    for _ in range(int(bootstrap)):
+        pick = rng.integers(0, nblocks, nblocks)
+        try:
+            draws.append(np.linalg.solve(G[pick].sum(0), h[pick].sum(0)))
+        except np.linalg.LinAlgError:
+            continue
+    draws = np.array(draws) if draws else np.full((1, p), np.nan)
+    lo, hi = np.nanpercentile(draws, 2.5, axis=0), np.nanpercentile(draws, 97.5, axis=0)
+
+    estimates: dict[str, Estimate] = {}
+    rms = {'m': np.sqrt(np.mean(xdd[use] ** 2)), 'B': np.sqrt(np.mean(xd[use] ** 2)),
+           'I': np.sqrt(np.mean(thdd[use] ** 2)), 'Mr2': np.sqrt(np.mean(thf[use] ** 2)),
+           'mu': np.sqrt(np.mean(thd[use] ** 2))}
+    units = {'m': 'm/s^2', 'B': 'm/s', 'I': 'rad/s^2', 'Mr2': 'rad', 'mu': 'rad/s'}
+    for k, name in enumerate(free):
+        value, ci = float(theta[k]), (float(lo[k]), float(hi[k]))
+        scale = M if name == 'Mr2' else 1.0
+        out = 'r2' if name == 'Mr2' else name
+        half = 0.5 * (ci[1] - ci[0])
+        h1, h2 = halves[0][k], halves[1][k]
+        why = ''
+        if not all(math.isfinite(v) for v in (value, *ci)):
+            why = 'the regression is singular for it'
+        elif value <= 0.0:
+            why = f'estimate {value / scale:.4g} is not physical (must be > 0)'
+        elif half > max_relative_ci * abs(value):
+            why = f'ci95 +-{100 * half / abs(value):.0f} % of the estimate'
+        elif abs(h1 - h2) > max_relative_ci * abs(value):
+            why = (f'the two halves of the run disagree ({h1 / scale:.4g} and {h2 / scale:.4g}, estimate '
+                   f'{value / scale:.4g})')
+        if why:
+            why += (f': the run does not excite it enough ({EXCITED_BY[name]}, RMS {rms[name]:.3g} {units[name]}); '
+                    "add a transient or the controller's excitation")
+            estimates[out] = Estimate(None, (ci[0] / scale, ci[1] / scale) if math.isfinite(half) else None, why)
+            warnings.append(f'{out}: not identified: {why}')
+        else:
+            estimates[out] = Estimate(value / scale, (ci[0] / scale, ci[1] / scale))
+    for name, value in held.items():
+        fixed['r2' if name == 'Mr2' else name] = value / (M if name == 'Mr2' else 1.0)
+    return IdentifyResult(estimates=estimates, fixed=fixed, samples_used=n,
+                          residual_std=(float(np.std(res_c)), float(np.std(res_w))), warnings=warnings,
+                          actuation_delay_s=delay_s)
+
+
+def _weighted_fit(A_c, A_w, y_c, y_w):
+    """Both equations by least squares, each weighted by 1/its residual std (iterated); (theta, w_c, w_w, cost)."""
+    w_c = 1.0 / max(float(np.std(y_c)), 1e-9)
+    w_w = w_c
+    for _ in range(3):
+        theta = np.linalg.lstsq(np.vstack([A_c * w_c, A_w * w_w]), np.r_[y_c * w_c, y_w * w_w], rcond=None)[0]
+        sd_c = max(float(np.std(y_c - A_c @ theta)), 1e-12)
+        sd_w = max(float(np.std(y_w - A_w @ theta)), 1e-12)
+        w_c, w_w = 1.0 / sd_c, 1.0 / sd_w
+    return theta, w_c, w_w, math.log(sd_c) + math.log(sd_w)
+
+
+# -- command line ----------------------------------------------------------------------------------------
+def _parse_known(items) -> dict[str, float]:
+    known = {}
+    for item in items or []:
+        name, sep, text = item.partition('=')
+        if not sep:
+            raise IdentifyError(f'--known {item}: expected NAME=VALUE')
+        try:
+            value = float(text)
+        except ValueError:
+            raise IdentifyError(f'--known {item}: {text!r} is not a number') from None
+        if not math.isfinite(value):
+            raise IdentifyError(f'--known {item}: not a finite number')
+        known[name.strip()] = value
+    return known
+
+
+def format_result(res: IdentifyResult, nominal=None) -> str:
+    lines = [f'{"parameter":<10} {"value":>12} {"ci95":>27}   (samples {res.samples_used}, residual std '
+             f'{res.residual_std[0]:.3g} N cart, {res.residual_std[1]:.3g} N m wedge)']
+    for name, est in res.estimates.items():
+        ci = f'[{est.ci95[0]:.5g}, {est.ci95[1]:.5g}]' if est.ci95 else '-'
+        value = f'{est.value:.5g}' if est.value is not None else 'not identified'
+        lines.append(f'{name:<10} {value:>12} {ci:>27}')
+    lines.append('held: ' + ', '.join(f'{k}={v:g}' for k, v in res.fixed.items())
+                 + f'; force acts {res.actuation_delay_s * 1e3:.2f} ms after it is recorded')
+    return '\n'.join(lines)
+
+
+def main(argv=None) -> int:
+    import argparse
+    import sys
+
+    import yaml
+
+    class Parser(argparse.ArgumentParser):
+        def error(self, message):      # one line, no usage dump
+            print(f'dsmfnnc-identify: {message}', file=sys.stderr)
+            raise SystemExit(1)
+
+    ap = Parser(prog='dsmfnnc-identify', description="Identify the seesaw's physical parameters (I, B, mu, m, r2) "
+                'from a recorded closed-loop run: a dsmfnnc-record bag or a trajectory CSV.')
+    ap.add_argument('record', help='bag directory, .mcap file, or trajectory .csv (sim_plant or dsmfnnc-experiment)')
+    ap.add_argument('--out', help='write {name: {value, ci95}} to this YAML file')
+    ap.add_argument('--known', action='append', metavar='NAME=VALUE',
+                    help='hold a parameter at a value (m, B, I, mu, r2; geometry r1, g, M), e.g. --known m=0.46')
+    ap.add_argument('--cutoff-hz', type=float, default=3.0, help='zero-phase low-pass before differentiating (Hz)')
+    ap.add_argument('--delay-s', type=float, default=None,
+                    help='recorded force -> its action, s (default: the best fit in 0-10 ms)')
+    ap.add_argument('--block-s', type=float, default=0.5, help='bootstrap block length (s)')
+    ap.add_argument('--bootstrap', type=int, default=400, help='bootstrap resamples')
+    ap.add_argument('--max-relative-ci', type=float, default=0.2,
+                    help='a parameter whose ci95 half-width exceeds this fraction of its value is not identified')
+    a = ap.parse_args(argv)
+    try:
+        rec = read_record(a.record, progress=lambda f, done, total: print(
+            f'reading {Path(f).name}: {100 * done / max(total, 1):.0f} %', file=sys.stderr, flush=True))
+        res = identify(rec, _parse_known(a.known), cutoff_hz=a.cutoff_hz, block_s=a.block_s,
+                       bootstrap=max(50, a.bootstrap), max_relative_ci=a.max_relative_ci, delay_s=a.delay_s)
+    except IdentifyError as exc:
+        print(f'dsmfnnc-identify: {exc}', file=sys.stderr)
+        return 1
+    print(f'{rec.source}: {rec.plant}')
+    print(format_result(res))
+    for w in res.warnings:
+        print(f'WARNING {w}', file=sys.stderr)
+    if a.out:
+        try:
+            with open(a.out, 'w') as fh:
+                fh.write(f'# dsmfnnc-identify {rec.source}: seesaw_lagrange parameters, value and 95 % interval\n'
+                         f'# held: {", ".join(f"{k}={v:g}" for k, v in res.fixed.items())}; the force acts '
+                         f'{res.actuation_delay_s:.5f} s after it is recorded (estimator_actuation_delay_s)\n')
+                yaml.safe_dump(res.as_dict(), fh, sort_keys=False)
+        except OSError as exc:
+            print(f'dsmfnnc-identify: --out {a.out}: {exc.strerror or exc}', file=sys.stderr)
+            return 1
+        print(f'written: {a.out}')
+    if not any(e.value is not None for e in res.estimates.values()):
+        print('dsmfnnc-identify: no parameter could be identified from this record', file=sys.stderr)
+        return 3
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
