@@ -111,3 +111,44 @@ def test_lockstep_holds_and_says_so_when_the_controller_is_gone_and_resumes(laun
     n = len(clock)
     wait_until(lambda: len(clock) > n + 200, 10, what='sim time advancing again')
     assert sim.alive()
+
+
+@pytest.mark.timeout(300)
+def test_a_hidden_plant_is_identified_from_a_recorded_lockstep_run_with_the_excitation_service(
+        launch, probe, tmp_path):
+    """
+    The whole path a rig user takes, through the real nodes: record, ~/start_excitation, dsmfnnc-identify.
+
+    sim_plant in lockstep with the rig's sensors (integer counts) and a plant the controller does not know
+    (I 0.12, B 6.5); the controller on its shipped configuration; the excitation requested over its service once
+    3 s of simulated time have passed; the bag alone gives I and B within 5 %.
+    """
+    from dsmfnnc_ros.experiments.identify import main as identify_main
+    from rosgraph_msgs.msg import Clock
+    from std_srvs.srv import Trigger
+    import yaml
+    clock = probe.record('/clock', Clock)
+    bag = tmp_path / 'ident'
+    sim = launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml',
+                 params={**LOCKSTEP_SIM, 'duration_s': 25.0, 'sensor_model': 'rig', 'plant_params.I': 0.12,
+                         'plant_params.B': 6.5})
+    rec = launch('dsmfnnc-record', cli_args=['--out', str(bag)], ros_args=['-p', 'use_sim_time:=true'])
+    wait_until(lambda: '/joint_states (' in rec.output(), 30, what='the recorder')
+    launch('controller', params_file=CONFIG / 'controller.yaml', params=SIM_TIME_CONTROLLER)
+
+    def sim_time_s():
+        last = clock.snapshot()[-1][1].clock if len(clock) else None
+        return last.sec + last.nanosec * 1e-9 if last is not None else 0.0
+    wait_until(lambda: sim_time_s() >= 3.0, 60, what='3 s of simulated time')
+    r = probe.call(Trigger, '/dsmfnnc_controller/start_excitation')
+    assert r.success, r.message
+    started = sim_time_s()
+    assert sim.wait(120) == 0, sim.output()
+    assert rec.stop(signal.SIGINT) == 0, rec.output()
+    out = tmp_path / 'identified.yaml'
+    assert identify_main([str(bag), '--out', str(out)]) == 0
+    got = yaml.safe_load(out.read_text())
+    print(f'excitation from sim time {started:.2f} s; identified {({k: v["value"] for k, v in got.items()})}')
+    assert got['I']['value'] == pytest.approx(0.12, rel=0.05), got['I']
+    assert got['B']['value'] == pytest.approx(6.5, rel=0.05), got['B']
+    assert got['m']['value'] == pytest.approx(0.46, rel=0.05), got['m']

@@ -40,6 +40,7 @@ class FuzzyNeuralNetwork:
         self.W = np.zeros_like(self.theta)                         # rule firing strengths
         self._W2 = self.W.reshape(self.shape)
         self._dtheta = np.zeros_like(self.theta)
+        self._prod = np.zeros_like(self.theta)
 
     @property
     def n_rules(self) -> int:
@@ -55,7 +56,9 @@ class FuzzyNeuralNetwork:
         np.multiply(mu, self._neg_inv_w2, out=mu)
         np.exp(mu, out=mu)                                         # eq. 15
         np.multiply.outer(self._mu1, self._mu2, out=self._W2)     # eq. 16
-        return float(self.theta.dot(self.W))
+        # an elementwise product and numpy's (pairwise) sum rather than BLAS's dot: the batch simulator sums each
+        # row the same way and reproduces this bit for bit
+        return float(np.multiply(self.theta, self.W, out=self._prod).sum())
 
     def leak(self, rate_per_s: float, dt: float, theta0: np.ndarray | None) -> None:
         """Theta_dot = -rate (Theta - Theta0) over dt (sigma-modification; Theta0 = 0 if None)."""
@@ -76,7 +79,7 @@ class FuzzyNeuralNetwork:
         """
         np.multiply(self.W, -eta_per_s * b1_sign * s1 * dt, out=self._dtheta)
         self.theta += self._dtheta
-        norm = math.sqrt(float(self.theta.dot(self.theta)))
+        norm = math.sqrt(float(np.multiply(self.theta, self.theta, out=self._prod).sum()))
         if not norm <= theta_max:              # also catches a non-finite norm
             if math.isfinite(norm):
                 self.theta *= theta_max / norm
