@@ -244,6 +244,9 @@ class ControllerNode(LifecycleNode):
                 executor.spin_once(timeout_sec=0.05)
             time.sleep(0.1)
             self.get_logger().info('published 0 N before exit')
+        # leave SCHED_FIFO before the middleware is torn down: a real-time thread waiting on its (normal) threads
+        # could hold a core from them
+        set_realtime_priority(0)
 
     # -- wiring: clock, topics, timer -------------------------------------------------------------------
     def _select_clock(self) -> None:

@@ -6,7 +6,7 @@ batch code does the scalar arithmetic in the same order) and the metrics must be
 """
 from __future__ import annotations
 
-from dsmfnnc_ros.experiments.batch import BatchCase, simulate_batch
+from dsmfnnc_ros.experiments.batch import BatchCase, HAVE_NUMBA, simulate_batch
 from dsmfnnc_ros.experiments.cli import configure, parse_args
 from dsmfnnc_ros.experiments.simulate import simulate
 import numpy as np
@@ -31,11 +31,16 @@ def scalar_run(case: BatchCase, sensor: str, seconds: float, gains: dict):
     return simulate(plant, controller, x0, cfg)
 
 
+NO_NUMBA = "numba not installed (the 'fast' extra)"
+BACKENDS = ['numpy', pytest.param('numba', marks=pytest.mark.skipif(not HAVE_NUMBA, reason=NO_NUMBA))]
+
+
+@pytest.mark.parametrize('backend', BACKENDS)
 @pytest.mark.parametrize('sensor', ['exact', 'rig', 'can'])
-def test_batch_equals_the_scalar_simulator_case_by_case(sensor):
+def test_batch_equals_the_scalar_simulator_case_by_case(sensor, backend):
     seconds = 6.0
     gains = {'eta_k_per_s': 6.0} if sensor == 'can' else {}          # a non-default gain set goes through too
-    batch = simulate_batch(CASES, gains=gains, sensor=sensor, t_final_s=seconds)
+    batch = simulate_batch(CASES, gains=gains, sensor=sensor, t_final_s=seconds, backend=backend)
     for i, case in enumerate(CASES):
         ref = scalar_run(case, sensor, seconds, gains)
         n = len(ref.t)
@@ -47,20 +52,37 @@ def test_batch_equals_the_scalar_simulator_case_by_case(sensor):
     assert any(c for c in contacts), 'the cases should touch a stop'
 
 
-def test_a_gain_set_that_fails_hits_the_track_ends_as_the_scalar_simulator_does():
+@pytest.mark.parametrize('backend', BACKENDS)
+def test_a_gain_set_that_fails_hits_the_track_ends_as_the_scalar_simulator_does(backend):
     cases = [BatchCase({}), BatchCase({'I': 0.15}, x0=(0.0, 0.0, 0.05, 0.0))]
     failing = {'c1': 0.5, 'eta_theta_per_s': 0.0, 'k_hat_init_n': 0.0, 'eta_k_per_s': 0.0}
-    batch = simulate_batch(cases, gains=failing, t_final_s=4.0)
+    batch = simulate_batch(cases, gains=failing, t_final_s=4.0, backend=backend)
     for i, case in enumerate(cases):
         ref = scalar_run(case, 'exact', 4.0, failing)
         assert batch.metrics[i] == ref.metrics
         assert not ref.metrics['stable'] and ref.metrics['limit_violations'][0].startswith('track_end touched')
 
 
+@pytest.mark.skipif(not HAVE_NUMBA, reason=NO_NUMBA)
+def test_the_numba_backend_gives_the_numpy_numbers_on_a_random_box():
+    rng = np.random.default_rng(3)
+    cases = [BatchCase({'I': float(rng.uniform(0.08, 0.25)), 'B': float(rng.uniform(2, 10)),
+                        'm': float(rng.uniform(0.4, 0.55))},
+                       x0=(float(rng.uniform(-0.35, 0.35)), 0.0, float(rng.uniform(-0.2, 0.2)), 0.0))
+             for _ in range(200)]
+    a = simulate_batch(cases, sensor='can', t_final_s=3.0, backend='numpy')
+    b = simulate_batch(cases, sensor='can', t_final_s=3.0, backend='numba')
+    assert np.array_equal(a.x, b.x) and np.array_equal(a.u, b.u) and a.metrics == b.metrics
+    assert sum(1 for m in a.metrics if m['contacts']) > 50                    # the stops are exercised
+    from dsmfnnc_ros.experiments._batch_numba import pairwise_rows
+    rows = rng.standard_normal((1000, 25)) * 10 ** rng.uniform(-6, 6, (1000, 25))
+    assert np.array_equal(pairwise_rows(rows), rows.sum(axis=1))             # numpy's own summation order
+
+
 @pytest.mark.parametrize('kw,reason', [
     ({'sensor': 'camera'}, 'sensor'), ({'gains': {'law': 'lqr'}}, 'dsmfnnc'),
     ({'gains': {'state_estimator': 'model'}}, 'state_estimator none'), ({'keep': 'all'}, 'keep'),
-    ({'gains': {'c1': -1.0}}, 'c1'),
+    ({'gains': {'c1': -1.0}}, 'c1'), ({'backend': 'jax'}, 'backend'),
 ])
 def test_bad_arguments_are_refused_with_a_reason(kw, reason):
     with pytest.raises(ValueError, match=reason):

@@ -154,9 +154,10 @@ def test_dsmfnnc_ros_never_imports_sim_plant_node():
 
 
 #: our modules imported where they are used, on purpose: matplotlib only when a plot is asked for, mcap and the
-#: report's reader (matplotlib) only when dsmfnnc-identify reads a bag
+#: report's reader (matplotlib) only when dsmfnnc-identify reads a bag, the batch simulator's numba kernels only
+#: where the optional extra is installed (``from . import _batch_numba`` under ``try``)
 LAZY = {('experiments/cli.py', 'plots'), ('experiments/cli.py', 'reproduce'), ('experiments/identify.py', 'record.bag'),
-        ('experiments/identify.py', 'record.report')}
+        ('experiments/identify.py', 'record.report'), ('experiments/batch.py', '')}
 
 
 def test_no_package_import_inside_a_function():

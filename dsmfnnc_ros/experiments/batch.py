@@ -34,6 +34,13 @@ from ..models.sensor import (CART_COUNTS_PER_M, RIG_ACTUATION_DELAY_S, RIG_MEASU
                              WEDGE_COUNTS_PER_RAD)
 
 SENSORS = ('exact', 'rig', 'can')
+BACKENDS = ('auto', 'numpy', 'numba')
+try:                                   # the optional 'fast' extra: numba
+    from . import _batch_numba
+    HAVE_NUMBA = True
+except ImportError:
+    _batch_numba = None
+    HAVE_NUMBA = False
 PLANT_FIELDS = ('m', 'M', 'r1', 'r2', 'I', 'B', 'mu', 'g', 'force_limit', 'track_limit', 'tilt_limit')
 
 
@@ -138,7 +145,27 @@ class _Plants:
             active.append(hit)
         return active
 
+    def use_numba(self) -> None:
+        """Step with the compiled kernel (``_batch_numba``): the same numbers, faster."""
+        _batch_numba.warm_up()
+        n = self.m.size
+        self._kernel = _batch_numba.rk4_step
+        self._hits = (np.zeros(n, dtype=np.bool_), np.zeros(n, dtype=np.bool_))
+        self._d = np.zeros(n)
+
+    _kernel = None
+
     def rk4_step(self, x, u, d, h):
+        if self._kernel is not None:
+            out = np.empty_like(x)
+            if np.ndim(d) == 0:
+                self._d.fill(d)
+                d = self._d
+            track, tilt = self._hits
+            self._kernel(x, np.ascontiguousarray(u, dtype=float), d, h, self.m, self.M, self.r1, self.r2, self.I,
+                         self.B, self.mu, self.g, self.force_limit, self.track_limit, self.tilt_limit, out, track,
+                         tilt)
+            return out, [track if track.any() else None, tilt if tilt.any() else None]
         k1 = self.deriv(x, u, d)
         k2 = self.deriv(x + 0.5 * h * k1, u, d)
         k3 = self.deriv(x + 0.5 * h * k2, u, d)
@@ -223,6 +250,7 @@ class _Law:
         self.s1_prev = None
         self.s1_dot = np.zeros(n)
         self.shape = (n1, n2)
+        self.kernel = None
 
     def step(self, state, dt: float):
         g = self.g
@@ -238,6 +266,13 @@ class _Law:
         s1_dot = self.s1_dot
         mu1 = np.exp((s1[:, None] - self.c1_) ** 2 * self.w1)
         mu2 = np.exp((s1_dot[:, None] - self.c2_) ** 2 * self.w2)
+        if self.kernel is not None:                    # the rest compiled: the same arithmetic
+            u = np.empty_like(s1)
+            self.kernel(s1, mu1, mu2, self.theta, self.k_hat, u, float(g['b1_sign']), g['phi1'], g['force_limit_n'],
+                        g['k_hat_leak_per_s'], g['k_hat_init_n'], g['theta_leak_per_s'], g['dead_zone'],
+                        g['eta_theta_per_s'], g['eta_k_per_s'], g['theta_max_n'], g['k_hat_max_n'],
+                        bool(g['adapt_when_saturated']), dt)
+            return u
         W = (mu1[:, :, None] * mu2[:, None, :]).reshape(len(s1), -1)
         u_fnn = (self.theta * W).sum(axis=1)              # FuzzyNeuralNetwork.output sums the same way
         b1_sign = g['b1_sign']
@@ -270,13 +305,18 @@ class _Law:
 
 def simulate_batch(cases: Sequence[BatchCase], gains: Mapping[str, Any] | None = None, sensor: str = 'exact',
                    t_final_s: float = 5.0, control_rate_hz: float = 500.0, physics_substeps: int = 4,
-                   keep: str = 'trajectories') -> BatchResult:
+                   keep: str = 'trajectories', backend: str = 'auto') -> BatchResult:
     """
     Simulate every case's closed loop from its x0 (module docstring).
 
     ``sensor``: 'exact', 'rig' (the encoders) or 'can' (the encoders, the CAN latency and the 2 ms drive delay), as
-    ``dsmfnnc-experiment --sensor``.
+    ``dsmfnnc-experiment --sensor``.  ``backend``: 'numpy', 'numba' (the plant step compiled; needs the ``fast``
+    extra) or 'auto' (numba when it is installed); the results are the same.
     """
+    if backend not in BACKENDS:
+        raise ValueError(f'backend {backend!r}: one of {", ".join(BACKENDS)}')
+    if backend == 'numba' and not HAVE_NUMBA:
+        raise ValueError("backend 'numba' needs numba (pip install 'dsmfnnc_ros[fast]')")
     if sensor not in SENSORS:
         raise ValueError(f'sensor {sensor!r}: one of {", ".join(SENSORS)}')
     if keep not in ('trajectories', 'none'):
@@ -289,6 +329,9 @@ def simulate_batch(cases: Sequence[BatchCase], gains: Mapping[str, Any] | None =
     n = len(cases)
     plants = _Plants(cases)
     law = _Law(gains, n)
+    if backend == 'numba' or (backend == 'auto' and HAVE_NUMBA):
+        plants.use_numba()
+        law.kernel = _batch_numba.law_step
     x = np.array([np.asarray(c.x0 if c.x0 is not None else plants.plants[0].x0_paper(), dtype=float)
                   for c in cases])
     if x.shape != (n, 4) or not np.isfinite(x).all():
@@ -319,7 +362,7 @@ def simulate_batch(cases: Sequence[BatchCase], gains: Mapping[str, Any] | None =
     u_applied = np.zeros(n)
     lim = float(law.g['force_limit_n'])
     diverged = np.zeros(n, dtype=bool)
-    first_touch: list[dict] = [{} for _ in range(n)]
+    first_touch = {name: np.full(n, np.nan) for name in ('track_end', 'tilt_stop')}
     have_state = False
     errstate = np.errstate(invalid='ignore', over='ignore')   # a diverged case carries NaN to its end
     errstate.__enter__()
@@ -357,14 +400,15 @@ def simulate_batch(cases: Sequence[BatchCase], gains: Mapping[str, Any] | None =
                 rig.observe(t + (j + 1) * h, x)
             for name, mask in (('track_end', track), ('tilt_stop', tilt)):
                 if mask is not None:
-                    for i in np.nonzero(mask)[0]:
-                        first_touch[i].setdefault(name, float(t + (j + 1) * h))
+                    ft = first_touch[name]
+                    ft[mask & np.isnan(ft)] = float(t + (j + 1) * h)
         bad = ~np.isfinite(x).all(axis=0) | (np.abs(x).max(axis=0) > 1e6)
         if bad.any():                       # as simulate(): the run of that case ends at its last good sample
             diverged |= bad
             x[:, bad] = np.nan
     errstate.__exit__(None, None, None)
-    contacts = [sorted(((tc, name) for name, tc in ft.items()), key=lambda c: c[0]) for ft in first_touch]
+    contacts = [sorted(((float(ft[i]), name) for name, ft in first_touch.items() if not np.isnan(ft[i])),
+                       key=lambda c: c[0]) for i in range(n)]
     metrics = []
     if keep == 'trajectories':
         for i, p in enumerate(plants.plants):
