@@ -39,6 +39,16 @@ RATE_HZ = 500.0
 CART_BAND_M, WEDGE_BAND_RAD = 0.01, math.radians(0.5)
 
 
+def steal_s() -> float:
+    """Time the hypervisor took from this machine's CPUs since boot (``steal`` of /proc/stat), s summed over CPUs."""
+    try:
+        with open('/proc/stat') as fh:
+            fields = fh.readline().split()
+        return int(fields[8]) / os.sysconf('SC_CLK_TCK')
+    except (OSError, IndexError, ValueError):
+        return math.nan
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     ap.add_argument('--minutes', type=float, default=30.0)
@@ -94,10 +104,12 @@ def main() -> int:
                 rss0 = {k: p.memory_info().rss for k, p in ps.items()}
                 cpu0 = {k: sum(p.cpu_times()[:2]) for k, p in ps.items()}
                 t_cpu0 = time.monotonic()
+                steal0 = steal_s()
                 bag_at_warmup = sum(f.stat().st_size for f in bag.glob('*.mcap')) if bag.exists() else 0
         rss1 = {k: p.memory_info().rss for k, p in ps.items()}
         cpu = {k: (sum(p.cpu_times()[:2]) - cpu0[k]) / (time.monotonic() - t_cpu0) for k, p in ps.items()}
         bag_bytes = sum(f.stat().st_size for f in bag.glob('*.mcap')) if bag.exists() else 0
+        steal = steal_s() - steal0
     finally:
         codes = stop_processes(list(procs.values())[::-1])
     node.destroy_node()
@@ -109,6 +121,8 @@ def main() -> int:
     for k in procs:
         print(f'  RSS {k}: {rss0[k] / 2**20:.1f} MiB after {warmup:.0f} s -> {rss1[k] / 2**20:.1f} MiB at the end '
               f'({(rss1[k] - rss0[k]) / 2**20:+.2f} MiB); CPU {100 * cpu[k]:.0f} % of a core')
+    print(f'  hypervisor steal during the run (after the warm-up): {steal:.2f} s over {os.cpu_count()} CPUs '
+          f'({100 * steal / ((seconds - warmup) * (os.cpu_count() or 1)):.3f} % of their time)')
     windows = [v for t, v in ctl if t - t0 > warmup / 2]
     if not windows:
         print('no diagnostics from the controller')
