@@ -49,6 +49,8 @@ setup(
         # the batch simulator's compiled plant and law steps (dsmfnnc_ros/experiments/_batch_numba.py); numpy
         # alone gives the same numbers, slower
         'fast': ['numba>=0.59'],
+        # simulate_many(dask=ADDRESS): batches on a Dask distributed scheduler
+        'cluster': ['dask[distributed]>=2024.1'],
         'test': [
             'pytest>=7', 'pytest-timeout>=2', 'psutil>=5', 'colcon-common-extensions',
             # test/test_flake8.py, test/test_pep257.py: the ament linters (ament_lint registers the 'linter'

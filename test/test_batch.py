@@ -91,3 +91,36 @@ def test_bad_arguments_are_refused_with_a_reason(kw, reason):
         simulate_batch([BatchCase({'I': -1.0})], t_final_s=0.1)
     with pytest.raises(ValueError, match='no cases'):
         simulate_batch([], t_final_s=0.1)
+
+
+def _box(n, seed=5):
+    rng = np.random.default_rng(seed)
+    return [BatchCase({'I': float(rng.uniform(0.08, 0.25)), 'B': float(rng.uniform(2, 10))},
+                      x0=(float(rng.uniform(-0.3, 0.3)), 0.0, float(rng.uniform(-0.17, 0.17)), 0.0),
+                      disturbance=('const:0.5' if k % 3 == 0 else 'none')) for k in range(n)]
+
+
+def test_several_processes_give_the_numbers_of_one_call():
+    from dsmfnnc_ros.experiments.batch import simulate_many
+    cases = _box(40)
+    one = simulate_batch(cases, sensor='rig', t_final_s=2.0)
+    many = simulate_many(cases, workers=2, chunk=7, sensor='rig', t_final_s=2.0)
+    assert np.array_equal(one.x, many.x) and np.array_equal(one.u, many.u)
+    assert one.metrics == many.metrics and one.steps == many.steps
+    with pytest.raises(ValueError, match='workers'):
+        simulate_many(cases, workers=0)
+
+
+@pytest.mark.timeout(180)
+def test_a_dask_local_cluster_of_processes_gives_the_numbers_of_the_local_run():
+    distributed = pytest.importorskip('distributed', reason="dask.distributed not installed (the 'cluster' extra)")
+    from dsmfnnc_ros.experiments.batch import simulate_many
+    cases = _box(24)
+    local = simulate_many(cases, workers=1, sensor='can', t_final_s=2.0)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                                  host='127.0.0.1') as cluster:
+        remote = simulate_many(cases, dask=cluster.scheduler_address, chunk=5, sensor='can', t_final_s=2.0)
+    assert np.array_equal(local.x, remote.x) and np.array_equal(local.u, remote.u)
+    assert local.metrics == remote.metrics
+    with pytest.raises(ValueError, match='not reachable'):
+        simulate_many(cases[:2], dask='tcp://127.0.0.1:9', t_final_s=0.1)

@@ -420,3 +420,63 @@ def simulate_batch(cases: Sequence[BatchCase], gains: Mapping[str, Any] | None =
             metrics.append(compute_metrics(p, res, t_final_s))
     return BatchResult(t=T, x=X, u=U, x_final=x.T.copy(), diverged=diverged, contacts=contacts, metrics=metrics,
                        steps=n * steps)
+
+
+# -- more than one process, more than one machine --------------------------------------------------------
+def _run_chunk(args):
+    """Worker side of ``simulate_many``: one chunk of cases through ``simulate_batch`` (picklable in and out)."""
+    cases, kw = args
+    return simulate_batch(cases, **kw)
+
+
+def _merge(parts: list[BatchResult]) -> BatchResult:
+    keep = parts[0].x is not None
+    return BatchResult(
+        t=parts[0].t,
+        x=np.concatenate([p.x for p in parts]) if keep else None,
+        u=np.concatenate([p.u for p in parts]) if keep else None,
+        x_final=np.concatenate([p.x_final for p in parts]),
+        diverged=np.concatenate([p.diverged for p in parts]),
+        contacts=[c for p in parts for c in p.contacts],
+        metrics=[m for p in parts for m in p.metrics],
+        steps=sum(p.steps for p in parts))
+
+
+def simulate_many(cases: Sequence[BatchCase], workers: int = 1, dask: str | None = None, chunk: int | None = None,
+                  **kw) -> BatchResult:
+    """
+    ``simulate_batch`` over several processes (``workers``) or a Dask cluster (``dask``: a scheduler address).
+
+    The cases are cut into chunks (``chunk`` cases each; by default one per worker, at most 2000), each chunk is one
+    ``simulate_batch`` call, and the results are put back in the order of ``cases``: the same numbers as one call
+    (every case is simulated independently).  ``dask`` needs the optional ``cluster`` extra (``dask[distributed]``);
+    the scheduler's workers need this package installed.
+    """
+    if not cases:
+        raise ValueError('no cases')
+    if int(workers) != workers or workers < 1:
+        raise ValueError(f'workers must be an integer >= 1, got {workers!r}')
+    size = chunk or max(1, min(2000, -(-len(cases) // max(1, workers))))
+    jobs = [(list(cases[i:i + size]), kw) for i in range(0, len(cases), size)]
+    if dask is not None:
+        try:
+            from distributed import Client
+        except ImportError:
+            raise ValueError("--dask needs dask.distributed (pip install 'dsmfnnc_ros[cluster]')") from None
+        try:
+            client = Client(dask, timeout=10)
+        except (OSError, TimeoutError) as exc:
+            raise ValueError(f'dask scheduler {dask}: not reachable ({exc})') from None
+        try:
+            parts = client.gather(client.map(_run_chunk, jobs, pure=False))
+        finally:
+            client.close()
+    elif workers == 1 or len(jobs) == 1:
+        parts = [_run_chunk(job) for job in jobs]
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+        # spawn: a fresh interpreter per worker (no fork of a process that may hold ROS or numba threads)
+        with ProcessPoolExecutor(max_workers=int(workers), mp_context=multiprocessing.get_context('spawn')) as pool:
+            parts = list(pool.map(_run_chunk, jobs))
+    return _merge(parts)
