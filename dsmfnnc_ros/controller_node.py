@@ -137,6 +137,8 @@ class ControllerNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        set_realtime_priority(0)         # the endpoints (and any thread the middleware starts) from a normal thread
+        self._scheduling = 'normal'
         merged = {**self._values, **self._pending}
         try:
             ctrl, model = build_core(merged)
@@ -259,8 +261,10 @@ class ControllerNode(LifecycleNode):
         waits for the state of its time).
         """
         use_ros = bool(self.get_parameter('use_sim_time').value)
-        if use_ros != self._clock_is_ros and self.loop is not None:
-            self.loop.forget_state()
+        if use_ros != self._clock_is_ros:
+            self._deferred_tick_ns = None           # a tick of the other clock waits no more
+            if self.loop is not None:
+                self.loop.forget_state()
         self._clock_is_ros = use_ros
         if self.loop is not None and (self._js_sub is None or self._states_at_tick == use_ros):
             if self._js_sub is not None:

@@ -309,6 +309,7 @@ class SimPlantNode(Node):
         self._u = u
         self._u_rx_ns = rx_ns
         self._counters['commands_received'] += 1
+        self._cmd_stale = False
         if self._lockstep:
             if self._ls['waiting'] and not self._diverged and not self.done:
                 self._lockstep_step(u)
@@ -318,8 +319,6 @@ class SimPlantNode(Node):
         if self._holding and u != 0.0:
             self._holding = False
             self.get_logger().info(f'first command ({u:.3f} N): released, simulation clock started')
-        if self._cmd_stale:
-            self._cmd_stale = False
 
     # -- parameters / services ------------------------------------------------------------------------
     def _on_set_parameters(self, params) -> SetParametersResult:

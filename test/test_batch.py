@@ -75,8 +75,12 @@ def test_the_numba_backend_gives_the_numpy_numbers_on_a_random_box():
     assert np.array_equal(a.x, b.x) and np.array_equal(a.u, b.u) and a.metrics == b.metrics
     assert sum(1 for m in a.metrics if m['contacts']) > 50                    # the stops are exercised
     from dsmfnnc_ros.experiments._batch_numba import pairwise_rows
-    rows = rng.standard_normal((1000, 25)) * 10 ** rng.uniform(-6, 6, (1000, 25))
-    assert np.array_equal(pairwise_rows(rows), rows.sum(axis=1))             # numpy's own summation order
+    for width in (4, 9, 25, 128):
+        rows = rng.standard_normal((1000, width)) * 10 ** rng.uniform(-6, 6, (1000, width))
+        assert np.array_equal(pairwise_rows(rows), rows.sum(axis=1)), width  # numpy's own summation order
+    with pytest.raises(ValueError, match='at most 128 FNN rules'):
+        simulate_batch([BatchCase()], gains={'fnn_terms_s1': 15, 'fnn_terms_s1_dot': 15}, t_final_s=0.1,
+                       backend='numba')
 
 
 @pytest.mark.parametrize('kw,reason', [

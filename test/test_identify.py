@@ -156,6 +156,8 @@ def test_known_parameters_are_held_and_reported(tmp_path):
     (['{csv}', '--known', 'I=nan'], '--known I=nan: not a finite number'),
     (['{csv}', '--known', 'I'], '--known I: expected NAME=VALUE'),
     (['{csv}', '--cutoff-hz', '400'], 'cutoff_hz 400 must be below 0.45 x the sample rate'),
+    (['{csv_stray}'], 'stray time stamps'),
+    (['{csv_repeated}'], 'distinct sample times, too few'),
     (['{csv}', '--known', 'm=0.46', '--known', 'B=5', '--known', 'I=0.1', '--known', 'mu=0.02', '--known',
       'r2=0.1'], 'nothing left to identify'),
 ])
@@ -175,7 +177,12 @@ def test_bad_input_gives_one_line_and_exit_1(tmp_path, capsys, args, reason):
         js.header.stamp.sec = k
         w.write('/joint_states', T0_NS + k, serialize_message(js))
     w.close()
-    paths = {'missing': tmp_path / 'nope', 'csv_no_theta': no_theta, 'bag_no_commands': bag, 'csv': csv}
+    stray = tmp_path / 'stray.csv'
+    stray.write_text(csv.read_text() + '1.7e9,0,0,0,0,0,0\n')          # one wall-clock stamp in a sim-time run
+    repeated = tmp_path / 'repeated.csv'
+    repeated.write_text('t_s,x,x_dot,theta,theta_dot,u_n,d\n' + '1.0,0,0,0,0,0,0\n' * 50)
+    paths = {'missing': tmp_path / 'nope', 'csv_no_theta': no_theta, 'bag_no_commands': bag, 'csv': csv,
+             'csv_stray': stray, 'csv_repeated': repeated}
     code = identify_main([a.format(**paths) for a in args])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 1

@@ -20,6 +20,20 @@ import numpy as np
 
 SIGNALS = ('multisine', 'prbs')
 TABLE_RATE_HZ = 1000.0
+MAX_BAND_HZ = 50.0          # well below the loop's Nyquist rate at the shipped 500 Hz (the table is read per tick)
+
+
+def check(signal: str, amplitude_n: float, band_hz: Sequence[float], period_s: float = 10.0) -> None:
+    """Raise ValueError with the reason for settings no excitation can be built from (arithmetic only)."""
+    if signal not in SIGNALS:
+        raise ValueError(f'excitation_signal {signal!r}: one of {", ".join(SIGNALS)}')
+    lo, hi = float(band_hz[0]), float(band_hz[1])
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo < hi <= MAX_BAND_HZ):
+        raise ValueError(f'excitation_band_hz [{lo:g}, {hi:g}]: needs 0 < low < high <= {MAX_BAND_HZ:g} Hz')
+    if not (math.isfinite(amplitude_n) and amplitude_n >= 0.0):
+        raise ValueError(f'excitation_amplitude_n must be >= 0, got {amplitude_n!r}')
+    if signal == 'multisine' and math.floor(hi * period_s) < max(1, math.ceil(lo * period_s)):
+        raise ValueError(f'excitation_band_hz [{lo:g}, {hi:g}] holds no multiple of 1/{period_s:g} Hz')
 
 
 class Excitation:
@@ -27,22 +41,16 @@ class Excitation:
 
     def __init__(self, signal: str, amplitude_n: float, band_hz: Sequence[float], period_s: float = 10.0,
                  seed: int = 0):
-        if signal not in SIGNALS:
-            raise ValueError(f'excitation_signal {signal!r}: one of {", ".join(SIGNALS)}')
+        check(signal, amplitude_n, band_hz, period_s)
         lo, hi = float(band_hz[0]), float(band_hz[1])
-        if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo < hi <= 0.4 * TABLE_RATE_HZ):
-            raise ValueError(f'excitation_band_hz [{lo:g}, {hi:g}]: needs 0 < low < high <= '
-                             f'{0.4 * TABLE_RATE_HZ:g} Hz')
-        if not (math.isfinite(amplitude_n) and amplitude_n >= 0.0):
-            raise ValueError(f'excitation_amplitude_n must be >= 0, got {amplitude_n!r}')
         n = int(round(period_s * TABLE_RATE_HZ))
         t = np.arange(n) / TABLE_RATE_HZ
         if signal == 'multisine':
             k = np.arange(max(1, math.ceil(lo * period_s)), math.floor(hi * period_s) + 1)
-            if k.size == 0:
-                raise ValueError(f'excitation_band_hz [{lo:g}, {hi:g}] holds no multiple of 1/{period_s:g} Hz')
             phases = -math.pi * k * (k - 1) / k.size          # Schroeder
-            wave = np.sin(2 * math.pi * np.outer(t, k / period_s) + phases).sum(axis=1)
+            wave = np.zeros(n)
+            for kk, ph in zip(k, phases):                     # one period of each line (no n x K array)
+                wave += np.sin(2 * math.pi * kk / period_s * t + ph)
         else:
             hold = max(1, int(TABLE_RATE_HZ / (2.0 * hi)))
             bits = np.random.default_rng(seed).integers(0, 2, size=-(-n // hold)) * 2.0 - 1.0

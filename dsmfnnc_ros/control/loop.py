@@ -31,7 +31,7 @@ from typing import Any, Mapping, Sequence
 
 from .base import Controller
 from .estimators import build_estimator, StateEstimator
-from .excitation import Excitation
+from .excitation import check as check_excitation, Excitation
 from ..params import ParamError
 
 #: counters of the loop (all monotonic)
@@ -89,7 +89,7 @@ class LoopConfig:
     def check(self) -> None:
         """Raise ParamError for a combination the loop cannot run (the excitation's band and signal)."""
         try:
-            self.make_excitation()
+            check_excitation(self.excitation_signal, self.excitation_amplitude_n, self.excitation_band_hz)
         except ValueError as exc:
             raise ParamError('excitation_band_hz', str(exc)) from None
 
@@ -334,6 +334,7 @@ class ControlLoop:
         """Drop the latest state (its times are on a clock no longer in use)."""
         self.state = None
         self.stale = False
+        self.state_stamp_ns = -math.inf
         if self.estimator is not None:
             self.estimator.reset()
 

@@ -82,8 +82,6 @@ class _Plants:
         self.mg = self.m * self.g
         self.two_m = 2.0 * self.m
         self.mr1 = self.m * self.r1
-        self.I_mr1sq = self.I + self.m * self.r1 ** 2
-        self.out = np.empty((4, len(plants)))
 
     def free(self, pos, vel, th, om, u, d):
         s, c = np.sin(th), np.cos(th)
@@ -102,7 +100,6 @@ class _Plants:
         a2, a4, s, c, q = self.free(pos, vel, th, om, u, d)
         near = (np.abs(pos) >= self.track_limit) | (np.abs(th) >= self.tilt_limit)
         if near.any():
-            a2, a4 = a2.copy(), a4.copy()
             i = np.nonzero(near)[0]
             blocked = []
             for pi, vi, limit, acc in ((0, 1, self.track_limit[i], a2[i]), (2, 3, self.tilt_limit[i], a4[i])):
@@ -249,8 +246,8 @@ class _Law:
         self.k_hat = np.full(n, float(g['k_hat_init_n']))
         self.s1_prev = None
         self.s1_dot = np.zeros(n)
-        self.shape = (n1, n2)
         self.kernel = None
+        self.n_rules = n1 * n2
 
     def step(self, state, dt: float):
         g = self.g
@@ -292,7 +289,7 @@ class _Law:
             step = np.where(active, -g['eta_theta_per_s'] * b1_sign * s1 * dt, 0.0)
             self.theta += W * step[:, None]
             norm = np.sqrt((self.theta * self.theta).sum(axis=1))
-            over = ~(norm <= g['theta_max_n'])
+            over = active & ~(norm <= g['theta_max_n'])      # only a case that adapted is projected
             if over.any():
                 finite = np.isfinite(norm)
                 scale = np.where(over & finite, g['theta_max_n'] / np.where(norm > 0, norm, 1.0), 1.0)
@@ -329,7 +326,9 @@ def simulate_batch(cases: Sequence[BatchCase], gains: Mapping[str, Any] | None =
     n = len(cases)
     plants = _Plants(cases)
     law = _Law(gains, n)
-    if backend == 'numba' or (backend == 'auto' and HAVE_NUMBA):
+    if backend == 'numba' and law.n_rules > 128:
+        raise ValueError(f"backend 'numba' sums at most 128 FNN rules as numpy does, this law has {law.n_rules}")
+    if backend == 'numba' or (backend == 'auto' and HAVE_NUMBA and law.n_rules <= 128):
         plants.use_numba()
         law.kernel = _batch_numba.law_step
     x = np.array([np.asarray(c.x0 if c.x0 is not None else plants.plants[0].x0_paper(), dtype=float)
@@ -364,49 +363,55 @@ def simulate_batch(cases: Sequence[BatchCase], gains: Mapping[str, Any] | None =
     diverged = np.zeros(n, dtype=bool)
     first_touch = {name: np.full(n, np.nan) for name in ('track_end', 'tilt_stop')}
     have_state = False
-    errstate = np.errstate(invalid='ignore', over='ignore')   # a diverged case carries NaN to its end
-    errstate.__enter__()
-    for k in range(steps):
-        t = T[k]
-        if X is not None:
-            X[:, k] = x.T
-        if rig is not None:
-            rig.observe(t, x)
-            y = rig.latest
-        else:
-            y = x
-        if y is not None:
-            have_state = True
-            state = y
-        if have_state:
-            u = law.step(state, ts)          # dt: one period (the first step has no derivative either way)
-        else:
-            u = np.zeros(n)
-        u = np.where(np.isfinite(u), u, 0.0)
-        u = np.where(u > lim, lim, np.where(u < -lim, -lim, u))
-        if U is not None:
-            U[:, k] = u
-        if delay_s > 0.0:
-            pending.append((t + delay_s, u))
-        else:
-            u_applied = u
-        if k == steps - 1:
-            break
-        for j in range(physics_substeps):
-            while pending and pending[0][0] <= t + j * h + 1e-12:
-                u_applied = pending.popleft()[1]
-            x, (track, tilt) = plants.rk4_step(x, u_applied, dist(t + j * h), h)
+    period_ns = 1e9 / control_rate_hz
+    last_step_ns = None
+    with np.errstate(invalid='ignore', over='ignore'):        # a diverged case carries NaN to its end
+        for k in range(steps):
+            t = T[k]
+            if X is not None:
+                X[:, k] = x.T
             if rig is not None:
-                rig.observe(t + (j + 1) * h, x)
-            for name, mask in (('track_end', track), ('tilt_stop', tilt)):
-                if mask is not None:
-                    ft = first_touch[name]
-                    ft[mask & np.isnan(ft)] = float(t + (j + 1) * h)
-        bad = ~np.isfinite(x).all(axis=0) | (np.abs(x).max(axis=0) > 1e6)
-        if bad.any():                       # as simulate(): the run of that case ends at its last good sample
-            diverged |= bad
-            x[:, bad] = np.nan
-    errstate.__exit__(None, None, None)
+                rig.observe(t, x)
+                y = rig.latest
+            else:
+                y = x
+            if y is not None:
+                have_state = True
+                state = y
+            if have_state:
+                # dt as ControlLoop.tick takes it: between the loop clock's ticks (k periods, in ns), one period first
+                now_ns = k * period_ns
+                dt_ns = period_ns if last_step_ns is None else now_ns - last_step_ns
+                if not 0 < dt_ns < 10 * period_ns:
+                    dt_ns = period_ns
+                last_step_ns = now_ns
+                u = law.step(state, dt_ns / 1e9)
+            else:
+                u = np.zeros(n)
+            u = np.where(np.isfinite(u), u, 0.0)
+            u = np.where(u > lim, lim, np.where(u < -lim, -lim, u))
+            if U is not None:
+                U[:, k] = u
+            if delay_s > 0.0:
+                pending.append((t + delay_s, u))
+            else:
+                u_applied = u
+            if k == steps - 1:
+                break
+            for j in range(physics_substeps):
+                while pending and pending[0][0] <= t + j * h + 1e-12:
+                    u_applied = pending.popleft()[1]
+                x, (track, tilt) = plants.rk4_step(x, u_applied, dist(t + j * h), h)
+                if rig is not None:
+                    rig.observe(t + (j + 1) * h, x)
+                for name, mask in (('track_end', track), ('tilt_stop', tilt)):
+                    if mask is not None:
+                        ft = first_touch[name]
+                        ft[mask & np.isnan(ft)] = float(t + (j + 1) * h)
+            bad = ~np.isfinite(x).all(axis=0) | (np.abs(x).max(axis=0) > 1e6)
+            if bad.any():                       # as simulate(): the run of that case ends at its last good sample
+                diverged |= bad
+                x[:, bad] = np.nan
     contacts = [sorted(((float(ft[i]), name) for name, ft in first_touch.items() if not np.isnan(ft[i])),
                        key=lambda c: c[0]) for i in range(n)]
     metrics = []

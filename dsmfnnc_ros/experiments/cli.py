@@ -27,7 +27,7 @@ from dsmfnnc_ros.models.sensor import RIG_ACTUATION_DELAY_S, RIG_MEASUREMENT_LAT
 import numpy as np
 
 from .presets import preset, T_FINAL_S
-from .simulate import SimConfig, simulate
+from .simulate import SetupError, SimConfig, simulate
 from ..control import build_controller, SIGNAL_NAMES
 from ..params import CONTROLLER_SPECS, LAWS, ParamError, parse_text_value
 
@@ -231,7 +231,7 @@ def run_single(args) -> tuple[dict, float]:
     plant, controller, x0, cfg = configure(args)
     try:
         result = simulate(plant, controller, x0, cfg)
-    except ValueError as exc:             # a combination only the run can refuse (e.g. the excitation's)
+    except SetupError as exc:             # a combination only the run can refuse (e.g. the excitation's)
         raise UsageError(str(exc)) from None
     if args.weights_out:
         controller.save_weights(args.weights_out)

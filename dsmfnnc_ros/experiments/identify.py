@@ -99,7 +99,8 @@ def read_csv(path: Path) -> Record:
         raise IdentifyError(f'{path}: not a readable trajectory CSV ({exc})') from None
     cols: dict[str, int] = {}
     for i, name in enumerate(header):        # the first of a name: dsmfnnc-experiment's signals repeat 'u'
-        cols.setdefault(name, i)
+        if i < data.shape[1]:
+            cols.setdefault(name, i)
     tname, uname = ('t_s', 'u_n') if 't_s' in cols else ('t', 'u')
     missing = [c for c in (tname, 'x', 'theta', uname) if c not in cols]
     if missing:
@@ -151,9 +152,14 @@ def _uniform(rec: Record) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarra
     t, x, th = t[order], x[order], th[order]
     keep = np.r_[True, np.diff(t) > 0]
     t, x, th = t[keep], x[keep], th[keep]
+    if t.size < 10:
+        raise IdentifyError(f'{rec.source}: {t.size} distinct sample times, too few to identify anything')
     dt = round(float(np.median(np.diff(t))) * 1e6) / 1e6        # to the microsecond: no drift over the grid
     if not dt > 0:
         raise IdentifyError(f'{rec.source}: sample times do not increase')
+    if (t[-1] - t[0]) / dt > 4 * t.size:
+        raise IdentifyError(f'{rec.source}: {t.size} samples spread over {t[-1] - t[0]:.6g} s at a median interval '
+                            f'of {dt:g} s: stray time stamps (e.g. a 0 or a wall-clock stamp in a sim-time run)')
     grid = t[0] + np.arange(int((t[-1] - t[0]) / dt + 0.5) + 1) * dt
     us = np.asarray(rec.u_start, float)
     uv = np.asarray(rec.u, float)
@@ -276,8 +282,8 @@ def identify(rec: Record, known: dict[str, float] | None = None, cutoff_hz: floa
 
     # the two halves of the run, fitted alone: a parameter they disagree on is not determined by the run (an edge,
     # a transient the model does not follow, or no excitation in one half)
-    half = A_c.shape[0] // 2
-    halves = [_weighted_fit(A_c[sl], A_w[sl], y_cart[sl], y_wedge[sl])[0] for sl in (slice(0, half), slice(half, None))]
+    mid = A_c.shape[0] // 2
+    halves = [_weighted_fit(A_c[sl], A_w[sl], y_cart[sl], y_wedge[sl])[0] for sl in (slice(0, mid), slice(mid, None))]
 
     # moving-block bootstrap on per-block normal equations
     n = A_c.shape[0]
@@ -314,22 +320,22 @@ def identify(rec: Record, known: dict[str, float] | None = None, cutoff_hz: floa
         value, ci = float(theta[k]), (float(lo[k]), float(hi[k]))
         scale = M if name == 'Mr2' else 1.0
         out = 'r2' if name == 'Mr2' else name
-        half = 0.5 * (ci[1] - ci[0])
+        ci_half = 0.5 * (ci[1] - ci[0])
         h1, h2 = halves[0][k], halves[1][k]
         why = ''
         if not all(math.isfinite(v) for v in (value, *ci)):
             why = 'the regression is singular for it'
         elif value <= 0.0:
             why = f'estimate {value / scale:.4g} is not physical (must be > 0)'
-        elif half > max_relative_ci * abs(value):
-            why = f'ci95 +-{100 * half / abs(value):.0f} % of the estimate'
+        elif ci_half > max_relative_ci * abs(value):
+            why = f'ci95 +-{100 * ci_half / abs(value):.0f} % of the estimate'
         elif abs(h1 - h2) > max_relative_ci * abs(value):
             why = (f'the two halves of the run disagree ({h1 / scale:.4g} and {h2 / scale:.4g}, estimate '
                    f'{value / scale:.4g})')
         if why:
             why += (f': the run does not excite it enough ({EXCITED_BY[name]}, RMS {rms[name]:.3g} {units[name]}); '
                     "add a transient or the controller's excitation")
-            estimates[out] = Estimate(None, (ci[0] / scale, ci[1] / scale) if math.isfinite(half) else None, why)
+            estimates[out] = Estimate(None, (ci[0] / scale, ci[1] / scale) if math.isfinite(ci_half) else None, why)
             warnings.append(f'{out}: not identified: {why}')
         else:
             estimates[out] = Estimate(value / scale, (ci[0] / scale, ci[1] / scale))
@@ -369,7 +375,7 @@ def _parse_known(items) -> dict[str, float]:
     return known
 
 
-def format_result(res: IdentifyResult, nominal=None) -> str:
+def format_result(res: IdentifyResult) -> str:
     lines = [f'{"parameter":<10} {"value":>12} {"ci95":>27}   (samples {res.samples_used}, residual std '
              f'{res.residual_std[0]:.3g} N cart, {res.residual_std[1]:.3g} N m wedge)']
     for name, est in res.estimates.items():

@@ -22,6 +22,10 @@ from ..models.disturbance import parse_disturbance
 from ..models.sensor import SensorModel
 
 
+class SetupError(ValueError):
+    """A run that cannot start or go on as configured (the excitation's settings, its refusal): the reason."""
+
+
 @dataclass
 class SimConfig:
     t_final_s: float = 5.0
@@ -105,7 +109,10 @@ def simulate(plant, controller, x0, cfg: SimConfig | None = None, loop_config: L
     if loop_config is None:
         loop_config = LoopConfig.from_values(controller.gains, rate_hz=cfg.control_rate_hz)
     if cfg.excitation_at_s is not None:
-        loop_config.check()
+        try:
+            loop_config.check()
+        except ValueError as exc:
+            raise SetupError(str(exc)) from None
     loop = ControlLoop(controller, loop_config, plant.joints)
     period_ns = 1e9 / cfg.control_rate_hz
     plant.apply_contacts(x)
@@ -140,7 +147,7 @@ def simulate(plant, controller, x0, cfg: SimConfig | None = None, loop_config: L
             excitation_at = None
             refused = loop.start_excitation(t_ns)
             if refused:
-                raise ValueError(f'excitation at {t:g} s refused: {refused}')
+                raise SetupError(f'excitation at {t:g} s refused: {refused}')
         u = loop.tick(t_ns).force_n
         if off:
             u = 0.0

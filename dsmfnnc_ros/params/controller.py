@@ -84,7 +84,7 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
        'N', min=0.0, max=100.0, group='excitation'),
     ParamSpec('excitation_band_hz', 'double_array', [0.2, 3.0], 'band [low, high] of the excitation; '
               'dsmfnnc-identify low-passes at 3 Hz by default', 'Hz', length=2, min=0.0, min_exclusive=True,
-              max=400.0, group='excitation'),
+              max=50.0, group='excitation'),
     _d('excitation_duration_s', 30.0, 'an excitation stops by itself after this long (and at any fault: stale '
        'state, a failed step, the drive off, deactivate)', 's', min=0.0, min_exclusive=True, max=3600.0,
        group='excitation'),

@@ -153,7 +153,7 @@ class RecorderNode(Node):
 
     def _drain(self) -> None:
         """Take every waiting message of every subscription, logged at its DDS receive time."""
-        if self.done:
+        if self.exit_code:                 # failed (the bag cannot be written); --duration ends with a last drain
             return
         try:
             for topic, sub in list(self._subs.items()):
@@ -164,10 +164,10 @@ class RecorderNode(Node):
                     self._adapt(topic)             # may replace the subscription
                     if topic not in self.bag.counts:
                         self.bag.add_topic(topic, self._types[topic])
-                    self.bag.write(topic, first[1], first[0])
+                    self.bag.write(topic, first[1] or time.time_ns(), first[0])
                     sub = self._subs[topic]
                 for raw, received_ns in take_waiting(sub, raw=True):
-                    self.bag.write(topic, received_ns, raw)
+                    self.bag.write(topic, received_ns or time.time_ns(), raw)    # 0: an rmw without the time
         except BagError as exc:
             self._fail(str(exc))
 
