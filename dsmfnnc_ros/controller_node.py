@@ -38,8 +38,8 @@ from .control.base import SIGNAL_NAMES
 from .control.estimators import scale_warning
 from .control.loop import ControlLoop, CORE_ERROR, FRESH_AGAIN, LoopConfig, NONFINITE_OUTPUT, NONFINITE_SIGNALS, STALE
 from .models import make_plant
-from .node_common import (declare_from_schema, drained_group, latched_qos, LoopStats, run, set_realtime_priority,
-                          StartupError, take_waiting, validate_changes)
+from .node_common import (arrival_on, declare_from_schema, drained_group, latched_qos, LoopStats, run,
+                          set_realtime_priority, StartupError, take_waiting, validate_changes)
 from .params import ALL_SPECS, CONTROLLER_PARAMS, CONTROLLER_SPECS, NODE_PARAMS, ParamError
 
 NODE_NAME = 'dsmfnnc_controller'
@@ -322,8 +322,7 @@ class ControllerNode(LifecycleNode):
         for msg, received_ns in take_waiting(self._js_sub):
             stamp = msg.header.stamp
             stamp_ns = now - (wall - (stamp.sec * 1_000_000_000 + stamp.nanosec))
-            arrival = now - max(0, wall - received_ns) if received_ns else now
-            self._measure(msg, stamp_ns, arrival)
+            self._measure(msg, stamp_ns, arrival_on(now, wall, received_ns))
 
     def _measure(self, msg: JointState, stamp_ns: int, now: int) -> None:
         why = self.loop.measure(msg.name, msg.position, msg.velocity, stamp_ns, now)

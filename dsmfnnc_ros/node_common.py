@@ -56,6 +56,16 @@ def drained_group():
     return DrainedGroup()
 
 
+def arrival_on(now_ns: int, wall_ns: int, received_ns: int) -> int:
+    """
+    Carry a middleware receive time (system clock, 0 = none) onto the caller's clock.
+
+    ``now_ns`` and ``wall_ns`` are the same instant on the caller's clock and on the system clock; a message with no
+    receive time (or one from the future) counts as arrived now.
+    """
+    return now_ns - max(0, wall_ns - received_ns) if received_ns else now_ns
+
+
 def take_waiting(sub, raw: bool = False):
     """
     Yield ``(message, received_ns)`` for every message waiting in ``sub``'s history, oldest first.

@@ -35,8 +35,8 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from dsmfnnc_ros.models import make_plant
 from dsmfnnc_ros.models.disturbance import parse_disturbance
 from dsmfnnc_ros.models.sensor import RigSensor, SensorModel
-from dsmfnnc_ros.node_common import (declare_from_schema, drained_group, LoopStats, run, StartupError, take_waiting,
-                                     validate_changes)
+from dsmfnnc_ros.node_common import (arrival_on, declare_from_schema, drained_group, LoopStats, run, StartupError,
+                                     take_waiting, validate_changes)
 from dsmfnnc_ros.params.sim_plant import plant_overrides, PLANT_PARAM_PREFIX, plant_param_specs, SIM_PARAMS, SIM_SPECS
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
@@ -150,7 +150,7 @@ class SimPlantNode(Node):
         self._stats.tick(now)
         wall = time.time_ns()
         for msg, received_ns in take_waiting(self._cmd_sub):
-            self._take_command(msg, now - max(0, wall - received_ns) if received_ns else now)
+            self._take_command(msg, arrival_on(now, wall, received_ns))
         if self._diverged:
             return
         if self._holding:

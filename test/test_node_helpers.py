@@ -167,3 +167,11 @@ def test_stop_request_ignores_the_same_signal_delivered_twice(monkeypatch):
     with pytest.raises(SystemExit) as exc:
         stop(signal.SIGINT, None)
     assert exc.value.code == 128 + signal.SIGINT
+
+
+def test_arrival_on_carries_a_receive_time_onto_the_callers_clock():
+    from dsmfnnc_ros.node_common import arrival_on
+    # 3 ms before the wall instant that corresponds to steady 1000 ms
+    assert arrival_on(1_000_000_000, 5_000_000_000, 4_997_000_000) == 997_000_000
+    assert arrival_on(1_000_000_000, 5_000_000_000, 0) == 1_000_000_000               # no receive time: now
+    assert arrival_on(1_000_000_000, 5_000_000_000, 5_002_000_000) == 1_000_000_000   # from the future: now
