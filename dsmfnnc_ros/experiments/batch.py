@@ -183,7 +183,6 @@ class _RigSensor:
         self.latency_s = latency_s
         self.samples = 0
         self.latest = None
-        self.stamp_s = None
         self.flight: deque = deque()
         self.t_last = None                     # the differentiator's last sample time (shared)
         self.p = np.zeros((2, n))
@@ -205,7 +204,7 @@ class _RigSensor:
                 self.t_last = t_sample
             self.flight.append((t_sample, y))
         while self.flight and self.flight[0][0] + self.latency_s <= t + 1e-12:
-            self.stamp_s, self.latest = self.flight.popleft()
+            self.latest = self.flight.popleft()[1]      # (offline no stamp is needed: never stale)
 
     def _velocity(self, k: int, t: float, position):
         """FilteredDifferentiator.update (the same sample time for all cases); (velocity, sample time taken)."""

@@ -254,16 +254,15 @@ def identify(rec: Record, known: dict[str, float] | None = None, cutoff_hz: floa
     if use.sum() < 4 * block_s * fs:
         raise IdentifyError(f'{rec.source}: {use.sum()} samples away from the stops and the filter edges: too few')
     cart, wedge = _regressors(xf[use], xd[use], xdd[use], thf[use], thd[use], thdd[use], r1, g)
-    y_cart, y_wedge = uf[use].copy(), np.zeros(int(use.sum()))
+    held_cart, y_wedge = np.zeros(int(use.sum())), np.zeros(int(use.sum()))
     cols = [FREE.index(p) for p in free]
     for name, value in held.items():               # known parameters move to the right-hand side
         k = FREE.index(name)
-        y_cart -= cart[:, k] * value
+        held_cart -= cart[:, k] * value
         y_wedge -= wedge[:, k] * value
     A_c, A_w = cart[:, cols], wedge[:, cols]
-    if not np.any(A_c) and not np.any(y_cart):
+    if not np.any(A_c) and not np.any(uf[use] + held_cart):
         raise IdentifyError(f'{rec.source}: the run has no force and no cart motion: nothing to identify')
-    held_cart = y_cart - uf[use]                     # minus the known parameters' part of the cart equation
 
     # the force acts delay_s after it is recorded (the drive's path): estimated by the best fit unless given
     def force_at(delay):          # the held force sampled at each step's start stands for the step's middle
