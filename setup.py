@@ -51,6 +51,8 @@ setup(
         'fast': ['numba>=0.59'],
         # simulate_many(dask=ADDRESS): batches on a Dask distributed scheduler
         'cluster': ['dask[distributed]>=2024.1'],
+        # dsmfnnc-tune: the optimiser (TPE, median pruning, SQLite studies) and its progress bar
+        'tune': ['optuna>=3.4', 'tqdm>=4.60'],
         'test': [
             'pytest>=7', 'pytest-timeout>=2', 'psutil>=5', 'colcon-common-extensions',
             # test/test_flake8.py, test/test_pep257.py: the ament linters (ament_lint registers the 'linter'
@@ -79,6 +81,7 @@ setup(
             'dsmfnnc-record = dsmfnnc_ros.record.recorder_node:main',
             'dsmfnnc-report = dsmfnnc_ros.record.report:main',
             'dsmfnnc-identify = dsmfnnc_ros.experiments.identify:main',
+            'dsmfnnc-tune = dsmfnnc_ros.experiments.tune:main',
         ],
     },
 )

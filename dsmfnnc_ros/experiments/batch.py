@@ -14,7 +14,8 @@ cases both ways and compares the trajectories and the metrics.
     res.x[i], res.u[i], res.metrics[i]
 
 Memory: with ``keep='trajectories'`` (default) x and u of every case are kept (N x samples x 5 doubles); with
-``keep='none'`` only the final state (for throughput studies).
+``keep='metrics'`` they are dropped once the metrics are computed (what a worker sends back); with ``keep='none'``
+only the final state (for throughput studies).
 """
 from __future__ import annotations
 
@@ -35,6 +36,7 @@ from ..models.sensor import (CART_COUNTS_PER_M, RIG_ACTUATION_DELAY_S, RIG_MEASU
 
 SENSORS = ('exact', 'rig', 'can')
 BACKENDS = ('auto', 'numpy', 'numba')
+KEEP = ('trajectories', 'metrics', 'none')
 try:                                   # the optional 'fast' extra: numba
     from . import _batch_numba
     HAVE_NUMBA = True
@@ -315,8 +317,8 @@ def simulate_batch(cases: Sequence[BatchCase], gains: Mapping[str, Any] | None =
         raise ValueError("backend 'numba' needs numba (pip install 'dsmfnnc_ros[fast]')")
     if sensor not in SENSORS:
         raise ValueError(f'sensor {sensor!r}: one of {", ".join(SENSORS)}')
-    if keep not in ('trajectories', 'none'):
-        raise ValueError(f"keep {keep!r}: 'trajectories' or 'none'")
+    if keep not in KEEP:
+        raise ValueError(f'keep {keep!r}: one of {", ".join(KEEP)}')
     if not cases:
         raise ValueError('no cases')
     gains = dict(gains or {})
@@ -352,8 +354,8 @@ def simulate_batch(cases: Sequence[BatchCase], gains: Mapping[str, Any] | None =
     h = ts / physics_substeps
     steps = int(round(t_final_s * control_rate_hz)) + 1
     T = np.arange(steps) * ts
-    X = np.full((n, steps, 4), np.nan) if keep == 'trajectories' else None
-    U = np.zeros((n, steps)) if keep == 'trajectories' else None
+    X = np.full((n, steps, 4), np.nan) if keep != 'none' else None
+    U = np.zeros((n, steps)) if keep != 'none' else None
     rig = _RigSensor(n, RIG_MEASUREMENT_LATENCY_S if sensor == 'can' else 0.0) if sensor != 'exact' else None
     delay_s = RIG_ACTUATION_DELAY_S if sensor == 'can' else 0.0
     pending: deque = deque()
@@ -414,7 +416,7 @@ def simulate_batch(cases: Sequence[BatchCase], gains: Mapping[str, Any] | None =
     contacts = [sorted(((float(ft[i]), name) for name, ft in first_touch.items() if not np.isnan(ft[i])),
                        key=lambda c: c[0]) for i in range(n)]
     metrics = []
-    if keep == 'trajectories':
+    if keep != 'none':
         for i, p in enumerate(plants.plants):
             res = SimResult(t=T, x=X[i], u=U[i], d=np.zeros(steps), signals=np.zeros((steps, 1)),
                             contacts=contacts[i], diverged=bool(diverged[i]))
@@ -422,6 +424,8 @@ def simulate_batch(cases: Sequence[BatchCase], gains: Mapping[str, Any] | None =
                 last = int(np.argmax(~np.isfinite(X[i]).all(axis=1)))
                 res.t, res.x, res.u = T[:last], X[i][:last], U[i][:last]
             metrics.append(compute_metrics(p, res, t_final_s))
+    if keep == 'metrics':
+        X = U = None
     return BatchResult(t=T, x=X, u=U, x_final=x.T.copy(), diverged=diverged, contacts=contacts, metrics=metrics,
                        steps=n * steps)
 
@@ -446,41 +450,77 @@ def _merge(parts: list[BatchResult]) -> BatchResult:
         steps=sum(p.steps for p in parts))
 
 
+class BatchRunner:
+    """
+    Where batches run: this process, a pool of ``workers`` spawned processes, or a Dask scheduler (``dask``).
+
+    The pool (or the Dask client) is made once and reused by every ``run`` until ``close``: a tuning study runs
+    hundreds of batches, and a spawned worker needs about a second to import numpy and load the compiled kernels.
+    ``run(cases, chunk=None, **kw)`` cuts the cases into chunks (``chunk`` cases each; by default one per worker, at
+    most 2000), runs each through ``simulate_batch(chunk, **kw)`` and puts the results back in the order of
+    ``cases``: the same numbers as one call (every case is simulated independently).  ``dask`` needs the optional
+    ``cluster`` extra (``dask[distributed]``); the scheduler's workers need this package installed.
+    """
+
+    def __init__(self, workers: int = 1, dask: str | None = None):
+        if isinstance(workers, bool) or int(workers) != workers or workers < 1:
+            raise ValueError(f'workers must be an integer >= 1, got {workers!r}')
+        self.workers = int(workers)
+        self.dask = dask
+        self._pool = self._client = None
+        if dask is not None:
+            try:
+                from distributed import Client
+            except ImportError:
+                raise ValueError("--dask needs dask.distributed (pip install 'dsmfnnc_ros[cluster]')") from None
+            try:
+                self._client = Client(dask, timeout=10)
+            except (OSError, TimeoutError) as exc:
+                raise ValueError(f'dask scheduler {dask}: not reachable ({exc})') from None
+            self.workers = max(1, len(self._client.scheduler_info().get('workers', {})))
+        elif self.workers > 1:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+            # spawn: a fresh interpreter per worker (no fork of a process that may hold ROS or numba threads)
+            self._pool = ProcessPoolExecutor(max_workers=self.workers,
+                                             mp_context=multiprocessing.get_context('spawn'))
+
+    def run(self, cases: Sequence[BatchCase], chunk: int | None = None, **kw) -> BatchResult:
+        if not cases:
+            raise ValueError('no cases')
+        size = chunk or max(1, min(2000, -(-len(cases) // self.workers)))
+        jobs = [(list(cases[i:i + size]), kw) for i in range(0, len(cases), size)]
+        if self._client is not None:
+            parts = self._client.gather(self._client.map(_run_chunk, jobs, pure=False))
+        elif self._pool is not None and len(jobs) > 1:
+            parts = list(self._pool.map(_run_chunk, jobs))
+        else:
+            parts = [_run_chunk(job) for job in jobs]
+        return _merge(parts)
+
+    def close(self) -> None:
+        if self._client is not None:
+            self._client.close()
+            self._client = None
+        if self._pool is not None:
+            self._pool.shutdown(cancel_futures=True)
+            self._pool = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
 def simulate_many(cases: Sequence[BatchCase], workers: int = 1, dask: str | None = None, chunk: int | None = None,
                   **kw) -> BatchResult:
     """
     ``simulate_batch`` over several processes (``workers``) or a Dask cluster (``dask``: a scheduler address).
 
-    The cases are cut into chunks (``chunk`` cases each; by default one per worker, at most 2000), each chunk is one
-    ``simulate_batch`` call, and the results are put back in the order of ``cases``: the same numbers as one call
-    (every case is simulated independently).  ``dask`` needs the optional ``cluster`` extra (``dask[distributed]``);
-    the scheduler's workers need this package installed.
+    One ``BatchRunner`` for one call: the same numbers as ``simulate_batch(cases, **kw)``.
     """
     if not cases:
         raise ValueError('no cases')
-    if int(workers) != workers or workers < 1:
-        raise ValueError(f'workers must be an integer >= 1, got {workers!r}')
-    size = chunk or max(1, min(2000, -(-len(cases) // max(1, workers))))
-    jobs = [(list(cases[i:i + size]), kw) for i in range(0, len(cases), size)]
-    if dask is not None:
-        try:
-            from distributed import Client
-        except ImportError:
-            raise ValueError("--dask needs dask.distributed (pip install 'dsmfnnc_ros[cluster]')") from None
-        try:
-            client = Client(dask, timeout=10)
-        except (OSError, TimeoutError) as exc:
-            raise ValueError(f'dask scheduler {dask}: not reachable ({exc})') from None
-        try:
-            parts = client.gather(client.map(_run_chunk, jobs, pure=False))
-        finally:
-            client.close()
-    elif workers == 1 or len(jobs) == 1:
-        parts = [_run_chunk(job) for job in jobs]
-    else:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-        # spawn: a fresh interpreter per worker (no fork of a process that may hold ROS or numba threads)
-        with ProcessPoolExecutor(max_workers=int(workers), mp_context=multiprocessing.get_context('spawn')) as pool:
-            parts = list(pool.map(_run_chunk, jobs))
-    return _merge(parts)
+    with BatchRunner(workers, dask) as runner:
+        return runner.run(cases, chunk=chunk, **kw)

@@ -29,12 +29,47 @@ def defaults(specs: Iterable[ParamSpec] = CONTROLLER_PARAMS) -> dict[str, Any]:
     return schema.defaults(specs)
 
 
+def _yaml_value(spec: ParamSpec, v: Any) -> str:
+    if spec.type == 'string':
+        return "'" + str(v).replace("'", "''") + "'"
+    if spec.type == 'bool':
+        return 'true' if v else 'false'
+    if spec.type == 'double':
+        return repr(float(v))
+    if spec.type == 'double_array':
+        return '[' + ', '.join(repr(float(x)) for x in v) + ']'
+    return str(v)
+
+
+def controller_yaml(values: Mapping[str, Any] | None = None, header: Iterable[str] = (),
+                    node_name: str = 'dsmfnnc_controller') -> str:
+    """
+    Return a controller parameter file (``--params-file``): every parameter, grouped, with its unit.
+
+    ``values`` overrides the shipped defaults (validated against the schema; unknown names are refused);
+    ``header`` lines become ``#`` comments at the top.  ``config/controller.yaml`` is this with no overrides.
+    """
+    specs = CONTROLLER_PARAMS + NODE_PARAMS
+    chosen = {s.name: s.default for s in specs}
+    chosen.update(validate(dict(values or {}), {s.name: s for s in specs}))
+    out = [f'# {line}' if line else '#' for line in header]
+    out += [f'{node_name}:', '  ros__parameters:']
+    group = None
+    for spec in specs:
+        if spec.group != group:
+            group = spec.group
+            out.append(f'    # -- {group}')
+        unit = f'  # {spec.unit}' if spec.unit and spec.unit != '-' else ''
+        out.append(f'    {spec.name}: {_yaml_value(spec, chosen[spec.name])}{unit}')
+    return '\n'.join(out) + '\n'
+
+
 def validate(values: Mapping[str, Any], specs: Mapping[str, ParamSpec] = CONTROLLER_SPECS) -> dict[str, Any]:
     """Validate every entry against a schema (default: the controller's); unknown names are refused."""
     return schema.validate(values, specs)
 
 
-__all__ = ['ALL_SPECS', 'APPLY', 'CONTROLLER_PARAMS', 'CONTROLLER_SPECS', 'KINDS', 'LAWS', 'NODE_PARAMS',
-           'NODE_SPECS', 'PLANT_NAMES', 'SCHEMAS', 'TYPES', 'ParamError', 'ParamSpec', 'defaults', 'double_spec',
-           'joint_name_problem', 'markdown_table', 'parse_text_value', 'specs_by_name', 'string_spec',
+__all__ = ['ALL_SPECS', 'APPLY', 'CONTROLLER_PARAMS', 'CONTROLLER_SPECS', 'controller_yaml', 'KINDS', 'LAWS',
+           'NODE_PARAMS', 'NODE_SPECS', 'PLANT_NAMES', 'SCHEMAS', 'TYPES', 'ParamError', 'ParamSpec', 'defaults',
+           'double_spec', 'joint_name_problem', 'markdown_table', 'parse_text_value', 'specs_by_name', 'string_spec',
            'topic_name_problem', 'validate']

@@ -1,0 +1,193 @@
+"""
+dsmfnnc-tune: robust gains for a box of plant parameters, from the pole-placement design and an optuna study.
+
+Small studies (a handful of candidates, short runs) so the suite stays quick; what is checked is what a user relies
+on: the written file is a complete controller parameter file the node loads as it is, its figures are those of the
+gains it holds, the first candidate is the shipped gain set (the result never scores worse on the tuning batch), the
+same command resumes the study, the result is the same through a Dask cluster, and every bad input is one line.
+"""
+from __future__ import annotations
+
+import json
+import math
+
+from conftest import wait_until
+from dsmfnnc_ros.experiments.batch import BatchCase, simulate_batch
+from dsmfnnc_ros.experiments.tune import (box_cases, box_from_identified, evaluation_of, gains_from_point, main,
+                                          parse_box, point_of_gains, shipped_gains, TuneError)
+from dsmfnnc_ros.models import make_plant
+from dsmfnnc_ros.params import CONTROLLER_PARAMS, defaults, NODE_PARAMS, validate
+import numpy as np
+import pytest
+import yaml
+
+SMALL = ['--param-box', 'I=0.12:0.18', '--param-box', 'B=4:6', '--t-final', '4', '--tune-draws', '6',
+         '--draws', '12', '--quiet', '--seed', '3']
+
+
+def tune(tmp_path, *extra, name='tuned.yaml'):
+    out = tmp_path / name
+    rc = main(SMALL + list(extra) + ['--out', str(out)])
+    return rc, out
+
+
+def test_the_pole_placement_point_of_the_shipped_gains_gives_them_back():
+    A, B = make_plant('seesaw_lagrange').linearize()
+    shipped = shipped_gains()
+    point = point_of_gains(shipped, A, B)
+    assert point['pole_pair_split'] < 0                 # the shipped sliding motion: one real pole and a complex pair
+    again = gains_from_point(point, A, B)
+    for name in ('c1', 'c2', 'phi_z', 'phi1', 'eta_theta_per_s', 'k_hat_init_n', 'fnn_s1_range', 'dead_zone'):
+        assert again[name] == pytest.approx(shipped[name], rel=2e-3), name
+    assert again['z_max'] == pytest.approx(shipped['z_max'], rel=5e-3)     # |k| phi_z, rounded to 3 digits when shipped
+    assert (again['z_sign'], again['b1_sign']) == (shipped['z_sign'], shipped['b1_sign'])
+    with pytest.raises(ValueError):
+        gains_from_point({**point, 'pole_real_per_s': 0.0, 'pole_pair_per_s': 0.0}, A, B)
+
+
+def test_a_study_writes_a_complete_parameter_file_whose_figures_are_its_own(tmp_path, capsys):
+    rc, out = tune(tmp_path, '--trials', '5')
+    assert rc == 0, capsys.readouterr().err
+    doc = yaml.safe_load(out.read_text())
+    values = doc['dsmfnnc_controller']['ros__parameters']
+    assert set(values) == {s.name for s in CONTROLLER_PARAMS + NODE_PARAMS}      # every parameter, as shipped
+    validate({k: v for k, v in values.items() if k in {s.name for s in CONTROLLER_PARAMS}})
+    report = json.loads(out.with_suffix('.tune.json').read_text())
+    tuned = report['tuned']['gains']
+    assert {k: values[k] for k in tuned} == tuned
+    assert all(values[k] == v for k, v in defaults().items() if k not in tuned)       # the rest is the shipped
+    # the first candidate is the shipped gain set: the best never scores worse on the tuning batch
+    assert report['best_score'] <= report['shipped_tuning_score']
+    assert report['trials_done'] == 5
+    # the verification figures are those of the written gains on the verification batch (seed + 1, no corners)
+    cases = box_cases({'I': (0.12, 0.18), 'B': (4.0, 6.0)}, {'I': 0.15, 'B': 5.0}, 12, 4, False)
+    again = evaluation_of(simulate_batch(cases, gains={**defaults(), **tuned}, sensor='rig', t_final_s=4.0).metrics)
+    settled = [None if not math.isfinite(v) else v for v in again.settling_s]
+    assert report['settling_s']['tuned'] == settled
+    ver = report['tuned']['verification']
+    assert ver['settling_max_s'] == (max(settled) if None not in settled else None)
+    assert ver['settling_nominal_s'] == settled[0]
+    md = out.with_suffix('.tune.md').read_text()
+    assert '| settling, worst (s) |' in md and 'Reference LQR' in md
+    assert out.with_suffix('.tune.png').stat().st_size > 1000
+    printed = capsys.readouterr().out
+    assert 'verification batch' in printed and f'written: {out}' in printed
+
+
+def test_the_same_command_resumes_the_study(tmp_path, capsys):
+    rc, out = tune(tmp_path, '--trials', '3')
+    assert rc == 0
+    capsys.readouterr()
+    rc, out = tune(tmp_path, '--trials', '5')
+    assert rc == 0
+    err = capsys.readouterr().err
+    assert 'resuming' in err and '3 candidates done' in err, err
+    assert json.loads(out.with_suffix('.tune.json').read_text())['trials_done'] == 5
+    # other settings: another study in the same file, from the start
+    rc, _ = tune(tmp_path, '--trials', '2', '--chatter-weight', '2')
+    assert rc == 0
+    assert 'resuming' not in capsys.readouterr().err
+    # nothing left to do: it reports again without searching
+    rc, _ = tune(tmp_path, '--trials', '5')
+    assert rc == 0 and '5 candidates done' in capsys.readouterr().err
+
+
+@pytest.mark.timeout(240)
+def test_a_dask_cluster_gives_the_local_result(tmp_path):
+    distributed = pytest.importorskip('distributed')
+    rc, local = tune(tmp_path, '--trials', '4', name='local.yaml')
+    assert rc == 0
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                                  host='127.0.0.1') as cluster:
+        rc, remote = tune(tmp_path, '--trials', '4', '--dask', cluster.scheduler_address, name='remote.yaml')
+    assert rc == 0
+    a = json.loads(local.with_suffix('.tune.json').read_text())
+    b = json.loads(remote.with_suffix('.tune.json').read_text())
+    assert a['tuned'] == b['tuned'] and a['settling_s'] == b['settling_s']
+    rc, _ = tune(tmp_path, '--trials', '2', '--dask', 'tcp://127.0.0.1:9', name='x.yaml')
+    assert rc == 1
+
+
+def test_the_box_from_an_identification(tmp_path):
+    ident = tmp_path / 'plant.yaml'
+    ident.write_text(yaml.safe_dump({
+        'm': {'value': 0.47, 'ci95': [0.465, 0.476]},
+        'B': {'value': 6.0, 'ci95': [5.5, 6.4]},
+        'I': {'value': 0.13, 'ci95': [0.12, 0.141]},
+        'mu': {'value': None, 'ci95': None, 'reason': 'ci95 +-60 % of the estimate'}}))
+    box, nominal, notes = box_from_identified(str(ident), ci_scale=2.0)
+    assert box['B'] == pytest.approx((5.0, 6.8)) and box['I'] == pytest.approx((0.11, 0.152))
+    assert nominal == {'m': 0.47, 'B': 6.0, 'I': 0.13}
+    assert 'mu' not in box and len(notes) == 1 and 'mu was not identified' in notes[0] and '0.02' in notes[0]
+    cases = box_cases(box, nominal, 5, 0, True)
+    assert len(cases) == 1 + 8 + 5 and cases[0].plant_params == nominal
+    for c in cases:
+        for k, (lo, hi) in box.items():
+            assert lo - 1e-12 <= c.plant_params[k] <= hi + 1e-12
+
+
+@pytest.mark.parametrize('args, why', [
+    (['--param-box', 'I=0.25:0.08'], 'min 0.25 > max 0.08'),
+    (['--param-box', 'J=1:2'], "unknown parameter 'J'"),
+    (['--param-box', 'I=0.1:nan'], 'not finite'),
+    (['--param-box', 'I=0.1:x'], 'not a number'),
+    (['--param-box', 'I'], 'expected NAME=LO:HI'),
+    (['--param-box', 'I=-0.1:0.2'], 'low corner'),
+    ([], 'no box'),
+    (['--param-box', 'I=0.1:0.2', '--plant', 'cart_pole'], 'batch simulator'),
+    (['--param-box', 'I=0.1:0.2', '--draws', '0'], '--draws 0'),
+    (['--param-box', 'I=0.1:0.2', '--percentile', '120'], '--percentile'),
+    (['--param-box', 'I=0.1:0.2', '--workers', '0'], '--workers'),
+    (['--param-box', 'I=0.1:0.2', '--disturbance', 'bogus'], '--disturbance'),
+    (['--param-box', 'I=0.1:0.2', '--from-identified', '/nonexistent.yaml'], 'No such file'),
+    (['--param-box', 'I=0.1:0.2', '--trials', 'many'], 'invalid int value'),
+])
+def test_bad_input_is_one_line_and_exit_1(tmp_path, capsys, args, why):
+    try:
+        rc = main(args + ['--out', str(tmp_path / 'c.yaml')])
+    except SystemExit as exc:          # argparse's own refusals
+        rc = exc.code
+    err = capsys.readouterr().err.strip()
+    assert rc == 1
+    assert err.startswith('dsmfnnc-tune: ') and why in err and '\n' not in err, err
+    assert not (tmp_path / 'c.yaml').exists()
+
+
+def test_bad_identification_files_and_an_unwritable_output(tmp_path, capsys):
+    for text, why in (('[1, 2]', 'expected {name'), ('I: {value: 0.1, ci95: [0.2, 0.3]}', 'outside its ci95'),
+                      ('K: {value: 1, ci95: [0, 2]}', "unknown parameter 'K'"),
+                      ('I: {value: .inf, ci95: [0, 1]}', 'not finite'), ('I: [', 'not YAML')):
+        f = tmp_path / 'i.yaml'
+        f.write_text(text)
+        with pytest.raises(TuneError, match=why.replace('[', r'\[').replace('{', r'\{')):
+            box_from_identified(str(f))
+    assert main(['--param-box', 'I=0.1:0.2', '--out', str(tmp_path / 'no' / 'c.yaml')]) == 1
+    assert 'no such directory' in capsys.readouterr().err
+    with pytest.raises(TuneError, match='min 2 > max 1'):
+        parse_box(['B=2:1'])
+
+
+@pytest.mark.timeout(90)
+def test_the_controller_node_loads_the_written_file_as_it_is(tmp_path, launch, probe):
+    rc, out = tune(tmp_path, '--trials', '3')
+    assert rc == 0
+    tuned = json.loads(out.with_suffix('.tune.json').read_text())['tuned']['gains']
+    proc = launch('controller', params_file=out)
+    wait_until(lambda: not proc.alive() or probe.get_state('dsmfnnc_controller') == 'active', 30,
+               what='controller active')
+    assert proc.alive(), proc.output()
+    names = sorted(tuned)
+    assert probe.get_params('dsmfnnc_controller', names) == [tuned[n] for n in names]
+
+
+def test_the_tuning_batch_holds_the_nominal_plant_and_the_corners_first():
+    cases = box_cases({'I': (0.08, 0.25), 'B': (2.0, 10.0), 'm': (0.4, 0.4)}, {'I': 0.15, 'B': 5.0, 'm': 0.4}, 50, 1,
+                      True)
+    corners = {(c.plant_params['I'], c.plant_params['B']) for c in cases[1:5]}
+    assert corners == {(0.08, 2.0), (0.08, 10.0), (0.25, 2.0), (0.25, 10.0)}
+    draws = np.array([[c.plant_params['I'], c.plant_params['B']] for c in cases[5:]])
+    assert len(draws) == 50 and all(c.plant_params['m'] == 0.4 for c in cases)
+    # a Latin hypercube: one draw in each of 50 equal slices of each range
+    for j, (lo, hi) in enumerate(((0.08, 0.25), (2.0, 10.0))):
+        assert sorted(np.floor((draws[:, j] - lo) / (hi - lo) * 50).astype(int)) == list(range(50))
+    assert isinstance(cases[0], BatchCase)
