@@ -191,3 +191,68 @@ def test_the_tuning_batch_holds_the_nominal_plant_and_the_corners_first():
     for j, (lo, hi) in enumerate(((0.08, 0.25), (2.0, 10.0))):
         assert sorted(np.floor((draws[:, j] - lo) / (hi - lo) * 50).astype(int)) == list(range(50))
     assert isinstance(cases[0], BatchCase)
+
+
+def test_a_study_can_start_from_an_earlier_result(tmp_path, capsys):
+    import optuna
+    rc, first = tune(tmp_path, '--trials', '2', name='a.yaml')
+    assert rc == 0
+    earlier = json.loads(first.with_suffix('.tune.json').read_text())['tuned']['gains']
+    rc, second = tune(tmp_path, '--trials', '3', '--seed', '5', '--start-from', str(first), name='b.yaml')
+    assert rc == 0
+    report = json.loads(second.with_suffix('.tune.json').read_text())
+    study = optuna.load_study(study_name=report['study'], storage=f'sqlite:///{report["storage"]}')
+    assert study.trials[0].user_attrs.get('shipped') is True
+    tried = study.trials[1].user_attrs['gains']
+    for name, value in earlier.items():
+        assert tried[name] == (value if isinstance(value, str) else pytest.approx(value, rel=2e-3)), name
+    assert report['best_score'] <= study.trials[1].value
+    capsys.readouterr()
+    for text, why in (('x: 1', 'expected one NODE'), ('n:\n  ros__parameters:\n    law: lqr\n', "law 'lqr'"),
+                      ('n:\n  ros__parameters:\n    c1: -1.0\n', 'c1')):
+        bad = tmp_path / 'bad.yaml'
+        bad.write_text(text)
+        assert main(SMALL + ['--start-from', str(bad), '--out', str(tmp_path / 'c.yaml')]) == 1
+        err = capsys.readouterr().err.strip()
+        assert err.startswith('dsmfnnc-tune: --start-from') and why in err and '\n' not in err, err
+
+
+@pytest.mark.timeout(180)
+def test_sigterm_stops_the_workers_and_the_same_command_resumes(tmp_path):
+    import subprocess
+    import sys
+
+    import psutil
+    from conftest import node_env
+    out = tmp_path / 'tuned.yaml'
+    cmd = [sys.executable, '-m', 'dsmfnnc_ros.experiments.tune'] + SMALL + ['--workers', '2', '--trials', '10000',
+                                                                            '--patience', '10000', '--out', str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=node_env())
+    try:
+        me = psutil.Process(proc.pid)
+        db = out.with_suffix('.study.db')
+        wait_until(lambda: db.exists() and len(me.children()) >= 2 and _completed(db) >= 3, 90,
+                   what='three candidates scored by two workers')
+        workers = me.children(recursive=True)
+        proc.send_signal(15)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err
+    assert 'interrupted' in err and 'the same command resumes it' in err, err
+    psutil.wait_procs(workers, timeout=10)
+    assert not [w for w in workers if w.is_running() and w.status() != psutil.STATUS_ZOMBIE]
+    assert not out.exists()
+    done = _completed(out.with_suffix('.study.db'))
+    rc = main(SMALL + ['--trials', str(done + 1), '--out', str(out)])
+    assert rc == 0
+    assert json.loads(out.with_suffix('.tune.json').read_text())['trials_done'] == done + 1
+
+
+def _completed(db) -> int:
+    import sqlite3
+    try:
+        with sqlite3.connect(db) as con:
+            return con.execute("SELECT COUNT(*) FROM trials WHERE state IN ('COMPLETE', 'PRUNED')").fetchone()[0]
+    except sqlite3.Error:
+        return 0

@@ -6,13 +6,16 @@ wrote, +- their 95 % intervals: ``--from-identified``).  Every candidate gain se
 plants from that box -- the nominal plant, the box's corners and a Latin-hypercube sample -- with the rig's sensing
 path (``--sensor``), by the batch simulator (``experiments.batch``), and scored
 
-    score = P_q(settling time) + w_nominal * settling(nominal) + w_chatter * P_q(force std at rest)
+    score = P_q(settling time) + w_nominal * settling(nominal) + w_chatter * P_c(force std at rest)
 
-(a case that does not settle, touches a track end or diverges counts as 2 x ``--t-final``; q = ``--percentile``).
+(a case that does not settle, touches a track end or diverges counts as 2 x ``--t-final``; q = ``--percentile``,
+c = ``--chatter-percentile``, by default the median: the settling term already answers for the rare rough case).
 The candidates: the three sliding poles, turned into c1, c2 and z_max/phi_z by the pole-placement helper
 (``design_decoupled_surface``, eqs. 2, 3, 12, on the nominal plant's linearisation), phi_z, the boundary layer phi1,
 the adaptation gains (eqs. 28, 30), K_hat(0), the FNN's input ranges and the adaptation dead zone, searched by optuna
-(TPE).  The first candidate is the shipped gain set, so the result never scores worse on the tuning batch.  Early
+(TPE).  The first candidate is the shipped gain set (then any ``--start-from`` files), so the result never scores
+worse on the tuning batch than they do.  A surface whose C B (d(s1_dot)/du) changes sign on a corner of the box is
+rejected without a simulation (it pushes the wrong way there).  Early
 stopping: a candidate whose nominal-and-corners stage scores worse than the median of the earlier ones is pruned
 before the rest of the batch; the study stops after ``--patience`` candidates without an
 improvement.  The study lives in an SQLite file: the same command again resumes it.
@@ -29,6 +32,7 @@ import hashlib
 import json
 import math
 from pathlib import Path
+import signal
 import sys
 import time
 from typing import Any, Mapping, Sequence
@@ -43,20 +47,22 @@ from ..models import make_plant
 from ..models.disturbance import parse_disturbance
 from ..models.seesaw_lagrange import SeesawParams
 from ..models.sensor import RIG_ACTUATION_DELAY_S, RIG_MEASUREMENT_LATENCY_S, RigSensor
-from ..params import controller_yaml, defaults
+from ..params import controller_yaml, defaults, validate
 
 PLANTS = ('seesaw_lagrange',)
 #: parameters a box may span (the seesaw's physics; the rig's limits are not uncertain)
 BOX_NAMES = ('m', 'M', 'r1', 'r2', 'I', 'B', 'mu', 'g')
 
-#: the search space: name -> (low, high, log scale).  The poles are the sliding motion's, 1/s: one real pole and a
-#: pair around ``pole_pair_per_s`` split by ``pole_pair_split`` (>= 0: real, at (1 +- split) times; < 0: complex,
-#: imaginary part |split| times).
+#: the search space: name -> (low, high, log scale).  The poles are the sliding motion's on the nominal plant, 1/s:
+#: one real pole and a pair around ``pole_pair_per_s`` split by ``pole_pair_split`` (>= 0: real, at (1 +- split)
+#: times; < 0: complex, imaginary part |split| times).  Why complex pairs up to 2.5: the surfaces whose sliding motion
+#: stays fastest over the whole I x B x m box (a scan of 20 000 linear surfaces on the box's corners: slowest sliding
+#: pole 1.3-1.6 1/s) have nominal poles like -2.9 +- 5.5j, -1.7.
 SPACE: dict[str, tuple[float, float, bool]] = {
-    'pole_real_per_s': (1.5, 9.0, False),
-    'pole_pair_per_s': (1.5, 9.0, False),
-    'pole_pair_split': (-1.0, 0.9, False),
-    'phi_z': (0.5, 6.0, False),
+    'pole_real_per_s': (1.0, 9.0, False),
+    'pole_pair_per_s': (1.0, 9.0, False),
+    'pole_pair_split': (-2.5, 0.9, False),
+    'phi_z': (0.5, 10.0, False),
     'phi1': (0.03, 1.0, True),
     'eta_theta_per_s': (5.0, 500.0, True),
     'eta_k_per_s': (0.0, 20.0, False),
@@ -67,7 +73,7 @@ SPACE: dict[str, tuple[float, float, bool]] = {
 }
 #: gains written with this many significant digits (and scored as written)
 DIGITS = 4
-SPACE_VERSION = 1
+SPACE_VERSION = 2
 
 
 class TuneError(ValueError):
@@ -104,20 +110,24 @@ def parse_box(items: Sequence[str]) -> dict[str, tuple[float, float]]:
     return box
 
 
+def _read_yaml(path: str, option: str):
+    import yaml
+    try:
+        with open(path) as fh:
+            return yaml.safe_load(fh)
+    except OSError as exc:
+        raise TuneError(f'{option} {path}: {exc.strerror or exc}') from None
+    except yaml.YAMLError as exc:
+        raise TuneError(f'{option} {path}: not YAML ({str(exc).splitlines()[0]})') from None
+
+
 def box_from_identified(path: str, ci_scale: float = 1.0) -> tuple[dict, dict, list[str]]:
     """
     Read ``dsmfnnc-identify --out`` YAML: (box value +- ci_scale x its 95 % interval, nominal values, notes).
 
     A parameter the identification could not determine (null value) keeps the plant's default and is said so.
     """
-    import yaml
-    try:
-        with open(path) as fh:
-            data = yaml.safe_load(fh)
-    except OSError as exc:
-        raise TuneError(f'--from-identified {path}: {exc.strerror or exc}') from None
-    except yaml.YAMLError as exc:
-        raise TuneError(f'--from-identified {path}: not YAML ({str(exc).splitlines()[0]})') from None
+    data = _read_yaml(path, '--from-identified')
     if not isinstance(data, dict) or not data:
         raise TuneError(f'--from-identified {path}: expected {{name: {{value, ci95}}}} as dsmfnnc-identify writes')
     box, nominal, notes = {}, {}, []
@@ -195,6 +205,24 @@ def gains_from_point(point: Mapping[str, float], A: np.ndarray, B: np.ndarray, m
     return g
 
 
+def surface_margins(gains: Mapping[str, Any], linearisations) -> tuple[float, float]:
+    """
+    Return (smallest b1_sign C B, slowest sliding pole's speed in 1/s) of the gains' linear surface over plants.
+
+    C B is d(s1_dot)/du in the linear region (eq. 2 with eq. 12 unsaturated); where its sign is not ``b1_sign`` the
+    hitting control pushes s1 the wrong way, so a surface with a margin <= 0 on a corner of the box cannot hold it.
+    """
+    k = gains['z_sign'] * gains['z_max'] / gains['phi_z']
+    C = linear_surface_row(gains['c1'], gains['c2'], k, gains['main_pair'])
+    margin, speed = math.inf, math.inf
+    for A, B in linearisations:
+        cb = gains['b1_sign'] * float(C @ np.asarray(B).reshape(4))
+        margin = min(margin, cb)
+        if cb > 0:
+            speed = min(speed, float(-sliding_poles(A, B, C).real.max()))
+    return margin, speed
+
+
 def point_of_gains(gains: Mapping[str, Any], A: np.ndarray, B: np.ndarray) -> dict[str, float]:
     """Return a gain set's search-space point (its sliding poles on this linearisation), clipped into the space."""
     k = gains['z_sign'] * gains['z_max'] / gains['phi_z']
@@ -257,15 +285,16 @@ def evaluation_of(metrics: Sequence[Mapping]) -> Evaluation:
 
 @dataclass(frozen=True)
 class Scoring:
-    percentile: float = 95.0         # of the settling times and of the at-rest force std over the batch
+    percentile: float = 95.0         # of the settling times over the batch
     nominal_weight: float = 1.0      # times the nominal case's settling time, s/s
-    chatter_weight: float = 1.0      # times the percentile of the at-rest force std, s/N
+    chatter_weight: float = 1.0      # times the chatter percentile of the at-rest force std, s/N
+    chatter_percentile: float = 50.0
     fail_s: float = 12.0             # a case that does not settle counts as this settling time, s
 
     def score(self, ev: Evaluation) -> float:
         ts = np.where(np.isfinite(ev.settling_s), ev.settling_s, self.fail_s)
         std = ev.force_std_at_rest_n[np.isfinite(ev.force_std_at_rest_n)]
-        chatter = float(np.percentile(std, self.percentile, method='higher')) if std.size else 10.0
+        chatter = float(np.percentile(std, self.chatter_percentile, method='higher')) if std.size else 10.0
         return float(np.percentile(ts, self.percentile, method='higher') + self.nominal_weight * ts[0]
                      + self.chatter_weight * chatter)
 
@@ -318,6 +347,8 @@ class Tuner:
         self.stage1, self.stage2 = cases[:n_first], cases[n_first:]
         self.verify_cases = box_cases(settings.box, settings.nominal, settings.draws, settings.seed + 1, False,
                                       settings.disturbance)
+        self.corner_linearisations = [make_plant('seesaw_lagrange', **c.plant_params).linearize()
+                                      for c in self.stage1]
 
     def run(self, gains: Mapping, cases: Sequence[BatchCase]) -> Evaluation:
         res = self.runner.run(cases, gains={**defaults(), **gains}, sensor=self.s.sensor,
@@ -335,6 +366,11 @@ class Tuner:
             trial.set_user_attr('rejected', str(exc))
             return 3.0 * self.s.scoring.fail_s
         trial.set_user_attr('gains', gains)
+        margin, speed = surface_margins(gains, self.corner_linearisations)
+        trial.set_user_attr('slowest_sliding_pole_per_s', speed)
+        if margin <= 0.0 and not trial.user_attrs.get('shipped'):
+            trial.set_user_attr('rejected', f'C B changes sign in the box (margin {margin:.3g})')
+            return 3.0 * self.s.scoring.fail_s
         first = self.run(gains, self.stage1)
         s1 = self.s.scoring.score(first)
         trial.report(s1, 0)
@@ -358,7 +394,25 @@ def shipped_gains() -> dict:
                               'fnn_s1_dot_range', 'dead_zone')}
 
 
-def open_study(settings: TuneSettings, storage_path: Path, tuner: Tuner):
+def read_gains_file(path: str) -> dict:
+    """Return the tunable gains of a controller parameter file (``--start-from``; missing ones are the shipped)."""
+    doc = _read_yaml(path, '--start-from')
+    nodes = [v['ros__parameters'] for v in (doc or {}).values() if isinstance(v, dict)
+             and isinstance(v.get('ros__parameters'), dict)] if isinstance(doc, dict) else []
+    if len(nodes) != 1:
+        raise TuneError(f'--start-from {path}: expected one NODE: {{ros__parameters: ...}} (a --params-file)')
+    values = nodes[0]
+    if values.get('law', 'dsmfnnc') != 'dsmfnnc':
+        raise TuneError(f'--start-from {path}: law {values["law"]!r}, dsmfnnc-tune tunes dsmfnnc')
+    gains = shipped_gains()
+    try:
+        gains.update(validate({k: v for k, v in values.items() if k in gains}))
+    except ValueError as exc:
+        raise TuneError(f'--start-from {path}: {exc}') from None
+    return gains
+
+
+def open_study(settings: TuneSettings, storage_path: Path, tuner: Tuner, start_from: Sequence[dict] = ()):
     import optuna
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     storage = optuna.storages.RDBStorage(f'sqlite:///{storage_path}')
@@ -368,6 +422,8 @@ def open_study(settings: TuneSettings, storage_path: Path, tuner: Tuner):
                                 pruner=pruner, load_if_exists=True)
     if not study.trials:
         study.enqueue_trial(point_of_gains(shipped_gains(), tuner.A, tuner.B), user_attrs={'shipped': True})
+        for gains in start_from:
+            study.enqueue_trial(point_of_gains(gains, tuner.A, tuner.B))
     return study
 
 
@@ -411,8 +467,8 @@ def _report(path_stem: Path, info: dict, tuned: Evaluation, shipped: Evaluation,
              f'{info["best_score"]:.3f} (the shipped gains: {info["shipped_tuning_score"]:.3f}).', '',
              f'Verification batch: the nominal plant and {s_t["cases"] - 1} Latin-hypercube draws (seed '
              f'{info["seed"] + 1}, not the tuning batch); score = P{scoring.percentile:g}(settling) + '
-             f'{scoring.nominal_weight:g} x nominal + {scoring.chatter_weight:g} x P{scoring.percentile:g}(force std '
-             f'at rest), a case that does not settle counts {scoring.fail_s:g} s.', '',
+             f'{scoring.nominal_weight:g} x nominal + {scoring.chatter_weight:g} x '
+             f'P{scoring.chatter_percentile:g}(force std at rest), a case that does not settle counts {scoring.fail_s:g} s.', '',
              '| | tuned | shipped |', '|---|---|---|']
     for label, key, fmt in rows:
         lines.append(f'| {label} | {cell(s_t, key, fmt)} | {cell(s_s, key, fmt)} |')
@@ -479,9 +535,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument('--percentile', type=float, default=95.0, help='percentile of the batch that is scored')
     ap.add_argument('--nominal-weight', type=float, default=1.0, help="weight of the nominal case's settling time")
     ap.add_argument('--chatter-weight', type=float, default=1.0, help='weight of the at-rest force std, s/N')
+    ap.add_argument('--chatter-percentile', type=float, default=50.0, help='percentile of the at-rest force std')
     ap.add_argument('--workers', type=int, default=1, help='processes on this machine')
     ap.add_argument('--dask', metavar='ADDRESS', help='run the batches on this Dask scheduler instead')
     ap.add_argument('--seed', type=int, default=0, help='seed of the draws and of the sampler')
+    ap.add_argument('--start-from', action='append', default=[], metavar='controller.yaml',
+                    help='also try these gains first (a --params-file, e.g. an earlier result); new studies only')
     ap.add_argument('--storage', metavar='FILE.db', help='the study (SQLite); default: next to --out')
     ap.add_argument('--quiet', action='store_true', help='no progress bar')
     ap.add_argument('--out', required=True, metavar='controller.yaml', help='controller parameter file to write')
@@ -489,6 +548,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     a.argv = list(sys.argv[1:] if argv is None else argv)
     try:
         settings, notes = _settings(a)
+        a.start_gains = [read_gains_file(p) for p in a.start_from]
     except TuneError as exc:
         print(f'dsmfnnc-tune: {exc}', file=sys.stderr)
         return 1
@@ -511,6 +571,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as exc:
         print(f'dsmfnnc-tune: {exc}', file=sys.stderr)
         return 1
+
+    def terminate(signum, frame):      # SIGTERM as Ctrl-C: the workers are stopped, the study is kept
+        raise KeyboardInterrupt
+
+    import threading
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, terminate) if main_thread else None
     try:
         return _tune(a, settings, runner, out, storage)
     except KeyboardInterrupt:
@@ -519,6 +586,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     finally:
         runner.close()
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
 
 
 def _settings(a) -> tuple[TuneSettings, list[str]]:
@@ -549,6 +618,7 @@ def _settings(a) -> tuple[TuneSettings, list[str]]:
                         ('--tune-draws', a.tune_draws, a.tune_draws >= 0), ('--draws', a.draws, a.draws >= 1),
                         ('--trials', a.trials, a.trials >= 1), ('--patience', a.patience, a.patience >= 1),
                         ('--percentile', a.percentile, 0 < a.percentile <= 100),
+                        ('--chatter-percentile', a.chatter_percentile, 0 < a.chatter_percentile <= 100),
                         ('--nominal-weight', a.nominal_weight, 0 <= a.nominal_weight < math.inf),
                         ('--chatter-weight', a.chatter_weight, 0 <= a.chatter_weight < math.inf),
                         ('--workers', a.workers, a.workers >= 1)):
@@ -559,7 +629,7 @@ def _settings(a) -> tuple[TuneSettings, list[str]]:
     except ValueError as exc:
         raise TuneError(f'--disturbance: {exc}') from None
     scoring = Scoring(percentile=a.percentile, nominal_weight=a.nominal_weight, chatter_weight=a.chatter_weight,
-                      fail_s=2.0 * a.t_final)
+                      chatter_percentile=a.chatter_percentile, fail_s=2.0 * a.t_final)
     return TuneSettings(box=box, nominal=nominal, sensor=a.sensor, t_final_s=a.t_final, tune_draws=a.tune_draws,
                         draws=a.draws, seed=a.seed, scoring=scoring, disturbance=a.disturbance,
                         corners=not a.no_corners), notes
@@ -568,7 +638,7 @@ def _settings(a) -> tuple[TuneSettings, list[str]]:
 def _tune(a, settings: TuneSettings, runner: BatchRunner, out: Path, storage: Path) -> int:
     from tqdm import tqdm
     tuner = Tuner(settings, runner)
-    study = open_study(settings, storage, tuner)
+    study = open_study(settings, storage, tuner, a.start_gains)
     done = len(done_trials(study))
     if done:
         print(f'resuming {settings.key()} in {storage}: {done} candidates done', file=sys.stderr)
