@@ -468,7 +468,8 @@ def _report(path_stem: Path, info: dict, tuned: Evaluation, shipped: Evaluation,
              f'Verification batch: the nominal plant and {s_t["cases"] - 1} Latin-hypercube draws (seed '
              f'{info["seed"] + 1}, not the tuning batch); score = P{scoring.percentile:g}(settling) + '
              f'{scoring.nominal_weight:g} x nominal + {scoring.chatter_weight:g} x '
-             f'P{scoring.chatter_percentile:g}(force std at rest), a case that does not settle counts {scoring.fail_s:g} s.', '',
+             f'P{scoring.chatter_percentile:g}(force std at rest), a case that does not settle counts '
+             f'{scoring.fail_s:g} s.', '',
              '| | tuned | shipped |', '|---|---|---|']
     for label, key, fmt in rows:
         lines.append(f'| {label} | {cell(s_t, key, fmt)} | {cell(s_s, key, fmt)} |')
