@@ -70,10 +70,11 @@ SPACE: dict[str, tuple[float, float, bool]] = {
     'fnn_s1_range': (0.5, 4.0, False),
     'fnn_s1_dot_range': (2.0, 20.0, False),
     'dead_zone': (0.0, 0.3, False),
+    's1_dot_filter_tau_s': (0.002, 0.05, True),
 }
 #: gains written with this many significant digits (and scored as written)
 DIGITS = 4
-SPACE_VERSION = 2
+SPACE_VERSION = 3
 
 
 class TuneError(ValueError):
@@ -199,7 +200,7 @@ def gains_from_point(point: Mapping[str, float], A: np.ndarray, B: np.ndarray, m
     g = {'law': 'dsmfnnc', 'main_pair': main_pair, 'c1': _round(d.c1), 'c2': _round(d.c2), 'z_sign': d.z_sign,
          'b1_sign': d.b1_sign, 'phi_z': phi_z, 'z_max': _round(d.z_max_for(phi_z))}
     for name in ('phi1', 'eta_theta_per_s', 'eta_k_per_s', 'k_hat_init_n', 'fnn_s1_range', 'fnn_s1_dot_range',
-                 'dead_zone'):
+                 'dead_zone', 's1_dot_filter_tau_s'):
         g[name] = _round(point[name])
     build_controller({**defaults(), **g})           # every range check of the schema and the law
     return g
@@ -391,7 +392,7 @@ def shipped_gains() -> dict:
     g = defaults()
     return {k: g[k] for k in ('main_pair', 'c1', 'c2', 'z_sign', 'b1_sign', 'phi_z', 'z_max', 'phi1',
                               'eta_theta_per_s', 'eta_k_per_s', 'k_hat_init_n', 'fnn_s1_range',
-                              'fnn_s1_dot_range', 'dead_zone')}
+                              'fnn_s1_dot_range', 'dead_zone', 's1_dot_filter_tau_s')}
 
 
 def read_gains_file(path: str) -> dict:
