@@ -256,3 +256,17 @@ def _completed(db) -> int:
             return con.execute("SELECT COUNT(*) FROM trials WHERE state IN ('COMPLETE', 'PRUNED')").fetchone()[0]
     except sqlite3.Error:
         return 0
+
+
+def test_the_corner_screen_finds_the_shipped_surface_pushing_the_wrong_way_on_the_light_wedge():
+    from dsmfnnc_ros.experiments.tune import surface_margins
+    box = {'I': (0.08, 0.25), 'B': (2.0, 10.0), 'm': (0.4, 0.55)}
+    corners = [make_plant('seesaw_lagrange', **c.plant_params).linearize()
+               for c in box_cases(box, {'I': 0.15, 'B': 5.0, 'm': 0.46}, 0, 0, True)]
+    margin, _ = surface_margins(shipped_gains(), corners)
+    assert margin < 0                  # C B < 0 at I 0.08, B 2, m 0.55: the shipped gains lose that corner
+    light = make_plant('seesaw_lagrange', I=0.08, B=2.0, m=0.55).linearize()
+    assert surface_margins(shipped_gains(), [light])[0] < 0
+    robust = {**shipped_gains(), 'c1': 3.587, 'c2': 6.825, 'phi_z': 4.122, 'z_max': 1.004}
+    margin, speed = surface_margins(robust, corners)
+    assert margin > 0.2 and 0.85 < speed < 1.0       # held everywhere, the slowest sliding pole ~0.91 1/s
