@@ -1,5 +1,5 @@
 """
-How fast can one linear sliding surface be over a whole parameter box (the limit dsmfnnc-tune runs into)?
+Measure how fast one linear sliding surface can be over a whole parameter box (the limit dsmfnnc-tune meets).
 
 In the linear region of sat (eq. 12) the decoupled surface is s1 = C x (surfaces.linear_surface_row); on a plant
 (A, B) its sliding motion has the poles ``sliding_poles(A, B, C)`` and needs C B > 0 (b1_sign = +1) to be held.
