@@ -270,3 +270,18 @@ def test_the_corner_screen_finds_the_shipped_surface_pushing_the_wrong_way_on_th
     robust = {**shipped_gains(), 'c1': 3.587, 'c2': 6.825, 'phi_z': 4.122, 'z_max': 1.004}
     margin, speed = surface_margins(robust, corners)
     assert margin > 0.2 and 0.85 < speed < 1.0       # held everywhere, the slowest sliding pole ~0.91 1/s
+
+
+def test_several_sensing_paths_score_every_plant_on_each(tmp_path):
+    rc, out = tune(tmp_path, '--trials', '2', '--sensor', 'rig', '--sensor', 'exact')
+    assert rc == 0
+    report = json.loads(out.with_suffix('.tune.json').read_text())
+    assert report['sensor'] == 'rig+exact'
+    cases = box_cases({'I': (0.12, 0.18), 'B': (4.0, 6.0)}, {'I': 0.15, 'B': 5.0}, 12, 4, False)
+    gains = {**defaults(), **report['tuned']['gains']}
+    expected = []
+    for sensor in ('rig', 'exact'):
+        ev = evaluation_of(simulate_batch(cases, gains=gains, sensor=sensor, t_final_s=4.0).metrics)
+        expected += [None if not math.isfinite(v) else v for v in ev.settling_s]
+    assert report['settling_s']['tuned'] == expected                  # 13 plants on the rig path, then exactly
+    assert report['tuned']['verification']['cases'] == 26

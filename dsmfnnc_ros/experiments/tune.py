@@ -275,6 +275,12 @@ class Evaluation:
                 'max_abs_force_at_rest_max_n': pct(fmax, 100)}
 
 
+def concat(evaluations: Sequence[Evaluation]) -> Evaluation:
+    """Join evaluations case after case (the first one's first case stays the nominal)."""
+    return Evaluation(*(np.concatenate([getattr(e, f) for e in evaluations])
+                        for f in ('settling_s', 'force_std_at_rest_n', 'max_abs_force_at_rest_n')))
+
+
 def evaluation_of(metrics: Sequence[Mapping]) -> Evaluation:
     ts = np.array([m['settling_time_s'] if m['stable'] and m['settling_time_s'] is not None else math.inf
                    for m in metrics])
@@ -317,7 +323,7 @@ def lqr_reference(nominal: Mapping[str, float], sensor: str, t_final_s: float) -
 class TuneSettings:
     box: dict
     nominal: dict
-    sensor: str = 'rig'
+    sensor: str = 'rig'             # one of SENSORS, or several joined by '+': every case runs on each
     t_final_s: float = 6.0
     tune_draws: int = 200
     draws: int = 1000
@@ -352,9 +358,10 @@ class Tuner:
                                       for c in self.stage1]
 
     def run(self, gains: Mapping, cases: Sequence[BatchCase]) -> Evaluation:
-        res = self.runner.run(cases, gains={**defaults(), **gains}, sensor=self.s.sensor,
-                              t_final_s=self.s.t_final_s, keep='metrics')
-        return evaluation_of(res.metrics)
+        """Evaluate the cases on each sensing path, one after the other (the nominal first)."""
+        return concat([evaluation_of(self.runner.run(cases, gains={**defaults(), **gains}, sensor=sensor,
+                                                     t_final_s=self.s.t_final_s, keep='metrics').metrics)
+                       for sensor in self.s.sensor.split('+')])
 
     def objective(self, trial) -> float:
         import optuna
@@ -380,10 +387,7 @@ class Tuner:
             raise optuna.TrialPruned()
         if not self.stage2:
             return s1
-        rest = self.run(gains, self.stage2)
-        ev = Evaluation(*(np.concatenate([a, b]) for a, b in zip(
-            (first.settling_s, first.force_std_at_rest_n, first.max_abs_force_at_rest_n),
-            (rest.settling_s, rest.force_std_at_rest_n, rest.max_abs_force_at_rest_n))))
+        ev = concat([first, self.run(gains, self.stage2)])
         trial.set_user_attr('summary', ev.summary(self.s.scoring.percentile))
         return self.s.scoring.score(ev)
 
@@ -444,7 +448,7 @@ def _report(path_stem: Path, info: dict, tuned: Evaluation, shipped: Evaluation,
     js.write_text(json.dumps(data, indent=1) + '\n')
     out.append(js)
     s_t, s_s = info['tuned']['verification'], info['shipped']['verification']
-    rows = [('score', 'score', '{:.3f}'), ('failures (of %d)' % s_t['cases'], 'failures', '{}'),
+    rows = [('score', 'score', '{:.3f}'), ('not settled (of %d runs)' % s_t['cases'], 'failures', '{}'),
             ('settling, nominal (s)', 'settling_nominal_s', '{:.3f}'),
             ('settling, median (s)', 'settling_p50_s', '{:.3f}'),
             ('settling, p95 (s)', 'settling_p95_s', '{:.3f}'), ('settling, p99 (s)', 'settling_p99_s', '{:.3f}'),
@@ -466,8 +470,9 @@ def _report(path_stem: Path, info: dict, tuned: Evaluation, shipped: Evaluation,
              f'Study `{info["study"]}` in `{info["storage"]}`: {info["trials_done"]} candidates '
              f'({info["trials_pruned"]} pruned), best #{info["best_trial"]} with tuning score '
              f'{info["best_score"]:.3f} (the shipped gains: {info["shipped_tuning_score"]:.3f}).', '',
-             f'Verification batch: the nominal plant and {s_t["cases"] - 1} Latin-hypercube draws (seed '
-             f'{info["seed"] + 1}, not the tuning batch); score = P{scoring.percentile:g}(settling) + '
+             f'Verification batch: the nominal plant and {info["draws"]} Latin-hypercube draws (seed '
+             f'{info["seed"] + 1}, not the tuning batch), on each sensing path ({info["sensor"]}); '
+             f'score = P{scoring.percentile:g}(settling) + '
              f'{scoring.nominal_weight:g} x nominal + {scoring.chatter_weight:g} x '
              f'P{scoring.chatter_percentile:g}(force std at rest), a case that does not settle counts '
              f'{scoring.fail_s:g} s.', '',
@@ -525,7 +530,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument('--from-identified', metavar='FILE.yaml',
                     help='the box from dsmfnnc-identify --out: each identified value +- its 95 %% interval')
     ap.add_argument('--ci-scale', type=float, default=1.0, help='widen (>1) or narrow the identified intervals')
-    ap.add_argument('--sensor', choices=SENSORS, default='rig', help='sensing path simulated (default: rig)')
+    ap.add_argument('--sensor', choices=SENSORS, action='append',
+                    help='sensing path simulated (default: rig); given twice or more, every plant runs on each')
     ap.add_argument('--t-final', type=float, default=6.0, help='simulated time per case, s')
     ap.add_argument('--disturbance', default='none', help='disturbance on every case (dsmfnnc-experiment syntax)')
     ap.add_argument('--tune-draws', type=int, default=200, help='plants per candidate (besides nominal and corners)')
@@ -632,8 +638,9 @@ def _settings(a) -> tuple[TuneSettings, list[str]]:
         raise TuneError(f'--disturbance: {exc}') from None
     scoring = Scoring(percentile=a.percentile, nominal_weight=a.nominal_weight, chatter_weight=a.chatter_weight,
                       chatter_percentile=a.chatter_percentile, fail_s=2.0 * a.t_final)
-    return TuneSettings(box=box, nominal=nominal, sensor=a.sensor, t_final_s=a.t_final, tune_draws=a.tune_draws,
-                        draws=a.draws, seed=a.seed, scoring=scoring, disturbance=a.disturbance,
+    sensors = list(dict.fromkeys(a.sensor or ['rig']))
+    return TuneSettings(box=box, nominal=nominal, sensor='+'.join(sensors), t_final_s=a.t_final,
+                        tune_draws=a.tune_draws, draws=a.draws, seed=a.seed, scoring=scoring, disturbance=a.disturbance,
                         corners=not a.no_corners), notes
 
 
@@ -678,11 +685,12 @@ def _tune(a, settings: TuneSettings, runner: BatchRunner, out: Path, storage: Pa
           f'{best_trial.value:.3f}; verifying on {settings.draws + 1} plants', file=sys.stderr)
     ev_tuned = tuner.run(tuned, tuner.verify_cases)
     ev_shipped = tuner.run(shipped_gains(), tuner.verify_cases)
-    lqr = lqr_reference(settings.nominal, settings.sensor, settings.t_final_s)
+    lqr = lqr_reference(settings.nominal, settings.sensor.split('+')[0], settings.t_final_s)
     lqr_ts = lqr['settling_time_s'] if lqr['stable'] else None
     info = {'out': str(out), 'command': 'dsmfnnc-tune ' + ' '.join(a.argv),
             'plant': a.plant, 'sensor': settings.sensor, 't_final_s': settings.t_final_s, 'box': settings.box,
-            'nominal': settings.nominal, 'seed': settings.seed, 'study': settings.key(), 'storage': str(storage),
+            'nominal': settings.nominal, 'seed': settings.seed, 'draws': settings.draws, 'study': settings.key(),
+            'storage': str(storage),
             'trials_done': len(done_trials(study)),
             'trials_pruned': sum(t.state.name == 'PRUNED' for t in study.trials),
             'best_trial': best_trial.number, 'best_score': best_trial.value,
