@@ -56,24 +56,34 @@ def node_env(**extra: str) -> dict[str, str]:
 
 #: executable name -> module, as in setup.py's console_scripts (``python -m`` works in any venv)
 MODULES = {'controller': 'dsmfnnc_ros.controller_node', 'sim_plant': 'sim_plant_node.node',
-           'dsmfnnc-record': 'dsmfnnc_ros.record.recorder_node'}
+           'dsmfnnc-record': 'dsmfnnc_ros.record.recorder_node', 'can_bridge': 'dsmfnnc_ros.can.bridge_node',
+           'rig_emulator': 'dsmfnnc_ros.can.rig_emulator'}
 
 
 class NodeProcess:
-    """One executable started as ``python -m module --ros-args ...`` with output in a temp file."""
+    """
+    One executable started as ``python -m module --ros-args ...`` with output in a temp file.
+
+    ``exe`` names an executable of MODULES, or is the path of a Python script (``*.py``).  ``prefix`` goes before
+    the command line (e.g. ``ip netns exec NS``: the process then runs in that network namespace, with the same
+    pid), ``env`` adds to node_env().
+    """
 
     def __init__(self, exe: str, params_file: Path | None = None, params: dict | None = None,
-                 ros_args: list[str] | None = None, cli_args: list[str] | None = None, preexec_fn=None):
+                 ros_args: list[str] | None = None, cli_args: list[str] | None = None, preexec_fn=None,
+                 prefix: list[str] | None = None, env: dict[str, str] | None = None):
         self.exe = exe
-        self._log = tempfile.NamedTemporaryFile('w+', prefix=f'{exe}-', suffix='.log', delete=False)
-        cmd = [sys.executable, '-m', MODULES[exe], *(cli_args or []), '--ros-args']
+        name = Path(exe).stem if exe.endswith('.py') else exe
+        self._log = tempfile.NamedTemporaryFile('w+', prefix=f'{name}-', suffix='.log', delete=False)
+        target = [exe] if exe.endswith('.py') else ['-m', MODULES[exe]]
+        cmd = [*(prefix or []), sys.executable, *target, *(cli_args or []), '--ros-args']
         if params_file is not None:
             cmd += ['--params-file', str(params_file)]
         for k, v in (params or {}).items():
             cmd += ['-p', f'{k}:={_ros_value(v)}']
         cmd += ros_args or []
         self.cmd = cmd
-        self.proc = subprocess.Popen(cmd, env=node_env(), cwd=tempfile.gettempdir(), stdout=self._log,
+        self.proc = subprocess.Popen(cmd, env=node_env(**(env or {})), cwd=tempfile.gettempdir(), stdout=self._log,
                                      stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, preexec_fn=preexec_fn)
         self.started = time.monotonic()
 
