@@ -507,6 +507,9 @@ class ControllerNode(LifecycleNode):
         estimator = loop.estimator if loop is not None else None
         est_summary = estimator.summary() if estimator is not None else {}
         scale_problem = scale_warning(est_summary, estimator.joint_names) if estimator is not None else ''
+        # what discovery found: a peer that never answers shows here as 0 (-1: not subscribed / not publishing)
+        state_publishers = self._js_sub.get_publisher_count() if self._js_sub is not None else -1
+        command_subscribers = self._cmd_pub.get_subscription_count() if self._cmd_pub is not None else -1
         if not self._active or loop is None:
             st.level, st.message = STALE_LEVEL, f'{lc}: not controlling'
         elif loop.stale:
@@ -518,6 +521,9 @@ class ControllerNode(LifecycleNode):
                 parts.append(f'{errors} control step errors or non-finite outputs in this window: 0 N published '
                              'for them')
             st.level, st.message = ERROR, '; '.join(parts)
+        elif loop.state is None and state_publishers == 0:
+            st.level, st.message = WARN, ('waiting for joint states: no publisher of /joint_states discovered '
+                                          '(ROS_DOMAIN_ID, discovery range, ROS_STATIC_PEERS?): publishing 0 N')
         elif loop.state is None:
             st.level, st.message = WARN, 'waiting for joint states: publishing 0 N'
         elif loop.actuator_enabled is False:
@@ -535,7 +541,8 @@ class ControllerNode(LifecycleNode):
               ('period_max_ms', f'{w["period_max_ms"]:.3f}'),
               ('missed_periods', f'{w["missed_periods"]:.0f}'),
               ('compute_mean_us', f'{w["compute_mean_us"]:.1f}'), ('compute_max_us', f'{w["compute_max_us"]:.1f}'),
-              ('clock', 'ros' if self._clock_is_ros else 'steady'), ('loop_scheduling', self._scheduling)]
+              ('clock', 'ros' if self._clock_is_ros else 'steady'), ('loop_scheduling', self._scheduling),
+              ('joint_state_publishers', str(state_publishers)), ('command_subscribers', str(command_subscribers))]
         if loop is not None:
             age = f'{(self._clock_ns() - loop.state_ref_ns) * 1e-6:.1f}' if loop.state is not None else 'none'
             kv += [('state_age_ms', age),

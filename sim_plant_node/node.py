@@ -371,6 +371,8 @@ class SimPlantNode(Node):
         w = self._stats.window()
         st = DiagnosticStatus(name=f'{self.get_name()}: simulation', hardware_id=self.get_fully_qualified_name())
         rate = self._values['publish_rate_hz']
+        # what discovery found: a peer that never answers shows here as 0
+        command_publishers = self._cmd_sub.get_publisher_count()
         if self._diverged:
             st.level, st.message = DiagnosticStatus.ERROR, 'plant state not finite; call ~/reset'
         elif self._lockstep:
@@ -382,6 +384,9 @@ class SimPlantNode(Node):
                                                                f'{self._lockstep_time_ns() * 1e-9:.3f} s')
             else:
                 st.level, st.message = DiagnosticStatus.OK, f'lockstep: {w["rate_hz"]:.0f} steps/s'
+        elif self._holding and command_publishers == 0:
+            st.level, st.message = DiagnosticStatus.OK, ('holding x0 until the first non-zero command; no publisher '
+                                                         f'of {self._values["command_topic"]} discovered')
         elif self._holding:
             st.level, st.message = DiagnosticStatus.OK, 'holding x0 until the first non-zero command'
         elif self._cmd_stale:
@@ -395,7 +400,9 @@ class SimPlantNode(Node):
               ('period_max_ms', f'{w["period_max_ms"]:.3f}'),
               ('physics_mean_us', f'{w["compute_mean_us"]:.1f}'),
               ('force_applied_n', f'{self._u if not self._cmd_stale else 0.0:.4f}'),
-              ('state', ' '.join(f'{v:.5f}' for v in self._x))]
+              ('state', ' '.join(f'{v:.5f}' for v in self._x)),
+              ('command_publishers', str(command_publishers)),
+              ('joint_state_subscribers', str(self._pub.get_subscription_count()))]
         kv += [(k, str(v)) for k, v in self._counters.items()]
         st.values = [KeyValue(key=k, value=v) for k, v in kv]
         arr = DiagnosticArray(status=[st])

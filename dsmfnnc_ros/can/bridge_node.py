@@ -94,7 +94,8 @@ class CanBridgeNode(Node):
         self._drive_enabled_timer = self.create_timer(            # turns it false once the status goes stale
             STATUS_STALE_S / 5, lambda: self._update_drive_enabled(time.monotonic()),
             clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self.create_subscription(Float64MultiArray, values['command_topic'], self._on_command, qos_profile_sensor_data)
+        self._cmd_sub = self.create_subscription(Float64MultiArray, values['command_topic'], self._on_command,
+                                                 qos_profile_sensor_data)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.create_service(Trigger, '~/rearm', self._on_rearm)
 
@@ -257,12 +258,17 @@ class CanBridgeNode(Node):
             gate_counters = dict(self.gate.counters)
             rearm_required = self.gate.rearm_required
         enc_age = now - self.encoder_rx_mono if self.encoder_rx_mono else None
+        # what discovery found: a peer that never answers shows here as 0
+        command_publishers = self._cmd_sub.get_publisher_count()
         b = DiagnosticStatus(name=f'{NODE_NAME}: can link',
                              hardware_id=f"{self._values['interface']}:{self._values['channel']}")
         if not link['up']:
             b.level, b.message = ERROR, f"bus down, re-opening ({link['last_error']})"
         elif enc_age is None or enc_age > self._values['encoder_timeout_s']:
             b.level, b.message = ERROR, 'no encoder frames'
+        elif not fresh and command_publishers == 0:
+            b.level, b.message = WARN, (f"no fresh force command, no publisher of {self._values['command_topic']} "
+                                        'discovered: sending force 0 / enable 0')
         elif not fresh:
             b.level, b.message = WARN, 'no fresh force command: sending force 0 / enable 0'
         else:
@@ -275,7 +281,8 @@ class CanBridgeNode(Node):
               ('command_age_ms', 'none' if cmd_age is None else f'{cmd_age * 1e3:.1f}'),
               ('command_fresh', str(fresh)), ('command_period_max_ms', f'{self._send_period_max * 1e3:.1f}'),
               ('tx_stall_max_ms', f'{self.tx_stall_max_s * 1e3:.1f}'), ('auto_rearm', str(self.gate.auto_rearm)),
-              ('rearm_required', str(rearm_required))]
+              ('rearm_required', str(rearm_required)), ('command_publishers', str(command_publishers)),
+              ('joint_state_subscribers', str(self._js_pub.get_subscription_count()))]
         self._send_period_max = 0.0
         for key in ('rx_frames', 'tx_frames', 'tx_errors', 'tx_dropped_link_down', 'rx_errors', 'rx_framing_errors',
                     'rx_handler_errors', 'bus_error_frames', 'bus_off', 'rx_silence', 'link_losses', 'opens',
