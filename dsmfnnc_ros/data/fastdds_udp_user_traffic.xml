@@ -9,7 +9,8 @@
   transport itself when ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and then ignores
   FASTDDS_BUILTIN_TRANSPORTS, so the locators, not the transport list, are what keeps data off it.
 
-  Address 0.0.0.0 means every local interface (one machine or several; tested here on loopback only).
+  Address 0.0.0.0 means every local interface (one machine or several; tested on loopback and across two
+  network namespaces joined by a veth pair, docs/two_hosts.md).
   Set FASTRTPS_DEFAULT_PROFILES_FILE to a profile of your own to replace this one.
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
