@@ -427,32 +427,50 @@ def _truth_rows(path, t0, t1):
 
 # -- bad input: a static peer that does not answer -----------------------------------------------------------
 @pytest.mark.timeout(90)
-def test_an_unanswering_static_peer_leaves_both_sides_at_0_n_and_says_so(two_hosts):
+def test_an_unanswering_static_peer_leaves_both_sides_at_0_n_and_says_so(two_hosts, tmp_path):
     """
     Both hosts point ROS_STATIC_PEERS at an address of the link that nobody has (.3): no participant is found.
 
-    Controller (A) and sim_plant (B) start and keep running; the controller publishes only 0 N and its diagnostics
-    say WARN 'no publisher of /joint_states discovered' with joint_state_publishers 0 (command_subscribers counts
-    the local probe only); the plant holds x0 and says 'no publisher of ... discovered', command_publishers 0.
+    Controller (A), sim_plant and can_bridge (B; the bridge with rig_emulator on a pty link) start and keep
+    running; the controller publishes only 0 N and its diagnostics say WARN 'no publisher of /joint_states
+    discovered' with joint_state_publishers 0 (command_subscribers counts the local probe only); the plant holds
+    x0 and says 'no publisher of ... discovered', command_publishers 0; the bridge's 'can link' WARN says the
+    same, command_publishers 0, and the drive stays disabled.
     """
+    from dsmfnnc_ros.can.ptylink import PtyLinkProcess
     th = two_hosts
     nobody = th.unanswered
-    pa = th.probe('A', (CMD, 'cmd'), (DIAG, 'diag'), name='probe_a', peer=nobody)
-    pb = th.probe('B', (DIAG, 'diag'), name='probe_b', peer=nobody)
-    ctl = th.start('A', 'controller', params_file=CONFIG / 'controller.yaml', peer=nobody)
-    plant = th.start('B', 'sim_plant', params_file=CONFIG / 'sim_plant.yaml', peer=nobody)
-    wait_until(lambda: len(_diags(pa, 'dsmfnnc_controller', 0.0)) >= 3, 30, what='three controller reports')
-    wait_until(lambda: len(_diags(pb, 'seesaw_sim', 0.0)) >= 3, 30, what='three plant reports')
-    cmds = [e['d'][0] for e in pa.topic(CMD)]
-    c = _diags(pa, 'dsmfnnc_controller', 0.0)[-1][1]
-    p = _diags(pb, 'seesaw_sim', 0.0)[-1][1]
-    print(f'controller: {c["message"]} (joint_state_publishers {c["values"]["joint_state_publishers"]}, '
-          f"command_subscribers {c['values']['command_subscribers']}); {len(cmds)} commands, all 0 N: "
-          f"{all(f == 0.0 for f in cmds)}; plant: {p['message']} (command_publishers "
-          f"{p['values']['command_publishers']})")
-    assert len(cmds) > 500 and all(f == 0.0 for f in cmds)
-    assert c['level'] == 1 and 'no publisher of /joint_states discovered' in c['message']
-    assert c['values']['joint_state_publishers'] == '0' and c['values']['command_subscribers'] == '1'
-    assert 'no publisher of /effort_controller/commands discovered' in p['message']
-    assert p['values']['command_publishers'] == '0' and p['values']['joint_state_subscribers'] == '0'
-    assert ctl.alive() and plant.alive()
+    link = PtyLinkProcess(tmp_path / 'link', env=node_env())
+    try:
+        pa = th.probe('A', (CMD, 'cmd'), (DIAG, 'diag'), name='probe_a', peer=nobody)
+        pb = th.probe('B', (DIAG, 'diag'), name='probe_b', peer=nobody)
+        ctl = th.start('A', 'controller', params_file=CONFIG / 'controller.yaml', peer=nobody)
+        plant = th.start('B', 'sim_plant', params_file=CONFIG / 'sim_plant.yaml', peer=nobody)
+        emu = twohost.JsonLines(th.start('B', 'rig_emulator',
+                                         params={'interface': 'serial', 'channel': link.path('rig')}))
+        bridge = th.start('B', 'can_bridge', params_file=CONFIG / 'can_bridge.yaml', peer=nobody,
+                          params={'interface': 'serial', 'channel': link.path('bridge')})
+        wait_until(lambda: len(_diags(pa, 'dsmfnnc_controller', 0.0)) >= 3, 30, what='three controller reports')
+        wait_until(lambda: len(_diags(pb, 'seesaw_sim', 0.0)) >= 3, 30, what='three plant reports')
+        wait_until(lambda: len(_diags(pb, 'seesaw_can_bridge: can link', 0.0)) >= 3, 30, what='three bridge reports')
+        cmds = [e['d'][0] for e in pa.topic(CMD)]
+        c = _diags(pa, 'dsmfnnc_controller', 0.0)[-1][1]
+        p = _diags(pb, 'seesaw_sim', 0.0)[-1][1]
+        b = _diags(pb, 'seesaw_can_bridge: can link', 0.0)[-1][1]
+        print(f'controller: {c["message"]} (joint_state_publishers {c["values"]["joint_state_publishers"]}, '
+              f'command_subscribers {c["values"]["command_subscribers"]}); {len(cmds)} commands, all 0 N: '
+              f'{all(f == 0.0 for f in cmds)}; plant: {p["message"]} (command_publishers '
+              f'{p["values"]["command_publishers"]}); bridge: {b["message"]} (command_publishers '
+              f'{b["values"]["command_publishers"]})')
+        assert len(cmds) > 500 and all(f == 0.0 for f in cmds)
+        assert c['level'] == 1 and 'no publisher of /joint_states discovered' in c['message']
+        assert c['values']['joint_state_publishers'] == '0' and c['values']['command_subscribers'] == '1'
+        assert 'no publisher of /effort_controller/commands discovered' in p['message']
+        assert p['values']['command_publishers'] == '0' and p['values']['joint_state_subscribers'] == '0'
+        assert b['level'] == 1 and 'no publisher of /effort_controller/commands discovered' in b['message']
+        assert b['values']['command_publishers'] == '0' and b['values']['joint_state_subscribers'] == '0'
+        assert not [e for e in emu.read() if e.get('event') == 'drive' and e['state'] == 1], 'drive enabled'
+        assert ctl.alive() and plant.alive() and bridge.alive()
+    finally:
+        th.close()          # before the link: the bridge would re-open a vanished pty meanwhile
+        link.close()
