@@ -44,6 +44,7 @@ PLANT_TICK_S = 1 / 1000.0           # publish_rate_hz
 # that interval + RECOVER_SLACK_S (a scheduler stall of the probe or the node: the HIL tests saw tens of ms).
 RECOVER_SLACK_S = 0.25
 PEER_COPY_S = 0.005
+STALL_RUN_MAX_S = 0.1                # a 0 N run from a stall, not a cut: the VM's stalls last 37-74 ms
 PING_COUNT = 300
 
 
@@ -285,7 +286,23 @@ def test_link_down_both_sides_go_safe_and_the_loop_recovers(two_hosts, tmp_path,
             groups[-1][1:] = [b, j]
         else:
             groups.append([a, b, j])
-    assert len(groups) == 2, runs
+    # A run that is no cut's must be a stall's: the loop going stale for a moment (this 2-core VM stalls every
+    # process for 37-74 ms now and then, bench/soak.py) is the safety path working, and then one side said so -
+    # the plant counted an overrun or the controller a stale event beyond the cuts' own.  Each cut's run is the
+    # one whose length fits it (as asserted below); nothing else may be longer than a stall.
+    ctl_diags = _diags(pa, 'dsmfnnc_controller', -math.inf)
+    ctl_stale = sum(int(st['values'].get('stale_events_in_window', 0)) for _t, st in ctl_diags)
+    cut_groups, extra = [], []
+    for g in groups:
+        cut = (cut1, cut2)[len(cut_groups)] if len(cut_groups) < 2 else None
+        fits = cut is not None and cut['s'] - 0.05 <= g[1] - g[0] + PLANT_TIMEOUT_S <= cut['s'] + recover_bound
+        (cut_groups if fits else extra).append(g)
+    assert len(cut_groups) == 2, runs
+    for a, b, _j in extra:
+        assert b - a <= STALL_RUN_MAX_S and (overruns not in ('0', '?') or ctl_stale > 2), \
+            (f'an unexplained 0 N run at sim time {a:.3f} s ({(b - a) * 1e3:.0f} ms; plant overruns {overruns}, '
+             f'controller stale events {ctl_stale})', runs)
+    groups = cut_groups
     for (a, b, j), cut, phase, end in zip(groups, (cut1, cut2), ('settling', 'rest'), (groups[1][0], t[-1] + 1)):
         k = int(np.searchsorted(t, a))
         in_bands = abs(x[k]) <= X_BAND and abs(th_[k]) <= TH_BAND
