@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .args import OneLineParser
 from ..models.seesaw_lagrange import SeesawParams
 
 #: the parameters the regression can estimate, in regressor order; 'Mr2' is reported as the plant's r2
@@ -387,18 +388,13 @@ def format_result(res: IdentifyResult) -> str:
 
 
 def main(argv=None) -> int:
-    import argparse
     import sys
 
     import yaml
 
-    class Parser(argparse.ArgumentParser):
-        def error(self, message):      # one line, no usage dump
-            print(f'dsmfnnc-identify: {message}', file=sys.stderr)
-            raise SystemExit(1)
-
-    ap = Parser(prog='dsmfnnc-identify', description="Identify the seesaw's physical parameters (I, B, mu, m, r2) "
-                'from a recorded closed-loop run: a dsmfnnc-record bag or a trajectory CSV.')
+    ap = OneLineParser(prog='dsmfnnc-identify',
+                       description="Identify the seesaw's physical parameters (I, B, mu, m, r2) from a recorded "
+                       'closed-loop run: a dsmfnnc-record bag or a trajectory CSV.')
     ap.add_argument('record', help='bag directory, .mcap file, or trajectory .csv (sim_plant or dsmfnnc-experiment)')
     ap.add_argument('--out', help='write {name: {value, ci95}} to this YAML file')
     ap.add_argument('--known', action='append', metavar='NAME=VALUE',

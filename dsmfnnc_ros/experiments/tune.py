@@ -39,6 +39,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from .args import OneLineParser
 from .batch import BatchCase, BatchRunner, SENSORS
 from .simulate import SimConfig, simulate
 from ..control import build_controller
@@ -515,15 +516,9 @@ def _report(path_stem: Path, info: dict, tuned: Evaluation, shipped: Evaluation,
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    import argparse
-
-    class Parser(argparse.ArgumentParser):
-        def error(self, message):      # one line, no usage dump
-            print(f'dsmfnnc-tune: {message}', file=sys.stderr)
-            raise SystemExit(1)
-
-    ap = Parser(prog='dsmfnnc-tune', description='Robust DSMFNNC gains for a box of plant parameters, scored on a '
-                "Monte-Carlo batch with the rig's sensors; writes a controller.yaml the node loads as it is.")
+    ap = OneLineParser(prog='dsmfnnc-tune',
+                       description='Robust DSMFNNC gains for a box of plant parameters, scored on a Monte-Carlo '
+                       "batch with the rig's sensors; writes a controller.yaml the node loads as it is.")
     ap.add_argument('--plant', default='seesaw_lagrange', help='plant model (seesaw_lagrange)')
     ap.add_argument('--param-box', action='append', default=[], metavar='NAME=LO:HI',
                     help=f'uncertain parameter range ({", ".join(BOX_NAMES)}); NAME=VALUE fixes it')
