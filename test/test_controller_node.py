@@ -37,6 +37,13 @@ ZERO = (0.0, 0.0, 0.0, 0.0)                           # s1 = 0: inside the dead 
 # Both ends are DDS timestamps (the feeder's source_timestamp, the probe's received_timestamp), so the
 # test process's own scheduling is not in the measurement.
 WIRE_SLACK_S = 0.030
+# The feeder is a Python thread of the test process: a stall of that process (the VM's, see README
+# "soak") stops the joint states, and the controller rightly goes stale.  A gap is recorded above
+# GAP_RECORD_S; one of SOURCE_STALL_S or more can explain a stale event at state_timeout_s = 50 ms
+# (stale when age + one 2 ms period > 50 ms; the age also holds up to a period of tick phase and the
+# sub-millisecond delivery).  A stale event without such a gap is the controller's fault.
+GAP_RECORD_S = 0.010
+SOURCE_STALL_S = 0.045
 
 
 def stamp(m, t_ns=None):
@@ -64,6 +71,7 @@ class Feeder:
         self.extra: list[JointState] = []       # bad messages to interleave (each sent once)
         self.cycle: list[JointState] = []       # when set, sent in turn instead of msg
         self.last_pub = None
+        self.gaps: list[tuple[float, float]] = []   # (start, end) of publish gaps > GAP_RECORD_S (monotonic)
         self._run = True
         self.lock = threading.Lock()
         self.thread = threading.Thread(target=self._loop, daemon=True)
@@ -76,7 +84,10 @@ class Feeder:
                 if self.cycle:
                     self.cycle.append(self.cycle.pop(0))
                 self.pub.publish(stamp(self.cycle[-1] if self.cycle else self.msg))
-                self.last_pub = time.monotonic()
+                now = time.monotonic()
+                if self.last_pub is not None and now - self.last_pub > GAP_RECORD_S:
+                    self.gaps.append((self.last_pub, now))
+                self.last_pub = now
                 if self.extra:
                     self.pub.publish(stamp(self.extra.pop(0)))
             nxt += self.period
@@ -94,6 +105,14 @@ class Feeder:
     def inject(self, msgs):
         with self.lock:
             self.extra.extend(msgs)
+
+    def stalled(self, since: float, gap_s: float = SOURCE_STALL_S) -> list[tuple[float, float]]:
+        """Return the publish gaps of at least ``gap_s`` that ended after ``since`` or last until now (monotonic)."""
+        gaps = list(self.gaps)
+        now, last = time.monotonic(), self.last_pub
+        if last is not None and now - last > GAP_RECORD_S:
+            gaps.append((last, now))                # still going on
+        return [(a, b) for a, b in gaps if b > since and b - a >= gap_s]
 
     def stop(self) -> float:
         self._run = False
@@ -330,20 +349,44 @@ def test_the_loop_thread_runs_under_sched_fifo_or_says_why_not(launch, probe):
 
 @pytest.mark.timeout(90)
 def test_identification_excitation_on_request_bounded_and_stopped_by_a_fault(launch, probe):
-    """~/start_excitation adds the excitation to the force (lqr on a constant state: a constant force without it)."""
+    """
+    ~/start_excitation adds the excitation to the force (lqr on a constant state: a constant force without it).
+
+    A stall of the test's own joint-state source (the feeder thread: a gap of SOURCE_STALL_S or more) makes the
+    controller go stale and stop the excitation, as it must; the window is then measured again (at most twice
+    more), after checking that reaction.  A stale event or a force off the excitation's two levels without
+    such a gap fails the test.
+    """
     proc, cmds, diags, feeder = start_controller(launch, probe, feeder_state=NEAR, law='lqr',
                                                  excitation_amplitude_n=0.5, excitation_signal='prbs')
+    stale_seen = 0
     try:
-        time.sleep(0.3)
-        base = [f for _t, f, _n in forces(cmds, time.monotonic() - 0.2)]
+        for attempt in range(3):
+            t_base = time.monotonic()
+            time.sleep(0.3)
+            base = [f for _t, f, _n in forces(cmds, time.monotonic() - 0.2)]
+            r = probe.call(Trigger, f'/{NODE}/start_excitation')
+            assert r.success and r.message.startswith('excitation running: prbs 0.5 N'), r.message
+            t_on = time.monotonic()
+            time.sleep(1.0)
+            excited = [f for _t, f, _n in forces(cmds, t_on + 0.05)]
+            levels = {round(f - base[-1], 9) for f in excited}
+            if max(base) - min(base) < 1e-9 and levels == {0.5, -0.5}:
+                break
+            stalls = feeder.stalled(t_base)
+            n_stale = proc.output().count('joint state older than state_timeout_s')
+            assert stalls and n_stale > stale_seen and attempt < 2, (
+                f'attempt {attempt}: base {sorted(set(base))[:3]}, levels {sorted(levels)[:5]}, '
+                f'feeder gaps {feeder.gaps}, stale events {n_stale}')
+            # the source stalled, the controller went stale (0 N, the excitation stopped if running) and resumes
+            stale_seen = n_stale
+            wait_until(lambda: proc.output().count('joint state fresh again') == n_stale, 5, what='control resumed')
+            r = probe.call(Trigger, f'/{NODE}/stop_excitation')
+            assert r.success, r.message
+            print(f'attempt {attempt}: the feeder stalled {[round(b - a, 3) for a, b in stalls]} s; measured again')
         assert max(base) - min(base) < 1e-9, 'lqr on a constant state gives a constant force'
-        r = probe.call(Trigger, f'/{NODE}/start_excitation')
-        assert r.success and r.message.startswith('excitation running: prbs 0.5 N'), r.message
-        t_on = time.monotonic()
-        time.sleep(1.0)
-        excited = [f for _t, f, _n in forces(cmds, t_on + 0.05)]
-        assert {round(f - base[-1], 9) for f in excited} == {0.5, -0.5}, sorted(set(excited))[:5]
         assert all(abs(f) <= 10.0 for f in excited)
+        n_stopped = proc.output().count('excitation stopped: joint state stale')
         feeder.stop()                               # a fault: the joint state goes stale
         wait_until(lambda: (st := latest_diag(diags, NODE)) is not None
                    and diag_values(st).get('excitation') == 'stopped: joint state stale', 5,
@@ -351,9 +394,11 @@ def test_identification_excitation_on_request_bounded_and_stopped_by_a_fault(lau
         feeder = Feeder(probe, 500.0, NEAR)
         t_back = time.monotonic()
         wait_until(lambda: len(forces(cmds, t_back + 0.3)) > 50, 5, what='commands again')
-        after = [f for _t, f, _n in forces(cmds, t_back + 0.3)]
-        assert max(after) - min(after) < 1e-9, 'the excitation does not come back by itself'
-        assert 'excitation stopped: joint state stale' in proc.output()
+        after = {f for _t, f, _n in forces(cmds, t_back + 0.3)}
+        off = {f for f in after if abs(f - base[-1]) > 1e-9}
+        # the excitation does not come back by itself (0 N only while the feeder stalled, as above)
+        assert not off or (off == {0.0} and feeder.stalled(t_back)), (sorted(after)[:5], feeder.gaps)
+        assert proc.output().count('excitation stopped: joint state stale') == n_stopped + 1
     finally:
         feeder.stop()
     r = probe.call(Trigger, f'/{NODE}/stop_excitation')
