@@ -80,6 +80,7 @@ class SimPlantNode(Node):
         self._overrides = plant_overrides(plant_values)
         self._counters = dict.fromkeys(('rejected_malformed', 'rejected_nonfinite', 'commands_received',
                                         'command_timeouts', 'overruns', 'resets', 'lockstep_unexpected_commands'), 0)
+        self._dropped_s = 0.0                 # real time the simulation skipped at overruns
         self._u = 0.0
         self._u_rx_ns = 0
         self._cmd_stale = True
@@ -164,6 +165,10 @@ class SimPlantNode(Node):
         max_lag = max(1, int(v['max_catchup_s'] / period))
         if lag > max_lag:
             self._counters['overruns'] += 1
+            self._dropped_s += (lag - 1) * period
+            self.get_logger().warning(f'tick {(lag - 1) * period * 1e3:.0f} ms late (beyond max_catchup_s '
+                                      f'{v["max_catchup_s"]:g} s): that time is dropped from the simulation '
+                                      f'({self._dropped_s:.3f} s in all)')
             self._ticks_done = due - 1
             lag = 1
         if lag <= 0:
@@ -404,6 +409,7 @@ class SimPlantNode(Node):
               ('command_publishers', str(command_publishers)),
               ('joint_state_subscribers', str(self._pub.get_subscription_count()))]
         kv += [(k, str(v)) for k, v in self._counters.items()]
+        kv.append(('dropped_s', f'{self._dropped_s:.3f}'))
         st.values = [KeyValue(key=k, value=v) for k, v in kv]
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = self.get_clock().now().to_msg()

@@ -110,3 +110,29 @@ def test_sim_plant_rig_sensor_publishes_integer_counts(launch, probe):
     assert any(m.velocity[1] != 0.0 for _t, m in snap[-100:])        # the wedge falls: the filter sees it
     (r,) = probe.set_params(NODE, {'sensor_position_quantum': [1e-3, 0.0, 0.0, 0.0]})
     assert not r.successful and 'sensor_model rig' in r.reason, r.reason
+
+
+@pytest.mark.timeout(60)
+def test_sim_plant_stopped_for_longer_than_max_catchup_drops_that_time_and_says_so(launch, probe):
+    """A plant process stopped (SIGSTOP) 0.6 s: one overrun, ~0.6 s - one tick dropped (``dropped_s``), logged."""
+    import signal
+    diags = probe.record('/diagnostics', DiagnosticArray)
+    plant = launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml', params={'start_on_command': False})
+
+    def report():
+        st = latest_diag(diags, NODE)
+        return diag_values(st) if st else None
+    v0 = wait_until(lambda: (v := report()) and float(v['sim_time_s']) > 0.5 and v, 30, what='a running plant')
+    assert v0['overruns'] == '0' and v0['dropped_s'] == '0.000'
+    t0 = plant.send(signal.SIGSTOP)
+    time.sleep(0.6)
+    plant.send(signal.SIGCONT)
+    stopped_s = time.monotonic() - t0
+    t_cont = time.monotonic()
+    time.sleep(1.2)                               # a report made after it
+    v = wait_until(lambda: next((diag_values(st) for t, arr in diags.snapshot() if t > t_cont + 1.0
+                                 for st in arr.status if st.name.startswith(NODE)), None), 5, what='a later report')
+    assert v['overruns'] == '1'
+    # the whole lag but the one tick it ran is dropped (1 kHz: 1 ms); timer jitter either side of the stop
+    assert stopped_s - 0.05 <= float(v['dropped_s']) <= stopped_s + 0.01, (stopped_s, v['dropped_s'])
+    assert 'late (beyond max_catchup_s 0.1 s): that time is dropped from the simulation' in plant.output()

@@ -45,6 +45,8 @@ PLANT_TICK_S = 1 / 1000.0           # publish_rate_hz
 RECOVER_SLACK_S = 0.25
 PEER_COPY_S = 0.005
 STALL_RUN_MAX_S = 0.1                # a 0 N run from a stall, not a cut: the VM's stalls last 37-74 ms
+# the plant's log of an overrun: simulated time it dropped (a stall of the plant's process over max_catchup_s)
+DROP_LOG = re.compile(r'\[WARN\] \[(\d+\.\d+)\] \[seesaw_sim\]: tick (\d+) ms late')
 PING_COUNT = 300
 
 
@@ -254,7 +256,8 @@ def test_link_down_both_sides_go_safe_and_the_loop_recovers(two_hosts, tmp_path,
     0 N after command_timeout_s (not before, and within one tick + WIRE_SLACK_S) from the last command that crossed;
     no non-zero force while the link is down; when the link is back, non-zero commands at both ends within
     the ARP retransmit interval + RECOVER_SLACK_S, no process restarted; the plant's record shows one 0 N run per
-    cut, and after it the loop settles again within the one-host bound (from where the cut left it).
+    cut (in sim time: shorter by what the plant logged as dropped during the cut), and after it the loop settles
+    again within the one-host bound (from where the cut left it).
     """
     th = two_hosts
     traj = tmp_path / 'traj.csv'
@@ -275,11 +278,20 @@ def test_link_down_both_sides_go_safe_and_the_loop_recovers(two_hosts, tmp_path,
     sim = _latest_diag(pb, 'seesaw_sim')
     overruns = sim['values']['overruns'] if sim else '?'
     print(f'the plant reported {overruns} overruns (ticks late by more than max_catchup_s)')
+    # A stall of the plant's process over max_catchup_s drops that time from the simulation (logged, dropped_s):
+    # a cut's 0 N run is then shorter in sim time than the cut by what was dropped during it.
+    drops = [(float(w), int(ms) * 1e-3) for w, ms in DROP_LOG.findall(plant.output())]
+    print(f'the plant dropped {[(round(w, 3), d) for w, d in drops]} (log time, s)')
+    recover_bound = th.arp_retrans_s('A') + RECOVER_SLACK_S
+    for cut in (cut1, cut2):
+        cut['dropped_s'] = sum(d for w, d in drops if cut['w_down'] <= w <= cut['w_up'] + recover_bound)
+
+    def fits(run, cut) -> bool:
+        return cut['s'] - 0.05 - cut['dropped_s'] <= run[1] - run[0] + PLANT_TIMEOUT_S <= cut['s'] + recover_bound
     # One 0 N run per cut - and at times a short one after it: when the kernel's ARP retry delivered the datagrams
     # it had queued for the other host (up to unres_qlen = 101), the plant took a burst of commands the stale
     # controller had sent meanwhile: 0 N (docs/two_hosts.md).  Runs closer than that retry to the previous one
     # belong to the same cut.
-    recover_bound = th.arp_retrans_s('A') + RECOVER_SLACK_S
     groups = []
     for a, b, j in runs:
         if groups and a - groups[-1][1] <= recover_bound:
@@ -295,8 +307,7 @@ def test_link_down_both_sides_go_safe_and_the_loop_recovers(two_hosts, tmp_path,
     cut_groups, extra = [], []
     for g in groups:
         cut = (cut1, cut2)[len(cut_groups)] if len(cut_groups) < 2 else None
-        fits = cut is not None and cut['s'] - 0.05 <= g[1] - g[0] + PLANT_TIMEOUT_S <= cut['s'] + recover_bound
-        (cut_groups if fits else extra).append(g)
+        (cut_groups if cut is not None and fits(g, cut) else extra).append(g)
     assert len(cut_groups) == 2, runs
     for a, b, _j in extra:
         assert b - a <= STALL_RUN_MAX_S and (overruns not in ('0', '?') or ctl_stale > 2), \
@@ -308,8 +319,7 @@ def test_link_down_both_sides_go_safe_and_the_loop_recovers(two_hosts, tmp_path,
         in_bands = abs(x[k]) <= X_BAND and abs(th_[k]) <= TH_BAND
         assert in_bands == (phase == 'rest'), f'the cut at sim time {a:.3f} s was not while {phase}'
         # 0 N from command_timeout_s after the cut began until the commands came back
-        assert cut['s'] - 0.05 <= b - a + PLANT_TIMEOUT_S <= cut['s'] + recover_bound, \
-            (a, b, cut['s'], f'plant overruns {overruns}')
+        assert fits((a, b), cut), (a, b, cut['s'], f'plant overruns {overruns}, dropped {cut["dropped_s"]} s')
         seg = (t >= b) & (t < end)
         ts = settling_time(t[seg], x[seg], th_[seg])
         print(f'after the cut while {phase}: settled {None if ts is None else round(ts - b, 3)} s after the '
