@@ -38,7 +38,7 @@ from .control.base import SIGNAL_NAMES
 from .control.estimators import scale_warning
 from .control.loop import ControlLoop, CORE_ERROR, FRESH_AGAIN, LoopConfig, NONFINITE_OUTPUT, NONFINITE_SIGNALS, STALE
 from .models import make_plant
-from .node_common import (arrival_on, declare_from_schema, drained_group, latched_qos, LoopStats, run,
+from .node_common import (arrival_on, declare_from_schema, drained_group, latched_qos, LogThrottle, LoopStats, run,
                           set_realtime_priority, StartupError, take_waiting, validate_changes)
 from .params import ALL_SPECS, CONTROLLER_PARAMS, CONTROLLER_SPECS, NODE_PARAMS, ParamError
 
@@ -91,6 +91,7 @@ class ControllerNode(LifecycleNode):
         self._deferred_deadline_ns = 0
         self._active = False
         self._scheduling = 'normal'                 # of the executor's thread: 'normal' or 'SCHED_FIFO <priority>'
+        self._throttle = LogThrottle(_THROTTLE_S)   # repeatable warnings and errors of the loop
         self._clock_ns = _steady_ns                 # loop clock: steady, or the ROS clock with use_sim_time
         self._clock_is_ros = False
         self._published = dict.fromkeys(('commands_published', 'zero_commands_published'), 0)
@@ -326,7 +327,7 @@ class ControllerNode(LifecycleNode):
 
     def _measure(self, msg: JointState, stamp_ns: int, now: int) -> None:
         why = self.loop.measure(msg.name, msg.position, msg.velocity, stamp_ns, now)
-        if why:
+        if why and (suffix := self._throttle.due('rejected')) is not None:
             stamp = msg.header.stamp
             hint = ''
             if why == 'implausible':
@@ -334,8 +335,7 @@ class ControllerNode(LifecycleNode):
             elif why in ('old_stamp', 'future_stamp'):
                 hint = (f', stamp {stamp.sec}.{stamp.nanosec:09d} is {(now - stamp_ns) * 1e-9:+.3f} s old '
                         '(a source without synchronised clock or stamps: state_stamp_check false)')
-            self.get_logger().warning(f'joint state rejected ({why}); names {list(msg.name)}{hint}',
-                                      throttle_duration_sec=_THROTTLE_S)
+            self.get_logger().warning(f'joint state rejected ({why}); names {list(msg.name)}{hint}{suffix}')
 
     def _on_tick(self) -> None:
         now = self._clock_ns()
@@ -374,18 +374,15 @@ class ControllerNode(LifecycleNode):
             self.get_logger().info(f'excitation {self.loop.excitation_last}')
 
     def _log_event(self, event: str, detail: str) -> None:
-        """One call site per event kind: rclpy throttles per call site, and refuses a severity change at one."""
+        """Log a loop event; the repeatable ones at most once per _THROTTLE_S each (one severity per call site)."""
         log = self.get_logger()
         if event == STALE:
             log.error(detail)
         elif event == FRESH_AGAIN:
             log.info('joint state fresh again: control resumed')
-        elif event == CORE_ERROR:
-            log.error(detail, throttle_duration_sec=_THROTTLE_S)
-        elif event == NONFINITE_OUTPUT:
-            log.error(detail, throttle_duration_sec=_THROTTLE_S)
-        elif event == NONFINITE_SIGNALS:
-            log.error(detail, throttle_duration_sec=_THROTTLE_S)
+        elif event in (CORE_ERROR, NONFINITE_OUTPUT, NONFINITE_SIGNALS):
+            if (suffix := self._throttle.due(event)) is not None:
+                log.error(detail + suffix)
 
     def _publish_force(self, u: float) -> None:
         if self._cmd_pub is None:

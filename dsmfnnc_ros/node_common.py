@@ -200,6 +200,34 @@ def validate_changes(node, params, specs: Mapping[str, ParamSpec]) -> tuple[dict
     return out, ''
 
 
+# -- logging ---------------------------------------------------------------------------------------------
+class LogThrottle:
+    """
+    At most one log line per ``period_s`` for each key; the lines it drops are counted and said in the next one.
+
+    rclpy's own ``throttle_duration_sec`` finds the caller's source line (``inspect``, file-system calls) before it
+    throttles: ~0.2 ms a call on the development machines, most of a 500 Hz period when a burst of rejected
+    messages logs five times a tick.  A dropped line costs here one clock read and a dict lookup.
+    Usage: ``suffix = throttle.due('key')``; when it is not None, log the line with ``suffix`` appended.
+    """
+
+    def __init__(self, period_s: float = 1.0, clock: Callable[[], float] = time.monotonic):
+        self.period_s = period_s
+        self._clock = clock
+        self._next: dict[str, float] = {}
+        self._dropped: dict[str, int] = {}
+
+    def due(self, key: str) -> str | None:
+        """Return None when a line for ``key`` is not due, else '' or ' (N more like it since the last)'."""
+        now = self._clock()
+        if now < self._next.get(key, -math.inf):
+            self._dropped[key] = self._dropped.get(key, 0) + 1
+            return None
+        self._next[key] = now + self.period_s
+        n = self._dropped.pop(key, 0)
+        return f' ({n} more like it since the last)' if n else ''
+
+
 # -- loop timing ----------------------------------------------------------------------------------------
 class LoopStats:
     """

@@ -6,8 +6,11 @@ the parameter services, lifecycle, services, signals topic and every safety reac
 """
 from __future__ import annotations
 
+import json
 import math
 import os
+from pathlib import Path
+import re
 import signal
 import threading
 import time
@@ -118,6 +121,12 @@ class Feeder:
         self._run = False
         self.thread.join(2)
         return self.last_pub
+
+
+def _cpu_s(pid: int) -> float:
+    """Return the CPU time (user + system) process ``pid`` has used, s."""
+    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
 def forces(rec, since=0.0):
@@ -1011,3 +1020,48 @@ def test_inproc_warnings_then_errors_from_one_node_do_not_kill_it(inproc):
         n._log_event(NONFINITE_OUTPUT, 'another error')
         n._on_joint_state(js((0.0, 0.0, 0.0, 0.0), names=('cart_joint',)))   # warning, another reason
     assert n.loop.counters['rejected_implausible'] == 2 and n.loop.counters['rejected_missing_joint'] == 2
+
+
+@pytest.mark.timeout(90)
+def test_a_flood_of_rejected_states_costs_the_loop_nothing_and_is_logged_once_a_second(launch, probe):
+    """
+    Four old-stamped states beside each fresh one at 500 Hz (2 kHz rejected) for 3 s, from one source process.
+
+    The loop keeps its rate, never goes stale while the source's fresh states keep coming (a gap of theirs of
+    SOURCE_STALL_S or more would explain one), every rejection is counted, and the log says so about once a second
+    with the count, not once per message.  (rclpy's own throttle inspects the caller's source file before it
+    throttles, ~0.2 ms a call: at five rejections a tick it cost the loop up to half its rate here.)
+    """
+    proc, cmds, diags, feeder = start_controller(launch, probe, feeder_state=NEAR)
+    try:
+        time.sleep(1.2)
+        cpu0 = _cpu_s(proc.proc.pid)
+        time.sleep(3.0)
+        base_cpu_s = _cpu_s(proc.proc.pid) - cpu0
+        flood = launch(str(Path(__file__).resolve().parent / 'js_flood.py'), cli_args=['3', '10', '4'])
+        start = wait_until(lambda: re.search(r'\{"start": ([0-9.]+)\}', flood.output()), 15, what='the flood')
+        t0 = float(start.group(1))
+        feeder.stop()                              # the flood's fresh states only, from here
+        cpu0 = _cpu_s(proc.proc.pid)
+        assert flood.wait(30) == 0, flood.output()
+        cpu_s = _cpu_s(proc.proc.pid) - cpu0
+        end = json.loads(next(ln for ln in flood.output().splitlines() if ln.startswith('{"end"')))
+        t1 = end['end']
+        time.sleep(1.2)
+        reports = [diag_values(st) for t, arr in diags.snapshot() if t0 + 1.0 < t <= t1
+                   for st in arr.status if st.name.startswith(NODE)]
+        got = [f for t, f, _n in forces(cmds, t0 + 0.1) if t <= t1]
+        assert got and (all(f != 0.0 for f in got) or end['max_fresh_gap_s'] >= SOURCE_STALL_S), \
+            ('went stale during the flood', end)
+        v = diag_values(latest_diag(diags, NODE))
+        # best effort, history depth 5: a few may be overwritten before a tick takes them
+        rejected = int(v['rejected_old_stamp'])
+        assert 0.9 * end['old'] <= rejected <= end['old'], (rejected, end)
+        assert reports and all(float(r['rate_hz_achieved']) >= 450.0 for r in reports), reports
+        lines = [ln for ln in proc.output().splitlines() if 'joint state rejected (old_stamp)' in ln]
+        logged = sum(1 + int(m.group(1)) if (m := re.search(r'\((\d+) more like it', ln)) else 1 for ln in lines)
+        print(f'flood of {end["old"]} old states in {t1 - t0:.2f} s: {len(lines)} log lines, controller CPU '
+              f'{cpu_s:.2f} s (3 s before it: {base_cpu_s:.2f} s); source: {end}')
+        assert len(lines) <= (t1 - t0) + 2 and rejected - 2500 <= logged <= rejected, (len(lines), logged, rejected)
+    finally:
+        feeder.stop()

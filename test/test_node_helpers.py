@@ -10,7 +10,7 @@ import math
 
 from conftest import CONFIG
 from dsmfnnc_ros.models import make_plant
-from dsmfnnc_ros.node_common import descriptor_text, LoopStats, make_descriptor, ROS_PARAMETER_TYPE
+from dsmfnnc_ros.node_common import descriptor_text, LogThrottle, LoopStats, make_descriptor, ROS_PARAMETER_TYPE
 from dsmfnnc_ros.params import (
     ALL_SPECS, CONTROLLER_SPECS, NODE_PARAMS, ParamError, ParamSpec, SCHEMAS, topic_name_problem,
 )
@@ -175,3 +175,20 @@ def test_arrival_on_carries_a_receive_time_onto_the_callers_clock():
     assert arrival_on(1_000_000_000, 5_000_000_000, 4_997_000_000) == 997_000_000
     assert arrival_on(1_000_000_000, 5_000_000_000, 0) == 1_000_000_000               # no receive time: now
     assert arrival_on(1_000_000_000, 5_000_000_000, 5_002_000_000) == 1_000_000_000   # from the future: now
+
+
+def test_log_throttle_one_line_per_period_per_key_and_the_dropped_ones_counted():
+    now = [100.0]
+    th = LogThrottle(1.0, clock=lambda: now[0])
+    assert th.due('a') == ''                          # the first one is due
+    assert [th.due('a') for _ in range(5)] == [None] * 5
+    assert th.due('b') == ''                          # keys are independent
+    now[0] += 0.999
+    assert th.due('a') is None
+    now[0] += 0.001
+    assert th.due('a') == ' (6 more like it since the last)'
+    assert th.due('a') is None
+    now[0] += 5.0
+    assert th.due('a') == ' (1 more like it since the last)' and th.due('b') == ''
+    now[0] += 1.0
+    assert th.due('a') == ''                          # nothing dropped since: no count

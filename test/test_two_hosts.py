@@ -281,7 +281,8 @@ def test_link_down_both_sides_go_safe_and_the_loop_recovers(two_hosts, tmp_path,
     # A stall of the plant's process over max_catchup_s drops that time from the simulation (logged, dropped_s):
     # a cut's 0 N run is then shorter in sim time than the cut by what was dropped during it.
     drops = [(float(w), int(ms) * 1e-3) for w, ms in DROP_LOG.findall(plant.output())]
-    print(f'the plant dropped {[(round(w, 3), d) for w, d in drops]} (log time, s)')
+    print(f'the plant dropped {[(round(w - cut1["w_down"], 3), d) for w, d in drops]} (s after the first cut began, '
+          f's dropped; the second began {cut2["w_down"] - cut1["w_down"]:.3f} s after it)')
     recover_bound = th.arp_retrans_s('A') + RECOVER_SLACK_S
     for cut in (cut1, cut2):
         cut['dropped_s'] = sum(d for w, d in drops if cut['w_down'] <= w <= cut['w_up'] + recover_bound)

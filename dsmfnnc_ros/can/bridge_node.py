@@ -40,7 +40,7 @@ from .frames import (DRIVE_ENABLED, DRIVE_FAULT, DRIVE_STATE_NAMES, DriveStatus,
 from .link import CanLink
 from .timing import FixedRate
 from ..dds import describe as describe_dds
-from ..node_common import declare_from_schema, latched_qos, run, StartupError, validate_changes
+from ..node_common import declare_from_schema, latched_qos, LogThrottle, run, StartupError, validate_changes
 from ..params import ParamError
 from ..params.can_bridge import BRIDGE_PARAMS, BRIDGE_SPECS
 from ..params.can_common import check_consistency, parse_mapping
@@ -65,6 +65,7 @@ class CanBridgeNode(Node):
             raise StartupError(f'{NODE_NAME}: invalid parameters, not starting:\n  ' + '\n  '.join(errors))
         self._values = values
         self._lock = threading.Lock()
+        self._throttle = LogThrottle(1.0)          # repeatable warnings (a bad command stream)
         self.gate = CommandGate(values['command_timeout_s'], values['force_limit_n'],
                                 self.frames.command_counter_modulus, auto_rearm=values['auto_rearm'])
         self.encoder = EncoderPipeline(values['velocity_bandwidth_hz'], values['velocity_reset_gap_s'],
@@ -127,8 +128,8 @@ class CanBridgeNode(Node):
     def _on_command(self, msg: Float64MultiArray) -> None:
         with self._lock:
             why = self.gate.accept(msg.data, time.monotonic())
-        if why:
-            self.get_logger().warning(f'force command rejected: {why}', throttle_duration_sec=1.0)
+        if why and (suffix := self._throttle.due('rejected')) is not None:
+            self.get_logger().warning(f'force command rejected: {why}{suffix}')
 
     def _update_drive_enabled(self, now: float) -> None:
         enabled = self._drive_state_for_gate(now) == DRIVE_ENABLED
