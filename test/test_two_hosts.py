@@ -329,6 +329,34 @@ def test_link_down_both_sides_go_safe_and_the_loop_recovers(two_hosts, tmp_path,
     print(f'figures: {fig1}; {fig2}')
 
 
+@pytest.mark.timeout(120)
+def test_with_a_short_arp_queue_a_cut_never_blocks_the_plant(two_hosts, tmp_path):
+    """
+    The rig-machine setting of docs/two_hosts.md: ``net.ipv4.neigh.<dev>.unres_qlen_bytes`` below the send buffer.
+
+    On a link without carrier the kernel queues the datagrams for the unresolved peer (up to unres_qlen_bytes,
+    212992 by default, as much as a UDP socket's send buffer), the send buffer of Fast DDS's socket fills and a
+    synchronous publish() blocks until the link is back - with rclpy holding the GIL, the whole node: seen in 3 of
+    20 2 s cuts here (the plant's tick 1.54-1.57 s late, faulthandler: in publish()).  With 65536 on B's end the
+    queue drops the oldest first: three 2 s cuts (0.5 s after the release, as where it was seen, then twice at
+    rest), no tick of the plant late beyond max_catchup_s.  (Without the setting this test passed 5 of 5: the
+    block is a near tie of two equal limits, seen only in cuts early in a run; this checks the documented setting.)
+    """
+    th = two_hosts
+    th.set_neigh('B', 'unres_qlen_bytes', 65536)
+    pa, pb, ctl, plant, t_rel = _start_loop(th, tmp_path / 'traj.csv')
+    time.sleep(max(0.0, t_rel + 0.5 - time.monotonic()))
+    for _ in range(3):
+        cut = _cut(th, 2.0)
+        time.sleep(max(0.0, cut['up'] + 1.5 - time.monotonic()))
+    sim = wait_until(lambda: _latest_diag(pb, 'seesaw_sim', cut['up'] + 1.1), 5, what='a plant report after the cuts')
+    late = [round(float(st['values']['period_max_ms'])) for _t, st in _diags(pb, 'seesaw_sim', t_rel)]
+    print(f'plant: overruns {sim["values"]["overruns"]}, dropped {sim["values"]["dropped_s"]} s; longest tick '
+          f'interval per report {late} ms')
+    assert sim['values']['overruns'] == '0' and sim['values']['dropped_s'] == '0.000', plant.output()
+    assert 'late (beyond max_catchup_s' not in plant.output()
+
+
 # -- HIL across hosts -------------------------------------------------------------------------------------
 class Starved(Exception):
     """A HIL settling failed while the emulator reported itself starved of CPU: the run was not real time."""

@@ -168,6 +168,12 @@ class TwoHosts:
             time.sleep(0.005)
         return time.monotonic()
 
+    def set_neigh(self, which: str, name: str, value: int) -> None:
+        """Set net.ipv4.neigh.<dev>.<name> of host ``which``'s veth end (a per-namespace setting)."""
+        h = self.host(which)
+        subprocess.run([*h.prefix, 'sh', '-c', f'echo {int(value)} > /proc/sys/net/ipv4/neigh/{h.dev}/{name}'],
+                       capture_output=True, text=True, timeout=10, check=True)
+
     def arp_retrans_s(self, which: str = 'A') -> float:
         """Return the ARP retransmit interval of host ``which``'s veth end (net.ipv4.neigh.<dev>.retrans_time_ms)."""
         h = self.host(which)
