@@ -337,13 +337,15 @@ def test_with_a_short_arp_queue_a_cut_never_blocks_the_plant(two_hosts, tmp_path
     On a link without carrier the kernel queues the datagrams for the unresolved peer (up to unres_qlen_bytes,
     212992 by default, as much as a UDP socket's send buffer), the send buffer of Fast DDS's socket fills and a
     synchronous publish() blocks until the link is back - with rclpy holding the GIL, the whole node: seen in 3 of
-    20 2 s cuts here (the plant's tick 1.54-1.57 s late, faulthandler: in publish()).  With 65536 on B's end the
-    queue drops the oldest first: three 2 s cuts (0.5 s after the release, as where it was seen, then twice at
-    rest), no tick of the plant late beyond max_catchup_s.  (Without the setting this test passed 5 of 5: the
-    block is a near tie of two equal limits, seen only in cuts early in a run; this checks the documented setting.)
+    20 2 s cuts here (the plant's tick 1.54-1.57 s late, faulthandler: in publish()).  With 65536 on both ends (as
+    the docs say for each host) the queue drops its oldest datagrams instead: three 2 s cuts (0.5 s after the
+    release, where it was seen, then twice at rest), no tick of the plant late beyond max_catchup_s.  (Without
+    the setting this test passed 5 of 5: the block is a near tie of two equal limits, seen only in cuts early in
+    a run; this checks the documented setting, it does not reproduce the block.)
     """
     th = two_hosts
-    th.set_neigh('B', 'unres_qlen_bytes', 65536)
+    for host in 'AB':
+        th.set_neigh(host, 'unres_qlen_bytes', 65536)
     pa, pb, ctl, plant, t_rel = _start_loop(th, tmp_path / 'traj.csv')
     time.sleep(max(0.0, t_rel + 0.5 - time.monotonic()))
     for _ in range(3):
