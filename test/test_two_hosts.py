@@ -17,6 +17,7 @@ import math
 import re
 import signal
 import statistics
+import subprocess
 import time
 
 from conftest import CONFIG, node_env, wait_until
@@ -329,34 +330,60 @@ def test_link_down_both_sides_go_safe_and_the_loop_recovers(two_hosts, tmp_path,
     print(f'figures: {fig1}; {fig2}')
 
 
+def _unanswered_arp(th, sender: str, seconds: float) -> float:
+    """
+    Leave ``sender``'s host unable to resolve the other one for ``seconds``; return time.monotonic() at the start.
+
+    The other end stops answering ARP (``arp off``) and the sender's neighbour entries are flushed.  Its datagrams
+    for the peer wait in the kernel's queue for the unresolved entry (INCOMPLETE), as on a link whose first ARP
+    exchange after a re-plug goes unanswered.
+    """
+    other = th.b if sender == 'A' else th.a
+    me = th.host(sender)
+    t0 = time.monotonic()
+    _ip_ns(other, 'link', 'set', 'dev', other.dev, 'arp', 'off')
+    _ip_ns(me, 'neigh', 'flush', 'dev', me.dev)
+    time.sleep(seconds)
+    _ip_ns(other, 'link', 'set', 'dev', other.dev, 'arp', 'on')
+    return t0
+
+
+def _ip_ns(host, *args: str) -> None:
+    subprocess.run(['ip', '-n', host.ns, *args], capture_output=True, text=True, timeout=10, check=True)
+
+
 @pytest.mark.timeout(120)
-def test_with_a_short_arp_queue_a_cut_never_blocks_the_plant(two_hosts, tmp_path):
+def test_with_a_short_arp_queue_an_unresolved_peer_never_blocks_a_node(two_hosts, tmp_path):
     """
     The rig-machine setting of docs/two_hosts.md: ``net.ipv4.neigh.<dev>.unres_qlen_bytes`` below the send buffer.
 
-    On a link without carrier the kernel queues the datagrams for the unresolved peer (up to unres_qlen_bytes,
-    212992 by default, as much as a UDP socket's send buffer), the send buffer of Fast DDS's socket fills and a
-    synchronous publish() blocks until the link is back - with rclpy holding the GIL, the whole node: seen in 3 of
-    20 2 s cuts here (the plant's tick 1.54-1.57 s late, faulthandler: in publish()).  With 65536 on both ends (as
-    the docs say for each host) the queue drops its oldest datagrams instead: three 2 s cuts (0.5 s after the
-    release, where it was seen, then twice at rest), no tick of the plant late beyond max_catchup_s.  (Without
-    the setting this test passed 5 of 5: the block is a near tie of two equal limits, seen only in cuts early in
-    a run; this checks the documented setting, it does not reproduce the block.)
+    While the peer cannot be resolved the kernel queues the datagrams for it (up to unres_qlen_bytes, 212992 by
+    default - as much as a UDP socket's send buffer), Fast DDS's socket fills and a synchronous publish() blocks
+    until the peer answers; rclpy holds the GIL there, so the whole node stands still.  Measured with the kernel's
+    default and this test's 2 s of unanswered ARP: the controller's loop stood still 1.75-1.77 s in 6 of 6 runs
+    (this test then fails); in 2 s link cuts sim_plant stood still 1.54-1.57 s in 3 of 20 (faulthandler: in
+    publish()).  With 65536 on both hosts the queue drops its oldest datagrams instead: the controller (A, peer
+    unresolved for 2 s) keeps its period, goes stale and resumes as for any lost link; then sim_plant (B, the
+    same) never runs late (that half did not block without the setting either, 2 of 2).
     """
     th = two_hosts
     for host in 'AB':
         th.set_neigh(host, 'unres_qlen_bytes', 65536)
     pa, pb, ctl, plant, t_rel = _start_loop(th, tmp_path / 'traj.csv')
-    time.sleep(max(0.0, t_rel + 0.5 - time.monotonic()))
-    for _ in range(3):
-        cut = _cut(th, 2.0)
-        time.sleep(max(0.0, cut['up'] + 1.5 - time.monotonic()))
-    sim = wait_until(lambda: _latest_diag(pb, 'seesaw_sim', cut['up'] + 1.1), 5, what='a plant report after the cuts')
-    late = [round(float(st['values']['period_max_ms'])) for _t, st in _diags(pb, 'seesaw_sim', t_rel)]
-    print(f'plant: overruns {sim["values"]["overruns"]}, dropped {sim["values"]["dropped_s"]} s; longest tick '
-          f'interval per report {late} ms')
+    time.sleep(max(0.0, t_rel + 2.0 - time.monotonic()))
+    t_a = _unanswered_arp(th, 'A', 2.0)
+    time.sleep(2.0)
+    t_b = _unanswered_arp(th, 'B', 2.0)
+    time.sleep(2.5)
+    ctl_reports = [st['values'] for _t, st in _diags(pa, 'dsmfnnc_controller', t_a)]
+    longest = [float(v['period_max_ms']) for v in ctl_reports]
+    sim = wait_until(lambda: _latest_diag(pb, 'seesaw_sim', t_b + 3.0), 5, what='a plant report after it')
+    print(f'controller: longest period per report {longest} ms; plant: overruns {sim["values"]["overruns"]}, '
+          f'dropped {sim["values"]["dropped_s"]} s')
+    assert len(longest) >= 5 and max(longest) < 50.0, longest
+    assert 'joint state fresh again' in ctl.output()
     assert sim['values']['overruns'] == '0' and sim['values']['dropped_s'] == '0.000', plant.output()
-    assert 'late (beyond max_catchup_s' not in plant.output()
+    assert any(e['d'][0] != 0.0 for e in pa.topic(CMD) if e['t'] > t_b + 2.5), 'the loop did not resume'
 
 
 # -- HIL across hosts -------------------------------------------------------------------------------------
