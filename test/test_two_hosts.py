@@ -17,7 +17,6 @@ import math
 import re
 import signal
 import statistics
-import subprocess
 import time
 
 from conftest import CONFIG, node_env, wait_until
@@ -338,18 +337,13 @@ def _unanswered_arp(th, sender: str, seconds: float) -> float:
     for the peer wait in the kernel's queue for the unresolved entry (INCOMPLETE), as on a link whose first ARP
     exchange after a re-plug goes unanswered.
     """
-    other = th.b if sender == 'A' else th.a
-    me = th.host(sender)
+    other = 'B' if sender == 'A' else 'A'
     t0 = time.monotonic()
-    _ip_ns(other, 'link', 'set', 'dev', other.dev, 'arp', 'off')
-    _ip_ns(me, 'neigh', 'flush', 'dev', me.dev)
+    th.ip(other, 'link', 'set', 'dev', th.host(other).dev, 'arp', 'off')
+    th.ip(sender, 'neigh', 'flush', 'dev', th.host(sender).dev)
     time.sleep(seconds)
-    _ip_ns(other, 'link', 'set', 'dev', other.dev, 'arp', 'on')
+    th.ip(other, 'link', 'set', 'dev', th.host(other).dev, 'arp', 'on')
     return t0
-
-
-def _ip_ns(host, *args: str) -> None:
-    subprocess.run(['ip', '-n', host.ns, *args], capture_output=True, text=True, timeout=10, check=True)
 
 
 @pytest.mark.timeout(120)

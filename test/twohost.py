@@ -168,6 +168,10 @@ class TwoHosts:
             time.sleep(0.005)
         return time.monotonic()
 
+    def ip(self, which: str, *args: str) -> None:
+        """Run ``ip ARGS`` in host ``which``'s namespace (raises with ip's message on failure)."""
+        _ip('-n', self.host(which).ns, *args)
+
     def set_neigh(self, which: str, name: str, value: int) -> None:
         """Set net.ipv4.neigh.<dev>.<name> of host ``which``'s veth end (a per-namespace setting)."""
         h = self.host(which)
@@ -210,7 +214,7 @@ class TwoHosts:
 
     def set_link(self, up: bool) -> float:
         """Set host A's end of the veth pair up or down; returns time.monotonic() right after the change."""
-        _ip('-n', self.a.ns, 'link', 'set', self.a.dev, 'up' if up else 'down')
+        self.ip('A', 'link', 'set', self.a.dev, 'up' if up else 'down')
         return time.monotonic()
 
     def close(self) -> None:
