@@ -165,8 +165,9 @@ class SimPlantNode(Node):
         max_lag = max(1, int(v['max_catchup_s'] / period))
         if lag > max_lag:
             self._counters['overruns'] += 1
-            self._dropped_s += (lag - 1) * period
-            self.get_logger().warning(f'tick {(lag - 1) * period * 1e3:.0f} ms late (beyond max_catchup_s '
+            dropped_s = (lag - 1) * period
+            self._dropped_s += dropped_s
+            self.get_logger().warning(f'tick {dropped_s * 1e3:.0f} ms late (beyond max_catchup_s '
                                       f'{v["max_catchup_s"]:g} s): that time is dropped from the simulation '
                                       f'({self._dropped_s:.3f} s in all)')
             self._ticks_done = due - 1

@@ -20,6 +20,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from dsmfnnc_ros.control.base import SIGNAL_NAMES
 from dsmfnnc_ros.params import CONTROLLER_SPECS
 from lifecycle_msgs.msg import Transition
+import psutil
 import pytest
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -125,8 +126,7 @@ class Feeder:
 
 def _cpu_s(pid: int) -> float:
     """Return the CPU time (user + system) process ``pid`` has used, s."""
-    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+    return sum(psutil.Process(pid).cpu_times()[:2])
 
 
 def forces(rec, since=0.0):

@@ -362,7 +362,7 @@ def test_with_a_short_arp_queue_an_unresolved_peer_never_blocks_a_node(two_hosts
     """
     th = two_hosts
     for host in 'AB':
-        th.set_neigh(host, 'unres_qlen_bytes', 65536)
+        assert th.neigh(host, 'unres_qlen_bytes', 65536) == 65536
     pa, pb, ctl, plant, t_rel = _start_loop(th, tmp_path / 'traj.csv')
     time.sleep(max(0.0, t_rel + 2.0 - time.monotonic()))
     t_a = _unanswered_arp(th, 'A', 2.0)

@@ -172,18 +172,17 @@ class TwoHosts:
         """Run ``ip ARGS`` in host ``which``'s namespace (raises with ip's message on failure)."""
         _ip('-n', self.host(which).ns, *args)
 
-    def set_neigh(self, which: str, name: str, value: int) -> None:
-        """Set net.ipv4.neigh.<dev>.<name> of host ``which``'s veth end (a per-namespace setting)."""
+    def neigh(self, which: str, name: str, value: int | None = None) -> int:
+        """Return net.ipv4.neigh.<dev>.<name> of host ``which``'s veth end (a per-namespace setting), set to value."""
         h = self.host(which)
-        subprocess.run([*h.prefix, 'sh', '-c', f'echo {int(value)} > /proc/sys/net/ipv4/neigh/{h.dev}/{name}'],
-                       capture_output=True, text=True, timeout=10, check=True)
+        path = f'/proc/sys/net/ipv4/neigh/{h.dev}/{name}'
+        script = f'cat {path}' if value is None else f'echo {int(value)} > {path} && cat {path}'
+        r = subprocess.run([*h.prefix, 'sh', '-c', script], capture_output=True, text=True, timeout=10, check=True)
+        return int(r.stdout)
 
     def arp_retrans_s(self, which: str = 'A') -> float:
         """Return the ARP retransmit interval of host ``which``'s veth end (net.ipv4.neigh.<dev>.retrans_time_ms)."""
-        h = self.host(which)
-        r = subprocess.run([*h.prefix, 'cat', f'/proc/sys/net/ipv4/neigh/{h.dev}/retrans_time_ms'],
-                           capture_output=True, text=True, timeout=10, check=True)
-        return int(r.stdout) * 1e-3
+        return self.neigh(which, 'retrans_time_ms') * 1e-3
 
     def host(self, which: str) -> Host:
         return self.a if which.upper() == 'A' else self.b
