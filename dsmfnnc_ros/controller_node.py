@@ -20,7 +20,9 @@ changes go through the running core's ``set_gains``.  Either way a refusal carri
 """
 from __future__ import annotations
 
+import functools
 import os
+import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -37,9 +39,10 @@ from .control import build_controller
 from .control.base import SIGNAL_NAMES
 from .control.estimators import scale_warning
 from .control.loop import ControlLoop, CORE_ERROR, FRESH_AGAIN, LoopConfig, NONFINITE_OUTPUT, NONFINITE_SIGNALS, STALE
+from .loop_thread import StateTriggeredLoop
 from .models import make_plant
 from .node_common import (arrival_on, declare_from_schema, drained_group, latched_qos, LogThrottle, LoopStats, run,
-                          set_realtime_priority, StartupError, take_waiting, validate_changes)
+                          StartupError, take_waiting, validate_changes)
 from .params import ALL_SPECS, CONTROLLER_PARAMS, CONTROLLER_SPECS, NODE_PARAMS, ParamError
 
 NODE_NAME = 'dsmfnnc_controller'
@@ -50,6 +53,15 @@ OK, WARN, ERROR, STALE_LEVEL = (DiagnosticStatus.OK, DiagnosticStatus.WARN, Diag
 _AFTER = {'configure': 'inactive', 'activate': 'active', 'deactivate': 'inactive', 'cleanup': 'unconfigured',
           'shutdown': 'finalized', 'error': 'unconfigured'}
 _THROTTLE_S = 1.0
+
+
+def _locked(method):
+    """Run an executor callback under the node's lock: never beside a step of the loop thread."""
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        with self._lock:
+            return method(self, *args, **kwargs)
+    return wrapper
 
 
 def _steady_ns() -> int:
@@ -84,13 +96,16 @@ class ControllerNode(LifecycleNode):
         self.lifecycle_state = 'unconfigured'
         self.loop: ControlLoop | None = None
         self._cmd_pub = self._sig_pub = self._js_sub = self._act_sub = None
-        self._timer = None
+        self._timer = None                          # the loop's timer on the ROS clock (use_sim_time)
+        self._loop_thread: StateTriggeredLoop | None = None     # the loop on the steady clock
+        self._lock = threading.RLock()              # the loop thread's step vs. the executor's callbacks
+        self._thread_failure: BaseException | None = None
         self._drained = drained_group()
         self._states_at_tick = False                # joint states taken at the tick (steady clock) or on arrival
         self._deferred_tick_ns = None               # sim time of a tick waiting for its state (lockstep_state_wait_s)
         self._deferred_deadline_ns = 0
         self._active = False
-        self._scheduling = 'normal'                 # of the executor's thread: 'normal' or 'SCHED_FIFO <priority>'
+        self._scheduling = 'normal'                 # of the loop's thread: 'normal' or 'SCHED_FIFO <priority>'
         self._throttle = LogThrottle(_THROTTLE_S)   # repeatable warnings and errors of the loop
         self._clock_ns = _steady_ns                 # loop clock: steady, or the ROS clock with use_sim_time
         self._clock_is_ros = False
@@ -138,8 +153,6 @@ class ControllerNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
-        set_realtime_priority(0)         # the endpoints (and any thread the middleware starts) from a normal thread
-        self._scheduling = 'normal'
         merged = {**self._values, **self._pending}
         try:
             ctrl, model = build_core(merged)
@@ -170,20 +183,9 @@ class ControllerNode(LifecycleNode):
         self._values = merged
         self._pending = {}
         self._make_diag_timer()                # diagnostics_period_s applies at (re)configure
-        self._set_scheduling(merged['realtime_priority'])
         if applied:
             self.get_logger().info(f'configure applied pending parameters: {", ".join(applied)}')
         return self._transition_done('configure')
-
-    def _set_scheduling(self, priority: int) -> None:
-        """realtime_priority, at configure: the transition runs on the thread that spins the executor."""
-        refused = set_realtime_priority(priority)
-        scheduling = f'SCHED_FIFO {priority}' if priority and not refused else 'normal'
-        if refused:
-            self.get_logger().warning(f'realtime_priority: {refused}; the loop runs with normal scheduling')
-        elif scheduling != self._scheduling:
-            self.get_logger().info(f'control loop thread: {scheduling} scheduling')
-        self._scheduling = scheduling
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._active = True
@@ -216,11 +218,9 @@ class ControllerNode(LifecycleNode):
 
     def _stop_loop(self) -> None:
         self._deferred_tick_ns = None               # a tick waiting for its state is not run any more
+        self._stop_loop_runner()
         if self.loop is not None and self.loop.stop_excitation('the control loop stopped'):
             self.get_logger().info(f'excitation {self.loop.excitation_last}')
-        if self._timer is not None:
-            self.destroy_timer(self._timer)
-            self._timer = None
         if self._active:
             self._publish_force(0.0)
         self._active = False
@@ -236,9 +236,7 @@ class ControllerNode(LifecycleNode):
 
     def on_exit(self, executor) -> None:
         """SIGINT/SIGTERM: 0 N on the wire, give DDS a moment to deliver it, then return."""
-        if self._timer is not None:
-            self.destroy_timer(self._timer)
-            self._timer = None
+        self._stop_loop_runner()
         if self._cmd_pub is not None:
             for _ in range(3):
                 self._publish_force(0.0)
@@ -247,9 +245,6 @@ class ControllerNode(LifecycleNode):
                 executor.spin_once(timeout_sec=0.05)
             time.sleep(0.1)
             self.get_logger().info('published 0 N before exit')
-        # leave SCHED_FIFO before the middleware is torn down: a real-time thread waiting on its (normal) threads
-        # could hold a core from them
-        set_realtime_priority(0)
 
     # -- wiring: clock, topics, timer -------------------------------------------------------------------
     def _select_clock(self) -> None:
@@ -287,14 +282,55 @@ class ControllerNode(LifecycleNode):
                                              clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def _make_timer(self) -> None:
+        """
+        Start the loop: on the steady clock a ``StateTriggeredLoop`` thread, on the ROS clock an executor timer.
+
+        The thread steps on the arrival of the state of its tick and never wakes the executor; with ``use_sim_time``
+        the timer of the ROS clock follows /clock (a lockstep tick waits for the state of its time).  A rate change
+        while running applies at the thread's next tick (it reads the period each tick), or makes a new timer.
+        """
+        period = 1.0 / self._values['rate_hz']
+        self._stats.set_period(period)
+        if self._loop_thread is not None and not self._clock_is_ros:
+            return                                  # running: the thread reads the new period itself
+        self._stop_loop_runner()
+        self._select_clock()
+        if self._clock_is_ros:
+            self._timer = self.create_timer(period, self._on_tick, clock=self.get_clock())
+            return
+        self._thread_failure = None
+        self._loop_thread = StateTriggeredLoop(
+            self, self._js_sub, lambda: int(1e9 / self._values['rate_hz']), self._take_joint_states, self._tick,
+            self._lock, priority=self._values['realtime_priority'], on_scheduling=self._on_loop_scheduling,
+            on_error=self._on_loop_thread_error).start()
+
+    def _stop_loop_runner(self) -> None:
+        """Stop the loop's timer or thread (a step in progress completes first)."""
         if self._timer is not None:
             self.destroy_timer(self._timer)
-        period = 1.0 / self._values['rate_hz']
-        self._select_clock()
-        clock = self.get_clock() if self._clock_is_ros else Clock(clock_type=ClockType.STEADY_TIME)
-        self._timer = self.create_timer(period, self._on_tick, clock=clock)
-        self._stats.set_period(period)
+            self._timer = None
+        if self._loop_thread is not None:
+            self._loop_thread.stop()
+            self._loop_thread = None
 
+    def _on_loop_scheduling(self, scheduling: str, refused: bool) -> None:
+        """From the loop thread as it starts: the scheduling it got (realtime_priority), or why not."""
+        if refused:
+            self.get_logger().warning(f'realtime_priority: {scheduling}; the loop runs with normal scheduling')
+            scheduling = 'normal'
+        elif scheduling != self._scheduling:
+            self.get_logger().info(f'control loop thread: {scheduling} scheduling')
+        self._scheduling = scheduling
+
+    def _on_loop_thread_error(self, exc: BaseException) -> None:
+        """Leave the process (as after a failed executor callback, run()) when a step raised on the loop thread."""
+        self._thread_failure = exc
+        self.done = True
+        self.exit_code = 1
+        self.get_logger().fatal(f'control loop thread failed: {type(exc).__name__}: {exc}; publishing 0 N and '
+                                'exiting')
+
+    @_locked
     def _on_actuator_state(self, msg: Bool) -> None:
         change = self.loop.set_actuator_enabled(msg.data)
         if change == 'first_off':                  # at start the drive waits for our commands
@@ -304,6 +340,7 @@ class ControllerNode(LifecycleNode):
         elif change == 'on':
             self.get_logger().info('the drive applies the force: adaptation running')
 
+    @_locked
     def _on_joint_state(self, msg: JointState) -> None:
         """Take a joint state as it arrives (ROS clock): stamp and arrival on the ROS clock."""
         now = self._clock_ns()
@@ -337,6 +374,7 @@ class ControllerNode(LifecycleNode):
                         '(a source without synchronised clock or stamps: state_stamp_check false)')
             self.get_logger().warning(f'joint state rejected ({why}); names {list(msg.name)}{hint}{suffix}')
 
+    @_locked
     def _on_tick(self) -> None:
         now = self._clock_ns()
         if self._states_at_tick:
@@ -354,6 +392,7 @@ class ControllerNode(LifecycleNode):
         now, self._deferred_tick_ns = self._deferred_tick_ns, None
         self._tick(now)
 
+    @_locked
     def _check_deferred_tick(self) -> None:
         """Steady timer: a tick that waited ``lockstep_state_wait_s`` for its state runs with what there is."""
         if self._deferred_tick_ns is not None and time.monotonic_ns() >= self._deferred_deadline_ns:
@@ -394,6 +433,7 @@ class ControllerNode(LifecycleNode):
             self._published['zero_commands_published'] += 1
 
     # -- parameters -----------------------------------------------------------------------------------
+    @_locked
     def _on_set_parameters(self, params) -> SetParametersResult:
         values, reason = validate_changes(self, params, ALL_SPECS)
         if values is None:
@@ -421,7 +461,7 @@ class ControllerNode(LifecycleNode):
         self._pending.update(reconf)
         if self.loop is not None and now:
             self.loop.configure(config, estimator)
-        if 'rate_hz' in now and now['rate_hz'] != old_rate and self._timer is not None:
+        if 'rate_hz' in now and now['rate_hz'] != old_rate and (self._timer or self._loop_thread) is not None:
             self._make_timer()
         msg = ''
         if reconf:
@@ -433,6 +473,7 @@ class ControllerNode(LifecycleNode):
         return SetParametersResult(successful=True, reason=msg)
 
     # -- services -------------------------------------------------------------------------------------
+    @_locked
     def _srv_reset_adaptation(self, request, response):
         ctrl = self.loop.controller if self.loop is not None else None
         if ctrl is None:
@@ -446,6 +487,7 @@ class ControllerNode(LifecycleNode):
             response.success, response.message = True, f'law {self._values["law"]} has no adaptation; state reset'
         return response
 
+    @_locked
     def _weights_call(self, response, op: str, done: str):
         path = self._pending.get('weights_file', self._values['weights_file'])
         ctrl = self.loop.controller if self.loop is not None else None
@@ -465,6 +507,7 @@ class ControllerNode(LifecycleNode):
         self.get_logger().info(response.message)
         return response
 
+    @_locked
     def _srv_start_excitation(self, request, response):
         """Add the identification excitation (``excitation_*``) to the force, for dsmfnnc-identify."""
         if self.loop is None or not self._active:
@@ -480,6 +523,7 @@ class ControllerNode(LifecycleNode):
             self.get_logger().warning(response.message)
         return response
 
+    @_locked
     def _srv_stop_excitation(self, request, response):
         stopped = self.loop is not None and self.loop.stop_excitation('stopped by ~/stop_excitation')
         response.success = True
@@ -494,6 +538,7 @@ class ControllerNode(LifecycleNode):
         return self._weights_call(response, 'load', 'loaded')
 
     # -- diagnostics ----------------------------------------------------------------------------------
+    @_locked
     def _publish_diagnostics(self) -> None:
         w = self._stats.window()
         lc = self.lifecycle_state

@@ -305,6 +305,16 @@ def set_realtime_priority(priority: int) -> str:
     return ''
 
 
+def name_this_thread(name: str) -> None:
+    """Give the calling thread a kernel name (``top -H``, ``ps -L``, /proc/PID/task/TID/comm; 15 bytes), best effort."""
+    try:
+        import ctypes
+        pr_set_name = 15
+        ctypes.CDLL(None).prctl(pr_set_name, name.encode()[:15], 0, 0, 0)
+    except (OSError, AttributeError):       # not Linux
+        pass
+
+
 # -- process main -------------------------------------------------------------------------------------
 class StopRequest:
     """

@@ -297,6 +297,18 @@ def _can_use_fifo() -> bool:
     return result[0]
 
 
+def _threads_named(pid: int, name: str) -> list[int]:
+    """Thread ids of process ``pid`` whose kernel name is ``name``."""
+    out = []
+    for t in os.listdir(f'/proc/{pid}/task'):
+        try:
+            if open(f'/proc/{pid}/task/{t}/comm').read().strip() == name:
+                out.append(int(t))
+        except OSError:
+            pass
+    return out
+
+
 def _without_sys_nice():
     """preexec_fn: the node without CAP_SYS_NICE (dropped from the bounding set, so root's exec lacks it) nor rtprio."""
     import ctypes
@@ -310,7 +322,7 @@ def _without_sys_nice():
 @pytest.mark.timeout(90)
 def test_the_loop_thread_runs_under_sched_fifo_or_says_why_not(launch, probe):
     """
-    ``realtime_priority`` (default 50): the executor's thread under SCHED_FIFO, the middleware's threads not.
+    ``realtime_priority`` (default 50): the loop's own thread (``control-loop``) under SCHED_FIFO, no other thread.
 
     0 at a reconfigure: normal scheduling again.
 
@@ -320,21 +332,27 @@ def test_the_loop_thread_runs_under_sched_fifo_or_says_why_not(launch, probe):
     try:
         st = wait_until(lambda: latest_diag(diags, NODE), 10, what='diagnostics')
         fifo = _can_use_fifo()
-        main_policy = os.sched_getscheduler(proc.proc.pid)         # the main thread: tid == pid
-        others = [int(t) for t in os.listdir(f'/proc/{proc.proc.pid}/task') if int(t) != proc.proc.pid]
+        pid = proc.proc.pid
+        loop_tids = wait_until(lambda: _threads_named(pid, 'control-loop'), 5, what='the control-loop thread')
+        assert len(loop_tids) == 1
+        others = [int(t) for t in os.listdir(f'/proc/{pid}/task') if int(t) not in loop_tids]
+        assert pid in others and all(os.sched_getscheduler(t) == os.SCHED_OTHER for t in others)
         if fifo:
-            assert main_policy == os.SCHED_FIFO
-            assert os.sched_getparam(proc.proc.pid).sched_priority == 50
-            assert others and all(os.sched_getscheduler(t) == os.SCHED_OTHER for t in others)
+            assert os.sched_getscheduler(loop_tids[0]) == os.SCHED_FIFO
+            assert os.sched_getparam(loop_tids[0]).sched_priority == 50
             assert diag_values(st)['loop_scheduling'] == 'SCHED_FIFO 50'
             # 0 at the next configure: back to normal scheduling
             assert probe.set_params(NODE, {'realtime_priority': 0})[0].successful
             for tid in (Transition.TRANSITION_DEACTIVATE, Transition.TRANSITION_CLEANUP,
                         Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
                 assert probe.change_state(NODE, tid), tid
-            assert os.sched_getscheduler(proc.proc.pid) == os.SCHED_OTHER
+            loop_tids = wait_until(lambda: _threads_named(pid, 'control-loop'), 5, what='the new control-loop thread')
+            assert all(os.sched_getscheduler(t) == os.SCHED_OTHER for t in os.listdir(f'/proc/{pid}/task')
+                       for t in [int(t)])
+            wait_until(lambda: diag_values(latest_diag(diags, NODE))['loop_scheduling'] == 'normal', 5,
+                       what='diagnostics: normal scheduling')
         else:
-            assert main_policy == os.SCHED_OTHER
+            assert os.sched_getscheduler(loop_tids[0]) == os.SCHED_OTHER
             assert 'realtime_priority: SCHED_FIFO priority 50 not set' in proc.output()
             assert diag_values(st)['loop_scheduling'] == 'normal'
     finally:
@@ -348,7 +366,7 @@ def test_the_loop_thread_runs_under_sched_fifo_or_says_why_not(launch, probe):
     assert nobody.alive(), nobody.output()
     assert 'realtime_priority: SCHED_FIFO priority 50 not set (Operation not permitted); the loop runs with ' \
            'normal scheduling' in nobody.output()
-    assert os.sched_getscheduler(nobody.proc.pid) == os.SCHED_OTHER
+    assert all(os.sched_getscheduler(int(t)) == os.SCHED_OTHER for t in os.listdir(f'/proc/{nobody.proc.pid}/task'))
     feeder = Feeder(probe, 500.0, TILTED)
     try:
         wait_until(lambda: any(f != 0.0 for _t, f, _n in forces(cmds2)), 30, what='commands from the unprivileged node')
@@ -866,7 +884,7 @@ def test_inproc_diagnostics_period_rebuilt_at_configure_and_combination_checks(i
     res = n.set_parameters_atomically([Parameter('rate_hz', value=20.0), Parameter('state_timeout_s', value=0.2)])
     assert res.successful, res.reason
     assert n.loop.controller.gains['rate_hz'] == 20.0 and n.loop.config.rate_hz == 20.0
-    assert n.loop.config.state_timeout_s == 0.2 and n._timer.timer_period_ns == 50_000_000
+    assert n.loop.config.state_timeout_s == 0.2 and n._loop_thread.period_ns == 50_000_000
     # a reconfigure param is checked against the merged set too, and waits for configure
     (res,) = n.set_parameters([Parameter('law', value='lqr')])
     assert res.successful and n.loop.controller.name == 'dsmfnnc'      # pending until configure

@@ -1,0 +1,176 @@
+"""
+A fixed-rate loop on its own thread that steps when the state of its tick arrives.
+
+rclpy's executor costs a few hundred microseconds of Python per wake (it rebuilds its wait set, its task list and
+its callback groups every time): a 500 Hz timer fed 1 kHz joint states keeps most of a core busy doing nothing
+else.  ``StateTriggeredLoop`` instead waits on a wait set of its own holding one subscription (kept out of the
+executor's wait set, ``node_common.drained_group``) and a guard condition (to stop it):
+
+* between steps it sleeps until the next tick is due (``T_k``), however many states arrive meanwhile;
+* at ``T_k`` it takes what arrived since the last step (``take``), then waits for the next state and steps the
+  moment it arrives, so a step reacts to the newest state within a wake-up, not at a free-running timer phase;
+* if no state arrives by ``T_k + trigger_wait`` it steps anyway: the timer is the deadline, and the loop's own
+  staleness guard answers a source that went quiet (0 N after ``state_timeout_s``).
+
+The ticks stay on the nominal grid ``T_k = T_0 + k * period`` (a late tick does not shift later ones; a tick more
+than a period late skips the ones it missed, counted by the caller's ``LoopStats``).  ``step(now_ns)`` and
+``take(now_ns)`` run under ``lock``, which the node's executor callbacks (parameters, services, diagnostics) take
+too.  The thread may run under SCHED_FIFO (``priority``): it blocks in the wait set's ``wait``, which releases the
+GIL, and never spins.
+"""
+from __future__ import annotations
+
+import threading
+import time
+from typing import Callable
+
+from .node_common import name_this_thread, set_realtime_priority
+
+#: part of a period a tick waits past its due time for a state before it steps without one
+TRIGGER_WAIT_FRACTION = 0.5
+
+
+class SubscriptionWaiter:
+    """
+    A wait set of our own: one subscription and a guard condition, waited on without rclpy's executor.
+
+    ``wait(timeout_ns)`` returns True when a message is waiting in the subscription (it is not taken),
+    ``sleep(timeout_ns)`` waits on the guard condition alone; both release the GIL while they wait and return at
+    once after ``wake()``.  ``close()`` destroys the guard condition.  For one thread.
+    """
+
+    def __init__(self, node, subscription):
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+        self._node = node
+        self._sub = subscription
+        self._guard = node.create_guard_condition(lambda: None)
+        self._idle = _rclpy.WaitSet(0, 1, 0, 0, 0, 0, node.context.handle)
+        self._armed = _rclpy.WaitSet(1, 1, 0, 0, 0, 0, node.context.handle)
+        self.wakes = 0
+
+    def wake(self) -> None:
+        try:
+            self._guard.trigger()
+        except Exception:  # noqa: BLE001 - a context already shut down: the wait returns by itself
+            pass
+
+    def close(self) -> None:
+        try:
+            self._node.destroy_guard_condition(self._guard)
+        except Exception:  # noqa: BLE001 - best effort on the way out
+            pass
+
+    def sleep(self, timeout_ns: int) -> None:
+        guard, ws = self._guard, self._idle
+        with guard.handle, self._node.context.handle:
+            ws.clear_entities()
+            ws.add_guard_condition(guard.handle)
+            ws.wait(max(0, timeout_ns))
+
+    def wait(self, timeout_ns: int) -> bool:
+        guard, sub, ws = self._guard, self._sub, self._armed
+        with guard.handle, sub.handle, self._node.context.handle:
+            ws.clear_entities()
+            ws.add_guard_condition(guard.handle)
+            ws.add_subscription(sub.handle)
+            ws.wait(max(0, timeout_ns))
+            self.wakes += 1
+            return sub.handle.pointer in ws.get_ready_entities('subscription')
+
+
+class StateTriggeredLoop:
+    """
+    Run ``take`` and ``step`` for a subscription on a thread of its own (see the module docstring).
+
+    ``period_ns()`` is read at every tick (a live rate change applies at the next one), ``priority`` (0 = normal
+    scheduling) is applied by the thread to itself; ``on_scheduling(text_or_refusal, refused)`` reports the
+    outcome once.  ``on_error(exc)`` is called with an exception a step raised (the thread then stops: the node
+    publishes its safe message and leaves, as for an executor callback).
+    """
+
+    def __init__(self, node, subscription, period_ns: Callable[[], int], take: Callable[[int], bool],
+                 step: Callable[[int], None], lock, priority: int = 0,
+                 on_scheduling: Callable[[str, bool], None] = lambda text, refused: None,
+                 on_error: Callable[[BaseException], None] = lambda exc: None, name: str = 'control-loop'):
+        self._node = node
+        self._sub = subscription
+        self._period_ns = period_ns
+        self._take = take
+        self._step = step
+        self._lock = lock
+        self._priority = priority
+        self._on_scheduling = on_scheduling
+        self._on_error = on_error
+        self._stop = threading.Event()
+        self._waiter = SubscriptionWaiter(node, subscription)
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self.triggered = 0           # steps run on the arrival of a state
+        self.deadline_steps = 0      # steps run at the deadline, without a new state
+
+    def start(self) -> 'StateTriggeredLoop':
+        self._thread.start()
+        return self
+
+    def stop(self, timeout_s: float = 1.0) -> None:
+        """Stop the thread and wait for it (the step in progress completes); then release the guard condition."""
+        self._stop.set()
+        self._waiter.wake()
+        if self._thread.is_alive() and threading.current_thread() is not self._thread:
+            self._thread.join(timeout_s)
+        self._waiter.close()
+
+    @property
+    def period_ns(self) -> int:
+        """The period the next tick is scheduled with."""
+        return self._period_ns()
+
+    @property
+    def alive(self) -> bool:
+        return self._thread.is_alive()
+
+    def _run(self) -> None:
+        name_this_thread(self._thread.name)
+        refused = set_realtime_priority(self._priority)
+        self._on_scheduling(refused or (f'SCHED_FIFO {self._priority}' if self._priority else 'normal'),
+                            bool(refused))
+        waiter = self._waiter
+        stop = self._stop
+        mono = time.monotonic_ns
+        due = mono() + self._period_ns()
+        try:
+            while not stop.is_set():
+                period = self._period_ns()
+                now = mono()
+                if now < due:
+                    waiter.sleep(due - now)
+                    continue
+                with self._lock:
+                    self._take(now)
+                deadline = due + int(period * TRIGGER_WAIT_FRACTION)
+                arrived = False
+                while not stop.is_set():
+                    now = mono()
+                    if now >= deadline:
+                        break
+                    if waiter.wait(deadline - now):
+                        arrived = True
+                        break
+                if stop.is_set():
+                    break
+                now = mono()
+                with self._lock:
+                    if arrived:
+                        self._take(now)
+                    self._step(now)
+                if arrived:
+                    self.triggered += 1
+                else:
+                    self.deadline_steps += 1
+                due += period
+                if due <= now - period:              # more than a period late: skip the ticks that were missed
+                    due += ((now - due) // period) * period
+        except BaseException as exc:  # noqa: BLE001 - reported to the node, which leaves safely
+            if not stop.is_set():
+                self._on_error(exc)
+        finally:
+            set_realtime_priority(0)
