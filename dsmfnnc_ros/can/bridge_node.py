@@ -8,10 +8,15 @@ params (``dsmfnnc_ros.params.can_bridge.BRIDGE_PARAMS``) -> ``CanLink`` (transpo
   ``header.stamp`` from the frame's timestamp mapped onto the host clock), published from the
   receive thread as each frame arrives (every ``publish_divider``-th frame);
 * ``DriveStatus`` -> ``/diagnostics`` (with the bridge's counters);
-* ``command_topic`` (Float64MultiArray ``[cart_force_N]``, sensor-data QoS) -> ``DriveCommand`` at
-  ``command_rate_hz`` from a fixed-rate sender thread (steady clock), counter +1 per frame; a command
-  older than ``command_timeout_s`` -> force 0 / enable 0; SIGINT/SIGTERM -> ``shutdown_frames``
-  frames force 0 / enable 0 before the bus closes.
+* ``command_topic`` (Float64MultiArray ``[cart_force_N]``, sensor-data QoS) -> ``DriveCommand`` from a
+  sender thread that waits on the command subscription itself (a wait set of its own, not the executor):
+  a frame as each command arrives, keep-alive frames at ``command_rate_hz`` while none does, counter +1
+  per frame; a command older than ``command_timeout_s`` -> force 0 / enable 0; SIGINT/SIGTERM ->
+  ``shutdown_frames`` frames force 0 / enable 0 before the bus closes.
+
+The receive and the sender thread are the hardware side of the control loop: both take ``realtime_priority``
+(SCHED_FIFO, as the controller's loop thread), the executor (diagnostics, parameters, ~/rearm) keeps normal
+scheduling.
 
 After a latched drive fault: enable 0 until the drive reports it cleared, then enable 1 again by
 itself (``auto_rearm`` true) or only after the ``~/rearm`` service (std_srvs/Trigger).  A gap between
@@ -38,9 +43,10 @@ from .bridge_core import CommandGate, EncoderPipeline
 from .frames import (DRIVE_ENABLED, DRIVE_FAULT, DRIVE_STATE_NAMES, DriveStatus, EncoderSample, FAULT_NAMES, FrameMap,
                      FrameMapError, REJECT_REASONS, Rejected)
 from .link import CanLink
-from .timing import FixedRate
 from ..dds import describe as describe_dds
-from ..node_common import declare_from_schema, latched_qos, LogThrottle, run, StartupError, validate_changes
+from ..loop_thread import SubscriptionWaiter
+from ..node_common import (declare_from_schema, drained_group, latched_qos, LogThrottle, name_this_thread, run,
+                           set_realtime_priority, StartupError, take_waiting, validate_changes)
 from ..params import ParamError
 from ..params.can_bridge import BRIDGE_PARAMS, BRIDGE_SPECS
 from ..params.can_common import check_consistency, parse_mapping
@@ -95,15 +101,18 @@ class CanBridgeNode(Node):
         self._drive_enabled_timer = self.create_timer(            # turns it false once the status goes stale
             STATUS_STALE_S / 5, lambda: self._update_drive_enabled(time.monotonic()),
             clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self._cmd_sub = self.create_subscription(Float64MultiArray, values['command_topic'], self._on_command,
-                                                 qos_profile_sensor_data)
+        # taken by the sender thread itself (a wait set of its own), never by the executor
+        self._cmd_sub = self.create_subscription(Float64MultiArray, values['command_topic'], lambda msg: None,
+                                                 qos_profile_sensor_data, callback_group=drained_group())
+        self._cmd_waiter = SubscriptionWaiter(self, self._cmd_sub)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.create_service(Trigger, '~/rearm', self._on_rearm)
 
+        self._scheduling = {'can-rx': 'normal', 'can-command': 'normal'}   # of the loop path's threads
+        self._rx_thread_id = None               # the receive thread whose scheduling is set (a new one per open)
         self.link = CanLink.from_params(values, bus_kwargs, self._on_frame, log=self._link_log)
         self.link.start()
         self._stop = threading.Event()
-        self._last_send_mono = 0.0
         self._send_period_max = 0.0
         self._sender = threading.Thread(target=self._send_loop, name='can-command', daemon=True)
         self._sender.start()
@@ -124,12 +133,14 @@ class CanBridgeNode(Node):
         else:
             self.get_logger().info(text)
 
-    # -- ROS -> CAN -------------------------------------------------------------------------------------
-    def _on_command(self, msg: Float64MultiArray) -> None:
-        with self._lock:
-            why = self.gate.accept(msg.data, time.monotonic())
-        if why and (suffix := self._throttle.due('rejected')) is not None:
-            self.get_logger().warning(f'force command rejected: {why}{suffix}')
+    # -- ROS -> CAN (sender thread) ---------------------------------------------------------------------
+    def _take_commands(self) -> None:
+        """Take every force command waiting in the subscription, oldest first, through the gate."""
+        for msg, _received in take_waiting(self._cmd_sub):
+            with self._lock:
+                why = self.gate.accept(msg.data, time.monotonic())
+            if why and (suffix := self._throttle.due('rejected')) is not None:
+                self.get_logger().warning(f'force command rejected: {why}{suffix}')
 
     def _update_drive_enabled(self, now: float) -> None:
         enabled = self._drive_state_for_gate(now) == DRIVE_ENABLED
@@ -144,21 +155,63 @@ class CanBridgeNode(Node):
         return d.state
 
     def _send_loop(self) -> None:
-        rate = FixedRate(1.0 / self._values['command_rate_hz'], self._stop)
-        while rate.wait():
-            now = time.monotonic()
-            gap = now - self._last_send_mono if self._last_send_mono else 0.0
-            self._send_period_max = max(self._send_period_max, gap)
-            self._last_send_mono = now
-            with self._lock:
-                force, enable, counter = self.gate.next_frame(now, self._drive_state_for_gate(now))
-            self._send_command(force, enable, counter)
-            if gap > self._values['tx_stall_warn_s']:
-                # this thread (usually the whole process: GIL, scheduler) did not run for `gap`
-                self.counters['tx_stalls'] += 1
-                self.tx_stall_max_s = max(self.tx_stall_max_s, gap)
-                self.get_logger().warning(f'command TX stalled: {gap * 1e3:.1f} ms without a DriveCommand frame '
-                                          f'(ended at t_mono={now:.4f})')
+        """
+        Send a DriveCommand frame when a force command arrives, and keep-alive frames while none does.
+
+        A command is sent the moment it is taken (at most one command frame per half period of ``command_rate_hz``:
+        a flood of commands cannot flood the bus); with no command for a period and a half (fresh commands) or a
+        period (stale: force 0 / enable 0), a frame of the gate's present state goes out, so the drive's watchdog
+        is fed and a stale command stream turns into force 0 / enable 0 within ``command_timeout_s`` + a period.
+        """
+        name_this_thread('can-command')
+        refused = set_realtime_priority(self._values['realtime_priority'])
+        self._report_scheduling('can-command', refused)
+        period_ns = int(1e9 / self._values['command_rate_hz'])
+        min_gap_ns = period_ns // 2
+        waiter = self._cmd_waiter
+        mono = time.monotonic_ns
+        last_frame_ns = last_command_frame_ns = 0
+        while not self._stop.is_set():
+            now = mono()
+            fresh = self.gate.was_fresh
+            keepalive_ns = last_frame_ns + (period_ns + period_ns // 2 if fresh else period_ns)
+            if now < keepalive_ns and waiter.wait(keepalive_ns - now):
+                now = mono()
+                if now - last_command_frame_ns < min_gap_ns:
+                    waiter.sleep(last_command_frame_ns + min_gap_ns - now)
+                if self._stop.is_set():
+                    break
+                self._take_commands()
+                last_command_frame_ns = mono()
+            elif mono() < keepalive_ns:             # woken without a command (stop, or early)
+                continue
+            now = mono()
+            self._frame_now(now * 1e-9, (now - last_frame_ns) * 1e-9 if last_frame_ns else 0.0)
+            last_frame_ns = now
+        set_realtime_priority(0)
+
+    def _frame_now(self, now: float, gap: float) -> None:
+        """Send the gate's frame for ``now`` (steady s); ``gap`` since the previous frame, counted as a stall."""
+        self._send_period_max = max(self._send_period_max, gap)
+        with self._lock:
+            force, enable, counter = self.gate.next_frame(now, self._drive_state_for_gate(now))
+        self._send_command(force, enable, counter)
+        if gap > self._values['tx_stall_warn_s']:
+            # this thread (usually the whole process: GIL, scheduler) did not run for `gap`
+            self.counters['tx_stalls'] += 1
+            self.tx_stall_max_s = max(self.tx_stall_max_s, gap)
+            self.get_logger().warning(f'command TX stalled: {gap * 1e3:.1f} ms without a DriveCommand frame '
+                                      f'(ended at t_mono={now:.4f})')
+
+    def _report_scheduling(self, thread: str, refused: str) -> None:
+        if refused:
+            if self._throttle.due('scheduling') is not None:
+                self.get_logger().warning(f'realtime_priority: {refused}; the {thread} thread runs with normal '
+                                          'scheduling')
+            self._scheduling[thread] = 'normal'
+        else:
+            p = self._values['realtime_priority']
+            self._scheduling[thread] = f'SCHED_FIFO {p}' if p else 'normal'
 
     def _send_command(self, force: float, enable: bool, counter: int) -> bool:
         ok = self.link.send(self.frames.encode_command(force, enable, counter))
@@ -172,6 +225,10 @@ class CanBridgeNode(Node):
 
     # -- CAN -> ROS (receive thread) --------------------------------------------------------------------
     def _on_frame(self, msg, arrival: float) -> None:
+        if self._rx_thread_id != threading.get_ident():         # the first frame on a (new) receive thread
+            self._rx_thread_id = threading.get_ident()
+            name_this_thread('can-rx')
+            self._report_scheduling('can-rx', set_realtime_priority(self._values['realtime_priority']))
         d = self.frames.decode(msg)
         if isinstance(d, EncoderSample):
             self.counters['encoder_frames'] += 1
@@ -283,7 +340,8 @@ class CanBridgeNode(Node):
               ('command_fresh', str(fresh)), ('command_period_max_ms', f'{self._send_period_max * 1e3:.1f}'),
               ('tx_stall_max_ms', f'{self.tx_stall_max_s * 1e3:.1f}'), ('auto_rearm', str(self.gate.auto_rearm)),
               ('rearm_required', str(rearm_required)), ('command_publishers', str(command_publishers)),
-              ('joint_state_subscribers', str(self._js_pub.get_subscription_count()))]
+              ('joint_state_subscribers', str(self._js_pub.get_subscription_count())),
+              *((f'scheduling_{k.replace("-", "_")}', v) for k, v in self._scheduling.items())]
         self._send_period_max = 0.0
         for key in ('rx_frames', 'tx_frames', 'tx_errors', 'tx_dropped_link_down', 'rx_errors', 'rx_framing_errors',
                     'rx_handler_errors', 'bus_error_frames', 'bus_off', 'rx_silence', 'link_losses', 'opens',
@@ -323,6 +381,7 @@ class CanBridgeNode(Node):
     def on_exit(self, executor) -> None:
         """SIGINT/SIGTERM: stop the sender, then force 0 / enable 0 frames, then close the bus."""
         self._stop.set()
+        self._cmd_waiter.wake()
         self._sender.join(timeout=1.0)
         with self._lock:
             frames = [self.frames.encode_command(*self.gate.zero_frame())
@@ -335,6 +394,8 @@ class CanBridgeNode(Node):
     def destroy_node(self):
         if not self._stop.is_set():
             self._stop.set()
+            self._cmd_waiter.wake()
+            self._sender.join(timeout=1.0)
             self.link.close()
         return super().destroy_node()
 

@@ -19,6 +19,8 @@ from typing import Any, Callable, Mapping, Optional
 
 import can
 
+from .bulk_serial import make_bus
+
 CAN_ERR_BUSOFF = 0x00000040      # socketcan error class bit in an error frame's id
 SEND_TIMEOUT_S = 0.005
 
@@ -124,7 +126,7 @@ class CanLink:
         self.reopen_max_s = max(reopen_max_s, reopen_min_s)
         self.tx_error_reopen_s = tx_error_reopen_s
         self.rx_silence_reopen_s = rx_silence_reopen_s
-        self.bus_factory = bus_factory or (lambda **cfg: can.Bus(**cfg))
+        self.bus_factory = bus_factory or make_bus
         self._user_log = log or (lambda level, text: _log.log(level, text))
         self.stats: Counter = Counter()
         self.last_error = ''

@@ -24,7 +24,9 @@ BRIDGE_ONLY: tuple[ParamSpec, ...] = (
        apply='restart', group='ros', kind='topic'),
     ParamSpec('publish_divider', 'int', 1, 'publish every n-th encoder frame as a joint state '
               '(velocity is filtered on every frame)', min=1, max=100, group='ros'),
-    _d('command_rate_hz', 500.0, 'rate of DriveCommand frames (the drive watchdog needs >= 20 Hz)', 'Hz',
+    _d('command_rate_hz', 500.0, 'keep-alive rate of DriveCommand frames: a frame goes out as each force command '
+       'arrives (at most two per period), and when none came for a period and a half (one period while commands '
+       'are stale: force 0 / enable 0); the drive watchdog needs >= 20 Hz', 'Hz',
        min=25.0, max=5000.0, apply='restart', group='safety'),
     _d('command_timeout_s', 0.05, 'force command older than this -> send force 0, enable 0', 's', min=0.0,
        min_exclusive=True, max=10.0, group='safety'),
@@ -52,6 +54,11 @@ BRIDGE_ONLY: tuple[ParamSpec, ...] = (
        's', min=0.0, min_exclusive=True, max=10.0, apply='restart', group='velocity'),
     _d('diagnostics_period_s', 1.0, 'period of /diagnostics', 's', min=0.05, max=60.0, apply='restart',
        group='ros'),
+    ParamSpec('realtime_priority', 'int', 50, 'SCHED_FIFO priority of the two threads of the loop path: the '
+              'receive thread (encoder frames -> /joint_states) and the command thread (force commands -> '
+              "DriveCommand frames); the hardware side of the loop, at the priority of the controller's loop (needs "
+              'root, CAP_SYS_NICE or an rtprio limit; if refused: a warning and normal scheduling); 0 = normal '
+              'scheduling', min=0, max=99, apply='restart', group='ros'),
 )
 
 BRIDGE_PARAMS: tuple[ParamSpec, ...] = BUS_PARAMS + FRAME_PARAMS + BRIDGE_ONLY

@@ -1,0 +1,188 @@
+"""
+Bridge benchmark (not a test): can_bridge against the obvious relay, same traffic on the same link, one run.
+
+    python bench/bench_bridge.py [--seconds 10] [--command-rate 500]
+
+The link is the rehearsal one (``ptylink``: two pseudo-terminals and a relay process, python-can's ``serial``
+interface), the rig is ``rig_emulator`` (1 kHz EncoderState frames, 100 Hz DriveStatus), and a command source
+publishes ``[0.0]`` force commands at ``--command-rate`` on the command topic.  Measured in turn, each for
+``--seconds`` after a warm-up: the BARE relay - a python-can ``Notifier`` callback decoding each frame with the
+same DBC and publishing one JointState per frame, an rclpy subscription (executor) sending one DriveCommand frame
+per command - and the real ``can_bridge`` (shipped config, serial interface).  Each in two phases: frames only (no
+command source) and frames + commands.  Prints CPU (psutil, user + system, % of one core), the joint-state rate a
+subscriber here receives, and the ratio bridge / bare (issue 18's target: <= 0.6).  Localhost discovery, a private
+ROS_DOMAIN_ID.
+"""
+from __future__ import annotations
+
+import os
+import random
+
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ['ROS_DOMAIN_ID'] = os.environ.get('DSMFNNC_DOMAIN_ID') or str(random.randint(1, 100))
+from dsmfnnc_ros.dds import apply_transport_defaults  # noqa: E402
+
+apply_transport_defaults()
+
+import argparse  # noqa: E402, I100
+from pathlib import Path  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import threading  # noqa: E402
+import time  # noqa: E402
+
+from dsmfnnc_ros.can.ptylink import PtyLinkProcess  # noqa: E402
+from dsmfnnc_ros.proc import stop_processes  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+
+BARE_RELAY = r"""
+import sys, can, rclpy
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from dsmfnnc_ros.can.frames import EncoderSample, FrameMap
+rclpy.init()
+n = Node('bare_relay')
+frames = FrameMap()
+bus = can.Bus(interface='serial', channel=sys.argv[1])
+pub = n.create_publisher(JointState, '/joint_states', 10)
+m = JointState(name=['cart_joint', 'wedge_joint'])
+counter = [0]
+class Relay(can.Listener):
+    def on_message_received(self, msg):
+        d = frames.decode(msg)
+        if isinstance(d, EncoderSample):
+            m.header.stamp = n.get_clock().now().to_msg()
+            m.position = [d.cart_m, d.wedge_rad]
+            m.velocity = [0.0, 0.0]
+            pub.publish(m)
+notifier = can.Notifier(bus, [Relay()])
+def on_command(msg):
+    counter[0] = (counter[0] + 1) % 256
+    bus.send(frames.encode_command(float(msg.data[0]), True, counter[0]))
+n.create_subscription(Float64MultiArray, '/effort_controller/commands', on_command, qos_profile_sensor_data)
+try:
+    rclpy.spin(n)
+except BaseException:
+    pass
+"""
+
+COMMANDS = r"""
+import sys, rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from std_msgs.msg import Float64MultiArray
+rclpy.init()
+n = Node('bench_commands')
+pub = n.create_publisher(Float64MultiArray, '/effort_controller/commands', 10)
+msg = Float64MultiArray(data=[0.0])
+n.create_timer(1.0 / float(sys.argv[1]), lambda: pub.publish(msg), clock=Clock(clock_type=ClockType.STEADY_TIME))
+try:
+    rclpy.spin(n)
+except BaseException:
+    pass
+"""
+
+
+def _env():
+    env = dict(os.environ, PYTHONUNBUFFERED='1')
+    env['PYTHONPATH'] = os.pathsep.join([str(REPO)] + ([env['PYTHONPATH']] if env.get('PYTHONPATH') else []))
+    return env
+
+
+def _spawn(args, log):
+    return subprocess.Popen([sys.executable, *args], env=_env(), stdout=log, stderr=subprocess.STDOUT,
+                            cwd=tempfile.gettempdir())
+
+
+class StateCounter:
+    """Counts /joint_states in this process (the rate the relay or the bridge delivers)."""
+
+    def __init__(self):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import qos_profile_sensor_data
+        from sensor_msgs.msg import JointState
+        rclpy.init()
+        self.node = rclpy.create_node('bench_state_counter')
+        self.count = 0
+        self.node.create_subscription(JointState, '/joint_states', self._cb, qos_profile_sensor_data)
+        self.ex = SingleThreadedExecutor()
+        self.ex.add_node(self.node)
+        self._run = True
+        self.th = threading.Thread(target=self._spin, daemon=True)
+        self.th.start()
+
+    def _cb(self, _msg):
+        self.count += 1
+
+    def _spin(self):
+        while self._run:
+            self.ex.spin_once(timeout_sec=0.05)
+
+    def close(self):
+        import rclpy
+        self._run = False
+        self.th.join(2)
+        self.node.destroy_node()
+        rclpy.shutdown()
+
+
+def cpu_share(proc, seconds, counter):
+    import psutil
+    ps = psutil.Process(proc.pid)
+    c0, n0, t0 = ps.cpu_times(), counter.count, time.monotonic()
+    time.sleep(seconds)
+    c1, n1, t1 = ps.cpu_times(), counter.count, time.monotonic()
+    return ((c1.user - c0.user) + (c1.system - c0.system)) / (t1 - t0) * 100.0, (n1 - n0) / (t1 - t0)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description='can_bridge against the obvious relay on the same link')
+    ap.add_argument('--seconds', type=float, default=10.0)
+    ap.add_argument('--command-rate', type=float, default=500.0)
+    ap.add_argument('--warmup', type=float, default=3.0)
+    a = ap.parse_args(argv)
+    tmp = Path(tempfile.mkdtemp(prefix='bench_bridge-'))
+    print(f'ROS_DOMAIN_ID={os.environ["ROS_DOMAIN_ID"]} (localhost only); cores: {os.cpu_count()}; logs {tmp}')
+    counter = StateCounter()
+    link = PtyLinkProcess(tmp / 'link', env=_env())
+    emu = _spawn(['-m', 'dsmfnnc_ros.can.rig_emulator', '--ros-args', '-p', 'interface:=serial',
+                  '-p', f'channel:={link.path("rig")}'], open(tmp / 'rig_emulator.log', 'w'))
+    results = {}
+    try:
+        time.sleep(1.0)
+        bridge_args = ['-m', 'dsmfnnc_ros.can.bridge_node', '--ros-args', '--params-file',
+                       str(REPO / 'config' / 'can_bridge.yaml'), '-p', 'interface:=serial',
+                       '-p', f'channel:={link.path("bridge")}']
+        for label, args in (('bare', ['-c', BARE_RELAY, link.path('bridge')]), ('bridge', bridge_args)):
+            proc = _spawn(args, open(tmp / f'{label}.log', 'w'))
+            try:
+                time.sleep(a.warmup)
+                frames_only = cpu_share(proc, a.seconds, counter)
+                cmd = _spawn(['-c', COMMANDS, str(a.command_rate)], open(tmp / f'commands-{label}.log', 'w'))
+                try:
+                    time.sleep(a.warmup)
+                    both = cpu_share(proc, a.seconds, counter)
+                finally:
+                    stop_processes([cmd])
+            finally:
+                stop_processes([proc])
+            results[label] = (frames_only, both)
+            print(f'{label:>7}: frames only CPU {frames_only[0]:5.1f} % ({frames_only[1]:6.1f} joint states/s)   '
+                  f'frames + {a.command_rate:g} Hz commands CPU {both[0]:5.1f} % ({both[1]:6.1f} joint states/s)')
+            time.sleep(0.5)
+    finally:
+        stop_processes([emu])
+        link.close()
+        counter.close()
+    (bf, bb), (rf, rb) = results['bare'], results['bridge']
+    print(f'  ratio bridge / bare: frames only {rf[0] / bf[0]:.2f}, frames + commands {rb[0] / bb[0]:.2f} '
+          '(target <= 0.6)')
+
+
+if __name__ == '__main__':
+    main()
