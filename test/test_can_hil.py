@@ -112,9 +112,10 @@ class Proc:
 class Rig:
     """ptylink + rig_emulator + can_bridge (+ controller)."""
 
-    def __init__(self, tmp: Path):
+    def __init__(self, tmp: Path, node_nice: int = -10):
         from dsmfnnc_ros.can.ptylink import PtyLinkProcess
         self.tmp = tmp
+        self.node_nice = node_nice          # of the bridge and the controller (the emulator and the relay: -10)
         self.link = PtyLinkProcess(tmp / 'link', nice=-10, env=node_env())   # the cable: never the bottleneck
         self.truth = tmp / 'truth.csv'
         self.procs: list[Proc] = []
@@ -135,12 +136,12 @@ class Rig:
         return self._start('can_bridge', [sys.executable, '-m', 'dsmfnnc_ros.can.bridge_node', '--ros-args',
                                           '--params-file', str(CONFIG / 'can_bridge.yaml'),
                                           '-p', 'interface:=serial', '-p', f'channel:={self.link.path("bridge")}'],
-                           nice=-10)
+                           nice=self.node_nice)
 
     def start_controller(self):
         self.controller = self._start('controller', [sys.executable, '-m', 'dsmfnnc_ros.controller_node',
                                                      '--ros-args', '--params-file', str(CONFIG / 'controller.yaml')],
-                                      nice=-10)
+                                      nice=self.node_nice)
         return self.controller
 
     def close(self):

@@ -1,0 +1,64 @@
+"""
+The real-time path on two cores: the HIL loop with the shipped configs beside a CPU hog.
+
+rig_emulator and the pty relay stand in for hardware (nice -10, as in test_can_hil); can_bridge and the controller
+run exactly as shipped (nice 0, ``realtime_priority: 50`` in both files: their loop threads under SCHED_FIFO where
+the process may take it).  A busy loop pinned to one core competes with them all run long.  The closed loop must
+settle as the offline simulation of the same sensing path does (``dsmfnnc-experiment --sensor can``, +-0.2 s), and
+after the start neither the controller nor the bridge may report a stall: no stale joint state, no command TX
+stall.
+"""
+import json
+import os
+import subprocess
+import sys
+import time
+
+from conftest import node_env
+import pytest
+from test_can_hil import _close_loop, _stalls, AT_REST_FORCE_BOUND_N, Rig, settling_time
+
+pytestmark = pytest.mark.timeout(180)
+
+SETTLING_TOLERANCE_S = 0.2
+HOG = 'import time\nwhile True:\n    pass\n'
+
+
+def _offline_settling_s(tmp):
+    out = tmp / 'offline'
+    subprocess.run([sys.executable, '-m', 'dsmfnnc_ros.experiments.cli', '--sensor', 'can', '--t-final', '5',
+                    '--out', str(out)], check=True, env=node_env(), capture_output=True, timeout=120)
+    return json.loads((out / 'metrics.json').read_text())['settling_time_s']
+
+
+def _pinned_to_core_0():
+    os.sched_setaffinity(0, {0})
+
+
+def test_hil_loop_beside_a_cpu_hog_settles_as_offline_without_a_stall(tmp_path):
+    offline = _offline_settling_s(tmp_path)
+    hog = subprocess.Popen([sys.executable, '-c', HOG], preexec_fn=_pinned_to_core_0)
+    rig = Rig(tmp_path / 'hil', node_nice=0)
+    try:
+        time.sleep(1.0)
+        t_rel = _close_loop(rig)
+        time.sleep(5.0)
+        rows = rig.truth_rows(t_rel, t_rel + 5.0)
+        ts = settling_time(rows, t_rel)
+        controller_log = rig.controller.output()
+        bridge_log = rig.bridge.log_path.read_text()
+        starved = _stalls(rig, t_rel, t_rel + 5.0)
+        print(f'offline (--sensor can) {offline:.3f} s; HIL beside the hog {ts} s; emulator late ticks '
+              f'{len(starved)}; controller stale events {controller_log.count("older than state_timeout_s")}; '
+              f'bridge TX stalls {bridge_log.count("command TX stalled")}')
+        assert 'SCHED_FIFO 50' in controller_log or 'not set' in controller_log
+        assert ts is not None, 'the loop did not settle beside the hog'
+        assert abs(ts - offline) <= SETTLING_TOLERANCE_S, f'settling {ts:.3f} s against {offline:.3f} s offline'
+        assert 'older than state_timeout_s' not in controller_log, controller_log[-2000:]
+        assert 'command TX stalled' not in bridge_log, bridge_log[-2000:]
+        at_rest = [abs(r[3]) for r in rows if r[0] > t_rel + 3.0]
+        assert at_rest and max(at_rest) < AT_REST_FORCE_BOUND_N, max(at_rest)
+    finally:
+        hog.kill()
+        hog.wait(5)
+        rig.close()
