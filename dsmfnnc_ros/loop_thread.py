@@ -6,14 +6,17 @@ its callback groups every time): a 500 Hz timer fed 1 kHz joint states keeps mos
 else.  ``StateTriggeredLoop`` instead waits on a wait set of its own holding one subscription (kept out of the
 executor's wait set, ``node_common.drained_group``) and a guard condition (to stop it):
 
-* between steps it sleeps until the next tick is due (``T_k``), however many states arrive meanwhile;
-* at ``T_k`` it takes what arrived since the last step (``take``), then waits for the next state and steps the
-  moment it arrives, so a step reacts to the newest state within a wake-up, not at a free-running timer phase;
-* if no state arrives by ``T_k + trigger_wait`` it steps anyway: the timer is the deadline, and the loop's own
+* between steps it sleeps until the window of the next tick opens (``T_k - period / 4``), however many states arrive
+  meanwhile;
+* then it takes what arrived since the last step (``take``), waits for the next state and steps the moment it
+  arrives, so a step reacts to the newest state within a wake-up, not at a free-running timer phase;
+* if no state arrives by ``T_k + period / 2`` it steps anyway: the timer is the deadline, and the loop's own
   staleness guard answers a source that went quiet (0 N after ``state_timeout_s``).
 
-The ticks stay on the nominal grid ``T_k = T_0 + k * period`` (a late tick does not shift later ones; a tick more
-than a period late skips the ones it missed, counted by the caller's ``LoopStats``).  ``step(now_ns)`` and
+The ticks keep the period: ``T_k+1 = T_k + period``, moved by at most 1/16 period toward the arrival that
+triggered step k (a quarter of the phase error), so that a source at the loop's rate or an integer multiple of it
+ends up arriving in the middle of the window, where its jitter cannot push a state into the previous window.  A
+tick more than a period late skips the ones it missed (counted by the caller's ``LoopStats``).  ``step(now_ns)`` and
 ``take(now_ns)`` run under ``lock``, which the node's executor callbacks (parameters, services, diagnostics) take
 too.  The thread may run under SCHED_FIFO (``priority``): it blocks in the wait set's ``wait``, which releases the
 GIL, and never spins.
@@ -24,10 +27,14 @@ import threading
 import time
 from typing import Callable
 
-from .node_common import name_this_thread, set_realtime_priority
+from .node_common import DDS_RECEIVE_THREAD_PREFIX, name_this_thread, set_realtime_priority, set_thread_priority_by_name
 
-#: part of a period a tick waits past its due time for a state before it steps without one
-TRIGGER_WAIT_FRACTION = 0.5
+#: a tick's window: it opens this part of a period before the tick's time (a state arriving then is its state) ...
+TRIGGER_EARLY_FRACTION = 0.25
+#: ... and closes this part of a period after it: no state by then, the tick steps without one
+TRIGGER_LATE_FRACTION = TRIGGER_EARLY_FRACTION + 0.5
+#: how far (part of the phase error) the tick grid moves toward the arrivals each triggered step, at most 1/16 period
+PHASE_GAIN = 0.25
 
 
 class SubscriptionWaiter:
@@ -131,12 +138,14 @@ class StateTriggeredLoop:
     def _run(self) -> None:
         name_this_thread(self._thread.name)
         refused = set_realtime_priority(self._priority)
+        if not refused:          # the middleware's receive threads deliver the states: at the loop's priority
+            refused = set_thread_priority_by_name(DDS_RECEIVE_THREAD_PREFIX, self._priority)[1]
         self._on_scheduling(refused or (f'SCHED_FIFO {self._priority}' if self._priority else 'normal'),
                             bool(refused))
         waiter = self._waiter
         stop = self._stop
         mono = time.monotonic_ns
-        due = mono() + self._period_ns()
+        due = mono() + self._period_ns()            # when the window of the next tick opens
         try:
             while not stop.is_set():
                 period = self._period_ns()
@@ -146,7 +155,7 @@ class StateTriggeredLoop:
                     continue
                 with self._lock:
                     self._take(now)
-                deadline = due + int(period * TRIGGER_WAIT_FRACTION)
+                deadline = due + int(period * TRIGGER_LATE_FRACTION)
                 arrived = False
                 while not stop.is_set():
                     now = mono()
@@ -162,11 +171,15 @@ class StateTriggeredLoop:
                     if arrived:
                         self._take(now)
                     self._step(now)
+                tick = due + int(period * TRIGGER_EARLY_FRACTION)     # the tick this step stands for
                 if arrived:
                     self.triggered += 1
+                    # the grid slides toward the arrivals (bounded), so that they come in the middle of the window
+                    slide = min(max(int(PHASE_GAIN * (now - tick)), -period // 16), period // 16)
                 else:
                     self.deadline_steps += 1
-                due += period
+                    slide = 0
+                due += period + slide
                 if due <= now - period:              # more than a period late: skip the ticks that were missed
                     due += ((now - due) // period) * period
         except BaseException as exc:  # noqa: BLE001 - reported to the node, which leaves safely
@@ -174,3 +187,4 @@ class StateTriggeredLoop:
                 self._on_error(exc)
         finally:
             set_realtime_priority(0)
+            set_thread_priority_by_name(DDS_RECEIVE_THREAD_PREFIX, 0)

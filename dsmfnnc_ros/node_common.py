@@ -305,6 +305,41 @@ def set_realtime_priority(priority: int) -> str:
     return ''
 
 
+#: kernel names of Fast DDS's receive threads (one per listening UDP port): the middleware's side of a subscription
+DDS_RECEIVE_THREAD_PREFIX = 'dds.udp'
+
+
+def set_thread_priority_by_name(prefix: str, priority: int) -> tuple[int, str]:
+    """
+    Put this process's threads whose kernel name starts with ``prefix`` under SCHED_FIFO ``priority`` (0: normal).
+
+    For the middleware's receive threads (``DDS_RECEIVE_THREAD_PREFIX``), which deliver each message into the
+    subscription a real-time loop thread waits on: left at normal scheduling they are the loop's slowest link when
+    the CPUs are busy.  Returns (threads set, '' or why not).
+    """
+    import os
+    n = 0
+    try:
+        tids = os.listdir('/proc/self/task')
+    except OSError as exc:                          # not Linux
+        return 0, f'no /proc/self/task ({exc.strerror})'
+    for tid in tids:
+        try:
+            with open(f'/proc/self/task/{tid}/comm') as f:
+                if not f.read().startswith(prefix):
+                    continue
+            if priority <= 0:
+                os.sched_setscheduler(int(tid), os.SCHED_OTHER, os.sched_param(0))
+            else:
+                os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
+            n += 1
+        except ProcessLookupError:                  # the thread ended meanwhile
+            continue
+        except OSError as exc:
+            return n, f'SCHED_FIFO priority {priority} not set on {prefix}* threads ({exc.strerror})'
+    return n, ''
+
+
 def name_this_thread(name: str) -> None:
     """Give the calling thread a kernel name (``top -H``, ``ps -L``, /proc/PID/task/TID/comm; 15 bytes), best effort."""
     try:

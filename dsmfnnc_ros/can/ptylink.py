@@ -207,11 +207,12 @@ class PtyLinkProcess:
     The same link run in its own process (``python -m dsmfnnc_ros.can.ptylink --control``).
 
     Run in its own process so that the relay does not share a GIL or a scheduling priority with the caller; controlled
-    by lines on its stdin.  Same methods as PtyLink.
+    by lines on its stdin.  Same methods as PtyLink.  ``fifo_priority``: SCHED_FIFO for all its threads once it runs
+    (where allowed), so that the stand-in for a CAN cable is not slower than the loop's real-time threads.
     """
 
     def __init__(self, directory: str | os.PathLike, nice: int = 0, python: str = sys.executable,
-                 env: dict | None = None):
+                 env: dict | None = None, fifo_priority: int = 0):
         import subprocess
         self.dir = Path(directory)
         self.proc = subprocess.Popen([python, '-m', 'dsmfnnc_ros.can.ptylink', '--dir', str(self.dir), '--control'],
@@ -222,6 +223,12 @@ class PtyLinkProcess:
             except OSError:
                 pass
         line = self.proc.stdout.readline()
+        if fifo_priority:            # the cable is hardware: above every thread of the loop (where allowed)
+            for tid in os.listdir(f'/proc/{self.proc.pid}/task'):
+                try:
+                    os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(fifo_priority))
+                except OSError:
+                    break
         if not line.startswith('ready'):
             self.proc.kill()
             raise RuntimeError(f'ptylink did not start: {line!r}')
