@@ -208,7 +208,7 @@ def main(argv=None):
         listener.close()
     b, c = results['bare'], results['controller']
     print(f'    ratios: rate {c["rate_hz"] / b["rate_hz"]:.3f} (target >= 0.99)   '
-          f'CPU {c["cpu_pct"] / b["cpu_pct"]:.2f} (target <= 1.3)   '
+          f'CPU {c["cpu_pct"] / b["cpu_pct"]:.2f} (target <= 0.6)   '
           f'p99 period error {c["p99_ms"] / b["p99_ms"]:.2f} (target <= 1.5)')
     med, mean, p99 = step_time_us()
     print(f'DSMFNNC step (5x5 rules, in-process): median {med:.1f} us, mean {mean:.1f} us, p99 {p99:.1f} us '
