@@ -246,6 +246,12 @@ class ControllerNode(LifecycleNode):
             time.sleep(0.1)
             self.get_logger().info('published 0 N before exit')
 
+    def destroy_node(self):
+        """Stop the loop thread before the entities it waits on are destroyed."""
+        if hasattr(self, '_loop_thread'):          # not a node whose __init__ refused its parameters
+            self._stop_loop_runner()
+        return super().destroy_node()
+
     # -- wiring: clock, topics, timer -------------------------------------------------------------------
     def _select_clock(self) -> None:
         """

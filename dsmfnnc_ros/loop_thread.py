@@ -128,7 +128,7 @@ class StateTriggeredLoop:
 
     @property
     def period_ns(self) -> int:
-        """The period the next tick is scheduled with."""
+        """Return the period the next tick is scheduled with (ns)."""
         return self._period_ns()
 
     @property

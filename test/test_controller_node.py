@@ -297,12 +297,13 @@ def _can_use_fifo() -> bool:
     return result[0]
 
 
-def _threads_named(pid: int, name: str) -> list[int]:
-    """Thread ids of process ``pid`` whose kernel name is ``name``."""
+def _threads_named(pid: int, name: str, prefix: bool = False) -> list[int]:
+    """Thread ids of process ``pid`` whose kernel name is ``name`` (or starts with it)."""
     out = []
     for t in os.listdir(f'/proc/{pid}/task'):
         try:
-            if open(f'/proc/{pid}/task/{t}/comm').read().strip() == name:
+            comm = open(f'/proc/{pid}/task/{t}/comm').read().strip()
+            if comm == name or (prefix and comm.startswith(name)):
                 out.append(int(t))
         except OSError:
             pass
@@ -335,11 +336,14 @@ def test_the_loop_thread_runs_under_sched_fifo_or_says_why_not(launch, probe):
         pid = proc.proc.pid
         loop_tids = wait_until(lambda: _threads_named(pid, 'control-loop'), 5, what='the control-loop thread')
         assert len(loop_tids) == 1
-        others = [int(t) for t in os.listdir(f'/proc/{pid}/task') if int(t) not in loop_tids]
+        receive_tids = _threads_named(pid, 'dds.udp', prefix=True)   # the middleware's side of the subscription
+        assert receive_tids
+        others = [int(t) for t in os.listdir(f'/proc/{pid}/task') if int(t) not in loop_tids + receive_tids]
         assert pid in others and all(os.sched_getscheduler(t) == os.SCHED_OTHER for t in others)
         if fifo:
-            assert os.sched_getscheduler(loop_tids[0]) == os.SCHED_FIFO
-            assert os.sched_getparam(loop_tids[0]).sched_priority == 50
+            for tid in loop_tids + receive_tids:
+                assert os.sched_getscheduler(tid) == os.SCHED_FIFO
+                assert os.sched_getparam(tid).sched_priority == 50
             assert diag_values(st)['loop_scheduling'] == 'SCHED_FIFO 50'
             # 0 at the next configure: back to normal scheduling
             assert probe.set_params(NODE, {'realtime_priority': 0})[0].successful
@@ -352,7 +356,7 @@ def test_the_loop_thread_runs_under_sched_fifo_or_says_why_not(launch, probe):
             wait_until(lambda: diag_values(latest_diag(diags, NODE))['loop_scheduling'] == 'normal', 5,
                        what='diagnostics: normal scheduling')
         else:
-            assert os.sched_getscheduler(loop_tids[0]) == os.SCHED_OTHER
+            assert all(os.sched_getscheduler(t) == os.SCHED_OTHER for t in loop_tids + receive_tids)
             assert 'realtime_priority: SCHED_FIFO priority 50 not set' in proc.output()
             assert diag_values(st)['loop_scheduling'] == 'normal'
     finally:
