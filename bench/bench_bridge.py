@@ -15,27 +15,19 @@ ROS_DOMAIN_ID.
 """
 from __future__ import annotations
 
+import argparse
 import os
-import random
+from pathlib import Path
+import tempfile
+import threading
+import time
 
-os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-os.environ['ROS_DOMAIN_ID'] = os.environ.get('DSMFNNC_DOMAIN_ID') or str(random.randint(1, 100))
-from dsmfnnc_ros.dds import apply_transport_defaults  # noqa: E402
+import benchlib  # noqa: I100 - the network rule and the DDS defaults, before anything imports rclpy
 
-apply_transport_defaults()
+from dsmfnnc_ros.can.ptylink import PtyLinkProcess
+from dsmfnnc_ros.proc import stop_processes
 
-import argparse  # noqa: E402, I100
-from pathlib import Path  # noqa: E402
-import subprocess  # noqa: E402
-import sys  # noqa: E402
-import tempfile  # noqa: E402
-import threading  # noqa: E402
-import time  # noqa: E402
-
-from dsmfnnc_ros.can.ptylink import PtyLinkProcess  # noqa: E402
-from dsmfnnc_ros.proc import stop_processes  # noqa: E402
-
-REPO = Path(__file__).resolve().parents[1]
+REPO = benchlib.REPO
 
 BARE_RELAY = r"""
 import sys, can, rclpy
@@ -85,17 +77,6 @@ try:
 except BaseException:
     pass
 """
-
-
-def _env():
-    env = dict(os.environ, PYTHONUNBUFFERED='1')
-    env['PYTHONPATH'] = os.pathsep.join([str(REPO)] + ([env['PYTHONPATH']] if env.get('PYTHONPATH') else []))
-    return env
-
-
-def _spawn(args, log):
-    return subprocess.Popen([sys.executable, *args], env=_env(), stdout=log, stderr=subprocess.STDOUT,
-                            cwd=tempfile.gettempdir())
 
 
 class StateCounter:
@@ -149,9 +130,9 @@ def main(argv=None):
     tmp = Path(tempfile.mkdtemp(prefix='bench_bridge-'))
     print(f'ROS_DOMAIN_ID={os.environ["ROS_DOMAIN_ID"]} (localhost only); cores: {os.cpu_count()}; logs {tmp}')
     counter = StateCounter()
-    link = PtyLinkProcess(tmp / 'link', env=_env())
-    emu = _spawn(['-m', 'dsmfnnc_ros.can.rig_emulator', '--ros-args', '-p', 'interface:=serial',
-                  '-p', f'channel:={link.path("rig")}'], open(tmp / 'rig_emulator.log', 'w'))
+    link = PtyLinkProcess(tmp / 'link', env=benchlib.node_env())
+    emu = benchlib.spawn(['-m', 'dsmfnnc_ros.can.rig_emulator', '--ros-args', '-p', 'interface:=serial',
+                          '-p', f'channel:={link.path("rig")}'], open(tmp / 'rig_emulator.log', 'w'))
     results = {}
     try:
         time.sleep(1.0)
@@ -159,11 +140,11 @@ def main(argv=None):
                        str(REPO / 'config' / 'can_bridge.yaml'), '-p', 'interface:=serial',
                        '-p', f'channel:={link.path("bridge")}']
         for label, args in (('bare', ['-c', BARE_RELAY, link.path('bridge')]), ('bridge', bridge_args)):
-            proc = _spawn(args, open(tmp / f'{label}.log', 'w'))
+            proc = benchlib.spawn(args, open(tmp / f'{label}.log', 'w'))
             try:
                 time.sleep(a.warmup)
                 frames_only = cpu_share(proc, a.seconds, counter)
-                cmd = _spawn(['-c', COMMANDS, str(a.command_rate)], open(tmp / f'commands-{label}.log', 'w'))
+                cmd = benchlib.spawn(['-c', COMMANDS, str(a.command_rate)], open(tmp / f'commands-{label}.log', 'w'))
                 try:
                     time.sleep(a.warmup)
                     both = cpu_share(proc, a.seconds, counter)

@@ -12,29 +12,19 @@ in-process.  Runs with localhost-only discovery on a private ROS_DOMAIN_ID.
 """
 from __future__ import annotations
 
+import argparse
 import os
-import random
+from pathlib import Path
+import statistics
+import tempfile
+import threading
+import time
 
-os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-os.environ['ROS_DOMAIN_ID'] = os.environ.get('DSMFNNC_DOMAIN_ID') or str(random.randint(1, 100))
-# the DDS transport defaults our nodes apply to themselves (dsmfnnc_ros.dds): the bare node and the
-# feeder get the same
-from dsmfnnc_ros.dds import apply_transport_defaults  # noqa: E402
+import benchlib  # noqa: I100 - the network rule and the DDS defaults, before anything imports rclpy
 
-apply_transport_defaults()
+from dsmfnnc_ros.proc import stop_processes
 
-import argparse  # noqa: E402, I100
-from pathlib import Path  # noqa: E402
-import statistics  # noqa: E402
-import subprocess  # noqa: E402
-import sys  # noqa: E402
-import tempfile  # noqa: E402
-import threading  # noqa: E402
-import time  # noqa: E402
-
-from dsmfnnc_ros.proc import stop_processes  # noqa: E402
-
-REPO = Path(__file__).resolve().parents[1]
+REPO = benchlib.REPO
 
 FEEDER = r"""
 import sys, rclpy
@@ -92,17 +82,6 @@ try:
 except BaseException:
     pass
 """
-
-
-def _env():
-    env = dict(os.environ, PYTHONUNBUFFERED='1')
-    env['PYTHONPATH'] = os.pathsep.join([str(REPO)] + ([env['PYTHONPATH']] if env.get('PYTHONPATH') else []))
-    return env
-
-
-def _spawn(args, log):
-    return subprocess.Popen([sys.executable, *args], env=_env(), stdout=log, stderr=subprocess.STDOUT,
-                            cwd=tempfile.gettempdir())
 
 
 class DiagListener:
@@ -193,8 +172,8 @@ def main(argv=None):
         for label, args in (('bare', ['-c', BARE, str(a.rate)]),
                             ('controller', ['-m', 'dsmfnnc_ros.controller_node', '--ros-args', '--params-file',
                                             str(REPO / 'config' / 'controller.yaml'), '-p', f'rate_hz:={a.rate}'])):
-            feeder = _spawn(['-c', FEEDER, '1000'], open(logdir / f'feeder-{label}.log', 'w'))
-            proc = _spawn(args, open(logdir / f'{label}.log', 'w'))
+            feeder = benchlib.spawn(['-c', FEEDER, '1000'], open(logdir / f'feeder-{label}.log', 'w'))
+            proc = benchlib.spawn(args, open(logdir / f'{label}.log', 'w'))
             try:
                 prefix = 'bench_bare' if label == 'bare' else 'dsmfnnc_controller'
                 results[label] = measure(proc, listener, prefix, a.seconds)

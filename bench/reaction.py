@@ -17,31 +17,26 @@ waited for the controller's next tick.  Localhost discovery, a private ROS_DOMAI
 """
 from __future__ import annotations
 
+import argparse
+import collections
 import os
+from pathlib import Path
 import random
+import statistics
+import tempfile
+import threading
+import time
 
-os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-os.environ['ROS_DOMAIN_ID'] = os.environ.get('DSMFNNC_DOMAIN_ID') or str(random.randint(1, 100))
+import benchlib  # noqa: I100 - the network rule and the DDS defaults, before anything imports rclpy
+import can
 
-import argparse  # noqa: E402, I100
-import collections  # noqa: E402
-from pathlib import Path  # noqa: E402
-import statistics  # noqa: E402
-import subprocess  # noqa: E402
-import sys  # noqa: E402
-import tempfile  # noqa: E402
-import threading  # noqa: E402
-import time  # noqa: E402
+from dsmfnnc_ros.can.frames import DRIVE_ENABLED, DriveCommand, FrameMap
+from dsmfnnc_ros.can.link import CanLink
+from dsmfnnc_ros.can.ptylink import PtyLinkProcess
+from dsmfnnc_ros.node_common import set_realtime_priority
+from dsmfnnc_ros.proc import stop_processes
 
-import can  # noqa: E402
-
-from dsmfnnc_ros.can.frames import DRIVE_ENABLED, DriveCommand, FrameMap  # noqa: E402
-from dsmfnnc_ros.can.link import CanLink  # noqa: E402
-from dsmfnnc_ros.can.ptylink import PtyLinkProcess  # noqa: E402
-from dsmfnnc_ros.node_common import set_realtime_priority  # noqa: E402
-from dsmfnnc_ros.proc import stop_processes  # noqa: E402
-
-REPO = Path(__file__).resolve().parents[1]
+REPO = benchlib.REPO
 REACT_N = 0.05
 
 
@@ -145,13 +140,6 @@ def hops(path: Path, t_steps: list[float]) -> tuple[list[float], list[float]]:
     return out
 
 
-def _spawn(args, log):
-    env = dict(os.environ, PYTHONUNBUFFERED='1')
-    env['PYTHONPATH'] = os.pathsep.join([str(REPO)] + ([env['PYTHONPATH']] if env.get('PYTHONPATH') else []))
-    return subprocess.Popen([sys.executable, *args], env=env, stdout=log, stderr=subprocess.STDOUT,
-                            cwd=tempfile.gettempdir())
-
-
 def reaction_times(rig: BenchRig, t_steps: list[float]) -> list[float]:
     out = []
     cmds = list(rig.commands)
@@ -179,18 +167,18 @@ def main(argv=None):
     print(f'ROS_DOMAIN_ID={os.environ["ROS_DOMAIN_ID"]} (localhost only); cores: {os.cpu_count()}; logs {tmp}')
     link = PtyLinkProcess(tmp / 'link', nice=-10, fifo_priority=70)
     rig = BenchRig(link.path('rig'), a.counts).start()
-    bridge = _spawn(['-m', 'dsmfnnc_ros.can.bridge_node', '--ros-args', '--params-file',
-                     str(REPO / 'config' / 'can_bridge.yaml'), '-p', 'interface:=serial',
-                     '-p', f'channel:={link.path("bridge")}'], open(tmp / 'can_bridge.log', 'w'))
+    bridge = benchlib.spawn(['-m', 'dsmfnnc_ros.can.bridge_node', '--ros-args', '--params-file',
+                             str(REPO / 'config' / 'can_bridge.yaml'), '-p', 'interface:=serial',
+                             '-p', f'channel:={link.path("bridge")}'], open(tmp / 'can_bridge.log', 'w'))
     extra = ['-p', 'eta_theta_per_s:=0.0', '-p', 'eta_k_per_s:=0.0']
     if a.rate_hz:
         extra += ['-p', f'rate_hz:={a.rate_hz}']
     for p in a.params:
         extra += ['-p', p]
-    controller = _spawn(['-m', 'dsmfnnc_ros.controller_node', '--ros-args', '--params-file',
-                         str(REPO / 'config' / 'controller.yaml'), *extra], open(tmp / 'controller.log', 'w'))
+    controller = benchlib.spawn(['-m', 'dsmfnnc_ros.controller_node', '--ros-args', '--params-file',
+                                 str(REPO / 'config' / 'controller.yaml'), *extra], open(tmp / 'controller.log', 'w'))
     rng = random.Random(0)
-    listener = (_spawn(['-c', LISTENER, str(tmp / 'listener.txt')], open(tmp / 'listener.log', 'w'))
+    listener = (benchlib.spawn(['-c', LISTENER, str(tmp / 'listener.txt')], open(tmp / 'listener.log', 'w'))
                 if a.listener else None)
     try:
         deadline = time.monotonic() + 30

@@ -99,7 +99,6 @@ class ControllerNode(LifecycleNode):
         self._timer = None                          # the loop's timer on the ROS clock (use_sim_time)
         self._loop_thread: StateTriggeredLoop | None = None     # the loop on the steady clock
         self._lock = threading.RLock()              # the loop thread's step vs. the executor's callbacks
-        self._thread_failure: BaseException | None = None
         self._drained = drained_group()
         self._states_at_tick = False                # joint states taken at the tick (steady clock) or on arrival
         self._deferred_tick_ns = None               # sim time of a tick waiting for its state (lockstep_state_wait_s)
@@ -304,7 +303,6 @@ class ControllerNode(LifecycleNode):
         if self._clock_is_ros:
             self._timer = self.create_timer(period, self._on_tick, clock=self.get_clock())
             return
-        self._thread_failure = None
         self._loop_thread = StateTriggeredLoop(
             self, self._js_sub, lambda: int(1e9 / self._values['rate_hz']), self._take_joint_states, self._tick,
             self._lock, priority=self._values['realtime_priority'], on_scheduling=self._on_loop_scheduling,
@@ -330,7 +328,6 @@ class ControllerNode(LifecycleNode):
 
     def _on_loop_thread_error(self, exc: BaseException) -> None:
         """Leave the process (as after a failed executor callback, run()) when a step raised on the loop thread."""
-        self._thread_failure = exc
         self.done = True
         self.exit_code = 1
         self.get_logger().fatal(f'control loop thread failed: {type(exc).__name__}: {exc}; publishing 0 N and '
@@ -467,7 +464,8 @@ class ControllerNode(LifecycleNode):
         self._pending.update(reconf)
         if self.loop is not None and now:
             self.loop.configure(config, estimator)
-        if 'rate_hz' in now and now['rate_hz'] != old_rate and (self._timer or self._loop_thread) is not None:
+        running = self._timer is not None or self._loop_thread is not None
+        if 'rate_hz' in now and now['rate_hz'] != old_rate and running:
             self._make_timer()
         msg = ''
         if reconf:

@@ -27,7 +27,7 @@ import threading
 import time
 from typing import Callable
 
-from .node_common import DDS_RECEIVE_THREAD_PREFIX, name_this_thread, set_realtime_priority, set_thread_priority_by_name
+from .node_common import name_this_thread, set_loop_path_priority
 
 #: a tick's window: it opens this part of a period before the tick's time (a state arriving then is its state) ...
 TRIGGER_EARLY_FRACTION = 0.25
@@ -95,7 +95,7 @@ class StateTriggeredLoop:
     publishes its safe message and leaves, as for an executor callback).
     """
 
-    def __init__(self, node, subscription, period_ns: Callable[[], int], take: Callable[[int], bool],
+    def __init__(self, node, subscription, period_ns: Callable[[], int], take: Callable[[int], None],
                  step: Callable[[int], None], lock, priority: int = 0,
                  on_scheduling: Callable[[str, bool], None] = lambda text, refused: None,
                  on_error: Callable[[BaseException], None] = lambda exc: None, name: str = 'control-loop'):
@@ -111,8 +111,6 @@ class StateTriggeredLoop:
         self._stop = threading.Event()
         self._waiter = SubscriptionWaiter(node, subscription)
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
-        self.triggered = 0           # steps run on the arrival of a state
-        self.deadline_steps = 0      # steps run at the deadline, without a new state
 
     def start(self) -> 'StateTriggeredLoop':
         self._thread.start()
@@ -131,15 +129,9 @@ class StateTriggeredLoop:
         """Return the period the next tick is scheduled with (ns)."""
         return self._period_ns()
 
-    @property
-    def alive(self) -> bool:
-        return self._thread.is_alive()
-
     def _run(self) -> None:
         name_this_thread(self._thread.name)
-        refused = set_realtime_priority(self._priority)
-        if not refused:          # the middleware's receive threads deliver the states: at the loop's priority
-            refused = set_thread_priority_by_name(DDS_RECEIVE_THREAD_PREFIX, self._priority)[1]
+        refused = set_loop_path_priority(self._priority)
         self._on_scheduling(refused or (f'SCHED_FIFO {self._priority}' if self._priority else 'normal'),
                             bool(refused))
         waiter = self._waiter
@@ -171,14 +163,10 @@ class StateTriggeredLoop:
                     if arrived:
                         self._take(now)
                     self._step(now)
-                tick = due + int(period * TRIGGER_EARLY_FRACTION)     # the tick this step stands for
-                if arrived:
-                    self.triggered += 1
-                    # the grid slides toward the arrivals (bounded), so that they come in the middle of the window
+                slide = 0
+                if arrived:              # the grid slides toward the arrivals (bounded): they come mid-window
+                    tick = due + int(period * TRIGGER_EARLY_FRACTION)     # the tick this step stands for
                     slide = min(max(int(PHASE_GAIN * (now - tick)), -period // 16), period // 16)
-                else:
-                    self.deadline_steps += 1
-                    slide = 0
                 due += period + slide
                 if due <= now - period:              # more than a period late: skip the ticks that were missed
                     due += ((now - due) // period) * period
@@ -186,5 +174,4 @@ class StateTriggeredLoop:
             if not stop.is_set():
                 self._on_error(exc)
         finally:
-            set_realtime_priority(0)
-            set_thread_priority_by_name(DDS_RECEIVE_THREAD_PREFIX, 0)
+            set_loop_path_priority(0)

@@ -340,6 +340,19 @@ def set_thread_priority_by_name(prefix: str, priority: int) -> tuple[int, str]:
     return n, ''
 
 
+def set_loop_path_priority(priority: int) -> str:
+    """
+    Put the calling thread and the middleware's receive threads under SCHED_FIFO ``priority`` (0: back to normal).
+
+    What a thread of the loop path takes (the controller's loop, the bridge's command thread): the receive threads
+    deliver the messages it waits on.  Returns '' or why not (then neither is changed further).
+    """
+    refused = set_realtime_priority(priority)
+    if not refused:
+        refused = set_thread_priority_by_name(DDS_RECEIVE_THREAD_PREFIX, priority)[1]
+    return refused
+
+
 def name_this_thread(name: str) -> None:
     """Give the calling thread a kernel name (``top -H``, ``ps -L``, /proc/PID/task/TID/comm; 15 bytes), best effort."""
     try:

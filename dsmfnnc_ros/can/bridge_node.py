@@ -45,9 +45,8 @@ from .frames import (DRIVE_ENABLED, DRIVE_FAULT, DRIVE_STATE_NAMES, DriveStatus,
 from .link import CanLink
 from ..dds import describe as describe_dds
 from ..loop_thread import SubscriptionWaiter
-from ..node_common import (DDS_RECEIVE_THREAD_PREFIX, declare_from_schema, drained_group, latched_qos, LogThrottle,
-                           name_this_thread, run, set_realtime_priority, set_thread_priority_by_name, StartupError,
-                           take_waiting, validate_changes)
+from ..node_common import (declare_from_schema, drained_group, latched_qos, LogThrottle, name_this_thread, run,
+                           set_loop_path_priority, set_realtime_priority, StartupError, take_waiting, validate_changes)
 from ..params import ParamError
 from ..params.can_bridge import BRIDGE_PARAMS, BRIDGE_SPECS
 from ..params.can_common import check_consistency, parse_mapping
@@ -165,10 +164,7 @@ class CanBridgeNode(Node):
         is fed and a stale command stream turns into force 0 / enable 0 within ``command_timeout_s`` + a period.
         """
         name_this_thread('can-command')
-        refused = set_realtime_priority(self._values['realtime_priority'])
-        if not refused:          # the middleware's receive threads deliver the commands: at the same priority
-            refused = set_thread_priority_by_name(DDS_RECEIVE_THREAD_PREFIX, self._values['realtime_priority'])[1]
-        self._report_scheduling('can-command', refused)
+        self._report_scheduling('can-command', set_loop_path_priority(self._values['realtime_priority']))
         period_ns = int(1e9 / self._values['command_rate_hz'])
         min_gap_ns = period_ns // 2
         waiter = self._cmd_waiter
@@ -191,7 +187,7 @@ class CanBridgeNode(Node):
             now = mono()
             self._frame_now(now * 1e-9, (now - last_frame_ns) * 1e-9 if last_frame_ns else 0.0)
             last_frame_ns = now
-        set_realtime_priority(0)
+        set_loop_path_priority(0)
 
     def _frame_now(self, now: float, gap: float) -> None:
         """Send the gate's frame for ``now`` (steady s); ``gap`` since the previous frame, counted as a stall."""
