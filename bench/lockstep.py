@@ -1,38 +1,45 @@
 """
-Lockstep speed: a seesaw closed loop through ROS, wall time per simulated second.
+Lockstep speed: a seesaw closed loop through ROS against the same loop offline, wall time per simulated second.
 
-sim_plant in lockstep and the controller on use_sim_time (optionally dsmfnnc-record beside them): the wall time of
-a run from step 0 to its end against the simulated time, and the CPU time of each process meanwhile.  Not a test.
+sim_plant in lockstep and the controller on use_sim_time, both from the shipped files (optionally dsmfnnc-record
+beside them): the wall time of a run from step 0 to its end against the simulated time, the CPU time of each
+process meanwhile, and the wall time of the same closed loop offline (``dsmfnnc-experiment``'s ``simulate``, in
+this process: the controller's 500 Hz, RK4 steps of the sim's 0.5 ms), timed before each run.  Issue 18's target:
+the ROS run <= 2x the offline one.  Not a test.
 
     python bench/lockstep.py [--seconds 10] [--runs 3] [--record]
 
-Every process runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a private ROS_DOMAIN_ID (set here).
+Every process runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a private ROS_DOMAIN_ID (benchlib).
 """
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
-import random
 import re
 import subprocess
 import sys
 import tempfile
 import time
 
+import benchlib  # noqa: F401 - the network rule and the DDS defaults, before anything imports rclpy
 import psutil
 
-ROOT = Path(__file__).resolve().parents[1]
-CONFIG = ROOT / 'config'
+CONFIG = benchlib.REPO / 'config'
 
 
 def env() -> dict:
-    e = dict(os.environ)
-    e['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    e.setdefault('ROS_DOMAIN_ID', str(random.SystemRandom().randint(101, 200)))
-    e['PYTHONUNBUFFERED'] = '1'
-    e['PYTHONPATH'] = os.pathsep.join([str(ROOT)] + ([e['PYTHONPATH']] if e.get('PYTHONPATH') else []))
-    return e
+    return benchlib.node_env()
+
+
+def offline_s(seconds: float) -> float:
+    """Wall time of the same closed loop offline (in this process): the controller's rate, the sim's RK4 step."""
+    from dsmfnnc_ros.experiments.cli import build_parser, configure
+    from dsmfnnc_ros.experiments.simulate import simulate
+    args = build_parser().parse_args(['--t-final', str(seconds), '--rate', '500', '--substeps', '4'])
+    plant, controller, x0, cfg = configure(args)
+    t0 = time.perf_counter()
+    simulate(plant, controller, x0, cfg)
+    return time.perf_counter() - t0
 
 
 def cpu_s(p: psutil.Process) -> float:
@@ -54,8 +61,7 @@ def one_run(seconds: float, record: bool, e: dict, tmp: Path) -> dict:
     with open(log, 'w') as f:
         procs['sim_plant'] = sim = subprocess.Popen(
             [py, '-m', 'sim_plant_node.node', '--ros-args', '--params-file', str(CONFIG / 'sim_plant.yaml'),
-             '-p', 'lockstep:=true', '-p', 'publish_rate_hz:=500.0', '-p', 'physics_substeps:=4',
-             '-p', f'duration_s:={seconds}'], env=e, stdout=f, stderr=subprocess.STDOUT)
+             '-p', 'lockstep:=true', '-p', f'duration_s:={seconds}'], env=e, stdout=f, stderr=subprocess.STDOUT)
         ps = {k: psutil.Process(p.pid) for k, p in procs.items()}
         t_start = cpu0 = None
         while sim.poll() is None:
@@ -88,10 +94,12 @@ def main() -> None:
     e = env()
     with tempfile.TemporaryDirectory() as d:
         for k in range(args.runs):
+            off = offline_s(args.seconds)
             r = one_run(args.seconds, args.record, e, Path(d))
             cpu = ', '.join(f'{n} {v:.2f} s' for n, v in r['cpu'].items())
             print(f'run {k + 1}: {args.seconds:g} s simulated in {r["wall_s"]:.2f} s wall (ratio {r["ratio"]:.3f}); '
-                  f'CPU {cpu}; sim warnings {r["warnings"]}', flush=True)
+                  f'offline {off:.2f} s -> ROS/offline {r["wall_s"] / off:.2f} (target <= 2); CPU {cpu}; '
+                  f'sim warnings {r["warnings"]}', flush=True)
 
 
 if __name__ == '__main__':

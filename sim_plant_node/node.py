@@ -10,7 +10,8 @@ sensor model, ``header.stamp`` = the time of that sample).  The latest force com
 the plant's contacts.
 
 Lockstep (``lockstep: true``): the node owns the clock instead.  It publishes ``/clock`` and advances the plant one
-period (1/``publish_rate_hz``, ``physics_substeps`` RK4 steps) per force command, with no wall-clock pacing: step k
+period of the controller's tick per force command (1/``lockstep_rate_hz``, by default the ``rate_hz`` the command
+publisher reports; RK4 steps no longer than the real-time ones), with no wall-clock pacing: step k
 publishes its ``/clock`` (sim time k + 1 periods: ROS time 0 means "no clock yet"), then its joint state stamped
 with that time; the controller's command for it (the first one after that) is applied over the period, as
 ``simulate()`` applies it, and so on.  The run starts once a controller is there (subscribers on ``/clock`` and
@@ -47,6 +48,8 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
+
+from .lockstep import ControllerRate, decide_rate, lockstep_step
 
 NODE_NAME = 'seesaw_sim'
 
@@ -128,10 +131,9 @@ class SimPlantNode(Node):
         self._t0_ns = time.monotonic_ns()
         self._diverged = False
         self._holding = bool(v['start_on_command']) and not v['lockstep']
-        period_ns = int(round(1e9 / v['publish_rate_hz']))
-        self._ls = {'k': 0, 'period_ns': period_ns, 'k0': 1, 'started': False,
-                    'waiting': False, 'sent_ns': 0, 'ready_since_ns': None, 'held': False,
-                    'last': int(round(v['duration_s'] * v['publish_rate_hz'])) if v['duration_s'] > 0 else None}
+        # lockstep: the step (the controller's tick) is decided at the start, when the controller's rate is known
+        self._ls = {'k': 0, 'step': None, 'k0': 1, 'started': False, 'ask': None,
+                    'waiting': False, 'sent_ns': 0, 'ready_since_ns': None, 'held': False, 'last': None}
         joints = {jm.role: jm for jm in self._plant.joints}
         self._roles = [r for r in ('cart', 'wedge') if r in joints]
         self._jmaps = [joints[r] for r in self._roles]
@@ -238,14 +240,16 @@ class SimPlantNode(Node):
             present = (self._clock_pub.get_subscription_count() >= 1 and self._pub.get_subscription_count() >= 1
                        and self.count_publishers(self._values['command_topic']) >= 1)
             if not present:
-                ls['ready_since_ns'] = None
-            elif ls['ready_since_ns'] is None:
+                ls['ready_since_ns'] = ls['ask'] = ls['step'] = None
+                return
+            if ls['ready_since_ns'] is None:
                 ls['ready_since_ns'] = now
-            elif now - ls['ready_since_ns'] >= self._values['lockstep_start_delay_s'] * 1e9:
-                ls['started'] = True
-                self.get_logger().info('lockstep: a controller is there, starting at sim time '
-                                       f'{ls["k0"] * ls["period_ns"] * 1e-9:g} s')
-                self._lockstep_publish()
+                ls['ask'] = ControllerRate(self, self._values['command_topic'])
+            ls['ask'].poll()
+            if ls['ask'].result is not None and ls['step'] is None and not self._lockstep_decide(ls['ask'].result):
+                return                          # refused at once
+            if ls['step'] is not None and now - ls['ready_since_ns'] >= self._values['lockstep_start_delay_s'] * 1e9:
+                self._lockstep_start()
             return
         if ls['waiting'] and now - ls['sent_ns'] > self._values['lockstep_timeout_s'] * 1e9:
             if not ls['held']:
@@ -254,11 +258,50 @@ class SimPlantNode(Node):
                 self.get_logger().warning(f'lockstep: no command for sim time {self._lockstep_time_ns() * 1e-9:.3f} s '
                                           f'within {self._values["lockstep_timeout_s"]:g} s: holding (controller '
                                           'gone?); resending /clock')
+                ls['ask'] = ControllerRate(self, self._values['command_topic'])   # or at another rate now?
             self._clock_pub.publish(self._clock_msg)   # the same time again: harmless if it had arrived
             ls['sent_ns'] = now
+        if ls['held'] and ls['ask'] is not None:
+            ls['ask'].poll()
+            if ls['ask'].result is not None:
+                rates = {n: a['rate_hz'] for n, a in ls['ask'].result.items() if isinstance(a.get('rate_hz'), float)}
+                ls['ask'] = None
+                other = {n: r for n, r in rates.items() if r != ls['step'].rate_hz}
+                if other:
+                    named = ', '.join(f'{n} {r:g} Hz' for n, r in sorted(other.items()))
+                    self.get_logger().error(f'lockstep: the command publishers tick at another rate than the '
+                                            f'lockstep\'s {ls["step"].rate_hz:g} Hz ({named}): no command will come '
+                                            'at this sim time; restart both')
+
+    def _lockstep_decide(self, answers: dict) -> bool:
+        """Take the controller's tick (its rate_hz, or lockstep_rate_hz) as the step, or refuse naming the rates."""
+        ls, v, log = self._ls, self._values, self.get_logger()
+        rate, source, warnings = decide_rate(answers, v['lockstep_rate_hz'], v['command_topic'])
+        if rate is None:
+            log.error(f'lockstep: cannot start: {source}')
+            self.exit_code = 1
+            self.done = True
+            return False
+        for text in warnings:
+            log.warning(f'lockstep: {text}')
+        ls['step'] = lockstep_step(rate, v['publish_rate_hz'], v['physics_substeps'])
+        ls['source'] = source
+        return True
+
+    def _lockstep_start(self) -> None:
+        """Step 0: the run starts on the step decided."""
+        ls, v = self._ls, self._values
+        step = ls['step']
+        ls['last'] = int(round(v['duration_s'] * step.rate_hz)) if v['duration_s'] > 0 else None
+        ls['started'] = True
+        self._stats.set_period(1.0 / step.rate_hz)
+        self.get_logger().info(f'lockstep: a controller is there, stepping at {step.rate_hz:g} Hz ({ls["source"]}), '
+                               f'{step.substeps} RK4 steps of {step.h_s * 1e3:g} ms each; starting at sim time '
+                               f'{ls["k0"] * step.period_ns * 1e-9:g} s')
+        self._lockstep_publish()
 
     def _lockstep_time_ns(self) -> int:
-        return (self._ls['k'] + self._ls['k0']) * self._ls['period_ns']
+        return (self._ls['k'] + self._ls['k0']) * self._ls['step'].period_ns
 
     def _lockstep_publish(self) -> None:
         """Publish step k: its /clock, then its joint state (stamped with that time); wait for the command."""
@@ -280,9 +323,9 @@ class SimPlantNode(Node):
         if ls['last'] is not None and ls['k'] >= ls['last']:
             self._finish()
             return
-        v = self._values
-        n = v['physics_substeps']
-        period = 1.0 / v['publish_rate_hz']
+        step = ls['step']
+        n = step.substeps
+        period = 1.0 / step.rate_hz
         h = period / n
         t = ls['k'] * period
         x = self._x
@@ -352,6 +395,9 @@ class SimPlantNode(Node):
         if rate_changed:
             self._make_timer()
             self._stats.set_period(1.0 / self._values['publish_rate_hz'])
+        if self._lockstep and self._ls['started'] and 'physics_substeps' in new_vals:
+            self._ls['step'] = lockstep_step(self._ls['step'].rate_hz, self._values['publish_rate_hz'],
+                                             self._values['physics_substeps'])
         later = [k for k in vals if self._specs[k].apply == 'reset']
         return SetParametersResult(successful=True,
                                    reason=f'{", ".join(later)} apply at the next ~/reset' if later else '')
@@ -411,6 +457,9 @@ class SimPlantNode(Node):
               ('joint_state_subscribers', str(self._pub.get_subscription_count()))]
         kv += [(k, str(v)) for k, v in self._counters.items()]
         kv.append(('dropped_s', f'{self._dropped_s:.3f}'))
+        if self._lockstep and self._ls['started']:
+            kv += [('lockstep_rate_hz', f'{self._ls["step"].rate_hz:g}'),
+                   ('lockstep_substeps', str(self._ls['step'].substeps))]
         st.values = [KeyValue(key=k, value=v) for k, v in kv]
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = self.get_clock().now().to_msg()

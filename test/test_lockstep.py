@@ -1,8 +1,10 @@
 """
 Lockstep simulated time: sim_plant owns /clock and steps once per command; the controller runs on use_sim_time.
 
-The ROS closed loop in lockstep steps exactly as ``dsmfnnc-experiment`` (the same ControlLoop, plant and RK4
-steps): states and forces agree within 1e-9, and two runs give identical recordings.
+The ROS closed loop in lockstep, with the shipped files (sim_plant at 1 kHz x 2 RK4 steps, the controller at
+500 Hz), steps exactly as ``dsmfnnc-experiment`` at the controller's rate with the same RK4 step: states and forces
+agree within 1e-9, and two runs give identical recordings.  Another rate steps on its tick too; a lockstep rate the
+controller does not tick at is refused at once.
 """
 from __future__ import annotations
 
@@ -21,7 +23,8 @@ import pytest
 SECONDS = 10.0
 RATE_HZ = 500.0
 TOPICS = ('/joint_states', '/effort_controller/commands', '/dsmfnnc_controller/signals', '/clock')
-LOCKSTEP_SIM = {'lockstep': True, 'publish_rate_hz': RATE_HZ, 'physics_substeps': 4}
+LOCKSTEP_SIM = {'lockstep': True}          # the rest as shipped: 1 kHz x 2 RK4 steps (h 0.5 ms)
+OFFLINE_SUBSTEPS = 4                        # the same h at the controller's 500 Hz
 SIM_TIME_CONTROLLER = {'use_sim_time': True, 'lockstep_state_wait_s': 0.5}
 
 
@@ -62,7 +65,8 @@ def test_lockstep_equals_the_offline_experiment_and_repeats_bit_for_bit(launch, 
     print(f'lockstep: {SECONDS:g} s simulated in {walls[0]:.2f} / {walls[1]:.2f} s wall including start-up')
 
     # the offline experiment with the same law, plant, sensor and rate
-    args = build_parser().parse_args(['--t-final', str(SECONDS), '--rate', str(RATE_HZ), '--substeps', '4'])
+    args = build_parser().parse_args(['--t-final', str(SECONDS), '--rate', str(RATE_HZ),
+                                      '--substeps', str(OFFLINE_SUBSTEPS)])
     plant, controller, x0, cfg = configure(args)
     offline = simulate(plant, controller, x0, cfg)
     n = len(offline.t)
@@ -90,6 +94,48 @@ def test_lockstep_equals_the_offline_experiment_and_repeats_bit_for_bit(launch, 
     for topic in TOPICS:
         assert len(one[topic]) == len(two[topic]) > 0, topic
         assert one[topic] == two[topic], f'{topic}: the two lockstep runs differ'
+
+
+@pytest.mark.timeout(120)
+def test_lockstep_steps_on_the_tick_of_a_controller_at_another_rate(launch, tmp_path):
+    """A controller at 300 Hz (a third of the sim's 1 kHz, not a divisor): one step per tick, as offline."""
+    seconds, rate = 2.0, 300.0
+    traj = tmp_path / 'traj.csv'
+    sim = launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml',
+                 params={**LOCKSTEP_SIM, 'duration_s': seconds, 'trajectory_file': str(traj),
+                         'lockstep_start_delay_s': 0.5})
+    ctl = launch('controller', params_file=CONFIG / 'controller.yaml', params={**SIM_TIME_CONTROLLER, 'rate_hz': rate})
+    assert sim.wait(60) == 0, sim.output()
+    assert ctl.stop(signal.SIGINT) == 0, ctl.output()
+    out = sim.output()
+    assert 'stepping at 300 Hz (rate_hz of /dsmfnnc_controller), 7 RK4 steps' in out, out
+    assert 'WARN' not in out and 'holding' not in out, out
+    # 2 * 1000 / 300 = 6.7 -> 7 RK4 steps a tick: no coarser than the sim's real-time 0.5 ms
+    args = build_parser().parse_args(['--t-final', str(seconds), '--rate', str(rate), '--substeps', '7'])
+    plant, controller, x0, cfg = configure(args)
+    offline = simulate(plant, controller, x0, cfg)
+    rows = np.loadtxt(traj, delimiter=',', skiprows=1)            # after step k: t, x_(k+1), u_k, d
+    assert len(rows) == len(offline.t) - 1
+    np.testing.assert_allclose(rows[:, 0], offline.t[1:], rtol=0, atol=1e-9)
+    # the tick period on the ROS clock is rclpy's int(1e9 / 300) ns, offline 1/300 s: dt differs by 1e-7
+    np.testing.assert_allclose(rows[:, 1:5], offline.x[1:], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(rows[:, 5], offline.u[:-1], rtol=0, atol=1e-5)
+    assert offline.metrics['settling_time_s'] is not None
+
+
+@pytest.mark.timeout(60)
+def test_lockstep_refuses_at_once_a_rate_the_controller_does_not_tick_at(launch):
+    """The shipped start delay (3.5 s) is not waited for: the rates are compared once the controller answers."""
+    sim = launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml', params={**LOCKSTEP_SIM, 'lockstep_rate_hz': 400.0})
+    launch('controller', params_file=CONFIG / 'controller.yaml', params=SIM_TIME_CONTROLLER)
+    t0 = time.monotonic()
+    assert sim.wait(30) == 1, sim.output()
+    refused_s = time.monotonic() - t0
+    out = sim.output()
+    assert 'lockstep_rate_hz 400 Hz is not the rate_hz 500 Hz of /dsmfnnc_controller' in out, out
+    assert 'starting at sim time' not in out
+    print(f'refused {refused_s:.2f} s after the controller was started')
+    assert refused_s < 3.0                   # discovery and one parameter request, not the start delay
 
 
 @pytest.mark.timeout(120)

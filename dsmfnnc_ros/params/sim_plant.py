@@ -71,10 +71,14 @@ SIM_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('trajectory_file', 'string', '', 'if set, CSV of the true state and applied force at every '
               'publish tick, written on exit (t_s, state..., u_N, d)', apply='restart'),
     ParamSpec('lockstep', 'bool', False, 'the node owns the clock: it publishes /clock and advances one period '
-              '(1/publish_rate_hz, physics_substeps RK4 steps) per force command, with no wall-clock pacing; '
-              'step k publishes its /clock (sim time (k + 1) periods), then its joint state with that stamp; run '
-              'the controller with use_sim_time, lockstep_state_wait_s > 0 and rate_hz = publish_rate_hz '
-              '(docs/ros_nodes.md, "Lockstep")', apply='restart'),
+              "of the controller's tick per force command, with no wall-clock pacing; step k publishes its /clock "
+              '(sim time (k + 1) periods), then its joint state with that stamp; the period is 1/lockstep_rate_hz, '
+              'integrated in RK4 steps no longer than 1/(publish_rate_hz * physics_substeps); run the controller '
+              'with use_sim_time and lockstep_state_wait_s > 0 (docs/ros_nodes.md, "Lockstep")', apply='restart'),
+    ParamSpec('lockstep_rate_hz', 'double', 0.0, "lockstep: the controller's tick rate, one step per tick; 0 = "
+              'read at the start from the rate_hz parameter of the node publishing command_topic; a value other '
+              "than that node's rate_hz is refused at the start, naming both", 'Hz', min=0.0, max=10000.0,
+              apply='restart'),
     ParamSpec('lockstep_timeout_s', 'double', 1.0, 'lockstep: no command for this long (wall clock) -> the '
               'controller is taken as gone: the simulation holds, says so (log, diagnostics) and resends /clock '
               'until a command comes', 's', min=0.0, min_exclusive=True, max=60.0),
