@@ -66,11 +66,12 @@ def arrival_on(now_ns: int, wall_ns: int, received_ns: int) -> int:
     return now_ns - max(0, wall_ns - received_ns) if received_ns else now_ns
 
 
-def take_waiting(sub, raw: bool = False):
+def take_waiting_timed(sub, raw: bool = False):
     """
-    Yield ``(message, received_ns)`` for every message waiting in ``sub``'s history, oldest first.
+    Yield ``(message, received_ns, source_ns)`` for every message waiting in ``sub``'s history, oldest first.
 
-    ``received_ns``: the middleware's receive time (system clock, ns since the epoch), 0 where the rmw gives none.
+    ``received_ns``: the middleware's receive time, ``source_ns``: the publisher's send time (DDS source timestamp,
+    the publisher's system clock); both ns since the epoch, 0 where the rmw gives none.
     """
     handle, msg_type = sub.handle, sub.msg_type
     while True:
@@ -78,7 +79,18 @@ def take_waiting(sub, raw: bool = False):
             taken = handle.take_message(msg_type, raw)
         if taken is None:
             return
-        yield taken[0], taken[1].get('received_timestamp', 0) if isinstance(taken[1], dict) else 0
+        info = taken[1] if isinstance(taken[1], dict) else {}
+        yield taken[0], info.get('received_timestamp', 0), info.get('source_timestamp', 0)
+
+
+def take_waiting(sub, raw: bool = False):
+    """
+    Yield ``(message, received_ns)`` for every message waiting in ``sub``'s history, oldest first.
+
+    ``received_ns``: the middleware's receive time (system clock, ns since the epoch), 0 where the rmw gives none.
+    """
+    for msg, received_ns, _source_ns in take_waiting_timed(sub, raw):
+        yield msg, received_ns
 
 
 # -- parameters ---------------------------------------------------------------------------------------

@@ -65,6 +65,10 @@ def test_a_closed_loop_run_is_recorded_and_reads_back_with_other_readers(launch,
         assert m.position[1] == math.pi * k and m.header.frame_id == f'seq{k}'
         assert (m.header.stamp.sec, m.header.stamp.nanosec) == (k, 1000 * k)
     assert {m.msgtype for m in msgs if m.topic == TEST_TOPIC} == {'sensor_msgs/msg/JointState'}
+    # each with its send time (DDS source time) before its receive time, the send times in the order sent
+    sent_ns = [m.publish_time_ns for m in msgs if m.topic == TEST_TOPIC]
+    lag_ns = [m.log_time_ns - m.publish_time_ns for m in msgs if m.topic == TEST_TOPIC]
+    assert all(b > a for a, b in zip(sent_ns, sent_ns[1:])) and 0 < min(lag_ns) and max(lag_ns) < 1e9
     # the closed loop itself: joint states and one command per control tick, over the same span
     t_js = [m.log_time_ns for m in msgs if m.topic == '/joint_states']
     t_cmd = [m.log_time_ns for m in msgs if m.topic == '/effort_controller/commands']

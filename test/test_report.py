@@ -13,7 +13,8 @@ from dsmfnnc_ros.control.base import SIGNAL_NAMES
 from dsmfnnc_ros.experiments.simulate import SimConfig, simulate
 from dsmfnnc_ros.models import make_plant
 from dsmfnnc_ros.record.bag import BagWriter
-from dsmfnnc_ros.record.report import main as report_main
+from dsmfnnc_ros.record.report import main as report_main, RecordedRun
+import numpy as np
 import pytest
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
@@ -27,8 +28,14 @@ def offline_run(**plant_overrides):
     return simulate(plant, build_controller({}), plant.x0_paper(), SimConfig(t_final_s=6.0))
 
 
-def write_bag(path, run, kill_after: int | None = None) -> None:
-    """Write the run as the nodes publish it; with ``kill_after`` stop there without closing (a SIGKILL)."""
+def write_bag(path, run, kill_after: int | None = None, command_received_ns: int = 800_000,
+              send_times: bool = True) -> None:
+    """
+    Write the run as the nodes publish it; with ``kill_after`` stop there without closing (a SIGKILL).
+
+    A state is sent 0.1 ms after its sample and received 0.3 ms after it; its command is sent 0.6 ms after it and
+    received ``command_received_ns`` after it.  ``send_times`` False: a bag of log times only (an older recorder).
+    """
     w = BagWriter(path)
     w.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
     w.add_topic('/effort_controller/commands', 'std_msgs/msg/Float64MultiArray')
@@ -39,13 +46,14 @@ def write_bag(path, run, kill_after: int | None = None) -> None:
         js = JointState(name=['wedge_joint', 'cart_joint'], position=[run.x[k, 2], run.x[k, 0]],
                         velocity=[run.x[k, 3], run.x[k, 1]])
         js.header.stamp.sec, js.header.stamp.nanosec = divmod(t_ns, 1_000_000_000)
-        w.write('/joint_states', t_ns + 300_000, serialize_message(js))           # received 0.3 ms after its sample
-        w.write('/effort_controller/commands', t_ns + 800_000,                   # and the command computed from it
-                serialize_message(Float64MultiArray(data=[run.u[k]])))
+        w.write('/joint_states', t_ns + 300_000, serialize_message(js), t_ns + 100_000 if send_times else None)
+        w.write('/effort_controller/commands', t_ns + command_received_ns,       # and the command computed from it
+                serialize_message(Float64MultiArray(data=[run.u[k]])), t_ns + 600_000 if send_times else None)
         if k % 5 == 0:
             msg = Float64MultiArray(data=[float(v) for v in run.signals[k]])
             msg.layout.dim = dims
-            w.write('/dsmfnnc_controller/signals', t_ns + 800_000, serialize_message(msg))
+            w.write('/dsmfnnc_controller/signals', t_ns + command_received_ns, serialize_message(msg),
+                    t_ns + 600_000 if send_times else None)
         if kill_after is not None and k == kill_after:
             w.flush()
             return
@@ -65,6 +73,30 @@ def test_a_recorded_run_gives_the_metrics_of_the_run(tmp_path):
     assert m['stable'] and m['command_rate_hz'] == pytest.approx(500.0, rel=1e-6)
     assert (tmp_path / 'out' / 'nominal' / 'run.png').stat().st_size > 10_000
     assert '| nominal |' in (tmp_path / 'out' / 'report.md').read_text()
+
+
+def test_commands_are_related_to_states_by_their_send_times_when_deliveries_cross(tmp_path):
+    """Each command reaches the recorder after the next state (2.5 ms > one 2 ms period): the send times decide."""
+    from mcap.reader import make_reader
+    from rosbags.rosbag2 import Reader
+    run = offline_run()
+    write_bag(tmp_path / 'crossed', run, command_received_ns=2_500_000)
+    write_bag(tmp_path / 'log_only', run, command_received_ns=2_500_000, send_times=False)
+    assert report_main([str(tmp_path / 'crossed'), str(tmp_path / 'log_only'), '--out', str(tmp_path / 'out')]) == 0
+    m = json.loads((tmp_path / 'out' / 'crossed' / 'metrics.json').read_text())
+    for key in ('settling_time_s', 'tv_force', 'force_std_at_rest_n', 'max_abs_force_n', 'max_abs_cart_m'):
+        assert m[key] == pytest.approx(run.metrics[key], rel=1e-12, abs=1e-12), key
+    np.testing.assert_array_equal(RecordedRun(tmp_path / 'crossed').u, run.u)       # each state's own force
+    assert not np.array_equal(RecordedRun(tmp_path / 'log_only').u, run.u)           # by log times: the one before
+    # both times as MCAP keeps them, for an independent reader; metadata.yaml counts them as rosbags' reader does
+    with open(tmp_path / 'crossed' / 'crossed.mcap', 'rb') as fh:
+        cmds = [(msg.log_time, msg.publish_time) for _s, ch, msg in make_reader(fh).iter_messages()
+                if ch.topic == '/effort_controller/commands']
+    t_ns = T0_NS + np.round(run.t * 1e9).astype(np.int64)
+    assert cmds == [(int(t) + 2_500_000, int(t) + 600_000) for t in t_ns]
+    with Reader(tmp_path / 'crossed') as reader:
+        assert {c.topic: c.msgcount for c in reader.connections}['/effort_controller/commands'] == len(run.t)
+        assert reader.start_time == int(t_ns[0]) + 300_000
 
 
 def test_several_bags_are_compared_and_a_killed_recording_is_reported(tmp_path):

@@ -49,9 +49,9 @@ class BagWriter:
     A rosbag2 bag with MCAP storage at ``path`` (a directory that must not exist yet).
 
     ``add_topic(topic, msgtype, qos)`` once per topic (``msgtype`` as ``pkg/msg/Type``; its definition from the
-    Jazzy type store, or ``msgdef`` given), then ``write(topic, t_ns, cdr_bytes)``; ``close()`` writes the last chunk
-    and ``metadata.yaml``.  Raises ``BagError`` with a one-line reason on a path that cannot be created, an unknown
-    message type and a failed write (a full disk).
+    Jazzy type store, or ``msgdef`` given), then ``write(topic, t_ns, cdr_bytes, publish_ns)``; ``close()`` writes
+    the last chunk and ``metadata.yaml``. Raises ``BagError`` with a one-line reason on a path that cannot be
+    created, an unknown message type and a failed write (a full disk).
     """
 
     def __init__(self, path, chunk_period_s: float = DEFAULT_CHUNK_PERIOD_S):
@@ -72,6 +72,7 @@ class BagWriter:
         self.counts: dict[str, int] = {}
         self._last_flush = time.monotonic()
         self.closed = False
+        self._two_times_known = self._two_times()
 
     def knows_type(self, msgtype: str) -> bool:
         return msgtype in self._typestore.fielddefs
@@ -93,14 +94,53 @@ class BagWriter:
         self._connections[topic] = conn
         self.counts[topic] = 0
 
-    def write(self, topic: str, t_ns: int, data: bytes) -> None:
+    def write(self, topic: str, t_ns: int, data: bytes, publish_ns: int | None = None) -> None:
+        """
+        Write one message: ``t_ns`` its log (receive) time, ``publish_ns`` its publish (send) time, ns.
+
+        MCAP keeps both, as rosbag2 does (``publish_ns`` None: the log time); rosbags' writer takes one time, so a
+        message whose times differ is written here as its MCAP storage would write it, with both.
+        """
+        conn = self._connections[topic]
+        t_ns = int(t_ns)
+        publish_ns = t_ns if publish_ns is None else int(publish_ns)
         try:
-            self._writer.write(self._connections[topic], int(t_ns), data)
+            if publish_ns == t_ns or not self._two_times_known:
+                self._writer.write(conn, t_ns, data)
+            else:
+                self._write_two_times(conn, t_ns, publish_ns, data)
             self.counts[topic] += 1
             if time.monotonic() - self._last_flush >= self.chunk_period_s:
                 self.flush()
         except OSError as exc:
             raise BagError(f'writing {self.path}: {exc.strerror or exc}') from None
+
+    def _two_times(self) -> bool:
+        """Whether the MCAP storage is the one ``_write_two_times`` knows (rosbags 0.10/0.11, uncompressed)."""
+        storage = self._writer.storage
+        chunk = getattr(storage, 'chunk', None)
+        return (hasattr(chunk, 'msgs') and hasattr(chunk, 'bio') and hasattr(storage, 'channel_stats')
+                and hasattr(storage, 'close_chunk') and hasattr(self._writer, 'counts')
+                and getattr(self._writer.compression_mode, 'name', '') == 'NONE')
+
+    def _write_two_times(self, conn, log_ns: int, publish_ns: int, data: bytes) -> None:
+        """Write as rosbags' ``McapWriter.write`` + ``Writer.write`` do, with the publish time the record holds."""
+        writer, storage = self._writer, self._writer.storage
+        storage.message_start_time = min(log_ns, storage.message_start_time)
+        storage.message_end_time = max(log_ns, storage.message_end_time)
+        storage.channel_stats[conn.id] += 1
+        chunk = storage.chunk
+        chunk.message_start_time = min(log_ns, chunk.message_start_time)
+        chunk.message_end_time = max(log_ns, chunk.message_end_time)
+        chunk.msgs[conn.id].append((log_ns, chunk.bio.tell()))
+        body = (conn.id.to_bytes(2, 'little') + (0).to_bytes(4, 'little') + log_ns.to_bytes(8, 'little')
+                + publish_ns.to_bytes(8, 'little') + bytes(data))          # channel, sequence, log, publish, data
+        chunk.bio.write(b'\x05' + len(body).to_bytes(8, 'little') + body)   # op 0x05: Message
+        if chunk.bio.tell() > 2**20:
+            storage.close_chunk()
+        writer.counts[conn.id] += 1
+        writer.min_timestamp = min(log_ns, writer.min_timestamp)
+        writer.max_timestamp = max(log_ns, writer.max_timestamp)
 
     def flush(self) -> None:
         """Close the pending MCAP chunk and hand the file's buffer to the OS (what a SIGKILL cannot take back)."""
@@ -125,9 +165,10 @@ class BagWriter:
 class BagMessage:
     topic: str
     msgtype: str
-    log_time_ns: int
+    log_time_ns: int            # when the recorder received it (DDS receive time)
     data: bytes                 # CDR as recorded
     message: object = None      # decoded by mcap_ros2 from the bag's own schema (``read_messages(decode=True)``)
+    publish_time_ns: int = 0    # when its publisher sent it (DDS source time; a bag without it: the log time)
 
 
 def mcap_files(path) -> list[Path]:
@@ -201,4 +242,5 @@ def read_messages(path, topics=None, decode: bool = False, progress=None, on_tor
                             if dec is None:
                                 dec = decoders[rec.channel_id] = factory.decoder_for('cdr', schema)
                             msg = dec(rec.data)
-                        yield BagMessage(topic, schema.name if schema else '', rec.log_time, bytes(rec.data), msg)
+                        yield BagMessage(topic, schema.name if schema else '', rec.log_time, bytes(rec.data), msg,
+                                         rec.publish_time or rec.log_time)

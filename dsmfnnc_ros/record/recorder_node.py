@@ -24,7 +24,7 @@ import importlib
 import sys
 import time
 
-from dsmfnnc_ros.node_common import drained_group, run, StartupError, take_waiting
+from dsmfnnc_ros.node_common import drained_group, run, StartupError, take_waiting_timed
 from dsmfnnc_ros.params.controller import ALL_SPECS
 from dsmfnnc_ros.record.bag import BagError, BagWriter, DEFAULT_CHUNK_PERIOD_S, qos_from_rmw
 from rcl_interfaces.msg import Parameter, ParameterEvent
@@ -152,24 +152,33 @@ class RecorderNode(Node):
             self.get_logger().info(f"{topic}: subscription changed to the publishers' QoS")
 
     def _drain(self) -> None:
-        """Take every waiting message of every subscription, logged at its DDS receive time."""
+        """
+        Take every waiting message of every subscription: logged at its DDS receive time, published at its send time.
+
+        As rosbag2 records them (MCAP ``log_time`` and ``publish_time``): the send times order what one machine's
+        publishers sent as they sent it, where the receive times of two topics may cross.
+        """
         if self.exit_code:                 # failed (the bag cannot be written); --duration ends with a last drain
             return
         try:
             for topic, sub in list(self._subs.items()):
                 if topic not in self.bag.counts:   # subscribed before its publisher: adapt at its first message
-                    first = next(take_waiting(sub, raw=True), None)
+                    first = next(take_waiting_timed(sub, raw=True), None)
                     if first is None:
                         continue
                     self._adapt(topic)             # may replace the subscription
                     if topic not in self.bag.counts:
                         self.bag.add_topic(topic, self._types[topic])
-                    self.bag.write(topic, first[1] or time.time_ns(), first[0])
+                    self._write(topic, *first)
                     sub = self._subs[topic]
-                for raw, received_ns in take_waiting(sub, raw=True):
-                    self.bag.write(topic, received_ns or time.time_ns(), raw)    # 0: an rmw without the time
+                for raw, received_ns, source_ns in take_waiting_timed(sub, raw=True):
+                    self._write(topic, raw, received_ns, source_ns)
         except BagError as exc:
             self._fail(str(exc))
+
+    def _write(self, topic: str, raw: bytes, received_ns: int, source_ns: int) -> None:
+        log_ns = received_ns or time.time_ns()                  # 0: an rmw without the time
+        self.bag.write(topic, log_ns, raw, publish_ns=source_ns or log_ns)
 
     def _flush(self) -> None:
         if not self.done:

@@ -6,13 +6,14 @@ recorded states and forces) and ``DIR/<bag>/run.png`` (states, force, s1, K̂ an
 row per bag and, given several, ``DIR/comparison.png``.  Works on bags from the rig, from ``sim_plant`` in real
 time and in lockstep, and on bags whose recorder was killed.  ROS-free: the bag is read with ``mcap``.
 
-What is taken from a bag: the joint states (``header.stamp`` is their time; positions and velocities by joint
-name), the commands and the controller's ``~/signals`` (named by their layout labels); the joint names, the
-command topic and the model plant come from the controller's parameter set recorded at start
-(``/dsmfnnc_record/parameters``), else the shipped defaults.  Commands and states are related by the order they
-reached the recorder (its log times): a command was computed from the newest state received before it, and is
-the force of the states received after it until the next one.  t = 0 is the stamp of the state the first command
-was computed from.  On a lockstep bag this is exactly ``dsmfnnc-experiment``'s trajectory; a real-time bag is
+What is taken from a bag: the joint states (``header.stamp`` is their time; positions and velocities by joint name),
+the commands and the controller's ``~/signals`` (named by their layout labels); the joint names, the command topic
+and the model plant come from the controller's parameter set recorded at start (``/dsmfnnc_record/parameters``),
+else the shipped defaults. Commands and states are related by the order they were sent (their publish times, the DDS
+source times the recorder keeps; a bag without them: its log times): a command was computed from the newest state
+sent before it, and is the force of the states sent after it until the next one. Send times are the publishers'
+clocks: on one machine one clock, across machines synchronised ones. t = 0 is the stamp of the state the first
+command was computed from. On a lockstep bag this is exactly ``dsmfnnc-experiment``'s trajectory; a real-time bag is
 related as the recorder saw it.
 """
 from __future__ import annotations
@@ -100,14 +101,14 @@ class RecordedRun:
                     i = index[names[jm.role]]
                     row[jm.position_index], row[jm.velocity_index] = msg.position[i], msg.velocity[i]
                 stamp.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
-                rx.append(m.log_time_ns)
+                rx.append(m.publish_time_ns)
                 x.extend(row)
             elif m.topic == params['command_topic']:
                 if len(msg.data) == 1:
-                    cmd_rx.append(m.log_time_ns)
+                    cmd_rx.append(m.publish_time_ns)
                     cmd_u.append(msg.data[0])
             else:
-                sig_rx.append(m.log_time_ns)
+                sig_rx.append(m.publish_time_ns)
                 for name in SIGNAL_NAMES:
                     sig[name].append(_signal(msg, name))
         if not stamp:
@@ -115,14 +116,16 @@ class RecordedRun:
         if not cmd_u:
             raise ReportError(f'{self.bag}: no commands on {params["command_topic"]}')
         x = np.frombuffer(x, dtype=float).reshape(-1, 4)
-        order = np.argsort(np.frombuffer(rx, dtype=np.int64), kind='stable')     # in the order they arrived
+        # rx: send times (MCAP publish_time: the DDS source time, one machine's clock; a bag without them: the
+        # recorder's receive times, which two topics' deliveries may cross)
+        order = np.argsort(np.frombuffer(rx, dtype=np.int64), kind='stable')     # in the order they were sent
         stamp_ns = np.frombuffer(stamp, dtype=np.int64)[order]
         rx_ns = np.frombuffer(rx, dtype=np.int64)[order]
         x = x[order]
         corder = np.argsort(np.frombuffer(cmd_rx, dtype=np.int64), kind='stable')
         cmd_rx_ns = np.frombuffer(cmd_rx, dtype=np.int64)[corder]
         u_cmd = np.frombuffer(cmd_u, dtype=float)[corder]
-        # the state each command was computed from: the newest one received before it
+        # the state each command was computed from: the newest one sent before it
         src = np.searchsorted(rx_ns, cmd_rx_ns, side='right') - 1
         if (src < 0).all():
             raise ReportError(f'{self.bag}: no joint state arrived before a command')
@@ -131,13 +134,13 @@ class RecordedRun:
         keep = np.arange(stamp_ns.size) >= first
         self.t = (stamp_ns[keep] - t0) * 1e-9                   # integer ns first: epoch stamps keep their ns
         self.x = x[keep]
-        # the force of a state: the first command received after it (the one computed from it, held until the next)
+        # the force of a state: the first command sent after it (the one computed from it, held until the next)
         k = np.searchsorted(cmd_rx_ns, rx_ns[keep], side='left')
         self.u = u_cmd[np.clip(k, 0, u_cmd.size - 1)]
         ok = src >= first
         self.t_cmd = (stamp_ns[src[ok]] - t0) * 1e-9           # each command at the stamp of its state
         self.u_cmd = u_cmd[ok]
-        # each signal sample at the stamp of the newest state received before it
+        # each signal sample at the stamp of the newest state sent before it
         j = np.searchsorted(rx_ns, np.frombuffer(sig_rx, dtype=np.int64), side='right') - 1
         self.signal_t = (stamp_ns[np.clip(j, 0, None)] - t0) * 1e-9
         self.signals = {name: np.frombuffer(v, dtype=float) for name, v in sig.items()}
