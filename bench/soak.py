@@ -3,11 +3,12 @@ Soak: sim_plant + controller (+ dsmfnnc-record) at the shipped rate for N minute
 
     python bench/soak.py --minutes 30 [--no-record]
 
-Prints per process the RSS at the start (after a 60 s warm-up, or 10 % of a shorter run) and at the end and its
-growth; the controller's missed periods (its diagnostics, ``missed_periods`` per window) against the periods of the
-run; the p99 period error (worst and median window); the recorder's bag size per minute; whether the loop stayed
-settled (the sim's true state inside the settling bands in every window after the first 10 s; ``~/diagnostics``
-of ``seesaw_sim``).  Localhost-only discovery on a private ROS_DOMAIN_ID.
+Beside the nodes runs ``bench/bare_fifo_loop.py``, a bare Python loop (no ROS) at the controller's rate and
+SCHED_FIFO priority: the machine's floor. Prints per process the RSS at the start (after a 60 s warm-up, or 10 % of
+a shorter run) and at the end and its growth; the controller's missed periods (its diagnostics, ``missed_periods``
+per window) against the periods of the run; the p99 period error (worst and median window); the recorder's bag size
+per minute; whether the loop stayed settled (the sim's true state inside the settling bands in every window after
+the first 10 s; ``~/diagnostics`` of ``seesaw_sim``). Localhost-only discovery on a private ROS_DOMAIN_ID.
 """
 from __future__ import annotations
 
@@ -21,12 +22,14 @@ from dsmfnnc_ros.dds import apply_transport_defaults  # noqa: E402
 apply_transport_defaults()
 
 import argparse  # noqa: E402, I100
+import json  # noqa: E402
 import math  # noqa: E402
 from pathlib import Path  # noqa: E402
 import statistics  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
+import threading  # noqa: E402
 import time  # noqa: E402
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
@@ -47,6 +50,18 @@ def steal_s() -> float:
         return int(fields[8]) / os.sysconf('SC_CLK_TCK')
     except (OSError, IndexError, ValueError):
         return math.nan
+
+
+def shipped_priority() -> int:
+    """Return the controller's ``realtime_priority`` in config/controller.yaml (the bare loop takes the same)."""
+    import yaml
+    cfg = yaml.safe_load((REPO / 'config' / 'controller.yaml').read_text())
+    return int(next(iter(cfg.values()))['ros__parameters'].get('realtime_priority', 0))
+
+
+def windows_end(ctl) -> float:
+    """Return the time of the controller's last diagnostics window (monotonic, s)."""
+    return ctl[-1][0] if ctl else math.inf
 
 
 def main() -> int:
@@ -92,7 +107,15 @@ def main() -> int:
                                        preexec_fn=(lambda n=nice: os.nice(n)) if nice else None)
         if name == 'recorder':
             time.sleep(2.0)                       # subscribed before the run starts
+    bare_priority = next((int(p.split(':=')[1]) for p in a.controller_param if p.startswith('realtime_priority:=')),
+                         shipped_priority())
+    bare = subprocess.Popen([sys.executable, str(REPO / 'bench' / 'bare_fifo_loop.py'), '--rate-hz', str(RATE_HZ),
+                             '--priority', str(bare_priority), '--seconds', str(seconds + 5.0)],
+                            stdout=subprocess.PIPE, text=True)
+    bare_lines: list[dict] = []
+    threading.Thread(target=lambda: bare_lines.extend(json.loads(ln) for ln in bare.stdout), daemon=True).start()
     ps = {k: psutil.Process(p.pid) for k, p in procs.items()}
+    ps['bare loop'] = psutil.Process(bare.pid)
     warmup = min(60.0, 0.1 * seconds)
     t0 = time.monotonic()
     rss0 = None
@@ -112,13 +135,15 @@ def main() -> int:
         steal = steal_s() - steal0
     finally:
         codes = stop_processes(list(procs.values())[::-1])
+        bare.kill()
+        bare.wait()
     node.destroy_node()
     rclpy.shutdown()
     span_min = (seconds - warmup) / 60.0
     print(f'soak: {a.minutes:g} min, sim_plant + controller{"" if a.no_record else " + dsmfnnc-record"}'
           f'{f" (controller nice {a.controller_nice})" if a.controller_nice else ""}'
           f'{f" (controller {a.controller_param})" if a.controller_param else ""}; exits {codes}')
-    for k in procs:
+    for k in ps:
         print(f'  RSS {k}: {rss0[k] / 2**20:.1f} MiB after {warmup:.0f} s -> {rss1[k] / 2**20:.1f} MiB at the end '
               f'({(rss1[k] - rss0[k]) / 2**20:+.2f} MiB); CPU {100 * cpu[k]:.0f} % of a core')
     print(f'  hypervisor steal during the run (after the warm-up): {steal:.2f} s over {os.cpu_count()} CPUs '
@@ -138,6 +163,27 @@ def main() -> int:
           f'worst window {max(p99):.3f} ms, lowest rate {min(float(v["rate_hz_achieved"]) for v in windows):.0f} Hz, '
           f'stale events {stale}; most missed in one window {per_window[:5]}, windows with none '
           f'{sum(1 for n in per_window if n == 0)}')
+    long_ctl = sum(float(v.get('long_periods', 'nan')) for v in windows)
+    deadline = sum(float(v.get('deadline_steps', 'nan')) for v in windows)
+    print(f'  controller: periods of 1.5 periods or more {long_ctl:.0f} '
+          f'({100 * long_ctl / max(covered + missed, 1):.3f} %), steps no state triggered (deadline) {deadline:.0f}')
+    floor = [w for w in bare_lines if 't' in w and w['t'] - t0 > warmup / 2 and w['t'] <= windows_end(ctl)]
+    if floor:
+        bare_missed = sum(w['missed_periods'] for w in floor)
+        bare_ticks = sum(w['ticks'] for w in floor)
+        ratio = missed / max(covered + missed, 1) / max(bare_missed / max(bare_ticks + bare_missed, 1), 1e-12)
+        print(f'  bare loop ({bare_lines[0].get("scheduling")}, no ROS, same rate): {len(floor)} windows, missed '
+              f'periods {bare_missed} of {bare_ticks + bare_missed} '
+              f'({100 * bare_missed / max(bare_ticks + bare_missed, 1):.3f} %), p99 period error median '
+              f'{statistics.median(w["period_error_p99_ms"] for w in floor):.3f} ms, worst window '
+              f'{max(w["period_error_p99_ms"] for w in floor):.3f} ms, longest period '
+              f'{max(w["period_max_ms"] for w in floor):.1f} ms, periods of 1.5 periods or more '
+              f'{sum(w["long_periods"] for w in floor)}')
+        print(f'  controller missed periods / those of the bare loop: {ratio:.2f}x (target <= 1.5x)'
+              if bare_missed else '  the bare loop missed no period: the ratio is not defined')
+    rss_growth = {k: (rss1[k] - rss0[k]) / 2**20 for k in ps}
+    print(f'  RSS growth < 5 MiB in every process: {all(g < 5.0 for g in rss_growth.values())} '
+          f'(largest {max(rss_growth.values()):+.2f} MiB)')
     sim_max = [(t, float(v.get('period_max_ms', 'nan'))) for t, v in sim if t - t0 > warmup / 2]
     if sim_max:
         worst = sorted((m for _, m in sim_max if math.isfinite(m)), reverse=True)[:5]
@@ -145,8 +191,10 @@ def main() -> int:
               f'{sim[-1][1].get("overruns")}')
     for (t, v) in [(t, v) for t, v in ctl if t - t0 > warmup / 2 and v.get('stale_events_in_window', '0') != '0']:
         near = [round(m, 1) for ts, m in sim_max if abs(ts - t) < 1.5]
+        floor_near = [round(w['period_max_ms'], 1) for w in floor if abs(w['t'] - t) < 1.5]
         print(f'  stale event at {t - t0:.1f} s: controller period max {v.get("period_max_ms")} ms, state age '
-              f'{v.get("state_age_ms")} ms, sim tick gaps nearby {near} ms')
+              f'{v.get("state_age_ms")} ms, sim tick gaps nearby {near} ms, bare loop longest periods nearby '
+              f'{floor_near} ms')
     unsettled = 0
     for t, v in sim:
         if t - t0 < 10.0 or 'state' not in v:

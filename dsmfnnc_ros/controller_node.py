@@ -306,7 +306,7 @@ class ControllerNode(LifecycleNode):
         self._loop_thread = StateTriggeredLoop(
             self, self._js_sub, lambda: int(1e9 / self._values['rate_hz']), self._take_joint_states, self._tick,
             self._lock, priority=self._values['realtime_priority'], on_scheduling=self._on_loop_scheduling,
-            on_error=self._on_loop_thread_error).start()
+            on_error=self._on_loop_thread_error, on_stepped=self._stats.stepped).start()
 
     def _stop_loop_runner(self) -> None:
         """Stop the loop's timer or thread (a step in progress completes first)."""
@@ -585,7 +585,8 @@ class ControllerNode(LifecycleNode):
               ('rate_hz_achieved', f'{w["rate_hz"]:.1f}'),
               ('period_error_p99_ms', f'{w["period_error_p99_ms"]:.3f}'),
               ('period_max_ms', f'{w["period_max_ms"]:.3f}'),
-              ('missed_periods', f'{w["missed_periods"]:.0f}'),
+              ('missed_periods', f'{w["missed_periods"]:.0f}'), ('long_periods', f'{w["long_periods"]:.0f}'),
+              ('deadline_steps', f'{w["deadline_steps"]:.0f}'),
               ('compute_mean_us', f'{w["compute_mean_us"]:.1f}'), ('compute_max_us', f'{w["compute_max_us"]:.1f}'),
               ('clock', 'ros' if self._clock_is_ros else 'steady'), ('loop_scheduling', self._scheduling),
               ('joint_state_publishers', str(state_publishers)), ('command_subscribers', str(command_subscribers))]

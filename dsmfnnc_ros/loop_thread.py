@@ -16,7 +16,8 @@ executor's wait set, ``node_common.drained_group``) and a guard condition (to st
 The ticks keep the period: ``T_k+1 = T_k + period``, moved by at most 1/16 period toward the arrival that
 triggered step k (a quarter of the phase error), so that a source at the loop's rate or an integer multiple of it
 ends up arriving in the middle of the window, where its jitter cannot push a state into the previous window.  A
-tick more than a period late skips the ones it missed (counted by the caller's ``LoopStats``).  ``step(now_ns)`` and
+tick more than a period late skips the ones it missed; after each step ``on_stepped(skipped, arrived)`` tells the
+caller how many ticks it skipped and whether a state triggered the step (False: the deadline did).  ``step(now_ns)`` and
 ``take(now_ns)`` run under ``lock``, which the node's executor callbacks (parameters, services, diagnostics) take
 too.  The thread may run under SCHED_FIFO (``priority``): it blocks in the wait set's ``wait``, which releases the
 GIL, and never spins.
@@ -27,7 +28,7 @@ import threading
 import time
 from typing import Callable
 
-from .node_common import name_this_thread, set_loop_path_priority
+from .node_common import name_this_thread, set_loop_path_priority, shorten_gil_switch_interval
 
 #: a tick's window: it opens this part of a period before the tick's time (a state arriving then is its state) ...
 TRIGGER_EARLY_FRACTION = 0.25
@@ -98,7 +99,8 @@ class StateTriggeredLoop:
     def __init__(self, node, subscription, period_ns: Callable[[], int], take: Callable[[int], None],
                  step: Callable[[int], None], lock, priority: int = 0,
                  on_scheduling: Callable[[str, bool], None] = lambda text, refused: None,
-                 on_error: Callable[[BaseException], None] = lambda exc: None, name: str = 'control-loop'):
+                 on_error: Callable[[BaseException], None] = lambda exc: None, name: str = 'control-loop',
+                 on_stepped: Callable[[int, bool], None] = lambda skipped, arrived: None):
         self._node = node
         self._sub = subscription
         self._period_ns = period_ns
@@ -108,11 +110,13 @@ class StateTriggeredLoop:
         self._priority = priority
         self._on_scheduling = on_scheduling
         self._on_error = on_error
+        self._on_stepped = on_stepped
         self._stop = threading.Event()
         self._waiter = SubscriptionWaiter(node, subscription)
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
 
     def start(self) -> 'StateTriggeredLoop':
+        shorten_gil_switch_interval()        # the executor thread's Python must not hold a woken loop for 5 ms
         self._thread.start()
         return self
 
@@ -163,13 +167,16 @@ class StateTriggeredLoop:
                     if arrived:
                         self._take(now)
                     self._step(now)
-                slide = 0
-                if arrived:              # the grid slides toward the arrivals (bounded): they come mid-window
-                    tick = due + int(period * TRIGGER_EARLY_FRACTION)     # the tick this step stands for
-                    slide = min(max(int(PHASE_GAIN * (now - tick)), -period // 16), period // 16)
-                due += period + slide
-                if due <= now - period:              # more than a period late: skip the ticks that were missed
-                    due += ((now - due) // period) * period
+                    slide = 0
+                    if arrived:          # the grid slides toward the arrivals (bounded): they come mid-window
+                        tick = due + int(period * TRIGGER_EARLY_FRACTION)     # the tick this step stands for
+                        slide = min(max(int(PHASE_GAIN * (now - tick)), -period // 16), period // 16)
+                    due += period + slide
+                    skipped = 0
+                    if due <= now - period:          # more than a period late: skip the ticks that were missed
+                        skipped = (now - due) // period
+                        due += skipped * period
+                    self._on_stepped(skipped, arrived)
         except BaseException as exc:  # noqa: BLE001 - reported to the node, which leaves safely
             if not stop.is_set():
                 self._on_error(exc)

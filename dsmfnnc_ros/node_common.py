@@ -246,7 +246,12 @@ class LoopStats:
     Per-window timing of a fixed-rate loop: achieved rate, period error p99, missed periods, compute time.
 
     ``tick(t_ns)`` at the start of every cycle (steady clock), ``computed(ns)`` after the work;
-    ``window()`` returns the figures since the previous call and starts a new window.
+    ``window()`` returns the figures since the previous call and starts a new window.  ``missed_periods``: the
+    ticks a loop that keeps a tick grid reports it skipped (``stepped(skipped, triggered)``, as
+    ``StateTriggeredLoop`` does: more than a period late); for a loop that does not report them (a timer), from the
+    periods: one k periods long (rounded, k >= 2) counts k - 1.  ``long_periods``: periods of 1.5 periods or more
+    (that rule for every loop; a state-triggered step may come anywhere in its window, -1/4 to +1/2 period);
+    ``deadline_steps``: steps of a state-triggered loop that no state triggered (none by the window's end).
     """
 
     def __init__(self, nominal_period_s: float):
@@ -255,6 +260,7 @@ class LoopStats:
         self._compute: list[int] = []
         self._last_tick: int | None = None
         self._window_start = time.monotonic_ns()
+        self._reported = self._skipped = self._deadline_steps = 0
 
     def set_period(self, nominal_period_s: float) -> None:
         self.nominal_ns = nominal_period_s * 1e9
@@ -265,6 +271,12 @@ class LoopStats:
 
     def computed(self, ns: int) -> None:
         self._compute.append(ns)
+
+    def stepped(self, skipped: int, triggered: bool) -> None:
+        """Count what a loop with a tick grid reports after a step: ticks it skipped, whether a state triggered it."""
+        self._reported += 1
+        self._skipped += int(skipped)
+        self._deadline_steps += 0 if triggered else 1
 
     def window(self, now_ns: int | None = None) -> dict[str, float]:
         now_ns = time.monotonic_ns() if now_ns is None else now_ns
@@ -283,11 +295,16 @@ class LoopStats:
         errs = sorted(abs(p - self.nominal_ns) for p in periods)
         p99 = errs[min(len(errs) - 1, int(math.ceil(0.99 * len(errs))) - 1)] if errs else float('nan')
         # a cycle k periods after the previous one (k >= 2, rounded) stands for k - 1 cycles that never ran
-        missed = sum(max(0, int(p / self.nominal_ns + 0.5) - 1) for p in periods) if self.nominal_ns > 0 else 0
+        long_periods = sum(max(0, int(p / self.nominal_ns + 0.5) - 1) for p in periods) if self.nominal_ns > 0 else 0
+        missed = self._skipped if self._reported else long_periods
+        deadline_steps = self._deadline_steps
+        self._reported = self._skipped = self._deadline_steps = 0
         return {
             'window_s': span,
             'cycles': float(len(ticks)),
             'missed_periods': float(missed),
+            'long_periods': float(long_periods),
+            'deadline_steps': float(deadline_steps),
             'rate_hz': len(ticks) / span if span > 0 else 0.0,
             'period_error_p99_ms': p99 * 1e-6,
             'period_max_ms': (max(periods) * 1e-6) if periods else float('nan'),
@@ -363,6 +380,18 @@ def set_loop_path_priority(priority: int) -> str:
     if not refused:
         refused = set_thread_priority_by_name(DDS_RECEIVE_THREAD_PREFIX, priority)[1]
     return refused
+
+
+#: how long a thread holding the GIL keeps it once a loop thread waits for it, s (CPython's default: 5 ms, 2.5
+#: periods at 500 Hz: the executor thread's Python could hold a woken loop thread that long)
+LOOP_GIL_SWITCH_INTERVAL_S = 0.0005
+
+
+def shorten_gil_switch_interval() -> None:
+    """Make the process hand the GIL to a waiting thread after ``LOOP_GIL_SWITCH_INTERVAL_S`` (a loop's process)."""
+    import sys
+    if sys.getswitchinterval() > LOOP_GIL_SWITCH_INTERVAL_S:
+        sys.setswitchinterval(LOOP_GIL_SWITCH_INTERVAL_S)
 
 
 def name_this_thread(name: str) -> None:

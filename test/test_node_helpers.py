@@ -35,6 +35,24 @@ def test_loop_stats_rate_jitter_compute():
     assert empty['rate_hz'] == 0.0 and math.isnan(empty['period_error_p99_ms'])
 
 
+def test_missed_periods_are_skipped_ticks_where_the_loop_reports_them_else_long_periods():
+    t0 = 10_000_000_000
+    # steps anywhere in their windows (-1/4 .. +1/2 period): 1.5-period gaps, yet no tick skipped
+    steps = [t0 + k * 2_000_000 + (1_000_000 if k % 10 == 5 else -500_000 if k % 10 == 6 else 0) for k in range(100)]
+    steps.append(t0 + 103 * 2_000_000)           # then 3 ticks skipped (more than a period late)
+    timer, grid = LoopStats(0.002), LoopStats(0.002)
+    timer.window(t0)
+    grid.window(t0)
+    for k, t in enumerate(steps):
+        timer.tick(t)
+        grid.tick(t)
+        grid.stepped(3 if k == 100 else 0, triggered=k % 10 != 5)
+    wt, wg = timer.window(t0 + 210_000_000), grid.window(t0 + 210_000_000)
+    assert wt['long_periods'] == wg['long_periods'] == wt['missed_periods'] == 10 + 3
+    assert wg['missed_periods'] == 3 and wg['deadline_steps'] == 10 and wt['deadline_steps'] == 0
+    assert grid.window(t0 + 220_000_000)['missed_periods'] == 0          # counted once, in their window
+
+
 def test_descriptors_carry_unit_range_and_dynamic_typing():
     d = make_descriptor(CONTROLLER_SPECS['rate_hz'])
     assert d.dynamic_typing and 'Hz' in d.description and '[1, 2000]' in d.description

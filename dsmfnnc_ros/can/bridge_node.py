@@ -46,7 +46,8 @@ from .link import CanLink
 from ..dds import describe as describe_dds
 from ..loop_thread import SubscriptionWaiter
 from ..node_common import (declare_from_schema, drained_group, latched_qos, LogThrottle, name_this_thread, run,
-                           set_loop_path_priority, set_realtime_priority, StartupError, take_waiting, validate_changes)
+                           set_loop_path_priority, set_realtime_priority, shorten_gil_switch_interval, StartupError,
+                           take_waiting, validate_changes)
 from ..params import ParamError
 from ..params.can_bridge import BRIDGE_PARAMS, BRIDGE_SPECS
 from ..params.can_common import check_consistency, parse_mapping
@@ -115,6 +116,7 @@ class CanBridgeNode(Node):
         self._stop = threading.Event()
         self._send_period_max = 0.0
         self._sender = threading.Thread(target=self._send_loop, name='can-command', daemon=True)
+        shorten_gil_switch_interval()           # a woken receive or command thread gets the GIL within 0.5 ms
         self._sender.start()
         self._diag_timer = self.create_timer(values['diagnostics_period_s'], self._publish_diagnostics,
                                              clock=Clock(clock_type=ClockType.STEADY_TIME))
