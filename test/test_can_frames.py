@@ -138,3 +138,19 @@ def test_virtual_bus_carries_frames_exactly(fm):
     finally:
         a.shutdown()
         b.shutdown()
+
+
+@pytest.mark.parametrize('names', [['cart_joint', 'wedge_joint'], ['a'], ['x', 'yy', 'zzz', 'wedge_jöint'], []])
+def test_the_hand_serialised_joint_state_reads_back_as_the_message(names):
+    from dsmfnnc_ros.can.joint_state_cdr import JointStateCdr
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+    cdr = JointStateCdr(names, frame_id='base' if len(names) == 1 else '')
+    assert cdr.matches_rclpy()
+    pos, vel = [math.pi * (k + 1) for k in range(len(names))], [-1e-300 * k for k in range(len(names))]
+    got = deserialize_message(cdr.pack(1_766_000_123, 456_789, pos, vel), JointState)
+    assert list(got.name) == names and list(got.position) == pos and list(got.velocity) == vel
+    assert (got.header.stamp.sec, got.header.stamp.nanosec) == (1_766_000_123, 456_789) and not list(got.effort)
+    first = cdr.pack(1, 2, pos, vel)
+    cdr.pack(3, 4, [0.0] * len(names), [0.0] * len(names))
+    assert deserialize_message(first, JointState).header.stamp.sec == 1          # each packed message is its own

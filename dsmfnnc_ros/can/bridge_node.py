@@ -42,6 +42,7 @@ from std_srvs.srv import Trigger
 from .bridge_core import CommandGate, EncoderPipeline
 from .frames import (DRIVE_ENABLED, DRIVE_FAULT, DRIVE_STATE_NAMES, DriveStatus, EncoderSample, FAULT_NAMES, FrameMap,
                      FrameMapError, REJECT_REASONS, Rejected)
+from .joint_state_cdr import JointStateCdr
 from .link import CanLink
 from ..dds import describe as describe_dds
 from ..loop_thread import SubscriptionWaiter
@@ -92,6 +93,11 @@ class CanBridgeNode(Node):
 
         self._js_msg = JointState()
         self._js_msg.name = [self._cart, self._wedge]
+        self._js_cdr = JointStateCdr(self._js_msg.name)     # the 1 kHz message serialised by hand (joint_state_cdr)
+        if not self._js_cdr.matches_rclpy():
+            self.get_logger().warning("the hand-serialised JointState does not read back as rclpy's: "
+                                      'publishing messages (slower)')
+            self._js_cdr = None
         self._js_pub = self.create_publisher(JointState, values['joint_states_topic'], 10)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         # whether the drive applies the force (fresh DriveStatus, state enabled): the controller holds its
@@ -241,13 +247,16 @@ class CanBridgeNode(Node):
             self._divider_count += 1
             if self._divider_count >= self._values['publish_divider']:
                 self._divider_count = 0
-                m = self._js_msg
                 sec = int(stamp)
-                m.header.stamp.sec = sec
-                m.header.stamp.nanosec = min(999_999_999, int((stamp - sec) * 1e9))
-                m.position = [x, th]
-                m.velocity = [xd, thd]
-                self._js_pub.publish(m)
+                nanosec = min(999_999_999, int((stamp - sec) * 1e9))
+                if self._js_cdr is not None:
+                    self._js_pub.publish(self._js_cdr.pack(sec, nanosec, (x, th), (xd, thd)))
+                else:
+                    m = self._js_msg
+                    m.header.stamp.sec, m.header.stamp.nanosec = sec, nanosec
+                    m.position = [x, th]
+                    m.velocity = [xd, thd]
+                    self._js_pub.publish(m)
                 self.counters['joint_states_published'] += 1
         elif isinstance(d, DriveStatus):
             self.counters['status_frames'] += 1
