@@ -12,6 +12,7 @@ import time
 
 import can
 from conftest import diag_values, latest_diag, wait_until
+import numpy as np
 import pytest
 
 pytestmark = pytest.mark.timeout(60)
@@ -135,12 +136,17 @@ def test_force_command_to_drive_frames_counter_and_stale(bridge, probe):
     assert len(live) > 100 and all(c[1] == -3250 for c in live)
     counters = [c[3] for c in cmds]
     assert all((b - a) % 256 == 1 for a, b in zip(counters, counters[1:]))        # +1 per frame, wraps
-    span = cmds[-1][0] - cmds[0][0]
-    assert 400 <= (len(cmds) - 1) / span <= 560                                   # 500 Hz command rate
+    # commands at ~190 Hz: a frame per command, a keep-alive when none came for 1.5 periods of command_rate_hz
+    # (500 Hz), so 2..3 ms between frames (the median: a stall of the VM is no design property)
+    live_gaps = np.diff([c[0] for c in live])
+    assert 1.0e-3 <= float(np.median(live_gaps)) <= 3.0e-3 + 1.0e-3, np.median(live_gaps)   # commands: 5+ ms
+    assert live_gaps.max() < 0.02                                                  # never near the drive's 50 ms
     first_zero = next(c for c in cmds if c[0] > t_stop and c[2] == 0)
     assert first_zero[1] == 0
     assert first_zero[0] - t_stop <= 0.05 + 0.02                                 # timeout + slack
-    assert all(c[2] == 0 and c[1] == 0 for c in cmds if c[0] > first_zero[0])
+    stale = [c for c in cmds if c[0] > first_zero[0]]
+    assert all(c[2] == 0 and c[1] == 0 for c in stale)
+    assert 1.8e-3 <= float(np.median(np.diff([c[0] for c in stale]))) <= 2.3e-3  # keep-alive at 500 Hz
 
 
 def test_bad_commands_and_bad_frames_counted_and_drive_fault_rearmed(bridge, probe):
