@@ -72,6 +72,8 @@ def main() -> int:
     ap.add_argument('--sim-rate', type=float, default=None, help='sim_plant publish_rate_hz (default: its config)')
     ap.add_argument('--controller-nice', type=int, default=0,
                     help='niceness of the controller process (negative: ahead of the others; needs the right to)')
+    ap.add_argument('--sim-param', action='append', default=[], metavar='NAME:=VALUE',
+                    help='a sim_plant parameter over config/sim_plant.yaml (e.g. realtime_priority:=40)')
     ap.add_argument('-p', '--controller-param', action='append', default=[], metavar='NAME:=VALUE',
                     help='a controller parameter over config/controller.yaml (e.g. realtime_priority:=50)')
     a = ap.parse_args()
@@ -92,6 +94,7 @@ def main() -> int:
     tmp = tempfile.TemporaryDirectory()
     bag = Path(a.out) if a.out else Path(tmp.name) / 'soak'
     sim_rate = ['-p', f'publish_rate_hz:={a.sim_rate}'] if a.sim_rate else []
+    sim_rate += [arg for p in a.sim_param for arg in ('-p', p)]
     cmds = {'sim_plant': ['sim_plant_node.node', '--ros-args', '--params-file',
                           str(REPO / 'config' / 'sim_plant.yaml'), *sim_rate],
             'controller': ['dsmfnnc_ros.controller_node', '--ros-args', '--params-file',
@@ -142,7 +145,8 @@ def main() -> int:
     span_min = (seconds - warmup) / 60.0
     print(f'soak: {a.minutes:g} min, sim_plant + controller{"" if a.no_record else " + dsmfnnc-record"}'
           f'{f" (controller nice {a.controller_nice})" if a.controller_nice else ""}'
-          f'{f" (controller {a.controller_param})" if a.controller_param else ""}; exits {codes}')
+          f'{f" (controller {a.controller_param})" if a.controller_param else ""}'
+          f'{f" (sim_plant {a.sim_param})" if a.sim_param else ""}; exits {codes}')
     for k in ps:
         print(f'  RSS {k}: {rss0[k] / 2**20:.1f} MiB after {warmup:.0f} s -> {rss1[k] / 2**20:.1f} MiB at the end '
               f'({(rss1[k] - rss0[k]) / 2**20:+.2f} MiB); CPU {100 * cpu[k]:.0f} % of a core')

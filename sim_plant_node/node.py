@@ -36,8 +36,8 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from dsmfnnc_ros.models import make_plant
 from dsmfnnc_ros.models.disturbance import parse_disturbance
 from dsmfnnc_ros.models.sensor import RigSensor, SensorModel
-from dsmfnnc_ros.node_common import (arrival_on, declare_from_schema, drained_group, LoopStats, run, StartupError,
-                                     take_waiting, validate_changes)
+from dsmfnnc_ros.node_common import (arrival_on, declare_from_schema, drained_group, LoopStats, run,
+                                     set_realtime_priority, StartupError, take_waiting, validate_changes)
 from dsmfnnc_ros.params.sim_plant import plant_overrides, PLANT_PARAM_PREFIX, plant_param_specs, SIM_PARAMS, SIM_SPECS
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
@@ -114,8 +114,21 @@ class SimPlantNode(Node):
         else:
             self._make_timer()
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
+        self._scheduling = 'normal'
+        priority = values['realtime_priority']
+        if priority and not self._lockstep:     # the executor's thread (this one: run() spins here) ticks the plant
+            refused = set_realtime_priority(priority)
+            if refused:
+                self.get_logger().warning(f'realtime_priority: {refused}; the plant ticks with normal scheduling')
+            else:
+                self._scheduling = f'SCHED_FIFO {priority}'
         self.get_logger().info(f'{values["plant"]} at {values["publish_rate_hz"]:g} Hz x {values["physics_substeps"]} '
                                f'substeps, x0 {self._x.tolist()}, disturbance {values["disturbance"]}')
+
+    def destroy_node(self) -> None:
+        if getattr(self, '_scheduling', 'normal') != 'normal':   # the thread that took SCHED_FIFO gives it back
+            set_realtime_priority(0)
+        super().destroy_node()
 
     # -- simulation -----------------------------------------------------------------------------------
     def _reset_sim(self) -> None:
@@ -450,7 +463,7 @@ class SimPlantNode(Node):
         kv = [('plant', self._values['plant']), ('sim_time_s', f'{self._t:.3f}'),
               ('tick_rate_hz', f'{w["rate_hz"]:.1f}'), ('period_error_p99_ms', f'{w["period_error_p99_ms"]:.3f}'),
               ('period_max_ms', f'{w["period_max_ms"]:.3f}'),
-              ('physics_mean_us', f'{w["compute_mean_us"]:.1f}'),
+              ('physics_mean_us', f'{w["compute_mean_us"]:.1f}'), ('scheduling', self._scheduling),
               ('force_applied_n', f'{self._u if not self._cmd_stale else 0.0:.4f}'),
               ('state', ' '.join(f'{v:.5f}' for v in self._x)),
               ('command_publishers', str(command_publishers)),

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import os
 import time
 
 from conftest import CONFIG, diag_values, latest_diag, wait_until
@@ -136,3 +137,21 @@ def test_sim_plant_stopped_for_longer_than_max_catchup_drops_that_time_and_says_
     # the whole lag but the one tick it ran is dropped (1 kHz: 1 ms); timer jitter either side of the stop
     assert stopped_s - 0.05 <= float(v['dropped_s']) <= stopped_s + 0.01, (stopped_s, v['dropped_s'])
     assert 'late (beyond max_catchup_s 0.1 s): that time is dropped from the simulation' in plant.output()
+
+
+def test_sim_plant_realtime_priority_ticks_the_plant_under_sched_fifo_or_says_why_not(launch, probe):
+    """``realtime_priority`` > 0 in real time: the ticking (main) thread under SCHED_FIFO; shipped 0: normal."""
+    from test_controller_node import _can_use_fifo
+    diags = probe.record('/diagnostics', DiagnosticArray)
+    proc = launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml', params={'realtime_priority': 30})
+    st = wait_until(lambda: latest_diag(diags, NODE), 15, what='sim_plant diagnostics')
+    pid = proc.proc.pid
+    if _can_use_fifo():
+        assert diag_values(st)['scheduling'] == 'SCHED_FIFO 30'
+        assert os.sched_getscheduler(pid) == os.SCHED_FIFO and os.sched_getparam(pid).sched_priority == 30
+        others = [int(t) for t in os.listdir(f'/proc/{pid}/task') if int(t) != pid]
+        assert others and all(os.sched_getscheduler(t) == os.SCHED_OTHER for t in others)
+    else:
+        assert diag_values(st)['scheduling'] == 'normal'
+        assert 'realtime_priority: SCHED_FIFO priority 30 not set' in proc.output()
+    assert float(diag_values(st)['tick_rate_hz']) > 900.0
