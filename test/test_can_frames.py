@@ -154,3 +154,23 @@ def test_the_hand_serialised_joint_state_reads_back_as_the_message(names):
     first = cdr.pack(1, 2, pos, vel)
     cdr.pack(3, 4, [0.0] * len(names), [0.0] * len(names))
     assert deserialize_message(first, JointState).header.stamp.sec == 1          # each packed message is its own
+
+
+def test_the_struct_decode_gives_cantools_values_and_other_layouts_fall_back_to_cantools(tmp_path):
+    import random
+    rng = random.Random(7)
+    shipped = FrameMap()
+    # a big-endian, scaled encoder (not one struct): cantools decodes it, the bridge sees the same sample
+    other = tmp_path / 'scaled.dbc'
+    other.write_text(open(default_dbc_path()).read().replace(
+        'SG_ wedge_counts : 32|32@1- (1,0)', 'SG_ wedge_counts : 39|32@0- (2,0)'))
+    scaled = FrameMap({'dbc_file': str(other)})
+    assert all(s._fast is not None for s in (shipped.encoder, shipped.status, shipped.command))
+    assert scaled.encoder._fast is None and scaled.status._fast is not None
+    for fm in (shipped, scaled):
+        for sig in (fm.encoder, fm.status, fm.command):
+            for _ in range(500):
+                data = bytes(rng.getrandbits(8) for _ in range(sig.length))
+                fast, ref = sig.decode_values(data), sig.message.decode(data, decode_choices=False, scaling=True)
+                assert fast == ref and [type(v) for v in fast.values()] == [type(ref[k]) for k in fast]
+    assert scaled.decode(scaled.encode_encoder(0.0, 1000 / scaled.wedge_counts_per_rad)).wedge_counts == 1000

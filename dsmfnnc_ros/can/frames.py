@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import math
 import os
 from pathlib import Path
+import struct
 import sys
 from typing import Any, Mapping, Union
 
@@ -115,6 +116,39 @@ class _Signals:
         self.frame_id = self.message.frame_id
         self.length = self.message.length
         self.extended = self.message.is_extended_frame
+        self._fast = self._fast_layout()
+
+    _INT_CODES = {(8, False): 'B', (8, True): 'b', (16, False): 'H', (16, True): 'h', (32, False): 'I',
+                  (32, True): 'i', (64, False): 'Q', (64, True): 'q'}
+
+    def _fast_layout(self):
+        """
+        One ``struct`` for the whole frame when its layout allows it, else None (cantools decodes it).
+
+        Every signal a little-endian integer of 8/16/32/64 bits at a byte boundary, none overlapping, no
+        multiplexing: the rig's DBC.  ``decode_values`` then gives exactly cantools' values (raw * scale + offset).
+        """
+        if self.message.is_multiplexed():
+            return None
+        fmt, pos, order = '<', 0, []
+        for sig in sorted(self.message.signals, key=lambda x: x.start):
+            code = self._INT_CODES.get((sig.length, bool(sig.is_signed)))
+            if (code is None or sig.is_float or sig.byte_order != 'little_endian' or sig.start % 8
+                    or sig.start // 8 < pos or sig.multiplexer_ids):
+                return None
+            fmt += 'x' * (sig.start // 8 - pos) + code
+            pos = sig.start // 8 + sig.length // 8
+            order.append((sig.name, sig.scale, sig.offset))
+        if pos > self.length:
+            return None
+        return struct.Struct(fmt + 'x' * (self.length - pos)), tuple(order)
+
+    def decode_values(self, data: bytes) -> dict:
+        """Return the frame's signals, scaled, as ``message.decode(data, decode_choices=False, scaling=True)`` does."""
+        if self._fast is None:
+            return self.message.decode(data, decode_choices=False, scaling=True)
+        layout, order = self._fast
+        return {name: raw * scale + offset for (name, scale, offset), raw in zip(order, layout.unpack(data))}
 
     def modulus(self, role: str) -> int:
         return 1 << self.signals[self.names[role]].length
@@ -198,7 +232,7 @@ class FrameMap:
         if len(data) != sig.length or msg.dlc != sig.length:
             return Rejected('wrong_dlc', f'{sig.message.name}: {len(data)} bytes, expected {sig.length}')
         try:
-            values = sig.message.decode(data, decode_choices=False, scaling=True)
+            values = sig.decode_values(data)
         except Exception as exc:  # noqa: BLE001
             return Rejected('malformed', f'{sig.message.name}: {exc}')
         bad = sig.in_range(values)
