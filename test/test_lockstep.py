@@ -20,7 +20,7 @@ from dsmfnnc_ros.record.report import main as report_main
 import numpy as np
 import pytest
 
-SECONDS = 10.0
+SECONDS = 6.0                               # settled by ~1.5 s; "at rest" is from 3 s on
 RATE_HZ = 500.0
 TOPICS = ('/joint_states', '/effort_controller/commands', '/dsmfnnc_controller/signals', '/clock')
 LOCKSTEP_SIM = {'lockstep': True}          # the rest as shipped: 1 kHz x 2 RK4 steps (h 0.5 ms)
