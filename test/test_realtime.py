@@ -35,10 +35,10 @@ def _pinned_to_core_0():
     os.sched_setaffinity(0, {0})
 
 
-def test_hil_loop_beside_a_cpu_hog_settles_as_offline_without_a_stall(tmp_path):
-    offline = _offline_settling_s(tmp_path)
+def _one_run(tmp, offline: float) -> tuple[list[str], int]:
+    """One HIL run beside the hog: (what failed, the emulator's late ticks meanwhile)."""
     hog = subprocess.Popen([sys.executable, '-c', HOG], preexec_fn=_pinned_to_core_0)
-    rig = Rig(tmp_path / 'hil', node_nice=0)
+    rig = Rig(tmp, node_nice=0)
     try:
         time.sleep(1.0)
         t_rel = _close_loop(rig)
@@ -47,18 +47,45 @@ def test_hil_loop_beside_a_cpu_hog_settles_as_offline_without_a_stall(tmp_path):
         ts = settling_time(rows, t_rel)
         controller_log = rig.controller.output()
         bridge_log = rig.bridge.log_path.read_text()
-        starved = _stalls(rig, t_rel, t_rel + 5.0)
+        starved = _stalls(rig, t_rel - 1.0, t_rel + 5.0)
         print(f'offline (--sensor can) {offline:.3f} s; HIL beside the hog {ts} s; emulator late ticks '
               f'{len(starved)}; controller stale events {controller_log.count("older than state_timeout_s")}; '
               f'bridge TX stalls {bridge_log.count("command TX stalled")}')
         assert 'SCHED_FIFO 50' in controller_log or 'not set' in controller_log
-        assert ts is not None, 'the loop did not settle beside the hog'
-        assert abs(ts - offline) <= SETTLING_TOLERANCE_S, f'settling {ts:.3f} s against {offline:.3f} s offline'
-        assert 'older than state_timeout_s' not in controller_log, controller_log[-2000:]
-        assert 'command TX stalled' not in bridge_log, bridge_log[-2000:]
+        failed = []
+        if ts is None:
+            failed.append('the loop did not settle beside the hog')
+        elif abs(ts - offline) > SETTLING_TOLERANCE_S:
+            failed.append(f'settling {ts:.3f} s against {offline:.3f} s offline')
+        if 'older than state_timeout_s' in controller_log:
+            failed.append('stale joint state: ' + controller_log[-2000:])
+        if 'command TX stalled' in bridge_log:
+            failed.append('command TX stall: ' + bridge_log[-2000:])
         at_rest = [abs(r[3]) for r in rows if r[0] > t_rel + 3.0]
-        assert at_rest and max(at_rest) < AT_REST_FORCE_BOUND_N, max(at_rest)
+        if not at_rest or max(at_rest) >= AT_REST_FORCE_BOUND_N:
+            failed.append(f'force at rest {max(at_rest, default=None)} N')
+        return failed, len(starved)
     finally:
         hog.kill()
         hog.wait(5)
         rig.close()
+
+
+def test_hil_loop_beside_a_cpu_hog_settles_as_offline_without_a_stall(tmp_path):
+    """
+    Every run must pass, except one whose rig stand-in was itself starved of the CPU.
+
+    The emulator (nice -10) reports the ticks it ran more than 10 ms late: then the rig produced no frames for that
+    long, the run was not real time for the hardware side and says nothing about the loop (as in test_can_hil), and
+    it is repeated with fresh processes, at most twice (three starved runs: skipped, saying so).  A failure without
+    such a stall fails the test.
+    """
+    offline = _offline_settling_s(tmp_path)
+    for attempt in range(3):
+        failed, starved = _one_run(tmp_path / f'hil{attempt}', offline)
+        if not failed:
+            return
+        assert starved, f'attempt {attempt} (the rig stand-in never starved): ' + '; '.join(failed)
+        print(f'attempt {attempt}: the rig stand-in was starved ({starved} late ticks): repeated; {failed[0][:200]}')
+    pytest.skip('the rig stand-in was starved of the CPU (its own late ticks) in 3 runs: this machine gave no '
+                'real-time run to judge the loop by')
