@@ -723,10 +723,12 @@ def test_absurd_states_are_rejected_and_without_limits_never_nan_on_the_wire(lau
         assert f300 and all(math.isfinite(f) and abs(f) <= 10.0 and n == 1 for _t, f, n in f300)
         feeder.set_cycle([NEAR, (1e307, 0.0, 1e307, 0.0)])
         t307 = time.monotonic()
+        # the window that reports the failed steps (a window in which the feeder, starved, let the state go stale
+        # says "stale" first, with core_errors, a total, already >= 1: the next one reports the errors)
         st = wait_until(lambda: diag_after(t307, lambda st: st.level == DiagnosticStatus.ERROR
-                                           and int(diag_values(st)['core_errors']) >= 1), 5,
-                        what='diagnostics ERROR with core_errors')
-        assert 'error' in st.message
+                                           and int(diag_values(st)['core_errors']) >= 1
+                                           and 'control step errors' in st.message), 5,
+                        what='diagnostics ERROR reporting the control step errors')
         assert any(f == 0.0 for _t, f, _n in forces(cmds, t307))
     finally:
         feeder.stop()
