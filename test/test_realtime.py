@@ -45,14 +45,15 @@ def _one_run(tmp, offline: float) -> tuple[list[str], int]:
         time.sleep(5.0)
         rows = rig.truth_rows(t_rel, t_rel + 5.0)
         ts = settling_time(rows, t_rel)
-        controller_log = rig.controller.output()
+        controller_log = rig.controller.log_path.read_text()        # all of it (output() is its last 3000 chars)
         bridge_log = rig.bridge.log_path.read_text()
         starved = _stalls(rig, t_rel - 1.0, t_rel + 5.0)
         print(f'offline (--sensor can) {offline:.3f} s; HIL beside the hog {ts} s; emulator late ticks '
               f'{len(starved)}; controller stale events {controller_log.count("older than state_timeout_s")}; '
               f'bridge TX stalls {bridge_log.count("command TX stalled")}')
-        assert 'SCHED_FIFO 50' in controller_log or 'not set' in controller_log
         failed = []
+        if 'SCHED_FIFO 50' not in controller_log and 'not set' not in controller_log:
+            failed.append('the controller did not say its loop scheduling')
         if ts is None:
             failed.append('the loop did not settle beside the hog')
         elif abs(ts - offline) > SETTLING_TOLERANCE_S:
