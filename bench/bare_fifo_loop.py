@@ -5,9 +5,8 @@ The machine's floor for a fixed-rate loop (not a test): a bare Python loop, no R
 
 Sleeps to absolute deadlines (``clock_nanosleep`` on CLOCK_MONOTONIC, as the controller's loop thread does), a tick
 more than a period late skips the ticks it missed; prints one JSON line per second: ``t`` (CLOCK_MONOTONIC, s, the
-same clock in every process of the machine), ``ticks``, ``missed_periods`` (the controller's definition: the ticks
-skipped, more than a period late), ``long_periods`` (periods of 1.5 periods or more: per period between two ticks,
-its length in periods rounded, minus one), ``period_max_ms``, ``period_error_p99_ms``, and first a line with the
+same clock in every process of the machine), ``ticks``, ``missed_periods``, ``long_periods``, ``period_max_ms``,
+``period_error_p99_ms`` (``node_common.LoopStats``, as the controller's diagnostics), and first a line with the
 scheduling it got.  ``bench/soak.py`` runs it beside the nodes.
 """
 from __future__ import annotations
@@ -17,6 +16,8 @@ import json
 import os
 import sys
 import time
+
+from dsmfnnc_ros.node_common import LoopStats        # pure Python: no ROS is imported
 
 
 def main() -> int:
@@ -34,36 +35,30 @@ def main() -> int:
             scheduling = f'normal (SCHED_FIFO {a.priority} refused: {exc.strerror})'
     print(json.dumps({'scheduling': scheduling, 'rate_hz': a.rate_hz}), flush=True)
     period_ns = int(round(1e9 / a.rate_hz))
+    stats = LoopStats(period_ns * 1e-9)      # the controller's figures, by the controller's definitions
     clock = time.CLOCK_MONOTONIC
     now = time.clock_gettime_ns(clock)
     end = now + int(a.seconds * 1e9)
     due = now + period_ns
-    last = None
+    stats.window(now)
     window_start = now
-    periods: list[int] = []
-    skipped = 0
     while True:
         now = time.clock_gettime_ns(clock)
         if now < due:
             time.sleep((due - now) * 1e-9)       # CPython >= 3.11: clock_nanosleep on CLOCK_MONOTONIC
             now = time.clock_gettime_ns(clock)
-        if last is not None:
-            periods.append(now - last)
-        last = now
+        stats.tick(now)
         due += period_ns
+        skipped = 0
         if due <= now - period_ns:               # more than a period late: skip the ticks that were missed
-            skipped += (now - due) // period_ns
-            due += ((now - due) // period_ns) * period_ns
+            skipped = (now - due) // period_ns
+            due += skipped * period_ns
+        stats.stepped(skipped, True)
         if now - window_start >= 1_000_000_000 or now >= end:
-            errors = sorted(abs(p - period_ns) for p in periods)
-            print(json.dumps({
-                't': now * 1e-9, 'ticks': len(periods),
-                'missed_periods': skipped,
-                'long_periods': sum(max(0, int(p / period_ns + 0.5) - 1) for p in periods),
-                'period_max_ms': max(periods, default=0) * 1e-6,
-                'period_error_p99_ms': errors[int(0.99 * (len(errors) - 1))] * 1e-6 if errors else 0.0}), flush=True)
-            periods.clear()
-            skipped = 0
+            w = stats.window(now)
+            print(json.dumps({'t': now * 1e-9, 'ticks': int(w['cycles']), 'missed_periods': int(w['missed_periods']),
+                              'long_periods': int(w['long_periods']), 'period_max_ms': w['period_max_ms'],
+                              'period_error_p99_ms': w['period_error_p99_ms']}), flush=True)
             window_start = now
             if now >= end:
                 return 0
