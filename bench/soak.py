@@ -169,7 +169,7 @@ def main() -> int:
           f'{sum(1 for n in per_window if n == 0)}')
     long_ctl = sum(float(v.get('long_periods', 'nan')) for v in windows)
     deadline = sum(float(v.get('deadline_steps', 'nan')) for v in windows)
-    print(f'  controller: periods of 1.5 periods or more {long_ctl:.0f} '
+    print(f'  controller: long periods (a gap of k periods, rounded, counts k - 1) {long_ctl:.0f} '
           f'({100 * long_ctl / max(covered + missed, 1):.3f} %), steps no state triggered (deadline) {deadline:.0f}')
     floor = [w for w in bare_lines if 't' in w and w['t'] - t0 > warmup / 2 and w['t'] <= windows_end(ctl)]
     if floor:
@@ -181,7 +181,7 @@ def main() -> int:
               f'({100 * bare_missed / max(bare_ticks + bare_missed, 1):.3f} %), p99 period error median '
               f'{statistics.median(w["period_error_p99_ms"] for w in floor):.3f} ms, worst window '
               f'{max(w["period_error_p99_ms"] for w in floor):.3f} ms, longest period '
-              f'{max(w["period_max_ms"] for w in floor):.1f} ms, periods of 1.5 periods or more '
+              f'{max(w["period_max_ms"] for w in floor):.1f} ms, long periods '
               f'{sum(w["long_periods"] for w in floor)}')
         print(f'  controller missed periods / those of the bare loop: {ratio:.2f}x (target <= 1.5x)'
               if bare_missed else '  the bare loop missed no period: the ratio is not defined')

@@ -249,8 +249,9 @@ class LoopStats:
     ``window()`` returns the figures since the previous call and starts a new window.  ``missed_periods``: the
     ticks a loop that keeps a tick grid reports it skipped (``stepped(skipped, triggered)``, as
     ``StateTriggeredLoop`` does: more than a period late); for a loop that does not report them (a timer), from the
-    periods: one k periods long (rounded, k >= 2) counts k - 1.  ``long_periods``: periods of 1.5 periods or more
-    (that rule for every loop; a state-triggered step may come anywhere in its window, -1/4 to +1/2 period);
+    periods: one k periods long (rounded, k >= 2) counts k - 1.  ``long_periods``: that count from the periods for
+    every loop (a gap of 1.5 periods or more counts; a state-triggered step may come anywhere in its window, -1/4 to
+    +1/2 period);
     ``deadline_steps``: steps of a state-triggered loop that no state triggered (none by the window's end).
     """
 
