@@ -86,9 +86,9 @@ class RecordedRun:
         self.plant = make_plant(params['model_plant'])
         names = {jm.role: params[f'{jm.role}_joint'] for jm in self.plant.joints}
         # pass 2: states, commands and signals into compact arrays (a 30 min bag has ~3 million messages)
-        stamp, rx, x = array('q'), array('q'), array('d')
-        cmd_rx, cmd_u = array('q'), array('d')
-        sig_rx, sig = array('q'), {name: array('d') for name in SIGNAL_NAMES}
+        stamp, sent, x = array('q'), array('q'), array('d')
+        cmd_sent, cmd_u = array('q'), array('d')
+        sig_sent, sig = array('q'), {name: array('d') for name in SIGNAL_NAMES}
         wanted = ['/joint_states', params['command_topic'], signals_topic]
         for m in read_messages(self.bag, topics=wanted, decode=True, progress=progress):
             msg = m.message
@@ -101,14 +101,14 @@ class RecordedRun:
                     i = index[names[jm.role]]
                     row[jm.position_index], row[jm.velocity_index] = msg.position[i], msg.velocity[i]
                 stamp.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
-                rx.append(m.publish_time_ns)
+                sent.append(m.publish_time_ns)
                 x.extend(row)
             elif m.topic == params['command_topic']:
                 if len(msg.data) == 1:
-                    cmd_rx.append(m.publish_time_ns)
+                    cmd_sent.append(m.publish_time_ns)
                     cmd_u.append(msg.data[0])
             else:
-                sig_rx.append(m.publish_time_ns)
+                sig_sent.append(m.publish_time_ns)
                 for name in SIGNAL_NAMES:
                     sig[name].append(_signal(msg, name))
         if not stamp:
@@ -116,17 +116,17 @@ class RecordedRun:
         if not cmd_u:
             raise ReportError(f'{self.bag}: no commands on {params["command_topic"]}')
         x = np.frombuffer(x, dtype=float).reshape(-1, 4)
-        # rx: send times (MCAP publish_time: the DDS source time, one machine's clock; a bag without them: the
+        # send times (MCAP publish_time: the DDS source time, one machine's clock; a bag without them: the
         # recorder's receive times, which two topics' deliveries may cross)
-        order = np.argsort(np.frombuffer(rx, dtype=np.int64), kind='stable')     # in the order they were sent
+        order = np.argsort(np.frombuffer(sent, dtype=np.int64), kind='stable')     # in the order they were sent
         stamp_ns = np.frombuffer(stamp, dtype=np.int64)[order]
-        rx_ns = np.frombuffer(rx, dtype=np.int64)[order]
+        sent_ns = np.frombuffer(sent, dtype=np.int64)[order]
         x = x[order]
-        corder = np.argsort(np.frombuffer(cmd_rx, dtype=np.int64), kind='stable')
-        cmd_rx_ns = np.frombuffer(cmd_rx, dtype=np.int64)[corder]
+        corder = np.argsort(np.frombuffer(cmd_sent, dtype=np.int64), kind='stable')
+        cmd_sent_ns = np.frombuffer(cmd_sent, dtype=np.int64)[corder]
         u_cmd = np.frombuffer(cmd_u, dtype=float)[corder]
         # the state each command was computed from: the newest one sent before it
-        src = np.searchsorted(rx_ns, cmd_rx_ns, side='right') - 1
+        src = np.searchsorted(sent_ns, cmd_sent_ns, side='right') - 1
         if (src < 0).all():
             raise ReportError(f'{self.bag}: no joint state arrived before a command')
         first = int(src[src >= 0][0])
@@ -135,13 +135,13 @@ class RecordedRun:
         self.t = (stamp_ns[keep] - t0) * 1e-9                   # integer ns first: epoch stamps keep their ns
         self.x = x[keep]
         # the force of a state: the first command sent after it (the one computed from it, held until the next)
-        k = np.searchsorted(cmd_rx_ns, rx_ns[keep], side='left')
+        k = np.searchsorted(cmd_sent_ns, sent_ns[keep], side='left')
         self.u = u_cmd[np.clip(k, 0, u_cmd.size - 1)]
         ok = src >= first
         self.t_cmd = (stamp_ns[src[ok]] - t0) * 1e-9           # each command at the stamp of its state
         self.u_cmd = u_cmd[ok]
         # each signal sample at the stamp of the newest state sent before it
-        j = np.searchsorted(rx_ns, np.frombuffer(sig_rx, dtype=np.int64), side='right') - 1
+        j = np.searchsorted(sent_ns, np.frombuffer(sig_sent, dtype=np.int64), side='right') - 1
         self.signal_t = (stamp_ns[np.clip(j, 0, None)] - t0) * 1e-9
         self.signals = {name: np.frombuffer(v, dtype=float) for name, v in sig.items()}
 
