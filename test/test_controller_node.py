@@ -419,8 +419,13 @@ def test_identification_excitation_on_request_bounded_and_stopped_by_a_fault(lau
         assert all(abs(f) <= 10.0 for f in excited)
         n_stopped = proc.output().count('excitation stopped: joint state stale')
         feeder.stop()                               # a fault: the joint state goes stale
-        wait_until(lambda: (st := latest_diag(diags, NODE)) is not None
-                   and diag_values(st).get('excitation') == 'stopped: joint state stale', 5,
+        t_fault = time.monotonic()
+        # this fault's own log line (the diagnostics may still say so of a stall in an earlier attempt: a window
+        # published before this attempt's start_excitation), then a window published after the fault
+        wait_until(lambda: proc.output().count('excitation stopped: joint state stale') == n_stopped + 1, 5,
+                   what='excitation stopped by the fault')
+        wait_until(lambda: any(t > t_fault + 0.1 and diag_values(st).get('excitation') == 'stopped: joint state stale'
+                               for t, arr in diags.snapshot() for st in arr.status if st.name.startswith(NODE)), 5,
                    what='excitation stopped in diagnostics')
         feeder = Feeder(probe, 500.0, NEAR)
         t_back = time.monotonic()

@@ -17,6 +17,7 @@ from dsmfnnc_ros.record.bag import BagError, BagWriter, read_messages
 from dsmfnnc_ros.record.report import main as report_main
 import pytest
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
 
 TEST_TOPIC = '/record_test/joint_states'
 
@@ -34,6 +35,26 @@ def _publish_numbered(pub, n: int, rate_hz: float, first: int = 0) -> list[float
     return sent
 
 
+def _assert_recorded_all(msgs, topic: str, seen, t_end_ns: int | None = None, margin_ns: int = 50_000_000) -> int:
+    """
+    Every message of ``topic`` the test's subscriber ``seen`` (made ``with_info``) got is in the bag.
+
+    Compared by DDS send time (the bag's publish time, the subscriber's source timestamp) from the bag's first
+    message of the topic or the subscriber's first, whichever is later (+ ``margin_ns``: either may have matched
+    the publisher later, discovery took seconds here on a busy VM) to the bag's last one or to
+    ``t_end_ns`` (system clock) - ``margin_ns``; return how many were compared (a few hundred at least).
+    """
+    in_bag = [m.publish_time_ns for m in msgs if m.topic == topic]
+    got = seen.snapshot_dds()
+    assert in_bag and got, f'{topic}: {len(in_bag)} in the bag, {len(got)} got by the test'
+    lo, hi = max(in_bag[0], got[0][0]) + margin_ns, (in_bag[-1] if t_end_ns is None else t_end_ns - margin_ns)
+    expected = {s for s, _r, _m in got if lo <= s <= hi}
+    missing = expected - set(in_bag)
+    assert len(expected) > 200 and not missing, (
+        f'{topic}: {len(missing)} of {len(expected)} messages the test got are not in the bag')
+    return len(expected)
+
+
 def _wait_recording(rec, topic: str, timeout: float = 20.0) -> None:
     wait_until(lambda: f'{topic} (' in rec.output(), timeout, what=f'the recorder subscribed to {topic}')
 
@@ -44,6 +65,8 @@ def test_a_closed_loop_run_is_recorded_and_reads_back_with_other_readers(launch,
     launch('controller', params_file=CONFIG / 'controller.yaml')
     launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml')
     pub = probe.publisher(TEST_TOPIC, JointState)
+    seen = {topic: probe.record(topic, cls, with_info=True)
+            for topic, cls in (('/joint_states', JointState), ('/effort_controller/commands', Float64MultiArray))}
     rec = launch('dsmfnnc-record', cli_args=['--out', str(bag), '--topic', TEST_TOPIC, '--topic', '/joint_states',
                                              '--topic', '/effort_controller/commands', '--topic', '/parameter_events',
                                              '--topic', '/dsmfnnc_controller/signals'])
@@ -52,6 +75,7 @@ def test_a_closed_loop_run_is_recorded_and_reads_back_with_other_readers(launch,
     wait_until(lambda: 'parameters recorded on /dsmfnnc_record/parameters' in rec.output(), 20.0,
                what='the controller parameter snapshot')
     wait_until(lambda: pub.get_subscription_count() >= 1, 10.0, what='the recorder subscribed to the test topic')
+    wait_until(lambda: all(len(r) for r in seen.values()), 20.0, what='the closed loop seen here')
     _publish_numbered(pub, 200, 200.0)
     assert probe.set_params('dsmfnnc_controller', {'phi1': 0.15})[0].successful
     time.sleep(1.0)
@@ -69,12 +93,14 @@ def test_a_closed_loop_run_is_recorded_and_reads_back_with_other_readers(launch,
     sent_ns = [m.publish_time_ns for m in msgs if m.topic == TEST_TOPIC]
     lag_ns = [m.log_time_ns - m.publish_time_ns for m in msgs if m.topic == TEST_TOPIC]
     assert all(b > a for a, b in zip(sent_ns, sent_ns[1:])) and 0 < min(lag_ns) and max(lag_ns) < 1e9
-    # the closed loop itself: joint states and one command per control tick, over the same span
+    # the closed loop itself: every joint state and command this test's own subscriber got, sent while the
+    # recorder was subscribed, is in the bag (by DDS send time), whatever rate this machine gave the nodes
     t_js = [m.log_time_ns for m in msgs if m.topic == '/joint_states']
     t_cmd = [m.log_time_ns for m in msgs if m.topic == '/effort_controller/commands']
     span_s = (t_cmd[-1] - t_cmd[0]) * 1e-9
-    assert span_s > 1.0 and 0.8 * 500 < (len(t_cmd) - 1) / span_s < 1.1 * 500
-    assert len(t_js) > 0.8 * 500 * span_s
+    assert span_s > 1.0 and (len(t_cmd) - 1) / span_s < 1.1 * 500
+    for topic in seen:
+        _assert_recorded_all(msgs, topic, seen[topic])
     forces = [m.message.data[0] for m in msgs if m.topic == '/effort_controller/commands']
     assert all(math.isfinite(f) and abs(f) <= 10.0 for f in forces)
     # the parameter set at start, and the change made while recording
@@ -95,7 +121,11 @@ def test_a_closed_loop_run_is_recorded_and_reads_back_with_other_readers(launch,
     # and dsmfnnc-report reads a real-time bag of sim_plant
     assert report_main([str(bag), '--out', str(tmp_path / 'report')]) == 0
     m = json.loads((tmp_path / 'report' / 'run1' / 'metrics.json').read_text())
-    assert m['joint_states'] > 0.8 * 500 * span_s and m['parameters_recorded']
+    # the report's states: from the one the first command was computed from (the newest one sent before it)
+    js_sent = sorted(b.publish_time_ns for b in msgs if b.topic == '/joint_states')
+    cmd0 = min(b.publish_time_ns for b in msgs if b.topic == '/effort_controller/commands')
+    assert m['joint_states'] == sum(1 for t in js_sent if t >= max(t for t in js_sent if t < cmd0))
+    assert m['parameters_recorded']
     assert types['/effort_controller/commands'] == 'std_msgs/msg/Float64MultiArray'
     # both nodes publish reliable and volatile (history and depth are not told to remote endpoints by DDS)
     for topic in ('/joint_states', '/effort_controller/commands'):
@@ -169,24 +199,34 @@ def test_unknown_types_and_corrupt_bags_are_refused(tmp_path):
 
 
 def test_a_stalled_recorder_does_not_slow_the_control_loop(launch, probe, tmp_path):
-    """The recorder only subscribes: stopped (SIGSTOP) for 4 s, the loop keeps its rate and never goes stale."""
+    """
+    The recorder only subscribes: stopped (SIGSTOP) for 4 s, the loop keeps its rate and never goes stale.
+
+    Before the stall the bag holds every command the test's own subscriber got; after it, the recorder records
+    again (what the writers' histories dropped while it was stopped is lost, as it must be for a stopped reader).
+    """
     from diagnostic_msgs.msg import DiagnosticArray
     diags = probe.record('/diagnostics', DiagnosticArray)
+    seen = probe.record('/effort_controller/commands', Float64MultiArray, with_info=True)
     ctl = launch('controller', params_file=CONFIG / 'controller.yaml')
-    launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml')
+    sim = launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml')
     rec = launch('dsmfnnc-record', cli_args=['--out', str(tmp_path / 'stalled')])
-    wait_until(lambda: 'active: control loop running' in ctl.output() and 'recording' in rec.output(), 20,
-               what='controller and recorder up')
-    time.sleep(2.5)                                           # >= 1000 commands recorded before the stall
+    wait_until(lambda: 'active: control loop running' in ctl.output() and 'released' in sim.output()
+               and '/effort_controller/commands (' in rec.output() and len(seen) > 0, 30,
+               what='the loop closed, recorded, and its commands seen here')
+    time.sleep(2.5)
     rec.send(signal.SIGSTOP)
-    t_stop = time.monotonic()
+    t_stop, t_stop_ns = time.monotonic(), time.time_ns()
     time.sleep(4.0)
     rec.send(signal.SIGCONT)
-    t_cont = time.monotonic()
+    t_cont, t_cont_ns = time.monotonic(), time.time_ns()
     windows = [diag_values(st) for t, arr in diags.snapshot() if t_stop + 1.0 < t < t_cont
                for st in arr.status if st.name.startswith('dsmfnnc_controller')]
     assert len(windows) >= 2
     assert all(float(w['rate_hz_achieved']) > 0.9 * 500 for w in windows), windows
     assert all(w['stale_events'] == '0' and w['stale_events_in_window'] == '0' for w in windows), windows
+    time.sleep(1.0)                                           # the recorder catches up
     assert rec.stop(signal.SIGINT) == 0, rec.output()
-    assert sum(1 for m in read_messages(tmp_path / 'stalled', topics=['/effort_controller/commands'])) > 1000
+    msgs = list(read_messages(tmp_path / 'stalled', topics=['/effort_controller/commands']))
+    _assert_recorded_all(msgs, '/effort_controller/commands', seen, t_end_ns=t_stop_ns)
+    assert sum(1 for m in msgs if m.publish_time_ns > t_cont_ns) > 100, 'nothing recorded after the stall'
