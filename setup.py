@@ -76,6 +76,7 @@ setup(
             # python-can >= 4.5 ships a console script of its own named can_bridge; whichever package is
             # installed last owns bin/can_bridge in a venv.  This name is always ours.
             'dsmfnnc-can-bridge = dsmfnnc_ros.can.bridge_node:main',
+            'can_controller = dsmfnnc_ros.can.can_controller:main',
             'rig_emulator = dsmfnnc_ros.can.rig_emulator:main',
             'dsmfnnc-experiment = dsmfnnc_ros.experiments.cli:main',
             'dsmfnnc-record = dsmfnnc_ros.record.recorder_node:main',

@@ -1,19 +1,20 @@
 """
 Reaction benchmark (not a test): an encoder step at the rig -> the first reacting DriveCommand frame at the rig.
 
-    python bench/reaction.py [--steps 200] [--counts 40] [--rate-hz 500] [-p NAME:=VALUE ...]
+    python bench/reaction.py [--steps 200] [--counts 40] [--rate-hz 500] [--one-process] [-p NAME:=VALUE ...]
 
 This process plays the rig on the rehearsal link (``ptylink``, python-can's ``serial`` interface, the bulk reader):
 EncoderState frames at 1 kHz from a SCHED_FIFO thread (where allowed), DriveStatus "enabled" at 100 Hz, and the
-DriveCommand frames received on a ``can.Notifier`` thread, each with its arrival time.  ``can_bridge`` and the
-``controller`` run as shipped (``--rate-hz`` sets the controller's ``rate_hz``); the controller's adaptation rates
-are 0 so that a seesaw that does not move (the counts are this script's) cannot wind the law up, and the force
-answers the state alone.  Every 150 ms the wedge counts step by ``--counts`` (alternately up and back), at a random
-phase of the 1 kHz frame clock; the reaction time of a step is from the write of its first frame to the arrival of
-the first DriveCommand frame whose force differs from the last one before the step by more than 0.05 N.  The two
-pty hops of the relay stand for the CAN bus (a 1 Mbit/s bus adds ~0.1 ms per frame).  Prints p50 / p90 / p99 /
-max (issue 18's targets: p50 <= 1.0 ms, p99 <= 2.0 ms) and the split into the steps taken at once and those that
-waited for the controller's next tick.  Localhost discovery, a private ROS_DOMAIN_ID.
+DriveCommand frames received on a ``can.Notifier`` thread, each with its arrival time. ``can_bridge`` and the
+``controller`` (``--one-process``: the one ``can_controller`` process) run as shipped (``--rate-hz`` sets the
+controller's ``rate_hz``); the controller's adaptation rates are 0 so that a seesaw that does not move (the counts
+are this script's) cannot wind the law up, and the force answers the state alone. Every 150 ms the wedge counts step
+by ``--counts`` (alternately up and back), at a random phase of the 1 kHz frame clock; the reaction time of a step
+is from the write of its first frame to the arrival of the first DriveCommand frame whose force differs from the
+last one before the step by more than 0.05 N. The two pty hops of the relay stand for the CAN bus (a 1 Mbit/s bus
+adds ~0.1 ms per frame). Prints p50 / p90 / p99 / max (issue 18's targets: p50 <= 1.0 ms, p99 <= 2.0 ms) and the
+split into the steps taken at once and those that waited for the controller's next tick. Localhost discovery, a
+private ROS_DOMAIN_ID.
 """
 from __future__ import annotations
 
@@ -161,22 +162,35 @@ def main(argv=None):
     ap.add_argument('--rate-hz', type=float, default=None, help="the controller's rate_hz (default: shipped)")
     ap.add_argument('--listener', action='store_true', help='a third subscriber process timing the two DDS hops '
                     '(it adds a reader to each topic and a process to the two cores)')
+    ap.add_argument('--one-process', action='store_true', help='can_controller: the bridge and the controller in '
+                    'one process, states and commands handed over inside it (no DDS on the loop path)')
     ap.add_argument('-p', dest='params', action='append', default=[], help='controller NAME:=VALUE')
     a = ap.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix='bench_reaction-'))
     print(f'ROS_DOMAIN_ID={os.environ["ROS_DOMAIN_ID"]} (localhost only); cores: {os.cpu_count()}; logs {tmp}')
     link = PtyLinkProcess(tmp / 'link', nice=-10, fifo_priority=70)
     rig = BenchRig(link.path('rig'), a.counts).start()
-    bridge = benchlib.spawn(['-m', 'dsmfnnc_ros.can.bridge_node', '--ros-args', '--params-file',
-                             str(REPO / 'config' / 'can_bridge.yaml'), '-p', 'interface:=serial',
-                             '-p', f'channel:={link.path("bridge")}'], open(tmp / 'can_bridge.log', 'w'))
-    extra = ['-p', 'eta_theta_per_s:=0.0', '-p', 'eta_k_per_s:=0.0']
+    prefix = 'dsmfnnc_controller:' if a.one_process else ''         # one process: parameters go by node
+    extra = ['-p', f'{prefix}eta_theta_per_s:=0.0', '-p', f'{prefix}eta_k_per_s:=0.0']
     if a.rate_hz:
-        extra += ['-p', f'rate_hz:={a.rate_hz}']
+        extra += ['-p', f'{prefix}rate_hz:={a.rate_hz}']
     for p in a.params:
-        extra += ['-p', p]
-    controller = benchlib.spawn(['-m', 'dsmfnnc_ros.controller_node', '--ros-args', '--params-file',
-                                 str(REPO / 'config' / 'controller.yaml'), *extra], open(tmp / 'controller.log', 'w'))
+        extra += ['-p', prefix + p]
+    if a.one_process:
+        bridge = None
+        controller = benchlib.spawn(['-m', 'dsmfnnc_ros.can.can_controller', '--ros-args', '--params-file',
+                                     str(REPO / 'config' / 'can_bridge.yaml'), '--params-file',
+                                     str(REPO / 'config' / 'controller.yaml'),
+                                     '-p', 'seesaw_can_bridge:interface:=serial',
+                                     '-p', f'seesaw_can_bridge:channel:={link.path("bridge")}', *extra],
+                                    open(tmp / 'can_controller.log', 'w'))
+    else:
+        bridge = benchlib.spawn(['-m', 'dsmfnnc_ros.can.bridge_node', '--ros-args', '--params-file',
+                                 str(REPO / 'config' / 'can_bridge.yaml'), '-p', 'interface:=serial',
+                                 '-p', f'channel:={link.path("bridge")}'], open(tmp / 'can_bridge.log', 'w'))
+        controller = benchlib.spawn(['-m', 'dsmfnnc_ros.controller_node', '--ros-args', '--params-file',
+                                     str(REPO / 'config' / 'controller.yaml'), *extra],
+                                    open(tmp / 'controller.log', 'w'))
     rng = random.Random(0)
     listener = (benchlib.spawn(['-c', LISTENER, str(tmp / 'listener.txt')], open(tmp / 'listener.log', 'w'))
                 if a.listener else None)

@@ -82,8 +82,18 @@ def build_core(values):
 
 
 class ControllerNode(LifecycleNode):
-    def __init__(self, **kwargs):
+    """
+    The ``controller`` executable's node (``dsmfnnc_controller``).
+
+    ``state_feed`` / ``command_sink``: run inside another node's process (``can_controller``): the joint states
+    come from ``state_feed`` (an ``inprocess.InProcessQueue``) instead of ``/joint_states``, and every force
+    published is also handed to ``command_sink(force_n)``; steady clock only (``use_sim_time`` is refused).
+    """
+
+    def __init__(self, state_feed=None, command_sink=None, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
+        self._state_feed = state_feed
+        self._command_sink = command_sink
         values, errors = declare_from_schema(self, CONTROLLER_PARAMS + NODE_PARAMS)
         if errors:
             raise StartupError('dsmfnnc_controller: invalid parameters, not starting:\n  ' + '\n  '.join(errors))
@@ -267,7 +277,11 @@ class ControllerNode(LifecycleNode):
             if self.loop is not None:
                 self.loop.forget_state()
         self._clock_is_ros = use_ros
-        if self.loop is not None and (self._js_sub is None or self._states_at_tick == use_ros):
+        if self._state_feed is not None:
+            if use_ros:
+                raise ValueError('use_sim_time: the in-process loop (can_controller) runs on the steady clock only')
+            self._states_at_tick = True
+        elif self.loop is not None and (self._js_sub is None or self._states_at_tick == use_ros):
             if self._js_sub is not None:
                 self.destroy_subscription(self._js_sub)
             self._states_at_tick = not use_ros
@@ -306,7 +320,7 @@ class ControllerNode(LifecycleNode):
         self._loop_thread = StateTriggeredLoop(
             self, self._js_sub, lambda: int(1e9 / self._values['rate_hz']), self._take_joint_states, self._tick,
             self._lock, priority=self._values['realtime_priority'], on_scheduling=self._on_loop_scheduling,
-            on_error=self._on_loop_thread_error, on_stepped=self._stats.stepped).start()
+            on_error=self._on_loop_thread_error, on_stepped=self._stats.stepped, waiter=self._state_feed).start()
 
     def _stop_loop_runner(self) -> None:
         """Stop the loop's timer or thread (a step in progress completes first)."""
@@ -360,7 +374,8 @@ class ControllerNode(LifecycleNode):
         clock, so staleness and the estimator see what they would have seen had it been taken on arrival.
         """
         wall = time.time_ns()
-        for msg, received_ns in take_waiting(self._js_sub):
+        for msg, received_ns in (take_waiting(self._js_sub) if self._state_feed is None
+                                 else self._state_feed.take()):
             stamp = msg.header.stamp
             stamp_ns = now - (wall - (stamp.sec * 1_000_000_000 + stamp.nanosec))
             self._measure(msg, stamp_ns, arrival_on(now, wall, received_ns))
@@ -429,6 +444,8 @@ class ControllerNode(LifecycleNode):
     def _publish_force(self, u: float) -> None:
         if self._cmd_pub is None:
             return
+        if self._command_sink is not None:          # in-process first: the drive's frame before the topic
+            self._command_sink(u)
         self._cmd_msg.data = [u]
         self._cmd_pub.publish(self._cmd_msg)
         self._published['commands_published'] += 1
@@ -554,7 +571,8 @@ class ControllerNode(LifecycleNode):
         est_summary = estimator.summary() if estimator is not None else {}
         scale_problem = scale_warning(est_summary, estimator.joint_names) if estimator is not None else ''
         # what discovery found: a peer that never answers shows here as 0 (-1: not subscribed / not publishing)
-        state_publishers = self._js_sub.get_publisher_count() if self._js_sub is not None else -1
+        state_publishers = (1 if self._state_feed is not None else
+                            self._js_sub.get_publisher_count() if self._js_sub is not None else -1)
         command_subscribers = self._cmd_pub.get_subscription_count() if self._cmd_pub is not None else -1
         if not self._active or loop is None:
             st.level, st.message = STALE_LEVEL, f'{lc}: not controlling'

@@ -93,14 +93,15 @@ class StateTriggeredLoop:
     ``period_ns()`` is read at every tick (a live rate change applies at the next one), ``priority`` (0 = normal
     scheduling) is applied by the thread to itself; ``on_scheduling(text_or_refusal, refused)`` reports the
     outcome once.  ``on_error(exc)`` is called with an exception a step raised (the thread then stops: the node
-    publishes its safe message and leaves, as for an executor callback).
+    publishes its safe message and leaves, as for an executor callback).  ``waiter``: what the thread waits on
+    instead of ``subscription`` (``inprocess.InProcessQueue``: states handed over inside the process).
     """
 
     def __init__(self, node, subscription, period_ns: Callable[[], int], take: Callable[[int], None],
                  step: Callable[[int], None], lock, priority: int = 0,
                  on_scheduling: Callable[[str, bool], None] = lambda text, refused: None,
                  on_error: Callable[[BaseException], None] = lambda exc: None, name: str = 'control-loop',
-                 on_stepped: Callable[[int, bool], None] = lambda skipped, arrived: None):
+                 on_stepped: Callable[[int, bool], None] = lambda skipped, arrived: None, waiter=None):
         self._node = node
         self._sub = subscription
         self._period_ns = period_ns
@@ -112,7 +113,7 @@ class StateTriggeredLoop:
         self._on_error = on_error
         self._on_stepped = on_stepped
         self._stop = threading.Event()
-        self._waiter = SubscriptionWaiter(node, subscription)
+        self._waiter = waiter if waiter is not None else SubscriptionWaiter(node, subscription)
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
 
     def start(self) -> 'StateTriggeredLoop':

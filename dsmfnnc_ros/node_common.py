@@ -444,6 +444,8 @@ def run(make_node: Callable[[], Any], args: list[str] | None = None) -> int:
     logged with its traceback and still gets the safe last message (``on_exit(None)``: the executor is
     not spun again, so the failing callback cannot run a second time on the way out).  A node that sets
     ``done`` ends the spin itself (then ``on_exit``); its ``exit_code`` attribute, if any, is the exit code.
+    ``make_node`` may return a list of nodes (one process, one executor): each gets ``on_exit`` in that order,
+    the exit code is the highest.
     """
     import rclpy
     from rclpy.clock import Clock, ClockType
@@ -458,41 +460,46 @@ def run(make_node: Callable[[], Any], args: list[str] | None = None) -> int:
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = StopRequest()
     previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
-    node = None
+    nodes: list = []
     code = 0
     try:
-        node = make_node()
+        made = make_node()
+        nodes = list(made) if isinstance(made, (list, tuple)) else [made]
         executor = SingleThreadedExecutor()
-        executor.add_node(node)
+        for node in nodes:
+            executor.add_node(node)
         # A wait with a timeout makes rclpy build a timer object per wait; a steady timer on the node wakes the
         # spin instead, so that a signal (handled in Python between callbacks) is seen within STOP_POLL_S.
-        poll = node.create_timer(STOP_POLL_S, lambda: None, clock=Clock(clock_type=ClockType.STEADY_TIME))
-        while stop.signum is None and rclpy.ok() and not getattr(node, 'done', False):
+        poll = nodes[0].create_timer(STOP_POLL_S, lambda: None, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        while stop.signum is None and rclpy.ok() and not any(getattr(n, 'done', False) for n in nodes):
             executor.spin_once(timeout_sec=None)
-        node.destroy_timer(poll)
-        if stop.signum is not None:
-            node.get_logger().info(f'signal {signal.Signals(stop.signum).name}: stopping')
-        node.on_exit(executor)
-        code = int(getattr(node, 'exit_code', 0))
+        nodes[0].destroy_timer(poll)
+        for node in nodes:
+            if stop.signum is not None:
+                node.get_logger().info(f'signal {signal.Signals(stop.signum).name}: stopping')
+            node.on_exit(executor)
+        code = max(int(getattr(n, 'exit_code', 0)) for n in nodes)
     except StartupError as exc:
         print(f'[ERROR] {exc}', file=sys.stderr, flush=True)
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
-        _safe_exit(node)
+        for node in nodes:
+            _safe_exit(node)
     except Exception as exc:  # noqa: BLE001 - any other failure still leaves the safe last message
         code = 1
         text = f'unexpected {type(exc).__name__}: {exc}; sending the safe last message and exiting\n' \
                f'{traceback.format_exc()}'
-        if node is not None:
+        if nodes:
             try:
-                node.get_logger().fatal(text)
+                nodes[0].get_logger().fatal(text)
             except Exception:  # noqa: BLE001 - the logger must not stop the safe exit
                 print(f'[FATAL] {text}', file=sys.stderr, flush=True)
         else:
             print(f'[FATAL] {text}', file=sys.stderr, flush=True)
-        _safe_exit(node)
+        for node in nodes:
+            _safe_exit(node)
     finally:
-        if node is not None:
+        for node in nodes:
             try:
                 node.destroy_node()
             except Exception:  # noqa: BLE001 - best effort on the way out

@@ -110,9 +110,14 @@ class Proc:
 
 
 class Rig:
-    """ptylink + rig_emulator + can_bridge (+ controller)."""
+    """
+    ptylink + rig_emulator + can_bridge (+ controller).
 
-    def __init__(self, tmp: Path, node_nice: int = -10):
+    ``one_process``: the bridge and the controller are one ``can_controller`` process, started by
+    ``start_controller`` (``bridge`` and ``controller`` are then both that process).
+    """
+
+    def __init__(self, tmp: Path, node_nice: int = -10, one_process: bool = False):
         from dsmfnnc_ros.can.ptylink import PtyLinkProcess
         self.tmp = tmp
         self.node_nice = node_nice          # of the bridge and the controller (the emulator and the relay: -10)
@@ -124,7 +129,8 @@ class Rig:
                                                 '-p', 'interface:=serial', '-p', f'channel:={self.link.path("rig")}',
                                                 '-p', f'log_csv:={self.truth}', '-p', 'log_every:=2'],
                                nice=-10, events=True)
-        self.bridge = self.start_bridge()
+        self.one_process = one_process
+        self.bridge = None if one_process else self.start_bridge()
         self.controller = None
 
     def _start(self, name, cmd, nice=0, events=False):
@@ -139,6 +145,15 @@ class Rig:
                            nice=self.node_nice)
 
     def start_controller(self):
+        if self.one_process:
+            self.controller = self.bridge = self._start(
+                'can_controller', [sys.executable, '-m', 'dsmfnnc_ros.can.can_controller', '--ros-args',
+                                   '--params-file', str(CONFIG / 'can_bridge.yaml'),
+                                   '--params-file', str(CONFIG / 'controller.yaml'),
+                                   '-p', 'seesaw_can_bridge:interface:=serial',
+                                   '-p', f'seesaw_can_bridge:channel:={self.link.path("bridge")}'],
+                nice=self.node_nice)
+            return self.controller
         self.controller = self._start('controller', [sys.executable, '-m', 'dsmfnnc_ros.controller_node',
                                                      '--ros-args', '--params-file', str(CONFIG / 'controller.yaml')],
                                       nice=self.node_nice)
@@ -233,7 +248,7 @@ def _stalls(rig: Rig, t0: float, t1: float) -> list:
     return [e for e in list(rig.emu.events) if e.get('event') == 'late' and t0 <= e['t_mono'] <= t1]
 
 
-def _settle_run(tmp: Path, probe_diag_rec=None, attempts: int = 2):
+def _settle_run(tmp: Path, probe_diag_rec=None, attempts: int = 2, one_process: bool = False):
     """
     Start rig + controller and check the settling, repeating only starved runs.
 
@@ -242,7 +257,7 @@ def _settle_run(tmp: Path, probe_diag_rec=None, attempts: int = 2):
     was not real time and says nothing about the loop.
     """
     for attempt in range(attempts):
-        rig = Rig(tmp / f'attempt{attempt}')
+        rig = Rig(tmp / f'attempt{attempt}', one_process=one_process)
         try:
             t_rel = _close_loop(rig)
             time.sleep(5.0)
@@ -457,3 +472,52 @@ def test_latched_fault_holds_the_adaptation_until_the_operator_rearms(rig, probe
     print(f're-armed: drive enabled {again["t_mono"] - t_rearm:.3f} s after ~/rearm, settled {ts} s later')
     assert ts is not None and ts <= SETTLE_BOUND_S
     assert len(set(moved)) > 1, 'learning resumed once the drive applied the force again'
+
+
+def test_can_controller_one_process_settles_is_observed_and_stops_the_drive_cleanly(tmp_path, probe):
+    """
+    ``can_controller``: bridge and controller in one process, the loop path without DDS.
+
+    It settles as the two processes do; the topics still carry the run for observers (joint states, commands,
+    both nodes' diagnostics); SIGINT disables the drive by its frames (state 0, not the watchdog) and exits 0.
+    """
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+    states = probe.record('/joint_states', JointState)
+    commands = probe.record('/effort_controller/commands', Float64MultiArray)
+    diags = probe.record('/diagnostics', DiagnosticArray)
+    rig, t_rel, rows, ts = _settle_run(tmp_path, one_process=True)
+    try:
+        assert ts is not None and ts <= SETTLE_BOUND_S, f'settling {ts} s (bound {SETTLE_BOUND_S} s)'
+        wait_until(lambda: len(states) > 100 and len(commands) > 100, 10, what='the loop seen on its topics')
+        names = wait_until(lambda: (n := {st.name for _t, arr in diags.snapshot() for st in arr.status})
+                           >= {'dsmfnnc_controller: control loop', 'seesaw_can_bridge: can link'} and n, 10,
+                           what="both nodes' diagnostics")
+        print(f'can_controller: settled in {ts:.3f} s; diagnostics {sorted(names)}')
+        v = diag_values(latest_diag(diags, 'seesaw_can_bridge: can link'))
+        assert v['command_publishers'] == '1' and int(v['commands_accepted']) > 1000, v
+        t_int = rig.controller.kill(signal.SIGINT)
+        off = rig.wait_drive(0, t_int, 2.0, 'drive disabled by the exit frames')
+        assert rig.controller.proc.wait(10) == 0
+        log = rig.controller.log_path.read_text()
+        assert 'published 0 N before exit' in log and 'sent force 0 / enable 0 and closed the bus' in log, log[-2000:]
+        assert not rig.drive_events(t_int, 2), 'the exit disables the drive by its frames, not by the watchdog'
+        assert off['t_mono'] - t_int < 1.0
+    finally:
+        rig.close()
+
+
+def test_can_controller_refuses_sim_time(tmp_path):
+    """The in-process loop runs on the steady clock: ``use_sim_time`` fails the configure with the reason."""
+    p = Proc('can_controller', [sys.executable, '-m', 'dsmfnnc_ros.can.can_controller', '--ros-args',
+                                '--params-file', str(CONFIG / 'can_bridge.yaml'),
+                                '--params-file', str(CONFIG / 'controller.yaml'),
+                                '-p', 'seesaw_can_bridge:interface:=virtual',
+                                '-p', 'seesaw_can_bridge:channel:=simtime',
+                                '-p', 'dsmfnnc_controller:use_sim_time:=true'], tmp_path)
+    try:
+        wait_until(lambda: 'configure failed' in p.output(), 20, what='the refusal')
+        assert 'steady clock only' in p.output() and p.alive(), p.output()
+    finally:
+        p.stop()

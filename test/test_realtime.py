@@ -2,11 +2,11 @@
 The real-time path on two cores: the HIL loop with the shipped configs beside a CPU hog.
 
 rig_emulator and the pty relay stand in for hardware (nice -10, as in test_can_hil); can_bridge and the controller
-run exactly as shipped (nice 0, ``realtime_priority: 50`` in both files: their loop threads under SCHED_FIFO where
-the process may take it).  A busy loop pinned to one core competes with them all run long.  The closed loop must
-settle as the offline simulation of the same sensing path does (``dsmfnnc-experiment --sensor can``, +-0.2 s), and
-after the start neither the controller nor the bridge may report a stall: no stale joint state, no command TX
-stall.
+(two processes, or the one ``can_controller`` process) run exactly as shipped (nice 0, ``realtime_priority: 50`` in
+both files: their loop threads under SCHED_FIFO where the process may take it). A busy loop pinned to one core
+competes with them all run long. The closed loop must settle as the offline simulation of the same sensing path does
+(``dsmfnnc-experiment --sensor can``, +-0.2 s), and after the start neither the controller nor the bridge may report
+a stall: no stale joint state, no command TX stall.
 """
 import json
 import os
@@ -35,10 +35,10 @@ def _pinned_to_core_0():
     os.sched_setaffinity(0, {0})
 
 
-def _one_run(tmp, offline: float) -> tuple[list[str], int]:
+def _one_run(tmp, offline: float, one_process: bool) -> tuple[list[str], int]:
     """One HIL run beside the hog: (what failed, the emulator's late ticks meanwhile)."""
     hog = subprocess.Popen([sys.executable, '-c', HOG], preexec_fn=_pinned_to_core_0)
-    rig = Rig(tmp, node_nice=0)
+    rig = Rig(tmp, node_nice=0, one_process=one_process)
     try:
         time.sleep(1.0)
         t_rel = _close_loop(rig)
@@ -72,7 +72,8 @@ def _one_run(tmp, offline: float) -> tuple[list[str], int]:
         rig.close()
 
 
-def test_hil_loop_beside_a_cpu_hog_settles_as_offline_without_a_stall(tmp_path):
+@pytest.mark.parametrize('one_process', [False, True], ids=['bridge_and_controller', 'can_controller'])
+def test_hil_loop_beside_a_cpu_hog_settles_as_offline_without_a_stall(tmp_path, one_process):
     """
     Every run must pass, except one whose rig stand-in was itself starved of the CPU.
 
@@ -83,7 +84,7 @@ def test_hil_loop_beside_a_cpu_hog_settles_as_offline_without_a_stall(tmp_path):
     """
     offline = _offline_settling_s(tmp_path)
     for attempt in range(3):
-        failed, starved = _one_run(tmp_path / f'hil{attempt}', offline)
+        failed, starved = _one_run(tmp_path / f'hil{attempt}', offline, one_process)
         if not failed:
             return
         assert starved, f'attempt {attempt} (the rig stand-in never starved): ' + '; '.join(failed)

@@ -45,6 +45,7 @@ from .frames import (DRIVE_ENABLED, DRIVE_FAULT, DRIVE_STATE_NAMES, DriveStatus,
 from .joint_state_cdr import JointStateCdr
 from .link import CanLink
 from ..dds import describe as describe_dds
+from ..inprocess import InProcessJointState
 from ..loop_thread import SubscriptionWaiter
 from ..node_common import (declare_from_schema, drained_group, latched_qos, LogThrottle, name_this_thread, run,
                            set_loop_path_priority, set_realtime_priority, shorten_gil_switch_interval, StartupError,
@@ -59,8 +60,19 @@ STATUS_STALE_S = 0.25       # DriveStatus (100 Hz) older than this is not truste
 
 
 class CanBridgeNode(Node):
-    def __init__(self, **kwargs):
+    """
+    The ``can_bridge`` executable's node (``seesaw_can_bridge``).
+
+    ``state_sink`` / ``command_feed``: the hardware side of ``can_controller`` (both nodes in one process): each
+    joint state is also handed to ``state_sink(msg)`` (an ``inprocess.InProcessJointState``) before it is
+    published, and the force commands come from ``command_feed`` (an ``inprocess.InProcessQueue``) instead of
+    ``command_topic``, which is then not subscribed (the controller publishes it for others to see).
+    """
+
+    def __init__(self, state_sink=None, command_feed=None, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
+        self._state_sink = state_sink
+        self._command_feed = command_feed
         values, errors = declare_from_schema(self, BRIDGE_PARAMS)
         if not errors:
             try:
@@ -109,9 +121,12 @@ class CanBridgeNode(Node):
             STATUS_STALE_S / 5, lambda: self._update_drive_enabled(time.monotonic()),
             clock=Clock(clock_type=ClockType.STEADY_TIME))
         # taken by the sender thread itself (a wait set of its own), never by the executor
-        self._cmd_sub = self.create_subscription(Float64MultiArray, values['command_topic'], lambda msg: None,
-                                                 qos_profile_sensor_data, callback_group=drained_group())
-        self._cmd_waiter = SubscriptionWaiter(self, self._cmd_sub)
+        if command_feed is None:
+            self._cmd_sub = self.create_subscription(Float64MultiArray, values['command_topic'], lambda msg: None,
+                                                     qos_profile_sensor_data, callback_group=drained_group())
+            self._cmd_waiter = SubscriptionWaiter(self, self._cmd_sub)
+        else:
+            self._cmd_sub, self._cmd_waiter = None, command_feed
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.create_service(Trigger, '~/rearm', self._on_rearm)
 
@@ -144,7 +159,8 @@ class CanBridgeNode(Node):
     # -- ROS -> CAN (sender thread) ---------------------------------------------------------------------
     def _take_commands(self) -> None:
         """Take every force command waiting in the subscription, oldest first, through the gate."""
-        for msg, _received in take_waiting(self._cmd_sub):
+        for msg, _received in (take_waiting(self._cmd_sub) if self._cmd_sub is not None
+                               else self._command_feed.take()):
             with self._lock:
                 why = self.gate.accept(msg.data, time.monotonic())
             if why and (suffix := self._throttle.due('rejected')) is not None:
@@ -249,6 +265,8 @@ class CanBridgeNode(Node):
                 self._divider_count = 0
                 sec = int(stamp)
                 nanosec = min(999_999_999, int((stamp - sec) * 1e9))
+                if self._state_sink is not None:    # the controller in this process first, then the topic
+                    self._state_sink(InProcessJointState(self._js_msg.name, (x, th), (xd, thd), sec, nanosec))
                 if self._js_cdr is not None:
                     self._js_pub.publish(self._js_cdr.pack(sec, nanosec, (x, th), (xd, thd)))
                 else:
@@ -327,7 +345,7 @@ class CanBridgeNode(Node):
             rearm_required = self.gate.rearm_required
         enc_age = now - self.encoder_rx_mono if self.encoder_rx_mono else None
         # what discovery found: a peer that never answers shows here as 0
-        command_publishers = self._cmd_sub.get_publisher_count()
+        command_publishers = self._cmd_sub.get_publisher_count() if self._cmd_sub is not None else 1  # in-process
         b = DiagnosticStatus(name=f'{NODE_NAME}: can link',
                              hardware_id=f"{self._values['interface']}:{self._values['channel']}")
         if not link['up']:

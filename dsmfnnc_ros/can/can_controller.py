@@ -1,0 +1,44 @@
+"""
+The ``can_controller`` executable: the CAN bridge and the controller in one process, no DDS on the loop path.
+
+    ros2 run dsmfnnc_ros can_controller --ros-args --params-file config/can_bridge.yaml \
+        --params-file config/controller.yaml [-p seesaw_can_bridge:channel:=...]
+
+The nodes are the ones ``can_bridge`` and ``controller`` run (``seesaw_can_bridge``, ``dsmfnnc_controller``: the
+same parameters, parameter files, services, diagnostics and topics), joined inside the process by
+``inprocess.InProcessQueue`` s: an encoder frame's joint state goes from the bridge's receive thread straight to
+the controller's loop thread, its force command straight to the bridge's command thread (``dsmfnnc_ros.inprocess``).
+``/joint_states`` and the command topic are still published for recorders and views; the bridge does not
+subscribe the command topic (only its own controller drives the rig).  Steady clock only: ``use_sim_time`` is
+refused at configure.  On SIGINT/SIGTERM the controller's 0 N goes out first, then the bridge's force 0 / enable 0
+frames, then the bus closes.
+"""
+from __future__ import annotations
+
+from .bridge_node import CanBridgeNode
+from ..controller_node import ControllerNode
+from ..inprocess import InProcessCommand, InProcessQueue
+from ..node_common import run
+
+
+def make_nodes() -> list:
+    """Return [controller, bridge] joined by two in-process queues (a failed controller destroys the bridge)."""
+    states, commands = InProcessQueue(), InProcessQueue()
+    bridge = CanBridgeNode(state_sink=states.put, command_feed=commands)
+    try:
+        controller = ControllerNode(state_feed=states,
+                                    command_sink=lambda force_n: commands.put(InProcessCommand(force_n)))
+    except BaseException:
+        bridge.on_exit(None)
+        bridge.destroy_node()
+        raise
+    return [controller, bridge]
+
+
+def main(args=None) -> int:
+    code = run(make_nodes, args)
+    raise SystemExit(code)
+
+
+if __name__ == '__main__':  # pragma: no cover
+    main()
