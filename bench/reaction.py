@@ -1,7 +1,8 @@
 """
 Reaction benchmark (not a test): an encoder step at the rig -> the first reacting DriveCommand frame at the rig.
 
-    python bench/reaction.py [--steps 200] [--counts 40] [--rate-hz 500] [--one-process] [-p NAME:=VALUE ...]
+    python bench/reaction.py [--steps 200] [--counts 40] [--rate-hz 500] [--one-process | --echo] [--listener]
+                             [-p CONTROLLER_PARAM:=VALUE ...] [-b BRIDGE_PARAM:=VALUE ...]
 
 This process plays the rig on the rehearsal link (``ptylink``, python-can's ``serial`` interface, the bulk reader):
 EncoderState frames at 1 kHz from a SCHED_FIFO thread (where allowed), DriveStatus "enabled" at 100 Hz, and the
@@ -120,6 +121,29 @@ out.close()
 """
 
 
+ECHO = r"""
+import sys, threading, time
+from dsmfnnc_ros.can.frames import EncoderSample, FrameMap
+from dsmfnnc_ros.can.link import CanLink
+from dsmfnnc_ros.node_common import set_realtime_priority
+frames = FrameMap()
+counter = [0]
+def on_frame(msg, arrival):
+    d = frames.decode(msg)
+    if isinstance(d, EncoderSample):
+        counter[0] = (counter[0] + 1) % 256
+        link.send(frames.encode_command(d.wedge_rad * 10.0, True, counter[0]))
+set_realtime_priority(50)
+link = CanLink('serial', sys.argv[1], None, {'timeout': 0.05}, on_frame, rx_silence_reopen_s=0)
+link.start()
+try:
+    threading.Event().wait()
+except BaseException:
+    pass
+link.close()
+"""
+
+
 def hops(path: Path, t_steps: list[float]) -> tuple[list[float], list[float]]:
     """
     Return (step -> first joint state with the new wedge value, step -> first changed command), seconds.
@@ -162,9 +186,12 @@ def main(argv=None):
     ap.add_argument('--rate-hz', type=float, default=None, help="the controller's rate_hz (default: shipped)")
     ap.add_argument('--listener', action='store_true', help='a third subscriber process timing the two DDS hops '
                     '(it adds a reader to each topic and a process to the two cores)')
-    ap.add_argument('--one-process', action='store_true', help='can_controller: the bridge and the controller in '
-                    'one process, states and commands handed over inside it (no DDS on the loop path)')
+    ap.add_argument('--one-process', action='store_true', help='can_controller with the shipped three files '
+                    '(config/can_controller.yaml last: 1 kHz): the bridge and the controller in one process')
+    ap.add_argument('--echo', action='store_true', help="the link's floor: no ROS, a process on the bridge's end of "
+                    'the link answers each encoder frame at once with a DriveCommand frame (force: the wedge angle)')
     ap.add_argument('-p', dest='params', action='append', default=[], help='controller NAME:=VALUE')
+    ap.add_argument('-b', dest='bridge_params', action='append', default=[], help='can_bridge NAME:=VALUE')
     a = ap.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix='bench_reaction-'))
     print(f'ROS_DOMAIN_ID={os.environ["ROS_DOMAIN_ID"]} (localhost only); cores: {os.cpu_count()}; logs {tmp}')
@@ -176,18 +203,24 @@ def main(argv=None):
         extra += ['-p', f'{prefix}rate_hz:={a.rate_hz}']
     for p in a.params:
         extra += ['-p', prefix + p]
-    if a.one_process:
+    if a.echo:
+        bridge = None
+        controller = benchlib.spawn(['-c', ECHO, link.path('bridge')], open(tmp / 'echo.log', 'w'))
+    elif a.one_process:
         bridge = None
         controller = benchlib.spawn(['-m', 'dsmfnnc_ros.can.can_controller', '--ros-args', '--params-file',
                                      str(REPO / 'config' / 'can_bridge.yaml'), '--params-file',
-                                     str(REPO / 'config' / 'controller.yaml'),
+                                     str(REPO / 'config' / 'controller.yaml'), '--params-file',
+                                     str(REPO / 'config' / 'can_controller.yaml'),
                                      '-p', 'seesaw_can_bridge:interface:=serial',
-                                     '-p', f'seesaw_can_bridge:channel:={link.path("bridge")}', *extra],
+                                     '-p', f'seesaw_can_bridge:channel:={link.path("bridge")}', *extra,
+                                     *[x for b in a.bridge_params for x in ('-p', 'seesaw_can_bridge:' + b)]],
                                     open(tmp / 'can_controller.log', 'w'))
     else:
         bridge = benchlib.spawn(['-m', 'dsmfnnc_ros.can.bridge_node', '--ros-args', '--params-file',
                                  str(REPO / 'config' / 'can_bridge.yaml'), '-p', 'interface:=serial',
-                                 '-p', f'channel:={link.path("bridge")}'], open(tmp / 'can_bridge.log', 'w'))
+                                 '-p', f'channel:={link.path("bridge")}',
+                                 *[x for b in a.bridge_params for x in ('-p', b)]], open(tmp / 'can_bridge.log', 'w'))
         controller = benchlib.spawn(['-m', 'dsmfnnc_ros.controller_node', '--ros-args', '--params-file',
                                      str(REPO / 'config' / 'controller.yaml'), *extra],
                                     open(tmp / 'controller.log', 'w'))

@@ -366,19 +366,23 @@ class ControllerNode(LifecycleNode):
         if self._deferred_tick_ns is not None and self.loop.state_stamp_ns >= self._deferred_tick_ns:
             self._run_deferred_tick()
 
-    def _take_joint_states(self, now: int) -> None:
+    def _take_joint_states(self, now: int) -> int:
         """
         Take at the tick (steady clock ``now``) the joint states that arrived since the last one, oldest first.
 
         Each is aged on the system clock (its stamp and its middleware receive time) and carried over to the steady
-        clock, so staleness and the estimator see what they would have seen had it been taken on arrival.
+        clock, so staleness and the estimator see what they would have seen had it been taken on arrival.  Returns
+        how many it took (the loop thread tells a source at its rate from a faster one by it).
         """
         wall = time.time_ns()
+        taken = 0
         for msg, received_ns in (take_waiting(self._js_sub) if self._state_feed is None
                                  else self._state_feed.take()):
             stamp = msg.header.stamp
             stamp_ns = now - (wall - (stamp.sec * 1_000_000_000 + stamp.nanosec))
             self._measure(msg, stamp_ns, arrival_on(now, wall, received_ns))
+            taken += 1
+        return taken
 
     def _measure(self, msg: JointState, stamp_ns: int, now: int) -> None:
         why = self.loop.measure(msg.name, msg.position, msg.velocity, stamp_ns, now)

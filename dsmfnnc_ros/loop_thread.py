@@ -10,6 +10,11 @@ executor's wait set, ``node_common.drained_group``) and a guard condition (to st
   meanwhile;
 * then it takes what arrived since the last step (``take``), waits for the next state and steps the moment it
   arrives, so a step reacts to the newest state within a wake-up, not at a free-running timer phase;
+* a source no faster than the loop (``take`` returns how many states it took: about one per step on average, an EMA
+  below 1.3; above 1.6 again it is a faster source) has no state between two ticks to pass over: the window opens
+  half a period before the tick, and a state that came before it opened is the tick's own, early, and is stepped on
+  at once (at 1 kHz against 1 kHz frames a third of the steps otherwise waited for the deadline: their frame had
+  come a little early, before a quarter-period window opened);
 * if no state arrives by ``T_k + period / 2`` it steps anyway: the timer is the deadline, and the loop's own
   staleness guard answers a source that went quiet (0 N after ``state_timeout_s``).
 
@@ -32,8 +37,13 @@ from .node_common import name_this_thread, set_loop_path_priority, shorten_gil_s
 
 #: a tick's window: it opens this part of a period before the tick's time (a state arriving then is its state) ...
 TRIGGER_EARLY_FRACTION = 0.25
+#: ... or this part, for a source no faster than the loop (one state a tick: no state between two ticks to avoid)
+TRIGGER_EARLY_FRACTION_ONE_TO_ONE = 0.5
 #: ... and closes this part of a period after it: no state by then, the tick steps without one
-TRIGGER_LATE_FRACTION = TRIGGER_EARLY_FRACTION + 0.5
+TRIGGER_LATE_AFTER_TICK = 0.5
+#: states taken per step (an EMA with this gain) below which the source counts as one to one, and above which not
+PER_STEP_GAIN = 0.05
+ONE_TO_ONE_ENTER, ONE_TO_ONE_LEAVE = 1.3, 1.6
 #: how far (part of the phase error) the tick grid moves toward the arrivals each triggered step, at most 1/16 period
 PHASE_GAIN = 0.25
 
@@ -142,19 +152,24 @@ class StateTriggeredLoop:
         waiter = self._waiter
         stop = self._stop
         mono = time.monotonic_ns
-        due = mono() + self._period_ns()            # when the window of the next tick opens
+        tick = mono() + self._period_ns()           # the time of the next tick
+        one_to_one = False                          # a source at the loop's rate or slower (see the module doc)
+        per_step = 2.0                              # states taken per step (EMA), while ``take`` counts them
         try:
             while not stop.is_set():
                 period = self._period_ns()
+                early = int(period * (TRIGGER_EARLY_FRACTION_ONE_TO_ONE if one_to_one else TRIGGER_EARLY_FRACTION))
+                due = tick - early                  # the window of the tick opens
                 now = mono()
                 if now < due:
                     waiter.sleep(due - now)
                     continue
                 with self._lock:
-                    self._take(now)
-                deadline = due + int(period * TRIGGER_LATE_FRACTION)
-                arrived = False
-                while not stop.is_set():
+                    taken = self._take(now)
+                deadline = tick + int(period * TRIGGER_LATE_AFTER_TICK)
+                # one to one: a state that came before the window opened is this tick's own, early; step on it
+                arrived = early_state = one_to_one and bool(taken)
+                while not arrived and not stop.is_set():
                     now = mono()
                     if now >= deadline:
                         break
@@ -165,18 +180,22 @@ class StateTriggeredLoop:
                     break
                 now = mono()
                 with self._lock:
-                    if arrived:
-                        self._take(now)
+                    if arrived and not early_state:
+                        more = self._take(now)
+                        taken = taken + more if isinstance(taken, int) and isinstance(more, int) else None
                     self._step(now)
+                    if isinstance(taken, int):
+                        per_step += PER_STEP_GAIN * (taken - per_step)
+                        one_to_one = per_step < (ONE_TO_ONE_LEAVE if one_to_one else ONE_TO_ONE_ENTER)
                     slide = 0
-                    if arrived:          # the grid slides toward the arrivals (bounded): they come mid-window
-                        tick = due + int(period * TRIGGER_EARLY_FRACTION)     # the tick this step stands for
+                    if arrived and not early_state:     # the grid slides toward the arrivals (bounded): they come
+                        # mid-window; an early state's arrival time is not known here (it came while the thread slept)
                         slide = min(max(int(PHASE_GAIN * (now - tick)), -period // 16), period // 16)
-                    due += period + slide
+                    tick += period + slide
                     skipped = 0
-                    if due <= now - period:          # more than a period late: skip the ticks that were missed
-                        skipped = (now - due) // period
-                        due += skipped * period
+                    if tick - early <= now - period:    # more than a period late: skip the ticks that were missed
+                        skipped = (now - (tick - early)) // period
+                        tick += skipped * period
                     self._on_stepped(skipped, arrived)
         except BaseException as exc:  # noqa: BLE001 - reported to the node, which leaves safely
             if not stop.is_set():

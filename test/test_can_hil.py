@@ -113,8 +113,9 @@ class Rig:
     """
     ptylink + rig_emulator + can_bridge (+ controller).
 
-    ``one_process``: the bridge and the controller are one ``can_controller`` process, started by
-    ``start_controller`` (``bridge`` and ``controller`` are then both that process).
+    ``one_process``: the bridge and the controller are one ``can_controller`` process with the shipped three files
+    (``config/can_controller.yaml`` last: 1 kHz), started by ``start_controller`` (``bridge`` and ``controller``
+    are then both that process).
     """
 
     def __init__(self, tmp: Path, node_nice: int = -10, one_process: bool = False):
@@ -150,6 +151,7 @@ class Rig:
                 'can_controller', [sys.executable, '-m', 'dsmfnnc_ros.can.can_controller', '--ros-args',
                                    '--params-file', str(CONFIG / 'can_bridge.yaml'),
                                    '--params-file', str(CONFIG / 'controller.yaml'),
+                                   '--params-file', str(CONFIG / 'can_controller.yaml'),
                                    '-p', 'seesaw_can_bridge:interface:=serial',
                                    '-p', f'seesaw_can_bridge:channel:={self.link.path("bridge")}'],
                 nice=self.node_nice)

@@ -1071,6 +1071,8 @@ def test_a_flood_of_rejected_states_costs_the_loop_nothing_and_is_logged_once_a_
         start = wait_until(lambda: re.search(r'\{"start": ([0-9.]+)\}', flood.output()), 15, what='the flood')
         t0 = float(start.group(1))
         feeder.stop()                              # the flood's fresh states only, from here
+        received_before = max((int(diag_values(st)['states_received']) for t, arr in diags.snapshot() if t <= t0
+                               for st in arr.status if st.name.startswith(NODE)), default=0)
         cpu0 = _cpu_s(proc.proc.pid)
         assert flood.wait(30) == 0, flood.output()
         cpu_s = _cpu_s(proc.proc.pid) - cpu0
@@ -1083,9 +1085,14 @@ def test_a_flood_of_rejected_states_costs_the_loop_nothing_and_is_logged_once_a_
         assert got and (all(f != 0.0 for f in got) or end['max_fresh_gap_s'] >= SOURCE_STALL_S), \
             ('went stale during the flood', end)
         v = diag_values(latest_diag(diags, NODE))
-        # best effort, history depth 5: a few may be overwritten before a tick takes them
+        # best effort, history depth 5: a few may be overwritten before a tick takes them (more when this machine
+        # holds the loop thread back for a few ms: 20 % were seen here); every old one that was taken is rejected
+        # and counted, so the rejections fall short of the flood by no more than what never reached the loop
+        # (received_before also counts the test's own states until the feeder stopped: the bound is the stricter)
         rejected = int(v['rejected_old_stamp'])
-        assert 0.9 * end['old'] <= rejected <= end['old'], (rejected, end)
+        never_taken = end['old'] + end['fresh'] - (int(v['states_received']) - received_before)
+        assert 0.9 * end['old'] - max(0, never_taken) <= rejected <= end['old'], (rejected, never_taken, end)
+        assert never_taken < 0.5 * (end['old'] + end['fresh']), (never_taken, end)
         assert reports and all(float(r['rate_hz_achieved']) >= 450.0 for r in reports), reports
         lines = [ln for ln in proc.output().splitlines() if 'joint state rejected (old_stamp)' in ln]
         logged = sum(1 + int(m.group(1)) if (m := re.search(r'\((\d+) more like it', ln)) else 1 for ln in lines)

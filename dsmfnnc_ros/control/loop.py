@@ -37,7 +37,7 @@ from ..params import ParamError
 #: counters of the loop (all monotonic)
 COUNTERS = ('rejected_nonfinite', 'rejected_missing_joint', 'rejected_malformed', 'rejected_implausible',
             'rejected_old_stamp', 'rejected_future_stamp', 'stale_events', 'core_errors', 'nonfinite_outputs',
-            'nonfinite_signals', 'actuator_off_events', 'steps')
+            'nonfinite_signals', 'actuator_off_events', 'steps', 'states_received')
 
 #: rejection kind (``measure``'s answer) -> counter
 REJECTION_COUNTER = {'missing': 'rejected_missing_joint', 'malformed': 'rejected_malformed',
@@ -219,6 +219,7 @@ class ControlLoop:
     def measure(self, names: Sequence[str], positions: Sequence[float], velocities: Sequence[float],
                 stamp_ns: float, now_ns: float) -> str:
         """Take a JointState: matched by name, then ``measure_state``.  Returns '' or the rejection kind."""
+        self.counters['states_received'] += 1
         state, why = self.reader.read(names, positions, velocities)
         if state is None:
             self.counters[REJECTION_COUNTER[why]] += 1
