@@ -7,7 +7,7 @@ set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/_venv.sh"
 cd "$REPO_DIR"
 set +e
-"$VENV/bin/pytest" -p no:cacheprovider --timeout=600 -ra test "$@"
+"$VENV/bin/pytest" -p no:cacheprovider --timeout=600 -ra --durations=20 test "$@"
 rc=$?
 set -e
 if [ "$rc" -eq 5 ]; then
