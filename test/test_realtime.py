@@ -3,7 +3,7 @@ The real-time path on two cores: the HIL loop with the shipped configs beside a 
 
 rig_emulator and the pty relay stand in for hardware (nice -10, as in test_can_hil); can_bridge and the controller
 (two processes; ``_one_run(one_process=True)``: the one ``can_controller`` process, which starved the rig stand-in
-beside the hog in every run here: 6-33 late ticks, so it is not run by the test) run exactly as shipped (nice 0,
+beside the hog in 7 of 8 runs here (docs/can.md), so the test does not run it) run exactly as shipped (nice 0,
 ``realtime_priority: 50`` in both files: their loop threads under SCHED_FIFO where the process may take it). A busy
 loop pinned to one core competes with them all run long. The closed loop must settle as the offline simulation of
 the same sensing path does (``dsmfnnc-experiment --sensor can``, +-0.2 s), and after the start neither the
