@@ -115,6 +115,7 @@ class ControllerNode(LifecycleNode):
         self._deferred_deadline_ns = 0
         self._active = False
         self._scheduling = 'normal'                 # of the loop's thread: 'normal' or 'SCHED_FIFO <priority>'
+        self._scheduling_said = False               # logged once, then on every change
         self._throttle = LogThrottle(_THROTTLE_S)   # repeatable warnings and errors of the loop
         self._clock_ns = _steady_ns                 # loop clock: steady, or the ROS clock with use_sim_time
         self._clock_is_ros = False
@@ -336,9 +337,10 @@ class ControllerNode(LifecycleNode):
         if refused:
             self.get_logger().warning(f'realtime_priority: {scheduling}; the loop runs with normal scheduling')
             scheduling = 'normal'
-        elif scheduling != self._scheduling:
+        elif scheduling != self._scheduling or not self._scheduling_said:
             self.get_logger().info(f'control loop thread: {scheduling} scheduling')
         self._scheduling = scheduling
+        self._scheduling_said = True
 
     def _on_loop_thread_error(self, exc: BaseException) -> None:
         """Leave the process (as after a failed executor callback, run()) when a step raised on the loop thread."""

@@ -2,12 +2,13 @@
 The real-time path on two cores: the HIL loop with the shipped configs beside a CPU hog.
 
 rig_emulator and the pty relay stand in for hardware (nice -10, as in test_can_hil); can_bridge and the controller
-(two processes; ``_one_run(one_process=True)``: the one ``can_controller`` process, which starved the rig stand-in
-beside the hog in 7 of 8 runs here (docs/can.md), so the test does not run it) run exactly as shipped (nice 0,
-``realtime_priority: 50`` in both files: their loop threads under SCHED_FIFO where the process may take it). A busy
-loop pinned to one core competes with them all run long. The closed loop must settle as the offline simulation of
-the same sensing path does (``dsmfnnc-experiment --sensor can``, +-0.2 s), and after the start neither the
-controller nor the bridge may report a stall: no stale joint state, no command TX stall.
+run exactly as shipped: as two processes (nice 0, ``realtime_priority: 50`` in both files: their loop threads under
+SCHED_FIFO where the process may take it), and as the one ``can_controller`` process with
+``config/can_controller.yaml`` (1 kHz, normal scheduling: SCHED_FIFO threads in that one process starved the rig
+stand-in beside the hog, docs/can.md). A busy loop pinned to one core competes with them all run long. The closed
+loop must settle as the offline simulation of the same sensing path does (``dsmfnnc-experiment --sensor can``, +-0.2
+s), and after the start neither the controller nor the bridge may report a stall: no stale joint state, no command
+TX stall.
 """
 import json
 import os
@@ -53,7 +54,10 @@ def _one_run(tmp, offline: float, one_process: bool) -> tuple[list[str], int]:
               f'{len(starved)}; controller stale events {controller_log.count("older than state_timeout_s")}; '
               f'bridge TX stalls {bridge_log.count("command TX stalled")}')
         failed = []
-        if 'SCHED_FIFO 50' not in controller_log and 'not set' not in controller_log:
+        # the shipped scheduling: SCHED_FIFO 50 (or a refusal) for two processes, normal for can_controller
+        said = ('control loop thread: normal scheduling' in controller_log if one_process else
+                'SCHED_FIFO 50' in controller_log or 'not set' in controller_log)
+        if not said:
             failed.append('the controller did not say its loop scheduling')
         if ts is None:
             failed.append('the loop did not settle beside the hog')
@@ -73,7 +77,8 @@ def _one_run(tmp, offline: float, one_process: bool) -> tuple[list[str], int]:
         rig.close()
 
 
-def test_hil_loop_beside_a_cpu_hog_settles_as_offline_without_a_stall(tmp_path, one_process=False):
+@pytest.mark.parametrize('one_process', [False, True], ids=['bridge_and_controller', 'can_controller'])
+def test_hil_loop_beside_a_cpu_hog_settles_as_offline_without_a_stall(tmp_path, one_process):
     """
     Every run must pass, except one whose rig stand-in was itself starved of the CPU.
 
