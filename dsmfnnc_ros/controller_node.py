@@ -39,10 +39,10 @@ from .control import build_controller
 from .control.base import SIGNAL_NAMES
 from .control.estimators import scale_warning
 from .control.loop import ControlLoop, CORE_ERROR, FRESH_AGAIN, LoopConfig, NONFINITE_OUTPUT, NONFINITE_SIGNALS, STALE
-from .loop_thread import StateTriggeredLoop
+from .loop_thread import StateTriggeredLoop, SubscriptionWaiter
 from .models import make_plant
 from .node_common import (arrival_on, declare_from_schema, drained_group, latched_qos, LogThrottle, LoopStats, run,
-                          StartupError, take_waiting, validate_changes)
+                          StartupError, validate_changes)
 from .params import ALL_SPECS, CONTROLLER_PARAMS, CONTROLLER_SPECS, NODE_PARAMS, ParamError
 
 NODE_NAME = 'dsmfnnc_controller'
@@ -108,6 +108,7 @@ class ControllerNode(LifecycleNode):
         self._cmd_pub = self._sig_pub = self._js_sub = self._act_sub = None
         self._timer = None                          # the loop's timer on the ROS clock (use_sim_time)
         self._loop_thread: StateTriggeredLoop | None = None     # the loop on the steady clock
+        self._state_source = None                   # what it waits on and takes from: the subscription's or a feed
         self._lock = threading.RLock()              # the loop thread's step vs. the executor's callbacks
         self._drained = drained_group()
         self._states_at_tick = False                # joint states taken at the tick (steady clock) or on arrival
@@ -281,7 +282,6 @@ class ControllerNode(LifecycleNode):
         if self._state_feed is not None:
             if use_ros:
                 raise ValueError('use_sim_time: the in-process loop (can_controller) runs on the steady clock only')
-            self._states_at_tick = True
         elif self.loop is not None and (self._js_sub is None or self._states_at_tick == use_ros):
             if self._js_sub is not None:
                 self.destroy_subscription(self._js_sub)
@@ -318,10 +318,12 @@ class ControllerNode(LifecycleNode):
         if self._clock_is_ros:
             self._timer = self.create_timer(period, self._on_tick, clock=self.get_clock())
             return
+        self._state_source = (self._state_feed if self._state_feed is not None
+                              else SubscriptionWaiter(self, self._js_sub))
         self._loop_thread = StateTriggeredLoop(
             self, self._js_sub, lambda: int(1e9 / self._values['rate_hz']), self._take_joint_states, self._tick,
             self._lock, priority=self._values['realtime_priority'], on_scheduling=self._on_loop_scheduling,
-            on_error=self._on_loop_thread_error, on_stepped=self._stats.stepped, waiter=self._state_feed).start()
+            on_error=self._on_loop_thread_error, on_stepped=self._stats.stepped, waiter=self._state_source).start()
 
     def _stop_loop_runner(self) -> None:
         """Stop the loop's timer or thread (a step in progress completes first)."""
@@ -378,8 +380,7 @@ class ControllerNode(LifecycleNode):
         """
         wall = time.time_ns()
         taken = 0
-        for msg, received_ns in (take_waiting(self._js_sub) if self._state_feed is None
-                                 else self._state_feed.take()):
+        for msg, received_ns in self._state_source.take():
             stamp = msg.header.stamp
             stamp_ns = now - (wall - (stamp.sec * 1_000_000_000 + stamp.nanosec))
             self._measure(msg, stamp_ns, arrival_on(now, wall, received_ns))

@@ -58,7 +58,7 @@ class InProcessQueue:
     Messages from one thread to another, with the waiter interface of ``loop_thread.SubscriptionWaiter``.
 
     ``put(msg)`` (any thread) keeps ``(msg, put time on the system clock in ns)``, the oldest dropped beyond
-    ``depth`` (as a KEEP_LAST history: ``dropped`` counts them), and wakes a waiting thread.  For the one thread that
+    ``depth`` (as a KEEP_LAST history), and wakes a waiting thread.  For the one thread that
     takes: ``wait(timeout_ns)`` returns True once a message is waiting (not taken), ``sleep(timeout_ns)`` waits for
     ``wake()`` alone, ``take()`` returns what is waiting, oldest first.  ``wake()`` makes the pending or the next
     ``wait`` / ``sleep`` return at once, as a guard condition does.
@@ -72,16 +72,10 @@ class InProcessQueue:
         self._cond = threading.Condition(lock)      # a message arrived (or wake)
         self._guard = threading.Condition(lock)     # wake only: a sleeping thread is not woken by messages
         self._woken = False
-        self.put_count = 0
-        self.dropped = 0
-        self.wakes = 0
 
     def put(self, msg) -> None:
         with self._cond:
-            if len(self._items) == self._items.maxlen:
-                self.dropped += 1
             self._items.append((msg, time.time_ns()))
-            self.put_count += 1
             self._cond.notify()
 
     def take(self) -> list:
@@ -95,7 +89,6 @@ class InProcessQueue:
             if not self._items and not self._woken:
                 self._cond.wait(max(0, timeout_ns) * 1e-9)
             self._woken = False
-            self.wakes += 1
             return bool(self._items)
 
     def sleep(self, timeout_ns: int) -> None:

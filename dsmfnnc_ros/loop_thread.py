@@ -33,7 +33,7 @@ import threading
 import time
 from typing import Callable
 
-from .node_common import name_this_thread, set_loop_path_priority, shorten_gil_switch_interval
+from .node_common import name_this_thread, set_loop_path_priority, shorten_gil_switch_interval, take_waiting
 
 #: a tick's window: it opens this part of a period before the tick's time (a state arriving then is its state) ...
 TRIGGER_EARLY_FRACTION = 0.25
@@ -54,7 +54,8 @@ class SubscriptionWaiter:
 
     ``wait(timeout_ns)`` returns True when a message is waiting in the subscription (it is not taken),
     ``sleep(timeout_ns)`` waits on the guard condition alone; both release the GIL while they wait and return at
-    once after ``wake()``.  ``close()`` destroys the guard condition.  For one thread.
+    once after ``wake()``.  ``take()`` yields ``(message, received_ns)`` for every waiting message, oldest first
+    (``node_common.take_waiting``).  ``close()`` destroys the guard condition.  For one thread.
     """
 
     def __init__(self, node, subscription):
@@ -65,6 +66,9 @@ class SubscriptionWaiter:
         self._idle = _rclpy.WaitSet(0, 1, 0, 0, 0, 0, node.context.handle)
         self._armed = _rclpy.WaitSet(1, 1, 0, 0, 0, 0, node.context.handle)
         self.wakes = 0
+
+    def take(self):
+        return take_waiting(self._sub)
 
     def wake(self) -> None:
         try:
@@ -103,11 +107,12 @@ class StateTriggeredLoop:
     ``period_ns()`` is read at every tick (a live rate change applies at the next one), ``priority`` (0 = normal
     scheduling) is applied by the thread to itself; ``on_scheduling(text_or_refusal, refused)`` reports the
     outcome once.  ``on_error(exc)`` is called with an exception a step raised (the thread then stops: the node
-    publishes its safe message and leaves, as for an executor callback).  ``waiter``: what the thread waits on
-    instead of ``subscription`` (``inprocess.InProcessQueue``: states handed over inside the process).
+    publishes its safe message and leaves, as for an executor callback).  ``take(now_ns)`` returns how many states
+    it took.  ``waiter``: what the thread waits on instead of ``SubscriptionWaiter(node, subscription)``
+    (``inprocess.InProcessQueue``: states handed over inside the process).
     """
 
-    def __init__(self, node, subscription, period_ns: Callable[[], int], take: Callable[[int], None],
+    def __init__(self, node, subscription, period_ns: Callable[[], int], take: Callable[[int], int],
                  step: Callable[[int], None], lock, priority: int = 0,
                  on_scheduling: Callable[[str, bool], None] = lambda text, refused: None,
                  on_error: Callable[[BaseException], None] = lambda exc: None, name: str = 'control-loop',
@@ -154,7 +159,7 @@ class StateTriggeredLoop:
         mono = time.monotonic_ns
         tick = mono() + self._period_ns()           # the time of the next tick
         one_to_one = False                          # a source at the loop's rate or slower (see the module doc)
-        per_step = 2.0                              # states taken per step (EMA), while ``take`` counts them
+        per_step = 2.0                              # states taken per step (EMA of ``take``'s counts)
         try:
             while not stop.is_set():
                 period = self._period_ns()
@@ -181,12 +186,10 @@ class StateTriggeredLoop:
                 now = mono()
                 with self._lock:
                     if arrived and not early_state:
-                        more = self._take(now)
-                        taken = taken + more if isinstance(taken, int) and isinstance(more, int) else None
+                        taken += self._take(now)
                     self._step(now)
-                    if isinstance(taken, int):
-                        per_step += PER_STEP_GAIN * (taken - per_step)
-                        one_to_one = per_step < (ONE_TO_ONE_LEAVE if one_to_one else ONE_TO_ONE_ENTER)
+                    per_step += PER_STEP_GAIN * (taken - per_step)
+                    one_to_one = per_step < (ONE_TO_ONE_LEAVE if one_to_one else ONE_TO_ONE_ENTER)
                     slide = 0
                     if arrived and not early_state:     # the grid slides toward the arrivals (bounded): they come
                         # mid-window; an early state's arrival time is not known here (it came while the thread slept)

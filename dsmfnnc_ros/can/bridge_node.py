@@ -49,7 +49,7 @@ from ..inprocess import InProcessJointState
 from ..loop_thread import SubscriptionWaiter
 from ..node_common import (declare_from_schema, drained_group, latched_qos, LogThrottle, name_this_thread, run,
                            set_loop_path_priority, set_realtime_priority, shorten_gil_switch_interval, StartupError,
-                           take_waiting, validate_changes)
+                           validate_changes)
 from ..params import ParamError
 from ..params.can_bridge import BRIDGE_PARAMS, BRIDGE_SPECS
 from ..params.can_common import check_consistency, parse_mapping
@@ -72,7 +72,6 @@ class CanBridgeNode(Node):
     def __init__(self, state_sink=None, command_feed=None, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
         self._state_sink = state_sink
-        self._command_feed = command_feed
         values, errors = declare_from_schema(self, BRIDGE_PARAMS)
         if not errors:
             try:
@@ -158,9 +157,8 @@ class CanBridgeNode(Node):
 
     # -- ROS -> CAN (sender thread) ---------------------------------------------------------------------
     def _take_commands(self) -> None:
-        """Take every force command waiting in the subscription, oldest first, through the gate."""
-        for msg, _received in (take_waiting(self._cmd_sub) if self._cmd_sub is not None
-                               else self._command_feed.take()):
+        """Take every force command waiting (subscription or in-process feed), oldest first, through the gate."""
+        for msg, _received in self._cmd_waiter.take():
             with self._lock:
                 why = self.gate.accept(msg.data, time.monotonic())
             if why and (suffix := self._throttle.due('rejected')) is not None:
