@@ -42,8 +42,9 @@ from .control.loop import ControlLoop, CORE_ERROR, FRESH_AGAIN, LoopConfig, NONF
 from .loop_thread import StateTriggeredLoop, SubscriptionWaiter
 from .models import make_plant
 from .node_common import (arrival_on, declare_from_schema, drained_group, latched_qos, LogThrottle, LoopStats, run,
-                          StartupError, validate_changes)
+                          StartupError, take_waiting, validate_changes)
 from .params import ALL_SPECS, CONTROLLER_PARAMS, CONTROLLER_SPECS, NODE_PARAMS, ParamError
+from .sim_clock_loop import SimClockLoop
 
 NODE_NAME = 'dsmfnnc_controller'
 
@@ -106,14 +107,10 @@ class ControllerNode(LifecycleNode):
         self.lifecycle_state = 'unconfigured'
         self.loop: ControlLoop | None = None
         self._cmd_pub = self._sig_pub = self._js_sub = self._act_sub = None
-        self._timer = None                          # the loop's timer on the ROS clock (use_sim_time)
-        self._loop_thread: StateTriggeredLoop | None = None     # the loop on the steady clock
+        self._loop_thread: StateTriggeredLoop | SimClockLoop | None = None   # on the steady or the ROS clock
         self._state_source = None                   # what it waits on and takes from: the subscription's or a feed
         self._lock = threading.RLock()              # the loop thread's step vs. the executor's callbacks
         self._drained = drained_group()
-        self._states_at_tick = False                # joint states taken at the tick (steady clock) or on arrival
-        self._deferred_tick_ns = None               # sim time of a tick waiting for its state (lockstep_state_wait_s)
-        self._deferred_deadline_ns = 0
         self._active = False
         self._scheduling = 'normal'                 # of the loop's thread: 'normal' or 'SCHED_FIFO <priority>'
         self._scheduling_said = False               # logged once, then on every change
@@ -131,7 +128,6 @@ class ControllerNode(LifecycleNode):
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self._diag_timer = None
         self._make_diag_timer()
-        self.create_timer(0.05, self._check_deferred_tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.create_service(Trigger, '~/reset_adaptation', self._srv_reset_adaptation)
         self.create_service(Trigger, '~/save_weights', self._srv_save_weights)
         self.create_service(Trigger, '~/load_weights', self._srv_load_weights)
@@ -228,8 +224,7 @@ class ControllerNode(LifecycleNode):
         return self._transition_done('error')
 
     def _stop_loop(self) -> None:
-        self._deferred_tick_ns = None               # a tick waiting for its state is not run any more
-        self._stop_loop_runner()
+        self._stop_loop_runner()                    # (a tick waiting for its state is not run any more)
         if self.loop is not None and self.loop.stop_excitation('the control loop stopped'):
             self.get_logger().info(f'excitation {self.loop.excitation_last}')
         if self._active:
@@ -242,7 +237,6 @@ class ControllerNode(LifecycleNode):
             if ent is not None:
                 destroy(ent)
         self._js_sub = self._act_sub = self._cmd_pub = self._sig_pub = None
-        self._states_at_tick = False
         self.loop = None
 
     def on_exit(self, executor) -> None:
@@ -269,26 +263,18 @@ class ControllerNode(LifecycleNode):
         Select the loop's clock: the node's ROS clock with use_sim_time, the steady clock otherwise.
 
         A state received on the other clock cannot be aged on this one, so it is dropped on a change.  The joint
-        state subscription goes with the clock: on the steady clock the tick takes the states that arrived since the
-        last one (no executor wake per 1 kHz message); on the ROS clock each is taken as it arrives (a lockstep tick
-        waits for the state of its time).
+        states are taken by the loop's thread, never by the executor (no executor wake per 1 kHz message).
         """
         use_ros = bool(self.get_parameter('use_sim_time').value)
-        if use_ros != self._clock_is_ros:
-            self._deferred_tick_ns = None           # a tick of the other clock waits no more
-            if self.loop is not None:
-                self.loop.forget_state()
+        if use_ros != self._clock_is_ros and self.loop is not None:
+            self.loop.forget_state()
         self._clock_is_ros = use_ros
         if self._state_feed is not None:
             if use_ros:
                 raise ValueError('use_sim_time: the in-process loop (can_controller) runs on the steady clock only')
-        elif self.loop is not None and (self._js_sub is None or self._states_at_tick == use_ros):
-            if self._js_sub is not None:
-                self.destroy_subscription(self._js_sub)
-            self._states_at_tick = not use_ros
-            self._js_sub = self.create_subscription(JointState, '/joint_states', self._on_joint_state,
-                                                    qos_profile_sensor_data,
-                                                    callback_group=self._drained if self._states_at_tick else None)
+        elif self.loop is not None and self._js_sub is None:
+            self._js_sub = self.create_subscription(JointState, '/joint_states', lambda msg: None,
+                                                    qos_profile_sensor_data, callback_group=self._drained)
         if use_ros:
             ros_clock = self.get_clock()
             self._clock_ns = lambda: ros_clock.now().nanoseconds
@@ -303,20 +289,26 @@ class ControllerNode(LifecycleNode):
 
     def _make_timer(self) -> None:
         """
-        Start the loop: on the steady clock a ``StateTriggeredLoop`` thread, on the ROS clock an executor timer.
+        Start the loop's thread: on the steady clock a ``StateTriggeredLoop``, on the ROS clock a ``SimClockLoop``.
 
-        The thread steps on the arrival of the state of its tick and never wakes the executor; with ``use_sim_time``
-        the timer of the ROS clock follows /clock (a lockstep tick waits for the state of its time).  A rate change
-        while running applies at the thread's next tick (it reads the period each tick), or makes a new timer.
+        The first steps on the arrival of the state of its tick, the second on /clock (a lockstep tick waits for the
+        state of its time); neither wakes the executor.  A rate change while running applies at the thread's next
+        tick (both read the period each tick).
         """
         period = 1.0 / self._values['rate_hz']
         self._stats.set_period(period)
-        if self._loop_thread is not None and not self._clock_is_ros:
+        if self._loop_thread is not None:
             return                                  # running: the thread reads the new period itself
-        self._stop_loop_runner()
         self._select_clock()
         if self._clock_is_ros:
-            self._timer = self.create_timer(period, self._on_tick, clock=self.get_clock())
+            self._loop_thread = SimClockLoop(
+                self, self._js_sub, lambda: int(1e9 / self._values['rate_hz']), self._take_joint_states_sim,
+                self._tick, self._lock, lambda: self.loop.state_stamp_ns,
+                lambda: self._values['lockstep_state_wait_s'], on_error=self._on_loop_thread_error).start()
+            ignored = ' (realtime_priority ignored: sim time is not real time)' \
+                if self._values['realtime_priority'] else ''
+            self.get_logger().info(f'control loop thread on /clock (use_sim_time): normal scheduling{ignored}')
+            self._scheduling, self._scheduling_said = 'normal', True
             return
         self._state_source = (self._state_feed if self._state_feed is not None
                               else SubscriptionWaiter(self, self._js_sub))
@@ -326,10 +318,7 @@ class ControllerNode(LifecycleNode):
             on_error=self._on_loop_thread_error, on_stepped=self._stats.stepped, waiter=self._state_source).start()
 
     def _stop_loop_runner(self) -> None:
-        """Stop the loop's timer or thread (a step in progress completes first)."""
-        if self._timer is not None:
-            self.destroy_timer(self._timer)
-            self._timer = None
+        """Stop the loop's thread (a step in progress completes first)."""
         if self._loop_thread is not None:
             self._loop_thread.stop()
             self._loop_thread = None
@@ -361,14 +350,14 @@ class ControllerNode(LifecycleNode):
         elif change == 'on':
             self.get_logger().info('the drive applies the force: adaptation running')
 
-    @_locked
-    def _on_joint_state(self, msg: JointState) -> None:
-        """Take a joint state as it arrives (ROS clock): stamp and arrival on the ROS clock."""
-        now = self._clock_ns()
-        stamp = msg.header.stamp
-        self._measure(msg, stamp.sec * 1_000_000_000 + stamp.nanosec, now)
-        if self._deferred_tick_ns is not None and self.loop.state_stamp_ns >= self._deferred_tick_ns:
-            self._run_deferred_tick()
+    def _take_joint_states_sim(self, now: int) -> int:
+        """Take the joint states that arrived (ROS clock ``now``, the sim's): stamps as they are, arrival ``now``."""
+        taken = 0
+        for msg, _received in take_waiting(self._js_sub):
+            stamp = msg.header.stamp
+            self._measure(msg, stamp.sec * 1_000_000_000 + stamp.nanosec, now)
+            taken += 1
+        return taken
 
     def _take_joint_states(self, now: int) -> int:
         """
@@ -398,30 +387,6 @@ class ControllerNode(LifecycleNode):
                 hint = (f', stamp {stamp.sec}.{stamp.nanosec:09d} is {(now - stamp_ns) * 1e-9:+.3f} s old '
                         '(a source without synchronised clock or stamps: state_stamp_check false)')
             self.get_logger().warning(f'joint state rejected ({why}); names {list(msg.name)}{hint}{suffix}')
-
-    @_locked
-    def _on_tick(self) -> None:
-        now = self._clock_ns()
-        if self._states_at_tick:
-            self._take_joint_states(now)
-        if self._deferred_tick_ns is not None:        # the clock moved on while a tick waited: run that one first
-            self._run_deferred_tick()
-        wait_s = self._values['lockstep_state_wait_s']
-        if wait_s > 0.0 and self._clock_is_ros and self.loop.state_stamp_ns < now:
-            self._deferred_tick_ns = now              # run by _on_joint_state, or by _check_deferred_tick
-            self._deferred_deadline_ns = time.monotonic_ns() + int(wait_s * 1e9)
-            return
-        self._tick(now)
-
-    def _run_deferred_tick(self) -> None:
-        now, self._deferred_tick_ns = self._deferred_tick_ns, None
-        self._tick(now)
-
-    @_locked
-    def _check_deferred_tick(self) -> None:
-        """Steady timer: a tick that waited ``lockstep_state_wait_s`` for its state runs with what there is."""
-        if self._deferred_tick_ns is not None and time.monotonic_ns() >= self._deferred_deadline_ns:
-            self._run_deferred_tick()
 
     def _tick(self, now: int) -> None:
         self._stats.tick(now)
@@ -488,7 +453,7 @@ class ControllerNode(LifecycleNode):
         self._pending.update(reconf)
         if self.loop is not None and now:
             self.loop.configure(config, estimator)
-        running = self._timer is not None or self._loop_thread is not None
+        running = self._loop_thread is not None
         if 'rate_hz' in now and now['rate_hz'] != old_rate and running:
             self._make_timer()
         msg = ''

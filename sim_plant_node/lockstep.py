@@ -9,8 +9,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
+import threading
 import time
 
+from dsmfnnc_ros.loop_thread import SubscriptionWaiter
+from dsmfnnc_ros.node_common import name_this_thread
 from rcl_interfaces.msg import ParameterType
 from rcl_interfaces.srv import GetParameters
 
@@ -20,6 +23,8 @@ ASKED = ('rate_hz', 'use_sim_time', 'lockstep_state_wait_s')
 ASK_TIMEOUT_S = 5.0
 #: the node name of an endpoint whose node is not discovered yet (rmw's placeholder)
 UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'
+#: how long the command thread waits with no command before it checks its stop flag again (ns)
+IDLE_WAIT_NS = 100_000_000
 
 
 @dataclass(frozen=True)
@@ -142,3 +147,49 @@ def decide_rate(answers: dict[str, dict], lockstep_rate_hz: float, topic: str) -
                       "did not answer; set lockstep_rate_hz to the controller's tick rate"), []
     name, rate = next(iter(rates.items()))
     return rate, f'rate_hz of {name}', warnings
+
+
+class CommandThread:
+    """
+    Take the force commands on a thread of their own, each as it arrives: ``on_command(msg, rx_ns)`` under ``lock``.
+
+    Lockstep is a ping-pong with the controller, one command per step: through rclpy's executor each costs a wake
+    of a few hundred microseconds (its wait set rebuilt), as much as the step itself.  The thread waits on a wait
+    set of its own (``loop_thread.SubscriptionWaiter``: the subscription must be in ``node_common.drained_group``)
+    and takes every command waiting when it wakes, so it blocks between commands; normal scheduling.
+    ``on_error(exc)``: a handler raised (the thread then stops).
+    """
+
+    def __init__(self, node, subscription, on_command, lock, on_error=lambda exc: None):
+        self._waiter = SubscriptionWaiter(node, subscription)
+        self._on_command = on_command
+        self._lock = lock
+        self._on_error = on_error
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name='lockstep-cmd', daemon=True)
+
+    def start(self) -> 'CommandThread':
+        self._thread.start()
+        return self
+
+    def stop(self, timeout_s: float = 1.0) -> None:
+        """Stop the thread (a step in progress completes) and release its guard condition."""
+        self._stop.set()
+        self._waiter.wake()
+        if self._thread.is_alive() and threading.current_thread() is not self._thread:
+            self._thread.join(timeout_s)
+        self._waiter.close()
+
+    def _run(self) -> None:
+        name_this_thread(self._thread.name)
+        waiter, stop = self._waiter, self._stop
+        try:
+            while not stop.is_set():
+                if not waiter.wait(IDLE_WAIT_NS):
+                    continue
+                with self._lock:
+                    for msg, _received in waiter.take():
+                        self._on_command(msg, time.monotonic_ns())
+        except BaseException as exc:  # noqa: BLE001 - reported to the node, which leaves
+            if not stop.is_set():
+                self._on_error(exc)

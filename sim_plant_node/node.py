@@ -30,6 +30,7 @@ defaulting to the plant's nominal value; changes are validated at once and appli
 from __future__ import annotations
 
 import math
+import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -49,7 +50,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
-from .lockstep import ControllerRate, decide_rate, lockstep_step
+from .lockstep import CommandThread, ControllerRate, decide_rate, lockstep_step
 
 NODE_NAME = 'seesaw_sim'
 
@@ -97,20 +98,25 @@ class SimPlantNode(Node):
         self._stats = LoopStats(1.0 / values['publish_rate_hz'])
         self.done = False                     # duration_s reached: run() ends the spin
         self._lockstep = bool(values['lockstep'])
+        self._lock = threading.Lock()         # lockstep: the command thread's step vs. the executor's callbacks
+        self._cmd_thread = None
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._pub = self.create_publisher(JointState, '/joint_states', 10)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         # lockstep: a lost command would stall the run, so commands are taken reliably (the controller offers it),
-        # each as it arrives (it drives the step); real time: the tick takes those that arrived since the last one
-        self._cmd_sub = self.create_subscription(Float64MultiArray, values['command_topic'], self._on_command,
+        # each as it arrives by a thread of its own (it drives the step); real time: the tick takes those that
+        # arrived since the last one.  Never by the executor.
+        self._cmd_sub = self.create_subscription(Float64MultiArray, values['command_topic'], lambda msg: None,
                                                  QoSProfile(depth=10) if self._lockstep else qos_profile_sensor_data,
-                                                 callback_group=None if self._lockstep else drained_group())
+                                                 callback_group=drained_group())
         self.create_service(Trigger, '~/reset', self._srv_reset)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         if self._lockstep:
             self._clock_pub = self.create_publisher(ClockMsg, '/clock', 10)
             self._clock_msg = ClockMsg()
             self.create_timer(0.05, self._lockstep_watchdog, clock=steady)
+            self._cmd_thread = CommandThread(self, self._cmd_sub, self._take_command, self._lock,
+                                             on_error=self._on_command_thread_error)
         else:
             self._make_timer()
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
@@ -124,8 +130,21 @@ class SimPlantNode(Node):
                 self._scheduling = f'SCHED_FIFO {priority}'
         self.get_logger().info(f'{values["plant"]} at {values["publish_rate_hz"]:g} Hz x {values["physics_substeps"]} '
                                f'substeps, x0 {self._x.tolist()}, disturbance {values["disturbance"]}')
+        if self._cmd_thread is not None:
+            self._cmd_thread.start()
+
+    def _stop_command_thread(self) -> None:
+        if getattr(self, '_cmd_thread', None) is not None:
+            self._cmd_thread.stop()
+            self._cmd_thread = None
+
+    def _on_command_thread_error(self, exc: BaseException) -> None:
+        self.get_logger().fatal(f'lockstep command thread failed: {type(exc).__name__}: {exc}; exiting')
+        self.exit_code = 1
+        self.done = True
 
     def destroy_node(self) -> None:
+        self._stop_command_thread()
         if getattr(self, '_scheduling', 'normal') != 'normal':   # the thread that took SCHED_FIFO gives it back
             set_realtime_priority(0)
         super().destroy_node()
@@ -245,6 +264,10 @@ class SimPlantNode(Node):
     # -- lockstep -------------------------------------------------------------------------------------
     def _lockstep_watchdog(self) -> None:
         """Steady timer: start once a controller is there; say so (and resend /clock) when its command is late."""
+        with self._lock:
+            self._lockstep_watch()
+
+    def _lockstep_watch(self) -> None:
         ls = self._ls
         now = time.monotonic_ns()
         if self._diverged or self.done:
@@ -354,10 +377,6 @@ class SimPlantNode(Node):
         if self._take_step(x, u):
             self._lockstep_publish()
 
-    def _on_command(self, msg: Float64MultiArray) -> None:
-        """Lockstep: a command as it arrives."""
-        self._take_command(msg, time.monotonic_ns())
-
     def _take_command(self, msg: Float64MultiArray, rx_ns: int) -> None:
         """Take a force command received at ``rx_ns`` (steady clock)."""
         data = msg.data
@@ -384,6 +403,10 @@ class SimPlantNode(Node):
 
     # -- parameters / services ------------------------------------------------------------------------
     def _on_set_parameters(self, params) -> SetParametersResult:
+        with self._lock:
+            return self._set_parameters(params)
+
+    def _set_parameters(self, params) -> SetParametersResult:
         vals, reason = validate_changes(self, params, self._specs)
         if vals is None:
             return SetParametersResult(successful=False, reason=reason)
@@ -479,6 +502,7 @@ class SimPlantNode(Node):
         self._diag_pub.publish(arr)
 
     def on_exit(self, executor) -> None:
+        self._stop_command_thread()
         path = self._values['trajectory_file']
         if path and self._traj:
             names = ','.join(['t_s', *self._plant.state_names, 'u_n', 'd'])

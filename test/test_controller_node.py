@@ -843,6 +843,59 @@ def test_sim_time_staleness_follows_the_ros_clock(launch, probe):
     assert proc.alive()
 
 
+def _thread_cpu_s(pid: int, tid: int) -> float:
+    """CPU time (user + system, s) of one thread of process ``pid``."""
+    fields = Path(f'/proc/{pid}/task/{tid}/stat').read_text().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+@pytest.mark.timeout(90)
+def test_sim_time_ticks_once_per_clock_step_off_the_executor_and_after_the_clock_went_back(launch, probe):
+    """
+    Check on /clock the loop's own thread ticks once per clock step of one period, the executor's thread idle.
+
+    SimClockLoop.  Found while it was written: the /clock subscription's QoS event handlers left in the executor's
+    wait set made it return at once while /clock held data - the executor's thread spun at 90 % of a core, holding
+    the GIL, and the loop answered 150 of 800 clock steps.  After the clock went back (a simulator reset) the ticks
+    go on from the new time, as an rcl timer's.
+    """
+    from rosgraph_msgs.msg import Clock as ClockMsg
+    cmds = probe.record(CMD, Float64MultiArray)
+    clock_pub = probe.publisher('/clock', ClockMsg)
+    state_pub = probe.publisher('/joint_states', JointState)
+    proc = launch('controller', params_file=CONFIG / 'controller.yaml', params={'use_sim_time': True})
+    period_ns = 2_000_000                          # controller.yaml's 500 Hz
+
+    def publish(t_ns):
+        m = ClockMsg()
+        m.clock.sec, m.clock.nanosec = divmod(t_ns, 1_000_000_000)
+        clock_pub.publish(m)
+        state_pub.publish(js(NEAR, t_ns=t_ns))
+
+    def steps(t0_ns, n, wall_period_s=0.004):      # sim time at half the wall rate
+        for k in range(n):
+            publish(t0_ns + k * period_ns)
+            time.sleep(wall_period_s)
+    t_ns = 1000 * 1_000_000_000
+    wait_until(lambda: (steps(t_ns, 5), len(cmds) > 0)[1], 30, what='commands on sim time')
+    time.sleep(0.2)
+    pid = proc.proc.pid
+    cpu0 = _thread_cpu_s(pid, pid)
+    n_before, wall0 = len(cmds), time.monotonic()
+    steps(t_ns + 10 * period_ns, 400)
+    time.sleep(0.2)
+    executor_share = (_thread_cpu_s(pid, pid) - cpu0) / (time.monotonic() - wall0)
+    answered = len(cmds) - n_before
+    assert answered >= 0.95 * 400, f'{answered} commands for 400 clock steps'
+    assert answered <= 400, f'{answered} commands for 400 clock steps: a tick without a clock step'
+    assert executor_share < 0.25, f"the executor's thread used {executor_share:.0%} of a core"
+    n_before = len(cmds)
+    steps(t_ns // 2, 50)                           # the clock went back by 500 s: ticks from there on
+    time.sleep(0.2)
+    assert len(cmds) - n_before >= 45, f'{len(cmds) - n_before} commands for 50 clock steps after the clock went back'
+    assert proc.alive()
+
+
 # ---------------------------------------------------------------------------------------------------
 # In-process tests: a ControllerNode in the test's own rclpy context, never spun: what the node itself
 # decides (parameters, transitions, teardown).  The loop's behaviour is test_control_loop.py's.
@@ -1043,11 +1096,15 @@ def test_inproc_warnings_then_errors_from_one_node_do_not_kill_it(inproc):
     from dsmfnnc_ros.control.loop import CORE_ERROR, NONFINITE_OUTPUT
     n = inproc(state_abs_limits=[1.0, 1.0, 1.0, 1.0])
     _arm(n)
+
+    def measure(msg):                                          # as the loop thread takes a state
+        stamp = msg.header.stamp
+        n._measure(msg, stamp.sec * 1_000_000_000 + stamp.nanosec, n._clock_ns())
     for _ in range(2):
-        n._on_joint_state(js((5.0, 0.0, 0.0, 0.0)))            # warning: rejected (implausible)
+        measure(js((5.0, 0.0, 0.0, 0.0)))                      # warning: rejected (implausible)
         n._log_event(CORE_ERROR, 'an error')
         n._log_event(NONFINITE_OUTPUT, 'another error')
-        n._on_joint_state(js((0.0, 0.0, 0.0, 0.0), names=('cart_joint',)))   # warning, another reason
+        measure(js((0.0, 0.0, 0.0, 0.0), names=('cart_joint',)))   # warning, another reason
     assert n.loop.counters['rejected_implausible'] == 2 and n.loop.counters['rejected_missing_joint'] == 2
 
 
