@@ -35,6 +35,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension
 from std_srvs.srv import Trigger
 
+from .cdr import force_command_cdr, force_command_matches_rclpy
 from .control import build_controller
 from .control.base import SIGNAL_NAMES
 from .control.estimators import scale_warning
@@ -120,6 +121,7 @@ class ControllerNode(LifecycleNode):
         self._published = dict.fromkeys(('commands_published', 'zero_commands_published'), 0)
         self._stats = LoopStats(1.0 / values['rate_hz'])
         self._cmd_msg = Float64MultiArray()
+        self._cmd_raw = force_command_matches_rclpy()  # the command serialised by hand (dsmfnnc_ros.cdr)
         self._sig_msg = Float64MultiArray()
         # one dimension per signal, labelled in order, size 1: data[i] is the signal named by dim[i]
         self._sig_msg.layout.dim = [MultiArrayDimension(label=name, size=1, stride=1) for name in SIGNAL_NAMES]
@@ -418,8 +420,11 @@ class ControllerNode(LifecycleNode):
             return
         if self._command_sink is not None:          # in-process first: the drive's frame before the topic
             self._command_sink(u)
-        self._cmd_msg.data = [u]
-        self._cmd_pub.publish(self._cmd_msg)
+        if self._cmd_raw:
+            self._cmd_pub.publish(force_command_cdr(u))
+        else:
+            self._cmd_msg.data = [u]
+            self._cmd_pub.publish(self._cmd_msg)
         self._published['commands_published'] += 1
         if u == 0.0:
             self._published['zero_commands_published'] += 1

@@ -34,6 +34,7 @@ import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from dsmfnnc_ros.cdr import clock_cdr, clock_matches_rclpy, JointStateCdr
 from dsmfnnc_ros.models import make_plant
 from dsmfnnc_ros.models.disturbance import parse_disturbance
 from dsmfnnc_ros.models.sensor import RigSensor, SensorModel
@@ -90,6 +91,8 @@ class SimPlantNode(Node):
         self._cmd_stale = True
         self._traj: list[tuple] = []
         self._js = JointState()
+        self._js_cdr: JointStateCdr | None = None     # the joint state serialised by hand (dsmfnnc_ros.cdr)
+        self._js_cdr_names: list | None = None      # ... for these names (checked against rclpy once each)
         self._timer = None
         try:                                  # builds the plant, disturbance and sensor: the start-up check
             self._reset_sim()
@@ -114,6 +117,7 @@ class SimPlantNode(Node):
         if self._lockstep:
             self._clock_pub = self.create_publisher(ClockMsg, '/clock', 10)
             self._clock_msg = ClockMsg()
+            self._clock_raw = clock_matches_rclpy()  # /clock serialised by hand (dsmfnnc_ros.cdr), if rclpy agrees
             self.create_timer(0.05, self._lockstep_watchdog, clock=steady)
             self._cmd_thread = CommandThread(self, self._cmd_sub, self._take_command, self._lock,
                                              on_error=self._on_command_thread_error)
@@ -254,11 +258,22 @@ class SimPlantNode(Node):
         y = self._sensor.measure(x)
         js = self._js
         if stamp_ns is None:
-            js.header.stamp = self.get_clock().now().to_msg()
-        else:
-            js.header.stamp.sec, js.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
-        js.position = [float(y[jm.position_index]) for jm in self._jmaps]
-        js.velocity = [float(y[jm.velocity_index]) for jm in self._jmaps]
+            stamp_ns = self.get_clock().now().nanoseconds
+        sec, nanosec = divmod(stamp_ns, 1_000_000_000)
+        position = [float(y[jm.position_index]) for jm in self._jmaps]
+        velocity = [float(y[jm.velocity_index]) for jm in self._jmaps]
+        if self._js_cdr_names != js.name:
+            self._js_cdr_names = list(js.name)
+            self._js_cdr = JointStateCdr(self._js_cdr_names)
+            if not self._js_cdr.matches_rclpy():
+                self.get_logger().warning("the hand-serialised JointState does not read back as rclpy's: "
+                                          'publishing messages (slower)')
+                self._js_cdr = None
+        if self._js_cdr is not None:
+            self._pub.publish(self._js_cdr.pack(sec, nanosec, position, velocity))
+            return
+        js.header.stamp.sec, js.header.stamp.nanosec = sec, nanosec
+        js.position, js.velocity = position, velocity
         self._pub.publish(js)
 
     # -- lockstep -------------------------------------------------------------------------------------
@@ -344,7 +359,7 @@ class SimPlantNode(Node):
         ls = self._ls
         t_ns = self._lockstep_time_ns()
         self._clock_msg.clock.sec, self._clock_msg.clock.nanosec = divmod(t_ns, 1_000_000_000)
-        self._clock_pub.publish(self._clock_msg)
+        self._clock_pub.publish(clock_cdr(t_ns) if self._clock_raw else self._clock_msg)
         self._publish_state(self._x, t_ns)
         ls['waiting'] = True
         ls['sent_ns'] = time.monotonic_ns()

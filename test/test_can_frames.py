@@ -142,7 +142,7 @@ def test_virtual_bus_carries_frames_exactly(fm):
 
 @pytest.mark.parametrize('names', [['cart_joint', 'wedge_joint'], ['a'], ['x', 'yy', 'zzz', 'wedge_jöint'], []])
 def test_the_hand_serialised_joint_state_reads_back_as_the_message(names):
-    from dsmfnnc_ros.can.joint_state_cdr import JointStateCdr
+    from dsmfnnc_ros.cdr import JointStateCdr
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import JointState
     cdr = JointStateCdr(names, frame_id='base' if len(names) == 1 else '')
@@ -154,6 +154,21 @@ def test_the_hand_serialised_joint_state_reads_back_as_the_message(names):
     first = cdr.pack(1, 2, pos, vel)
     cdr.pack(3, 4, [0.0] * len(names), [0.0] * len(names))
     assert deserialize_message(first, JointState).header.stamp.sec == 1          # each packed message is its own
+
+
+def test_the_hand_serialised_clock_and_force_command_read_back_as_the_messages():
+    from dsmfnnc_ros.cdr import clock_cdr, clock_matches_rclpy, force_command_cdr, force_command_matches_rclpy
+    from rclpy.serialization import deserialize_message, serialize_message
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import Float64MultiArray
+    assert clock_matches_rclpy() and force_command_matches_rclpy()
+    got = deserialize_message(clock_cdr(12 * 10**9 + 345), Clock)
+    assert (got.clock.sec, got.clock.nanosec) == (12, 345)
+    for u in (-10.0, 0.0, math.pi, 5e-324):
+        assert deserialize_message(force_command_cdr(u), Float64MultiArray).data.tolist() == [u]
+        # the same bytes as rclpy's but for its 4 bytes of padding before the data (uninitialised there)
+        ours, theirs = force_command_cdr(u), serialize_message(Float64MultiArray(data=[u]))
+        assert len(ours) == len(theirs) and ours[:16] == theirs[:16] and ours[20:] == theirs[20:]
 
 
 def test_the_struct_decode_gives_cantools_values_and_other_layouts_fall_back_to_cantools(tmp_path):

@@ -42,8 +42,8 @@ from std_srvs.srv import Trigger
 from .bridge_core import CommandGate, EncoderPipeline
 from .frames import (DRIVE_ENABLED, DRIVE_FAULT, DRIVE_STATE_NAMES, DriveStatus, EncoderSample, FAULT_NAMES, FrameMap,
                      FrameMapError, REJECT_REASONS, Rejected)
-from .joint_state_cdr import JointStateCdr
 from .link import CanLink
+from ..cdr import JointStateCdr
 from ..dds import describe as describe_dds
 from ..inprocess import InProcessJointState
 from ..loop_thread import SubscriptionWaiter
@@ -104,7 +104,7 @@ class CanBridgeNode(Node):
 
         self._js_msg = JointState()
         self._js_msg.name = [self._cart, self._wedge]
-        self._js_cdr = JointStateCdr(self._js_msg.name)     # the 1 kHz message serialised by hand (joint_state_cdr)
+        self._js_cdr = JointStateCdr(self._js_msg.name)     # the 1 kHz message serialised by hand (dsmfnnc_ros.cdr)
         if not self._js_cdr.matches_rclpy():
             self.get_logger().warning("the hand-serialised JointState does not read back as rclpy's: "
                                       'publishing messages (slower)')

@@ -1,12 +1,19 @@
 """
-A ``sensor_msgs/JointState`` serialised by hand: the bridge's 1 kHz message without rclpy's conversion.
+Messages of the loop serialised by hand: the 1 kHz joint state, /clock and a one-value force command.
 
-``Publisher.publish(msg)`` converts the Python message to its C struct (two strings, three arrays) and serialises
-that, per message.  The bridge's joint state has fixed joint names and no effort, so its CDR (XCDR1, little
-endian, as Fast DDS writes it) is one template in which only the stamp, the positions and the velocities change:
-``JointStateCdr.pack`` writes them at their offsets and ``Publisher.publish(bytes)`` sends the bytes as they are.
-``JointStateCdr.matches_rclpy`` checks that rclpy reads the bytes back as the message (rclpy's own bytes differ only
-in padding, which it leaves uninitialised); the bridge uses them only then (else the message as before).
+``Publisher.publish(msg)`` converts the Python message to its C struct (strings, arrays) and serialises that, per
+message: 15-30 microseconds here, against 8-15 for ``Publisher.publish(bytes)``, which sends bytes as they are.
+The loop's messages have a fixed layout, so their CDR (XCDR1, little endian, as Fast DDS writes it) is one template
+in which only the values change:
+
+* ``JointStateCdr``: fixed joint names, no effort; ``pack`` writes the stamp, the positions and the velocities at
+  their offsets (the bridge's and sim_plant's joint states);
+* ``clock_cdr(t_ns)``: ``rosgraph_msgs/Clock`` (sim_plant's lockstep /clock);
+* ``force_command_cdr(u)``: ``std_msgs/Float64MultiArray`` with an empty layout and one value (the controller's
+  command).
+
+Each has a ``matches_rclpy`` check that rclpy reads the bytes back as the message (rclpy's own bytes differ only in
+padding, which it leaves uninitialised); the nodes use the bytes only then (else the message as before).
 """
 from __future__ import annotations
 
@@ -91,3 +98,40 @@ class JointStateCdr:
             if deserialize_message(self.pack(sec, nanosec, pos, vel), JointState) != msg:
                 return False
         return True
+
+
+_CLOCK = struct.Struct('<4siI')               # encapsulation, builtin_interfaces/Time (sec int32, nanosec uint32)
+# Float64MultiArray: layout.dim (sequence length 0), layout.data_offset 0, data (length 1, aligned to 8, one double)
+_FORCE = struct.Struct('<4sIIIId')
+
+
+def clock_cdr(t_ns: int) -> bytes:
+    """Return the CDR of a ``rosgraph_msgs/Clock`` at ``t_ns`` (ns, >= 0)."""
+    sec, nanosec = divmod(int(t_ns), 1_000_000_000)
+    return _CLOCK.pack(_ENCAPSULATION, sec, nanosec)
+
+
+def force_command_cdr(force_n: float) -> bytes:
+    """Return the CDR of a ``std_msgs/Float64MultiArray`` ``[force_n]`` with an empty layout."""
+    return _FORCE.pack(_ENCAPSULATION, 0, 0, 1, 0, force_n)
+
+
+def clock_matches_rclpy() -> bool:
+    """Whether rclpy reads ``clock_cdr`` back as the Clock message (a few times tried)."""
+    from rclpy.serialization import deserialize_message
+    from rosgraph_msgs.msg import Clock
+    for t_ns in (0, 1, 1_999_999_999, 1_766_000_000_123_456_789):
+        msg = deserialize_message(clock_cdr(t_ns), Clock)
+        if (msg.clock.sec, msg.clock.nanosec) != divmod(t_ns, 1_000_000_000):
+            return False
+    return True
+
+
+def force_command_matches_rclpy() -> bool:
+    """Whether rclpy reads ``force_command_cdr`` back as the command message (a few values tried)."""
+    from rclpy.serialization import deserialize_message
+    from std_msgs.msg import Float64MultiArray
+    for u in (0.0, -10.0, 1.25e-7, 123.456):
+        if deserialize_message(force_command_cdr(u), Float64MultiArray) != Float64MultiArray(data=[u]):
+            return False
+    return True
