@@ -1,11 +1,11 @@
 """
 The ``sim_plant`` executable: node ``seesaw_sim``, a plant of the core integrated in real time.
 
-A steady-clock timer at ``publish_rate_hz`` advances the plant by ``physics_substeps`` RK4 steps per
-publish period (the simulation stays locked to the wall clock: a late tick is caught up with extra
-steps, a lag beyond ``max_catchup_s`` is dropped and counted as an overrun), then publishes
-``/joint_states`` (names from ``cart_joint``/``wedge_joint``, position + velocity through the
-sensor model, ``header.stamp`` = the time of that sample).  The latest force command is held
+A thread of its own (``ticker.Ticker``, not the executor: a 1 kHz executor timer cost half a core) advances the
+plant at ``publish_rate_hz`` by ``physics_substeps`` RK4 steps per publish period (the simulation stays locked to
+the wall clock: a late tick is caught up with extra steps, a lag beyond ``max_catchup_s`` is dropped and counted
+as an overrun), then publishes ``/joint_states`` (names from ``cart_joint``/``wedge_joint``, position + velocity
+through the sensor model, ``header.stamp`` = the time of that sample).  The latest force command is held
 (zero-order hold) and replaced by 0 N when older than ``command_timeout_s``.  Stops and track ends are
 the plant's contacts.
 
@@ -38,8 +38,8 @@ from dsmfnnc_ros.cdr import clock_cdr, clock_matches_rclpy, JointStateCdr
 from dsmfnnc_ros.models import make_plant
 from dsmfnnc_ros.models.disturbance import parse_disturbance
 from dsmfnnc_ros.models.sensor import RigSensor, SensorModel
-from dsmfnnc_ros.node_common import (arrival_on, declare_from_schema, drained_group, LoopStats, run,
-                                     set_realtime_priority, StartupError, take_waiting, validate_changes)
+from dsmfnnc_ros.node_common import (arrival_on, declare_from_schema, drained_group, LoopStats, run, StartupError,
+                                     take_waiting, validate_changes)
 from dsmfnnc_ros.params.sim_plant import plant_overrides, PLANT_PARAM_PREFIX, plant_param_specs, SIM_PARAMS, SIM_SPECS
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
@@ -52,6 +52,7 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from .lockstep import CommandThread, ControllerRate, decide_rate, lockstep_step
+from .ticker import Ticker
 
 NODE_NAME = 'seesaw_sim'
 
@@ -93,7 +94,7 @@ class SimPlantNode(Node):
         self._js = JointState()
         self._js_cdr: JointStateCdr | None = None     # the joint state serialised by hand (dsmfnnc_ros.cdr)
         self._js_cdr_names: list | None = None      # ... for these names (checked against rclpy once each)
-        self._timer = None
+        self._ticker = None                   # real time: the thread that ticks the plant (ticker.Ticker)
         try:                                  # builds the plant, disturbance and sensor: the start-up check
             self._reset_sim()
         except ValueError as exc:
@@ -123,34 +124,38 @@ class SimPlantNode(Node):
                                              on_error=self._on_command_thread_error)
         else:
             self._make_timer()
+            self._ticker = Ticker(self._on_tick, self._next_tick_ns, self._lock, priority=values['realtime_priority'],
+                                  on_scheduling=self._on_tick_scheduling, on_error=self._on_command_thread_error)
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
         self._scheduling = 'normal'
-        priority = values['realtime_priority']
-        if priority and not self._lockstep:     # the executor's thread (this one: run() spins here) ticks the plant
-            refused = set_realtime_priority(priority)
-            if refused:
-                self.get_logger().warning(f'realtime_priority: {refused}; the plant ticks with normal scheduling')
-            else:
-                self._scheduling = f'SCHED_FIFO {priority}'
         self.get_logger().info(f'{values["plant"]} at {values["publish_rate_hz"]:g} Hz x {values["physics_substeps"]} '
                                f'substeps, x0 {self._x.tolist()}, disturbance {values["disturbance"]}')
         if self._cmd_thread is not None:
             self._cmd_thread.start()
+        if self._ticker is not None:
+            self._ticker.start()
 
     def _stop_command_thread(self) -> None:
-        if getattr(self, '_cmd_thread', None) is not None:
-            self._cmd_thread.stop()
-            self._cmd_thread = None
+        """Stop the thread that steps the plant (lockstep's command thread or the real-time ticker)."""
+        for name in ('_cmd_thread', '_ticker'):
+            if getattr(self, name, None) is not None:
+                getattr(self, name).stop()
+                setattr(self, name, None)
 
     def _on_command_thread_error(self, exc: BaseException) -> None:
-        self.get_logger().fatal(f'lockstep command thread failed: {type(exc).__name__}: {exc}; exiting')
+        self.get_logger().fatal(f'the simulation thread failed: {type(exc).__name__}: {exc}; exiting')
         self.exit_code = 1
         self.done = True
 
+    def _on_tick_scheduling(self, text: str, refused: bool) -> None:
+        """From the ticker as it starts with realtime_priority > 0: the scheduling it got, or why not."""
+        if refused:
+            self.get_logger().warning(f'realtime_priority: {text}; the plant ticks with normal scheduling')
+        else:
+            self._scheduling = text
+
     def destroy_node(self) -> None:
         self._stop_command_thread()
-        if getattr(self, '_scheduling', 'normal') != 'normal':   # the thread that took SCHED_FIFO gives it back
-            set_realtime_priority(0)
         super().destroy_node()
 
     # -- simulation -----------------------------------------------------------------------------------
@@ -176,13 +181,16 @@ class SimPlantNode(Node):
         self._js.name = [v['cart_joint'] if r == 'cart' else v['wedge_joint'] for r in self._roles]
 
     def _make_timer(self) -> None:
-        if self._timer is not None:
-            self.destroy_timer(self._timer)
-        period = 1.0 / self._values['publish_rate_hz']
-        self._timer = self.create_timer(period, self._on_tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
-        # re-anchor the real-time lock: tick k of this timer is due k periods from now
+        """Re-anchor the real-time lock (start, reset, rate change): tick k is due k periods from now."""
         self._t0_ns = time.monotonic_ns()
         self._ticks_done = 0
+
+    def _next_tick_ns(self) -> int:
+        """Steady time (ns) the ticker runs ``_on_tick`` next: the next period boundary from the anchor."""
+        period_ns = 1e9 / self._values['publish_rate_hz']
+        if self._diverged or self._holding:
+            return time.monotonic_ns() + int(period_ns) if self._diverged else self._t0_ns + int(period_ns)
+        return self._t0_ns + math.ceil((self._ticks_done + 1) * period_ns) + 1_000
 
     def _on_tick(self) -> None:
         now = time.monotonic_ns()
@@ -454,6 +462,10 @@ class SimPlantNode(Node):
                                    reason=f'{", ".join(later)} apply at the next ~/reset' if later else '')
 
     def _srv_reset(self, request, response):
+        with self._lock:
+            return self._reset(response)
+
+    def _reset(self, response):
         if self._lockstep:
             response.success = False
             response.message = 'lockstep: the clock cannot run backwards under a running controller; restart both'

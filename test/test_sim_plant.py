@@ -140,7 +140,7 @@ def test_sim_plant_stopped_for_longer_than_max_catchup_drops_that_time_and_says_
 
 
 def test_sim_plant_realtime_priority_ticks_the_plant_under_sched_fifo_or_says_why_not(launch, probe):
-    """``realtime_priority`` > 0 in real time: the ticking (main) thread under SCHED_FIFO; shipped 0: normal."""
+    """``realtime_priority`` > 0 in real time: the ticking thread (sim-tick) under SCHED_FIFO; shipped 0: normal."""
     from test_controller_node import _can_use_fifo
     diags = probe.record('/diagnostics', DiagnosticArray)
     proc = launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml', params={'realtime_priority': 30})
@@ -148,8 +148,11 @@ def test_sim_plant_realtime_priority_ticks_the_plant_under_sched_fifo_or_says_wh
     pid = proc.proc.pid
     if _can_use_fifo():
         assert diag_values(st)['scheduling'] == 'SCHED_FIFO 30'
-        assert os.sched_getscheduler(pid) == os.SCHED_FIFO and os.sched_getparam(pid).sched_priority == 30
-        others = [int(t) for t in os.listdir(f'/proc/{pid}/task') if int(t) != pid]
+        tasks = {int(t): open(f'/proc/{pid}/task/{t}/comm').read().strip() for t in os.listdir(f'/proc/{pid}/task')}
+        ticker = [t for t, name in tasks.items() if name == 'sim-tick']
+        assert len(ticker) == 1, tasks
+        assert os.sched_getscheduler(ticker[0]) == os.SCHED_FIFO and os.sched_getparam(ticker[0]).sched_priority == 30
+        others = [t for t in tasks if t != ticker[0]]
         assert others and all(os.sched_getscheduler(t) == os.SCHED_OTHER for t in others)
     else:
         assert diag_values(st)['scheduling'] == 'normal'

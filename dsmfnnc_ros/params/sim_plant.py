@@ -88,8 +88,9 @@ SIM_PARAMS: tuple[ParamSpec, ...] = (
               'participant announcement period of Fast DDS: one lost announcement under load delays a match by '
               'that much)', 's', min=0.0, max=60.0, apply='restart'),
     ParamSpec('realtime_priority', 'int', 0, 'real time: SCHED_FIFO priority of the thread that ticks the '
-              "plant (the executor's), below the controller's loop so that the plant's ticks preempt normal work but "
-              'never the loop that answers them; 0 = normal scheduling; lockstep always runs at normal scheduling; '
+              "plant (its own, sim-tick), below the controller's loop so that the plant's ticks preempt normal "
+              'work but never the loop that answers them; 0 = normal scheduling; lockstep always runs at normal '
+              'scheduling; '
               'needs root, CAP_SYS_NICE or an rtprio limit (else one WARN and normal scheduling)', min=0, max=99,
               apply='restart'),
     ParamSpec('duration_s', 'double', 0.0, 'end the run (the node exits, 0) after this much simulated time; '
