@@ -1,7 +1,7 @@
 """
 Bridge benchmark (not a test): can_bridge against the obvious relay, same traffic on the same link, one run.
 
-    python bench/bench_bridge.py [--seconds 10] [--command-rate 500]
+    python bench/bench_bridge.py [--seconds 10] [--command-rate 500] [--rounds 2]
 
 The link is the rehearsal one (``ptylink``: two pseudo-terminals and a relay process, python-can's ``serial``
 interface), the rig is ``rig_emulator`` (1 kHz EncoderState frames, 100 Hz DriveStatus), and a command source
@@ -10,14 +10,16 @@ publishes ``[0.0]`` force commands at ``--command-rate`` on the command topic.  
 same DBC and publishing one JointState per frame, an rclpy subscription (executor) sending one DriveCommand frame
 per command - and the real ``can_bridge`` (shipped config, serial interface).  Each in two phases: frames only (no
 command source) and frames + commands.  Prints CPU (psutil, user + system, % of one core), the joint-state rate a
-subscriber here receives, and the ratio bridge / bare (issue 18's target: <= 0.6).  Localhost discovery, a private
-ROS_DOMAIN_ID.
+subscriber here receives, and the ratio bridge / bare (issue 18's target: <= 0.6).  ``--rounds`` alternates the two
+(bare first, then the bridge first, ...: a shared VM's speed drifts within minutes) and prints each round's ratios
+and their median.  Localhost discovery, a private ROS_DOMAIN_ID.
 """
 from __future__ import annotations
 
 import argparse
 import os
 from pathlib import Path
+import statistics
 import tempfile
 import threading
 import time
@@ -126,6 +128,7 @@ def main(argv=None):
     ap.add_argument('--seconds', type=float, default=10.0)
     ap.add_argument('--command-rate', type=float, default=500.0)
     ap.add_argument('--warmup', type=float, default=3.0)
+    ap.add_argument('--rounds', type=int, default=2, help='bare and bridge measured this many times, alternated')
     a = ap.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix='bench_bridge-'))
     print(f'ROS_DOMAIN_ID={os.environ["ROS_DOMAIN_ID"]} (localhost only); cores: {os.cpu_count()}; logs {tmp}')
@@ -133,36 +136,51 @@ def main(argv=None):
     link = PtyLinkProcess(tmp / 'link', env=benchlib.node_env())
     emu = benchlib.spawn(['-m', 'dsmfnnc_ros.can.rig_emulator', '--ros-args', '-p', 'interface:=serial',
                           '-p', f'channel:={link.path("rig")}'], open(tmp / 'rig_emulator.log', 'w'))
-    results = {}
+    ratios = []
     try:
         time.sleep(1.0)
         bridge_args = ['-m', 'dsmfnnc_ros.can.bridge_node', '--ros-args', '--params-file',
                        str(REPO / 'config' / 'can_bridge.yaml'), '-p', 'interface:=serial',
                        '-p', f'channel:={link.path("bridge")}']
-        for label, args in (('bare', ['-c', BARE_RELAY, link.path('bridge')]), ('bridge', bridge_args)):
-            proc = benchlib.spawn(args, open(tmp / f'{label}.log', 'w'))
-            try:
-                time.sleep(a.warmup)
-                frames_only = cpu_share(proc, a.seconds, counter)
-                cmd = benchlib.spawn(['-c', COMMANDS, str(a.command_rate)], open(tmp / f'commands-{label}.log', 'w'))
-                try:
-                    time.sleep(a.warmup)
-                    both = cpu_share(proc, a.seconds, counter)
-                finally:
-                    stop_processes([cmd])
-            finally:
-                stop_processes([proc])
-            results[label] = (frames_only, both)
-            print(f'{label:>7}: frames only CPU {frames_only[0]:5.1f} % ({frames_only[1]:6.1f} joint states/s)   '
-                  f'frames + {a.command_rate:g} Hz commands CPU {both[0]:5.1f} % ({both[1]:6.1f} joint states/s)')
-            time.sleep(0.5)
+        for rnd in range(a.rounds):
+            ratios.append(_round(a, rnd, tmp, counter, link, bridge_args))
     finally:
         stop_processes([emu])
         link.close()
         counter.close()
+    if len(ratios) > 1:
+        med_f = statistics.median(r[0] for r in ratios)
+        med_b = statistics.median(r[1] for r in ratios)
+        print(f'median of {len(ratios)} rounds: frames only {med_f:.2f}, frames + commands {med_b:.2f} (target <= 0.6)')
+
+
+def _round(a, rnd, tmp, counter, link, bridge_args):
+    """One round: bare and bridge (the order alternates by round); returns the two ratios bridge / bare."""
+    results = {}
+    order = (('bare', ['-c', BARE_RELAY, link.path('bridge')]), ('bridge', bridge_args))
+    if rnd % 2:
+        order = order[::-1]
+    for label, args in order:
+        proc = benchlib.spawn(args, open(tmp / f'{label}.log', 'w'))
+        try:
+            time.sleep(a.warmup)
+            frames_only = cpu_share(proc, a.seconds, counter)
+            cmd = benchlib.spawn(['-c', COMMANDS, str(a.command_rate)], open(tmp / f'commands-{label}.log', 'w'))
+            try:
+                time.sleep(a.warmup)
+                both = cpu_share(proc, a.seconds, counter)
+            finally:
+                stop_processes([cmd])
+        finally:
+            stop_processes([proc])
+        results[label] = (frames_only, both)
+        print(f'{label:>7}: frames only CPU {frames_only[0]:5.1f} % ({frames_only[1]:6.1f} joint states/s)   '
+              f'frames + {a.command_rate:g} Hz commands CPU {both[0]:5.1f} % ({both[1]:6.1f} joint states/s)')
+        time.sleep(0.5)
     (bf, bb), (rf, rb) = results['bare'], results['bridge']
-    print(f'  ratio bridge / bare: frames only {rf[0] / bf[0]:.2f}, frames + commands {rb[0] / bb[0]:.2f} '
-          '(target <= 0.6)')
+    print(f'  round {rnd + 1} ratio bridge / bare: frames only {rf[0] / bf[0]:.2f}, frames + commands '
+          f'{rb[0] / bb[0]:.2f} (target <= 0.6)')
+    return rf[0] / bf[0], rb[0] / bb[0]
 
 
 if __name__ == '__main__':

@@ -135,3 +135,25 @@ def force_command_matches_rclpy() -> bool:
         if deserialize_message(force_command_cdr(u), Float64MultiArray) != Float64MultiArray(data=[u]):
             return False
     return True
+
+
+_U32X3 = struct.Struct('<III')
+
+
+def float64_array_values(raw: bytes) -> tuple:
+    """
+    Return the ``data`` of a serialised ``std_msgs/Float64MultiArray`` (the bridge's command, taken raw).
+
+    An empty layout (the controller's, and ``Float64MultiArray(data=[u])``'s) is read in place; anything else
+    (layout dimensions, big endian) by rclpy's deserialisation; bytes that are no such message give ``()``.
+    """
+    if len(raw) >= 16 and raw[:4] == _ENCAPSULATION:
+        dims, _offset, n = _U32X3.unpack_from(raw, 4)
+        if dims == 0 and len(raw) == (20 + 8 * n if n else 16):
+            return struct.unpack_from(f'<{n}d', raw, 20) if n else ()
+    from rclpy.serialization import deserialize_message
+    from std_msgs.msg import Float64MultiArray
+    try:
+        return tuple(deserialize_message(raw, Float64MultiArray).data)
+    except Exception:  # noqa: BLE001 - rclpy raises RMWError; DDS delivers whole messages of the topic's type
+        return ()

@@ -171,6 +171,21 @@ def test_the_hand_serialised_clock_and_force_command_read_back_as_the_messages()
         assert len(ours) == len(theirs) and ours[:16] == theirs[:16] and ours[20:] == theirs[20:]
 
 
+def test_a_raw_force_command_is_read_in_place_and_any_other_layout_through_rclpy():
+    from dsmfnnc_ros.cdr import float64_array_values, force_command_cdr
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+    assert float64_array_values(force_command_cdr(-2.5)) == (-2.5,)
+    for data in ([1.5], [], [1.0, -2.0, 3.0]):
+        assert float64_array_values(serialize_message(Float64MultiArray(data=data))) == tuple(data)
+    nan = float64_array_values(serialize_message(Float64MultiArray(data=[math.nan])))
+    assert len(nan) == 1 and math.isnan(nan[0])                    # the gate refuses it, not the parser
+    labelled = Float64MultiArray(data=[7.0])
+    labelled.layout.dim = [MultiArrayDimension(label='force', size=1, stride=1)]
+    assert float64_array_values(serialize_message(labelled)) == (7.0,)
+    assert float64_array_values(b'\x00\x01\x00\x00garbage') == ()
+
+
 def test_the_struct_decode_gives_cantools_values_and_other_layouts_fall_back_to_cantools(tmp_path):
     import random
     rng = random.Random(7)

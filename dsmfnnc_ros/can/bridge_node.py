@@ -43,13 +43,13 @@ from .bridge_core import CommandGate, EncoderPipeline
 from .frames import (DRIVE_ENABLED, DRIVE_FAULT, DRIVE_STATE_NAMES, DriveStatus, EncoderSample, FAULT_NAMES, FrameMap,
                      FrameMapError, REJECT_REASONS, Rejected)
 from .link import CanLink
-from ..cdr import JointStateCdr
+from ..cdr import float64_array_values, JointStateCdr
 from ..dds import describe as describe_dds
 from ..inprocess import InProcessJointState
 from ..loop_thread import SubscriptionWaiter
 from ..node_common import (declare_from_schema, drained_group, latched_qos, LogThrottle, name_this_thread, run,
                            set_loop_path_priority, set_realtime_priority, shorten_gil_switch_interval, StartupError,
-                           validate_changes)
+                           take_waiting, validate_changes)
 from ..params import ParamError
 from ..params.can_bridge import BRIDGE_PARAMS, BRIDGE_SPECS
 from ..params.can_common import check_consistency, parse_mapping
@@ -115,10 +115,10 @@ class CanBridgeNode(Node):
         # adaptation while not (its param actuator_enabled_topic); latched, published on every change
         self._drive_enabled_pub = self.create_publisher(Bool, '~/drive_enabled', latched_qos())
         self._drive_enabled_sent: bool | None = None
+        self._drive_enabled_lock = threading.Lock()   # updated from the receive and the command thread
+        # (the command thread's frames, >= 2/3 command_rate_hz, turn it false once the status goes stale: no
+        # executor timer waking for it)
         self._update_drive_enabled(time.monotonic())
-        self._drive_enabled_timer = self.create_timer(            # turns it false once the status goes stale
-            STATUS_STALE_S / 5, lambda: self._update_drive_enabled(time.monotonic()),
-            clock=Clock(clock_type=ClockType.STEADY_TIME))
         # taken by the sender thread itself (a wait set of its own), never by the executor
         if command_feed is None:
             self._cmd_sub = self.create_subscription(Float64MultiArray, values['command_topic'], lambda msg: None,
@@ -158,17 +158,24 @@ class CanBridgeNode(Node):
     # -- ROS -> CAN (sender thread) ---------------------------------------------------------------------
     def _take_commands(self) -> None:
         """Take every force command waiting (subscription or in-process feed), oldest first, through the gate."""
-        for msg, _received in self._cmd_waiter.take():
+        if self._cmd_sub is not None:       # taken raw, the value read in place (dsmfnnc_ros.cdr): no message built
+            commands = (float64_array_values(raw) for raw, _received in take_waiting(self._cmd_sub, raw=True))
+        else:
+            commands = (msg.data for msg, _received in self._cmd_waiter.take())
+        for data in commands:
             with self._lock:
-                why = self.gate.accept(msg.data, time.monotonic())
+                why = self.gate.accept(data, time.monotonic())
             if why and (suffix := self._throttle.due('rejected')) is not None:
                 self.get_logger().warning(f'force command rejected: {why}{suffix}')
 
     def _update_drive_enabled(self, now: float) -> None:
         enabled = self._drive_state_for_gate(now) == DRIVE_ENABLED
         if enabled != self._drive_enabled_sent:
-            self._drive_enabled_sent = enabled
-            self._drive_enabled_pub.publish(Bool(data=enabled))
+            with self._drive_enabled_lock:
+                if enabled == self._drive_enabled_sent:
+                    return
+                self._drive_enabled_sent = enabled
+                self._drive_enabled_pub.publish(Bool(data=enabled))
 
     def _drive_state_for_gate(self, now: float):
         d = self.drive
@@ -217,6 +224,7 @@ class CanBridgeNode(Node):
         with self._lock:
             force, enable, counter = self.gate.next_frame(now, self._drive_state_for_gate(now))
         self._send_command(force, enable, counter)
+        self._update_drive_enabled(now)
         if gap > self._values['tx_stall_warn_s']:
             # this thread (usually the whole process: GIL, scheduler) did not run for `gap`
             self.counters['tx_stalls'] += 1
