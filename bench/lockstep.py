@@ -4,8 +4,8 @@ Lockstep speed: a seesaw closed loop through ROS against the same loop offline, 
 sim_plant in lockstep and the controller on use_sim_time, both from the shipped files (optionally dsmfnnc-record
 beside them): the wall time of a run from step 0 to its end against the simulated time, the CPU time of each
 process meanwhile, and the wall time of the same closed loop offline (``dsmfnnc-experiment``'s ``simulate``, in
-this process: the controller's 500 Hz, RK4 steps of the sim's 0.5 ms), timed before each run.  Issue 18's target:
-the ROS run <= 2x the offline one.  Not a test.
+this process: the controller's 500 Hz, RK4 steps of the sim's 0.5 ms; the median of three), timed before each
+run.  Issue 18's target: the ROS run <= 2x the offline one.  Not a test.
 
     python bench/lockstep.py [--seconds 10] [--runs 3] [--record]
 
@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 import re
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -31,15 +32,22 @@ def env() -> dict:
     return benchlib.node_env()
 
 
-def offline_s(seconds: float) -> float:
-    """Wall time of the same closed loop offline (in this process): the controller's rate, the sim's RK4 step."""
+def offline_s(seconds: float, repeats: int = 3) -> float:
+    """
+    Wall time of the same closed loop offline (in this process): the controller's rate, the sim's RK4 step.
+
+    The median of ``repeats`` runs: one run varied by 60 % within minutes on a shared VM.
+    """
     from dsmfnnc_ros.experiments.cli import build_parser, configure
     from dsmfnnc_ros.experiments.simulate import simulate
     args = build_parser().parse_args(['--t-final', str(seconds), '--rate', '500', '--substeps', '4'])
-    plant, controller, x0, cfg = configure(args)
-    t0 = time.perf_counter()
-    simulate(plant, controller, x0, cfg)
-    return time.perf_counter() - t0
+    times = []
+    for _ in range(repeats):
+        plant, controller, x0, cfg = configure(args)
+        t0 = time.perf_counter()
+        simulate(plant, controller, x0, cfg)
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
 
 
 def cpu_s(p: psutil.Process) -> float:

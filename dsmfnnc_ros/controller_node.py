@@ -42,8 +42,8 @@ from .control.estimators import scale_warning
 from .control.loop import ControlLoop, CORE_ERROR, FRESH_AGAIN, LoopConfig, NONFINITE_OUTPUT, NONFINITE_SIGNALS, STALE
 from .loop_thread import StateTriggeredLoop, SubscriptionWaiter
 from .models import make_plant
-from .node_common import (arrival_on, declare_from_schema, drained_group, latched_qos, LogThrottle, LoopStats, run,
-                          StartupError, take_waiting, validate_changes)
+from .node_common import (arrival_on, declare_from_schema, drained_group, GcPauses, latched_qos, LogThrottle,
+                          LoopStats, run, StartupError, take_waiting, validate_changes)
 from .params import ALL_SPECS, CONTROLLER_PARAMS, CONTROLLER_SPECS, NODE_PARAMS, ParamError
 from .sim_clock_loop import SimClockLoop
 
@@ -433,6 +433,12 @@ class ControllerNode(LifecycleNode):
     @_locked
     def _on_set_parameters(self, params) -> SetParametersResult:
         values, reason = validate_changes(self, params, ALL_SPECS)
+        sim_time = next((p.value for p in params if p.name == 'use_sim_time'), None)
+        if values is not None and sim_time is not None and self._loop_thread is not None \
+                and bool(sim_time) != self._clock_is_ros:
+            # (this callback runs before rclpy's TimeSource, which would drop the /clock subscription under the loop)
+            values, reason = None, ('use_sim_time: the loop runs on the clock chosen at activate; deactivate, set '
+                                    'it, activate')
         if values is None:
             self.get_logger().warning(f'parameter change refused: {reason}')
             return SetParametersResult(successful=False, reason=reason)
@@ -585,6 +591,8 @@ class ControllerNode(LifecycleNode):
               ('compute_mean_us', f'{w["compute_mean_us"]:.1f}'), ('compute_max_us', f'{w["compute_max_us"]:.1f}'),
               ('clock', 'ros' if self._clock_is_ros else 'steady'), ('loop_scheduling', self._scheduling),
               ('joint_state_publishers', str(state_publishers)), ('command_subscribers', str(command_subscribers))]
+        gc_window = GcPauses.install().window()     # the collector stops every thread of the process, the loop's too
+        kv += [('gc_passes', str(gc_window['gc_passes'])), ('gc_max_pause_ms', f"{gc_window['gc_max_pause_ms']:.2f}")]
         if loop is not None:
             age = f'{(self._clock_ns() - loop.state_ref_ns) * 1e-6:.1f}' if loop.state is not None else 'none'
             kv += [('state_age_ms', age),

@@ -241,6 +241,42 @@ class LogThrottle:
 
 
 # -- loop timing ----------------------------------------------------------------------------------------
+class GcPauses:
+    """
+    The cyclic garbage collector's passes in this process, timed (``gc.callbacks``): a pass stops every thread.
+
+    ``window()`` returns ``{'gc_passes': n, 'gc_max_pause_ms': longest}`` since the last call (the controller's
+    diagnostics window).  ``install()`` once per process (``run`` does); the callback costs two clock reads a pass.
+    """
+
+    _installed: 'GcPauses | None' = None
+
+    def __init__(self):
+        self._t0 = 0
+        self._passes = 0
+        self._max_ns = 0
+
+    @classmethod
+    def install(cls) -> 'GcPauses':
+        import gc
+        if cls._installed is None:
+            cls._installed = cls()
+            gc.callbacks.append(cls._installed._on_gc)
+        return cls._installed
+
+    def _on_gc(self, phase: str, info: dict) -> None:
+        if phase == 'start':
+            self._t0 = time.perf_counter_ns()
+        elif self._t0:
+            self._passes += 1
+            self._max_ns = max(self._max_ns, time.perf_counter_ns() - self._t0)
+
+    def window(self) -> dict:
+        out = {'gc_passes': self._passes, 'gc_max_pause_ms': self._max_ns * 1e-6}
+        self._passes = self._max_ns = 0
+        return out
+
+
 class LoopStats:
     """
     Per-window timing of a fixed-rate loop: achieved rate, period error p99, missed periods, compute time.
@@ -465,6 +501,7 @@ def run(make_node: Callable[[], Any], args: list[str] | None = None) -> int:
     try:
         made = make_node()
         nodes = list(made) if isinstance(made, (list, tuple)) else [made]
+        GcPauses.install()                      # the collector's pauses, timed (the controller's diagnostics)
         executor = SingleThreadedExecutor()
         for node in nodes:
             executor.add_node(node)

@@ -1024,6 +1024,30 @@ def test_inproc_refused_set_keeps_the_declared_descriptor_types(inproc):
     assert n.get_parameter('c1').value == pytest.approx(3.51)
 
 
+def test_inproc_use_sim_time_changes_only_while_the_loop_is_stopped(inproc):
+    """
+    Check use_sim_time is refused with the reason while the loop runs, and applies at the next activate.
+
+    rclpy's TimeSource drops its /clock subscription the moment use_sim_time goes false: under a running sim-clock
+    loop that subscription is in the loop's wait set.
+    """
+    from rclpy.parameter import Parameter
+    from rclpy.lifecycle import TransitionCallbackReturn
+    n = inproc()
+    _arm(n)
+    (res,) = n.set_parameters([Parameter('use_sim_time', value=True)])
+    assert not res.successful and 'deactivate' in res.reason
+    assert n.get_parameter('use_sim_time').value is False and not n._clock_is_ros
+    assert n.trigger_deactivate() == TransitionCallbackReturn.SUCCESS
+    (res,) = n.set_parameters([Parameter('use_sim_time', value=True)])
+    assert res.successful
+    assert n.trigger_activate() == TransitionCallbackReturn.SUCCESS
+    assert n._clock_is_ros and type(n._loop_thread).__name__ == 'SimClockLoop'
+    (res,) = n.set_parameters([Parameter('use_sim_time', value=False)])
+    assert not res.successful and n._time_source._clock_sub is not None      # the loop's /clock is still there
+    assert n.trigger_deactivate() == TransitionCallbackReturn.SUCCESS
+
+
 def test_inproc_on_error_tears_down_to_unconfigured(inproc, monkeypatch):
     from rclpy.lifecycle import TransitionCallbackReturn
     n = inproc()

@@ -10,7 +10,8 @@ import math
 
 from conftest import CONFIG
 from dsmfnnc_ros.models import make_plant
-from dsmfnnc_ros.node_common import descriptor_text, LogThrottle, LoopStats, make_descriptor, ROS_PARAMETER_TYPE
+from dsmfnnc_ros.node_common import (descriptor_text, GcPauses, LogThrottle, LoopStats, make_descriptor,
+                                     ROS_PARAMETER_TYPE)
 from dsmfnnc_ros.params import (
     ALL_SPECS, CONTROLLER_SPECS, NODE_PARAMS, ParamError, ParamSpec, SCHEMAS, topic_name_problem,
 )
@@ -51,6 +52,22 @@ def test_missed_periods_are_skipped_ticks_where_the_loop_reports_them_else_long_
     assert wt['long_periods'] == wg['long_periods'] == wt['missed_periods'] == 10 + 3
     assert wg['missed_periods'] == 3 and wg['deadline_steps'] == 10 and wt['deadline_steps'] == 0
     assert grid.window(t0 + 220_000_000)['missed_periods'] == 0          # counted once, in their window
+
+
+def test_gc_pauses_count_the_collector_passes_of_a_window_and_the_longest():
+    import gc
+    pauses = GcPauses.install()
+    assert GcPauses.install() is pauses                        # one per process
+    pauses.window()
+    junk = []
+    for _ in range(20000):                                     # reference cycles: only the collector frees them
+        a = []
+        a.append(a)
+        junk.append(a)
+    del junk, a
+    gc.collect()
+    w = pauses.window()
+    assert w['gc_passes'] >= 1 and w['gc_max_pause_ms'] > 0.0
 
 
 def test_descriptors_carry_unit_range_and_dynamic_typing():
