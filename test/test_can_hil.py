@@ -250,13 +250,15 @@ def _stalls(rig: Rig, t0: float, t1: float) -> list:
     return [e for e in list(rig.emu.events) if e.get('event') == 'late' and t0 <= e['t_mono'] <= t1]
 
 
-def _settle_run(tmp: Path, probe_diag_rec=None, attempts: int = 2, one_process: bool = False):
+def _settle_run(tmp: Path, probe_diag_rec=None, attempts: int = 3, one_process: bool = False):
     """
     Start rig + controller and check the settling, repeating only starved runs.
 
     Start rig + controller and check the settling; a failed attempt is repeated (fresh processes)
     only when the emulator itself reported being starved of CPU (late ticks) meanwhile: then the run
-    was not real time and says nothing about the loop.
+    was not real time and says nothing about the loop.  Every attempt unsettled and starved: skipped, saying so
+    (as test_realtime; seen in a fresh-clone CI on a VM throttled every ~100 ms: the rig stand-in's ticks 10-98 ms
+    late 37-41 times in 5 s, in both attempts).
     """
     for attempt in range(attempts):
         rig = Rig(tmp / f'attempt{attempt}', one_process=one_process)
@@ -269,12 +271,14 @@ def _settle_run(tmp: Path, probe_diag_rec=None, attempts: int = 2, one_process: 
             print(f'attempt {attempt}: closed-loop settling over CAN {ts} s; emulator starved {len(stalls)} times '
                   f'(worst {max([e["by_s"] for e in stalls], default=0.0) * 1e3:.0f} ms); '
                   f'watchdog trips {len(rig.drive_events(t_rel, 2))}')
-            if (ts is not None and ts <= SETTLE_BOUND_S) or not stalls or attempt == attempts - 1:
+            if (ts is not None and ts <= SETTLE_BOUND_S) or not stalls:
                 return rig, t_rel, rows, ts
         except BaseException:
             rig.close()
             raise
         rig.close()
+    pytest.skip(f'the rig stand-in was starved of the CPU (its own late ticks) in {attempts} runs, none settled '
+                'within the bound: this machine gave no real-time run to judge the loop by')
 
 
 def _close_loop(rig: Rig):
