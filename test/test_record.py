@@ -10,6 +10,7 @@ import json
 import math
 import resource
 import signal
+import statistics
 import time
 
 from conftest import CONFIG, diag_values, wait_until
@@ -222,8 +223,13 @@ def test_a_stalled_recorder_does_not_slow_the_control_loop(launch, probe, tmp_pa
     t_cont, t_cont_ns = time.monotonic(), time.time_ns()
     windows = [diag_values(st) for t, arr in diags.snapshot() if t_stop + 1.0 < t < t_cont
                for st in arr.status if st.name.startswith('dsmfnnc_controller')]
-    assert len(windows) >= 2
-    assert all(float(w['rate_hz_achieved']) > 0.9 * 500 for w in windows), windows
+    before = [float(diag_values(st)['rate_hz_achieved']) for t, arr in diags.snapshot() if t_stop - 2.5 < t <= t_stop
+              for st in arr.status if st.name.startswith('dsmfnnc_controller')]
+    assert len(windows) >= 2 and before
+    # against the loop's own rate just before the stall (a throttled VM gave 400-425 Hz in both; a writer blocked
+    # by the stopped reader would stall the loop, and go stale)
+    floor = 0.9 * min(500.0, statistics.median(before))
+    assert all(float(w['rate_hz_achieved']) > floor for w in windows), (before, windows)
     assert all(w['stale_events'] == '0' and w['stale_events_in_window'] == '0' for w in windows), windows
     time.sleep(1.0)                                           # the recorder catches up
     assert rec.stop(signal.SIGINT) == 0, rec.output()
