@@ -12,6 +12,7 @@ import os
 from pathlib import Path
 import re
 import signal
+import statistics
 import threading
 import time
 
@@ -1145,7 +1146,7 @@ def test_a_flood_of_rejected_states_costs_the_loop_nothing_and_is_logged_once_a_
     proc, cmds, diags, feeder = start_controller(launch, probe, feeder_state=NEAR)
     try:
         time.sleep(1.2)
-        cpu0 = _cpu_s(proc.proc.pid)
+        cpu0, t_base = _cpu_s(proc.proc.pid), time.monotonic()
         time.sleep(3.0)
         base_cpu_s = _cpu_s(proc.proc.pid) - cpu0
         flood = launch(str(Path(__file__).resolve().parent / 'js_flood.py'), cli_args=['3', '10', '4'])
@@ -1174,7 +1175,12 @@ def test_a_flood_of_rejected_states_costs_the_loop_nothing_and_is_logged_once_a_
         never_taken = end['old'] + end['fresh'] - (int(v['states_received']) - received_before)
         assert 0.9 * end['old'] - max(0, never_taken) <= rejected <= end['old'], (rejected, never_taken, end)
         assert never_taken < 0.5 * (end['old'] + end['fresh']), (never_taken, end)
-        assert reports and all(float(r['rate_hz_achieved']) >= 450.0 for r in reports), reports
+        # the loop's rate during the flood against its own rate in the 3 s before it (a throttled VM gave 414-433 Hz
+        # during a flood: judged by its own rate then, not by the machine's)
+        base = [float(diag_values(st)['rate_hz_achieved']) for t, arr in diags.snapshot() if t_base + 1.0 < t <= t0
+                for st in arr.status if st.name.startswith(NODE)]
+        floor = 0.9 * min(500.0, statistics.median(base)) if base else 450.0
+        assert reports and all(float(r['rate_hz_achieved']) >= floor for r in reports), (base, reports)
         lines = [ln for ln in proc.output().splitlines() if 'joint state rejected (old_stamp)' in ln]
         logged = sum(1 + int(m.group(1)) if (m := re.search(r'\((\d+) more like it', ln)) else 1 for ln in lines)
         print(f'flood of {end["old"]} old states in {t1 - t0:.2f} s: {len(lines)} log lines, controller CPU '

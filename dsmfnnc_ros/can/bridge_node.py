@@ -69,7 +69,7 @@ class CanBridgeNode(Node):
     ``command_topic``, which is then not subscribed (the controller publishes it for others to see).
     """
 
-    def __init__(self, state_sink=None, command_feed=None, **kwargs):
+    def __init__(self, state_sink=None, command_feed=None, start_io: bool = True, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
         self._state_sink = state_sink
         values, errors = declare_from_schema(self, BRIDGE_PARAMS)
@@ -132,12 +132,11 @@ class CanBridgeNode(Node):
         self._scheduling = {'can-rx': 'normal', 'can-command': 'normal'}   # of the loop path's threads
         self._rx_thread_id = None               # the receive thread whose scheduling is set (a new one per open)
         self.link = CanLink.from_params(values, bus_kwargs, self._on_frame, log=self._link_log)
-        self.link.start()
         self._stop = threading.Event()
         self._send_period_max = 0.0
         self._sender = threading.Thread(target=self._send_loop, name='can-command', daemon=True)
-        shorten_gil_switch_interval()           # a woken receive or command thread gets the GIL within 0.5 ms
-        self._sender.start()
+        if start_io:
+            self.start_io()
         self._diag_timer = self.create_timer(values['diagnostics_period_s'], self._publish_diagnostics,
                                              clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._diag_window_start = time.monotonic()
@@ -146,6 +145,19 @@ class CanBridgeNode(Node):
             f"{values['command_topic']} -> {self.frames.command.message.name} at {values['command_rate_hz']:g} Hz, "
             f"timeout {values['command_timeout_s']:g} s; auto_rearm {values['auto_rearm']}; "
             f'{describe_dds()}')
+
+    def start_io(self) -> None:
+        """
+        Start the receive and the command thread (the constructor does, unless ``start_io`` is false).
+
+        ``can_controller`` starts them once its controller is built: a node built beside them holds the GIL for
+        tens of milliseconds (a 27-31 ms TX stall, or a stale first state, at start).
+        """
+        if self._sender.is_alive():
+            return
+        self.link.start()
+        shorten_gil_switch_interval()           # a woken receive or command thread gets the GIL within 0.5 ms
+        self._sender.start()
 
     # -- logging from the link thread -----------------------------------------------------------------
     def _link_log(self, level: int, text: str) -> None:
@@ -416,7 +428,8 @@ class CanBridgeNode(Node):
         """SIGINT/SIGTERM: stop the sender, then force 0 / enable 0 frames, then close the bus."""
         self._stop.set()
         self._cmd_waiter.wake()
-        self._sender.join(timeout=1.0)
+        if self._sender.is_alive():
+            self._sender.join(timeout=1.0)
         with self._lock:
             frames = [self.frames.encode_command(*self.gate.zero_frame())
                       for _ in range(self._values['shutdown_frames'])]
@@ -429,7 +442,8 @@ class CanBridgeNode(Node):
         if not self._stop.is_set():
             self._stop.set()
             self._cmd_waiter.wake()
-            self._sender.join(timeout=1.0)
+            if self._sender.is_alive():
+                self._sender.join(timeout=1.0)
             self.link.close()
         return super().destroy_node()
 
