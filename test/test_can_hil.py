@@ -480,8 +480,12 @@ def test_latched_fault_holds_the_adaptation_until_the_operator_rearms(rig, probe
     ts = settling_time(rows, again['t_mono'])
     moved = [(m.data[k], m.data[th]) for t, m in sigs.snapshot() if t > again['t_mono'] + 0.2]
     print(f're-armed: drive enabled {again["t_mono"] - t_rearm:.3f} s after ~/rearm, settled {ts} s later')
-    assert ts is not None and ts <= SETTLE_BOUND_S
     assert len(set(moved)) > 1, 'learning resumed once the drive applied the force again'
+    if not (ts is not None and ts <= SETTLE_BOUND_S) and _stalls(rig, again['t_mono'], again['t_mono'] + 4.5):
+        # (a fresh-clone CI: 3.76 s with the emulator's ticks 19-91 ms late meanwhile)
+        pytest.skip(f'settling {ts} s after the re-arm while the rig stand-in was starved of the CPU (its own late '
+                    'ticks): this run cannot judge the bound; the latch and the held adaptation were checked')
+    assert ts is not None and ts <= SETTLE_BOUND_S
 
 
 def test_can_controller_one_process_settles_is_observed_and_stops_the_drive_cleanly(tmp_path, probe):
