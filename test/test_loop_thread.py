@@ -24,6 +24,7 @@ class Recorder:
         self.arrived: list[bool] = []
         self.newest = -1
         self.newest_put = 0.0
+        self.wake_up_delays: list[float] = []     # the machine's own, meanwhile (_wake_up_delays)
 
     def take(self, now_ns: int) -> int:
         items = self.queue.take()
@@ -36,6 +37,14 @@ class Recorder:
 
     def stepped(self, skipped: int, arrived: bool) -> None:
         self.arrived.append(arrived)
+
+
+def _wake_up_delays(stop: threading.Event, out: list[float]) -> None:
+    """Record the machine's own wake-up delay meanwhile: how late a 2 ms sleep of another thread here ends."""
+    while not stop.is_set():
+        t = time.monotonic()
+        time.sleep(0.002)
+        out.append(time.monotonic() - t - 0.002)
 
 
 def _run(source_period_s: float, jitter_s: float, seconds: float = 3.0, seed: int = 1):
@@ -60,12 +69,15 @@ def _run(source_period_s: float, jitter_s: float, seconds: float = 3.0, seed: in
     loop = StateTriggeredLoop(None, None, lambda: int(PERIOD_S * 1e9), rec.take, rec.step, threading.Lock(),
                               on_stepped=rec.stepped, waiter=q)
     feeder = threading.Thread(target=feed, daemon=True)
+    probe = threading.Thread(target=_wake_up_delays, args=(stop, rec.wake_up_delays), daemon=True)
     loop.start()
     feeder.start()
+    probe.start()
     time.sleep(seconds)
     stop.set()
     loop.stop()
     feeder.join(1)
+    probe.join(1)
     settle = len(rec.steps) // 3                        # the phase and the rate estimate have settled
     return rec, puts, settle
 
@@ -81,9 +93,11 @@ def test_a_source_at_the_loop_rate_triggers_every_step_even_when_its_states_come
     arrived = rec.arrived[settle:]
     assert len(arrived) > 100
     assert sum(arrived) >= 0.95 * len(arrived), f'{len(arrived) - sum(arrived)} of {len(arrived)} by the deadline'
-    # and a step uses the newest state within a few ms of its arrival, one step per state
+    # and a step uses the newest state within a few ms of its arrival (beyond the machine's own wake-up delay in the
+    # same run: a fresh-clone CI once gave 4.6 ms here, unchanged code), one step per state
     lags = [t - puts[seq] for t, seq in rec.steps[settle:] if seq >= 0]
-    assert statistics.median(lags) < 0.002, statistics.median(lags)
+    wake_up_s = statistics.median(rec.wake_up_delays)
+    assert statistics.median(lags) < 0.002 + wake_up_s, (statistics.median(lags), wake_up_s)
     seqs = [seq for _t, seq in rec.steps[settle:]]
     assert sum(1 for a, b in zip(seqs, seqs[1:]) if b == a + 1) >= 0.9 * (len(seqs) - 1)
 

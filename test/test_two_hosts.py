@@ -233,7 +233,10 @@ def _check_cut(th, cut, pa, pb, ctl, plant, what):
           f'its last command (bound {(PLANT_TIMEOUT_S + PLANT_TICK_S) * 1e3:.0f} ms + {WIRE_SLACK_S * 1e3:.0f}); '
           f'link up -> controller non-zero again {fig["ctl_recover_s"] * 1e3:.1f} ms, at the plant '
           f'{fig["plant_recover_s"] * 1e3:.1f} ms')
-    assert internal <= bound, what
+    # a late reaction says whether the controller's loop itself stood still then (a fresh-clone CI once gave 460 ms
+    # here, unexplained; 48-50 ms in every other run): its longest period per report around the cut
+    longest = [v['values']['period_max_ms'] for _t, v in _diags(pa, 'dsmfnnc_controller', d - 1.0)][:4]
+    assert internal <= bound, f'{what}: loop periods around the cut (longest per report, ms) {longest}'
     assert wire is None or wire <= bound + WIRE_SLACK_S, what
     # not before the timeout: the probe's copy of the last command is its own datagram, sent and received after
     # the plant's (by 0.2 ms in the one run where it showed): PEER_COPY_S below the timeout is still 'after' it
