@@ -54,8 +54,9 @@ class SubscriptionWaiter:
 
     ``wait(timeout_ns)`` returns True when a message is waiting in the subscription (it is not taken),
     ``sleep(timeout_ns)`` waits on the guard condition alone; both release the GIL while they wait and return at
-    once after ``wake()``.  ``take()`` yields ``(message, received_ns)`` for every waiting message, oldest first
-    (``node_common.take_waiting``).  ``close()`` destroys the guard condition.  For one thread.
+    once after ``wake()``.  ``take(raw=False)`` yields ``(message, received_ns)`` for every waiting message, oldest
+    first (``node_common.take_waiting``; ``raw``: the serialized bytes).  ``close()`` destroys the guard condition.
+    For one thread.
     """
 
     def __init__(self, node, subscription):
@@ -67,8 +68,8 @@ class SubscriptionWaiter:
         self._armed = _rclpy.WaitSet(1, 1, 0, 0, 0, 0, node.context.handle)
         self.wakes = 0
 
-    def take(self):
-        return take_waiting(self._sub)
+    def take(self, raw: bool = False):
+        return take_waiting(self._sub, raw)
 
     def wake(self) -> None:
         try:
