@@ -20,12 +20,11 @@ changes go through the running core's ``set_gains``.  Either way a refusal carri
 """
 from __future__ import annotations
 
-import functools
 import os
 import threading
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import SetParametersResult
 from rclpy._rclpy_pybind11 import RCLError
 from rclpy.clock import Clock, ClockType
@@ -33,37 +32,25 @@ from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackRet
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension
-from std_srvs.srv import Trigger
 
 from .cdr import force_command_cdr, force_command_matches_rclpy
 from .control import build_controller
 from .control.base import SIGNAL_NAMES
-from .control.estimators import scale_warning
 from .control.loop import ControlLoop, CORE_ERROR, FRESH_AGAIN, LoopConfig, NONFINITE_OUTPUT, NONFINITE_SIGNALS, STALE
+from .controller_services import ControllerDiagnostics, ControllerServices, locked
 from .loop_thread import StateTriggeredLoop, SubscriptionWaiter
 from .models import make_plant
-from .node_common import (arrival_on, declare_from_schema, drained_group, GcPauses, latched_qos, LogThrottle,
+from .node_common import (arrival_on, declare_from_schema, drained_group, latched_qos, LogThrottle,
                           LoopStats, run, StartupError, take_waiting, validate_changes)
 from .params import ALL_SPECS, CONTROLLER_PARAMS, CONTROLLER_SPECS, NODE_PARAMS, ParamError
 from .sim_clock_loop import SimClockLoop
 
 NODE_NAME = 'dsmfnnc_controller'
 
-OK, WARN, ERROR, STALE_LEVEL = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR,
-                                DiagnosticStatus.STALE)
 #: lifecycle state after each of our transition callbacks succeeded
 _AFTER = {'configure': 'inactive', 'activate': 'active', 'deactivate': 'inactive', 'cleanup': 'unconfigured',
           'shutdown': 'finalized', 'error': 'unconfigured'}
 _THROTTLE_S = 1.0
-
-
-def _locked(method):
-    """Run an executor callback under the node's lock: never beside a step of the loop thread."""
-    @functools.wraps(method)
-    def wrapper(self, *args, **kwargs):
-        with self._lock:
-            return method(self, *args, **kwargs)
-    return wrapper
 
 
 def _steady_ns() -> int:
@@ -83,7 +70,7 @@ def build_core(values):
     return build_controller(gains, model=model), model
 
 
-class ControllerNode(LifecycleNode):
+class ControllerNode(ControllerServices, ControllerDiagnostics, LifecycleNode):
     """
     The ``controller`` executable's node (``dsmfnnc_controller``).
 
@@ -130,11 +117,7 @@ class ControllerNode(LifecycleNode):
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self._diag_timer = None
         self._make_diag_timer()
-        self.create_service(Trigger, '~/reset_adaptation', self._srv_reset_adaptation)
-        self.create_service(Trigger, '~/save_weights', self._srv_save_weights)
-        self.create_service(Trigger, '~/load_weights', self._srv_load_weights)
-        self.create_service(Trigger, '~/start_excitation', self._srv_start_excitation)
-        self.create_service(Trigger, '~/stop_excitation', self._srv_stop_excitation)
+        self._create_services()
         self.get_logger().info(f"law {values['law']} at {values['rate_hz']:g} Hz on {values['command_topic']}; "
                                f"autostart {values['autostart']}")
         if values['autostart'] and self.trigger_configure() == TransitionCallbackReturn.SUCCESS:
@@ -342,7 +325,7 @@ class ControllerNode(LifecycleNode):
         self.get_logger().fatal(f'control loop thread failed: {type(exc).__name__}: {exc}; publishing 0 N and '
                                 'exiting')
 
-    @_locked
+    @locked
     def _on_actuator_state(self, msg: Bool) -> None:
         change = self.loop.set_actuator_enabled(msg.data)
         if change == 'first_off':                  # at start the drive waits for our commands
@@ -430,7 +413,7 @@ class ControllerNode(LifecycleNode):
             self._published['zero_commands_published'] += 1
 
     # -- parameters -----------------------------------------------------------------------------------
-    @_locked
+    @locked
     def _on_set_parameters(self, params) -> SetParametersResult:
         values, reason = validate_changes(self, params, ALL_SPECS)
         sim_time = next((p.value for p in params if p.name == 'use_sim_time'), None)
@@ -475,143 +458,6 @@ class ControllerNode(LifecycleNode):
         if now:
             self.get_logger().info('parameters applied: ' + ', '.join(f'{k}={v}' for k, v in now.items()))
         return SetParametersResult(successful=True, reason=msg)
-
-    # -- services -------------------------------------------------------------------------------------
-    @_locked
-    def _srv_reset_adaptation(self, request, response):
-        ctrl = self.loop.controller if self.loop is not None else None
-        if ctrl is None:
-            response.success, response.message = False, 'not configured'
-        elif hasattr(ctrl, 'reset_adaptation'):
-            ctrl.reset_adaptation()
-            response.success, response.message = True, ('adaptation reset (Theta, K_hat back to 0, k_hat_init_n '
-                                                        'or to the loaded warm start)')
-        else:
-            ctrl.reset()
-            response.success, response.message = True, f'law {self._values["law"]} has no adaptation; state reset'
-        return response
-
-    @_locked
-    def _weights_call(self, response, op: str, done: str):
-        path = self._pending.get('weights_file', self._values['weights_file'])
-        ctrl = self.loop.controller if self.loop is not None else None
-        if ctrl is None:
-            response.success, response.message = False, 'not configured'
-        elif not hasattr(ctrl, f'{op}_weights'):
-            response.success, response.message = False, f'law {self._values["law"]} has no FNN weights'
-        elif not path:
-            response.success, response.message = False, 'parameter weights_file is empty'
-        else:
-            try:
-                getattr(ctrl, f'{op}_weights')(path)
-                direction = 'to' if op == 'save' else 'from'
-                response.success, response.message = True, f'{done} FNN weights {direction} {path}'
-            except Exception as exc:  # noqa: BLE001 - reported to the caller, controller unchanged
-                response.success, response.message = False, f'{op} {path} failed: {exc}'
-        self.get_logger().info(response.message)
-        return response
-
-    @_locked
-    def _srv_start_excitation(self, request, response):
-        """Add the identification excitation (``excitation_*``) to the force, for dsmfnnc-identify."""
-        if self.loop is None or not self._active:
-            response.success, response.message = False, f'not controlling ({self.lifecycle_state})'
-        else:
-            refused = self.loop.start_excitation(self._clock_ns())
-            response.success = not refused
-            response.message = (f'excitation refused: {refused}' if refused
-                                else f'excitation {self.loop.excitation_last}')
-        if response.success:                   # one call site per severity (rclpy refuses a change at one)
-            self.get_logger().info(response.message)
-        else:
-            self.get_logger().warning(response.message)
-        return response
-
-    @_locked
-    def _srv_stop_excitation(self, request, response):
-        stopped = self.loop is not None and self.loop.stop_excitation('stopped by ~/stop_excitation')
-        response.success = True
-        response.message = 'excitation stopped' if stopped else 'no excitation was running'
-        self.get_logger().info(response.message)
-        return response
-
-    def _srv_save_weights(self, request, response):
-        return self._weights_call(response, 'save', 'saved')
-
-    def _srv_load_weights(self, request, response):
-        return self._weights_call(response, 'load', 'loaded')
-
-    # -- diagnostics ----------------------------------------------------------------------------------
-    @_locked
-    def _publish_diagnostics(self) -> None:
-        w = self._stats.window()
-        lc = self.lifecycle_state
-        st = DiagnosticStatus(name=f'{self.get_name()}: control loop', hardware_id=self.get_fully_qualified_name())
-        rate = self._values['rate_hz']
-        loop = self.loop
-        errors, stale_events = loop.window() if loop is not None else (0, 0)
-        estimator = loop.estimator if loop is not None else None
-        est_summary = estimator.summary() if estimator is not None else {}
-        scale_problem = scale_warning(est_summary, estimator.joint_names) if estimator is not None else ''
-        # what discovery found: a peer that never answers shows here as 0 (-1: not subscribed / not publishing)
-        state_publishers = (1 if self._state_feed is not None else
-                            self._js_sub.get_publisher_count() if self._js_sub is not None else -1)
-        command_subscribers = self._cmd_pub.get_subscription_count() if self._cmd_pub is not None else -1
-        if not self._active or loop is None:
-            st.level, st.message = STALE_LEVEL, f'{lc}: not controlling'
-        elif loop.stale:
-            st.level, st.message = ERROR, 'joint state stale: publishing 0 N'
-        elif stale_events or errors:
-            parts = [f'joint state went stale {stale_events} time(s) in this window (0 N meanwhile)'] \
-                if stale_events else []
-            if errors:
-                parts.append(f'{errors} control step errors or non-finite outputs in this window: 0 N published '
-                             'for them')
-            st.level, st.message = ERROR, '; '.join(parts)
-        elif loop.state is None and state_publishers == 0:
-            st.level, st.message = WARN, ('waiting for joint states: no publisher of /joint_states discovered '
-                                          '(ROS_DOMAIN_ID, discovery range, ROS_STATIC_PEERS?): publishing 0 N')
-        elif loop.state is None:
-            st.level, st.message = WARN, 'waiting for joint states: publishing 0 N'
-        elif loop.actuator_enabled is False:
-            st.level, st.message = WARN, 'the drive does not apply the force: adaptation held'
-        elif w['rate_hz'] < 0.9 * rate:
-            st.level, st.message = WARN, f'loop rate {w["rate_hz"]:.0f} Hz below 90 % of {rate:g} Hz'
-        elif scale_problem:
-            st.level, st.message = WARN, (f'{scale_problem}: the encoder scale of the joint state source and '
-                                          'cart_counts_per_m / wedge_counts_per_rad disagree')
-        else:
-            st.level, st.message = OK, 'controlling'
-        kv = [('lifecycle_state', lc), ('law', self._values['law']), ('rate_hz_set', f'{rate:g}'),
-              ('rate_hz_achieved', f'{w["rate_hz"]:.1f}'),
-              ('period_error_p99_ms', f'{w["period_error_p99_ms"]:.3f}'),
-              ('period_max_ms', f'{w["period_max_ms"]:.3f}'),
-              ('missed_periods', f'{w["missed_periods"]:.0f}'), ('long_periods', f'{w["long_periods"]:.0f}'),
-              ('deadline_steps', f'{w["deadline_steps"]:.0f}'),
-              ('compute_mean_us', f'{w["compute_mean_us"]:.1f}'), ('compute_max_us', f'{w["compute_max_us"]:.1f}'),
-              ('clock', 'ros' if self._clock_is_ros else 'steady'), ('loop_scheduling', self._scheduling),
-              ('joint_state_publishers', str(state_publishers)), ('command_subscribers', str(command_subscribers))]
-        gc_window = GcPauses.install().window()     # the collector stops every thread of the process, the loop's too
-        kv += [('gc_passes', str(gc_window['gc_passes'])), ('gc_max_pause_ms', f"{gc_window['gc_max_pause_ms']:.2f}")]
-        if loop is not None:
-            age = f'{(self._clock_ns() - loop.state_ref_ns) * 1e-6:.1f}' if loop.state is not None else 'none'
-            kv += [('state_age_ms', age),
-                   ('actuator_enabled', 'unknown' if loop.actuator_enabled is None
-                    else str(loop.actuator_enabled).lower()),
-                   ('adaptation_held', str(bool(loop.controller.adaptation_hold)).lower()),
-                   ('stale_events_in_window', str(stale_events)),
-                   ('last_stale_reaction_ms', f'{loop.last_stale_reaction_ms:.2f}')]
-            kv += [(k, str(v)) for k, v in loop.counters.items()]
-            kv.append(('excitation', loop.excitation_last))
-            kv.append(('state_estimator', self._values['state_estimator']))
-            kv += [(f'estimator_{k}', f'{v:.4g}') for k, v in est_summary.items()]
-        kv += [(k, str(v)) for k, v in self._published.items()]
-        if self._pending:
-            kv.append(('pending_reconfigure', ','.join(sorted(self._pending))))
-        st.values = [KeyValue(key=k, value=v) for k, v in kv]
-        arr = DiagnosticArray(status=[st])
-        arr.header.stamp = self.get_clock().now().to_msg()
-        self._diag_pub.publish(arr)
 
 
 def main(args=None) -> int:
