@@ -12,6 +12,17 @@ dsmfnnc_controller:
     state_abs_limits: [10.0, 100.0, 10.0, 1000.0]  # plant units
     state_stamp_check: true
     state_future_tolerance_s: 0.01  # s
+    # -- model
+    model_params.m: 0.46  # kg
+    model_params.M: 1.41  # kg
+    model_params.r1: 0.121  # m
+    model_params.r2: 0.095  # m
+    model_params.I: 0.15  # kg m^2
+    model_params.B: 5.0  # N s/m
+    model_params.mu: 0.02  # N m s
+    model_params.g: 9.81  # m/s^2
+    model_params.track_limit: 0.4  # m
+    model_params.tilt_limit: 0.20943951023931956  # rad
     # -- estimator
     state_estimator: 'none'
     cart_counts_per_m: 20000.0  # counts/m

@@ -34,12 +34,11 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension
 
 from .cdr import force_command_cdr, force_command_matches_rclpy
-from .control import build_controller
+from .control import build_controller, make_model
 from .control.base import SIGNAL_NAMES
 from .control.loop import ControlLoop, CORE_ERROR, FRESH_AGAIN, LoopConfig, NONFINITE_OUTPUT, NONFINITE_SIGNALS, STALE
 from .controller_services import ControllerDiagnostics, ControllerServices, locked
 from .loop_thread import StateTriggeredLoop, SubscriptionWaiter
-from .models import make_plant
 from .node_common import (arrival_on, declare_from_schema, drained_group, latched_qos, LogThrottle,
                           LoopStats, run, StartupError, take_waiting, validate_changes)
 from .params import ALL_SPECS, CONTROLLER_PARAMS, CONTROLLER_SPECS, NODE_PARAMS, ParamError
@@ -59,13 +58,13 @@ def _steady_ns() -> int:
 
 def build_core(values):
     """
-    Build the law and its nominal model from a full set of values.
+    Build the law and its model (``model_plant`` with its ``model_params``) from a full set of values.
 
     Raises ParamError / ValueError with the core's reason if the combination is inconsistent (e.g. k_hat_init_n >
     k_hat_max_n, state_timeout_s shorter than two periods).  Returns (controller, model).
     """
     gains = {k: v for k, v in values.items() if k in CONTROLLER_SPECS}
-    model = make_plant(gains['model_plant'])
+    model = make_model(gains)
     LoopConfig.from_values(values).check()
     return build_controller(gains, model=model), model
 

@@ -321,3 +321,15 @@ def latest_diag(rec: Recorder, name_prefix: str):
             if st.name.startswith(name_prefix):
                 return st
     return None
+
+
+def identified_file(tmp_path: Path, I: float = 0.12, B: float = 6.5) -> Path:  # noqa: E741
+    """Write the file ``dsmfnnc-identify --out`` writes for a rig with I and B off the nominal (I +-1 %, B +-3 %)."""
+    from dsmfnnc_ros.experiments.identify import Estimate, IdentifyResult, params_file_text
+    res = IdentifyResult(estimates={'m': Estimate(0.47, (0.465, 0.475)), 'B': Estimate(B, (0.97 * B, 1.03 * B)),
+                                    'I': Estimate(I, (0.99 * I, 1.01 * I)), 'mu': Estimate(0.03, (0.02, 0.04)),
+                                    'r2': Estimate(0.09, (0.088, 0.092))},
+                         fixed={'r1': 0.121, 'g': 9.81, 'M': 1.41}, actuation_delay_s=0.002)
+    path = tmp_path / 'identified.yaml'
+    path.write_text(params_file_text(res, 'a test rig'))
+    return path

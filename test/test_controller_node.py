@@ -16,11 +16,12 @@ import statistics
 import threading
 import time
 
-from conftest import CONFIG, diag_values, latest_diag, wait_until
+from conftest import CONFIG, diag_values, identified_file, latest_diag, wait_until
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from dsmfnnc_ros.control.base import SIGNAL_NAMES
 from dsmfnnc_ros.params import CONTROLLER_SPECS
 from lifecycle_msgs.msg import Transition
+import numpy as np
 import psutil
 import pytest
 from sensor_msgs.msg import JointState
@@ -186,6 +187,17 @@ def test_invalid_params_file_refused_at_start(launch, tmp_path):
     assert 'c1' in out and 'out of range' in out, out
     assert 'rate_hz' in out and 'expected a number' in out, out
     assert 'law' in out and 'pid' in out, out
+
+
+@pytest.mark.timeout(60)
+def test_the_file_dsmfnnc_identify_writes_loads_after_the_shipped_config(launch, probe, tmp_path):
+    """--params-file config/controller.yaml --params-file identified.yaml: the node runs on the rig's model."""
+    ident = identified_file(tmp_path)
+    launch('controller', params_file=CONFIG / 'controller.yaml', ros_args=['--params-file', str(ident)])
+    wait_until(lambda: probe.get_state('dsmfnnc_controller') == 'active', 20, what='the controller active')
+    names = ['model_params.I', 'model_params.B', 'model_params.m', 'model_params.r1', 'estimator_actuation_delay_s',
+             'c1']
+    assert probe.get_params('dsmfnnc_controller', names) == [0.12, 6.5, 0.47, 0.121, 0.002, 3.51]
 
 
 @pytest.mark.timeout(90)
@@ -977,6 +989,44 @@ def test_inproc_invalid_names_in_the_params_file_refuse_to_start(rclpy_context):
     with pytest.raises(StartupError, match='command_topic'):
         ControllerNode(context=rclpy_context, namespace='inproc_test',
                        parameter_overrides=[Parameter('command_topic', value='bad topic!')])
+
+
+def test_inproc_model_params_build_the_estimator_and_the_model_based_laws(inproc, tmp_path):
+    """model_params.<field>: the model estimator's linearisation and the LQR's gain are the rig's, not the nominal."""
+    from rclpy.parameter import Parameter
+
+    from dsmfnnc_ros.control import build_controller
+    from dsmfnnc_ros.models import make_plant
+    rig = make_plant('seesaw_lagrange', I=0.1, B=3.0)
+    n = inproc(**{'model_params.I': 0.1, 'model_params.B': 3.0, 'state_estimator': 'model', 'law': 'lqr'})
+    _arm(n)
+    A, B = rig.linearize()
+    assert np.allclose(n.loop.estimator.A[:4, :4], A) and np.allclose(n.loop.estimator.B[:4], np.ravel(B))
+    assert not np.allclose(A, make_plant('seesaw_lagrange').linearize()[0])
+    expected = build_controller({'law': 'lqr'}, model=rig).K
+    assert np.allclose(n.loop.controller.K, expected)
+    # a model change waits for configure (the estimator and the law are rebuilt), then applies
+    (res,) = n.set_parameters([Parameter('model_params.I', value=0.2)])
+    assert res.successful and np.allclose(n.loop.estimator.A[:4, :4], A)
+    from rclpy.lifecycle import TransitionCallbackReturn
+    assert n.trigger_deactivate() == TransitionCallbackReturn.SUCCESS
+    assert n.trigger_cleanup() == TransitionCallbackReturn.SUCCESS
+    _arm(n)
+    assert np.allclose(n.loop.estimator.A[:4, :4], make_plant('seesaw_lagrange', I=0.2, B=3.0).linearize()[0])
+    (res,) = n.set_parameters([Parameter('model_params.I', value=-0.1)])
+    assert not res.successful and 'model_params.I' in res.reason, res.reason
+
+
+@pytest.mark.parametrize('params, word', [({'model_params.I': 0.0}, 'model_params.I'),
+                                          ({'model_plant': 'cart_pole', 'model_params.B': 3.0}, 'cart_pole')])
+def test_inproc_a_model_that_is_not_the_seesaw_s_or_not_physical_refuses_to_start(rclpy_context, params, word):
+    from rclpy.parameter import Parameter
+
+    from dsmfnnc_ros.controller_node import ControllerNode
+    from dsmfnnc_ros.node_common import StartupError
+    with pytest.raises(StartupError, match=word):
+        ControllerNode(context=rclpy_context, namespace='inproc_test',
+                       parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
 
 
 def test_inproc_failed_configure_leaves_nothing_behind_and_says_why(inproc, monkeypatch, caplog):

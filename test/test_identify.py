@@ -9,21 +9,24 @@ what a rig's recorder sees and nothing of the hidden plant.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 from dsmfnnc_ros.control import build_controller
-from dsmfnnc_ros.experiments.identify import IdentifyError, main as identify_main, read_record
+from dsmfnnc_ros.experiments.identify import (identify, IdentifyError, main as identify_main, read_identified,
+                                              read_record, REQUIRED)
 from dsmfnnc_ros.experiments.simulate import SimConfig, simulate
 from dsmfnnc_ros.models import make_plant
 from dsmfnnc_ros.models.sensor import RIG_ACTUATION_DELAY_S, RIG_MEASUREMENT_LATENCY_S, RigSensor
+from dsmfnnc_ros.params.files import controller_values_from_files
 from dsmfnnc_ros.record.bag import BagWriter
 import numpy as np
 import pytest
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
-import yaml
 
 T0_NS = 1_700_000_000_000_000_000
+CONFIG_DIR = Path(__file__).resolve().parents[1] / 'config'
 
 
 class RecordingSensor:
@@ -89,40 +92,48 @@ def test_parameters_of_hidden_plants_recovered_within_5_percent(tmp_path, hidden
     out = tmp_path / 'identified.yaml'
     code = identify_main([str(tmp_path / 'run'), '--out', str(out)])
     assert code == 0
-    got = yaml.safe_load(out.read_text())
+    got, held = read_identified(str(out))
     print({k: v['value'] for k, v in got.items()})
     truth = {**make_plant('seesaw_lagrange').params.__dict__, **hidden}
     for name in ('I', 'B', 'm'):
         assert got[name]['value'] == pytest.approx(hidden[name], rel=0.05), (name, got[name])
         lo, hi = got[name]['ci95']
         assert lo < got[name]['value'] < hi
-    for name, est in got.items():        # every other one: near the truth, or said to be not identified
-        if est['value'] is None:
-            assert 'not' in est['reason'] or 'ci95' in est['reason']
-        else:
-            assert est['value'] == pytest.approx(truth[name], rel=0.2), (name, est)
-    assert '# held: r1=0.121, g=9.81, M=1.41' in out.read_text()
+    assert {'B', 'I', 'm', 'r2'} <= set(got)          # the file is written only when these have a value
+    for name, est in got.items():
+        assert est['value'] == pytest.approx(truth[name], rel=0.2), (name, est)
+    assert held == {'r1': 0.121, 'g': 9.81, 'M': 1.41}
+    if 'mu' not in got:                             # too small to identify: a comment, the loaded config keeps it
+        assert '# model_params.mu: not identified' in out.read_text()
 
 
 def test_a_run_without_excitation_names_what_it_cannot_identify(tmp_path, capsys):
-    """The paper's transient alone: what the fit cannot determine has no number, and the reason names the signal."""
+    """
+    Name what the paper's transient alone cannot determine, and write no file.
+
+    What the fit cannot determine has no number, the reason names the signal, and no parameter file is written (a
+    controller must not load a model with a guessed value).
+    """
     run, samples = rig_run(t_final_s=8.0, excitation_at_s=None, I=0.2, B=4.0)
     write_rig_bag(tmp_path / 'run', run, samples)
     out = tmp_path / 'identified.yaml'
     code = identify_main([str(tmp_path / 'run'), '--out', str(out)])
-    got = yaml.safe_load(out.read_text())
     err = capsys.readouterr().err
-    missing = [name for name, est in got.items() if est['value'] is None]
-    print({k: v['value'] for k, v in got.items()}, missing)
+    res = identify(read_record(tmp_path / 'run'))
+    missing = [name for name, est in res.estimates.items() if est.value is None]
+    print({k: v.value for k, v in res.estimates.items()}, missing)
     assert missing, 'an 8 s transient should not determine every parameter'
     for name in missing:
         assert f'WARNING {name}: not identified' in err
-        assert 'the run does not excite it enough' in got[name]['reason']
+        assert 'the run does not excite it enough' in res.estimates[name].reason
     truth = {'I': 0.2, 'B': 4.0, 'm': 0.46, 'mu': 0.02, 'r2': 0.095}
-    for name, est in got.items():        # no confident wrong number
-        if est['value'] is not None:
-            assert est['value'] == pytest.approx(truth[name], rel=0.2), (name, est)
-    assert code == (0 if len(missing) < len(got) else 3)
+    for name, est in res.estimates.items():        # no confident wrong number
+        if est.value is not None:
+            assert est.value == pytest.approx(truth[name], rel=0.2), (name, est)
+    required = [name for name in missing if name in REQUIRED]
+    assert required, 'the transient alone should leave I or r2 undetermined'
+    assert code == 3 and not out.exists()
+    assert f'--out {out} not written: {", ".join(required)} not identified' in err and '--known NAME=VALUE' in err
 
 
 def test_a_trajectory_csv_of_dsmfnnc_experiment_gives_the_plant_and_the_actuation_delay(tmp_path):
@@ -131,10 +142,46 @@ def test_a_trajectory_csv_of_dsmfnnc_experiment_gives_the_plant_and_the_actuatio
     assert experiment_main(['--sensor', 'can', '--param', 'I=0.2', '--param', 'B=3', '--excitation-at', '3',
                             '--t-final', '23', '--out', str(tmp_path / 'exp')]) == 0
     assert identify_main([str(tmp_path / 'exp' / 'trajectory.csv'), '--out', str(tmp_path / 'id.yaml')]) == 0
-    got = yaml.safe_load((tmp_path / 'id.yaml').read_text())
+    got, _ = read_identified(str(tmp_path / 'id.yaml'))
     for name, value in {'I': 0.2, 'B': 3.0, 'm': 0.46, 'mu': 0.02, 'r2': 0.095}.items():
         assert got[name]['value'] == pytest.approx(value, rel=0.01), (name, got[name])
-    assert 'the force acts 0.00200 s after it is recorded' in (tmp_path / 'id.yaml').read_text()
+    loaded = controller_values_from_files([str(tmp_path / 'id.yaml')])
+    assert loaded['estimator_actuation_delay_s'] == pytest.approx(0.002, abs=1e-9)
+
+
+def test_dsmfnnc_experiment_runs_the_identified_file_as_the_node_loads_it(tmp_path, capsys):
+    """
+    Run the model estimator on the identified model: faster and as quiet as the 0.05 N target at rest.
+
+    The rig (I 0.2, B 3) identified from its own excited run; then the same rig from the paper's start with the quiet
+    model filter (docs/estimators.md: q_a = 1e-9), once on the shipped config alone (the nominal model, I 0.15) and
+    once with the identified file after it, as the node would load them.
+    """
+    from dsmfnnc_ros.experiments.cli import main as experiment_main
+    import json
+    rig = ['--sensor', 'can', '--param', 'I=0.2', '--param', 'B=3']
+    assert experiment_main(rig + ['--excitation-at', '3', '--t-final', '23', '--out', str(tmp_path / 'exp')]) == 0
+    ident = tmp_path / 'id.yaml'
+    assert identify_main([str(tmp_path / 'exp' / 'trajectory.csv'), '--out', str(ident)]) == 0
+    shipped = str(CONFIG_DIR / 'controller.yaml')
+    runs = {}
+    for name, files in (('nominal', [shipped]), ('identified', [shipped, str(ident)])):
+        args = rig + [a for f in files for a in ('--params-file', f)]
+        args += ['--gain', 'state_estimator=model', '--gain', 'estimator_accel_psd=1e-9,1e-9', '--t-final', '10',
+                 '--out', str(tmp_path / name)]
+        assert experiment_main(args) == 0
+        runs[name] = m = json.loads((tmp_path / name / 'metrics.json').read_text())
+        assert m['stable'], (name, m)
+    print({k: (m['settling_time_s'], m['force_std_at_rest_n'], m['max_abs_force_at_rest_n']) for k, m in runs.items()})
+    ident_run, nominal_run = runs['identified'], runs['nominal']
+    assert ident_run['settling_time_s'] < 0.75 * nominal_run['settling_time_s']        # here 1.81 s against 2.95 s
+    assert ident_run['force_std_at_rest_n'] <= 0.05 and ident_run['max_abs_force_at_rest_n'] <= 0.3
+    capsys.readouterr()
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('dsmfnnc_controller:\n  ros__parameters:\n    model_params.I: -1.0\n')
+    assert experiment_main(['--params-file', str(bad)]) != 0
+    err = capsys.readouterr().err.strip()
+    assert 'model_params.I' in err and '\n' not in err, err
 
 
 def test_known_parameters_are_held_and_reported(tmp_path):
@@ -142,10 +189,9 @@ def test_known_parameters_are_held_and_reported(tmp_path):
     write_rig_bag(tmp_path / 'run', run, samples)
     out = tmp_path / 'id.yaml'
     assert identify_main([str(tmp_path / 'run'), '--known', 'm=0.46', '--out', str(out)]) == 0
-    got = yaml.safe_load(out.read_text())
-    assert 'm' not in got
+    got, held = read_identified(str(out))
+    assert 'm' not in got and held['m'] == 0.46
     assert got['I']['value'] == pytest.approx(0.12, rel=0.05) and got['B']['value'] == pytest.approx(6.0, rel=0.05)
-    assert 'm=0.46' in out.read_text().splitlines()[1]
 
 
 @pytest.mark.parametrize('args,reason', [

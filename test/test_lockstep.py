@@ -169,10 +169,9 @@ def test_a_hidden_plant_is_identified_from_a_recorded_lockstep_run_with_the_exci
     (I 0.12, B 6.5); the controller on its shipped configuration; the excitation requested over its service once
     3 s of simulated time have passed; the bag alone gives I and B within 5 %.
     """
-    from dsmfnnc_ros.experiments.identify import main as identify_main
+    from dsmfnnc_ros.experiments.identify import main as identify_main, read_identified
     from rosgraph_msgs.msg import Clock
     from std_srvs.srv import Trigger
-    import yaml
     clock = probe.record('/clock', Clock)
     bag = tmp_path / 'ident'
     sim = launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml',
@@ -193,7 +192,7 @@ def test_a_hidden_plant_is_identified_from_a_recorded_lockstep_run_with_the_exci
     assert rec.stop(signal.SIGINT) == 0, rec.output()
     out = tmp_path / 'identified.yaml'
     assert identify_main([str(bag), '--out', str(out)]) == 0
-    got = yaml.safe_load(out.read_text())
+    got, _ = read_identified(str(out))
     print(f'excitation from sim time {started:.2f} s; identified {({k: v["value"] for k, v in got.items()})}')
     assert got['I']['value'] == pytest.approx(0.12, rel=0.05), got['I']
     assert got['B']['value'] == pytest.approx(6.5, rel=0.05), got['B']

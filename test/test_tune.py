@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import math
 
-from conftest import wait_until
+from conftest import identified_file, wait_until
 from dsmfnnc_ros.experiments.batch import BatchCase, simulate_batch
 from dsmfnnc_ros.experiments.tune import (box_cases, box_from_identified, evaluation_of, gains_from_point, main,
                                           parse_box, point_of_gains, shipped_gains, TuneError)
@@ -178,6 +178,35 @@ def test_the_controller_node_loads_the_written_file_as_it_is(tmp_path, launch, p
     assert proc.alive(), proc.output()
     names = sorted(tuned)
     assert probe.get_params('dsmfnnc_controller', names) == [tuned[n] for n in names]
+
+
+def test_the_box_from_the_file_dsmfnnc_identify_writes(tmp_path):
+    box, nominal, notes = box_from_identified(str(identified_file(tmp_path)), ci_scale=2.0)
+    assert box['I'] == pytest.approx((0.1176, 0.1224)) and box['B'] == pytest.approx((6.11, 6.89))
+    assert nominal == pytest.approx({'m': 0.47, 'B': 6.5, 'I': 0.12, 'mu': 0.03, 'r2': 0.09, 'r1': 0.121, 'g': 9.81,
+                                     'M': 1.41})
+    assert set(box) == {'m', 'B', 'I', 'mu', 'r2'} and not notes        # held values are nominal, without a span
+
+
+def test_a_study_on_the_rig_s_own_file_tunes_for_that_rig_and_carries_its_model(tmp_path, capsys):
+    """--params-file identified.yaml alone: the box is its intervals, and the result holds its model_params."""
+    ident = identified_file(tmp_path)
+    out = tmp_path / 'rig.yaml'
+    rc = main(['--params-file', str(ident), '--t-final', '4', '--tune-draws', '4', '--draws', '6', '--quiet',
+               '--trials', '2', '--out', str(out)])
+    assert rc == 0, capsys.readouterr().err
+    report = json.loads(out.with_suffix('.tune.json').read_text())
+    assert report['box']['I'] == pytest.approx([0.1188, 0.1212]) and report['nominal']['I'] == 0.12
+    values = yaml.safe_load(out.read_text())['dsmfnnc_controller']['ros__parameters']
+    assert values['model_params.I'] == 0.12 and values['model_params.B'] == 6.5
+    assert values['estimator_actuation_delay_s'] == 0.002
+    assert {k: values[k] for k in report['tuned']['gains']} == report['tuned']['gains']
+    bad = tmp_path / 'model.yaml'
+    bad.write_text('dsmfnnc_controller:\n  ros__parameters:\n    state_estimator: model\n')
+    capsys.readouterr()
+    assert main(SMALL + ['--params-file', str(bad), '--out', str(tmp_path / 'c.yaml')]) == 1
+    err = capsys.readouterr().err
+    assert 'state_estimator' in err and 'batch simulator' in err and '\n' not in err.strip()
 
 
 def test_the_tuning_batch_holds_the_nominal_plant_and_the_corners_first():

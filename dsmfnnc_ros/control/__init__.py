@@ -13,7 +13,8 @@ from typing import Any, Mapping
 from .base import Controller, SIGNAL_NAMES
 from .baselines import Dfsmc, Dsmc, Lqr, Smc
 from .dsmfnnc import Dsmfnnc
-from ..models import make_plant, Plant
+from .model import make_model
+from ..models import Plant
 from ..params import defaults, ParamError
 
 LAW_CLASSES: dict[str, type[Controller]] = {'dsmfnnc': Dsmfnnc, 'dsmc': Dsmc, 'dfsmc': Dfsmc, 'smc': Smc,
@@ -24,8 +25,8 @@ def build_controller(values: Mapping[str, Any] | None = None, model: Plant | Non
     """
     Build the law ``values['law']`` from parameter values (schema defaults fill the rest).
 
-    ``model`` is the nominal plant for the model-based laws (dsmc, smc, lqr); by default
-    ``make_plant(values['model_plant'])`` with nominal parameters.  Raises ParamError (a ValueError)
+    ``model`` is the plant model of the model-based laws (dsmc, smc, lqr); by default ``make_model(values)``
+    (``model_plant`` with its ``model_params``).  Raises ParamError (a ValueError)
     naming the parameter when a value or combination is invalid.
     """
     merged = defaults()
@@ -34,9 +35,9 @@ def build_controller(values: Mapping[str, Any] | None = None, model: Plant | Non
     if law not in LAW_CLASSES:
         raise ParamError('law', f'{law!r} is not one of {sorted(LAW_CLASSES)}')
     if model is None:
-        model = make_plant(merged['model_plant'])
+        model = make_model(merged)
     cls = LAW_CLASSES[law]
     return cls(merged, model) if cls.needs_model else cls(merged)
 
 
-__all__ = ['build_controller', 'Controller', 'LAW_CLASSES', 'SIGNAL_NAMES']
+__all__ = ['build_controller', 'make_model', 'Controller', 'LAW_CLASSES', 'SIGNAL_NAMES']

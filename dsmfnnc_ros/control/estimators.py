@@ -28,9 +28,9 @@ from typing import Sequence
 import numpy as np
 import scipy.linalg
 
+from .model import make_model
 from ..can.timing import FilteredDifferentiator
-from ..models import make_plant
-from ..params import ParamError
+from ..params import MODEL_PARAM_PREFIX, ParamError
 from ..params.controller import ESTIMATORS
 
 __all__ = ['ESTIMATORS', 'StateEstimator', 'PerJointFilter', 'FilteredDifference', 'KinematicKalman', 'ModelKalman',
@@ -545,7 +545,7 @@ def build_estimator(config, joint_maps) -> StateEstimator | None:
     Build ``config.state_estimator`` (a ``LoopConfig``) for the plant's ``joint_maps``; None for ``none``.
 
     The joint with role 'cart' takes ``cart_counts_per_m``, the other ``wedge_counts_per_rad``; ``model`` uses
-    the linearisation of ``make_plant(config.model_plant)`` (nominal parameters) at the origin.  Raises ValueError
+    the linearisation of ``model_plant`` with its ``model_params`` at the origin.  Raises ValueError
     for an unknown name and ParamError (a ValueError) naming ``state_estimator`` when its parameters give no
     steady-state gain (e.g. noise densities 15 decades apart).
     """
@@ -575,7 +575,8 @@ def _build(config, joint_maps) -> StateEstimator | None:
     elif kind == 'kinematic':
         est = KinematicKalman(pos, vel, quanta, accel)
     elif kind == 'model':
-        model = make_plant(config.model_plant)
+        model = make_model({'model_plant': config.model_plant,
+                            **{MODEL_PARAM_PREFIX + k: v for k, v in config.model_params.items()}})
         A, B = model.linearize()
         est = ModelKalman(pos, vel, quanta, A, B, config.estimator_force_psd_n2s, accel,
                           config.estimator_actuation_delay_s, plant=model,

@@ -25,14 +25,14 @@ came.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 import math
 from typing import Any, Mapping, Sequence
 
 from .base import Controller
 from .estimators import build_estimator, StateEstimator
 from .excitation import check as check_excitation, Excitation
-from ..params import ParamError
+from ..params import model_overrides, ParamError
 
 #: counters of the loop (all monotonic)
 COUNTERS = ('rejected_nonfinite', 'rejected_missing_joint', 'rejected_malformed', 'rejected_implausible',
@@ -65,6 +65,7 @@ class LoopConfig:
     # the state estimator (dsmfnnc_ros.control.estimators, docs/estimators.md)
     state_estimator: str = 'none'
     model_plant: str = 'seesaw_lagrange'
+    model_params: Mapping[str, float] = field(default_factory=dict)   # {field: value}: model_params.<field>
     cart_counts_per_m: float = 20000.0
     wedge_counts_per_rad: float = 16384 / (2 * math.pi)
     estimator_velocity_bandwidth_hz: float = 40.0
@@ -83,8 +84,9 @@ class LoopConfig:
     @classmethod
     def from_values(cls, values: Mapping[str, Any], **overrides: Any) -> 'LoopConfig':
         """From a parameter dict (extra names are ignored, missing ones take the defaults above)."""
-        names = {f.name for f in fields(cls)}
-        return cls(**{**{k: v for k, v in values.items() if k in names}, **overrides})
+        names = {f.name for f in fields(cls)} - {'model_params'}
+        picked = {k: v for k, v in values.items() if k in names}
+        return cls(**{**picked, 'model_params': model_overrides(values), **overrides})
 
     def check(self) -> None:
         """Raise ParamError for a combination the loop cannot run (the excitation's band and signal)."""
@@ -103,7 +105,8 @@ class LoopConfig:
 
     def estimator_key(self) -> tuple:
         """Return what the estimator is built from: a change of any of these rebuilds (restarts) it."""
-        return (self.state_estimator, self.model_plant, self.cart_counts_per_m, self.wedge_counts_per_rad,
+        return (self.state_estimator, self.model_plant, tuple(sorted(self.model_params.items())),
+                self.cart_counts_per_m, self.wedge_counts_per_rad,
                 self.estimator_velocity_bandwidth_hz, tuple(self.estimator_accel_psd), self.estimator_force_psd_n2s,
                 self.estimator_actuation_delay_s, tuple(self.estimator_disturbance_psd), tuple(self.levant_accel_bound))
 

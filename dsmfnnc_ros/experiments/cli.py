@@ -28,8 +28,9 @@ import numpy as np
 
 from .presets import preset, T_FINAL_S
 from .simulate import SetupError, SimConfig, simulate
-from ..control import build_controller, SIGNAL_NAMES
+from ..control import build_controller, make_model, SIGNAL_NAMES
 from ..params import CONTROLLER_SPECS, LAWS, ParamError, parse_text_value
+from ..params.files import controller_values_from_files, ParamsFileError
 
 
 class UsageError(Exception):
@@ -52,6 +53,10 @@ def build_parser() -> argparse.ArgumentParser:
                     + ', '.join(f'{p} {t:g}' for p, t in T_FINAL_S.items()) + ')')
     ap.add_argument('--param', action='append', default=[], metavar='NAME=VALUE',
                     help='plant parameter of the simulated truth, e.g. I=0.1')
+    ap.add_argument('--params-file', action='append', default=[], metavar='FILE.yaml',
+                    help="the controller's parameter files, as the node loads them (e.g. config/controller.yaml and "
+                    "the file dsmfnnc-identify writes): the law's and the loop's values, later files and --gain "
+                    'winning; the node-only ones are ignored, and the law is --controller')
     ap.add_argument('--gain', action='append', default=[], metavar='NAME=VALUE',
                     help='controller parameter by its ROS name, e.g. c1=4')
     ap.add_argument('--disturbance', default='none', help='disturbance spec, e.g. sin:0.5,3 (see docs)')
@@ -161,6 +166,10 @@ def configure(args):
         raise UsageError(f'--param: {exc}') from None
     nominal = make_plant(args.plant)
     values = preset(args.plant, args.controller, nominal.force_limit_n)
+    try:
+        values.update(controller_values_from_files(args.params_file))
+    except ParamsFileError as exc:
+        raise UsageError(f'--params-file {exc}') from None
     for name, value in _pairs(args.gain, '--gain'):
         spec = CONTROLLER_SPECS.get(name)
         if spec is None:
@@ -171,7 +180,7 @@ def configure(args):
             raise UsageError(f'--gain {exc}') from None
     values['law'] = args.controller
     try:
-        controller = build_controller(values, model=nominal)
+        controller = build_controller(values, model=make_model(values))
     except ValueError as exc:
         raise UsageError(f'--gain: {exc}') from None
     x0 = np.array(_floats(args.x0, 4, '--x0')) if args.x0 else plant.x0_paper()

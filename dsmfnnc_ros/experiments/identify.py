@@ -32,6 +32,8 @@ import numpy as np
 
 from .args import OneLineParser
 from ..models.seesaw_lagrange import SeesawParams
+from ..params import MODEL_PARAM_PREFIX, validate
+from ..params.files import CI95_PREFIX, read_params_file
 
 #: the parameters the regression can estimate, in regressor order; 'Mr2' is reported as the plant's r2
 FREE = ('m', 'B', 'I', 'Mr2', 'mu')
@@ -387,16 +389,75 @@ def format_result(res: IdentifyResult) -> str:
     return '\n'.join(lines)
 
 
+#: what ``--out`` needs identified (or held with ``--known``): the model's inertia, masses, friction and
+#: instability; the pivot friction mu, often too small to identify, may keep the loaded config's value
+REQUIRED = ('m', 'B', 'I', 'r2')
+#: unit of each model parameter in the file's comments
+UNITS = {'m': 'kg', 'B': 'N s/m', 'I': 'kg m^2', 'mu': 'N m s', 'r2': 'm', 'r1': 'm', 'g': 'm/s^2', 'M': 'kg'}
+
+
+def params_file_text(res: IdentifyResult, source: str, node_name: str = 'dsmfnnc_controller') -> str:
+    """
+    Return the controller parameter file of an identification: ``model_params.<field>`` and the actuation delay.
+
+    Loaded after the shipped config (``--params-file config/controller.yaml --params-file FILE``) it gives the
+    controller the rig's own model; the 95 % intervals stand beside the values as ``model_params_ci95.<field>``
+    (dsmfnnc-tune ``--from-identified`` reads them; the controller does not declare them).  An estimate without a
+    value is a comment (the config loaded before keeps its value); ``main`` refuses to write a file without one of
+    ``REQUIRED``.
+    """
+    lines = [f'# dsmfnnc-identify {source}: the seesaw identified from an excited run (value, 95 % interval)',
+             '# load after the shipped config: ros2 run dsmfnnc_ros controller --ros-args '
+             '--params-file config/controller.yaml --params-file THIS_FILE',
+             f'# residual std {res.residual_std[0]:.3g} N (cart), {res.residual_std[1]:.3g} N m (wedge); '
+             f'{res.samples_used} samples',
+             f'{node_name}:', '  ros__parameters:', "    model_plant: 'seesaw_lagrange'"]
+    for name, est in res.estimates.items():
+        if est.value is None:
+            lines.append(f'    # model_params.{name}: not identified ({est.reason}): the loaded config keeps its value')
+            continue
+        lines.append(f'    model_params.{name}: {float(est.value)!r}  # {UNITS.get(name, "")}, identified, 95 %: '
+                     f'[{est.ci95[0]:.6g}, {est.ci95[1]:.6g}]')
+    for name, value in res.fixed.items():
+        lines.append(f'    model_params.{name}: {float(value)!r}  # {UNITS.get(name, "")}, held (--known or the '
+                     'nominal geometry)')
+    lines.append(f'    estimator_actuation_delay_s: {float(res.actuation_delay_s)!r}  # s, the force acts this long '
+                 'after it is recorded')
+    for name, est in res.estimates.items():
+        if est.value is not None:
+            lines.append(f'    model_params_ci95.{name}: [{float(est.ci95[0])!r}, {float(est.ci95[1])!r}]')
+    return '\n'.join(lines) + '\n'
+
+
+def read_identified(path: str) -> tuple[dict[str, dict], dict[str, float]]:
+    """
+    Read the file ``--out`` writes: ({name: {'value', 'ci95'}} of the identified parameters, {name: value} held).
+
+    A ``model_params.<field>`` with a ``model_params_ci95.<field>`` beside it was identified; one without was held.
+    Raises ParamsFileError (a ValueError) for a file that is not a controller parameter file.
+    """
+    values = read_params_file(path, 'dsmfnnc_controller')
+    identified, held = {}, {}
+    for key, value in values.items():
+        if key.startswith(MODEL_PARAM_PREFIX):
+            name = key[len(MODEL_PARAM_PREFIX):]
+            ci = values.get(CI95_PREFIX + name)
+            if ci is None:
+                held[name] = value
+            else:
+                identified[name] = {'value': value, 'ci95': ci}
+    return identified, held
+
+
 def main(argv=None) -> int:
     import sys
-
-    import yaml
 
     ap = OneLineParser(prog='dsmfnnc-identify',
                        description="Identify the seesaw's physical parameters (I, B, mu, m, r2) from a recorded "
                        'closed-loop run: a dsmfnnc-record bag or a trajectory CSV.')
     ap.add_argument('record', help='bag directory, .mcap file, or trajectory .csv (sim_plant or dsmfnnc-experiment)')
-    ap.add_argument('--out', help='write {name: {value, ci95}} to this YAML file')
+    ap.add_argument('--out', help='write a controller parameter file (model_params.<field>, their 95 %% intervals); '
+                    f'refused (exit 3) unless {", ".join(REQUIRED)} are identified or --known')
     ap.add_argument('--known', action='append', metavar='NAME=VALUE',
                     help='hold a parameter at a value (m, B, I, mu, r2; geometry r1, g, M), e.g. --known m=0.46')
     ap.add_argument('--cutoff-hz', type=float, default=3.0, help='zero-phase low-pass before differentiating (Hz)')
@@ -419,20 +480,30 @@ def main(argv=None) -> int:
     print(format_result(res))
     for w in res.warnings:
         print(f'WARNING {w}', file=sys.stderr)
-    if a.out:
-        try:
-            with open(a.out, 'w') as fh:
-                fh.write(f'# dsmfnnc-identify {rec.source}: seesaw_lagrange parameters, value and 95 % interval\n'
-                         f'# held: {", ".join(f"{k}={v:g}" for k, v in res.fixed.items())}; the force acts '
-                         f'{res.actuation_delay_s:.5f} s after it is recorded (estimator_actuation_delay_s)\n')
-                yaml.safe_dump(res.as_dict(), fh, sort_keys=False)
-        except OSError as exc:
-            print(f'dsmfnnc-identify: --out {a.out}: {exc.strerror or exc}', file=sys.stderr)
-            return 1
-        print(f'written: {a.out}')
     if not any(e.value is not None for e in res.estimates.values()):
         print('dsmfnnc-identify: no parameter could be identified from this record', file=sys.stderr)
         return 3
+    if a.out:
+        missing = [name for name, est in res.estimates.items() if est.value is None and name in REQUIRED]
+        if missing:
+            print(f'dsmfnnc-identify: --out {a.out} not written: {", ".join(missing)} not identified ('
+                  + '; '.join(res.estimates[n].reason for n in missing) + '); excite the rig longer or harder, or '
+                  f'hold {"it" if len(missing) == 1 else "them"} with --known NAME=VALUE', file=sys.stderr)
+            return 3
+        try:
+            validate({f'model_params.{k}': e.value for k, e in res.estimates.items() if e.value is not None})
+        except ValueError as exc:
+            print(f'dsmfnnc-identify: --out {a.out} not written: {exc} (not a physical value: the run or the '
+                  '--known values are off)', file=sys.stderr)
+            return 3
+        try:
+            with open(a.out, 'w') as fh:
+                fh.write(params_file_text(res, rec.source))
+        except OSError as exc:
+            print(f'dsmfnnc-identify: --out {a.out}: {exc.strerror or exc}', file=sys.stderr)
+            return 1
+        print(f'written: {a.out} (load it after the shipped config: --params-file config/controller.yaml '
+              f'--params-file {a.out})')
     return 0
 
 

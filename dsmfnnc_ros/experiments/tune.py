@@ -27,7 +27,7 @@ the score distributions.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 import hashlib
 import json
 import math
@@ -41,6 +41,7 @@ import numpy as np
 
 from .args import OneLineParser
 from .batch import BatchCase, BatchRunner, SENSORS
+from .identify import read_identified
 from .simulate import SimConfig, simulate
 from ..control import build_controller
 from ..control.surfaces import design_decoupled_surface, linear_surface_row, sliding_poles
@@ -49,6 +50,7 @@ from ..models.disturbance import parse_disturbance
 from ..models.seesaw_lagrange import SeesawParams
 from ..models.sensor import RIG_ACTUATION_DELAY_S, RIG_MEASUREMENT_LATENCY_S, RigSensor
 from ..params import controller_yaml, defaults, validate
+from ..params.files import CI95_PREFIX, controller_values_from_files, ParamsFileError, read_params_file
 
 PLANTS = ('seesaw_lagrange',)
 #: parameters a box may span (the seesaw's physics; the rig's limits are not uncertain)
@@ -125,11 +127,19 @@ def _read_yaml(path: str, option: str):
 
 def box_from_identified(path: str, ci_scale: float = 1.0) -> tuple[dict, dict, list[str]]:
     """
-    Read ``dsmfnnc-identify --out`` YAML: (box value +- ci_scale x its 95 % interval, nominal values, notes).
+    Read ``dsmfnnc-identify --out``: (box value +- ci_scale x its 95 % interval, nominal values, notes).
 
-    A parameter the identification could not determine (null value) keeps the plant's default and is said so.
+    The file is the controller parameter file it writes (``model_params.<field>`` and ``model_params_ci95.<field>``;
+    a held value is nominal without a span) or the earlier ``{name: {value, ci95}}``.  A parameter the
+    identification could not determine (null value) keeps the plant's default and is said so.
     """
     data = _read_yaml(path, '--from-identified')
+    held: dict[str, float] = {}
+    if isinstance(data, dict) and any(isinstance(v, dict) and 'ros__parameters' in v for v in data.values()):
+        try:
+            data, held = read_identified(path)
+        except ValueError as exc:
+            raise TuneError(f'--from-identified {exc}') from None
     if not isinstance(data, dict) or not data:
         raise TuneError(f'--from-identified {path}: expected {{name: {{value, ci95}}}} as dsmfnnc-identify writes')
     box, nominal, notes = {}, {}, []
@@ -152,6 +162,9 @@ def box_from_identified(path: str, ci_scale: float = 1.0) -> tuple[dict, dict, l
                             f'[{lo_ci:g}, {hi_ci:g}]')
         nominal[name] = value
         box[name] = (value - ci_scale * (value - lo_ci), value + ci_scale * (hi_ci - value))
+    for name, value in held.items():
+        if name in BOX_NAMES:
+            nominal[name] = _finite(str(value), f'--from-identified {name}')
     return box, nominal, notes
 
 
@@ -332,13 +345,17 @@ class TuneSettings:
     scoring: Scoring = Scoring()
     disturbance: str = 'none'
     corners: bool = True
+    base: dict = field(default_factory=dict)   # the values every run takes besides the tuned gains (--params-file)
 
     def key(self) -> str:
         """Return the study's name: the same settings resume the same study."""
-        text = json.dumps({'box': {k: list(v) for k, v in sorted(self.box.items())}, 'nominal': self.nominal,
-                           'sensor': self.sensor, 't_final_s': self.t_final_s, 'tune_draws': self.tune_draws,
-                           'seed': self.seed, 'scoring': self.scoring.__dict__, 'disturbance': self.disturbance,
-                           'corners': self.corners, 'space': SPACE_VERSION}, sort_keys=True)
+        fields_ = {'box': {k: list(v) for k, v in sorted(self.box.items())}, 'nominal': self.nominal,
+                   'sensor': self.sensor, 't_final_s': self.t_final_s, 'tune_draws': self.tune_draws,
+                   'seed': self.seed, 'scoring': self.scoring.__dict__, 'disturbance': self.disturbance,
+                   'corners': self.corners, 'space': SPACE_VERSION}
+        if self.base:
+            fields_['base'] = self.base
+        text = json.dumps(fields_, sort_keys=True)
         return 'dsmfnnc-tune-' + hashlib.sha1(text.encode()).hexdigest()[:12]
 
 
@@ -360,7 +377,7 @@ class Tuner:
 
     def run(self, gains: Mapping, cases: Sequence[BatchCase]) -> Evaluation:
         """Evaluate the cases on each sensing path, one after the other (the nominal first)."""
-        return concat([evaluation_of(self.runner.run(cases, gains={**defaults(), **gains}, sensor=sensor,
+        return concat([evaluation_of(self.runner.run(cases, gains={**defaults(), **self.s.base, **gains}, sensor=sensor,
                                                      t_final_s=self.s.t_final_s, keep='metrics').metrics)
                        for sensor in self.s.sensor.split('+')])
 
@@ -400,21 +417,21 @@ def shipped_gains() -> dict:
                               'fnn_s1_dot_range', 'dead_zone', 's1_dot_filter_tau_s')}
 
 
-def read_gains_file(path: str) -> dict:
+def read_gains_file(path: str, option: str = '--start-from') -> dict:
     """Return the tunable gains of a controller parameter file (``--start-from``; missing ones are the shipped)."""
-    doc = _read_yaml(path, '--start-from')
+    doc = _read_yaml(path, option)
     nodes = [v['ros__parameters'] for v in (doc or {}).values() if isinstance(v, dict)
              and isinstance(v.get('ros__parameters'), dict)] if isinstance(doc, dict) else []
     if len(nodes) != 1:
-        raise TuneError(f'--start-from {path}: expected one NODE: {{ros__parameters: ...}} (a --params-file)')
+        raise TuneError(f'{option} {path}: expected one NODE: {{ros__parameters: ...}} (a --params-file)')
     values = nodes[0]
     if values.get('law', 'dsmfnnc') != 'dsmfnnc':
-        raise TuneError(f'--start-from {path}: law {values["law"]!r}, dsmfnnc-tune tunes dsmfnnc')
+        raise TuneError(f'{option} {path}: law {values["law"]!r}, dsmfnnc-tune tunes dsmfnnc')
     gains = shipped_gains()
     try:
         gains.update(validate({k: v for k, v in values.items() if k in gains}))
     except ValueError as exc:
-        raise TuneError(f'--start-from {path}: {exc}') from None
+        raise TuneError(f'{option} {path}: {exc}') from None
     return gains
 
 
@@ -542,6 +559,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument('--workers', type=int, default=1, help='processes on this machine')
     ap.add_argument('--dask', metavar='ADDRESS', help='run the batches on this Dask scheduler instead')
     ap.add_argument('--seed', type=int, default=0, help='seed of the draws and of the sampler')
+    ap.add_argument('--params-file', action='append', default=[], metavar='FILE.yaml',
+                    help='the configuration the node runs (the shipped config, the file dsmfnnc-identify writes): '
+                    'every run takes its values, its gains are tried first, its identified intervals give the box '
+                    'unless --from-identified or --param-box does, and the result carries its values')
     ap.add_argument('--start-from', action='append', default=[], metavar='controller.yaml',
                     help='also try these gains first (a --params-file, e.g. an earlier result); new studies only')
     ap.add_argument('--storage', metavar='FILE.db', help='the study (SQLite); default: next to --out')
@@ -552,6 +573,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         settings, notes = _settings(a)
         a.start_gains = [read_gains_file(p) for p in a.start_from]
+        a.start_gains += [g for g in (read_gains_file(p, '--params-file') for p in a.params_file)
+                          if g != shipped_gains()]
     except TuneError as exc:
         print(f'dsmfnnc-tune: {exc}', file=sys.stderr)
         return 1
@@ -597,6 +620,9 @@ def _settings(a) -> tuple[TuneSettings, list[str]]:
     if a.plant not in PLANTS:
         raise TuneError(f'--plant {a.plant!r}: the batch simulator has {", ".join(PLANTS)}')
     box, nominal, notes = {}, {}, []
+    base = _base_values(a.params_file)
+    if not a.from_identified and not a.param_box:
+        a.from_identified = next((p for p in reversed(a.params_file) if _has_intervals(p)), None)
     if a.from_identified:
         if not (math.isfinite(a.ci_scale) and a.ci_scale >= 0):
             raise TuneError(f'--ci-scale {a.ci_scale}: must be a finite number >= 0')
@@ -636,7 +662,29 @@ def _settings(a) -> tuple[TuneSettings, list[str]]:
     sensors = list(dict.fromkeys(a.sensor or ['rig']))
     return TuneSettings(box=box, nominal=nominal, sensor='+'.join(sensors), t_final_s=a.t_final,
                         tune_draws=a.tune_draws, draws=a.draws, seed=a.seed, scoring=scoring, disturbance=a.disturbance,
-                        corners=not a.no_corners), notes
+                        corners=not a.no_corners, base=base), notes
+
+
+def _base_values(paths: Sequence[str]) -> dict:
+    """
+    Return the law and loop values of the ``--params-file`` files minus the tuned gains.
+
+    Refuses (TuneError) what the batch simulator cannot run.
+    """
+    try:
+        values = controller_values_from_files(paths)
+    except ParamsFileError as exc:
+        raise TuneError(f'--params-file {exc}') from None
+    for name, runs in (('law', 'dsmfnnc'), ('state_estimator', 'none')):
+        if values.get(name, runs) != runs:
+            raise TuneError(f'--params-file: {name} {values[name]!r}: the batch simulator runs law dsmfnnc with '
+                            'state_estimator none')
+    tuned = set(shipped_gains())
+    return {k: v for k, v in values.items() if k not in tuned}
+
+
+def _has_intervals(path: str) -> bool:
+    return any(k.startswith(CI95_PREFIX) for k in read_params_file(path, 'dsmfnnc_controller'))
 
 
 def _tune(a, settings: TuneSettings, runner: BatchRunner, out: Path, storage: Path) -> int:
@@ -704,9 +752,10 @@ def _tune(a, settings: TuneSettings, runner: BatchRunner, out: Path, storage: Pa
               f'verification ({settings.draws + 1} plants): settling worst {_s(v["settling_max_s"])}, p95 '
               f'{_s(v["settling_p95_s"])}, nominal {_s(v["settling_nominal_s"])}, {v["failures"]} not settled; '
               f'report: {out.with_suffix(".tune.md").name}',
-              'Every other parameter is the shipped default.  Load it with: ros2 run dsmfnnc_ros controller '
-              f'--ros-args --params-file {out.name}']
-    out.write_text(controller_yaml(tuned, header=header))
+              ('Every other parameter is from ' + ', '.join(a.params_file) + ' or the shipped default.'
+               if a.params_file else 'Every other parameter is the shipped default.')
+              + f'  Load it with: ros2 run dsmfnnc_ros controller --ros-args --params-file {out.name}']
+    out.write_text(controller_yaml({**settings.base, **tuned}, header=header))
     written = [out] + _report(out, info, ev_tuned, ev_shipped, settings.scoring)
     _print_table(info)
     for p in written:

@@ -8,9 +8,11 @@ the README's table (``python -m dsmfnnc_ros.params controller`` prints it).
 from __future__ import annotations
 
 import math
+from typing import Any, Mapping
 
 from .schema import double_spec, ParamSpec, specs_by_name
 from ..models import PLANTS
+from ..models.seesaw_lagrange import SeesawParams
 
 _d = double_spec
 
@@ -18,6 +20,35 @@ LAWS = ('dsmfnnc', 'dsmc', 'dfsmc', 'smc', 'lqr')
 #: state estimators of ``dsmfnnc_ros.control.estimators`` (docs/estimators.md)
 ESTIMATORS = ('none', 'filtered_difference', 'kinematic', 'model', 'levant')
 PLANT_NAMES = tuple(PLANTS)
+
+#: the controller's model of the plant: ``model_params.<field>``, the fields (and names) of the seesaw's parameters
+#: (``plant_params.<field>`` of sim_plant and the rig emulator); what the ``model`` estimator, the DSMC / SMC / LQR
+#: baselines use.  They apply to the seesaw plants; another ``model_plant`` takes its nominal parameters.
+MODEL_PARAM_PREFIX = 'model_params.'
+SEESAW_PLANTS = ('seesaw_lagrange', 'seesaw_paper')
+_MODEL_FIELDS = (  # field, description, unit, min, min_exclusive
+    ('m', 'cart mass', 'kg', 0.0, True),
+    ('M', 'wedge mass', 'kg', 0.0, True),
+    ('r1', 'track height above the pivot', 'm', 0.0, True),
+    ('r2', 'wedge centre of mass above the pivot', 'm', None, False),
+    ('I', 'wedge inertia about the pivot', 'kg m^2', 0.0, True),
+    ('B', 'cart viscous friction', 'N s/m', 0.0, False),
+    ('mu', 'pivot viscous friction', 'N m s', 0.0, False),
+    ('g', 'gravity', 'm/s^2', 0.0, True),
+    ('track_limit', "usable track +- (the model estimator's track ends)", 'm', 0.0, True),
+    ('tilt_limit', "tilt stops +- (the model estimator's stops)", 'rad', 0.0, True),
+)
+MODEL_PARAMS: tuple[ParamSpec, ...] = tuple(
+    _d(MODEL_PARAM_PREFIX + name, float(getattr(SeesawParams, name)), f'model: {text}', unit, min=lo,
+       min_exclusive=excl, max=1e6, apply='reconfigure', group='model')
+    for name, text, unit, lo, excl in _MODEL_FIELDS)
+
+
+def model_overrides(values: Mapping[str, Any]) -> dict[str, float]:
+    """Return {field: value} of the ``model_params.<field>`` entries of ``values`` (for ``make_plant``)."""
+    n = len(MODEL_PARAM_PREFIX)
+    return {k[n:]: v for k, v in values.items() if k.startswith(MODEL_PARAM_PREFIX)}
+
 
 CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
     # -- loop, wiring, safety -------------------------------------------------------------------------
@@ -46,6 +77,8 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
     _d('state_future_tolerance_s', 0.01, "largest lead of a joint state's stamp over this node's clock that "
        'is accepted (clock offsets between hosts); more -> rejected_future_stamp', 's', min=0.0, max=10.0,
        group='safety'),
+    # -- the model: the rig's physical parameters (dsmfnnc-identify --out writes them) -------------------
+    *MODEL_PARAMS,
     # -- state estimation between the measured positions and the law (docs/estimators.md) -------------
     ParamSpec('state_estimator', 'string', 'none',
               "what the law steps on: none = the joint state as it came (positions and the source's velocities); "
