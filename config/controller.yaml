@@ -33,6 +33,13 @@ dsmfnnc_controller:
     estimator_actuation_delay_s: 0.0  # s
     estimator_disturbance_psd: [0.0, 0.0]  # (m/s^3)^2 s, (rad/s^3)^2 s
     levant_accel_bound: [50.0, 200.0]  # m/s^2, rad/s^2
+    model_health_check: true
+    model_health_window_s: 1.0  # s
+    model_health_fail_counts: 20.0  # counts
+    model_health_recover_counts: 5.0  # counts
+    model_health_recover_s: 2.0  # s
+    model_health_region: [0.05, 0.05]  # m, rad
+    model_health_region_timeout_s: 3.0  # s
     # -- excitation
     excitation_signal: 'multisine'
     excitation_amplitude_n: 1.0  # N

@@ -204,3 +204,74 @@ def test_an_estimator_prepared_for_a_change_is_the_one_the_loop_takes():
     loop.configure(config, prepared)
     assert loop.estimator is prepared and prepared.name == 'kinematic'
     assert loop.prepare_estimator(config) is None                 # nothing to change any more
+
+
+# -- the model filter's health check (ModelHealth, issue 19) ---------------------------------------------------
+def _health_run(health, counts, positions, seconds, t0=0.0, dt=0.002):
+    """Feed ``health`` constant innovations (counts per joint) at ``positions`` for ``seconds``; the end time."""
+    t = t0
+    for _ in range(int(round(seconds / dt))):
+        t += dt
+        health.add(t, dt, counts, positions)
+    return t
+
+
+def test_the_health_check_falls_back_on_a_misfit_near_the_origin_and_returns_with_a_growing_wait():
+    from dsmfnnc_ros.control.estimators import ModelHealth
+    h = ModelHealth(window_s=0.25, fail_counts=20.0, recover_counts=5.0, recover_s=1.0, region=(0.05, 0.05),
+                    region_timeout_s=3.0)
+    t = _health_run(h, [1.0, 2.0], [0.0, 0.01], 5.0)          # quantisation-sized innovations: the model fits
+    assert not h.fallback and h.fallbacks == 0
+    t = _health_run(h, [0.0, 200.0], [0.2, 0.01], 2.0, t)     # a transient far out: large, but not judged
+    assert not h.fallback
+    t_bad = t
+    while not h.fallback:                                     # 40 counts on the wedge near the origin
+        t = _health_run(h, [1.0, 40.0], [0.0, 0.01], 0.002, t)
+    assert t - t_bad < 0.25 and h.fallbacks == 1 and 'joint 1' in h.reason and 'does not fit' in h.reason
+    t = _health_run(h, [1.0, 2.0], [0.0, 0.0], 0.9, t)        # fits again, but not yet for recover_s
+    assert h.fallback
+    t = _health_run(h, [1.0, 2.0], [0.0, 0.0], 1.2, t)
+    assert not h.fallback
+    t = _health_run(h, [1.0, 40.0], [0.0, 0.0], 0.5, t)       # a second misfit: the next return waits 2 s
+    assert h.fallback and h.fallbacks == 2
+    t = _health_run(h, [1.0, 1.0], [0.0, 0.0], 2.5, t)
+    assert h.fallback
+    _health_run(h, [1.0, 1.0], [0.0, 0.0], 1.0, t)
+    assert not h.fallback
+
+
+def test_the_health_check_falls_back_when_the_loop_stays_away_from_the_origin():
+    from dsmfnnc_ros.control.estimators import ModelHealth
+    h = ModelHealth(region_timeout_s=3.0)
+    t = _health_run(h, [0.0, 0.0], [0.0, 0.0], 0.1)
+    t = _health_run(h, [0.0, 0.0], [0.0, 0.15], 2.9, t)       # at a tilt stop, innovations or not
+    assert not h.fallback
+    _health_run(h, [0.0, 0.0], [0.0, 0.15], 0.2, t)
+    assert h.fallback and 'outside model_health_region for 3 s' in h.reason
+
+
+def test_bad_health_check_parameters_are_refused_by_name():
+    with pytest.raises(ParamError, match='model_health_recover_counts'):
+        estimator('model', model_health_recover_counts=30.0, model_health_fail_counts=20.0)
+
+
+@pytest.mark.parametrize('model_inertia, checked, settles', [(0.15, True, True), (0.24, False, False),
+                                                             (0.24, True, True)])
+def test_a_model_far_off_never_loses_the_wedge_with_the_health_check(model_inertia, checked, settles):
+    """
+    The quiet model filter (q_a 1e-9) on the rig's CAN path, the nominal seesaw, its model's inertia right or x 1.6.
+
+    Right: never a fallback, 0.02 N std at rest.  x 1.6 without the check: the loop never settles (a limit cycle
+    of ~40 counts); with it: the fallback within 1 s, settled (bench/model_health.py: 1.76 s).
+    """
+    values = {'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9], 'estimator_actuation_delay_s': 0.002,
+              'model_params.I': model_inertia, 'model_health_check': checked}
+    r = simulate(SEESAW, build_controller(values), X0_PAPER,
+                 SimConfig(t_final_s=8.0, sensor=RigSensor.for_plant(SEESAW, latency_s=RIG_MEASUREMENT_LATENCY_S),
+                           actuation_delay_s=0.002))
+    health = r.estimator.health
+    assert r.metrics['stable'] == settles, r.metrics
+    if model_inertia == 0.15:
+        assert health.fallbacks == 0 and r.metrics['force_std_at_rest_n'] <= 0.05
+    elif checked:
+        assert health.fallbacks >= 1 and 'does not fit' in health.reason

@@ -314,6 +314,78 @@ class KinematicKalman(PerJointFilter):
         return out
 
 
+class ModelHealth:
+    """
+    Whether the model filter's model fits the plant, from its innovations (issue 19): a fallback with hysteresis.
+
+    Per joint, the innovation in encoder counts, squared, averaged exponentially over ``window_s`` while the
+    measured positions are inside ``region`` (|cart| <= region[0], |wedge| <= region[1], plant units; outside, the
+    average holds: out there a correct linear model errs too, by its linearisation and the stops).  An RMS above
+    ``fail_counts`` on a joint, or the positions outside the region for ``region_timeout_s`` on end -> ``fallback``:
+    the law takes the measured state (as with state_estimator none).  Below ``recover_counts`` on every joint for
+    ``recover_s`` -> back to the model, the next return waiting twice as long (at most 64 x ``recover_s``).
+    Measured (bench/model_health.py, --sensor can, q_a 1e-9): after the paper's transient a model that settles
+    stays below 10 counts, one that does not (I x 0.6, x 1.6) holds 30-110.
+    """
+
+    def __init__(self, window_s: float = 1.0, fail_counts: float = 20.0, recover_counts: float = 5.0,
+                 recover_s: float = 2.0, region=(0.05, 0.05), region_timeout_s: float = 3.0):
+        if not (window_s > 0 and recover_s >= 0 and 0 < recover_counts <= fail_counts):
+            raise ParamError('model_health_recover_counts', f'needs 0 < recover_counts ({recover_counts:g}) <= '
+                             f'fail_counts ({fail_counts:g}), window_s > 0 and recover_s >= 0')
+        self.window_s = float(window_s)
+        self.fail_counts = float(fail_counts)
+        self.recover_counts = float(recover_counts)
+        self.recover_s = float(recover_s)
+        self.region = tuple(float(r) for r in region)
+        self.region_timeout_s = float(region_timeout_s)
+        self.fallbacks = 0                      # entries into the fallback since the start
+        self.reason = ''                        # why the last fallback began
+        self.reset()
+
+    def reset(self) -> None:
+        self.ms = [0.0, 0.0]                    # mean square innovation per joint, counts^2
+        self.fallback = False
+        self._good_since = None                 # time the innovations were last found above recover_counts
+        self._inside_at = None                  # time the positions were last inside the region
+        self._wait_s = self.recover_s
+
+    def add(self, t_s: float, dt: float, counts, positions) -> bool:
+        """Take one update's innovations (counts, per joint) and measured positions; return whether on the fallback."""
+        ms = self.ms
+        inside = all(abs(p) <= r for p, r in zip(positions, self.region))
+        if self._inside_at is None or inside:
+            self._inside_at = t_s
+        if inside:                                  # outside, the average holds: a right model errs there too
+            a = min(1.0, dt / self.window_s) if dt > 0 else 0.0
+            for j, c in enumerate(counts):
+                ms[j] += a * (c * c - ms[j])
+        worst = max(ms)
+        if not self.fallback:
+            why = ''
+            if inside and worst > self.fail_counts * self.fail_counts:
+                why = (f'innovation RMS {math.sqrt(worst):.0f} counts on joint {ms.index(worst)} > '
+                       f'{self.fail_counts:g} near the origin')
+            elif t_s - self._inside_at > self.region_timeout_s:
+                why = f'the positions stayed outside model_health_region for {self.region_timeout_s:g} s'
+            if why:
+                self.fallback = True
+                self.fallbacks += 1
+                self.reason = why + ': the model does not fit'
+                self._good_since = t_s
+                self._inside_at = t_s
+        elif worst > self.recover_counts * self.recover_counts:
+            self._good_since = t_s
+        elif inside and t_s - self._good_since >= self._wait_s:
+            self.fallback = False
+            self._inside_at = t_s
+            self._wait_s = min(2.0 * self._wait_s, 64.0 * self.recover_s)
+        return self.fallback
+
+    def rms_counts(self) -> tuple[float, ...]:
+        return tuple(math.sqrt(v) for v in self.ms)
+
+
 class ModelKalman(StateEstimator):
     """
     Steady-state Kalman filter on the linearised plant x' = A x + B (u + w) + E d, driven by the applied force.
@@ -332,7 +404,9 @@ class ModelKalman(StateEstimator):
 
     def __init__(self, position_indices, velocity_indices, quanta, A, B, force_psd: float,
                  accel_psd: Sequence[float], actuation_delay_s: float = 0.0, reset_gap_s=0.1, plant=None,
-                 disturbance_psd: Sequence[float] = ()):
+                 disturbance_psd: Sequence[float] = (), health: ModelHealth | None = None):
+        self.health = health
+        self._measured = [0.0, 0.0, 0.0, 0.0]           # the last measurement: the fallback's output
         A = np.asarray(A, dtype=float).reshape(4, 4)
         B = np.asarray(B, dtype=float).reshape(4)
         self.force_psd = float(force_psd)
@@ -375,6 +449,21 @@ class ModelKalman(StateEstimator):
         self._cmd_t = [-math.inf] * 16
         self._cmd_u = [0.0] * 16
         self._cmd_n = 0
+        if self.health is not None:
+            self.health.reset()
+
+    def summary(self) -> dict[str, float]:
+        d = super().summary()
+        if self.health is not None:
+            d['model_fallback'] = float(self.health.fallback)
+            d['model_fallbacks'] = float(self.health.fallbacks)
+            d['model_innovation_rms_counts'] = max(self.health.rms_counts())
+        return d
+
+    @property
+    def on_fallback(self) -> bool:
+        """Return whether the health check hands the law the measured state instead of the model's estimate."""
+        return self.health is not None and self.health.fallback
 
     def command(self, u, t_s):
         k = self._cmd_n % 16
@@ -475,6 +564,11 @@ class ModelKalman(StateEstimator):
                     c += row[j] * inn[j]
                 x[i] += c
             self._contacts(x)
+            if self.health is not None:
+                self.health.add(t_s, dt, [inn[j] / q for j, q in enumerate(self.quanta)],
+                                [float(state[i]) for i in self.pos_idx])
+        for i in range(4):
+            self._measured[i] = float(state[i])
         self._record(state, inn)
         self.t = t_s
 
@@ -495,6 +589,10 @@ class ModelKalman(StateEstimator):
     def output(self, t_s):
         out = self._out
         if self.t is None:
+            return out
+        if self.health is not None and self.health.fallback:
+            for i in range(4):
+                out[i] = self._measured[i]
             return out
         dt = t_s - self.t
         src = self.x
@@ -578,9 +676,15 @@ def _build(config, joint_maps) -> StateEstimator | None:
         model = make_model({'model_plant': config.model_plant,
                             **{MODEL_PARAM_PREFIX + k: v for k, v in config.model_params.items()}})
         A, B = model.linearize()
+        health = None
+        if config.model_health_check:
+            health = ModelHealth(config.model_health_window_s, config.model_health_fail_counts,
+                                 config.model_health_recover_counts, config.model_health_recover_s,
+                                 [config.model_health_region[k] for k in per_joint],
+                                 config.model_health_region_timeout_s)
         est = ModelKalman(pos, vel, quanta, A, B, config.estimator_force_psd_n2s, accel,
                           config.estimator_actuation_delay_s, plant=model,
-                          disturbance_psd=[config.estimator_disturbance_psd[k] for k in per_joint])
+                          disturbance_psd=[config.estimator_disturbance_psd[k] for k in per_joint], health=health)
     else:
         est = LevantDifferentiator(pos, vel, quanta, [config.levant_accel_bound[k] for k in per_joint])
     est.joint_names = tuple(jm.role for jm in joint_maps)

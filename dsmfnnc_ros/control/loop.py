@@ -74,6 +74,13 @@ class LoopConfig:
     estimator_actuation_delay_s: float = 0.0
     estimator_disturbance_psd: Sequence[float] = (0.0, 0.0)
     levant_accel_bound: Sequence[float] = (50.0, 200.0)
+    model_health_check: bool = True
+    model_health_window_s: float = 1.0
+    model_health_fail_counts: float = 20.0
+    model_health_recover_counts: float = 5.0
+    model_health_recover_s: float = 2.0
+    model_health_region: Sequence[float] = (0.05, 0.05)
+    model_health_region_timeout_s: float = 3.0
     # identification excitation (excitation.py), added while started (start_excitation)
     excitation_signal: str = 'multisine'
     excitation_amplitude_n: float = 1.0
@@ -108,7 +115,10 @@ class LoopConfig:
         return (self.state_estimator, self.model_plant, tuple(sorted(self.model_params.items())),
                 self.cart_counts_per_m, self.wedge_counts_per_rad,
                 self.estimator_velocity_bandwidth_hz, tuple(self.estimator_accel_psd), self.estimator_force_psd_n2s,
-                self.estimator_actuation_delay_s, tuple(self.estimator_disturbance_psd), tuple(self.levant_accel_bound))
+                self.estimator_actuation_delay_s, tuple(self.estimator_disturbance_psd), tuple(self.levant_accel_bound),
+                self.model_health_check, self.model_health_window_s, self.model_health_fail_counts,
+                self.model_health_recover_counts, self.model_health_recover_s, tuple(self.model_health_region),
+                self.model_health_region_timeout_s)
 
 
 class JointStateReader:

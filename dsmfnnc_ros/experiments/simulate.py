@@ -79,6 +79,7 @@ class SimResult:
     contacts: list = field(default_factory=list)   # (time, contact name) when a stop is first touched
     diverged: bool = False
     metrics: dict = field(default_factory=dict)
+    estimator: object = None      # the loop's state estimator at the end (its health check, statistics)
 
 
 def simulate(plant, controller, x0, cfg: SimConfig | None = None, loop_config: LoopConfig | None = None) -> SimResult:
@@ -182,6 +183,6 @@ def simulate(plant, controller, x0, cfg: SimConfig | None = None, loop_config: L
             T = T[:k + 1]
             break
     result = SimResult(t=T, x=X, u=U, d=D, signals=S, contacts=contacts, diverged=diverged,
-                       loop_counters=dict(loop.counters))
+                       loop_counters=dict(loop.counters), estimator=loop.estimator)
     result.metrics = compute_metrics(plant, result, cfg.t_final_s)
     return result

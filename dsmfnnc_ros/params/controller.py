@@ -109,6 +109,27 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
               "levant: Lipschitz constant L of each joint's velocity (a bound of |acceleration|: cart m/s^2, "
               'wedge rad/s^2)', 'm/s^2, rad/s^2', length=2, min=0.0, min_exclusive=True, max=1e9,
               group='estimator'),
+    ParamSpec('model_health_check', 'bool', True, "model: check the filter's innovations and, while its model "
+              'does not fit (ModelHealth: innovation RMS above model_health_fail_counts near the origin, or the loop '
+              'away from it for model_health_region_timeout_s), hand the '
+              'law the measured state (as state_estimator none) with a WARN in diagnostics; back to the model after '
+              'model_health_recover_s below model_health_recover_counts, each return waiting twice as long',
+              group='estimator'),
+    _d('model_health_window_s', 1.0, 'model health: averaging time of the squared innovations (inside '
+       'model_health_region only)', 's', min=0.0, min_exclusive=True, max=10.0, group='estimator'),
+    _d('model_health_fail_counts', 20.0, 'model health: innovation RMS (encoder counts, either joint) above which the '
+       'model is taken as wrong, judged inside model_health_region', 'counts', min=0.0, min_exclusive=True, max=1e6,
+       group='estimator'),
+    _d('model_health_recover_counts', 5.0, 'model health: innovation RMS below which (every joint) the model fits '
+       'again (<= model_health_fail_counts)', 'counts', min=0.0, min_exclusive=True, max=1e6, group='estimator'),
+    _d('model_health_recover_s', 2.0, 'model health: how long the model must fit before the law takes its estimate '
+       'again (doubling at each return, at most 64x)', 's', min=0.0, max=600.0, group='estimator'),
+    ParamSpec('model_health_region', 'double_array', [0.05, 0.05], 'model health: the check judges only while '
+              '|cart| and |wedge| positions are within these (m, rad): farther out a right linear model errs too',
+              'm, rad', length=2, min=0.0, min_exclusive=True, max=1e3, group='estimator'),
+    _d('model_health_region_timeout_s', 3.0, 'model health: the positions outside model_health_region for this long '
+       'on end while the law steps on the model -> the fallback (a loop that does not come back)', 's', min=0.0,
+       min_exclusive=True, max=600.0, group='estimator'),
     # -- identification excitation (dsmfnnc_ros/control/excitation.py; started by ~/start_excitation) ----------
     ParamSpec('excitation_signal', 'string', 'multisine', 'signal added to the force while an excitation runs: '
               'multisine (Schroeder-phased sines over the band) or prbs (random +-amplitude, switching at most every '
