@@ -52,6 +52,8 @@ dsmfnnc_controller:
     command_topic: '/effort_controller/commands'
     actuator_enabled_topic: '/seesaw_can_bridge/drive_enabled'
     # -- surface
+    surface_design: 'manual'
+    sliding_poles_per_s: [3.537, 4.58, 0.5948]  # 1/s
     main_pair: 1
     c1: 3.51  # 1/s
     c2: 8.17  # 1/s

@@ -37,6 +37,7 @@ from .cdr import force_command_cdr, force_command_matches_rclpy
 from .control import build_controller, make_model
 from .control.base import SIGNAL_NAMES
 from .control.loop import ControlLoop, CORE_ERROR, FRESH_AGAIN, LoopConfig, NONFINITE_OUTPUT, NONFINITE_SIGNALS, STALE
+from .control.model import DESIGNED
 from .controller_services import ControllerDiagnostics, ControllerServices, locked
 from .loop_thread import StateTriggeredLoop, SubscriptionWaiter
 from .node_common import (arrival_on, declare_from_schema, drained_group, latched_qos, LogThrottle,
@@ -421,6 +422,16 @@ class ControllerNode(ControllerServices, ControllerDiagnostics, LifecycleNode):
             # (this callback runs before rclpy's TimeSource, which would drop the /clock subscription under the loop)
             values, reason = None, ('use_sim_time: the loop runs on the clock chosen at activate; deactivate, set '
                                     'it, activate')
+        if values is None:
+            self.get_logger().warning(f'parameter change refused: {reason}')
+            return SetParametersResult(successful=False, reason=reason)
+        if values is not None:
+            after = {**self._values, **self._pending, **values}
+            designed = sorted(k for k in values if k in DESIGNED + ('phi_z', 'main_pair'))
+            if after['surface_design'] == 'model' and designed:
+                values, reason = None, (f'{", ".join(designed)}: surface_design is model, the surfaces are designed '
+                                        'at configure from model_params, sliding_poles_per_s, phi_z and main_pair; '
+                                        'change them unconfigured, or set surface_design manual')
         if values is None:
             self.get_logger().warning(f'parameter change refused: {reason}')
             return SetParametersResult(successful=False, reason=reason)

@@ -15,6 +15,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from std_srvs.srv import Trigger
 
 from .control.estimators import scale_warning
+from .control.model import DESIGNED
 from .node_common import GcPauses
 
 OK, WARN, ERROR, STALE_LEVEL = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR,
@@ -173,6 +174,9 @@ class ControllerDiagnostics:
             kv += [(k, str(v)) for k, v in loop.counters.items()]
             kv.append(('excitation', loop.excitation_last))
             kv.append(('state_estimator', self._values['state_estimator']))
+            g = loop.controller.gains
+            if g.get('surface_design') == 'model':
+                kv.append(('surface_designed', ', '.join(f'{k} {g[k]:g}' for k in DESIGNED)))
             kv += [(f'estimator_{k}', f'{v:.4g}') for k, v in est_summary.items()]
         kv += [(k, str(v)) for k, v in self._published.items()]
         if self._pending:

@@ -683,9 +683,11 @@ def test_services_and_signals_topic(launch, probe, tmp_path):
         wf.write_text('not an npz')
         r = probe.call(Trigger, f'/{NODE}/load_weights')
         assert not r.success and 'failed' in r.message
-        time.sleep(0.2)
+        t_bad = time.monotonic()
+        # it keeps controlling: non-zero commands after the refusal (waited for, not judged after a fixed sleep: a
+        # fresh-clone CI once saw none in a 0.1 s window 0.2 s after it)
+        wait_until(lambda: any(f != 0.0 for t, f, _n in forces(cmds, t_bad)), 3, what='commands after the refusal')
         assert proc.alive()
-        assert any(f != 0.0 for t, f, _n in forces(cmds, time.monotonic() - 0.1))
     finally:
         feeder.stop()
     assert proc.stop() == 0
@@ -1015,6 +1017,22 @@ def test_inproc_model_params_build_the_estimator_and_the_model_based_laws(inproc
     assert np.allclose(n.loop.estimator.A[:4, :4], make_plant('seesaw_lagrange', I=0.2, B=3.0).linearize()[0])
     (res,) = n.set_parameters([Parameter('model_params.I', value=-0.1)])
     assert not res.successful and 'model_params.I' in res.reason, res.reason
+
+
+def test_inproc_surface_design_model_designs_at_configure_and_refuses_live_surface_changes(inproc):
+    from rclpy.parameter import Parameter
+
+    from dsmfnnc_ros.control import build_controller
+    n = inproc(**{'model_params.I': 0.25, 'surface_design': 'model'})
+    _arm(n)
+    expected = build_controller({'model_params.I': 0.25, 'surface_design': 'model'}).gains
+    assert n.loop.controller.gains['c1'] == expected['c1'] != n.get_parameter('c1').value
+    for name, value in (('c1', 4.0), ('phi_z', 3.0)):
+        (res,) = n.set_parameters([Parameter(name, value=value)])
+        assert not res.successful and 'surface_design is model' in res.reason, res.reason
+    (res,) = n.set_parameters([Parameter('eta_theta_per_s', value=50.0)])      # the other gains stay live
+    assert res.successful and n.loop.controller.gains['eta_theta_per_s'] == 50.0
+    assert n.loop.controller.gains['c1'] == expected['c1']
 
 
 @pytest.mark.parametrize('params, word', [({'model_params.I': 0.0}, 'model_params.I'),

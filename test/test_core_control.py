@@ -320,3 +320,44 @@ def test_leakage_bounds_the_drift_of_the_adaptation_on_noise():
         drift[leak] = (ctrl.k_hat - k0, np.linalg.norm(ctrl.fnn.theta))
     assert drift[0.0][0] > 1.0 and drift[0.0][1] > 10.0
     assert drift[0.05][0] < 0.5 * drift[0.0][0] and drift[0.05][1] < 0.5 * drift[0.0][1]
+
+
+# -- surface_design: model (issue 19) ---------------------------------------------------------------------------
+def test_surface_design_model_on_the_nominal_seesaw_gives_the_shipped_surfaces():
+    designed = build_controller({'surface_design': 'model'}).gains
+    shipped = build_controller({}).gains
+    for name in ('c1', 'c2', 'z_max'):
+        assert designed[name] == pytest.approx(shipped[name], rel=1e-4), name
+    assert (designed['z_sign'], designed['b1_sign']) == (shipped['z_sign'], shipped['b1_sign'])
+
+
+def test_surface_design_model_places_the_shipped_poles_on_the_rig_s_own_model_and_settles_faster():
+    """
+    Settle a heavy, lightly damped rig in less than half the time with the poles placed on its own model.
+
+    I 0.25, B 2, m 0.55, exact states: the shipped surfaces leave its sliding motion slow; the same poles placed on
+    its model settle it in 0.94 s against 2.57 s.
+    """
+    from dsmfnnc_ros.control.model import sliding_poles_of
+    from dsmfnnc_ros.control.surfaces import linear_surface_row, sliding_poles
+    from dsmfnnc_ros.experiments.simulate import SimConfig, simulate
+    from dsmfnnc_ros.params import defaults
+    rig = make_plant('seesaw_lagrange', I=0.25, B=2.0, m=0.55)
+    model = {'model_params.I': 0.25, 'model_params.B': 2.0, 'model_params.m': 0.55}
+    g = build_controller({**model, 'surface_design': 'model'}).gains
+    A, B = rig.linearize()
+    k = g['z_sign'] * g['z_max'] / g['phi_z']
+    placed = sorted(sliding_poles(A, B, linear_surface_row(g['c1'], g['c2'], k, g['main_pair'])), key=lambda p: p.imag)
+    wanted = sorted(sliding_poles_of(defaults()), key=lambda p: p.imag)
+    assert np.allclose(placed, wanted, atol=1e-3), (placed, wanted)
+    ts = {}
+    for name, values in (('manual', model), ('model', {**model, 'surface_design': 'model'})):
+        r = simulate(rig, build_controller(values), rig.x0_paper(), SimConfig(t_final_s=6.0))
+        assert r.metrics['stable'], name
+        ts[name] = r.metrics['settling_time_s']
+    assert ts['model'] < 0.5 * ts['manual'], ts
+
+
+def test_sliding_poles_that_cannot_be_placed_are_refused_by_name():
+    with pytest.raises(ParamError, match='sliding_poles_per_s'):
+        build_controller({'surface_design': 'model', 'sliding_poles_per_s': [0.0, 4.0, 0.5]})

@@ -12,7 +12,7 @@ import json
 import signal
 import time
 
-from conftest import CONFIG, wait_until
+from conftest import CONFIG, identified_file, wait_until
 from dsmfnnc_ros.experiments.cli import build_parser, configure
 from dsmfnnc_ros.experiments.simulate import simulate
 from dsmfnnc_ros.record.bag import read_messages
@@ -94,6 +94,40 @@ def test_lockstep_equals_the_offline_experiment_and_repeats_bit_for_bit(launch, 
     for topic in TOPICS:
         assert len(one[topic]) == len(two[topic]) > 0, topic
         assert one[topic] == two[topic], f'{topic}: the two lockstep runs differ'
+
+
+@pytest.mark.timeout(120)
+def test_lockstep_on_the_rig_s_encoders_with_its_identified_model_equals_the_offline_experiment(launch, tmp_path):
+    """
+    Run the per-rig configuration through the real nodes as dsmfnnc-experiment runs it.
+
+    A hidden plant (I 0.12, B 6.5) on the rig's integer counts, the controller on the shipped config plus the file
+    dsmfnnc-identify writes, with the model filter; the offline experiment with the same two files: the same states
+    and forces within 1e-9.
+    """
+    seconds = 2.0
+    traj = tmp_path / 'traj.csv'
+    ident = identified_file(tmp_path)
+    hidden = {'plant_params.I': 0.12, 'plant_params.B': 6.5}
+    sim = launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml',
+                 params={**LOCKSTEP_SIM, **hidden, 'duration_s': seconds, 'trajectory_file': str(traj),
+                         'sensor_model': 'rig', 'lockstep_start_delay_s': 0.5})
+    ctl = launch('controller', params_file=CONFIG / 'controller.yaml',
+                 params={**SIM_TIME_CONTROLLER, 'state_estimator': 'model'}, ros_args=['--params-file', str(ident)])
+    assert sim.wait(60) == 0, sim.output()
+    assert ctl.stop(signal.SIGINT) == 0, ctl.output()
+    args = build_parser().parse_args(['--t-final', str(seconds), '--rate', str(RATE_HZ), '--substeps',
+                                      str(OFFLINE_SUBSTEPS), '--sensor', 'rig', '--param', 'I=0.12', '--param', 'B=6.5',
+                                      '--params-file', str(CONFIG / 'controller.yaml'), '--params-file', str(ident),
+                                      '--gain', 'state_estimator=model'])
+    plant, controller, x0, cfg = configure(args)
+    assert controller.gains['model_params.I'] == 0.12 and controller.gains['model_params.m'] == 0.47
+    offline = simulate(plant, controller, x0, cfg)
+    rows = np.loadtxt(traj, delimiter=',', skiprows=1)            # after step k: t, x_(k+1), u_k, d
+    assert len(rows) == len(offline.t) - 1
+    np.testing.assert_allclose(rows[:, 1:5], offline.x[1:], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(rows[:, 5], offline.u[:-1], rtol=0, atol=1e-9)
+    assert np.abs(offline.u).max() > 1.0                            # a run that did something
 
 
 @pytest.mark.timeout(120)

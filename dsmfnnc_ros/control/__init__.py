@@ -13,7 +13,7 @@ from typing import Any, Mapping
 from .base import Controller, SIGNAL_NAMES
 from .baselines import Dfsmc, Dsmc, Lqr, Smc
 from .dsmfnnc import Dsmfnnc
-from .model import make_model
+from .model import design_surface, make_model
 from ..models import Plant
 from ..params import defaults, ParamError
 
@@ -26,8 +26,8 @@ def build_controller(values: Mapping[str, Any] | None = None, model: Plant | Non
     Build the law ``values['law']`` from parameter values (schema defaults fill the rest).
 
     ``model`` is the plant model of the model-based laws (dsmc, smc, lqr); by default ``make_model(values)``
-    (``model_plant`` with its ``model_params``).  Raises ParamError (a ValueError)
-    naming the parameter when a value or combination is invalid.
+    (``model_plant`` with its ``model_params``); with ``surface_design: model`` the surfaces are designed on it.
+    Raises ParamError (a ValueError) naming the parameter when a value or combination is invalid.
     """
     merged = defaults()
     merged.update(values or {})
@@ -36,6 +36,8 @@ def build_controller(values: Mapping[str, Any] | None = None, model: Plant | Non
         raise ParamError('law', f'{law!r} is not one of {sorted(LAW_CLASSES)}')
     if model is None:
         model = make_model(merged)
+    if merged.get('surface_design') == 'model':
+        merged.update(design_surface(merged, model))
     cls = LAW_CLASSES[law]
     return cls(merged, model) if cls.needs_model else cls(merged)
 

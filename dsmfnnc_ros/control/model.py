@@ -1,8 +1,13 @@
-"""The controller's model of the plant: ``model_plant`` with its ``model_params.<field>`` (ROS-free)."""
+"""
+The controller's model of the plant: ``model_plant`` with its ``model_params.<field>``, and the surfaces designed on it.
+
+ROS-free: ``make_model(values)``; ``design_surface(values, model)`` for ``surface_design: model``.
+"""
 from __future__ import annotations
 
 from typing import Any, Mapping
 
+from .surfaces import design_decoupled_surface
 from ..models import make_plant, Plant
 from ..params import defaults, model_overrides, MODEL_PARAM_PREFIX, ParamError, SEESAW_PLANTS
 
@@ -28,3 +33,29 @@ def make_model(values: Mapping[str, Any]) -> Plant:
         return make_plant(name, **over)
     except ValueError as exc:
         raise ParamError(MODEL_PARAM_PREFIX + (sorted(over)[0] if over else 'm'), str(exc)) from None
+
+
+#: what ``surface_design: model`` designs (and a live change of which it refuses)
+DESIGNED = ('c1', 'c2', 'z_max', 'z_sign', 'b1_sign')
+
+
+def sliding_poles_of(values: Mapping[str, Any]) -> list[complex]:
+    """Return the three sliding poles of ``sliding_poles_per_s`` [a, b, w]: -a and -b +- j w (1/s)."""
+    a, b, w = (float(v) for v in values['sliding_poles_per_s'])
+    return [complex(-a, 0.0), complex(-b, w), complex(-b, -w)]
+
+
+def design_surface(values: Mapping[str, Any], model: Plant) -> dict[str, Any]:
+    """
+    Return c1, c2, z_max, z_sign, b1_sign placing the sliding poles on ``model``'s linearisation (eqs. 2, 3, 12).
+
+    z_max = |k| phi_z with k the design's coupling (phi_z as set).  Raises ParamError naming sliding_poles_per_s when
+    the poles cannot be placed with a decoupled surface of ``main_pair`` on this model.
+    """
+    A, B = model.linearize()
+    try:
+        d = design_decoupled_surface(A, B, sliding_poles_of(values), int(values['main_pair']))
+    except ValueError as exc:
+        raise ParamError('sliding_poles_per_s', f'surface_design model on {model.name}: {exc}') from None
+    return {'c1': round(d.c1, 6), 'c2': round(d.c2, 6), 'z_max': round(d.z_max_for(float(values['phi_z'])), 6),
+            'z_sign': int(d.z_sign), 'b1_sign': int(d.b1_sign)}

@@ -324,6 +324,8 @@ def simulate_batch(cases: Sequence[BatchCase], gains: Mapping[str, Any] | None =
     gains = dict(gains or {})
     if gains.get('law', 'dsmfnnc') != 'dsmfnnc' or gains.get('state_estimator', 'none') != 'none':
         raise ValueError('the batch simulator runs law dsmfnnc with state_estimator none')
+    if gains.get('surface_design', 'manual') != 'manual':
+        raise ValueError('the batch simulator takes the surfaces as set (surface_design manual)')
     n = len(cases)
     plants = _Plants(cases)
     law = _Law(gains, n)

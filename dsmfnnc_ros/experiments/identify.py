@@ -411,7 +411,8 @@ def params_file_text(res: IdentifyResult, source: str, node_name: str = 'dsmfnnc
              '--params-file config/controller.yaml --params-file THIS_FILE',
              f'# residual std {res.residual_std[0]:.3g} N (cart), {res.residual_std[1]:.3g} N m (wedge); '
              f'{res.samples_used} samples',
-             f'{node_name}:', '  ros__parameters:', "    model_plant: 'seesaw_lagrange'"]
+             f'{node_name}:', '  ros__parameters:', "    model_plant: 'seesaw_lagrange'",
+             "    surface_design: 'model'  # the surfaces placed on this model for the shipped sliding poles"]
     for name, est in res.estimates.items():
         if est.value is None:
             lines.append(f'    # model_params.{name}: not identified ({est.reason}): the loaded config keeps its value')

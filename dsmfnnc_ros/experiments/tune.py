@@ -679,7 +679,8 @@ def _base_values(paths: Sequence[str]) -> dict:
         if values.get(name, runs) != runs:
             raise TuneError(f'--params-file: {name} {values[name]!r}: the batch simulator runs law dsmfnnc with '
                             'state_estimator none')
-    tuned = set(shipped_gains())
+    # tune designs the surface itself, on the identified nominal plant: the result sets it (surface_design manual)
+    tuned = set(shipped_gains()) | {'surface_design', 'sliding_poles_per_s'}
     return {k: v for k, v in values.items() if k not in tuned}
 
 

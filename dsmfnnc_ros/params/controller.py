@@ -157,6 +157,15 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
               'simulated plant has no drive).  Empty: not subscribed', apply='reconfigure', group='wiring',
               kind='topic_or_empty'),
     # -- decoupled sliding surfaces (eqs. 2, 3, 12) -----------------------------------------------------
+    ParamSpec('surface_design', 'string', 'manual', "manual: the surfaces' c1, c2, z_max, z_sign, b1_sign as set; "
+              'model: designed at configure on the linearisation of the model (model_plant with model_params) for '
+              'the sliding poles sliding_poles_per_s (pole placement, dsmfnnc_ros/control/surfaces.py), phi_z as set; '
+              'the five set values are then ignored and a live change of one is refused',
+              choices=('manual', 'model'), apply='reconfigure', group='surface'),
+    ParamSpec('sliding_poles_per_s', 'double_array', [3.537, 4.58, 0.5948],
+              "surface_design model: the sliding motion's poles -a and -b +- j w as [a, b, w] (default: those of "
+              'the shipped gains on the nominal seesaw)', '1/s', length=3, min=0.0, max=1000.0, apply='reconfigure',
+              group='surface'),
     ParamSpec('main_pair', 'int', 1, 'which state pair forms the main surface s1: 0 -> (x1, x2), '
               '1 -> (x3, x4) of the plant state vector (seesaw: 0 cart, 1 wedge)', choices=(0, 1),
               apply='live', group='surface'),

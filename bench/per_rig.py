@@ -1,0 +1,87 @@
+"""
+Issue 19's per-rig figures, offline: the controller built on each rig's own model against the LQR on its true model.
+
+    python bench/per_rig.py [--sensor can] [--t-final 8] [--seed 0] [--estimator model|none]
+
+Rigs: the nominal seesaw, the 8 corners of the box (I 0.08-0.25, B 2-10, m 0.40-0.55; mu 0.02) and 10 seeded random
+interior ones.  Each runs from the paper's initial state, |u| <= 10 N, 500 Hz, on the chosen sensing path, with the
+shipped config plus what ``dsmfnnc-identify --out`` gives a rig whose model is exact (``model_params`` = its truth,
+``surface_design: model``) and, with ``--estimator model``, the quiet model filter (q_a 1e-9, the 2 ms actuation
+delay, the health check on).  Printed per rig: settling time and its ratio to the LQR designed on the rig's true model
+with exact states, force std / max at rest, TV(u) over the same rig's exact-state run, health-check fallbacks.
+"""
+from __future__ import annotations
+
+import argparse
+
+from dsmfnnc_ros.control import build_controller
+from dsmfnnc_ros.experiments.simulate import SimConfig, simulate
+from dsmfnnc_ros.models import make_plant
+from dsmfnnc_ros.models.sensor import RIG_ACTUATION_DELAY_S, RIG_MEASUREMENT_LATENCY_S, RigSensor
+import numpy as np
+
+BOX = {'I': (0.08, 0.25), 'B': (2.0, 10.0), 'm': (0.40, 0.55)}
+
+
+def rigs(seed: int, n_random: int = 10) -> list[dict]:
+    out = [{'I': 0.15, 'B': 5.0, 'm': 0.46}]
+    names = sorted(BOX)
+    for bits in range(2 ** len(names)):
+        out.append({n: BOX[n][(bits >> j) & 1] for j, n in enumerate(names)})
+    rng = np.random.default_rng(seed)
+    for _ in range(n_random):
+        out.append({n: float(rng.uniform(*BOX[n])) for n in names})
+    return out
+
+
+def run(plant, values, sensor: str, t_final: float):
+    rig = None
+    if sensor != 'exact':
+        rig = RigSensor.for_plant(plant, latency_s=RIG_MEASUREMENT_LATENCY_S if sensor == 'can' else 0.0)
+    cfg = SimConfig(t_final_s=t_final, sensor=rig, actuation_delay_s=RIG_ACTUATION_DELAY_S if sensor == 'can' else 0.0)
+    r = simulate(plant, build_controller(values), plant.x0_paper(), cfg)
+    return r.metrics, getattr(r.estimator, 'health', None)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    ap.add_argument('--sensor', choices=('exact', 'rig', 'can'), default='can')
+    ap.add_argument('--t-final', type=float, default=8.0)
+    ap.add_argument('--seed', type=int, default=0)
+    ap.add_argument('--estimator', choices=('model', 'none'), default='model')
+    ap.add_argument('--surface', choices=('model', 'manual'), default='model')
+    a = ap.parse_args()
+    print(f'sensor {a.sensor}, estimator {a.estimator}, surface_design {a.surface}')
+    print(f'{"I":>6} {"B":>6} {"m":>6} | {"ts [s]":>7} {"LQR":>6} {"ratio":>6} | {"std [N]":>8} {"max [N]":>8} | '
+          f'{"TV/exact":>8} | fallbacks')
+    worst = {'ratio': 0.0, 'std': 0.0, 'max': 0.0, 'tv': 0.0, 'ts': 0.0}
+    fails = 0
+    for p in rigs(a.seed):
+        plant = make_plant('seesaw_lagrange', **p)
+        values = {**{f'model_params.{k}': v for k, v in p.items()}, 'surface_design': a.surface}
+        if a.estimator == 'model':
+            values.update({'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9],
+                           'estimator_actuation_delay_s': RIG_ACTUATION_DELAY_S if a.sensor == 'can' else 0.0})
+        m, health = run(plant, values, a.sensor, a.t_final)
+        exact, _ = run(plant, {k: v for k, v in values.items() if not k.startswith('estimator')
+                               and k != 'state_estimator'}, 'exact', a.t_final)
+        lqr, _ = run(plant, {'law': 'lqr', **{f'model_params.{k}': v for k, v in p.items()}}, 'exact', a.t_final)
+        ts, ts_lqr = m['settling_time_s'], lqr['settling_time_s']
+        ok = m['stable'] and ts is not None
+        fails += not ok
+        ratio = ts / ts_lqr if ok and ts_lqr else float('nan')
+        tv = m['tv_force'] / exact['tv_force'] if exact['tv_force'] else float('nan')
+        std, fmax = (m['force_std_at_rest_n'], m['max_abs_force_at_rest_n']) if ok else (float('nan'),) * 2
+        if ok:
+            for k, v in (('ratio', ratio), ('std', std), ('max', fmax), ('tv', tv), ('ts', ts)):
+                worst[k] = max(worst[k], v)
+        print(f'{p["I"]:>6.3f} {p["B"]:>6.2f} {p["m"]:>6.3f} | {ts if ok else float("nan"):>7.2f} '
+              f'{ts_lqr or float("nan"):>6.2f} {ratio:>6.2f} | {std:>8.3f} {fmax:>8.2f} | {tv:>8.2f} | '
+              f'{health.fallbacks if health is not None else "-"}', flush=True)
+    print(f'not settled: {fails}; worst of the settled: ts {worst["ts"]:.2f} s, {worst["ratio"]:.2f}x the LQR, '
+          f'std {worst["std"]:.3f} N, max {worst["max"]:.2f} N, TV {worst["tv"]:.2f}x exact '
+          '(targets: <= 3.0 s, <= 1.2x, <= 0.05 N, <= 0.3 N, <= 2x)')
+
+
+if __name__ == '__main__':
+    main()
