@@ -142,11 +142,11 @@ class ControllerDiagnostics:
             st.level, st.message = WARN, 'waiting for joint states: publishing 0 N'
         elif loop.actuator_enabled is False:
             st.level, st.message = WARN, 'the drive does not apply the force: adaptation held'
-        elif w['rate_hz'] < 0.9 * rate:
-            st.level, st.message = WARN, f'loop rate {w["rate_hz"]:.0f} Hz below 90 % of {rate:g} Hz'
         elif getattr(estimator, 'on_fallback', False):
             st.level, st.message = WARN, (f'model filter off its model ({estimator.health.reason}): the law steps on '
                                           'the measured state until the model fits again (model_health_*)')
+        elif w['rate_hz'] < 0.9 * rate:
+            st.level, st.message = WARN, f'loop rate {w["rate_hz"]:.0f} Hz below 90 % of {rate:g} Hz'
         elif scale_problem:
             st.level, st.message = WARN, (f'{scale_problem}: the encoder scale of the joint state source and '
                                           'cart_counts_per_m / wedge_counts_per_rad disagree')

@@ -12,7 +12,7 @@ import json
 import signal
 import time
 
-from conftest import CONFIG, identified_file, wait_until
+from conftest import CONFIG, diag_values, identified_file, wait_until
 from dsmfnnc_ros.experiments.cli import build_parser, configure
 from dsmfnnc_ros.experiments.simulate import simulate
 from dsmfnnc_ros.record.bag import read_messages
@@ -128,6 +128,37 @@ def test_lockstep_on_the_rig_s_encoders_with_its_identified_model_equals_the_off
     np.testing.assert_allclose(rows[:, 1:5], offline.x[1:], rtol=0, atol=1e-9)
     np.testing.assert_allclose(rows[:, 5], offline.u[:-1], rtol=0, atol=1e-9)
     assert np.abs(offline.u).max() > 1.0                            # a run that did something
+
+
+@pytest.mark.timeout(120)
+def test_a_model_far_off_says_warn_in_diagnostics_and_the_loop_settles_on_the_fallback(launch, probe, tmp_path):
+    """
+    Run the quiet model filter on a model whose wedge inertia is 1.6x the plant's, through the real nodes.
+
+    Offline the filter alone never settles this rig; the health check hands the law the measured state within
+    0.3 s: diagnostics say WARN with the reason and count the fallback, and the wedge settles.
+    """
+    from diagnostic_msgs.msg import DiagnosticArray
+    diags = probe.record('/diagnostics', DiagnosticArray)
+    traj = tmp_path / 'traj.csv'
+    sim = launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml',
+                 params={**LOCKSTEP_SIM, 'duration_s': 5.0, 'trajectory_file': str(traj), 'sensor_model': 'rig',
+                         'lockstep_start_delay_s': 0.5})
+    ctl = launch('controller', params_file=CONFIG / 'controller.yaml',
+                 params={**SIM_TIME_CONTROLLER, 'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9],
+                         'model_params.I': 0.24, 'diagnostics_period_s': 0.1})
+    assert sim.wait(60) == 0, sim.output()
+
+    def controller_reports():
+        return [st for _t, arr in diags.snapshot() for st in arr.status if st.name.startswith('dsmfnnc_controller')]
+    wait_until(lambda: any(diag_values(st).get('estimator_model_fallbacks', '0') not in ('0', '0.0')
+                           for st in controller_reports()), 5, what='a counted fallback in diagnostics')
+    assert ctl.stop(signal.SIGINT) == 0, ctl.output()
+    warned = [st.message for st in controller_reports() if 'model filter off its model' in st.message]
+    assert warned and 'does not fit' in warned[0], [st.message for st in controller_reports()][:10]
+    rows = np.loadtxt(traj, delimiter=',', skiprows=1)            # t, x, x_dot, theta, theta_dot, u, d
+    last = rows[rows[:, 0] >= rows[-1, 0] - 1.0]
+    assert np.abs(last[:, 1]).max() < 0.01 and np.abs(last[:, 3]).max() < 0.01, last[-1]
 
 
 @pytest.mark.timeout(120)
