@@ -136,20 +136,29 @@ def test_a_run_without_excitation_names_what_it_cannot_identify(tmp_path, capsys
     assert f'--out {out} not written: {", ".join(required)} not identified' in err and '--known NAME=VALUE' in err
 
 
-def test_a_trajectory_csv_of_dsmfnnc_experiment_gives_the_plant_and_the_actuation_delay(tmp_path):
-    """dsmfnnc-experiment --sensor can --excitation-at: the true states (CSV) and the 2 ms drive delay."""
+EXCITED_RIG = ['--sensor', 'can', '--param', 'I=0.2', '--param', 'B=3']
+
+
+@pytest.fixture(scope='module')
+def excited_rig_identified(tmp_path_factory):
+    """dsmfnnc-experiment of a rig (I 0.2, B 3) with the excitation from 3 s, and dsmfnnc-identify --out of its CSV."""
     from dsmfnnc_ros.experiments.cli import main as experiment_main
-    assert experiment_main(['--sensor', 'can', '--param', 'I=0.2', '--param', 'B=3', '--excitation-at', '3',
-                            '--t-final', '23', '--out', str(tmp_path / 'exp')]) == 0
-    assert identify_main([str(tmp_path / 'exp' / 'trajectory.csv'), '--out', str(tmp_path / 'id.yaml')]) == 0
-    got, _ = read_identified(str(tmp_path / 'id.yaml'))
+    tmp = tmp_path_factory.mktemp('excited')
+    assert experiment_main(EXCITED_RIG + ['--excitation-at', '3', '--t-final', '23', '--out', str(tmp / 'exp')]) == 0
+    assert identify_main([str(tmp / 'exp' / 'trajectory.csv'), '--out', str(tmp / 'id.yaml')]) == 0
+    return tmp / 'id.yaml'
+
+
+def test_a_trajectory_csv_of_dsmfnnc_experiment_gives_the_plant_and_the_actuation_delay(excited_rig_identified):
+    """dsmfnnc-experiment --sensor can --excitation-at: the true states (CSV) and the 2 ms drive delay."""
+    got, _ = read_identified(str(excited_rig_identified))
     for name, value in {'I': 0.2, 'B': 3.0, 'm': 0.46, 'mu': 0.02, 'r2': 0.095}.items():
         assert got[name]['value'] == pytest.approx(value, rel=0.01), (name, got[name])
-    loaded = controller_values_from_files([str(tmp_path / 'id.yaml')])
+    loaded = controller_values_from_files([str(excited_rig_identified)])
     assert loaded['estimator_actuation_delay_s'] == pytest.approx(0.002, abs=1e-9)
 
 
-def test_dsmfnnc_experiment_runs_the_identified_file_as_the_node_loads_it(tmp_path, capsys):
+def test_dsmfnnc_experiment_runs_the_identified_file_as_the_node_loads_it(tmp_path, capsys, excited_rig_identified):
     """
     Run the model estimator on the identified model: faster and as quiet as the 0.05 N target at rest.
 
@@ -159,10 +168,8 @@ def test_dsmfnnc_experiment_runs_the_identified_file_as_the_node_loads_it(tmp_pa
     """
     from dsmfnnc_ros.experiments.cli import main as experiment_main
     import json
-    rig = ['--sensor', 'can', '--param', 'I=0.2', '--param', 'B=3']
-    assert experiment_main(rig + ['--excitation-at', '3', '--t-final', '23', '--out', str(tmp_path / 'exp')]) == 0
-    ident = tmp_path / 'id.yaml'
-    assert identify_main([str(tmp_path / 'exp' / 'trajectory.csv'), '--out', str(ident)]) == 0
+    rig = EXCITED_RIG
+    ident = excited_rig_identified
     shipped = str(CONFIG_DIR / 'controller.yaml')
     runs = {}
     for name, files in (('nominal', [shipped]), ('identified', [shipped, str(ident)])):

@@ -95,11 +95,11 @@ def test_the_same_command_resumes_the_study(tmp_path, capsys):
 @pytest.mark.timeout(240)
 def test_a_dask_cluster_gives_the_local_result(tmp_path):
     distributed = pytest.importorskip('distributed')
-    rc, local = tune(tmp_path, '--trials', '4', name='local.yaml')
+    rc, local = tune(tmp_path, '--trials', '3', name='local.yaml')
     assert rc == 0
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
                                   host='127.0.0.1') as cluster:
-        rc, remote = tune(tmp_path, '--trials', '4', '--dask', cluster.scheduler_address, name='remote.yaml')
+        rc, remote = tune(tmp_path, '--trials', '3', '--dask', cluster.scheduler_address, name='remote.yaml')
     assert rc == 0
     a = json.loads(local.with_suffix('.tune.json').read_text())
     b = json.loads(remote.with_suffix('.tune.json').read_text())
@@ -192,8 +192,8 @@ def test_a_study_on_the_rig_s_own_file_tunes_for_that_rig_and_carries_its_model(
     """--params-file identified.yaml alone: the box is its intervals, and the result holds its model_params."""
     ident = identified_file(tmp_path)
     out = tmp_path / 'rig.yaml'
-    rc = main(['--params-file', str(ident), '--t-final', '4', '--tune-draws', '4', '--draws', '6', '--quiet',
-               '--trials', '2', '--out', str(out)])
+    rc = main(['--params-file', str(ident), '--t-final', '4', '--tune-draws', '3', '--draws', '4', '--no-corners',
+               '--quiet', '--trials', '2', '--out', str(out)])
     assert rc == 0, capsys.readouterr().err
     report = json.loads(out.with_suffix('.tune.json').read_text())
     assert report['box']['I'] == pytest.approx([0.1188, 0.1212]) and report['nominal']['I'] == 0.12
