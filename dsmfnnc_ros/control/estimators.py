@@ -567,8 +567,9 @@ class ModelKalman(StateEstimator):
             if self.health is not None:
                 self.health.add(t_s, dt, [inn[j] / q for j, q in enumerate(self.quanta)],
                                 [float(state[i]) for i in self.pos_idx])
-        for i in range(4):
-            self._measured[i] = float(state[i])
+        if self.health is not None:
+            for i in range(4):
+                self._measured[i] = float(state[i])
         self._record(state, inn)
         self.t = t_s
 
@@ -590,7 +591,7 @@ class ModelKalman(StateEstimator):
         out = self._out
         if self.t is None:
             return out
-        if self.health is not None and self.health.fallback:
+        if self.on_fallback:
             for i in range(4):
                 out[i] = self._measured[i]
             return out

@@ -19,12 +19,12 @@ def make_model(values: Mapping[str, Any]) -> Plant:
     The model parameters apply to the seesaw plants; another ``model_plant`` with a model parameter other than the
     schema's default is refused.  Raises ParamError naming the parameter (a non-physical value, e.g. I <= 0).
     """
-    merged = defaults()
-    merged.update(values)
+    base = defaults()
+    merged = {**base, **values}
     name = merged['model_plant']
     over = model_overrides(merged)
     if name not in SEESAW_PLANTS:
-        changed = sorted(k for k, v in over.items() if v != defaults()[MODEL_PARAM_PREFIX + k])
+        changed = sorted(k for k, v in over.items() if v != base[MODEL_PARAM_PREFIX + k])
         if changed:
             raise ParamError(MODEL_PARAM_PREFIX + changed[0], "the model parameters are the seesaw's; model_plant "
                              f'{name} takes its nominal parameters')

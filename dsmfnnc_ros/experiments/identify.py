@@ -32,7 +32,7 @@ import numpy as np
 
 from .args import OneLineParser
 from ..models.seesaw_lagrange import SeesawParams
-from ..params import MODEL_PARAM_PREFIX, validate
+from ..params import CONTROLLER_SPECS, model_overrides, MODEL_PARAM_PREFIX, validate
 from ..params.files import CI95_PREFIX, read_params_file
 
 #: the parameters the regression can estimate, in regressor order; 'Mr2' is reported as the plant's r2
@@ -392,8 +392,11 @@ def format_result(res: IdentifyResult) -> str:
 #: what ``--out`` needs identified (or held with ``--known``): the model's inertia, masses, friction and
 #: instability; the pivot friction mu, often too small to identify, may keep the loaded config's value
 REQUIRED = ('m', 'B', 'I', 'r2')
-#: unit of each model parameter in the file's comments
-UNITS = {'m': 'kg', 'B': 'N s/m', 'I': 'kg m^2', 'mu': 'N m s', 'r2': 'm', 'r1': 'm', 'g': 'm/s^2', 'M': 'kg'}
+
+
+def _unit(name: str) -> str:
+    """Return the unit of ``model_params.<name>`` as the controller's schema has it."""
+    return CONTROLLER_SPECS[MODEL_PARAM_PREFIX + name].unit
 
 
 def params_file_text(res: IdentifyResult, source: str, node_name: str = 'dsmfnnc_controller') -> str:
@@ -417,10 +420,10 @@ def params_file_text(res: IdentifyResult, source: str, node_name: str = 'dsmfnnc
         if est.value is None:
             lines.append(f'    # model_params.{name}: not identified ({est.reason}): the loaded config keeps its value')
             continue
-        lines.append(f'    model_params.{name}: {float(est.value)!r}  # {UNITS.get(name, "")}, identified, 95 %: '
+        lines.append(f'    model_params.{name}: {float(est.value)!r}  # {_unit(name)}, identified, 95 %: '
                      f'[{est.ci95[0]:.6g}, {est.ci95[1]:.6g}]')
     for name, value in res.fixed.items():
-        lines.append(f'    model_params.{name}: {float(value)!r}  # {UNITS.get(name, "")}, held (--known or the '
+        lines.append(f'    model_params.{name}: {float(value)!r}  # {_unit(name)}, held (--known or the '
                      'nominal geometry)')
     lines.append(f'    estimator_actuation_delay_s: {float(res.actuation_delay_s)!r}  # s, the force acts this long '
                  'after it is recorded')
@@ -439,14 +442,12 @@ def read_identified(path: str) -> tuple[dict[str, dict], dict[str, float]]:
     """
     values = read_params_file(path, 'dsmfnnc_controller')
     identified, held = {}, {}
-    for key, value in values.items():
-        if key.startswith(MODEL_PARAM_PREFIX):
-            name = key[len(MODEL_PARAM_PREFIX):]
-            ci = values.get(CI95_PREFIX + name)
-            if ci is None:
-                held[name] = value
-            else:
-                identified[name] = {'value': value, 'ci95': ci}
+    for name, value in model_overrides(values).items():
+        ci = values.get(CI95_PREFIX + name)
+        if ci is None:
+            held[name] = value
+        else:
+            identified[name] = {'value': value, 'ci95': ci}
     return identified, held
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from typing import Any, Mapping
 
-from .schema import double_spec, ParamSpec, specs_by_name
+from .schema import double_spec, fields_with_prefix, ParamSpec, specs_by_name
 from ..models import PLANTS
 from ..models.seesaw_lagrange import SeesawParams
 
@@ -46,8 +46,7 @@ MODEL_PARAMS: tuple[ParamSpec, ...] = tuple(
 
 def model_overrides(values: Mapping[str, Any]) -> dict[str, float]:
     """Return {field: value} of the ``model_params.<field>`` entries of ``values`` (for ``make_plant``)."""
-    n = len(MODEL_PARAM_PREFIX)
-    return {k[n:]: v for k, v in values.items() if k.startswith(MODEL_PARAM_PREFIX)}
+    return fields_with_prefix(values, MODEL_PARAM_PREFIX)
 
 
 CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (

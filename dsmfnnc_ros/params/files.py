@@ -60,14 +60,6 @@ def read_params_file(path: str, node_name: str) -> dict[str, Any]:
     return values
 
 
-def read_params_files(paths: Iterable[str], node_name: str) -> dict[str, Any]:
-    """Merge ``read_params_file`` of each path in order (later files win)."""
-    values: dict[str, Any] = {}
-    for path in paths:
-        values.update(read_params_file(path, node_name))
-    return values
-
-
 #: names a controller parameter file may hold that the law and the loop do not read: the 95 % intervals
 #: ``dsmfnnc-identify --out`` keeps beside the values (``dsmfnnc-tune --from-identified`` reads them)
 CI95_PREFIX = 'model_params_ci95.'

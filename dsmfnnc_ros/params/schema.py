@@ -257,6 +257,12 @@ def markdown_table(specs: Iterable[ParamSpec]) -> str:
     return '\n'.join(rows)
 
 
+def fields_with_prefix(values: Mapping[str, Any], prefix: str) -> dict[str, Any]:
+    """Return {field: value} of the ``<prefix><field>`` entries of ``values`` (plant_params., model_params.)."""
+    n = len(prefix)
+    return {k[n:]: v for k, v in values.items() if k.startswith(prefix)}
+
+
 def specs_by_name(specs: Iterable[ParamSpec]) -> dict[str, ParamSpec]:
     """{name: spec}; refuses a schema that defines a name twice."""
     out: dict[str, ParamSpec] = {}

@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 
 from .controller import PLANT_NAMES
-from .schema import ParamSpec, specs_by_name
+from .schema import fields_with_prefix, ParamSpec, specs_by_name
 from ..models import PLANTS
 from ..models.seesaw_lagrange import X0_PAPER
 
@@ -20,8 +20,7 @@ PLANT_PARAM_PREFIX = 'plant_params.'
 
 def plant_overrides(values) -> dict:
     """Return {field: value} of the ``plant_params.<field>`` entries of ``values`` (for ``make_plant``)."""
-    n = len(PLANT_PARAM_PREFIX)
-    return {k[n:]: v for k, v in values.items() if k.startswith(PLANT_PARAM_PREFIX)}
+    return fields_with_prefix(values, PLANT_PARAM_PREFIX)
 
 
 def plant_param_specs(plant: str, apply: str) -> tuple[ParamSpec, ...]:
