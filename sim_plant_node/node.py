@@ -5,8 +5,10 @@ A thread of its own (``ticker.Ticker``, not the executor: a 1 kHz executor timer
 plant at ``publish_rate_hz`` by ``physics_substeps`` RK4 steps per publish period (the simulation stays locked to
 the wall clock: a late tick is caught up with extra steps, a lag beyond ``max_catchup_s`` is dropped and counted
 as an overrun), then publishes ``/joint_states`` (names from ``cart_joint``/``wedge_joint``, position + velocity
-through the sensor model, ``header.stamp`` = the time of that sample).  The latest force command is held
-(zero-order hold) and replaced by 0 N when older than ``command_timeout_s``.  Stops and track ends are
+through the sensor model, ``header.stamp`` = the time of that sample on the tick grid, not the later moment it
+is published).  A force command acts from its middleware receive time (the RK4 step split there; a late tick
+catching up applies each command from its own arrival), is held (zero-order hold) and is replaced by 0 N when older
+than ``command_timeout_s``.  Stops and track ends are
 the plant's contacts.
 
 Lockstep (``lockstep: true``): the node owns the clock instead.  It publishes ``/clock`` and advances the plant one
@@ -29,6 +31,7 @@ defaulting to the plant's nominal value; changes are validated at once and appli
 """
 from __future__ import annotations
 
+from collections import deque
 import math
 import threading
 import time
@@ -90,6 +93,7 @@ class SimPlantNode(Node):
         self._u = 0.0
         self._u_rx_ns = 0
         self._cmd_stale = True
+        self._pending: deque[tuple[int, float]] = deque(maxlen=1024)   # real time: (arrival ns, force) not applied yet
         self._traj: list[tuple] = []
         self._js = JointState()
         self._js_cdr: JointStateCdr | None = None     # the joint state serialised by hand (dsmfnnc_ros.cdr)
@@ -169,6 +173,7 @@ class SimPlantNode(Node):
         self._plant.apply_contacts(self._x)
         self._t = 0.0
         self._ticks_done = 0
+        self._pending.clear()
         self._t0_ns = time.monotonic_ns()
         self._diverged = False
         self._holding = bool(v['start_on_command']) and not v['lockstep']
@@ -202,6 +207,8 @@ class SimPlantNode(Node):
             return
         if self._holding:
             self._t0_ns = now          # the real-time lock starts at the release
+            while len(self._pending) > 1:
+                self._pending.popleft()
             self._publish_state(self._x)
             return
         v = self._values
@@ -220,30 +227,56 @@ class SimPlantNode(Node):
             lag = 1
         if lag <= 0:
             return
-        timeout = v['command_timeout_s']
-        if timeout > 0.0 and (now - self._u_rx_ns) > timeout * 1e9:
+        n = v['physics_substeps']
+        period_ns = 1e9 * period
+        h_ns = period_ns / n
+        x = self._x
+        t0 = time.perf_counter_ns()
+        for k in range(lag):
+            start_ns = self._t0_ns + (self._ticks_done + k) * period_ns
+            for j in range(n):
+                x = self._advance(x, start_ns + j * h_ns, start_ns + (j + 1) * h_ns)
+        self._ticks_done += lag
+        self._stats.computed(time.perf_counter_ns() - t0)
+        if not self._take_step(x, self._applied_force(self._t0_ns + self._ticks_done * period_ns)):
+            return
+        self._publish_state(x, state_at_ns=self._t0_ns + self._ticks_done * period_ns)
+        if v['duration_s'] > 0.0 and self._t >= v['duration_s'] - 1e-9:
+            self._finish()
+
+    def _advance(self, x, a_ns: float, b_ns: float):
+        """
+        Integrate ``x`` over the steady-clock interval [a_ns, b_ns] (one RK4 substep) under the applied forces.
+
+        A command takes effect when it arrived (its middleware receive time, as a drive applies it), not at the
+        tick that read it: a command that arrived within the interval splits the step there; one that arrived
+        before it (a late tick catching up) from its start.  Commands that arrived after b_ns wait.
+        """
+        pending = self._pending
+        while pending and pending[0][0] <= b_ns:
+            rx_ns, u = pending.popleft()
+            if rx_ns > a_ns:
+                x = self._rk4(x, self._applied_force(a_ns), a_ns, rx_ns)
+                a_ns = rx_ns
+            self._u, self._u_rx_ns, self._cmd_stale = u, rx_ns, False
+        return self._rk4(x, self._applied_force(a_ns), a_ns, b_ns)
+
+    def _rk4(self, x, u: float, a_ns: float, b_ns: float):
+        h = (b_ns - a_ns) * 1e-9
+        x = self._plant.rk4_step(x, u, self._dist(self._t), h)
+        self._t += h
+        return x
+
+    def _applied_force(self, at_ns: float) -> float:
+        """The force the plant gets at ``at_ns``: the last command, or 0 N once it is older than command_timeout_s."""
+        timeout = self._values['command_timeout_s']
+        if timeout > 0.0 and at_ns - self._u_rx_ns > timeout * 1e9:
             if not self._cmd_stale:
                 self._cmd_stale = True
                 self._counters['command_timeouts'] += 1
                 self.get_logger().warning(f'no command for {timeout:g} s: applying 0 N')
-            u = 0.0
-        else:
-            u = self._u
-        n = v['physics_substeps']
-        h = period / n
-        x = self._x
-        t0 = time.perf_counter_ns()
-        for _ in range(lag):
-            for _ in range(n):
-                x = self._plant.rk4_step(x, u, self._dist(self._t), h)
-                self._t += h
-        self._ticks_done += lag
-        self._stats.computed(time.perf_counter_ns() - t0)
-        if not self._take_step(x, u):
-            return
-        self._publish_state(x)
-        if v['duration_s'] > 0.0 and self._t >= v['duration_s'] - 1e-9:
-            self._finish()
+            return 0.0
+        return self._u
 
     def _take_step(self, x, u: float) -> bool:
         """Keep the state ``x`` integrated under force ``u`` (and its trajectory row); False if it is not finite."""
@@ -260,13 +293,16 @@ class SimPlantNode(Node):
         self.get_logger().info(f'duration_s {self._values["duration_s"]:g} s of simulated time reached: stopping')
         self.done = True
 
-    def _publish_state(self, x, stamp_ns: int | None = None) -> None:
+    def _publish_state(self, x, stamp_ns: int | None = None, state_at_ns: float | None = None) -> None:
+        """Publish the joint state of ``x``: stamped ``stamp_ns``, or the ROS time of the steady ``state_at_ns``."""
         if self._sensor_observe is not None:
             self._sensor_observe(self._t, x)
         y = self._sensor.measure(x)
         js = self._js
         if stamp_ns is None:
             stamp_ns = self.get_clock().now().nanoseconds
+            if state_at_ns is not None:      # the sample's own time, not the (later) time it goes out
+                stamp_ns -= int(time.monotonic_ns() - state_at_ns)
         sec, nanosec = divmod(stamp_ns, 1_000_000_000)
         position = [float(y[jm.position_index]) for jm in self._jmaps]
         velocity = [float(y[jm.velocity_index]) for jm in self._jmaps]
@@ -410,11 +446,13 @@ class SimPlantNode(Node):
         if not math.isfinite(u):
             self._counters['rejected_nonfinite'] += 1
             return
-        self._u = u
-        self._u_rx_ns = rx_ns
         self._counters['commands_received'] += 1
-        self._cmd_stale = False
-        if self._lockstep:
+        if not self._lockstep:             # applied from its arrival by the tick (_advance)
+            self._pending.append((rx_ns, u))
+        else:
+            self._u = u
+            self._u_rx_ns = rx_ns
+            self._cmd_stale = False
             if self._ls['waiting'] and not self._diverged and not self.done:
                 self._lockstep_step(u)
             else:

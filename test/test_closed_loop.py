@@ -138,15 +138,14 @@ def test_stopped_plant_commands_zero_within_timeout(launch, probe, sig):
 
 
 # The model filter with a wider boundary layer on integer encoder counts (docs/estimators.md): offline the force
-# at rest has std 0.017 N and max 0.08 N on the nominal seesaw; through ROS in real time it must stay as quiet.
-# It does not yet (measured 0.22-0.36 N std, 1.3-2.8 N max in 6 runs; with the sim at 500 Hz 0.04-0.22 N in 5;
-# docs/estimators.md): an open defect of issue 8, kept visible here - strict, so it fails once the loop is quiet.
+# at rest has std 0.017-0.026 N and max 0.08-0.12 N on the nominal seesaw; through ROS in real time it must stay as
+# quiet - issue 19's bound for this path, 0.08 N std.  It was 0.22-0.36 N until sim_plant stamped its states with
+# their sample times and applied each command from its arrival (docs/estimators.md).
 QUIET = {'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9], 'phi1': 0.2}
-AT_REST_STD_BOUND_N = 0.05          # issue 8's target at rest, nominal
+AT_REST_STD_BOUND_N = 0.08          # issue 19: real-time sim_plant with rig sensing (measured 0.041-0.049)
 AT_REST_MAX_BOUND_N = 0.5
 
 
-@pytest.mark.xfail(strict=True, reason='issue 8: over ROS the model filter is >10x louder at rest than offline')
 @pytest.mark.timeout(120)
 def test_closed_loop_on_encoder_counts_is_quiet_at_rest(launch, probe, tmp_path):
     traj = tmp_path / 'traj.csv'

@@ -158,3 +158,32 @@ def test_sim_plant_realtime_priority_ticks_the_plant_under_sched_fifo_or_says_wh
         assert diag_values(st)['scheduling'] == 'normal'
         assert 'realtime_priority: SCHED_FIFO priority 30 not set' in proc.output()
     assert float(diag_values(st)['tick_rate_hz']) > 500.0          # ticking (a busy VM takes some of its 1 kHz)
+
+
+@pytest.mark.timeout(60)
+def test_sim_plant_stamps_each_state_with_its_sample_time(launch, probe):
+    """
+    A joint state's stamp is the time of its sample, on the plant's 1 kHz grid, not the later moment it went out.
+
+    The tick thread wakes late by a varying amount (and catches up late ticks): a model filter given those
+    publish times as sample times was ten times louder at rest over ROS than offline (issue 19).
+    """
+    import signal
+    states = probe.record('/joint_states', JointState, sensor=True, with_info=True)
+    plant = launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml', params={'start_on_command': False})
+    wait_until(lambda: len(states) > 200, 30, what='joint states')
+    for _ in range(3):                     # late ticks, caught up: their states are stamped at their sample times
+        plant.send(signal.SIGSTOP)
+        time.sleep(0.03)
+        plant.send(signal.SIGCONT)
+        time.sleep(0.2)
+    snap = states.snapshot_dds()[-800:]
+    stamps = [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for _s, _r, m in snap]
+    off_grid_us = sorted(abs((s - stamps[0] + 500_000) % 1_000_000 - 500_000) * 1e-3 for s in stamps)
+    late_us = sorted((r - s) * 1e-3 for (_src, r, _m), s in zip(snap, stamps))
+    print(f'{len(stamps)} states: off the 1 ms grid p50 {off_grid_us[len(stamps) // 2]:.1f} us, '
+          f'p95 {off_grid_us[int(0.95 * len(stamps))]:.1f} us; received after the stamp p50 '
+          f'{late_us[len(stamps) // 2]:.0f} us, min {late_us[0]:.0f} us')
+    assert off_grid_us[int(0.95 * len(stamps))] <= 30.0
+    assert late_us[0] > 0.0                 # never stamped in the future
+    assert all(b > a for a, b in zip(stamps, stamps[1:]))
