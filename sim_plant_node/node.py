@@ -268,7 +268,7 @@ class SimPlantNode(Node):
         return x
 
     def _applied_force(self, at_ns: float) -> float:
-        """The force the plant gets at ``at_ns``: the last command, or 0 N once it is older than command_timeout_s."""
+        """Return the force the plant gets at ``at_ns``: the last command, 0 N once older than command_timeout_s."""
         timeout = self._values['command_timeout_s']
         if timeout > 0.0 and at_ns - self._u_rx_ns > timeout * 1e9:
             if not self._cmd_stale:
