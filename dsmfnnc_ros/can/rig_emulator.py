@@ -316,10 +316,8 @@ class RigEmulator:
             if held and state == DRIVE_ENABLED:
                 held = False
                 _emit('released', x=list(map(float, self.x)))
-            if not held:
-                for _ in range(sub):
-                    self.x = self.plant.rk4_step(self.x, force, 0.0, h)
             k += 1
+            # the encoder samples the state at this tick, then the force acts over the period to the next one
             stamp = (t_next - origin) + 1e-4               # rig clock at the sample; 1e-4 survives ms truncation
             self.link.send(self.frames.encode_encoder(self.x[0], self.x[2], timestamp=stamp))
             if k % status_every == 0:
@@ -328,6 +326,9 @@ class RigEmulator:
                 self.link.send(self.frames.encode_status(st, fc, force / v['force_constant_n_per_a'],
                                                          self.status_counter, timestamp=stamp))
                 self.status_counter = counter_next(self.status_counter, self.frames.status_counter_modulus)
+            if not held:
+                for _ in range(sub):
+                    self.x = self.plant.rk4_step(self.x, force, 0.0, h)
             if csv and k % log_every == 0:
                 x = self.x
                 csv.write(f'{now:.6f},{x[0]:.6f},{x[1]:.6f},{x[2]:.7f},{x[3]:.6f},{force:.4f},{last_state}\n')
