@@ -52,6 +52,28 @@ def test_batch_equals_the_scalar_simulator_case_by_case(sensor, backend):
     assert any(c for c in contacts), 'the cases should touch a stop'
 
 
+def test_the_model_filter_and_its_health_check_run_in_the_batch_as_in_the_scalar_simulator():
+    """
+    state_estimator model on arrays: the same numbers as simulate(), bit for bit, fallbacks included.
+
+    The filter's model is the nominal plant with I 0.11: right enough for some cases, far enough off for the
+    light and heavy wedges that the health check hands their law the measured state.
+    """
+    cases = CASES[:3] + [BatchCase({'I': 0.08, 'B': 2.0}), BatchCase({'I': 0.25, 'B': 10.0})]
+    gains = {'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9], 'model_params.I': 0.11}
+    batch = simulate_batch(cases, gains=gains, sensor='can', t_final_s=4.0)
+    cli_gains = {**gains, 'estimator_accel_psd': '1e-9,1e-9'}
+    fallbacks = 0
+    for i, case in enumerate(cases):
+        ref = scalar_run(case, 'can', 4.0, cli_gains)
+        n = len(ref.t)
+        np.testing.assert_array_equal(batch.x[i][:n], ref.x)
+        np.testing.assert_array_equal(batch.u[i][:n], ref.u)
+        assert batch.metrics[i] == ref.metrics, i
+        fallbacks += ref.estimator.health.fallbacks
+    assert fallbacks >= 1, 'some case should fall back'
+
+
 @pytest.mark.parametrize('backend', BACKENDS)
 def test_a_gain_set_that_fails_hits_the_track_ends_as_the_scalar_simulator_does(backend):
     cases = [BatchCase({}), BatchCase({'I': 0.15}, x0=(0.0, 0.0, 0.05, 0.0))]
@@ -85,7 +107,7 @@ def test_the_numba_backend_gives_the_numpy_numbers_on_a_random_box():
 
 @pytest.mark.parametrize('kw,reason', [
     ({'sensor': 'camera'}, 'sensor'), ({'gains': {'law': 'lqr'}}, 'dsmfnnc'),
-    ({'gains': {'state_estimator': 'model'}}, 'state_estimator none'), ({'keep': 'all'}, 'keep'),
+    ({'gains': {'state_estimator': 'kinematic'}}, 'state_estimator none or model'), ({'keep': 'all'}, 'keep'),
     ({'gains': {'c1': -1.0}}, 'c1'), ({'backend': 'jax'}, 'backend'),
 ])
 def test_bad_arguments_are_refused_with_a_reason(kw, reason):

@@ -163,8 +163,8 @@ def test_dsmfnnc_experiment_runs_the_identified_file_as_the_node_loads_it(tmp_pa
     Run the model estimator on the identified model: faster and as quiet as the 0.05 N target at rest.
 
     The rig (I 0.2, B 3) identified from its own excited run; then the same rig from the paper's start with the quiet
-    model filter (docs/estimators.md: q_a = 1e-9), once on the shipped config alone (the nominal model, I 0.15) and
-    once with the identified file after it, as the node would load them.
+    model filter (docs/estimators.md: q_a = 1e-9), once on the shipped config alone (the nominal model, I 0.15, the
+    filter asked for) and once with the identified file after it, as the node would load them (the file asks for it).
     """
     from dsmfnnc_ros.experiments.cli import main as experiment_main
     import json
@@ -172,10 +172,11 @@ def test_dsmfnnc_experiment_runs_the_identified_file_as_the_node_loads_it(tmp_pa
     ident = excited_rig_identified
     shipped = str(CONFIG_DIR / 'controller.yaml')
     runs = {}
-    for name, files in (('nominal', [shipped]), ('identified', [shipped, str(ident)])):
-        args = rig + [a for f in files for a in ('--params-file', f)]
-        args += ['--gain', 'state_estimator=model', '--gain', 'estimator_accel_psd=1e-9,1e-9', '--t-final', '10',
-                 '--out', str(tmp_path / name)]
+    # the identified file switches the quiet filter on by itself: the pair is the rig's whole configuration
+    for name, files, gains in (('nominal', [shipped], ['state_estimator=model', 'estimator_accel_psd=1e-9,1e-9']),
+                               ('identified', [shipped, str(ident)], [])):
+        args = rig + [a for f in files for a in ('--params-file', f)] + [a for g in gains for a in ('--gain', g)]
+        args += ['--t-final', '10', '--out', str(tmp_path / name)]
         assert experiment_main(args) == 0
         runs[name] = m = json.loads((tmp_path / name / 'metrics.json').read_text())
         assert m['stable'], (name, m)

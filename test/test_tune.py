@@ -202,7 +202,7 @@ def test_a_study_on_the_rig_s_own_file_tunes_for_that_rig_and_carries_its_model(
     assert values['estimator_actuation_delay_s'] == 0.002
     assert {k: values[k] for k in report['tuned']['gains']} == report['tuned']['gains']
     bad = tmp_path / 'model.yaml'
-    bad.write_text('dsmfnnc_controller:\n  ros__parameters:\n    state_estimator: model\n')
+    bad.write_text('dsmfnnc_controller:\n  ros__parameters:\n    state_estimator: kinematic\n')
     capsys.readouterr()
     assert main(SMALL + ['--params-file', str(bad), '--out', str(tmp_path / 'c.yaml')]) == 1
     err = capsys.readouterr().err

@@ -5,8 +5,9 @@ Each case has its own plant parameters, initial state and disturbance; the law's
 the rig's encoders) and the timing are shared.  Every operation is the scalar one of ``simulate()`` applied to arrays
 in the same order: the plant (``SeesawLagrange``: RK4 with sub-steps, saturation, tilt stops and track ends with
 their plastic impacts), the rig sensor (``RigSensor``: integer counts at the encoder frame rate, the bridge's
-``FilteredDifferentiator``, the CAN latency), the loop (state estimator ``none``; the first tick of the rig path has
-no frame yet: 0 N), the law (``Dsmfnnc``: surfaces, filtered s1 derivative, FNN, hitting control, saturation, the
+``FilteredDifferentiator``, the CAN latency), the loop (state estimator ``none``, or ``model``: ``_batch_estimator``,
+the same filter and health check on arrays; the first tick of the rig path has no frame yet: 0 N), the law
+(``Dsmfnnc``: surfaces, filtered s1 derivative, FNN, hitting control, saturation, the
 adaptation with leakage, dead zone, anti-windup and projection) and the drive's delay.  ``test/test_batch.py`` runs
 cases both ways and compares the trajectories and the metrics.
 
@@ -26,9 +27,12 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from ._batch_estimator import BatchModelFilter
 from .metrics import compute_metrics
 from .simulate import SimResult
 from ..control import build_controller
+from ..control.estimators import build_estimator
+from ..control.loop import LoopConfig
 from ..models import make_plant
 from ..models.disturbance import parse_disturbance
 from ..models.sensor import (CART_COUNTS_PER_M, RIG_ACTUATION_DELAY_S, RIG_MEASUREMENT_LATENCY_S,
@@ -185,6 +189,7 @@ class _RigSensor:
         self.latency_s = latency_s
         self.samples = 0
         self.latest = None
+        self.latest_t = None
         self.flight: deque = deque()
         self.t_last = None                     # the differentiator's last sample time (shared)
         self.p = np.zeros((2, n))
@@ -206,7 +211,7 @@ class _RigSensor:
                 self.t_last = t_sample
             self.flight.append((t_sample, y))
         while self.flight and self.flight[0][0] + self.latency_s <= t + 1e-12:
-            self.latest = self.flight.popleft()[1]      # (offline no stamp is needed: never stale)
+            self.latest_t, self.latest = self.flight.popleft()    # its sample time: the model filter's stamp
 
     def _velocity(self, k: int, t: float, position):
         """FilteredDifferentiator.update (the same sample time for all cases); (velocity, sample time taken)."""
@@ -322,8 +327,8 @@ def simulate_batch(cases: Sequence[BatchCase], gains: Mapping[str, Any] | None =
     if not cases:
         raise ValueError('no cases')
     gains = dict(gains or {})
-    if gains.get('law', 'dsmfnnc') != 'dsmfnnc' or gains.get('state_estimator', 'none') != 'none':
-        raise ValueError('the batch simulator runs law dsmfnnc with state_estimator none')
+    if gains.get('law', 'dsmfnnc') != 'dsmfnnc' or gains.get('state_estimator', 'none') not in ('none', 'model'):
+        raise ValueError('the batch simulator runs law dsmfnnc with state_estimator none or model')
     if gains.get('surface_design', 'manual') != 'manual':
         raise ValueError('the batch simulator takes the surfaces as set (surface_design manual)')
     n = len(cases)
@@ -334,6 +339,10 @@ def simulate_batch(cases: Sequence[BatchCase], gains: Mapping[str, Any] | None =
     if backend == 'numba' or (backend == 'auto' and HAVE_NUMBA and law.n_rules <= 128):
         plants.use_numba()
         law.kernel = _batch_numba.law_step
+    estimator = None
+    if law.g['state_estimator'] == 'model':             # the model filter of the loop, on arrays
+        scalar = build_estimator(LoopConfig.from_values(law.g, rate_hz=control_rate_hz), plants.plants[0].joints)
+        estimator = BatchModelFilter(scalar, n)
     x = np.array([np.asarray(c.x0 if c.x0 is not None else plants.plants[0].x0_paper(), dtype=float)
                   for c in cases])
     if x.shape != (n, 4) or not np.isfinite(x).all():
@@ -373,26 +382,32 @@ def simulate_batch(cases: Sequence[BatchCase], gains: Mapping[str, Any] | None =
             t = T[k]
             if X is not None:
                 X[:, k] = x.T
+            now_ns = k * period_ns
             if rig is not None:
                 rig.observe(t, x)
-                y = rig.latest
+                y, stamp_ns = rig.latest, rig.latest_t * 1e9 if rig.latest is not None else None
             else:
-                y = x
+                y, stamp_ns = x, now_ns
             if y is not None:
                 have_state = True
                 state = y
+                if estimator is not None:
+                    estimator.update(y, stamp_ns * 1e-9)
             if have_state:
                 # dt as ControlLoop.tick takes it: between the loop clock's ticks (k periods, in ns), one period first
-                now_ns = k * period_ns
                 dt_ns = period_ns if last_step_ns is None else now_ns - last_step_ns
                 if not 0 < dt_ns < 10 * period_ns:
                     dt_ns = period_ns
                 last_step_ns = now_ns
+                if estimator is not None:
+                    state = estimator.output(now_ns * 1e-9)
                 u = law.step(state, dt_ns / 1e9)
             else:
                 u = np.zeros(n)
             u = np.where(np.isfinite(u), u, 0.0)
             u = np.where(u > lim, lim, np.where(u < -lim, -lim, u))
+            if estimator is not None:
+                estimator.command(u, now_ns * 1e-9)
             if U is not None:
                 U[:, k] = u
             if delay_s > 0.0:

@@ -404,10 +404,10 @@ def params_file_text(res: IdentifyResult, source: str, node_name: str = 'dsmfnnc
     Return the controller parameter file of an identification: ``model_params.<field>`` and the actuation delay.
 
     Loaded after the shipped config (``--params-file config/controller.yaml --params-file FILE``) it gives the
-    controller the rig's own model; the 95 % intervals stand beside the values as ``model_params_ci95.<field>``
-    (dsmfnnc-tune ``--from-identified`` reads them; the controller does not declare them).  An estimate without a
-    value is a comment (the config loaded before keeps its value); ``main`` refuses to write a file without one of
-    ``REQUIRED``.
+    controller the rig's own model, the surfaces designed on it and the quiet model filter (with its health check);
+    the 95 % intervals stand beside the values as ``model_params_ci95.<field>`` (dsmfnnc-tune ``--from-identified``
+    reads them; the controller does not declare them).  An estimate without a value is a comment (the config loaded
+    before keeps its value); ``main`` refuses to write a file without one of ``REQUIRED``.
     """
     lines = [f'# dsmfnnc-identify {source}: the seesaw identified from an excited run (value, 95 % interval)',
              '# load after the shipped config: ros2 run dsmfnnc_ros controller --ros-args '
@@ -415,7 +415,10 @@ def params_file_text(res: IdentifyResult, source: str, node_name: str = 'dsmfnnc
              f'# residual std {res.residual_std[0]:.3g} N (cart), {res.residual_std[1]:.3g} N m (wedge); '
              f'{res.samples_used} samples',
              f'{node_name}:', '  ros__parameters:', "    model_plant: 'seesaw_lagrange'",
-             "    surface_design: 'model'  # the surfaces placed on this model for the shipped sliding poles"]
+             "    surface_design: 'model'  # the surfaces placed on this model for the shipped sliding poles",
+             "    state_estimator: 'model'  # the law steps on the model filter's estimate, quiet at rest on this "
+             'model; its health check hands it the measured state when the rig drifts off it (docs/estimators.md)',
+             '    estimator_accel_psd: [1.0e-09, 1.0e-09]  # (m/s^2)^2 s, (rad/s^2)^2 s: the filter trusts the model']
     for name, est in res.estimates.items():
         if est.value is None:
             lines.append(f'    # model_params.{name}: not identified ({est.reason}): the loaded config keeps its value')

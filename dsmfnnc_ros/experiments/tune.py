@@ -675,10 +675,11 @@ def _base_values(paths: Sequence[str]) -> dict:
         values = controller_values_from_files(paths)
     except ParamsFileError as exc:
         raise TuneError(f'--params-file {exc}') from None
-    for name, runs in (('law', 'dsmfnnc'), ('state_estimator', 'none')):
-        if values.get(name, runs) != runs:
-            raise TuneError(f'--params-file: {name} {values[name]!r}: the batch simulator runs law dsmfnnc with '
-                            'state_estimator none')
+    if values.get('law', 'dsmfnnc') != 'dsmfnnc':
+        raise TuneError(f'--params-file: law {values["law"]!r}: the batch simulator runs law dsmfnnc')
+    if values.get('state_estimator', 'none') not in ('none', 'model'):
+        raise TuneError(f'--params-file: state_estimator {values["state_estimator"]!r}: the batch simulator runs '
+                        'none or model')
     # tune designs the surface itself, on the identified nominal plant: the result sets it (surface_design manual)
     tuned = set(shipped_gains()) | {'surface_design', 'sliding_poles_per_s'}
     return {k: v for k, v in values.items() if k not in tuned}
