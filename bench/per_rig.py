@@ -1,7 +1,7 @@
 """
 Issue 19's per-rig figures, offline: the controller built on each rig's own model against the LQR on its true model.
 
-    python bench/per_rig.py [--sensor can] [--t-final 8] [--seed 0] [--estimator model|none]
+    python bench/per_rig.py [--sensor can] [--t-final 8] [--seed 0] [--estimator model|none] [--gain NAME=VALUE]
 
 Rigs: the nominal seesaw, the 8 corners of the box (I 0.08-0.25, B 2-10, m 0.40-0.55; mu 0.02) and 10 seeded random
 interior ones.  Each runs from the paper's initial state, |u| <= 10 N, 500 Hz, on the chosen sensing path, with the
@@ -19,6 +19,7 @@ from dsmfnnc_ros.experiments.simulate import SimConfig, simulate
 from dsmfnnc_ros.models import make_plant
 from dsmfnnc_ros.models.sensor import RIG_ACTUATION_DELAY_S, RIG_MEASUREMENT_LATENCY_S, RigSensor
 import numpy as np
+import yaml
 
 BOX = {'I': (0.08, 0.25), 'B': (2.0, 10.0), 'm': (0.40, 0.55)}
 
@@ -50,15 +51,21 @@ def main() -> None:
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--estimator', choices=('model', 'none'), default='model')
     ap.add_argument('--surface', choices=('model', 'manual'), default='model')
+    ap.add_argument('--gain', action='append', default=[], metavar='NAME=VALUE',
+                    help='a controller parameter on top (YAML value, e.g. sliding_poles_per_s=[4.5,5.8,0.75])')
     a = ap.parse_args()
-    print(f'sensor {a.sensor}, estimator {a.estimator}, surface_design {a.surface}')
+    extra = {}
+    for item in a.gain:
+        name, _, text = item.partition('=')
+        extra[name] = yaml.safe_load(text)
+    print(f'sensor {a.sensor}, estimator {a.estimator}, surface_design {a.surface}, {extra or "no other gain"}')
     print(f'{"I":>6} {"B":>6} {"m":>6} | {"ts [s]":>7} {"LQR":>6} {"ratio":>6} | {"std [N]":>8} {"max [N]":>8} | '
           f'{"TV/exact":>8} | fallbacks')
     worst = {'ratio': 0.0, 'std': 0.0, 'max': 0.0, 'tv': 0.0, 'ts': 0.0}
     fails = 0
     for p in rigs(a.seed):
         plant = make_plant('seesaw_lagrange', **p)
-        values = {**{f'model_params.{k}': v for k, v in p.items()}, 'surface_design': a.surface}
+        values = {**{f'model_params.{k}': v for k, v in p.items()}, 'surface_design': a.surface, **extra}
         if a.estimator == 'model':
             values.update({'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9],
                            'estimator_actuation_delay_s': RIG_ACTUATION_DELAY_S if a.sensor == 'can' else 0.0})

@@ -137,12 +137,12 @@ def test_stopped_plant_commands_zero_within_timeout(launch, probe, sig):
     assert wire <= bound + WIRE_SLACK_S
 
 
-# The model filter with a wider boundary layer on integer encoder counts (docs/estimators.md): offline the force
-# at rest has std 0.017-0.026 N and max 0.08-0.12 N on the nominal seesaw; through ROS in real time it must stay as
-# quiet - issue 19's bound for this path, 0.08 N std.  It was 0.22-0.36 N until sim_plant stamped its states with
-# their sample times and applied each command from its arrival (docs/estimators.md).
-QUIET = {'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9], 'phi1': 0.2}
-AT_REST_STD_BOUND_N = 0.08          # issue 19: real-time sim_plant with rig sensing (measured 0.041-0.049)
+# The quiet model filter as dsmfnnc-identify's file sets it, on integer encoder counts (docs/estimators.md): offline
+# the force at rest has std 0.017 N on the nominal seesaw; through ROS in real time it must stay as quiet - issue
+# 19's bound for this path, 0.08 N std.  It was 0.22-0.36 N (q_F 10, phi1 0.2) until sim_plant stamped its states
+# with their sample times and applied each command from its arrival (docs/estimators.md); now 0.017 N.
+QUIET = {'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9], 'estimator_force_psd_n2s': 1e-3}
+AT_REST_STD_BOUND_N = 0.08          # issue 19: real-time sim_plant with rig sensing (measured 0.017)
 AT_REST_MAX_BOUND_N = 0.5
 
 
@@ -163,11 +163,14 @@ def test_closed_loop_on_encoder_counts_is_quiet_at_rest(launch, probe, tmp_path)
     print(f'encoder counts over ROS, model filter: settled {ts - t[first_cmd]:.2f} s, at rest std {std:.4f} N, '
           f'max |F| {peak:.3f} N over {t[rest][-1] - t[rest][0]:.1f} s')
     assert std <= AT_REST_STD_BOUND_N and peak <= AT_REST_MAX_BOUND_N
-    st = latest_diag(diags, 'dsmfnnc_controller')
-    values = diag_values(st)
-    assert values['state_estimator'] == 'model'
-    # whole counts: the rig's scales and the controller's agree, and the diagnostics say so
-    assert float(values['estimator_smallest_step_counts_wedge']) == pytest.approx(1.0, rel=1e-3)
+    reports = [diag_values(st) for _t, arr in diags.snapshot() for st in arr.status
+               if st.name.startswith('dsmfnnc_controller') and 'estimator_position_steps_wedge' in diag_values(st)]
+    assert reports and all(v['state_estimator'] == 'model' for v in reports)
+    # whole counts: the rig's scales and the controller's agree, and the diagnostics say so (in every report whose
+    # window saw the wedge move: at rest the loop may hold it on one count for a whole report)
+    moved = [v for v in reports if float(v['estimator_position_steps_wedge']) > 0]
+    assert moved and all(float(v['estimator_smallest_step_counts_wedge']) == pytest.approx(1.0, rel=1e-3)
+                         for v in moved)
 
 
 @pytest.mark.timeout(120)

@@ -418,7 +418,8 @@ def params_file_text(res: IdentifyResult, source: str, node_name: str = 'dsmfnnc
              "    surface_design: 'model'  # the surfaces placed on this model for the shipped sliding poles",
              "    state_estimator: 'model'  # the law steps on the model filter's estimate, quiet at rest on this "
              'model; its health check hands it the measured state when the rig drifts off it (docs/estimators.md)',
-             '    estimator_accel_psd: [1.0e-09, 1.0e-09]  # (m/s^2)^2 s, (rad/s^2)^2 s: the filter trusts the model']
+             '    estimator_accel_psd: [1.0e-09, 1.0e-09]  # (m/s^2)^2 s, (rad/s^2)^2 s: the filter trusts the model',
+             "    estimator_force_psd_n2s: 0.001  # N^2 s: and the force it applies (the model is the rig's own)"]
     for name, est in res.estimates.items():
         if est.value is None:
             lines.append(f'    # model_params.{name}: not identified ({est.reason}): the loaded config keeps its value')
