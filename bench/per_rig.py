@@ -65,10 +65,11 @@ def main() -> None:
     fails = 0
     for p in rigs(a.seed):
         plant = make_plant('seesaw_lagrange', **p)
-        values = {**{f'model_params.{k}': v for k, v in p.items()}, 'surface_design': a.surface, **extra}
+        values = {**{f'model_params.{k}': v for k, v in p.items()}, 'surface_design': a.surface}
         if a.estimator == 'model':
             values.update({'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9],
                            'estimator_actuation_delay_s': RIG_ACTUATION_DELAY_S if a.sensor == 'can' else 0.0})
+        values.update(extra)
         m, health = run(plant, values, a.sensor, a.t_final)
         exact, _ = run(plant, {k: v for k, v in values.items() if not k.startswith('estimator')
                                and k != 'state_estimator'}, 'exact', a.t_final)

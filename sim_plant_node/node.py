@@ -94,6 +94,7 @@ class SimPlantNode(Node):
         self._u_rx_ns = 0
         self._cmd_stale = True
         self._pending: deque[tuple[int, float]] = deque(maxlen=1024)   # real time: (arrival ns, force) not applied yet
+        self._impulse = 0.0                   # real time: the integral of the applied force over this tick (N s)
         self._traj: list[tuple] = []
         self._js = JointState()
         self._js_cdr: JointStateCdr | None = None     # the joint state serialised by hand (dsmfnnc_ros.cdr)
@@ -207,8 +208,9 @@ class SimPlantNode(Node):
             return
         if self._holding:
             self._t0_ns = now          # the real-time lock starts at the release
-            while len(self._pending) > 1:
-                self._pending.popleft()
+            while self._pending:        # nothing is integrated while holding: the last command is the force
+                rx_ns, self._u = self._pending.popleft()
+                self._u_rx_ns = max(self._u_rx_ns, rx_ns)
             self._publish_state(self._x)
             return
         v = self._values
@@ -231,6 +233,8 @@ class SimPlantNode(Node):
         period_ns = 1e9 * period
         h_ns = period_ns / n
         x = self._x
+        self._impulse = 0.0
+        t_row = self._t
         t0 = time.perf_counter_ns()
         for k in range(lag):
             start_ns = self._t0_ns + (self._ticks_done + k) * period_ns
@@ -238,9 +242,11 @@ class SimPlantNode(Node):
                 x = self._advance(x, start_ns + j * h_ns, start_ns + (j + 1) * h_ns)
         self._ticks_done += lag
         self._stats.computed(time.perf_counter_ns() - t0)
-        if not self._take_step(x, self._applied_force(self._t0_ns + self._ticks_done * period_ns)):
+        # the row's force: the mean of what acted over its span (commands act from their arrival, within it)
+        if not self._take_step(x, self._impulse / (self._t - t_row) if self._t > t_row else self._u):
             return
-        self._publish_state(x, state_at_ns=self._t0_ns + self._ticks_done * period_ns)
+        # stamped with the sample's own time, not the (later) moment it goes out: wall and steady read together
+        self._publish_state(x, wall - int(now - (self._t0_ns + self._ticks_done * period_ns)))
         if v['duration_s'] > 0.0 and self._t >= v['duration_s'] - 1e-9:
             self._finish()
 
@@ -265,6 +271,7 @@ class SimPlantNode(Node):
         h = (b_ns - a_ns) * 1e-9
         x = self._plant.rk4_step(x, u, self._dist(self._t), h)
         self._t += h
+        self._impulse += u * h
         return x
 
     def _applied_force(self, at_ns: float) -> float:
@@ -293,16 +300,14 @@ class SimPlantNode(Node):
         self.get_logger().info(f'duration_s {self._values["duration_s"]:g} s of simulated time reached: stopping')
         self.done = True
 
-    def _publish_state(self, x, stamp_ns: int | None = None, state_at_ns: float | None = None) -> None:
-        """Publish the joint state of ``x``: stamped ``stamp_ns``, or the ROS time of the steady ``state_at_ns``."""
+    def _publish_state(self, x, stamp_ns: int | None = None) -> None:
+        """Publish the joint state of ``x`` stamped ``stamp_ns`` (ROS time; default now)."""
         if self._sensor_observe is not None:
             self._sensor_observe(self._t, x)
         y = self._sensor.measure(x)
         js = self._js
         if stamp_ns is None:
             stamp_ns = self.get_clock().now().nanoseconds
-            if state_at_ns is not None:      # the sample's own time, not the (later) time it goes out
-                stamp_ns -= int(time.monotonic_ns() - state_at_ns)
         sec, nanosec = divmod(stamp_ns, 1_000_000_000)
         position = [float(y[jm.position_index]) for jm in self._jmaps]
         velocity = [float(y[jm.velocity_index]) for jm in self._jmaps]
@@ -460,6 +465,7 @@ class SimPlantNode(Node):
             return
         if self._holding and u != 0.0:
             self._holding = False
+            self._u_rx_ns = rx_ns          # the held force counts as fresh up to the release command
             self.get_logger().info(f'first command ({u:.3f} N): released, simulation clock started')
 
     # -- parameters / services ------------------------------------------------------------------------

@@ -63,7 +63,7 @@ def test_the_model_filter_and_its_health_check_run_in_the_batch_as_in_the_scalar
     gains = {'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9], 'model_params.I': 0.11}
     batch = simulate_batch(cases, gains=gains, sensor='can', t_final_s=4.0)
     cli_gains = {**gains, 'estimator_accel_psd': '1e-9,1e-9'}
-    fallbacks = 0
+    fallbacks = impacts = 0
     for i, case in enumerate(cases):
         ref = scalar_run(case, 'can', 4.0, cli_gains)
         n = len(ref.t)
@@ -71,7 +71,9 @@ def test_the_model_filter_and_its_health_check_run_in_the_batch_as_in_the_scalar
         np.testing.assert_array_equal(batch.u[i][:n], ref.u)
         assert batch.metrics[i] == ref.metrics, i
         fallbacks += ref.estimator.health.fallbacks
+        impacts += ref.estimator.impacts
     assert fallbacks >= 1, 'some case should fall back'
+    assert impacts >= 1, 'the estimates should reach a stop (and the equal trajectories show the impact path)'
 
 
 @pytest.mark.parametrize('backend', BACKENDS)

@@ -179,11 +179,16 @@ def test_sim_plant_stamps_each_state_with_its_sample_time(launch, probe):
         time.sleep(0.2)
     snap = states.snapshot_dds()[-800:]
     stamps = [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for _s, _r, m in snap]
-    off_grid_us = sorted(abs((s - stamps[0] + 500_000) % 1_000_000 - 500_000) * 1e-3 for s in stamps)
+    phase = sorted(s % 1_000_000 for s in stamps)[len(stamps) // 2]
+    off_grid = [abs((s - phase + 500_000) % 1_000_000 - 500_000) * 1e-3 for s in stamps]
+    # the states after a stop (a tick caught up late): on the grid too
+    after_gaps = [off for off, a, b in zip(off_grid[1:], stamps, stamps[1:]) if b - a > 5_000_000]
+    off_grid_us = sorted(off_grid)
     late_us = sorted((r - s) * 1e-3 for (_src, r, _m), s in zip(snap, stamps))
     print(f'{len(stamps)} states: off the 1 ms grid p50 {off_grid_us[len(stamps) // 2]:.1f} us, '
           f'p95 {off_grid_us[int(0.95 * len(stamps))]:.1f} us; received after the stamp p50 '
           f'{late_us[len(stamps) // 2]:.0f} us, min {late_us[0]:.0f} us')
     assert off_grid_us[int(0.95 * len(stamps))] <= 30.0
+    assert len(after_gaps) >= 2 and max(after_gaps) <= 100.0, after_gaps
     assert late_us[0] > 0.0                 # never stamped in the future
     assert all(b > a for a, b in zip(stamps, stamps[1:]))

@@ -326,15 +326,15 @@ class RigEmulator:
                 self.link.send(self.frames.encode_status(st, fc, force / v['force_constant_n_per_a'],
                                                          self.status_counter, timestamp=stamp))
                 self.status_counter = counter_next(self.status_counter, self.frames.status_counter_modulus)
-            if not held:
-                for _ in range(sub):
-                    self.x = self.plant.rk4_step(self.x, force, 0.0, h)
-            if csv and k % log_every == 0:
+            if csv and k % log_every == 0:            # the state sampled at this tick, the force from it on
                 x = self.x
                 csv.write(f'{now:.6f},{x[0]:.6f},{x[1]:.6f},{x[2]:.7f},{x[3]:.6f},{force:.4f},{last_state}\n')
                 if now - last_flush > 0.05:
                     csv.flush()
                     last_flush = now
+            if not held:
+                for _ in range(sub):
+                    self.x = self.plant.rk4_step(self.x, force, 0.0, h)
         self.link.close()
         if csv:
             csv.close()

@@ -27,8 +27,8 @@ class BatchModelFilter:
         self._cmd_t: list[float] = []                 # apply times, in order (the ring of the scalar filter)
         self._cmd_u: list[np.ndarray] = []
         self.measured = np.zeros((4, n_cases))
-        p = scalar.plant.params if scalar.plant is not None else None
-        self._stops = [(c, margin, p) for c, margin in scalar._stops]
+        self._stops = list(scalar._stops)
+        self.impacts = 0                              # estimates put through a stop's impact, all cases
         h = scalar.health
         self.health = h
         if h is not None:
@@ -107,18 +107,15 @@ class BatchModelFilter:
 
     def _contacts(self, x: np.ndarray) -> None:
         """ModelKalman._contacts: the model's plastic impact where an estimate reaches a stop moving into it."""
-        for c, margin, p in self._stops:
+        for c, margin in self._stops:
             pos = x[c.position_index]
             side = np.where(pos > 0.0, 1.0, -1.0)
             hit = (np.abs(pos) >= c.limit - margin) & (side * x[c.velocity_index] > 0.0)
-            if not hit.any():
-                continue
-            if c.position_index == 2:                 # SeesawLagrange._impact, tilt stop
-                x[1] = np.where(hit, x[1] + p.r1 * x[3], x[1])
-                x[3] = np.where(hit, 0.0, x[3])
-            else:                                     # track end
-                x[3] = np.where(hit, x[3] + p.m * p.r1 * x[1] / (p.I + p.m * p.r1 ** 2 + p.m * x[0] ** 2), x[3])
-                x[1] = np.where(hit, 0.0, x[1])
+            for i in np.nonzero(hit)[0]:              # rare: the model's own impact on that case's estimate
+                xa = x[:4, i].copy()
+                self.f.plant._impact(xa, c)
+                x[:4, i] = xa
+                self.impacts += 1
 
     def _health_add(self, t_s: float, dt: float, counts, positions) -> None:
         """ModelHealth.add per case."""

@@ -91,7 +91,8 @@ def read_csv(path: Path) -> Record:
     """
     Read a trajectory CSV: sim_plant's ``trajectory_file`` or ``dsmfnnc-experiment``'s ``trajectory.csv``.
 
-    sim_plant: ``t_s,x,x_dot,theta,theta_dot,u_n,d``, row k's force acted over the period that ends at t_k;
+    sim_plant: ``t_s,x,x_dot,theta,theta_dot,u_n,d``, row k's force is the mean of what acted over the period that
+    ends at t_k;
     dsmfnnc-experiment: ``t,x,...,u,d,...``, row k's force is commanded at t_k and acts over the next period.
     """
     try:

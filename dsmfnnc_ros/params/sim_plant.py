@@ -68,7 +68,8 @@ SIM_PARAMS: tuple[ParamSpec, ...] = (
               'rig released by its operator; false: integrate from the start (0 N until commands arrive)',
               apply='reset'),
     ParamSpec('trajectory_file', 'string', '', 'if set, CSV of the true state and applied force at every '
-              'publish tick, written on exit (t_s, state..., u_N, d)', apply='restart'),
+              'publish tick, written on exit (t_s, state..., u_N = the mean force over the period to t_s, d)',
+              apply='restart'),
     ParamSpec('lockstep', 'bool', False, 'the node owns the clock: it publishes /clock and advances one period '
               "of the controller's tick per force command, with no wall-clock pacing; step k publishes its /clock "
               '(sim time (k + 1) periods), then its joint state with that stamp; the period is 1/lockstep_rate_hz, '
