@@ -95,6 +95,7 @@ class SimPlantNode(Node):
         self._cmd_stale = True
         self._pending: deque[tuple[int, float]] = deque(maxlen=1024)   # real time: (arrival ns, force) not applied yet
         self._impulse = 0.0                   # real time: the integral of the applied force over this tick (N s)
+        self._u_span = (math.inf, -math.inf)
         self._traj: list[tuple] = []
         self._js = JointState()
         self._js_cdr: JointStateCdr | None = None     # the joint state serialised by hand (dsmfnnc_ros.cdr)
@@ -234,6 +235,7 @@ class SimPlantNode(Node):
         h_ns = period_ns / n
         x = self._x
         self._impulse = 0.0
+        self._u_span = (math.inf, -math.inf)      # the smallest and largest force of this tick
         t_row = self._t
         t0 = time.perf_counter_ns()
         for k in range(lag):
@@ -243,7 +245,9 @@ class SimPlantNode(Node):
         self._ticks_done += lag
         self._stats.computed(time.perf_counter_ns() - t0)
         # the row's force: the mean of what acted over its span (commands act from their arrival, within it)
-        if not self._take_step(x, self._impulse / (self._t - t_row) if self._t > t_row else self._u):
+        lo, hi = self._u_span
+        u_row = min(max(self._impulse / (self._t - t_row), lo), hi) if self._t > t_row else self._u
+        if not self._take_step(x, u_row):
             return
         # stamped with the sample's own time, not the (later) moment it goes out: wall and steady read together
         self._publish_state(x, wall - int(now - (self._t0_ns + self._ticks_done * period_ns)))
@@ -272,6 +276,7 @@ class SimPlantNode(Node):
         x = self._plant.rk4_step(x, u, self._dist(self._t), h)
         self._t += h
         self._impulse += u * h
+        self._u_span = (min(self._u_span[0], u), max(self._u_span[1], u))
         return x
 
     def _applied_force(self, at_ns: float) -> float:

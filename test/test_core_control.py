@@ -358,6 +358,43 @@ def test_surface_design_model_places_the_shipped_poles_on_the_rig_s_own_model_an
     assert ts['model'] < 0.5 * ts['manual'], ts
 
 
+def test_surface_design_model_scales_phi1_so_every_rig_has_the_nominal_hitting_gain_and_is_quiet_at_rest():
+    """
+    phi1 under surface_design model: the nominal's boundary layer scaled by the designed C B over the nominal's.
+
+    The hitting loop's gain C B / phi1 is then the nominal's on every rig; on a light wedge (I 0.08, B 2, m 0.55)
+    with its own model and the identified file's quiet filter, on the CAN path, the force at rest is within issue
+    19's 0.05 N where the unscaled phi1 leaves it above (measured 0.045 against 0.066 N).
+    """
+    from dsmfnnc_ros.experiments.simulate import SimConfig, simulate
+    from dsmfnnc_ros.control.surfaces import linear_surface_row
+    from dsmfnnc_ros.models.sensor import RIG_ACTUATION_DELAY_S, RIG_MEASUREMENT_LATENCY_S, RigSensor
+
+    def hitting_gain(values):
+        g = build_controller({**values, 'surface_design': 'model'}).gains
+        A, B = make_plant('seesaw_lagrange', **{k.split('.')[1]: v for k, v in values.items()}).linearize()
+        C = linear_surface_row(g['c1'], g['c2'], g['z_sign'] * g['z_max'] / g['phi_z'], g['main_pair'])
+        return float(C @ np.asarray(B).reshape(4)) / g['phi1'], g['phi1']
+    nominal, phi1 = hitting_gain({})
+    assert phi1 == pytest.approx(0.143)
+    light = {'model_params.I': 0.08, 'model_params.B': 2.0, 'model_params.m': 0.55}
+    for values, wider in ((light, True), ({'model_params.I': 0.25, 'model_params.B': 10.0}, False)):
+        gain, phi1 = hitting_gain(values)
+        assert gain == pytest.approx(nominal, rel=1e-4) and (phi1 > 0.143) == wider
+    rig = make_plant('seesaw_lagrange', I=0.08, B=2.0, m=0.55)
+    quiet = {**light, 'surface_design': 'model', 'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9],
+             'estimator_force_psd_n2s': 1e-3, 'estimator_actuation_delay_s': RIG_ACTUATION_DELAY_S}
+    std = {}
+    for name, extra in (('scaled', {}), ('unscaled', {'phi1': 0.143 / hitting_gain(light)[1] * 0.143})):
+        ctrl = build_controller({**quiet, **extra})
+        cfg = SimConfig(t_final_s=8.0, sensor=RigSensor.for_plant(rig, latency_s=RIG_MEASUREMENT_LATENCY_S),
+                        actuation_delay_s=RIG_ACTUATION_DELAY_S)
+        m = simulate(rig, ctrl, rig.x0_paper(), cfg).metrics
+        assert m['stable'], name
+        std[name] = m['force_std_at_rest_n']
+    assert std['scaled'] <= 0.05 < std['unscaled'], std
+
+
 def test_sliding_poles_that_cannot_be_placed_are_refused_by_name():
     with pytest.raises(ParamError, match='sliding_poles_per_s'):
         build_controller({'surface_design': 'model', 'sliding_poles_per_s': [0.0, 4.0, 0.5]})

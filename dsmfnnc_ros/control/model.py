@@ -36,7 +36,7 @@ def make_model(values: Mapping[str, Any]) -> Plant:
 
 
 #: what ``surface_design: model`` designs (and a live change of which it refuses)
-DESIGNED = ('c1', 'c2', 'z_max', 'z_sign', 'b1_sign')
+DESIGNED = ('c1', 'c2', 'z_max', 'z_sign', 'b1_sign', 'phi1')
 
 
 def sliding_poles_of(values: Mapping[str, Any]) -> list[complex]:
@@ -45,17 +45,26 @@ def sliding_poles_of(values: Mapping[str, Any]) -> list[complex]:
     return [complex(-a, 0.0), complex(-b, w), complex(-b, -w)]
 
 
-def design_surface(values: Mapping[str, Any], model: Plant) -> dict[str, Any]:
-    """
-    Return c1, c2, z_max, z_sign, b1_sign placing the sliding poles on ``model``'s linearisation (eqs. 2, 3, 12).
-
-    z_max = |k| phi_z with k the design's coupling (phi_z as set).  Raises ParamError naming sliding_poles_per_s when
-    the poles cannot be placed with a decoupled surface of ``main_pair`` on this model.
-    """
+def _design(values: Mapping[str, Any], model: Plant):
     A, B = model.linearize()
     try:
-        d = design_decoupled_surface(A, B, sliding_poles_of(values), int(values['main_pair']))
+        return design_decoupled_surface(A, B, sliding_poles_of(values), int(values['main_pair']))
     except ValueError as exc:
         raise ParamError('sliding_poles_per_s', f'surface_design model on {model.name}: {exc}') from None
+
+
+def design_surface(values: Mapping[str, Any], model: Plant) -> dict[str, Any]:
+    """
+    Return c1, c2, z_max, z_sign, b1_sign and phi1 of the surfaces designed on ``model`` (eqs. 2, 3, 12).
+
+    The sliding poles placed on ``model``'s linearisation; z_max = |k| phi_z with k the design's coupling (phi_z as
+    set).  phi1, the boundary layer of the main surface, is the one set for the nominal seesaw scaled by the designed
+    surface's input gain C B over the nominal design's, so that the hitting loop's gain K_hat C B / phi1 is the
+    nominal's on every rig (the light wedges' surfaces grip 1.4 times harder).  Raises ParamError naming
+    sliding_poles_per_s when the poles cannot be placed with a decoupled surface of ``main_pair`` on this model.
+    """
+    d = _design(values, model)
+    nominal = _design(values, make_model({'model_plant': model.name}))
     return {'c1': round(d.c1, 6), 'c2': round(d.c2, 6), 'z_max': round(d.z_max_for(float(values['phi_z'])), 6),
-            'z_sign': int(d.z_sign), 'b1_sign': int(d.b1_sign)}
+            'z_sign': int(d.z_sign), 'b1_sign': int(d.b1_sign),
+            'phi1': round(float(values['phi1']) * abs(d.cb / nominal.cb), 6)}

@@ -70,6 +70,7 @@ class SurfaceDesign:
     z_sign: int
     b1_sign: int        # sign of C B, the effective d(s1_dot)/du in the linear region
     poles: tuple
+    cb: float = 0.0     # C B itself (1/kg-like: d(s1_dot)/du in the linear region)
 
     def z_max_for(self, phi_z: float) -> float:
         return abs(self.k) * phi_z
@@ -117,4 +118,4 @@ def design_decoupled_surface(A: np.ndarray, B: np.ndarray, poles, main_pair: int
         raise ValueError(f'design gives c2 = {c2:.4g} <= 0: not a decoupled surface for these poles')
     cb = float(C @ B)
     return SurfaceDesign(c1=float(c1), c2=float(c2), k=float(k), z_sign=int(math.copysign(1, k)),
-                         b1_sign=int(math.copysign(1, cb)), poles=tuple(poles.tolist()))
+                         b1_sign=int(math.copysign(1, cb)), poles=tuple(poles.tolist()), cb=cb)

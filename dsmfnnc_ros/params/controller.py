@@ -158,8 +158,9 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
     # -- decoupled sliding surfaces (eqs. 2, 3, 12) -----------------------------------------------------
     ParamSpec('surface_design', 'string', 'manual', "manual: the surfaces' c1, c2, z_max, z_sign, b1_sign as set; "
               'model: designed at configure on the linearisation of the model (model_plant with model_params) for '
-              'the sliding poles sliding_poles_per_s (pole placement, dsmfnnc_ros/control/surfaces.py), phi_z as set; '
-              'the five set values are then ignored and a live change of one is refused',
+              'the sliding poles sliding_poles_per_s (pole placement, dsmfnnc_ros/control/surfaces.py), phi_z as set, '
+              "and phi1 (then the nominal seesaw's boundary layer) scaled by the designed surface's C B over the "
+              "nominal design's; the five set values are then ignored and a live change of one of the six is refused",
               choices=('manual', 'model'), apply='reconfigure', group='surface'),
     ParamSpec('sliding_poles_per_s', 'double_array', [3.537, 4.58, 0.5948],
               "surface_design model: the sliding motion's poles -a and -b +- j w as [a, b, w] (default: those of "
