@@ -77,7 +77,7 @@ SPACE: dict[str, tuple[float, float, bool]] = {
 }
 #: gains written with this many significant digits (and scored as written)
 DIGITS = 4
-SPACE_VERSION = 3
+SPACE_VERSION = 4
 
 
 class TuneError(ValueError):
@@ -262,14 +262,19 @@ class Evaluation:
     settling_s: np.ndarray          # per case; inf where it did not settle (or touched a track end, or diverged)
     force_std_at_rest_n: np.ndarray   # per case; nan where it did not settle
     max_abs_force_at_rest_n: np.ndarray
+    nominal_at: tuple = (0,)        # the nominal plant's cases (one per sensing path); () if none
 
     @property
     def failures(self) -> int:
         return int(np.count_nonzero(~np.isfinite(self.settling_s)))
 
+    @property
+    def nominal_settling_s(self) -> float:
+        """The nominal plant's settling time, the slowest over the sensing paths (inf if one did not settle)."""
+        return float(max(self.settling_s[i] for i in self.nominal_at)) if self.nominal_at else math.nan
+
     def summary(self, percentile: float) -> dict:
         ts = self.settling_s
-        ok = np.isfinite(ts)
         std, fmax = self.force_std_at_rest_n, self.max_abs_force_at_rest_n
 
         def pct(a, q):
@@ -281,7 +286,7 @@ class Evaluation:
             return float(v) if math.isfinite(v) else None
 
         return {'cases': int(ts.size), 'failures': self.failures,
-                'settling_nominal_s': float(ts[0]) if ok[0] else None,
+                'settling_nominal_s': self.nominal_settling_s if math.isfinite(self.nominal_settling_s) else None,
                 'settling_p50_s': settle(50), f'settling_p{percentile:g}_s': settle(percentile),
                 'settling_p95_s': settle(95), 'settling_p99_s': settle(99), 'settling_max_s': settle(100),
                 'force_std_at_rest_median_n': pct(std, 50), 'force_std_at_rest_p95_n': pct(std, 95),
@@ -290,24 +295,27 @@ class Evaluation:
 
 
 def concat(evaluations: Sequence[Evaluation]) -> Evaluation:
-    """Join evaluations case after case (the first one's first case stays the nominal)."""
+    """Join evaluations case after case (each one's nominal cases stay the nominal)."""
+    offsets = np.cumsum([0] + [e.settling_s.size for e in evaluations[:-1]])
+    nominal_at = tuple(int(o + i) for o, e in zip(offsets, evaluations) for i in e.nominal_at)
     return Evaluation(*(np.concatenate([getattr(e, f) for e in evaluations])
-                        for f in ('settling_s', 'force_std_at_rest_n', 'max_abs_force_at_rest_n')))
+                        for f in ('settling_s', 'force_std_at_rest_n', 'max_abs_force_at_rest_n')),
+                      nominal_at=nominal_at)
 
 
-def evaluation_of(metrics: Sequence[Mapping]) -> Evaluation:
+def evaluation_of(metrics: Sequence[Mapping], nominal_first: bool = True) -> Evaluation:
     ts = np.array([m['settling_time_s'] if m['stable'] and m['settling_time_s'] is not None else math.inf
                    for m in metrics])
     std = np.array([m['force_std_at_rest_n'] if m['force_std_at_rest_n'] is not None else math.nan for m in metrics])
     fmax = np.array([m['max_abs_force_at_rest_n'] if m['max_abs_force_at_rest_n'] is not None else math.nan
                      for m in metrics])
-    return Evaluation(ts, std, fmax)
+    return Evaluation(ts, std, fmax, nominal_at=(0,) if nominal_first else ())
 
 
 @dataclass(frozen=True)
 class Scoring:
     percentile: float = 95.0         # of the settling times over the batch
-    nominal_weight: float = 1.0      # times the nominal case's settling time, s/s
+    nominal_weight: float = 1.0      # times the nominal plant's settling time (the slowest sensing path's), s/s
     chatter_weight: float = 1.0      # times the chatter percentile of the at-rest force std, s/N
     chatter_percentile: float = 50.0
     fail_s: float = 12.0             # a case that does not settle counts as this settling time, s
@@ -316,7 +324,8 @@ class Scoring:
         ts = np.where(np.isfinite(ev.settling_s), ev.settling_s, self.fail_s)
         std = ev.force_std_at_rest_n[np.isfinite(ev.force_std_at_rest_n)]
         chatter = float(np.percentile(std, self.chatter_percentile, method='higher')) if std.size else 10.0
-        return float(np.percentile(ts, self.percentile, method='higher') + self.nominal_weight * ts[0]
+        nominal = max((ts[i] for i in ev.nominal_at), default=ts[0])
+        return float(np.percentile(ts, self.percentile, method='higher') + self.nominal_weight * nominal
                      + self.chatter_weight * chatter)
 
 
@@ -375,10 +384,11 @@ class Tuner:
         self.corner_linearisations = [make_plant('seesaw_lagrange', **c.plant_params).linearize()
                                       for c in self.stage1]
 
-    def run(self, gains: Mapping, cases: Sequence[BatchCase]) -> Evaluation:
-        """Evaluate the cases on each sensing path, one after the other (the nominal first)."""
+    def run(self, gains: Mapping, cases: Sequence[BatchCase], nominal_first: bool = True) -> Evaluation:
+        """Evaluate the cases on each sensing path, one after the other (the nominal first, unless told not)."""
         return concat([evaluation_of(self.runner.run(cases, gains={**defaults(), **self.s.base, **gains}, sensor=sensor,
-                                                     t_final_s=self.s.t_final_s, keep='metrics').metrics)
+                                                     t_final_s=self.s.t_final_s, keep='metrics').metrics,
+                                     nominal_first)
                        for sensor in self.s.sensor.split('+')])
 
     def objective(self, trial) -> float:
@@ -405,7 +415,7 @@ class Tuner:
             raise optuna.TrialPruned()
         if not self.stage2:
             return s1
-        ev = concat([first, self.run(gains, self.stage2)])
+        ev = concat([first, self.run(gains, self.stage2, nominal_first=False)])
         trial.set_user_attr('summary', ev.summary(self.s.scoring.percentile))
         return self.s.scoring.score(ev)
 
