@@ -6,9 +6,10 @@ Issue 19's per-rig figures, offline: the controller built on each rig's own mode
 Rigs: the nominal seesaw, the 8 corners of the box (I 0.08-0.25, B 2-10, m 0.40-0.55; mu 0.02) and 10 seeded random
 interior ones.  Each runs from the paper's initial state, |u| <= 10 N, 500 Hz, on the chosen sensing path, with the
 shipped config plus what ``dsmfnnc-identify --out`` gives a rig whose model is exact (``model_params`` = its truth,
-``surface_design: model``) and, with ``--estimator model``, the quiet model filter (q_a 1e-9, the 2 ms actuation
-delay, the health check on).  Printed per rig: settling time and its ratio to the LQR designed on the rig's true model
-with exact states, force std / max at rest, TV(u) over the same rig's exact-state run, health-check fallbacks.
+``surface_design: model``) and, with ``--estimator model``, the quiet model filter as identify writes it (q_a 1e-9,
+q_F 1e-3, the 2 ms actuation delay, the health check on).  Printed per rig: settling time and its ratio to the LQR
+designed on the rig's true model with exact states, force std / max at rest, TV(u) over the same rig's exact-state
+run, health-check fallbacks.
 """
 from __future__ import annotations
 
@@ -68,6 +69,7 @@ def main() -> None:
         values = {**{f'model_params.{k}': v for k, v in p.items()}, 'surface_design': a.surface}
         if a.estimator == 'model':
             values.update({'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9],
+                           'estimator_force_psd_n2s': 1e-3,
                            'estimator_actuation_delay_s': RIG_ACTUATION_DELAY_S if a.sensor == 'can' else 0.0})
         values.update(extra)
         m, health = run(plant, values, a.sensor, a.t_final)

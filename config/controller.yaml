@@ -53,33 +53,33 @@ dsmfnnc_controller:
     actuator_enabled_topic: '/seesaw_can_bridge/drive_enabled'
     # -- surface
     surface_design: 'manual'
-    sliding_poles_per_s: [3.537, 4.58, 0.5948]  # 1/s
+    sliding_poles_per_s: [2.3802, 2.947, 3.4031]  # 1/s
     main_pair: 1
-    c1: 3.51  # 1/s
-    c2: 8.17  # 1/s
-    phi_z: 4.17  # unit of s2
-    z_max: 0.881  # unit of the main position
+    c1: 3.208  # 1/s
+    c2: 6.154  # 1/s
+    phi_z: 6.122  # unit of s2
+    z_max: 1.723  # unit of the main position
     z_sign: -1
     b1_sign: 1
-    phi1: 0.143  # unit of s1
-    s1_dot_filter_tau_s: 0.01  # s
+    phi1: 0.3971  # unit of s1
+    s1_dot_filter_tau_s: 0.02124  # s
     reach_rate_per_s: 2.0  # 1/s
     # -- dsmfnnc
-    eta_theta_per_s: 67.9  # 1/s
-    eta_k_per_s: 1.62  # 1/s
+    eta_theta_per_s: 105.9  # 1/s
+    eta_k_per_s: 2.257  # 1/s
     theta_leak_per_s: 0.0  # 1/s
     k_hat_leak_per_s: 0.01  # 1/s
-    k_hat_init_n: 4.2  # N
+    k_hat_init_n: 4.1  # N
     k_hat_max_n: 20.0  # N
     theta_max_n: 50.0  # N
-    dead_zone: 0.035
+    dead_zone: 0.001303
     adapt_when_saturated: false
     weights_file: ''
     # -- fnn
     fnn_terms_s1: 5
     fnn_terms_s1_dot: 5
-    fnn_s1_range: 1.55  # unit of s1
-    fnn_s1_dot_range: 10.1  # unit of s1 per s
+    fnn_s1_range: 0.6397  # unit of s1
+    fnn_s1_dot_range: 11.48  # unit of s1 per s
     fnn_width_scale: 1.0
     # -- dsmc
     dsmc_gain_n: 5.0  # N

@@ -8,7 +8,7 @@ from dsmfnnc_ros.control.surfaces import (
 )
 from dsmfnnc_ros.experiments.presets import preset, PRESETS
 from dsmfnnc_ros.models import make_plant, PLANTS
-from dsmfnnc_ros.params import LAWS, ParamError
+from dsmfnnc_ros.params import defaults, LAWS, ParamError
 import numpy as np
 import pytest
 
@@ -125,11 +125,14 @@ def test_paper_gains_on_the_lagrangian_seesaw_have_unstable_sliding_dynamics():
 
 
 def test_shipped_default_surfaces_are_the_designed_ones():
-    from dsmfnnc_ros.params import defaults
+    """The shipped surfaces are sliding_poles_per_s placed on the nominal seesaw (test_box_defaults: the box)."""
+    from dsmfnnc_ros.control.model import sliding_poles_of
     g = defaults()
     A, B = make_plant('seesaw_lagrange').linearize()
     C = linear_surface_row(g['c1'], g['c2'], g['z_sign'] * g['z_max'] / g['phi_z'], g['main_pair'])
-    assert sliding_poles(A, B, C).real.max() < -3.0
+    poles = sorted(sliding_poles(A, B, C), key=lambda p: p.imag)
+    assert np.allclose(poles, sorted(sliding_poles_of(g), key=lambda p: p.imag), atol=2e-3), poles
+    assert max(p.real for p in poles) < -2.0
 
 
 @pytest.mark.parametrize('plant_name', sorted(PLANTS))
@@ -333,10 +336,10 @@ def test_surface_design_model_on_the_nominal_seesaw_gives_the_shipped_surfaces()
 
 def test_surface_design_model_places_the_shipped_poles_on_the_rig_s_own_model_and_settles_faster():
     """
-    Settle a heavy, lightly damped rig in less than half the time with the poles placed on its own model.
+    Settle a heavy, lightly damped rig much faster with the poles placed on its own model.
 
-    I 0.25, B 2, m 0.55, exact states: the shipped surfaces leave its sliding motion slow; the same poles placed on
-    its model settle it in 0.94 s against 2.57 s.
+    I 0.25, B 2, m 0.55, exact states: the shipped surfaces (held over the whole box) leave its sliding motion slow;
+    the same poles placed on its model settle it in 1.50 s against 2.58 s.
     """
     from dsmfnnc_ros.control.model import sliding_poles_of
     from dsmfnnc_ros.control.surfaces import linear_surface_row, sliding_poles
@@ -355,7 +358,7 @@ def test_surface_design_model_places_the_shipped_poles_on_the_rig_s_own_model_an
         r = simulate(rig, build_controller(values), rig.x0_paper(), SimConfig(t_final_s=6.0))
         assert r.metrics['stable'], name
         ts[name] = r.metrics['settling_time_s']
-    assert ts['model'] < 0.5 * ts['manual'], ts
+    assert ts['model'] < 0.65 * ts['manual'], ts
 
 
 def test_surface_design_model_scales_phi1_so_every_rig_has_the_nominal_hitting_gain_and_is_quiet_at_rest():
@@ -364,7 +367,7 @@ def test_surface_design_model_scales_phi1_so_every_rig_has_the_nominal_hitting_g
 
     The hitting loop's gain C B / phi1 is then the nominal's on every rig; on a light wedge (I 0.08, B 2, m 0.55)
     with its own model and the identified file's quiet filter, on the CAN path, the force at rest is within issue
-    19's 0.05 N where the unscaled phi1 leaves it above (measured 0.045 against 0.066 N).
+    19's 0.05 N and quieter than with the unscaled phi1 (measured 0.039 against 0.048 N).
     """
     from dsmfnnc_ros.experiments.simulate import SimConfig, simulate
     from dsmfnnc_ros.control.surfaces import linear_surface_row
@@ -375,24 +378,25 @@ def test_surface_design_model_scales_phi1_so_every_rig_has_the_nominal_hitting_g
         A, B = make_plant('seesaw_lagrange', **{k.split('.')[1]: v for k, v in values.items()}).linearize()
         C = linear_surface_row(g['c1'], g['c2'], g['z_sign'] * g['z_max'] / g['phi_z'], g['main_pair'])
         return float(C @ np.asarray(B).reshape(4)) / g['phi1'], g['phi1']
+    shipped_phi1 = defaults()['phi1']
     nominal, phi1 = hitting_gain({})
-    assert phi1 == pytest.approx(0.143)
+    assert phi1 == pytest.approx(shipped_phi1)
     light = {'model_params.I': 0.08, 'model_params.B': 2.0, 'model_params.m': 0.55}
     for values, wider in ((light, True), ({'model_params.I': 0.25, 'model_params.B': 10.0}, False)):
         gain, phi1 = hitting_gain(values)
-        assert gain == pytest.approx(nominal, rel=1e-4) and (phi1 > 0.143) == wider
+        assert gain == pytest.approx(nominal, rel=1e-4) and (phi1 > shipped_phi1) == wider
     rig = make_plant('seesaw_lagrange', I=0.08, B=2.0, m=0.55)
     quiet = {**light, 'surface_design': 'model', 'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9],
              'estimator_force_psd_n2s': 1e-3, 'estimator_actuation_delay_s': RIG_ACTUATION_DELAY_S}
     std = {}
-    for name, extra in (('scaled', {}), ('unscaled', {'phi1': 0.143 / hitting_gain(light)[1] * 0.143})):
+    for name, extra in (('scaled', {}), ('unscaled', {'phi1': shipped_phi1 / hitting_gain(light)[1] * shipped_phi1})):
         ctrl = build_controller({**quiet, **extra})
         cfg = SimConfig(t_final_s=8.0, sensor=RigSensor.for_plant(rig, latency_s=RIG_MEASUREMENT_LATENCY_S),
                         actuation_delay_s=RIG_ACTUATION_DELAY_S)
         m = simulate(rig, ctrl, rig.x0_paper(), cfg).metrics
         assert m['stable'], name
         std[name] = m['force_std_at_rest_n']
-    assert std['scaled'] <= 0.05 < std['unscaled'], std
+    assert std['scaled'] <= 0.05 and std['scaled'] < std['unscaled'], std
 
 
 def test_sliding_poles_that_cannot_be_placed_are_refused_by_name():

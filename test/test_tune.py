@@ -287,18 +287,33 @@ def _completed(db) -> int:
         return 0
 
 
-def test_the_corner_screen_finds_the_shipped_surface_pushing_the_wrong_way_on_the_light_wedge():
+def test_the_corner_screen_finds_a_surface_pushing_the_wrong_way_on_the_light_wedge():
+    """The gains shipped before issue 19 lose the light wedge with the heavy cart; the corner screen says so."""
     from dsmfnnc_ros.experiments.tune import surface_margins
     box = {'I': (0.08, 0.25), 'B': (2.0, 10.0), 'm': (0.4, 0.55)}
     corners = [make_plant('seesaw_lagrange', **c.plant_params).linearize()
                for c in box_cases(box, {'I': 0.15, 'B': 5.0, 'm': 0.46}, 0, 0, True)]
-    margin, _ = surface_margins(shipped_gains(), corners)
-    assert margin < 0                  # C B < 0 at I 0.08, B 2, m 0.55: the shipped gains lose that corner
+    before = {**shipped_gains(), 'c1': 3.51, 'c2': 8.17, 'phi_z': 4.17, 'z_max': 0.881, 'z_sign': -1, 'b1_sign': 1}
+    margin, _ = surface_margins(before, corners)
+    assert margin < 0                  # C B < 0 at I 0.08, B 2, m 0.55: those gains lose that corner
     light = make_plant('seesaw_lagrange', I=0.08, B=2.0, m=0.55).linearize()
-    assert surface_margins(shipped_gains(), [light])[0] < 0
-    robust = {**shipped_gains(), 'c1': 3.587, 'c2': 6.825, 'phi_z': 4.122, 'z_max': 1.004}
-    margin, speed = surface_margins(robust, corners)
-    assert margin > 0.2 and 0.85 < speed < 1.0       # held everywhere, the slowest sliding pole ~0.91 1/s
+    assert surface_margins(before, [light])[0] < 0
+    margin, speed = surface_margins(shipped_gains(), corners)
+    assert margin > 0.1 and speed > 0.5                 # the shipped surface holds every corner
+
+
+def test_the_nominal_plant_scores_on_its_slowest_sensing_path():
+    from dsmfnnc_ros.experiments.tune import concat, Evaluation, Scoring
+    exact = Evaluation(np.array([1.2, 2.0, 3.0]), np.full(3, 0.1), np.full(3, 0.2))
+    rig = Evaluation(np.array([1.6, 2.0, 3.0]), np.full(3, 0.1), np.full(3, 0.2))
+    draws = Evaluation(np.array([1.0, 1.0]), np.full(2, 0.1), np.full(2, 0.2), nominal_at=())
+    ev = concat([concat([exact, rig]), draws])
+    assert ev.nominal_at == (0, 3) and ev.nominal_settling_s == 1.6
+    assert ev.summary(95)['settling_nominal_s'] == 1.6
+    only_exact = Scoring(percentile=50, chatter_weight=0).score(concat([exact, exact, draws]))
+    assert Scoring(percentile=50, chatter_weight=0).score(ev) == pytest.approx(only_exact + 0.4)
+    lost = concat([exact, Evaluation(np.array([math.inf, 2.0, 3.0]), np.full(3, 0.1), np.full(3, 0.2))])
+    assert lost.summary(95)['settling_nominal_s'] is None
 
 
 def test_several_sensing_paths_score_every_plant_on_each(tmp_path):
