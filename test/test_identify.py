@@ -193,13 +193,21 @@ def test_dsmfnnc_experiment_runs_the_identified_file_as_the_node_loads_it(tmp_pa
 
 
 def test_known_parameters_are_held_and_reported(tmp_path):
+    """
+    Hold m; identify I, B and r2 from a run whose transient lands the wedge on its stop (at 0.33 s).
+
+    The impact's acceleration, smeared by the zero-phase filter into the samples beside it, is left out with the
+    filter's memory either side: without that I was not identified on this run (ci95 +-24 %) and r2 5 % off.
+    """
     run, samples = rig_run(I=0.12, B=6.0)
+    assert any(name == 'tilt_stop' for _, name in run.contacts)
     write_rig_bag(tmp_path / 'run', run, samples)
     out = tmp_path / 'id.yaml'
     assert identify_main([str(tmp_path / 'run'), '--known', 'm=0.46', '--out', str(out)]) == 0
     got, held = read_identified(str(out))
     assert 'm' not in got and held['m'] == 0.46
-    assert got['I']['value'] == pytest.approx(0.12, rel=0.05) and got['B']['value'] == pytest.approx(6.0, rel=0.05)
+    assert got['I']['value'] == pytest.approx(0.12, rel=0.01) and got['B']['value'] == pytest.approx(6.0, rel=0.01)
+    assert got['r2']['value'] == pytest.approx(0.095, rel=0.02)
 
 
 @pytest.mark.parametrize('args,reason', [

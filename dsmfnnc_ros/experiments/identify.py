@@ -12,7 +12,8 @@ parameters.  With theta_p = (m, B, I, M r2, mu) and the geometry r1, g known::
 uniform grid, low-passed without phase (a Butterworth filter run forwards and backwards, ``cutoff_hz``) and
 differentiated twice by central differences; the force gets the same filter, so that the two sides of each equation
 are filtered alike.  Raw differentiated counts are never used.  Samples near a contact (tilt stop, track end, where a
-force the model does not have acts) and the filter's edges are left out.  The two equations are weighted by the
+force the model does not have acts), the filter's memory around them (an impact's acceleration, smeared by the filter
+into the samples beside it) and the filter's edges are left out.  The two equations are weighted by the
 inverse of their residual's standard deviation (iterated once) and solved by least squares together.
 
 Confidence intervals: a moving-block bootstrap over the run (blocks of ``block_s``, longer than the filter's
@@ -204,8 +205,9 @@ def identify(rec: Record, known: dict[str, float] | None = None, cutoff_hz: floa
 
     ``known``: plant parameters held at a value (any of m, B, I, mu, r2, and the geometry r1, g, M; the geometry
     defaults to the nominal plant's).  ``contact_margin``: samples beyond this fraction of the tilt stop or the track
-    end are left out.  ``delay_s``: the time from a recorded force to its action (the drive's path); by default the
-    delay in [0, ``max_delay_s``] that fits best (a delay left out biases B by about -m w^2 delay).
+    end are left out, with the filter's memory (3 / ``cutoff_hz``) either side.  ``delay_s``: the time from a
+    recorded force to its action (the drive's path); by default the delay in [0, ``max_delay_s``] that fits best (a
+    delay left out biases B by about -m w^2 delay).
     """
     known = dict(known or {})
     nominal = SeesawParams()
@@ -253,7 +255,10 @@ def identify(rec: Record, known: dict[str, float] | None = None, cutoff_hz: floa
     xdd, thdd = np.gradient(xd, dt), np.gradient(thd, dt)
     use = np.zeros(t.size, dtype=bool)
     use[edge:t.size - edge] = True
-    use &= (np.abs(th) < contact_margin * nominal.tilt_limit) & (np.abs(x) < contact_margin * nominal.track_limit)
+    near = (np.abs(th) >= contact_margin * nominal.tilt_limit) | (np.abs(x) >= contact_margin * nominal.track_limit)
+    if near.any():                  # and the filter's memory either side: the impact's force smeared by the filter
+        near = np.convolve(near.astype(float), np.ones(2 * edge + 1), mode='same') > 0.0
+    use &= ~near
     warnings = []
     if use.sum() < 4 * block_s * fs:
         raise IdentifyError(f'{rec.source}: {use.sum()} samples away from the stops and the filter edges: too few')
