@@ -56,11 +56,11 @@ def test_the_model_filter_and_its_health_check_run_in_the_batch_as_in_the_scalar
     """
     state_estimator model on arrays: the same numbers as simulate(), bit for bit, fallbacks included.
 
-    The filter's model is the nominal plant with I 0.11: right enough for some cases, far enough off for the
-    light and heavy wedges that the health check hands their law the measured state.
+    The filter's model is the nominal plant with I 0.24 (x1.6): far enough off for some cases that the health check
+    hands their law the measured state.
     """
     cases = CASES[:3] + [BatchCase({'I': 0.08, 'B': 2.0}), BatchCase({'I': 0.25, 'B': 10.0})]
-    gains = {'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9], 'model_params.I': 0.11}
+    gains = {'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9], 'model_params.I': 0.24}
     batch = simulate_batch(cases, gains=gains, sensor='can', t_final_s=4.0)
     cli_gains = {**gains, 'estimator_accel_psd': '1e-9,1e-9'}
     fallbacks = impacts = 0

@@ -6,7 +6,7 @@ needs runs on them.  So they must hold any seesaw of the box (I 0.08-0.25 kg m^2
 mu 0-0.05 N m s) from the paper's initial state on each sensing path, and must not be slower on the nominal plant
 than the gains shipped before by more than 10 %.  The batch simulator runs the node's own law and sensing
 (test_batch.py: bit for bit the scalar loop's).  The draws here use a seed of their own: the tuning that chose
-the gains (docs/control_law.md, "The shipped gains") never saw these plants.
+the gains (docs/seesaw_analysis.md, "The shipped gains since issue 19") never saw these plants.
 """
 from __future__ import annotations
 

@@ -19,7 +19,7 @@ import time
 from conftest import CONFIG, diag_values, identified_file, latest_diag, wait_until
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from dsmfnnc_ros.control.base import SIGNAL_NAMES
-from dsmfnnc_ros.params import CONTROLLER_SPECS
+from dsmfnnc_ros.params import CONTROLLER_SPECS, defaults
 from lifecycle_msgs.msg import Transition
 import numpy as np
 import psutil
@@ -197,7 +197,7 @@ def test_the_file_dsmfnnc_identify_writes_loads_after_the_shipped_config(launch,
     wait_until(lambda: probe.get_state('dsmfnnc_controller') == 'active', 20, what='the controller active')
     names = ['model_params.I', 'model_params.B', 'model_params.m', 'model_params.r1', 'estimator_actuation_delay_s',
              'c1']
-    assert probe.get_params('dsmfnnc_controller', names) == [0.12, 6.5, 0.47, 0.121, 0.002, 3.51]
+    assert probe.get_params('dsmfnnc_controller', names) == [0.12, 6.5, 0.47, 0.121, 0.002, defaults()['c1']]
 
 
 @pytest.mark.timeout(90)
@@ -1090,7 +1090,7 @@ def test_inproc_refused_set_keeps_the_declared_descriptor_types(inproc):
         (res,) = n.set_parameters([Parameter(name, value=bad)])
         assert not res.successful
         assert n.describe_parameter(name).type == declared, name
-    assert n.get_parameter('c1').value == pytest.approx(3.51)
+    assert n.get_parameter('c1').value == pytest.approx(defaults()['c1'])
 
 
 def test_inproc_use_sim_time_changes_only_while_the_loop_is_stopped(inproc):

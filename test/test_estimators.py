@@ -137,15 +137,17 @@ def test_nonfinite_measurements_never_reach_the_estimator():
 
 
 def test_model_filter_quiets_the_force_at_rest_on_the_nominal_rig():
-    # the measured mechanism of docs/estimators.md: on the rig's integer counts the model filter with a wider
-    # boundary layer holds the nominal seesaw at rest with a force >10x quieter than the bridge's filter
+    # the measured mechanism of docs/estimators.md: on the rig's integer counts the model filter as dsmfnnc-identify
+    # writes it (q_a 1e-9, q_F 1e-3: the model is the rig's) holds the nominal seesaw at rest with a force ~9x quieter
+    # than the bridge's filter (0.013 against 0.12 N std)
     def at_rest(values):
         r = simulate(SEESAW, build_controller(values, model=SEESAW), X0_PAPER,
                      SimConfig(t_final_s=6.0, sensor=RigSensor.for_plant(SEESAW), delay_samples=1))
         assert r.metrics['stable']
         return r.metrics['force_std_at_rest_n'], r.metrics['max_abs_force_at_rest_n']
-    std_model, max_model = at_rest({'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9], 'phi1': 0.2})
-    std_none, _ = at_rest({'phi1': 0.2})
+    std_model, max_model = at_rest({'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9],
+                                    'estimator_force_psd_n2s': 1e-3})
+    std_none, _ = at_rest({})
     assert std_model <= 0.05 and max_model <= 0.5
     assert std_model < std_none / 5
 
@@ -259,13 +261,15 @@ def test_bad_health_check_parameters_are_refused_by_name():
                                                              (0.24, True, True)])
 def test_a_model_far_off_never_loses_the_wedge_with_the_health_check(model_inertia, checked, settles):
     """
-    The quiet model filter (q_a 1e-9) on the rig's CAN path, the nominal seesaw, its model's inertia right or x 1.6.
+    Run the quiet model filter on the rig's CAN path: the nominal seesaw, its model's inertia right or x 1.6.
 
-    Right: never a fallback, 0.02 N std at rest.  x 1.6 without the check: the loop never settles (a limit cycle
-    of ~40 counts); with it: the fallback within 1 s, settled (bench/model_health.py: 1.76 s).
+    The filter as identify writes it (q_a 1e-9, q_F 1e-3).
+
+    Right: never a fallback, 0.018 N std at rest.  x 1.6 without the check: the loop never settles (a limit cycle
+    of ~40 counts); with it: the fallback within 1 s, settled (2.24 s).
     """
-    values = {'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9], 'estimator_actuation_delay_s': 0.002,
-              'model_params.I': model_inertia, 'model_health_check': checked}
+    values = {'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9], 'estimator_force_psd_n2s': 1e-3,
+              'estimator_actuation_delay_s': 0.002, 'model_params.I': model_inertia, 'model_health_check': checked}
     r = simulate(SEESAW, build_controller(values), X0_PAPER,
                  SimConfig(t_final_s=8.0, sensor=RigSensor.for_plant(SEESAW, latency_s=RIG_MEASUREMENT_LATENCY_S),
                            actuation_delay_s=0.002))

@@ -14,6 +14,7 @@ import statistics
 import time
 
 from conftest import CONFIG, diag_values, wait_until
+from dsmfnnc_ros.params import defaults
 from dsmfnnc_ros.record.bag import BagError, BagWriter, read_messages
 from dsmfnnc_ros.record.report import main as report_main
 import pytest
@@ -108,7 +109,7 @@ def test_a_closed_loop_run_is_recorded_and_reads_back_with_other_readers(launch,
     start = [m.message for m in msgs if m.topic == '/dsmfnnc_record/parameters']
     assert len(start) == 1 and start[0].node == '/dsmfnnc_controller'
     values = {p.name: p.value for p in start[0].new_parameters}
-    assert values['c1'].double_value == pytest.approx(3.51) and values['law'].string_value == 'dsmfnnc'
+    assert values['c1'].double_value == pytest.approx(defaults()['c1']) and values['law'].string_value == 'dsmfnnc'
     changes = [p for m in msgs if m.topic == '/parameter_events' and m.message.node == '/dsmfnnc_controller'
                for p in m.message.changed_parameters]
     assert [(p.name, p.value.double_value) for p in changes] == [('phi1', 0.15)]

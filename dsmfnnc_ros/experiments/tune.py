@@ -270,7 +270,7 @@ class Evaluation:
 
     @property
     def nominal_settling_s(self) -> float:
-        """The nominal plant's settling time, the slowest over the sensing paths (inf if one did not settle)."""
+        """Return the nominal plant's settling time, the slowest over the sensing paths (inf if one did not settle)."""
         return float(max(self.settling_s[i] for i in self.nominal_at)) if self.nominal_at else math.nan
 
     def summary(self, percentile: float) -> dict:
