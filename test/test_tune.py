@@ -279,9 +279,10 @@ def test_sigterm_stops_the_workers_and_the_same_command_resumes(tmp_path):
 
 
 def _completed(db) -> int:
+    import contextlib
     import sqlite3
-    try:
-        with sqlite3.connect(db) as con:
+    try:                                # closed at once: an open reader would hold the study's lock
+        with contextlib.closing(sqlite3.connect(f'file:{db}?mode=ro', uri=True, timeout=1.0)) as con:
             return con.execute("SELECT COUNT(*) FROM trials WHERE state IN ('COMPLETE', 'PRUNED')").fetchone()[0]
     except sqlite3.Error:
         return 0

@@ -448,7 +448,9 @@ def read_gains_file(path: str, option: str = '--start-from') -> dict:
 def open_study(settings: TuneSettings, storage_path: Path, tuner: Tuner, start_from: Sequence[dict] = ()):
     import optuna
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    storage = optuna.storages.RDBStorage(f'sqlite:///{storage_path}')
+    # another reader of the study file (a progress poll, sqlite3 on the command line) holds its lock for a moment:
+    # wait for it (up to 30 s) instead of failing the commit with 'database is locked'
+    storage = optuna.storages.RDBStorage(f'sqlite:///{storage_path}', engine_kwargs={'connect_args': {'timeout': 30.0}})
     sampler = optuna.samplers.TPESampler(seed=settings.seed, multivariate=True, n_startup_trials=12)
     pruner = optuna.pruners.MedianPruner(n_startup_trials=8, n_warmup_steps=0)
     study = optuna.create_study(study_name=settings.key(), storage=storage, direction='minimize', sampler=sampler,
