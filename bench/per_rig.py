@@ -6,16 +6,17 @@ Issue 19's per-rig figures, offline: the controller built on each rig's own mode
 Rigs: the nominal seesaw, the 8 corners of the box (I 0.08-0.25, B 2-10, m 0.40-0.55; mu 0.02) and 10 seeded random
 interior ones.  Each runs from the paper's initial state, |u| <= 10 N, 500 Hz, on the chosen sensing path, with the
 shipped config plus what ``dsmfnnc-identify --out`` gives a rig whose model is exact (``model_params`` = its truth,
-``surface_design: model``) and, with ``--estimator model``, the quiet model filter as identify writes it (q_a 1e-9,
-q_F 1e-3, the 2 ms actuation delay, the health check on).  Printed per rig: settling time and its ratio to the LQR
-designed on the rig's true model with exact states, force std / max at rest, TV(u) over the same rig's exact-state
-run, health-check fallbacks.
+``surface_design: model``, the law's gains ``OWN_MODEL_LAW``) and, with ``--estimator model``, the quiet model filter
+as identify writes it (q_a 1e-9, q_F 1e-3, the 2 ms actuation delay, the health check on).  Printed per rig: settling
+time and its ratio to the LQR designed on the rig's true model with exact states, force std / max at rest, TV(u) over
+the same rig's exact-state run, health-check fallbacks.
 """
 from __future__ import annotations
 
 import argparse
 
 from dsmfnnc_ros.control import build_controller
+from dsmfnnc_ros.control.model import OWN_MODEL_LAW
 from dsmfnnc_ros.experiments.simulate import SimConfig, simulate
 from dsmfnnc_ros.models import make_plant
 from dsmfnnc_ros.models.sensor import RIG_ACTUATION_DELAY_S, RIG_MEASUREMENT_LATENCY_S, RigSensor
@@ -66,7 +67,7 @@ def main() -> None:
     fails = 0
     for p in rigs(a.seed):
         plant = make_plant('seesaw_lagrange', **p)
-        values = {**{f'model_params.{k}': v for k, v in p.items()}, 'surface_design': a.surface}
+        values = {**{f'model_params.{k}': v for k, v in p.items()}, 'surface_design': a.surface, **OWN_MODEL_LAW}
         if a.estimator == 'model':
             values.update({'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9],
                            'estimator_force_psd_n2s': 1e-3,

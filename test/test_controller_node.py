@@ -195,9 +195,12 @@ def test_the_file_dsmfnnc_identify_writes_loads_after_the_shipped_config(launch,
     ident = identified_file(tmp_path)
     launch('controller', params_file=CONFIG / 'controller.yaml', ros_args=['--params-file', str(ident)])
     wait_until(lambda: probe.get_state('dsmfnnc_controller') == 'active', 20, what='the controller active')
+    from dsmfnnc_ros.control.model import OWN_MODEL_LAW
     names = ['model_params.I', 'model_params.B', 'model_params.m', 'model_params.r1', 'estimator_actuation_delay_s',
-             'c1']
-    assert probe.get_params('dsmfnnc_controller', names) == [0.12, 6.5, 0.47, 0.121, 0.002, defaults()['c1']]
+             'c1', 'eta_theta_per_s', 'fnn_s1_range']
+    assert probe.get_params('dsmfnnc_controller', names) == [0.12, 6.5, 0.47, 0.121, 0.002, defaults()['c1'],
+                                                             OWN_MODEL_LAW['eta_theta_per_s'],
+                                                             OWN_MODEL_LAW['fnn_s1_range']]
 
 
 @pytest.mark.timeout(90)

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from .args import OneLineParser
+from ..control.model import OWN_MODEL_LAW
 from ..models.seesaw_lagrange import SeesawParams
 from ..params import CONTROLLER_SPECS, model_overrides, MODEL_PARAM_PREFIX, validate
 from ..params.files import CI95_PREFIX, read_params_file
@@ -425,7 +426,10 @@ def params_file_text(res: IdentifyResult, source: str, node_name: str = 'dsmfnnc
              "    state_estimator: 'model'  # the law steps on the model filter's estimate, quiet at rest on this "
              'model; its health check hands it the measured state when the rig drifts off it (docs/estimators.md)',
              '    estimator_accel_psd: [1.0e-09, 1.0e-09]  # (m/s^2)^2 s, (rad/s^2)^2 s: the filter trusts the model',
-             "    estimator_force_psd_n2s: 0.001  # N^2 s: and the force it applies (the model is the rig's own)"]
+             "    estimator_force_psd_n2s: 0.001  # N^2 s: and the force it applies (the model is the rig's own)",
+             "    # the law's gains for a rig on its own model (OWN_MODEL_LAW in dsmfnnc_ros/control/model.py: "
+             'with the model filter faster than the box-robust defaults)']
+    lines += [f'    {name}: {value!r}' for name, value in OWN_MODEL_LAW.items()]
     for name, est in res.estimates.items():
         if est.value is None:
             lines.append(f'    # model_params.{name}: not identified ({est.reason}): the loaded config keeps its value')
