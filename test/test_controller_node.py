@@ -433,6 +433,10 @@ def test_identification_excitation_on_request_bounded_and_stopped_by_a_fault(lau
             print(f'attempt {attempt}: the feeder stalled {[round(b - a, 3) for a, b in stalls]} s; measured again')
         assert max(base) - min(base) < 1e-9, 'lqr on a constant state gives a constant force'
         assert all(abs(f) <= 10.0 for f in excited)
+        # a stall of the source after the window (this VM) may have stopped it already (seen once in a CI): run it
+        # again, so that the fault below has a running excitation to stop
+        wait_until(lambda: probe.call(Trigger, f'/{NODE}/start_excitation').success, 5,
+                   what='the excitation running again before the fault')
         n_stopped = proc.output().count('excitation stopped: joint state stale')
         feeder.stop()                               # a fault: the joint state goes stale
         t_fault = time.monotonic()
