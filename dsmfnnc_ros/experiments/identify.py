@@ -422,7 +422,7 @@ def params_file_text(res: IdentifyResult, source: str, node_name: str = 'dsmfnnc
              f'# residual std {res.residual_std[0]:.3g} N (cart), {res.residual_std[1]:.3g} N m (wedge); '
              f'{res.samples_used} samples',
              f'{node_name}:', '  ros__parameters:', "    model_plant: 'seesaw_lagrange'",
-             "    surface_design: 'model'  # the surfaces placed on this model for the shipped sliding poles",
+             "    surface_design: 'model'  # the surfaces placed on this model for sliding_poles_per_s below",
              "    state_estimator: 'model'  # the law steps on the model filter's estimate, quiet at rest on this "
              'model; its health check hands it the measured state when the rig drifts off it (docs/estimators.md)',
              '    estimator_accel_psd: [1.0e-09, 1.0e-09]  # (m/s^2)^2 s, (rad/s^2)^2 s: the filter trusts the model',
