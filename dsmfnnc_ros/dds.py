@@ -13,7 +13,9 @@ Two settings, each only if the user has not set it:
   machines, which allow no multicast); rmw_fastrtps 8.4 configures its own transports (SHM + UDPv4)
   under ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, and then this variable has no effect.
 * ``FASTRTPS_DEFAULT_PROFILES_FILE`` = the packaged ``data/fastdds_udp_user_traffic.xml``: user data
-  offered on UDPv4 unicast locators only, which keeps topics off SHM in every discovery range.
+  offered on UDPv4 unicast locators only, which keeps topics off SHM in every discovery range, over one
+  UDPv4 transport with ``non_blocking_send`` (a peer host the kernel cannot resolve fills the socket's
+  send buffer; a blocking send then held publish(), and the GIL, until the peer was back).
 
 A user's own ``FASTRTPS_DEFAULT_PROFILES_FILE`` (or ``FASTDDS_DEFAULT_PROFILES_FILE``) wins.
 """

@@ -38,7 +38,7 @@ def test_defaults_fill_only_what_the_user_left_unset():
     assert dds.PROFILES_FILE_ENV not in new_name            # the Fast DDS 3 spelling is the user's choice too
 
 
-def test_packaged_profile_offers_only_udpv4_locators_as_default_profile():
+def test_packaged_profile_offers_only_udpv4_locators_on_a_non_blocking_udpv4_transport():
     ns = {'f': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
     root = ET.parse(dds.UDP_PROFILE_PATH).getroot()
     parts = root.findall('f:participant', ns)
@@ -48,6 +48,15 @@ def test_packaged_profile_offers_only_udpv4_locators_as_default_profile():
     assert kinds == ['udpv4']
     # every interface, not loopback only: a rig may span machines
     assert locators[0].find('f:udpv4/f:address', ns).text == '0.0.0.0'
+    # one transport, ours: UDPv4 that never blocks publish() on a full socket (an unresolved peer host,
+    # test_two_hosts.py), no built-in transports (SHM among them)
+    assert parts[0].find('f:rtps/f:useBuiltinTransports', ns).text == 'false'
+    used = [t.text for t in parts[0].findall('f:rtps/f:userTransports/f:transport_id', ns)]
+    found = root.findall('f:transport_descriptors/f:transport_descriptor', ns)
+    descriptors = {d.find('f:transport_id', ns).text: d for d in found}
+    assert len(used) == 1 and used[0] in descriptors
+    assert descriptors[used[0]].find('f:type', ns).text == 'UDPv4'
+    assert descriptors[used[0]].find('f:non_blocking_send', ns).text == 'true'
 
 
 def _shm_ports(pid: int) -> set[str]:

@@ -350,22 +350,22 @@ def _unanswered_arp(th, sender: str, seconds: float) -> float:
 
 
 @pytest.mark.timeout(120)
-def test_with_a_short_arp_queue_an_unresolved_peer_never_blocks_a_node(two_hosts, tmp_path):
+def test_an_unresolved_peer_never_blocks_a_node_with_the_kernels_default_arp_queue(two_hosts, tmp_path):
     """
-    The rig-machine setting of docs/two_hosts.md: ``net.ipv4.neigh.<dev>.unres_qlen_bytes`` below the send buffer.
+    A peer host the kernel cannot resolve for 2 s, first seen from the controller's host, then from the plant's.
 
     While the peer cannot be resolved the kernel queues the datagrams for it (up to unres_qlen_bytes, 212992 by
-    default - as much as a UDP socket's send buffer), Fast DDS's socket fills and a synchronous publish() blocks
-    until the peer answers; rclpy holds the GIL there, so the whole node stands still.  Measured with the kernel's
-    default and this test's 2 s of unanswered ARP: the controller's loop stood still 1.75-1.77 s in 6 of 6 runs
-    (this test then fails); in 2 s link cuts sim_plant stood still 1.54-1.57 s in 3 of 20 (faulthandler: in
-    publish()).  With 65536 on both hosts the queue drops its oldest datagrams instead: the controller (A, peer
+    default - as much as a UDP socket's send buffer).  With Fast DDS's built-in UDPv4 transport the socket's send
+    buffer filled and a synchronous publish() blocked until the peer answered; rclpy holds the GIL there, so the
+    whole node stood still: the controller's loop 1.75-1.77 s in 6 of 6 runs (and 1.58-1.68 s in 3 of 3 again
+    with the built-in transports of the previous packaged profile).  The packaged profile's own UDPv4 transport
+    sends without blocking (a datagram that finds the buffer full is dropped): the controller (A, peer
     unresolved for 2 s) keeps its period, goes stale and resumes as for any lost link; then sim_plant (B, the
-    same) never runs late (that half did not block without the setting either, 2 of 2).
+    same) never runs late.  The kernel's setting is left at its default: the profile alone must do it.
     """
     th = two_hosts
-    for host in 'AB':
-        assert th.neigh(host, 'unres_qlen_bytes', 65536) == 65536
+    qlen = {host: th.neigh(host, 'unres_qlen_bytes') for host in 'AB'}     # the kernel's default: 212992 here
+    print(f'unres_qlen_bytes {qlen}')
     pa, pb, ctl, plant, t_rel = _start_loop(th, tmp_path / 'traj.csv')
     time.sleep(max(0.0, t_rel + 2.0 - time.monotonic()))
     t_a = _unanswered_arp(th, 'A', 2.0)

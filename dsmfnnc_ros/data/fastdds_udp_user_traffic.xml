@@ -9,13 +9,32 @@
   transport itself when ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and then ignores
   FASTDDS_BUILTIN_TRANSPORTS, so the locators, not the transport list, are what keeps data off it.
 
+  The participant's one transport is a UDPv4 transport of our own (no built-in transports, so no SHM
+  either) with non_blocking_send: a send that finds the socket's buffer full drops that datagram (DDS
+  reliability resends what needs it) instead of waiting.  With the built-in transports, a peer host the
+  kernel could not resolve (a pulled cable, an unanswered ARP exchange after a re-plug) filled the
+  socket's send buffer and publish() blocked, GIL held, for as long as that lasted: the controller's
+  loop stood still 1.58-1.68 s of 2 s unanswered ARP (3 of 3 runs, the kernel's default ARP queue);
+  with this transport it kept its period (test_two_hosts.py, docs/two_hosts.md).
+
   Address 0.0.0.0 means every local interface (one machine or several; tested on loopback and across two
   network namespaces joined by a veth pair, docs/two_hosts.md).
   Set FASTRTPS_DEFAULT_PROFILES_FILE to a profile of your own to replace this one.
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <transport_descriptors>
+    <transport_descriptor>
+      <transport_id>dsmfnnc_udpv4_non_blocking</transport_id>
+      <type>UDPv4</type>
+      <non_blocking_send>true</non_blocking_send>
+    </transport_descriptor>
+  </transport_descriptors>
   <participant profile_name="dsmfnnc_udp_user_traffic" is_default_profile="true">
     <rtps>
+      <userTransports>
+        <transport_id>dsmfnnc_udpv4_non_blocking</transport_id>
+      </userTransports>
+      <useBuiltinTransports>false</useBuiltinTransports>
       <defaultUnicastLocatorList>
         <locator>
           <udpv4>
