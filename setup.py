@@ -83,6 +83,7 @@ setup(
             'dsmfnnc-report = dsmfnnc_ros.record.report:main',
             'dsmfnnc-identify = dsmfnnc_ros.experiments.identify:main',
             'dsmfnnc-tune = dsmfnnc_ros.experiments.tune:main',
+            'dsmfnnc-commission = dsmfnnc_ros.commission.cli:main',
         ],
     },
 )

@@ -174,6 +174,20 @@ def test_controller_yaml_ships_the_schema_defaults():
                        f'`python scripts/gen_controller_config.py > config/controller.yaml`): {stale}')
 
 
+def test_controller_yaml_reads_back_every_value_as_written(tmp_path):
+    """A double without a point in its repr (1e-09) is a string to YAML 1.1 unless written 1.0e-09."""
+    from dsmfnnc_ros.params import controller_yaml
+    from dsmfnnc_ros.params.files import read_params_file
+    chosen = {'estimator_accel_psd': [1e-09, 2e-05], 'estimator_force_psd_n2s': 1e-3, 'dead_zone': 1e-12}
+    path = tmp_path / 'c.yaml'
+    path.write_text(controller_yaml(chosen))
+    values = read_params_file(str(path), 'dsmfnnc_controller')
+    for k, v in chosen.items():
+        assert values[k] == v and type(values[k]) is type(v), (k, values[k])
+    for k, v in values.items():
+        ALL_SPECS[k].validate(v)
+
+
 def test_sim_plant_yaml_is_valid():
     values = _load('sim_plant.yaml', 'seesaw_sim')
     for k, v in values.items():

@@ -9,6 +9,7 @@ Every parameter schema of the package, one module per node kind, in one form (``
 """
 from __future__ import annotations
 
+import math
 from typing import Any, Iterable, Mapping
 
 from . import schema
@@ -30,15 +31,27 @@ def defaults(specs: Iterable[ParamSpec] = CONTROLLER_PARAMS) -> dict[str, Any]:
     return schema.defaults(specs)
 
 
+def _yaml_float(v: Any) -> str:
+    """Return a float as YAML 1.1 reads back as a float (PyYAML takes ``1e-09``, without a point, for a string)."""
+    v = float(v)
+    if not math.isfinite(v):
+        return '.nan' if math.isnan(v) else ('.inf' if v > 0 else '-.inf')
+    text = repr(v)
+    mantissa, e, exponent = text.partition('e')
+    if e and '.' not in mantissa:
+        text = f'{mantissa}.0e{exponent}'
+    return text
+
+
 def _yaml_value(spec: ParamSpec, v: Any) -> str:
     if spec.type == 'string':
         return "'" + str(v).replace("'", "''") + "'"
     if spec.type == 'bool':
         return 'true' if v else 'false'
     if spec.type == 'double':
-        return repr(float(v))
+        return _yaml_float(v)
     if spec.type == 'double_array':
-        return '[' + ', '.join(repr(float(x)) for x in v) + ']'
+        return '[' + ', '.join(_yaml_float(x) for x in v) + ']'
     return str(v)
 
 

@@ -1,0 +1,383 @@
+"""
+``dsmfnnc-commission``: from a rig balanced by the shipped defaults to its own configuration, in one command.
+
+    dsmfnnc-commission --out DIR [--node /dsmfnnc_controller] [--excitation-s 25] [--sensor exact|rig|can]
+                       [--preflight-timeout-s 30] [--rest-s 1]
+
+Stages (each says what it waits for and gives up with the reason after a bound):
+
+1. **preflight**: the controller answers, is active and controlling, the drive applies the force (or there is no
+   drive: a simulator), and the loop has been at rest for ``--rest-s``;
+2. **excite and record**: ``dsmfnnc-record`` writes ``DIR/excitation/`` while the controller's ``~/start_excitation``
+   runs for ``--excitation-s`` of the rig's time (``/clock`` under a lockstep simulator); a fault that stops it
+   (stale state, the drive off, a failed step) stops the command (exit 4) with the controller's reason;
+3. **identify**: ``dsmfnnc-identify`` on the bag writes ``DIR/identified.yaml`` (values and 95 % intervals); I, B, m
+   or r2 not identified stops the command (exit 3) with identify's reason;
+4. **write**: ``DIR/controller.yaml``, complete (every controller parameter: the running controller's values, the
+   identified file's on top; it loads as it is), and ``DIR/report.md``: the identified values and, predicted offline
+   on the identified model and the rig's sensing path, settling and force at rest of the running configuration,
+   the commissioned one and the LQR designed on the identified model.
+
+The stages done are kept in ``DIR/commission.json`` (with the running controller's parameters as the preflight
+read them): after Ctrl-C (exit 130) or a failure the same command resumes at the first stage not done (the preflight
+runs again before an excitation not yet recorded).  The command never changes the running controller's parameters.
+Exit codes: 0 done, 1 bad arguments or ``--out``, 2 the rig is not ready (preflight) or a ROS error, 3 not
+identified, 4 the excitation was refused or stopped by a fault, 130 interrupted.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from typing import Any
+
+from dsmfnnc_ros.experiments.args import OneLineParser
+from dsmfnnc_ros.params import ALL_SPECS, controller_yaml, validate
+from dsmfnnc_ros.params.files import CI95_PREFIX, ParamsFileError, read_params_file
+
+PROG = 'dsmfnnc-commission'
+STATE_FILE = 'commission.json'
+STATE_VERSION = 1
+STAGES = ('preflight', 'excitation', 'identify', 'write')
+#: the loop is "at rest" for the preflight inside these bands (cart m, wedge rad): twice the settling bands
+REST_X_M = 0.02
+REST_THETA_RAD = math.radians(1.0)
+RECORDER_READY_S = 30.0          # bound on the recorder's start (its subscriptions matched)
+SERVICE_TIMEOUT_S = 5.0
+EXIT_NOT_READY, EXIT_NOT_IDENTIFIED, EXIT_EXCITATION_FAULT, EXIT_INTERRUPTED = 2, 3, 4, 130
+
+
+class Stop(Exception):
+    """A stage ended the command: ``code`` is the exit code, ``message`` the one line said."""
+
+    def __init__(self, code: int, message: str):
+        super().__init__(message)
+        self.code, self.message = code, message
+
+
+class Interrupted(Exception):
+    """SIGINT or SIGTERM arrived."""
+
+
+def say(text: str) -> None:
+    print(f'{PROG}: {text}', flush=True)
+
+
+# -- the study directory ---------------------------------------------------------------------------------
+class Study:
+    """``DIR`` and its ``commission.json``: which stages are done and what they found."""
+
+    def __init__(self, out: Path, controller: str):
+        self.dir = out
+        self.path = out / STATE_FILE
+        self.state: dict[str, Any] = {'version': STATE_VERSION, 'controller': controller, 'done': {}}
+
+    def take_up(self) -> None:
+        """Create DIR or take up the study in it; raise Stop for a directory that is not this command's study."""
+        if self.path.exists():
+            try:
+                state = json.loads(self.path.read_text())
+            except (OSError, ValueError) as exc:
+                raise Stop(1, f'--out {self.dir}: {STATE_FILE} unreadable ({exc}); use a new directory') from None
+            if state.get('version') != STATE_VERSION or state.get('controller') != self.state['controller']:
+                raise Stop(1, f'--out {self.dir} holds the study of {state.get("controller")!r} (version '
+                              f'{state.get("version")}), not of {self.state["controller"]}: use a new directory')
+            self.state = state
+            done = [s for s in STAGES if s in state['done']]
+            say(f'resuming the study in {self.dir} (done: {", ".join(done) or "nothing yet"})')
+        elif self.dir.exists() and any(self.dir.iterdir()):
+            raise Stop(1, f'--out {self.dir} exists and is not a {PROG} study: use a new or empty directory')
+        else:
+            try:
+                self.dir.mkdir(parents=True, exist_ok=True)
+                self.save()
+            except OSError as exc:
+                raise Stop(1, f'--out {self.dir}: {exc.strerror or exc}') from None
+
+    def done(self, stage: str) -> dict | None:
+        return self.state['done'].get(stage)
+
+    def mark(self, stage: str, **facts) -> None:
+        self.state['done'][stage] = {**facts, 'at': time.strftime('%Y-%m-%dT%H:%M:%S')}
+        self.save()
+
+    def save(self) -> None:
+        tmp = self.path.with_suffix('.tmp')
+        tmp.write_text(json.dumps(self.state, indent=2) + '\n')
+        os.replace(tmp, self.path)
+
+
+# -- stages ----------------------------------------------------------------------------------------------
+def preflight(rig, a) -> dict:
+    """Wait until the controller is active and controlling, the drive on (or none), the loop at rest."""
+    from dsmfnnc_ros.commission.rig_client import at_rest
+    say(f"preflight: waiting for {rig.controller}'s diagnostics (up to {a.preflight_timeout_s:g} s)")
+    try:
+        status = rig.wait_for(f'diagnostics of {rig.controller} (is it running, in this ROS_DOMAIN_ID?)',
+                              rig.controller_status, a.preflight_timeout_s)
+    except Exception as exc:
+        raise Stop(EXIT_NOT_READY, f'preflight: {exc}') from None
+    t_end = time.monotonic() + a.preflight_timeout_s
+    why = ''
+    rest_since = None
+    while time.monotonic() < t_end:
+        status = rig.controller_status() or {}
+        lc = status.get('lifecycle_state', '?')
+        drive = status.get('actuator_enabled', 'unknown')
+        pos = rig.joint_positions()
+        if lc != 'active':
+            why, rest_since = f'the controller is {lc}, not active (activate it: lifecycle set active)', None
+        elif status.get('message') != 'controlling':
+            why, rest_since = f'the controller is not controlling: {status.get("message")!r}', None
+        elif drive == 'false':
+            why, rest_since = 'the drive does not apply the force (enable it, or rearm the bridge)', None
+        elif not at_rest(pos, REST_X_M, REST_THETA_RAD):
+            why, rest_since = (f'the loop at rest (|x| <= {REST_X_M} m, |theta| <= {math.degrees(REST_THETA_RAD):g} '
+                               f'deg): joint state {pos}'), None
+        else:
+            rest_since = rest_since or time.monotonic()
+            if time.monotonic() - rest_since >= a.rest_s:
+                sensor = a.sensor or sensing_path(rig)
+                say(f'preflight: {rig.controller} active and controlling, drive {drive}, at rest for '
+                    f'{a.rest_s:g} s; sensing path {sensor}')
+                return {'drive': drive, 'sensor': sensor, 'lockstep': rig.sim_time_s() is not None}
+            why = 'the loop at rest for long enough'
+        time.sleep(0.05)
+    raise Stop(EXIT_NOT_READY, f'preflight: gave up after {a.preflight_timeout_s:g} s: {why}')
+
+
+def sensing_path(rig) -> str:
+    """Return the sensing path the running nodes give the controller: can (a bridge), rig or exact (sim_plant)."""
+    names = rig.node_names()
+    if any(n.endswith('can_bridge') for n in names):
+        return 'can'
+    sims = sorted(n for n in names if n.endswith('seesaw_sim'))
+    if sims:
+        try:
+            model = rig.parameters(sims[0]).get('sensor_model', 'exact')
+        except Exception:
+            model = 'exact'
+        return 'rig' if model == 'rig' else 'exact'
+    return 'can'
+
+
+def excite_and_record(rig, study: Study, a) -> dict:
+    """Record DIR/excitation while the controller's excitation runs for --excitation-s of the rig's time."""
+    bag = study.dir / 'excitation'
+    if bag.exists():
+        shutil.rmtree(bag)                  # an interrupted attempt: excite again
+    running = rig.parameters()
+    limit = float(running.get('excitation_duration_s', 0.0))
+    if a.excitation_s > limit:
+        raise Stop(1, f"--excitation-s {a.excitation_s:g} is longer than the controller's excitation_duration_s "
+                      f'{limit:g} s: the excitation would stop itself first (raise excitation_duration_s)')
+    sim = rig.sim_time_s() is not None
+    cmd = [sys.executable, '-m', 'dsmfnnc_ros.record.recorder_node', '--out', str(bag),
+           '--params-of', rig.controller]
+    if sim:
+        cmd += ['--ros-args', '-p', 'use_sim_time:=true']
+    log_path = study.dir / 'excitation.log'
+    with open(log_path, 'w') as log:
+        rec = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                               start_new_session=True)
+    started = False
+    try:
+        rig.wait_for('the recorder on /joint_states', lambda: '/joint_states (' in log_path.read_text()
+                     or rec.poll() is not None, RECORDER_READY_S)
+        if rec.poll() is not None:
+            raise Stop(EXIT_NOT_READY, f'dsmfnnc-record exited ({rec.returncode}): {log_path.read_text()[-300:]}')
+        time.sleep(0.5)                     # a little rest before the excitation in the bag
+        before = (rig.controller_status() or {}).get('excitation', '')
+        t_asked = time.monotonic()
+        ok, message = rig.trigger('start_excitation', SERVICE_TIMEOUT_S)
+        if not ok:
+            raise Stop(EXIT_EXCITATION_FAULT, f'excitation refused: {message}')
+        started = True
+        t0 = rig.ros_time_s()
+        say(f'excitation: {message}; recording {bag}')
+        last_shown = -math.inf
+        seen_running = False
+        while True:
+            elapsed = rig.ros_time_s() - t0
+            if elapsed >= a.excitation_s:
+                break
+            st = rig.controller_status() or {}
+            fresh = st.get('received_monotonic', -math.inf) > t_asked     # a report from after the request
+            exc_state = st.get('excitation', '') if fresh else ''
+            seen_running = seen_running or exc_state.startswith('running')
+            # a stop after the request: seen running first, or a stop that is not the one reported before it
+            if exc_state.startswith('stopped') and (seen_running or exc_state != before):
+                raise Stop(EXIT_EXCITATION_FAULT, f'the excitation was {exc_state} after {elapsed:.1f} s '
+                                                  '(the rig needs the loop at rest and fresh states to excite)')
+            if rec.poll() is not None:
+                raise Stop(EXIT_NOT_READY, f'dsmfnnc-record exited ({rec.returncode}) during the excitation')
+            if time.monotonic() - last_shown >= 2.0:
+                say(f'excitation: {elapsed:5.1f} / {a.excitation_s:g} s')
+                last_shown = time.monotonic()
+            time.sleep(0.05)
+        rig.trigger('stop_excitation', SERVICE_TIMEOUT_S)
+        started = False
+        t_stop = rig.ros_time_s()
+        rig.wait_for('0.5 s at rest after the excitation', lambda: rig.ros_time_s() - t_stop >= 0.5, 30.0)
+    finally:
+        if started:                          # interrupted or failed mid-excitation: the law alone again
+            try:
+                rig.trigger('stop_excitation', SERVICE_TIMEOUT_S)
+            except Exception as exc:         # the controller stops it by itself at its excitation_duration_s
+                say(f'could not stop the excitation: {exc}')
+        if rec.poll() is None:
+            rec.send_signal(signal.SIGINT)
+        try:
+            code = rec.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            rec.kill()
+            code = rec.wait()
+    if code != 0:
+        raise Stop(EXIT_NOT_READY, f'dsmfnnc-record exited {code} (log: {log_path})')
+    say(f'excitation: {a.excitation_s:g} s recorded in {bag}')
+    return {'bag': str(bag), 'excitation_s': a.excitation_s}
+
+
+def identify_stage(study: Study) -> dict:
+    """Run dsmfnnc-identify on the bag; DIR/identified.yaml or Stop(3)."""
+    from dsmfnnc_ros.experiments.identify import main as identify_main, read_identified
+    out = study.dir / 'identified.yaml'
+    code = identify_main([str(study.dir / 'excitation'), '--out', str(out)])
+    if code != 0 or not out.exists():
+        raise Stop(EXIT_NOT_IDENTIFIED if code == 3 else EXIT_NOT_READY,
+                   f'identify: not identified (dsmfnnc-identify exit {code}, its reason above); the same command '
+                   'excites the rig again after rm -r ' + str(study.dir / 'excitation'))
+    identified, held = read_identified(str(out))
+    return {'identified': {k: v['value'] for k, v in identified.items()},
+            'ci95': {k: list(v['ci95']) for k, v in identified.items()}, 'held': held}
+
+
+def write_stage(study: Study, running: dict[str, Any], sensor: str) -> dict:
+    """Write DIR/controller.yaml (complete) and DIR/report.md."""
+    from dsmfnnc_ros.commission.predict import predict
+    ident_path = study.dir / 'identified.yaml'
+    try:
+        ident = read_params_file(str(ident_path), 'dsmfnnc_controller')
+    except ParamsFileError as exc:
+        raise Stop(EXIT_NOT_READY, f'write: {exc}') from None
+    before = {k: v for k, v in running.items() if k in ALL_SPECS}
+    after = {**before, **{k: v for k, v in ident.items() if k in ALL_SPECS}}
+    validate(after, ALL_SPECS)
+    header = [f"{PROG}: the running controller's parameters with the identified model on top "
+              f'({ident_path.name}); complete, loads as it is:',
+              f'  controller --ros-args --params-file {study.dir / "controller.yaml"}']
+    header += [f'identified {k[len(CI95_PREFIX):]} 95 %: [{v[0]:.6g}, {v[1]:.6g}]'
+               for k, v in ident.items() if k.startswith(CI95_PREFIX)]
+    (study.dir / 'controller.yaml').write_text(controller_yaml(after, header=header))
+    say(f'write: predicting on the identified model ({sensor} sensing) ...')
+    rows = predict(before, after, sensor)
+    facts = study.done('identify') or {}
+    lines = [f'# {PROG} report', '', f'Controller {study.state["controller"]}; sensing path {sensor}.', '',
+             '## Identified', '', '| parameter | value | 95 % interval |', '|---|---|---|']
+    for k, v in (facts.get('identified') or {}).items():
+        ci = (facts.get('ci95') or {}).get(k, [math.nan, math.nan])
+        lines.append(f'| {k} | {v:.6g} | [{ci[0]:.6g}, {ci[1]:.6g}] |')
+    lines += ['', "## Predicted on the identified model (offline, the paper's initial state, 8 s)", '',
+              '| configuration | settling [s] | force std at rest [N] | max abs force at rest [N] |',
+              '|---|---|---|---|', *[r.row() for r in rows], '',
+              'Stage times (s): ' + ', '.join(f'{s} {v["seconds"]:.1f}' for s, v in study.state['done'].items()
+                                              if 'seconds' in v), '']
+    (study.dir / 'report.md').write_text('\n'.join(lines))
+    for r in rows:
+        say(f'  {r.label}: settling {r.settling_time_s}, at rest std {r.force_std_at_rest_n} N, '
+            f'max {r.max_abs_force_at_rest_n} N')
+    return {'predicted': {r.label: {'settling_time_s': r.settling_time_s, 'force_std_at_rest_n': r.force_std_at_rest_n,
+                                    'max_abs_force_at_rest_n': r.max_abs_force_at_rest_n} for r in rows}}
+
+
+# -- the command -------------------------------------------------------------------------------------------
+def parse_args(argv):
+    ap = OneLineParser(prog=PROG, description=__doc__.strip().splitlines()[0])
+    ap.add_argument('--out', required=True, help='study directory (created; an existing study resumes)')
+    ap.add_argument('--node', default='/dsmfnnc_controller', help='the controller node (default %(default)s)')
+    ap.add_argument('--excitation-s', type=float, default=25.0,
+                    help="excitation length in the rig's time, s (default %(default)s)")
+    ap.add_argument('--sensor', choices=('exact', 'rig', 'can'), default=None,
+                    help='sensing path of the predictions (default: read from the running nodes)')
+    ap.add_argument('--preflight-timeout-s', type=float, default=30.0,
+                    help='bound of each preflight wait, s (default %(default)s)')
+    ap.add_argument('--rest-s', type=float, default=1.0,
+                    help='the loop must have been at rest this long before the excitation, s (default %(default)s)')
+    a = ap.parse_args(argv)
+    for name in ('excitation_s', 'preflight_timeout_s'):
+        v = getattr(a, name)
+        if not (math.isfinite(v) and v > 0):
+            ap.error(f'--{name.replace("_", "-")} must be > 0, got {v:g}')
+    if not (math.isfinite(a.rest_s) and a.rest_s >= 0):
+        ap.error(f'--rest-s must be >= 0, got {a.rest_s:g}')
+    return a
+
+
+def main(argv=None) -> int:
+    from rclpy.utilities import remove_ros_args
+    argv = sys.argv[1:] if argv is None else argv
+    a = parse_args(remove_ros_args(['x', *argv])[1:])
+    node = a.node if a.node.startswith('/') else '/' + a.node
+    study = Study(Path(a.out), node)
+    signals: list[int] = []
+
+    def on_signal(signum, _frame):
+        signals.append(signum)
+        if len(signals) == 1:               # the first one stops the stage where it is (its clean-up runs)
+            raise Interrupted()
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    rig = None
+    try:
+        study.take_up()
+        from dsmfnnc_ros.commission.rig_client import RigClient
+        rig = RigClient(node)
+        for stage in STAGES:
+            if signals:
+                raise Interrupted()
+            # the preflight again before each excitation attempt; any other stage done is kept
+            if study.done(stage) and (stage != 'preflight' or study.done('excitation')):
+                say(f'{stage}: done before, kept')
+                continue
+            t0 = time.monotonic()
+            if stage == 'preflight':
+                facts = preflight(rig, a)
+                facts['running'] = rig.parameters()
+            elif stage == 'excitation':
+                facts = excite_and_record(rig, study, a)
+            elif stage == 'identify':
+                facts = identify_stage(study)
+            else:
+                pre = study.done('preflight')
+                facts = write_stage(study, pre['running'], a.sensor or pre['sensor'])
+            study.mark(stage, seconds=time.monotonic() - t0, **facts)
+        say(f'done: {study.dir / "controller.yaml"} (report: {study.dir / "report.md"}); load it with '
+            f'--params-file {study.dir / "controller.yaml"}')
+        return 0
+    except Stop as stop:
+        print(f'{PROG}: {stop.message}', file=sys.stderr, flush=True)
+        return stop.code
+    except Interrupted:
+        print(f'{PROG}: interrupted; the controller keeps its parameters; the same command resumes',
+              file=sys.stderr, flush=True)
+        return EXIT_INTERRUPTED
+    except Exception as exc:                 # a ROS error (a service gone), reported in one line
+        from dsmfnnc_ros.commission.rig_client import RigError
+        if not isinstance(exc, RigError):
+            raise
+        print(f'{PROG}: {exc}', file=sys.stderr, flush=True)
+        return EXIT_NOT_READY
+    finally:
+        if rig is not None:
+            rig.close()
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

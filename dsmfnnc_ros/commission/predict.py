@@ -1,0 +1,72 @@
+"""
+What ``dsmfnnc-commission`` predicts for the identified rig, offline (no ROS): settling and the force at rest.
+
+Each configuration runs from the paper's initial state on the identified model, |u| <= force_limit_n, on the sensing
+path the rig has (``exact``: the states; ``rig``: the encoders' counts; ``can``: the counts with the CAN path's
+measurement latency and actuation delay, models/sensor.py), as ``dsmfnnc-experiment`` runs it.  The LQR is designed
+on the identified model and runs on exact states: the reference issue 19's figures compare with.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+from dsmfnnc_ros.control import build_controller
+from dsmfnnc_ros.experiments.simulate import SimConfig, simulate
+from dsmfnnc_ros.models import make_plant
+from dsmfnnc_ros.models.sensor import RIG_ACTUATION_DELAY_S, RIG_MEASUREMENT_LATENCY_S, RigSensor
+from dsmfnnc_ros.params.controller import CONTROLLER_SPECS, model_overrides
+
+SENSORS = ('exact', 'rig', 'can')
+PREDICT_T_FINAL_S = 8.0
+
+
+@dataclass
+class Prediction:
+    """One configuration's figures on the identified model (None: it did not settle)."""
+
+    label: str
+    settling_time_s: float | None
+    force_std_at_rest_n: float | None
+    max_abs_force_at_rest_n: float | None
+    fallbacks: int = 0
+
+    def row(self) -> str:
+        def f(v, fmt):
+            return 'not settled' if v is None else format(v, fmt)
+        return (f'| {self.label} | {f(self.settling_time_s, ".2f")} | {f(self.force_std_at_rest_n, ".3f")} | '
+                f'{f(self.max_abs_force_at_rest_n, ".2f")} |')
+
+
+def _run(plant, values: Mapping[str, Any], sensor: str, label: str) -> Prediction:
+    rig = None
+    if sensor != 'exact':
+        rig = RigSensor.for_plant(plant, latency_s=RIG_MEASUREMENT_LATENCY_S if sensor == 'can' else 0.0)
+    cfg = SimConfig(t_final_s=PREDICT_T_FINAL_S, sensor=rig,
+                    actuation_delay_s=RIG_ACTUATION_DELAY_S if sensor == 'can' else 0.0)
+    law = {k: v for k, v in values.items() if k in CONTROLLER_SPECS}     # the node's own (topics ...) left out
+    r = simulate(plant, build_controller(law), plant.x0_paper(), cfg)
+    m = r.metrics
+    ok = bool(m['stable']) and m['settling_time_s'] is not None
+    health = getattr(r.estimator, 'health', None)
+    return Prediction(label, m['settling_time_s'] if ok else None, m['force_std_at_rest_n'] if ok else None,
+                      m['max_abs_force_at_rest_n'] if ok else None,
+                      int(health.fallbacks) if health is not None else 0)
+
+
+def predict(before: Mapping[str, Any], after: Mapping[str, Any], sensor: str) -> list[Prediction]:
+    """
+    Return the figures of the running configuration, the commissioned one and the LQR, on ``after``'s model.
+
+    ``before``/``after`` are controller parameter sets ({name: value}); the plant is ``after``'s ``model_plant``
+    with its ``model_params`` (the identified rig).
+    """
+    if sensor not in SENSORS:
+        raise ValueError(f'sensor must be one of {SENSORS}, got {sensor!r}')
+    model = model_overrides(after)
+    plant = make_plant(str(after.get('model_plant', 'seesaw_lagrange')), **model)
+    lqr = {'law': 'lqr', 'model_plant': after.get('model_plant', 'seesaw_lagrange'),
+           **{f'model_params.{k}': v for k, v in model.items()}}
+    return [_run(plant, before, sensor, f'running configuration ({sensor})'),
+            _run(plant, after, sensor, f'commissioned configuration ({sensor})'),
+            _run(plant, lqr, 'exact', 'LQR on the identified model (exact states)')]

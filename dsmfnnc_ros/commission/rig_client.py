@@ -1,0 +1,180 @@
+"""
+The ROS side of ``dsmfnnc-commission``: one small node that watches the running rig and calls its services.
+
+It only subscribes (``/diagnostics``, the joint states, ``/clock``) and calls the controller's services and parameter
+services; the control loop never waits for it.  The node is spun on a thread of its own, so that the command's
+stages can block on their own conditions with a bound (``wait_for``).
+"""
+from __future__ import annotations
+
+import math
+import threading
+import time
+from typing import Any, Callable
+
+from dsmfnnc_ros.dds import apply_transport_defaults
+
+CONTROLLER_STATUS_SUFFIX = ': control loop'      # the controller's DiagnosticStatus is '<node name>: control loop'
+
+
+class RigError(RuntimeError):
+    """A condition on the running rig that a stage needs was not met (one line, for the user)."""
+
+
+def parameter_value(pv) -> Any:
+    """Return the Python value of an rcl_interfaces/ParameterValue (None when not set)."""
+    from rcl_interfaces.msg import ParameterType as T
+    return {T.PARAMETER_BOOL: lambda: pv.bool_value, T.PARAMETER_INTEGER: lambda: pv.integer_value,
+            T.PARAMETER_DOUBLE: lambda: pv.double_value, T.PARAMETER_STRING: lambda: pv.string_value,
+            T.PARAMETER_BOOL_ARRAY: lambda: list(pv.bool_array_value),
+            T.PARAMETER_INTEGER_ARRAY: lambda: list(pv.integer_array_value),
+            T.PARAMETER_DOUBLE_ARRAY: lambda: list(pv.double_array_value),
+            T.PARAMETER_STRING_ARRAY: lambda: list(pv.string_array_value)}.get(pv.type, lambda: None)()
+
+
+class RigClient:
+    """Watch the rig's topics and talk to the controller ``controller`` (a fully qualified node name)."""
+
+    def __init__(self, controller: str, joint_state_topic: str = '/joint_states'):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import qos_profile_sensor_data
+        from rclpy.signals import SignalHandlerOptions
+        from rosgraph_msgs.msg import Clock
+        from sensor_msgs.msg import JointState
+
+        apply_transport_defaults()          # before the participant exists (dsmfnnc_ros/dds.py)
+        self._rclpy = rclpy
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        self.controller = controller if controller.startswith('/') else '/' + controller
+        self._base = self.controller.rsplit('/', 1)[-1]
+        self.node = rclpy.create_node('dsmfnnc_commission', context=self.context)
+        self._lock = threading.Lock()
+        self._status = None                 # (monotonic receive time, DiagnosticStatus)
+        self._joint = None                  # (monotonic receive time, positions)
+        self._clock_s = None                # the latest /clock, s
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 50)
+        self.node.create_subscription(JointState, joint_state_topic, self._on_joint, qos_profile_sensor_data)
+        self.node.create_subscription(Clock, '/clock', self._on_clock, 10)
+        self._executor = SingleThreadedExecutor(context=self.context)
+        self._executor.add_node(self.node)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, name='commission-ros', daemon=True)
+        self._thread.start()
+
+    # -- the spin thread ---------------------------------------------------------------------------
+    def _spin(self) -> None:
+        while not self._stop.is_set() and self.context.ok():
+            self._executor.spin_once(timeout_sec=0.05)
+
+    def _on_diag(self, msg) -> None:
+        for st in msg.status:
+            if st.hardware_id == self.controller or st.name == self._base + CONTROLLER_STATUS_SUFFIX:
+                with self._lock:
+                    self._status = (time.monotonic(), st)
+
+    def _on_joint(self, msg) -> None:
+        with self._lock:
+            self._joint = (time.monotonic(), list(msg.position))
+
+    def _on_clock(self, msg) -> None:
+        with self._lock:
+            self._clock_s = msg.clock.sec + msg.clock.nanosec * 1e-9
+
+    # -- what the stages read ------------------------------------------------------------------------
+    def controller_status(self, max_age_s: float = 3.0) -> dict | None:
+        """
+        Return the controller's latest status as {'level', 'message', key: value ...}, or None if none is fresh.
+
+        ``received_monotonic`` is when it arrived (time.monotonic()).
+        """
+        with self._lock:
+            got = self._status
+        if got is None or time.monotonic() - got[0] > max_age_s:
+            return None
+        t, st = got
+        level = st.level if isinstance(st.level, int) else int.from_bytes(st.level, 'little')
+        return {'level': level, 'message': st.message, 'received_monotonic': t,
+                **{kv.key: kv.value for kv in st.values}}
+
+    def joint_positions(self, max_age_s: float = 0.5) -> list[float] | None:
+        """Return the latest joint positions (cart m, wedge rad), or None when none arrived within max_age_s."""
+        with self._lock:
+            got = self._joint
+        return None if got is None or time.monotonic() - got[0] > max_age_s else got[1]
+
+    def sim_time_s(self) -> float | None:
+        """Return the latest /clock (s), or None when nobody publishes one (wall-clock rig)."""
+        with self._lock:
+            return self._clock_s
+
+    def ros_time_s(self) -> float:
+        """Return the rig's time: /clock when a simulator owns it, else the wall clock (s)."""
+        sim = self.sim_time_s()
+        return time.time() if sim is None else sim
+
+    def node_names(self) -> set[str]:
+        """Return the fully qualified names of the nodes in the graph."""
+        return {(ns.rstrip('/') + '/' + name) for name, ns in self.node.get_node_names_and_namespaces()}
+
+    # -- services ------------------------------------------------------------------------------------
+    def _call(self, srv_type, name: str, request, timeout_s: float):
+        client = self.node.create_client(srv_type, name)
+        try:
+            if not client.wait_for_service(timeout_sec=timeout_s):
+                raise RigError(f'{name}: no such service answered within {timeout_s:g} s')
+            future = client.call_async(request)
+            end = time.monotonic() + timeout_s
+            while not future.done():
+                if time.monotonic() > end:
+                    raise RigError(f'{name}: no answer within {timeout_s:g} s')
+                time.sleep(0.01)
+            return future.result()
+        finally:
+            self.node.destroy_client(client)
+
+    def trigger(self, service: str, timeout_s: float = 5.0) -> tuple[bool, str]:
+        """Call the controller's std_srvs/Trigger ``~/<service>``; return (success, message)."""
+        from std_srvs.srv import Trigger
+        r = self._call(Trigger, f'{self.controller}/{service}', Trigger.Request(), timeout_s)
+        return bool(r.success), str(r.message)
+
+    def parameters(self, node: str | None = None, timeout_s: float = 5.0) -> dict[str, Any]:
+        """Return every parameter of ``node`` (the controller) as {name: Python value}."""
+        from rcl_interfaces.srv import GetParameters, ListParameters
+        node = node or self.controller
+        names = list(self._call(ListParameters, f'{node}/list_parameters', ListParameters.Request(),
+                                timeout_s).result.names)
+        values = self._call(GetParameters, f'{node}/get_parameters', GetParameters.Request(names=names),
+                            timeout_s).values
+        return {k: parameter_value(v) for k, v in zip(names, values)}
+
+    def wait_for(self, what: str, condition: Callable[[], Any], timeout_s: float,
+                 progress: Callable[[float], None] | None = None, period_s: float = 0.05):
+        """Return condition()'s first truthy value; raise RigError naming ``what`` after ``timeout_s``."""
+        end = time.monotonic() + timeout_s
+        while True:
+            got = condition()
+            if got:
+                return got
+            if time.monotonic() > end:
+                raise RigError(f'gave up after {timeout_s:g} s waiting for {what}')
+            if progress is not None:
+                progress(end - time.monotonic())
+            time.sleep(period_s)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self._executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        if self.context.ok():
+            self._rclpy.shutdown(context=self.context)
+
+
+def at_rest(positions, x_band_m: float, theta_band_rad: float) -> bool:
+    """Return whether the cart and the wedge are within their settling bands."""
+    return (positions is not None and len(positions) >= 2 and all(math.isfinite(p) for p in positions[:2])
+            and abs(positions[0]) <= x_band_m and abs(positions[1]) <= theta_band_rad)

@@ -1,0 +1,115 @@
+"""
+dsmfnnc-commission (issue 20) against the lockstep simulator: a rig whose plant the command is never told.
+
+sim_plant in lockstep with the rig's sensors (integer counts) and a hidden plant (I 0.12, B 6.5: plant_params only
+on the sim's command line), the controller on its shipped configuration; the command as a user runs it, a process of
+its own.  It is interrupted once during its excitation (SIGINT: exit 130, the excitation stopped, the controller's
+parameters untouched), then the same command resumes and finishes: the identified I and B, a complete
+controller.yaml that builds the law on the identified model, the report.  The refusals run without a rig.
+"""
+from __future__ import annotations
+
+import json
+import signal
+import time
+
+from conftest import CONFIG, diag_values, latest_diag, wait_until
+from dsmfnnc_ros.params import ALL_SPECS
+from dsmfnnc_ros.params.files import read_params_file
+import pytest
+
+HIDDEN = {'plant_params.I': 0.12, 'plant_params.B': 6.5}
+SIM_TIME_CONTROLLER = {'use_sim_time': True, 'lockstep_state_wait_s': 0.5}
+EXCITATION_S = 20.0
+
+
+@pytest.mark.timeout(300)
+def test_commission_identifies_a_hidden_lockstep_rig_resumes_after_ctrl_c_and_writes_its_config(
+        launch, probe, tmp_path):
+    from diagnostic_msgs.msg import DiagnosticArray
+    diags = probe.record('/diagnostics', DiagnosticArray)
+    sim = launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml',
+                 params={'lockstep': True, 'sensor_model': 'rig', **HIDDEN})
+    ctl = launch('controller', params_file=CONFIG / 'controller.yaml', params=SIM_TIME_CONTROLLER)
+    wait_until(lambda: 'starting at sim time' in sim.output(), 30, what='the lockstep start')
+    out = tmp_path / 'study'
+    args = ['--out', str(out), '--excitation-s', str(EXCITATION_S)]
+    first = launch('dsmfnnc-commission', cli_args=args)
+    wait_until(lambda: 'excitation:   ' in first.output() or first.proc.poll() is not None, 90,
+               what='the excitation under way')
+    assert first.proc.poll() is None, first.output()
+    first.proc.send_signal(signal.SIGINT)
+    assert first.wait(30) == 130, first.output()
+    assert 'the same command resumes' in first.output()
+
+    def excitation_state():
+        st = latest_diag(diags, 'dsmfnnc_controller')
+        return st is not None and diag_values(st).get('excitation', '')
+    wait_until(lambda: str(excitation_state()).startswith('stopped: stopped by ~/stop_excitation'), 10,
+               what='the excitation stopped by the interrupted command')
+    state = json.loads((out / 'commission.json').read_text())
+    assert 'preflight' in state['done'] and 'excitation' not in state['done'], state['done'].keys()
+
+    t0 = time.monotonic()
+    second = launch('dsmfnnc-commission', cli_args=args)
+    assert second.wait(240) == 0, second.output()
+    wall = time.monotonic() - t0
+    text = second.output()
+    assert 'resuming the study' in text, text
+    print(text[-2500:])
+    print(f'the resumed command took {wall:.1f} s')
+    state = json.loads((out / 'commission.json').read_text())
+    assert set(state['done']) == {'preflight', 'excitation', 'identify', 'write'}
+    ident = state['done']['identify']['identified']
+    assert ident['I'] == pytest.approx(0.12, rel=0.05) and ident['B'] == pytest.approx(6.5, rel=0.05), ident
+    assert state['done']['preflight']['sensor'] == 'rig'      # read from sim_plant's sensor_model
+
+    # controller.yaml is complete and loads as it is: every controller parameter, the identified model in it
+    values = read_params_file(str(out / 'controller.yaml'), 'dsmfnnc_controller')
+    assert set(ALL_SPECS) <= set(values), sorted(set(ALL_SPECS) - set(values))
+    assert values['model_params.I'] == pytest.approx(ident['I']) and values['surface_design'] == 'model'
+    assert values['state_estimator'] == 'model'
+    report = (out / 'report.md').read_text()
+    for row in ('running configuration (rig)', 'commissioned configuration (rig)', 'LQR on the identified model'):
+        assert row in report, report
+    predicted = state['done']['write']['predicted']
+    commissioned = predicted['commissioned configuration (rig)']
+    assert commissioned['settling_time_s'] is not None and commissioned['force_std_at_rest_n'] < 0.05, predicted
+    # the running controller was never changed: the command only reads its parameters
+    st = latest_diag(diags, 'dsmfnnc_controller')
+    assert diag_values(st).get('state_estimator') == 'none' and ctl.proc.poll() is None
+    # the file alone starts a controller on the identified model (the lockstep sim holds while none is there)
+    assert ctl.stop(signal.SIGINT) == 0, ctl.output()
+    t_new = time.monotonic()
+    launch('controller', params_file=out / 'controller.yaml', params=SIM_TIME_CONTROLLER)
+
+    def on_the_file():
+        st = latest_diag(diags, 'dsmfnnc_controller')
+        v = diag_values(st) if st is not None else {}
+        return st is not None and diags.snapshot()[-1][0] > t_new and v.get('state_estimator') == 'model' and \
+            st.message == 'controlling' and 'surface_designed' in v and v
+    v = wait_until(on_the_file, 30, what='the controller on the commissioned file, controlling')
+    print(f"commissioned controller: surface {v['surface_designed']}; model fallback "
+          f"{v.get('estimator_model_fallback')}")
+    assert v.get('estimator_model_fallback') in ('0', '0.0', None), v
+
+
+def test_commission_refuses_bad_input_in_one_line_without_touching_anything(launch, tmp_path):
+    """No controller in the domain, an --out holding something else, an unwritable --out, a zero excitation."""
+    other = tmp_path / 'other'
+    other.mkdir()
+    (other / 'notes.txt').write_text('not a study')
+    no_controller = 'gave up after 1.5 s waiting for diagnostics of /dsmfnnc_controller'
+    cases = [
+        (['--out', str(tmp_path / 'a'), '--preflight-timeout-s', '1.5'], 2, no_controller),
+        (['--out', str(other)], 1, 'is not a dsmfnnc-commission study'),
+        (['--out', '/proc/no_such_dir/study'], 1, '--out /proc/no_such_dir/study:'),
+        (['--out', str(tmp_path / 'b'), '--excitation-s', '0'], 1, '--excitation-s must be > 0'),
+    ]
+    for cli, code, words in cases:
+        p = launch('dsmfnnc-commission', cli_args=cli)
+        assert p.wait(30) == code, (cli, p.output())
+        lines = [ln for ln in p.output().splitlines() if ln.startswith('dsmfnnc-commission:')]
+        assert words in lines[-1], (cli, p.output())
+    assert (other / 'notes.txt').read_text() == 'not a study' and sorted(p.name for p in other.iterdir()) == [
+        'notes.txt']
