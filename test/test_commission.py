@@ -10,6 +10,7 @@ controller.yaml that builds the law on the identified model, the report.  The re
 from __future__ import annotations
 
 import json
+import re
 import signal
 import time
 
@@ -33,7 +34,8 @@ def test_commission_identifies_a_hidden_lockstep_rig_resumes_after_ctrl_c_and_wr
     ctl = launch('controller', params_file=CONFIG / 'controller.yaml', params=SIM_TIME_CONTROLLER)
     wait_until(lambda: 'starting at sim time' in sim.output(), 30, what='the lockstep start')
     out = tmp_path / 'study'
-    args = ['--out', str(out), '--excitation-s', str(EXCITATION_S)]
+    args = ['--out', str(out), '--excitation-s', str(EXCITATION_S), '--tune-budget-s', '15', '--workers', '1',
+            '--tune-verify-draws', '50']
     first = launch('dsmfnnc-commission', cli_args=args)
     wait_until(lambda: 'excitation:   ' in first.output() or first.proc.poll() is not None, 90,
                what='the excitation under way')
@@ -59,7 +61,15 @@ def test_commission_identifies_a_hidden_lockstep_rig_resumes_after_ctrl_c_and_wr
     print(text[-2500:])
     print(f'the resumed command took {wall:.1f} s')
     state = json.loads((out / 'commission.json').read_text())
-    assert set(state['done']) == {'preflight', 'excitation', 'identify', 'write'}
+    assert set(state['done']) == {'preflight', 'excitation', 'identify', 'design', 'tune', 'write'}
+    # the states of the whole excitation in the bag: lockstep publishes one per command.  Before the command waited
+    # for the recorder's first messages (its discovery took ~2 s of a lockstep run at twice real time) the bag
+    # missed about half of them; the joint states are best effort, and under the load of this test a few are lost
+    # (0.80-1.03 of the commands in 5 runs): identification takes the gaps
+    closed = next(ln for ln in (out / 'excitation.log').read_text().splitlines() if ' closed: ' in ln)
+    counts = {t: int(n) for t, n in re.findall(r'(/[\w/]+) (\d+)', closed.split(' closed: ')[1])}
+    print(f'recorded: {counts}')
+    assert counts['/joint_states'] >= 0.7 * counts['/effort_controller/commands'], counts
     ident = state['done']['identify']['identified']
     assert ident['I'] == pytest.approx(0.12, rel=0.05) and ident['B'] == pytest.approx(6.5, rel=0.05), ident
     assert state['done']['preflight']['sensor'] == 'rig'      # read from sim_plant's sensor_model
@@ -67,14 +77,16 @@ def test_commission_identifies_a_hidden_lockstep_rig_resumes_after_ctrl_c_and_wr
     # controller.yaml is complete and loads as it is: every controller parameter, the identified model in it
     values = read_params_file(str(out / 'controller.yaml'), 'dsmfnnc_controller')
     assert set(ALL_SPECS) <= set(values), sorted(set(ALL_SPECS) - set(values))
-    assert values['model_params.I'] == pytest.approx(ident['I']) and values['surface_design'] == 'model'
-    assert values['state_estimator'] == 'model'
+    assert values['model_params.I'] == pytest.approx(ident['I']) and values['state_estimator'] == 'model'
+    chosen_file = {'designed': 'designed.yaml', 'tuned': 'tuned.yaml'}[state['done']['write']['chosen']]
+    assert values == read_params_file(str(out / chosen_file), 'dsmfnnc_controller')
     report = (out / 'report.md').read_text()
-    for row in ('running configuration (rig)', 'commissioned configuration (rig)', 'LQR on the identified model'):
+    for row in ('running (rig)', 'designed (rig)', 'tuned (rig)', 'LQR on the identified model'):
         assert row in report, report
     predicted = state['done']['write']['predicted']
-    commissioned = predicted['commissioned configuration (rig)']
-    assert commissioned['settling_time_s'] is not None and commissioned['force_std_at_rest_n'] < 0.05, predicted
+    chosen = predicted[f"{state['done']['write']['chosen']} (rig)"]
+    print(f"commissioned: {state['done']['write']['chosen']}; predicted {predicted}")
+    assert chosen['settling_time_s'] is not None and chosen['force_std_at_rest_n'] <= 0.05, predicted
     # the running controller was never changed: the command only reads its parameters
     st = latest_diag(diags, 'dsmfnnc_controller')
     assert diag_values(st).get('state_estimator') == 'none' and ctl.proc.poll() is None
@@ -87,9 +99,9 @@ def test_commission_identifies_a_hidden_lockstep_rig_resumes_after_ctrl_c_and_wr
         st = latest_diag(diags, 'dsmfnnc_controller')
         v = diag_values(st) if st is not None else {}
         return st is not None and diags.snapshot()[-1][0] > t_new and v.get('state_estimator') == 'model' and \
-            st.message == 'controlling' and 'surface_designed' in v and v
+            st.message == 'controlling' and v
     v = wait_until(on_the_file, 30, what='the controller on the commissioned file, controlling')
-    print(f"commissioned controller: surface {v['surface_designed']}; model fallback "
+    print(f"commissioned controller: surface {v.get('surface_designed', 'manual')}; model fallback "
           f"{v.get('estimator_model_fallback')}")
     assert v.get('estimator_model_fallback') in ('0', '0.0', None), v
 

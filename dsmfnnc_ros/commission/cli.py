@@ -2,6 +2,7 @@
 ``dsmfnnc-commission``: from a rig balanced by the shipped defaults to its own configuration, in one command.
 
     dsmfnnc-commission --out DIR [--node /dsmfnnc_controller] [--excitation-s 25] [--sensor exact|rig|can]
+                       [--tune-budget-s 300] [--no-tune] [--workers 2] [--dask ADDRESS] [--tune-verify-draws 1000]
                        [--preflight-timeout-s 30] [--rest-s 1]
 
 Stages (each says what it waits for and gives up with the reason after a bound):
@@ -13,10 +14,15 @@ Stages (each says what it waits for and gives up with the reason after a bound):
    (stale state, the drive off, a failed step) stops the command (exit 4) with the controller's reason;
 3. **identify**: ``dsmfnnc-identify`` on the bag writes ``DIR/identified.yaml`` (values and 95 % intervals); I, B, m
    or r2 not identified stops the command (exit 3) with identify's reason;
-4. **write**: ``DIR/controller.yaml``, complete (every controller parameter: the running controller's values, the
-   identified file's on top; it loads as it is), and ``DIR/report.md``: the identified values and, predicted offline
-   on the identified model and the rig's sensing path, settling and force at rest of the running configuration,
-   the commissioned one and the LQR designed on the identified model.
+4. **design**: ``DIR/running.yaml`` (the running controller's parameters) and ``DIR/designed.yaml`` (the identified
+   file on top of them: the law and the quiet model filter on the identified model, the surfaces placed on it);
+5. **tune**: ``dsmfnnc-tune`` on the box of the identified 95 % intervals and the rig's sensing path (read from the
+   running nodes: a bridge is ``can``, sim_plant's ``sensor_model``; ``--sensor`` overrides), for
+   ``--tune-budget-s`` with a progress bar: ``DIR/tuned.yaml``, its study in ``DIR/tune.db`` (``--no-tune`` skips it);
+6. **write**: each configuration predicted offline on the identified model and the sensing path (settling, force at
+   rest), beside the LQR designed on the identified model (exact states); ``DIR/controller.yaml`` = the fastest of
+   the designed and tuned ones that is quiet at rest (force std <= 0.05 N; else the quietest), complete (it loads as
+   it is); ``DIR/report.md`` says which and why, with the stages' times.
 
 The stages done are kept in ``DIR/commission.json`` (with the running controller's parameters as the preflight
 read them): after Ctrl-C (exit 130) or a failure the same command resumes at the first stage not done (the preflight
@@ -44,7 +50,7 @@ from dsmfnnc_ros.params.files import CI95_PREFIX, ParamsFileError, read_params_f
 PROG = 'dsmfnnc-commission'
 STATE_FILE = 'commission.json'
 STATE_VERSION = 1
-STAGES = ('preflight', 'excitation', 'identify', 'write')
+STAGES = ('preflight', 'excitation', 'identify', 'design', 'tune', 'write')
 #: the loop is "at rest" for the preflight inside these bands (cart m, wedge rad): twice the settling bands
 REST_X_M = 0.02
 REST_THETA_RAD = math.radians(1.0)
@@ -61,8 +67,8 @@ class Stop(Exception):
         self.code, self.message = code, message
 
 
-class Interrupted(Exception):
-    """SIGINT or SIGTERM arrived."""
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM arrived (a KeyboardInterrupt: dsmfnnc-tune keeps its study on one)."""
 
 
 def say(text: str) -> None:
@@ -188,8 +194,12 @@ def excite_and_record(rig, study: Study, a) -> dict:
                                start_new_session=True)
     started = False
     try:
-        rig.wait_for('the recorder on /joint_states', lambda: '/joint_states (' in log_path.read_text()
-                     or rec.poll() is not None, RECORDER_READY_S)
+        # the recorder's subscriptions are matched (discovery can take seconds: a lockstep rig runs meanwhile)
+        needed = [f'{t}: first message recorded' for t in ('/joint_states', running.get('command_topic',
+                                                                                        '/effort_controller/commands'))]
+        rig.wait_for('the recorder to receive the joint states and the commands',
+                     lambda: all(n in log_path.read_text() for n in needed) or rec.poll() is not None,
+                     RECORDER_READY_S)
         if rec.poll() is not None:
             raise Stop(EXIT_NOT_READY, f'dsmfnnc-record exited ({rec.returncode}): {log_path.read_text()[-300:]}')
         time.sleep(0.5)                     # a little rest before the excitation in the bag
@@ -258,27 +268,69 @@ def identify_stage(study: Study) -> dict:
             'ci95': {k: list(v['ci95']) for k, v in identified.items()}, 'held': held}
 
 
-def write_stage(study: Study, running: dict[str, Any], sensor: str) -> dict:
-    """Write DIR/controller.yaml (complete) and DIR/report.md."""
-    from dsmfnnc_ros.commission.predict import predict
-    ident_path = study.dir / 'identified.yaml'
+def _header(study: Study, what: str) -> list[str]:
+    return [f'{PROG} {study.dir}: {what}', 'complete: loads as it is (controller --ros-args --params-file THIS_FILE)']
+
+
+def design_stage(study: Study, running: dict[str, Any]) -> dict:
+    """Write DIR/running.yaml (the controller as it ran) and DIR/designed.yaml (it with the identified file on top)."""
     try:
-        ident = read_params_file(str(ident_path), 'dsmfnnc_controller')
+        ident = read_params_file(str(study.dir / 'identified.yaml'), 'dsmfnnc_controller')
     except ParamsFileError as exc:
-        raise Stop(EXIT_NOT_READY, f'write: {exc}') from None
+        raise Stop(EXIT_NOT_READY, f'design: {exc}') from None
     before = {k: v for k, v in running.items() if k in ALL_SPECS}
-    after = {**before, **{k: v for k, v in ident.items() if k in ALL_SPECS}}
-    validate(after, ALL_SPECS)
-    header = [f"{PROG}: the running controller's parameters with the identified model on top "
-              f'({ident_path.name}); complete, loads as it is:',
-              f'  controller --ros-args --params-file {study.dir / "controller.yaml"}']
+    after = validate({**before, **{k: v for k, v in ident.items() if k in ALL_SPECS}}, ALL_SPECS)
+    (study.dir / 'running.yaml').write_text(controller_yaml(before, header=_header(
+        study, "the running controller's parameters as the preflight read them")))
+    header = _header(study, 'running.yaml with identified.yaml on top: the law and the model filter on the '
+                            'identified model, surfaces placed on it (surface_design: model)')
     header += [f'identified {k[len(CI95_PREFIX):]} 95 %: [{v[0]:.6g}, {v[1]:.6g}]'
                for k, v in ident.items() if k.startswith(CI95_PREFIX)]
-    (study.dir / 'controller.yaml').write_text(controller_yaml(after, header=header))
-    say(f'write: predicting on the identified model ({sensor} sensing) ...')
-    rows = predict(before, after, sensor)
+    (study.dir / 'designed.yaml').write_text(controller_yaml(after, header=header))
+    say(f'design: {study.dir / "designed.yaml"}')
+    return {}
+
+
+def tune_stage(study: Study, a, sensor: str) -> dict:
+    """Run dsmfnnc-tune on the identified box within --tune-budget-s: DIR/tuned.yaml (its study DIR/tune.db)."""
+    from dsmfnnc_ros.experiments.tune import main as tune_main
+    argv = ['--params-file', str(study.dir / 'running.yaml'), '--params-file', str(study.dir / 'identified.yaml'),
+            '--sensor', sensor, '--timeout-s', f'{a.tune_budget_s:g}', '--workers', str(a.workers),
+            '--draws', str(a.tune_verify_draws), '--storage', str(study.dir / 'tune.db'),
+            '--out', str(study.dir / 'tuned.yaml')]
+    if a.dask:
+        argv += ['--dask', a.dask]
+    say(f'tune: dsmfnnc-tune for {a.tune_budget_s:g} s on the identified box ({sensor} sensing)')
+    code = tune_main(argv)
+    if code == EXIT_INTERRUPTED:
+        raise Interrupted()
+    if code != 0:
+        raise Stop(EXIT_NOT_READY, f'tune: dsmfnnc-tune exited {code} (its reason above)')
+    return {'tuned': str(study.dir / 'tuned.yaml')}
+
+
+def write_stage(study: Study, sensor: str) -> dict:
+    """Predict each configuration on the identified model; DIR/controller.yaml = the one chosen; DIR/report.md."""
+    from dsmfnnc_ros.commission.predict import choose, predict
+    files = {'running': 'running.yaml', 'designed': 'designed.yaml', 'tuned': 'tuned.yaml'}
+    configs = []
+    for label, name in files.items():
+        if (study.dir / name).exists():
+            values = read_params_file(str(study.dir / name), 'dsmfnnc_controller')
+            configs.append((label, {k: v for k, v in values.items() if k in ALL_SPECS}))
+    model_values = dict(configs)['designed']            # the identified model is in it
+    say(f'write: predicting {", ".join(c[0] for c in configs)} and the LQR on the identified model ({sensor}) ...')
+    rows = predict(configs, model_values, sensor)
+    by_label = dict(zip([c[0] for c in configs], rows))
+    best = choose([r for label, r in by_label.items() if label != 'running'])
+    if best is None:
+        raise Stop(EXIT_NOT_READY, 'write: neither the designed nor the tuned configuration settles on the '
+                                   'identified model (the rig identified is outside what the law handles)')
+    chosen = next(label for label, r in by_label.items() if r is best)
+    shutil.copyfile(study.dir / files[chosen], study.dir / 'controller.yaml')
     facts = study.done('identify') or {}
-    lines = [f'# {PROG} report', '', f'Controller {study.state["controller"]}; sensing path {sensor}.', '',
+    lines = [f'# {PROG} report', '', f'Controller {study.state["controller"]}; sensing path {sensor}; '
+             f'commissioned: **{chosen}** ({files[chosen]}, copied to controller.yaml).', '',
              '## Identified', '', '| parameter | value | 95 % interval |', '|---|---|---|']
     for k, v in (facts.get('identified') or {}).items():
         ci = (facts.get('ci95') or {}).get(k, [math.nan, math.nan])
@@ -286,14 +338,23 @@ def write_stage(study: Study, running: dict[str, Any], sensor: str) -> dict:
     lines += ['', "## Predicted on the identified model (offline, the paper's initial state, 8 s)", '',
               '| configuration | settling [s] | force std at rest [N] | max abs force at rest [N] |',
               '|---|---|---|---|', *[r.row() for r in rows], '',
+              'Chosen: the fastest of the designed and tuned configurations with a force std at rest <= 0.05 N '
+              '(else the quietest).', '',
               'Stage times (s): ' + ', '.join(f'{s} {v["seconds"]:.1f}' for s, v in study.state['done'].items()
                                               if 'seconds' in v), '']
     (study.dir / 'report.md').write_text('\n'.join(lines))
     for r in rows:
-        say(f'  {r.label}: settling {r.settling_time_s}, at rest std {r.force_std_at_rest_n} N, '
-            f'max {r.max_abs_force_at_rest_n} N')
-    return {'predicted': {r.label: {'settling_time_s': r.settling_time_s, 'force_std_at_rest_n': r.force_std_at_rest_n,
-                                    'max_abs_force_at_rest_n': r.max_abs_force_at_rest_n} for r in rows}}
+        say(f'  {r.label}: settling {_fmt(r.settling_time_s, "s")}, at rest std {_fmt(r.force_std_at_rest_n, "N")}, '
+            f'max {_fmt(r.max_abs_force_at_rest_n, "N")}')
+    say(f'write: commissioned the {chosen} configuration')
+    return {'chosen': chosen, 'predicted': {r.label: {'settling_time_s': r.settling_time_s,
+                                                      'force_std_at_rest_n': r.force_std_at_rest_n,
+                                                      'max_abs_force_at_rest_n': r.max_abs_force_at_rest_n}
+                                            for r in rows}}
+
+
+def _fmt(v, unit: str) -> str:
+    return 'not settled' if v is None else f'{v:.3g} {unit}'
 
 
 # -- the command -------------------------------------------------------------------------------------------
@@ -309,8 +370,17 @@ def parse_args(argv):
                     help='bound of each preflight wait, s (default %(default)s)')
     ap.add_argument('--rest-s', type=float, default=1.0,
                     help='the loop must have been at rest this long before the excitation, s (default %(default)s)')
+    ap.add_argument('--tune-budget-s', type=float, default=300.0,
+                    help='wall time of the gain search, s (default %(default)s)')
+    ap.add_argument('--no-tune', action='store_true', help='no gain search: the designed configuration only')
+    ap.add_argument('--tune-verify-draws', type=int, default=1000,
+                    help="plants of the tuner's verification batch (default %(default)s)")
+    ap.add_argument('--workers', type=int, default=2, help='processes of the gain search (default %(default)s)')
+    ap.add_argument('--dask', metavar='ADDRESS', help='run the gain search on this Dask scheduler instead')
     a = ap.parse_args(argv)
-    for name in ('excitation_s', 'preflight_timeout_s'):
+    if a.workers < 1 or a.tune_verify_draws < 1:
+        ap.error(f'--workers and --tune-verify-draws must be >= 1, got {a.workers} and {a.tune_verify_draws}')
+    for name in ('excitation_s', 'preflight_timeout_s', 'tune_budget_s'):
         v = getattr(a, name)
         if not (math.isfinite(v) and v > 0):
             ap.error(f'--{name.replace("_", "-")} must be > 0, got {v:g}')
@@ -352,9 +422,15 @@ def main(argv=None) -> int:
                 facts = excite_and_record(rig, study, a)
             elif stage == 'identify':
                 facts = identify_stage(study)
+            elif stage == 'design':
+                facts = design_stage(study, study.done('preflight')['running'])
+            elif stage == 'tune':
+                if a.no_tune:
+                    say('tune: skipped (--no-tune)')
+                    continue
+                facts = tune_stage(study, a, a.sensor or study.done('preflight')['sensor'])
             else:
-                pre = study.done('preflight')
-                facts = write_stage(study, pre['running'], a.sensor or pre['sensor'])
+                facts = write_stage(study, a.sensor or study.done('preflight')['sensor'])
             study.mark(stage, seconds=time.monotonic() - t0, **facts)
         say(f'done: {study.dir / "controller.yaml"} (report: {study.dir / "report.md"}); load it with '
             f'--params-file {study.dir / "controller.yaml"}')

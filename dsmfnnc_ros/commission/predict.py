@@ -9,7 +9,7 @@ on the identified model and runs on exact states: the reference issue 19's figur
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 from dsmfnnc_ros.control import build_controller
 from dsmfnnc_ros.experiments.simulate import SimConfig, simulate
@@ -19,6 +19,8 @@ from dsmfnnc_ros.params.controller import CONTROLLER_SPECS, model_overrides
 
 SENSORS = ('exact', 'rig', 'can')
 PREDICT_T_FINAL_S = 8.0
+#: force std at rest (N) under which a configuration counts as quiet (issue 19's per-rig bound)
+QUIET_STD_N = 0.05
 
 
 @dataclass
@@ -54,19 +56,32 @@ def _run(plant, values: Mapping[str, Any], sensor: str, label: str) -> Predictio
                       int(health.fallbacks) if health is not None else 0)
 
 
-def predict(before: Mapping[str, Any], after: Mapping[str, Any], sensor: str) -> list[Prediction]:
+def predict(configs: Sequence[tuple[str, Mapping[str, Any]]], model_values: Mapping[str, Any],
+            sensor: str) -> list[Prediction]:
     """
-    Return the figures of the running configuration, the commissioned one and the LQR, on ``after``'s model.
+    Return the figures of each (label, controller parameter set) on the model of ``model_values``, then the LQR's.
 
-    ``before``/``after`` are controller parameter sets ({name: value}); the plant is ``after``'s ``model_plant``
-    with its ``model_params`` (the identified rig).
+    The plant is ``model_values``' ``model_plant`` with its ``model_params`` (the identified rig); the LQR is designed
+    on it and runs on exact states.
     """
     if sensor not in SENSORS:
         raise ValueError(f'sensor must be one of {SENSORS}, got {sensor!r}')
-    model = model_overrides(after)
-    plant = make_plant(str(after.get('model_plant', 'seesaw_lagrange')), **model)
-    lqr = {'law': 'lqr', 'model_plant': after.get('model_plant', 'seesaw_lagrange'),
-           **{f'model_params.{k}': v for k, v in model.items()}}
-    return [_run(plant, before, sensor, f'running configuration ({sensor})'),
-            _run(plant, after, sensor, f'commissioned configuration ({sensor})'),
-            _run(plant, lqr, 'exact', 'LQR on the identified model (exact states)')]
+    model = model_overrides(model_values)
+    name = str(model_values.get('model_plant', 'seesaw_lagrange'))
+    plant = make_plant(name, **model)
+    lqr = {'law': 'lqr', 'model_plant': name, **{f'model_params.{k}': v for k, v in model.items()}}
+    rows = [_run(plant, values, sensor, f'{label} ({sensor})') for label, values in configs]
+    return rows + [_run(plant, lqr, 'exact', 'LQR on the identified model (exact states)')]
+
+
+def choose(rows: Sequence[Prediction], quiet_std_n: float = QUIET_STD_N) -> Prediction | None:
+    """
+    Return the configuration to commission: the fastest of those quiet at rest, else the quietest settled one.
+
+    Quiet: force std at rest <= ``quiet_std_n`` (issue 19's per-rig bound).  None when none settled.
+    """
+    settled = [r for r in rows if r.settling_time_s is not None]
+    quiet = [r for r in settled if r.force_std_at_rest_n <= quiet_std_n]
+    if quiet:
+        return min(quiet, key=lambda r: r.settling_time_s)
+    return min(settled, key=lambda r: r.force_std_at_rest_n, default=None)

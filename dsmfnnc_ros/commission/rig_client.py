@@ -13,6 +13,7 @@ import time
 from typing import Any, Callable
 
 from dsmfnnc_ros.dds import apply_transport_defaults
+from dsmfnnc_ros.node_common import drained_group, take_waiting
 
 CONTROLLER_STATUS_SUFFIX = ': control loop'      # the controller's DiagnosticStatus is '<node name>: control loop'
 
@@ -39,7 +40,7 @@ class RigClient:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.executors import SingleThreadedExecutor
-        from rclpy.qos import qos_profile_sensor_data
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
         from rclpy.signals import SignalHandlerOptions
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import JointState
@@ -56,8 +57,13 @@ class RigClient:
         self._joint = None                  # (monotonic receive time, positions)
         self._clock_s = None                # the latest /clock, s
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 50)
-        self.node.create_subscription(JointState, joint_state_topic, self._on_joint, qos_profile_sensor_data)
-        self.node.create_subscription(Clock, '/clock', self._on_clock, 10)
+        # The 1 kHz topics are never in the executor's wait set (one Python callback per message cost the recorder
+        # beside it half of its joint states in a lockstep run): the latest is taken when asked for.
+        latest = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+        group = drained_group()
+        self._js_sub = self.node.create_subscription(JointState, joint_state_topic, _unused, latest,
+                                                     callback_group=group)
+        self._clock_sub = self.node.create_subscription(Clock, '/clock', _unused, latest, callback_group=group)
         self._executor = SingleThreadedExecutor(context=self.context)
         self._executor.add_node(self.node)
         self._stop = threading.Event()
@@ -75,12 +81,12 @@ class RigClient:
                 with self._lock:
                     self._status = (time.monotonic(), st)
 
-    def _on_joint(self, msg) -> None:
-        with self._lock:
-            self._joint = (time.monotonic(), list(msg.position))
-
-    def _on_clock(self, msg) -> None:
-        with self._lock:
+    def _take(self) -> None:
+        """Take the latest joint state and clock waiting (this thread only: the executor never runs them)."""
+        for msg, received_ns in take_waiting(self._js_sub):
+            age_s = max(0.0, time.time() - received_ns * 1e-9) if received_ns else 0.0
+            self._joint = (time.monotonic() - age_s, list(msg.position))
+        for msg, _received_ns in take_waiting(self._clock_sub):
             self._clock_s = msg.clock.sec + msg.clock.nanosec * 1e-9
 
     # -- what the stages read ------------------------------------------------------------------------
@@ -102,12 +108,14 @@ class RigClient:
     def joint_positions(self, max_age_s: float = 0.5) -> list[float] | None:
         """Return the latest joint positions (cart m, wedge rad), or None when none arrived within max_age_s."""
         with self._lock:
+            self._take()
             got = self._joint
         return None if got is None or time.monotonic() - got[0] > max_age_s else got[1]
 
     def sim_time_s(self) -> float | None:
         """Return the latest /clock (s), or None when nobody publishes one (wall-clock rig)."""
         with self._lock:
+            self._take()
             return self._clock_s
 
     def ros_time_s(self) -> float:
@@ -178,3 +186,7 @@ def at_rest(positions, x_band_m: float, theta_band_rad: float) -> bool:
     """Return whether the cart and the wedge are within their settling bands."""
     return (positions is not None and len(positions) >= 2 and all(math.isfinite(p) for p in positions[:2])
             and abs(positions[0]) <= x_band_m and abs(positions[1]) <= theta_band_rad)
+
+
+def _unused(_msg) -> None:
+    """Never called: the drained subscriptions are taken by ``RigClient._take``."""

@@ -91,6 +91,7 @@ class RecorderNode(Node):
         self._param_nodes = {n if n.startswith('/') else '/' + n: None for n in params_of}
         self._pending: dict[str, object] = {}
         self._drained = drained_group()
+        self._seen: set[str] = set()            # topics with a message in the bag (logged once each)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(DISCOVERY_PERIOD_S, self._discover, clock=steady)
         self.create_timer(chunk_period_s, self._flush, clock=steady)
@@ -173,6 +174,9 @@ class RecorderNode(Node):
                     sub = self._subs[topic]
                 for raw, received_ns, source_ns in take_waiting_timed(sub, raw=True):
                     self._write(topic, raw, received_ns, source_ns)
+                if topic not in self._seen and self.bag.counts.get(topic):
+                    self._seen.add(topic)
+                    self.get_logger().info(f'{topic}: first message recorded')
         except BagError as exc:
             self._fail(str(exc))
 
