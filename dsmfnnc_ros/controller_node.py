@@ -428,7 +428,7 @@ class ControllerNode(ControllerServices, ControllerDiagnostics, LifecycleNode):
         if values is not None:
             after = {**self._values, **self._pending, **values}
             designed = sorted(k for k in values if k in DESIGNED + ('phi_z', 'main_pair'))
-            if after['surface_design'] == 'model' and designed:
+            if after['surface_design'] == 'model' and designed and self.loop is not None:   # (unconfigured: taken)
                 values, reason = None, (f'{", ".join(designed)}: surface_design is model, the surfaces are designed '
                                         'at configure from model_params, sliding_poles_per_s, phi_z and main_pair; '
                                         'change them unconfigured, or set surface_design manual')

@@ -11,7 +11,8 @@ guard condition (to stop it).  Each wake it
 1. takes the /clock messages and hands them to the TimeSource, so the node's clock moves as it always did;
 2. takes the joint states (``take(now_ns)``, ``now_ns`` the ROS clock);
 3. runs a tick that waited for its state, then the tick that is due, as an rcl timer on the ROS clock would:
-   ticks on the grid ``T_k+1 = T_k + period`` from the clock's time at start, one step for a jump over several
+   ticks on the grid ``T_k+1 = T_k + period`` from the clock's time at start (at once when it already runs: a
+   re-activated loop in lockstep), one step for a jump over several
    periods (the ticks it passed are skipped), a new grid ``now + period`` after the clock went back;
    with ``state_wait_s()`` > 0 a tick due at sim time t waits for a state stamped t or later (``state_stamp_ns()``)
    up to that long on the wall clock (lockstep: the simulator publishes the state of t right after t's /clock),
@@ -115,7 +116,12 @@ class SimClockLoop:
         mono = time.monotonic_ns
         clock_now = self._ros_clock.now
         stop = self._stop
-        next_tick = clock_now().nanoseconds + self._period_ns()   # an rcl timer's grid: from its start
+        # an rcl timer's grid: from its start.  But on a clock that already runs (the loop started again after a
+        # deactivate) the first tick is due at once: a lockstep simulator waits for the command of the step it
+        # published, and its clock does not move until one comes (re-activated in lockstep, the loop waited for
+        # ever; dsmfnnc-commission --apply)
+        started_at = clock_now().nanoseconds
+        next_tick = started_at if started_at > 0 else started_at + self._period_ns()
         last_now = None
         deferred = None                     # sim time of a tick waiting for its state
         deferred_deadline = 0               # ... until then (steady clock)

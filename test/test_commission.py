@@ -4,8 +4,9 @@ dsmfnnc-commission (issue 20) against the lockstep simulator: a rig whose plant 
 sim_plant in lockstep with the rig's sensors (integer counts) and a hidden plant (I 0.12, B 6.5: plant_params only
 on the sim's command line), the controller on its shipped configuration; the command as a user runs it, a process of
 its own.  It is interrupted once during its excitation (SIGINT: exit 130, the excitation stopped, the controller's
-parameters untouched), then the same command resumes and finishes: the identified I and B, a complete
-controller.yaml that builds the law on the identified model, the report.  The refusals run without a rig.
+parameters untouched), then the same command with ``--apply`` resumes and finishes: the identified I and B, a
+complete controller.yaml that a controller starts on, the report, and the running controller switched to it and
+verified.  The refusals run without a rig.
 """
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ import signal
 import time
 
 from conftest import CONFIG, diag_values, latest_diag, wait_until
-from dsmfnnc_ros.params import ALL_SPECS
+from dsmfnnc_ros.params import ALL_SPECS, CONTROLLER_SPECS
 from dsmfnnc_ros.params.files import read_params_file
 import pytest
 
@@ -53,7 +54,7 @@ def test_commission_identifies_a_hidden_lockstep_rig_resumes_after_ctrl_c_and_wr
     assert 'preflight' in state['done'] and 'excitation' not in state['done'], state['done'].keys()
 
     t0 = time.monotonic()
-    second = launch('dsmfnnc-commission', cli_args=args)
+    second = launch('dsmfnnc-commission', cli_args=[*args, '--apply', '--verify-s', '3'])
     assert second.wait(240) == 0, second.output()
     wall = time.monotonic() - t0
     text = second.output()
@@ -61,7 +62,7 @@ def test_commission_identifies_a_hidden_lockstep_rig_resumes_after_ctrl_c_and_wr
     print(text[-2500:])
     print(f'the resumed command took {wall:.1f} s')
     state = json.loads((out / 'commission.json').read_text())
-    assert set(state['done']) == {'preflight', 'excitation', 'identify', 'design', 'tune', 'write'}
+    assert set(state['done']) == {'preflight', 'excitation', 'identify', 'design', 'tune', 'write', 'apply'}
     # the states of the whole excitation in the bag: lockstep publishes one per command.  Before the command waited
     # for the recorder's first messages (its discovery took ~2 s of a lockstep run at twice real time) the bag
     # missed about half of them; the joint states are best effort, and under the load of this test a few are lost
@@ -79,7 +80,10 @@ def test_commission_identifies_a_hidden_lockstep_rig_resumes_after_ctrl_c_and_wr
     assert set(ALL_SPECS) <= set(values), sorted(set(ALL_SPECS) - set(values))
     assert values['model_params.I'] == pytest.approx(ident['I']) and values['state_estimator'] == 'model'
     chosen_file = {'designed': 'designed.yaml', 'tuned': 'tuned.yaml'}[state['done']['write']['chosen']]
-    assert values == read_params_file(str(out / chosen_file), 'dsmfnnc_controller')
+    chosen_values = read_params_file(str(out / chosen_file), 'dsmfnnc_controller')
+    assert {k: v for k, v in values.items() if k in CONTROLLER_SPECS} == \
+        {k: v for k, v in chosen_values.items() if k in CONTROLLER_SPECS}
+    assert values['lockstep_state_wait_s'] == 0.5                # the node's own as it ran
     report = (out / 'report.md').read_text()
     for row in ('running (rig)', 'designed (rig)', 'tuned (rig)', 'LQR on the identified model'):
         assert row in report, report
@@ -87,9 +91,23 @@ def test_commission_identifies_a_hidden_lockstep_rig_resumes_after_ctrl_c_and_wr
     chosen = predicted[f"{state['done']['write']['chosen']} (rig)"]
     print(f"commissioned: {state['done']['write']['chosen']}; predicted {predicted}")
     assert chosen['settling_time_s'] is not None and chosen['force_std_at_rest_n'] <= 0.05, predicted
-    # the running controller was never changed: the command only reads its parameters
-    st = latest_diag(diags, 'dsmfnnc_controller')
-    assert diag_values(st).get('state_estimator') == 'none' and ctl.proc.poll() is None
+    # --apply: the running controller switched to it, verified before and after (or restored, and said so)
+    applied = state['done']['apply']
+    print(f"applied: kept {applied['kept']} ({applied['why'] or 'not worse'}), law off "
+          f"{applied['without_law_s'] * 1e3:.0f} ms; before {applied['before']}; after {applied['after']}")
+    assert '## Applied to the running controller' in report
+    assert applied['kept'] and not applied['after']['lost'], applied
+    assert applied['after']['force_std_at_rest_n'] < applied['before']['force_std_at_rest_n'], applied
+    assert sorted(applied['changed']) and applied['not_changed_restart'] == []
+    assert (out / 'previous.yaml').exists()
+
+    def on_the_model_filter():
+        st = latest_diag(diags, 'dsmfnnc_controller')
+        return st if st is not None and diag_values(st).get('state_estimator') == 'model' else None
+    st = wait_until(on_the_model_filter, 10, what='the running controller on the model filter')
+    assert st.message == 'controlling' and ctl.proc.poll() is None
+    # lockstep went on through the switch: the re-activated loop ticked at once (it used to wait for ever)
+    assert 'holding' not in sim.output(), sim.output()[-2000:]
     # the file alone starts a controller on the identified model (the lockstep sim holds while none is there)
     assert ctl.stop(signal.SIGINT) == 0, ctl.output()
     t_new = time.monotonic()

@@ -1040,6 +1040,15 @@ def test_inproc_surface_design_model_designs_at_configure_and_refuses_live_surfa
     (res,) = n.set_parameters([Parameter('eta_theta_per_s', value=50.0)])      # the other gains stay live
     assert res.successful and n.loop.controller.gains['eta_theta_per_s'] == 50.0
     assert n.loop.controller.gains['c1'] == expected['c1']
+    # unconfigured, as the refusal says, a design input is taken, and the next configure designs with it
+    from rclpy.lifecycle import TransitionCallbackReturn
+    assert n.trigger_deactivate() == TransitionCallbackReturn.SUCCESS
+    assert n.trigger_cleanup() == TransitionCallbackReturn.SUCCESS
+    (res,) = n.set_parameters([Parameter('phi_z', value=3.0)])
+    assert res.successful, res.reason
+    _arm(n)
+    again = build_controller({'model_params.I': 0.25, 'surface_design': 'model', 'phi_z': 3.0}).gains
+    assert n.loop.controller.gains['z_max'] == pytest.approx(again['z_max']) != expected['z_max']
 
 
 @pytest.mark.parametrize('params, word', [({'model_params.I': 0.0}, 'model_params.I'),

@@ -3,7 +3,7 @@
 
     dsmfnnc-commission --out DIR [--node /dsmfnnc_controller] [--excitation-s 25] [--sensor exact|rig|can]
                        [--tune-budget-s 300] [--no-tune] [--workers 2] [--dask ADDRESS] [--tune-verify-draws 1000]
-                       [--preflight-timeout-s 30] [--rest-s 1]
+                       [--apply] [--verify-s 20] [--preflight-timeout-s 30] [--rest-s 1]
 
 Stages (each says what it waits for and gives up with the reason after a bound):
 
@@ -24,11 +24,20 @@ Stages (each says what it waits for and gives up with the reason after a bound):
    the designed and tuned ones that is quiet at rest (force std <= 0.05 N; else the quietest), complete (it loads as
    it is); ``DIR/report.md`` says which and why, with the stages' times.
 
+7. **apply** (``--apply`` only): ``DIR/previous.yaml`` (the controller's parameters right before), ``--verify-s`` at
+   rest and one kick with them, the switch (deactivate, every changed parameter at once, cleanup, configure,
+   activate: the time without the law is measured and reported), the same verification with the new ones; when the
+   new configuration does worse (the wedge lost, no settling after the kick, at-rest force or settling above 1.25 x
+   the old), the previous parameters go back by the same switch, and the command says so (exit 5).  Interrupted or
+   failed between the switch and the end of the verification, it restores the previous parameters too
+   (``commission/apply.py``).
+
 The stages done are kept in ``DIR/commission.json`` (with the running controller's parameters as the preflight
 read them): after Ctrl-C (exit 130) or a failure the same command resumes at the first stage not done (the preflight
-runs again before an excitation not yet recorded).  The command never changes the running controller's parameters.
-Exit codes: 0 done, 1 bad arguments or ``--out``, 2 the rig is not ready (preflight) or a ROS error, 3 not
-identified, 4 the excitation was refused or stopped by a fault, 130 interrupted.
+runs again before an excitation not yet recorded).  Without ``--apply`` the command never changes the running
+controller's parameters.  Exit codes: 0 done, 1 bad arguments or ``--out``, 2 the rig is not ready (preflight) or a
+ROS error, 3 not identified, 4 the excitation was refused or stopped by a fault, 5 applied and restored (it did
+worse), 130 interrupted.
 """
 from __future__ import annotations
 
@@ -44,19 +53,19 @@ import time
 from typing import Any
 
 from dsmfnnc_ros.experiments.args import OneLineParser
-from dsmfnnc_ros.params import ALL_SPECS, controller_yaml, validate
+from dsmfnnc_ros.params import ALL_SPECS, CONTROLLER_SPECS, controller_yaml, validate
 from dsmfnnc_ros.params.files import CI95_PREFIX, ParamsFileError, read_params_file
 
 PROG = 'dsmfnnc-commission'
 STATE_FILE = 'commission.json'
 STATE_VERSION = 1
-STAGES = ('preflight', 'excitation', 'identify', 'design', 'tune', 'write')
+STAGES = ('preflight', 'excitation', 'identify', 'design', 'tune', 'write', 'apply')
 #: the loop is "at rest" for the preflight inside these bands (cart m, wedge rad): twice the settling bands
 REST_X_M = 0.02
 REST_THETA_RAD = math.radians(1.0)
 RECORDER_READY_S = 30.0          # bound on the recorder's start (its subscriptions matched)
 SERVICE_TIMEOUT_S = 5.0
-EXIT_NOT_READY, EXIT_NOT_IDENTIFIED, EXIT_EXCITATION_FAULT, EXIT_INTERRUPTED = 2, 3, 4, 130
+EXIT_NOT_READY, EXIT_NOT_IDENTIFIED, EXIT_EXCITATION_FAULT, EXIT_RESTORED, EXIT_INTERRUPTED = 2, 3, 4, 5, 130
 
 
 class Stop(Exception):
@@ -327,10 +336,16 @@ def write_stage(study: Study, sensor: str) -> dict:
         raise Stop(EXIT_NOT_READY, 'write: neither the designed nor the tuned configuration settles on the '
                                    'identified model (the rig identified is outside what the law handles)')
     chosen = next(label for label, r in by_label.items() if r is best)
-    shutil.copyfile(study.dir / files[chosen], study.dir / 'controller.yaml')
+    # the law's and the loop's parameters of the file chosen; the node's own (topics, scheduling, lockstep, ...) as
+    # the controller ran (dsmfnnc-tune writes its defaults there)
+    node_values = {k: v for k, v in dict(configs)['running'].items() if k not in CONTROLLER_SPECS}
+    law_values = {k: v for k, v in dict(configs)[chosen].items() if k in CONTROLLER_SPECS}
+    (study.dir / 'controller.yaml').write_text(controller_yaml({**node_values, **law_values}, header=_header(
+        study, f"the {chosen} configuration ({files[chosen]}: the law and the loop) with the node's own parameters "
+               'as the controller ran (running.yaml)')))
     facts = study.done('identify') or {}
     lines = [f'# {PROG} report', '', f'Controller {study.state["controller"]}; sensing path {sensor}; '
-             f'commissioned: **{chosen}** ({files[chosen]}, copied to controller.yaml).', '',
+             f'commissioned: **{chosen}** ({files[chosen]}: the law and loop parameters of controller.yaml).', '',
              '## Identified', '', '| parameter | value | 95 % interval |', '|---|---|---|']
     for k, v in (facts.get('identified') or {}).items():
         ci = (facts.get('ci95') or {}).get(k, [math.nan, math.nan])
@@ -357,6 +372,67 @@ def _fmt(v, unit: str) -> str:
     return 'not settled' if v is None else f'{v:.3g} {unit}'
 
 
+def apply_stage(rig, study: Study, a) -> dict:
+    """Load DIR/controller.yaml into the running controller, verify before and after, restore if it does worse."""
+    from dsmfnnc_ros.commission.apply import ApplyError, changed, measure, switch, worse
+    current = {k: v for k, v in rig.parameters().items() if k in ALL_SPECS}
+    (study.dir / 'previous.yaml').write_text(controller_yaml(current, header=_header(
+        study, "the controller's parameters right before --apply (what a restore sets back)")))
+    new = {k: v for k, v in read_params_file(str(study.dir / 'controller.yaml'), 'dsmfnnc_controller').items()
+           if k in ALL_SPECS}
+    diff, restart = changed(new, current)
+    if restart:
+        say(f'apply: left as they are (a change needs a restart of the controller): {", ".join(restart)}')
+    tilt = float(new.get('model_params.tilt_limit', math.radians(12.0)))
+    topic = str(current.get('command_topic', '/effort_controller/commands'))
+    say(f'apply: the running configuration, {a.verify_s:g} s at rest and one kick ...')
+    before = measure(rig, topic, a.verify_s, tilt, say)
+    if before['lost']:
+        raise Stop(EXIT_NOT_READY, f'apply: nothing applied: with the running configuration {before["lost"]}')
+    back = {k: current[k] for k in diff if k in current}
+    applied = restored = False
+    try:
+        without_s = switch(rig, diff)
+        applied = True
+        say(f'apply: {len(diff)} parameters set; the law was off {without_s * 1e3:.0f} ms (deactivate to active)')
+        rig.wait_for('the new configuration controlling', lambda: (rig.controller_status() or {}).get(
+            'message') == 'controlling', 10.0)
+        say(f'apply: the new configuration, {a.verify_s:g} s at rest and one kick ...')
+        after = measure(rig, topic, a.verify_s, tilt, say)
+        why = worse(after, before)
+        back_s = None
+        if why:
+            say(f'apply: the new configuration does worse ({why}): restoring the previous parameters')
+            back_s = switch(rig, back)
+            restored = True
+            say(f'apply: previous parameters restored (the law off {back_s * 1e3:.0f} ms)')
+    except BaseException as exc:
+        if applied and not restored:         # interrupted or failed with the new ones in: the old ones back
+            try:
+                switch(rig, back)
+                say('apply: stopped before the verification ended: the previous parameters are restored')
+            except Exception as exc2:        # noqa: BLE001 - said, and the original error goes on
+                say(f'apply: could not restore the previous parameters ({exc2}): {study.dir / "previous.yaml"} '
+                    'holds them')
+        if isinstance(exc, ApplyError):
+            raise Stop(EXIT_NOT_READY, f'apply: {exc}') from None
+        raise
+    facts = {'before': before, 'after': after, 'kept': not restored, 'why': why, 'without_law_s': without_s,
+             'restore_without_law_s': back_s, 'changed': sorted(diff), 'not_changed_restart': restart}
+    lines = ['', '## Applied to the running controller (--apply)', '',
+             f'{len(diff)} parameters changed; the law was off {without_s * 1e3:.0f} ms during the switch '
+             '(deactivate, set, cleanup, configure, activate).', '',
+             '| | force std at rest [N] | peak at rest [N] | settling after the kick [s] |', '|---|---|---|---|']
+    for label, m in (('before', before), ('after', after)):
+        ts = m.get('kick_settling_s')
+        lines.append(f'| {label} | {m["force_std_at_rest_n"]:.4f} | {m["max_abs_force_at_rest_n"]:.3f} | '
+                     f'{"not settled" if ts is None else f"{ts:.2f}"} |')
+    lines += ['', (f'**Restored** the previous parameters: {why}.' if restored else 'Kept.'), '']
+    with open(study.dir / 'report.md', 'a') as fh:
+        fh.write('\n'.join(lines))
+    return facts
+
+
 # -- the command -------------------------------------------------------------------------------------------
 def parse_args(argv):
     ap = OneLineParser(prog=PROG, description=__doc__.strip().splitlines()[0])
@@ -377,10 +453,14 @@ def parse_args(argv):
                     help="plants of the tuner's verification batch (default %(default)s)")
     ap.add_argument('--workers', type=int, default=2, help='processes of the gain search (default %(default)s)')
     ap.add_argument('--dask', metavar='ADDRESS', help='run the gain search on this Dask scheduler instead')
+    ap.add_argument('--apply', action='store_true',
+                    help='load controller.yaml into the running controller, verify it, restore the old on worse')
+    ap.add_argument('--verify-s', type=float, default=20.0,
+                    help='--apply: at-rest time of each verification, before and after, s (default %(default)s)')
     a = ap.parse_args(argv)
     if a.workers < 1 or a.tune_verify_draws < 1:
         ap.error(f'--workers and --tune-verify-draws must be >= 1, got {a.workers} and {a.tune_verify_draws}')
-    for name in ('excitation_s', 'preflight_timeout_s', 'tune_budget_s'):
+    for name in ('excitation_s', 'preflight_timeout_s', 'tune_budget_s', 'verify_s'):
         v = getattr(a, name)
         if not (math.isfinite(v) and v > 0):
             ap.error(f'--{name.replace("_", "-")} must be > 0, got {v:g}')
@@ -429,11 +509,21 @@ def main(argv=None) -> int:
                     say('tune: skipped (--no-tune)')
                     continue
                 facts = tune_stage(study, a, a.sensor or study.done('preflight')['sensor'])
-            else:
+            elif stage == 'write':
                 facts = write_stage(study, a.sensor or study.done('preflight')['sensor'])
+            else:
+                if not a.apply:
+                    continue
+                facts = apply_stage(rig, study, a)
             study.mark(stage, seconds=time.monotonic() - t0, **facts)
-        say(f'done: {study.dir / "controller.yaml"} (report: {study.dir / "report.md"}); load it with '
-            f'--params-file {study.dir / "controller.yaml"}')
+        applied = study.done('apply')
+        if applied and not applied['kept']:
+            print(f'{PROG}: applied, did worse ({applied["why"]}), and restored the previous parameters; '
+                  f'report: {study.dir / "report.md"}', file=sys.stderr, flush=True)
+            return EXIT_RESTORED
+        say(f'done: {study.dir / "controller.yaml"} (report: {study.dir / "report.md"})'
+            + ('; running in the controller now' if applied else
+               f'; load it with --params-file {study.dir / "controller.yaml"}, or run again with --apply'))
         return 0
     except Stop as stop:
         print(f'{PROG}: {stop.message}', file=sys.stderr, flush=True)

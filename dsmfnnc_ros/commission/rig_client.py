@@ -33,6 +33,26 @@ def parameter_value(pv) -> Any:
             T.PARAMETER_STRING_ARRAY: lambda: list(pv.string_array_value)}.get(pv.type, lambda: None)()
 
 
+def to_parameter_value(kind: str, value: Any):
+    """Return an rcl_interfaces/ParameterValue of the schema type ``kind`` (ParamSpec.type) for ``value``."""
+    from rcl_interfaces.msg import ParameterType as T, ParameterValue
+    if kind == 'double':
+        return ParameterValue(type=T.PARAMETER_DOUBLE, double_value=float(value))
+    if kind == 'int':
+        return ParameterValue(type=T.PARAMETER_INTEGER, integer_value=int(value))
+    if kind == 'bool':
+        return ParameterValue(type=T.PARAMETER_BOOL, bool_value=bool(value))
+    if kind == 'string':
+        return ParameterValue(type=T.PARAMETER_STRING, string_value=str(value))
+    if kind == 'double_array':
+        return ParameterValue(type=T.PARAMETER_DOUBLE_ARRAY, double_array_value=[float(v) for v in value])
+    if kind == 'string_array':
+        return ParameterValue(type=T.PARAMETER_STRING_ARRAY, string_array_value=[str(v) for v in value])
+    if kind == 'int_array':
+        return ParameterValue(type=T.PARAMETER_INTEGER_ARRAY, integer_array_value=[int(v) for v in value])
+    raise ValueError(f'no ROS parameter type for schema type {kind!r}')
+
+
 class RigClient:
     """Watch the rig's topics and talk to the controller ``controller`` (a fully qualified node name)."""
 
@@ -66,6 +86,8 @@ class RigClient:
         self._clock_sub = self.node.create_subscription(Clock, '/clock', _unused, latest, callback_group=group)
         self._executor = SingleThreadedExecutor(context=self.context)
         self._executor.add_node(self.node)
+        self._cap: dict[str, list] = {'u': [], 'js': []}
+        self._cap_subs: tuple = ()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._spin, name='commission-ros', daemon=True)
         self._thread.start()
@@ -158,6 +180,72 @@ class RigClient:
         values = self._call(GetParameters, f'{node}/get_parameters', GetParameters.Request(names=names),
                             timeout_s).values
         return {k: parameter_value(v) for k, v in zip(names, values)}
+
+    def set_parameters(self, values: dict[str, Any], timeout_s: float = 10.0, node: str | None = None) -> str:
+        """
+        Set ``values`` on the controller at once (SetParametersAtomically: all or none); '' or the refusal's reason.
+
+        Each value is sent as its schema type (``ALL_SPECS``): a double stays a double when the YAML said 4.
+        """
+        from dsmfnnc_ros.params import ALL_SPECS
+        from rcl_interfaces.msg import Parameter
+        from rcl_interfaces.srv import SetParametersAtomically
+        params = [Parameter(name=k, value=to_parameter_value(ALL_SPECS[k].type, v)) for k, v in values.items()]
+        r = self._call(SetParametersAtomically, f'{node or self.controller}/set_parameters_atomically',
+                       SetParametersAtomically.Request(parameters=params), timeout_s)
+        return '' if r.result.successful else (r.result.reason or 'refused without a reason')
+
+    def change_state(self, transition: str, timeout_s: float = 10.0) -> bool:
+        """Request a lifecycle transition of the controller by label (deactivate, cleanup, configure, activate)."""
+        from lifecycle_msgs.msg import Transition
+        from lifecycle_msgs.srv import ChangeState
+        ids = {'configure': Transition.TRANSITION_CONFIGURE, 'cleanup': Transition.TRANSITION_CLEANUP,
+               'activate': Transition.TRANSITION_ACTIVATE, 'deactivate': Transition.TRANSITION_DEACTIVATE}
+        r = self._call(ChangeState, f'{self.controller}/change_state',
+                       ChangeState.Request(transition=Transition(id=ids[transition])), timeout_s)
+        return bool(r.success)
+
+    def start_capture(self, command_topic: str, joint_state_topic: str = '/joint_states') -> None:
+        """Keep every command and joint state from now on (drained into lists by ``capture``)."""
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64MultiArray
+        deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000, reliability=ReliabilityPolicy.BEST_EFFORT)
+        group = drained_group()
+        self._cap = {'u': [], 'js': []}
+        self._cap_subs = (self.node.create_subscription(Float64MultiArray, command_topic, _unused, deep,
+                                                        callback_group=group),
+                          self.node.create_subscription(JointState, joint_state_topic, _unused, deep,
+                                                        callback_group=group))
+
+    def capture(self) -> dict[str, list]:
+        """
+        Take what arrived since the last call; return everything captured so far.
+
+        ``u``: (the rig's time at the take, force N) per command; ``js``: (stamp s, x m, theta rad) per joint state.
+        """
+        cmd_sub, js_sub = self._cap_subs
+        now = self.ros_time_s()
+        for msg, _r in take_waiting(cmd_sub):
+            if msg.data:
+                self._cap['u'].append((now, float(msg.data[0])))
+        for msg, _r in take_waiting(js_sub):
+            if len(msg.position) >= 2:
+                self._cap['js'].append((msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9,
+                                        float(msg.position[0]), float(msg.position[1])))
+        return self._cap
+
+    @property
+    def captured(self) -> dict[str, list]:
+        """What ``capture`` has taken so far (without taking more)."""
+        return self._cap
+
+    def stop_capture(self) -> dict[str, list]:
+        got = self.capture()
+        for sub in self._cap_subs:
+            self.node.destroy_subscription(sub)
+        self._cap_subs = ()
+        return got
 
     def wait_for(self, what: str, condition: Callable[[], Any], timeout_s: float,
                  progress: Callable[[float], None] | None = None, period_s: float = 0.05):
