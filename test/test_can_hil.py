@@ -115,10 +115,10 @@ class Rig:
 
     ``one_process``: the bridge and the controller are one ``can_controller`` process with the shipped three files
     (``config/can_controller.yaml`` last: 1 kHz), started by ``start_controller`` (``bridge`` and ``controller``
-    are then both that process).
+    are then both that process).  ``emu_params``: more emulator parameters (a hidden plant: ``plant_params.I``).
     """
 
-    def __init__(self, tmp: Path, node_nice: int = -10, one_process: bool = False):
+    def __init__(self, tmp: Path, node_nice: int = -10, one_process: bool = False, emu_params: dict | None = None):
         from dsmfnnc_ros.can.ptylink import PtyLinkProcess
         self.tmp = tmp
         self.node_nice = node_nice          # of the bridge and the controller (the emulator and the relay: -10)
@@ -128,7 +128,9 @@ class Rig:
         py = sys.executable
         self.emu = self._start('rig_emulator', [py, '-m', 'dsmfnnc_ros.can.rig_emulator', '--ros-args',
                                                 '-p', 'interface:=serial', '-p', f'channel:={self.link.path("rig")}',
-                                                '-p', f'log_csv:={self.truth}', '-p', 'log_every:=2'],
+                                                '-p', f'log_csv:={self.truth}', '-p', 'log_every:=2',
+                                                *[a for k, v in (emu_params or {}).items()
+                                                  for a in ('-p', f'{k}:={v}')]],
                                nice=-10, events=True)
         self.one_process = one_process
         self.bridge = None if one_process else self.start_bridge()

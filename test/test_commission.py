@@ -11,6 +11,7 @@ verified.  The refusals run without a rig.
 from __future__ import annotations
 
 import json
+import math
 import re
 import signal
 import time
@@ -143,3 +144,51 @@ def test_commission_refuses_bad_input_in_one_line_without_touching_anything(laun
         assert words in lines[-1], (cli, p.output())
     assert (other / 'notes.txt').read_text() == 'not a study' and sorted(p.name for p in other.iterdir()) == [
         'notes.txt']
+
+
+@pytest.mark.timeout(300)
+def test_commission_over_the_can_hil_identifies_the_emulator_and_switches_within_the_drive_rule(tmp_path):
+    """
+    The HIL path: rig_emulator (a hidden plant: I 0.13, B 6.0) + can_bridge over a pty link + the controller.
+
+    ``--apply`` switches the controller under a running drive: the bridge's command timeout disables the drive
+    while the law is off, and every disable keeps the drive rule (within the watchdog of the last enable frame);
+    no force while the drive is disabled; the wedge and the cart stay inside their settling bands from the disable
+    to 1 s after the re-enable; the outcome is kept, or restored and said so (exit 5).
+    """
+    from conftest import NodeProcess
+    from test_can_hil import _close_loop, assert_drive_rule, Rig, TH_BAND, X_BAND
+    rig = Rig(tmp_path / 'rig', emu_params={'plant_params.I': 0.13, 'plant_params.B': 6.0})
+    cmd = None
+    try:
+        t_rel = _close_loop(rig)
+        time.sleep(4.0)
+        out = tmp_path / 'study'
+        t_start = time.monotonic()
+        cmd = NodeProcess('dsmfnnc-commission', cli_args=['--out', str(out), '--excitation-s', '20', '--no-tune',
+                                                          '--apply', '--verify-s', '3'])
+        code = cmd.wait(240)
+        print(cmd.output()[-3000:])
+        assert code in (0, 5), cmd.output()
+        state = json.loads((out / 'commission.json').read_text())
+        ident = state['done']['identify']['identified']
+        print(f'identified {ident}; sensing {state["done"]["preflight"]["sensor"]}; apply {state["done"]["apply"]}')
+        assert ident['I'] == pytest.approx(0.13, rel=0.05) and ident['B'] == pytest.approx(6.0, rel=0.05), ident
+        assert state['done']['preflight']['sensor'] == 'can'
+        offs = [e for e in rig.drive_events(t_start) if e['state'] != 1]
+        assert offs, 'the switch did not disable the drive (the law was off: the bridge must have timed out)'
+        rows = rig.truth_rows(t_rel)
+        for off in offs:
+            assert_drive_rule(off, 'the switch')
+            on = next((e for e in rig.drive_events(off['t_mono'], 1)), None)
+            assert on is not None, f'the drive never re-enabled after {off}'
+            window = [r for r in rows if off['t_mono'] - 0.1 <= r[0] <= on['t_mono'] + 1.0]
+            worst_x, worst_th = max(abs(r[1]) for r in window), max(abs(r[2]) for r in window)
+            print(f'switch: drive off {off["t_mono"] - t_start:.2f} s, on again {on["t_mono"] - off["t_mono"]:.3f} s '
+                  f'later; worst |x| {worst_x * 1e3:.1f} mm, |theta| {math.degrees(worst_th):.3f} deg')
+            assert worst_x <= X_BAND and worst_th <= TH_BAND, (worst_x, worst_th)
+        assert all(r[3] == 0.0 for r in rows if r[4] != 1 and r[0] >= t_start), 'a force while the drive was off'
+    finally:
+        if cmd is not None and cmd.proc.poll() is None:
+            cmd.proc.kill()
+        rig.close()

@@ -1,0 +1,113 @@
+"""
+Issue 20's end-to-end figures: ``dsmfnnc-commission --apply`` on lockstep rigs whose plant it is never told.
+
+    python bench/commission_rigs.py [--rigs 5] [--seed 1] [--tune-budget-s 60] [--workers 2] [--excitation-s 25]
+
+Each rig: a seeded draw from the box (I 0.08-0.25, B 2-10, m 0.40-0.55), sim_plant in lockstep with the rig's
+sensors (integer counts) and that plant (``plant_params`` on the sim's command line only), the controller on the
+shipped configuration, then the command as a user runs it.  Printed per rig: the identified I and B against the
+truth, the configuration chosen and its predicted settling against the LQR on the identified model, the predicted
+force std at rest, the verification before and after the switch (force std at rest, settling after the kick), the
+time without the law, and the wall time of every stage.  Needs ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` (set here
+when unset) and its own ``ROS_DOMAIN_ID``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+
+BOX = {'I': (0.08, 0.25), 'B': (2.0, 10.0), 'm': (0.40, 0.55)}
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def start(args, log):
+    return subprocess.Popen([sys.executable, '-m', *args], stdout=log, stderr=subprocess.STDOUT,
+                            stdin=subprocess.DEVNULL, start_new_session=True)
+
+
+def stop(p):
+    if p.poll() is None:
+        p.send_signal(signal.SIGINT)
+        try:
+            p.wait(15)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def one_rig(truth: dict, work: Path, a) -> dict:
+    work.mkdir(parents=True)
+    cfg = ROOT / 'config'
+    sim_args = ['sim_plant_node.node', '--ros-args', '--params-file', str(cfg / 'sim_plant.yaml'), '-p',
+                'lockstep:=true', '-p', 'sensor_model:=rig', *[x for k, v in truth.items()
+                                                               for x in ('-p', f'plant_params.{k}:={v}')]]
+    ctl_args = ['dsmfnnc_ros.controller_node', '--ros-args', '--params-file', str(cfg / 'controller.yaml'),
+                '-p', 'use_sim_time:=true', '-p', 'lockstep_state_wait_s:=0.5']
+    with open(work / 'sim.log', 'w') as s_log, open(work / 'ctl.log', 'w') as c_log:
+        sim, ctl = start(sim_args, s_log), start(ctl_args, c_log)
+        try:
+            time.sleep(4.0)
+            t0 = time.monotonic()
+            with open(work / 'commission.log', 'w') as log:
+                code = subprocess.call([sys.executable, '-m', 'dsmfnnc_ros.commission.cli', '--out',
+                                        str(work / 'study'), '--excitation-s', str(a.excitation_s),
+                                        '--tune-budget-s', str(a.tune_budget_s), '--workers', str(a.workers),
+                                        '--apply', '--verify-s', str(a.verify_s)], stdout=log,
+                                       stderr=subprocess.STDOUT)
+            wall = time.monotonic() - t0
+        finally:
+            stop(ctl)
+            stop(sim)
+    state = json.loads((work / 'study' / 'commission.json').read_text())
+    return {'code': code, 'wall_s': wall, 'state': state}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    ap.add_argument('--rigs', type=int, default=5)
+    ap.add_argument('--seed', type=int, default=1)
+    ap.add_argument('--tune-budget-s', type=float, default=60.0)
+    ap.add_argument('--workers', type=int, default=2)
+    ap.add_argument('--excitation-s', type=float, default=25.0)
+    ap.add_argument('--verify-s', type=float, default=5.0)
+    a = ap.parse_args()
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    rng = random.Random(a.seed)
+    work = Path(tempfile.mkdtemp(prefix='commission_rigs_'))
+    print(f'work in {work}; tune budget {a.tune_budget_s:g} s, {a.workers} workers, excitation {a.excitation_s:g} s')
+    for n in range(a.rigs):
+        truth = {k: round(rng.uniform(*BOX[k]), 4) for k in sorted(BOX)}
+        r = one_rig(truth, work / f'rig{n}', a)
+        done = r['state']['done']
+        ident = done.get('identify', {}).get('identified', {})
+        err = {k: f'{100 * (ident[k] / truth[k] - 1):+.2f} %' for k in ('I', 'B') if k in ident}
+        line = f'rig {n} {truth}: exit {r["code"]}, {r["wall_s"]:.0f} s; identified {err}'
+        if 'write' in done:
+            chosen = done['write']['chosen']
+            pred = done['write']['predicted']
+            sensor = done['preflight']['sensor']
+            mine, lqr = pred[f'{chosen} ({sensor})'], pred['LQR on the identified model (exact states)']
+            ratio = (mine['settling_time_s'] / lqr['settling_time_s']) if mine['settling_time_s'] else float('nan')
+            line += (f'; {chosen}: predicted {mine["settling_time_s"]:.2f} s = {ratio:.2f} x LQR, '
+                     f'{mine["force_std_at_rest_n"]:.3f} N at rest')
+        if 'apply' in done:
+            ap_ = done['apply']
+            b, f = ap_['before'], ap_['after']
+            line += (f'; applied ({"kept" if ap_["kept"] else "restored: " + ap_["why"]}), law off '
+                     f'{ap_["without_law_s"] * 1e3:.0f} ms: at rest {b["force_std_at_rest_n"]:.3f} -> '
+                     f'{f["force_std_at_rest_n"]:.3f} N, kick {b.get("kick_settling_s")} -> '
+                     f'{f.get("kick_settling_s")} s')
+        stages = ', '.join(f'{s} {v["seconds"]:.0f}' for s, v in done.items() if 'seconds' in v)
+        print(line + f'; stages (s) {stages}', flush=True)
+
+
+if __name__ == '__main__':
+    main()
