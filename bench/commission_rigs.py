@@ -67,7 +67,36 @@ def one_rig(truth: dict, work: Path, a) -> dict:
             stop(ctl)
             stop(sim)
     state = json.loads((work / 'study' / 'commission.json').read_text())
-    return {'code': code, 'wall_s': wall, 'state': state}
+    out = {'code': code, 'wall_s': wall, 'state': state}
+    if (work / 'study' / 'controller.yaml').exists():
+        out['ros'] = paper_start_run(truth, work, ['--params-file', str(work / 'study' / 'controller.yaml')])
+        out['ros_shipped'] = paper_start_run(truth, work, [], tag='shipped')
+    return out
+
+
+def paper_start_run(truth: dict, work: Path, ctl_files: list[str], tag: str = 'commissioned') -> dict:
+    """Run the closed loop through ROS in lockstep from the paper's initial state: settling, the force at rest."""
+    import numpy as np
+    from dsmfnnc_ros.experiments.metrics import at_rest_chatter, joint_settling_time
+    cfg = ROOT / 'config'
+    traj = work / f'{tag}_trajectory.csv'
+    sim_args = ['sim_plant_node.node', '--ros-args', '--params-file', str(cfg / 'sim_plant.yaml'), '-p',
+                'lockstep:=true', '-p', 'sensor_model:=rig', '-p', 'duration_s:=8.0', '-p', f'trajectory_file:={traj}',
+                *[x for k, v in truth.items() for x in ('-p', f'plant_params.{k}:={v}')]]
+    ctl_args = ['dsmfnnc_ros.controller_node', '--ros-args', '--params-file', str(cfg / 'controller.yaml'),
+                *ctl_files, '-p', 'use_sim_time:=true', '-p', 'lockstep_state_wait_s:=0.5']
+    with open(work / f'{tag}_sim.log', 'w') as s_log, open(work / f'{tag}_ctl.log', 'w') as c_log:
+        sim, ctl = start(sim_args, s_log), start(ctl_args, c_log)
+        try:
+            sim.wait(120)
+        finally:
+            stop(ctl)
+            stop(sim)
+    d = np.loadtxt(traj, delimiter=',', skiprows=1)
+    t, x, th, u = d[:, 0], d[:, 1], d[:, 3], d[:, 5]
+    ts = joint_settling_time(t, [(x, 0.01), (th, np.radians(0.5))])
+    rest = at_rest_chatter(t, u, ts)
+    return {'settling_time_s': ts, **rest}
 
 
 def main() -> None:
@@ -105,6 +134,16 @@ def main() -> None:
                      f'{ap_["without_law_s"] * 1e3:.0f} ms: at rest {b["force_std_at_rest_n"]:.3f} -> '
                      f'{f["force_std_at_rest_n"]:.3f} N, kick {b.get("kick_settling_s")} -> '
                      f'{f.get("kick_settling_s")} s')
+        if 'ros' in r:
+            from dsmfnnc_ros.commission.predict import predict
+            lqr = predict([], {'model_plant': 'seesaw_lagrange', **{f'model_params.{k}': v for k, v in truth.items()}},
+                          'exact')[-1].settling_time_s
+            for tag in ('ros', 'ros_shipped'):
+                m = r[tag]
+                ts = m['settling_time_s']
+                line += (f'; through ROS ({"commissioned" if tag == "ros" else "shipped"}): {ts} s = '
+                         f'{(ts or float("nan")) / lqr:.2f} x the LQR on the truth ({lqr:.2f} s), at rest '
+                         f'{m["force_std_at_rest_n"]} N std, max {m["max_abs_force_at_rest_n"]} N')
         stages = ', '.join(f'{s} {v["seconds"]:.0f}' for s, v in done.items() if 'seconds' in v)
         print(line + f'; stages (s) {stages}', flush=True)
 

@@ -57,10 +57,11 @@ def _wait_ros(rig, seconds: float, every: Callable[[], None], lost: Callable[[],
 def measure(rig, command_topic: str, rest_s: float, tilt_limit_rad: float, say: Callable[[str], None]) -> dict:
     """Return the at-rest force (std, peak) over ``rest_s`` and the settling after one kick, or the loss."""
     rig.start_capture(command_topic)
+    t_mono0 = time.monotonic()
 
     def lost() -> str:
         st = rig.controller_status() or {}
-        if st.get('level') == 2:
+        if st.get('level') == 2 and st.get('received_monotonic', 0.0) > t_mono0:     # (an ERROR from before: no)
             return f'the controller reports ERROR: {st.get("message")}'
         js = rig.captured['js']
         if js and abs(js[-1][2]) >= LOST_TILT_FRACTION * tilt_limit_rad:

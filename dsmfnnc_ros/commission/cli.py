@@ -395,8 +395,16 @@ def apply_stage(rig, study: Study, a) -> dict:
         without_s = switch(rig, diff)
         applied = True
         say(f'apply: {len(diff)} parameters set; the law was off {without_s * 1e3:.0f} ms (deactivate to active)')
-        rig.wait_for('the new configuration controlling', lambda: (rig.controller_status() or {}).get(
-            'message') == 'controlling', 10.0)
+        # a report of a diagnostics window wholly after the switch (the switch's own stale state is not the new
+        # configuration's), controlling, the drive on again
+        t_switched = time.monotonic() + float(current.get('diagnostics_period_s', 1.0)) + 0.1
+
+        def controlling_after_the_switch() -> bool:
+            st = rig.controller_status() or {}
+            return (st.get('received_monotonic', 0.0) > t_switched and st.get('level') == 0
+                    and st.get('actuator_enabled') != 'false')
+        rig.wait_for('a report of the new configuration: controlling, no ERROR, the drive on',
+                     controlling_after_the_switch, 15.0)
         say(f'apply: the new configuration, {a.verify_s:g} s at rest and one kick ...')
         after = measure(rig, topic, a.verify_s, tilt, say)
         why = worse(after, before)
