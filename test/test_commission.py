@@ -192,3 +192,34 @@ def test_commission_over_the_can_hil_identifies_the_emulator_and_switches_within
         if cmd is not None and cmd.proc.poll() is None:
             cmd.proc.kill()
         rig.close()
+
+
+@pytest.mark.timeout(240)
+def test_commission_on_the_real_time_sim_plant_identifies_it_and_applies(launch, probe, tmp_path):
+    """
+    Real-time sim_plant (rig sensing, a hidden plant: I 0.18, B 4.0) and the controller on the wall clock.
+
+    The command runs as on a rig: wall-clock excitation, identification, the designed configuration (no tuning
+    here: the lockstep test tunes), ``--apply``: the running controller ends on the model filter, quieter at rest.
+    """
+    from diagnostic_msgs.msg import DiagnosticArray
+    diags = probe.record('/diagnostics', DiagnosticArray)
+    launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml',
+           params={'sensor_model': 'rig', 'plant_params.I': 0.18, 'plant_params.B': 4.0})
+    ctl = launch('controller', params_file=CONFIG / 'controller.yaml')
+    wait_until(lambda: latest_diag(diags, 'dsmfnnc_controller') is not None, 30, what='the controller running')
+    time.sleep(4.0)
+    out = tmp_path / 'study'
+    cmd = launch('dsmfnnc-commission', cli_args=['--out', str(out), '--excitation-s', '15', '--no-tune', '--apply',
+                                                 '--verify-s', '3'])
+    assert cmd.wait(200) == 0, cmd.output()
+    state = json.loads((out / 'commission.json').read_text())
+    ident = state['done']['identify']['identified']
+    applied = state['done']['apply']
+    print(f"identified {ident}; before {applied['before']}; after {applied['after']}; law off "
+          f"{applied['without_law_s'] * 1e3:.0f} ms")
+    assert ident['I'] == pytest.approx(0.18, rel=0.05) and ident['B'] == pytest.approx(4.0, rel=0.05), ident
+    assert state['done']['preflight']['sensor'] == 'rig' and applied['kept']
+    assert applied['after']['force_std_at_rest_n'] < applied['before']['force_std_at_rest_n']
+    st = latest_diag(diags, 'dsmfnnc_controller')
+    assert diag_values(st).get('state_estimator') == 'model' and ctl.proc.poll() is None
