@@ -237,7 +237,7 @@ class RigClient:
 
     @property
     def captured(self) -> dict[str, list]:
-        """What ``capture`` has taken so far (without taking more)."""
+        """Return what ``capture`` has taken so far (without taking more)."""
         return self._cap
 
     def stop_capture(self) -> dict[str, list]:
