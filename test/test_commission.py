@@ -86,6 +86,8 @@ def test_commission_identifies_a_hidden_lockstep_rig_resumes_after_ctrl_c_and_wr
         {k: v for k, v in chosen_values.items() if k in CONTROLLER_SPECS}
     assert values['lockstep_state_wait_s'] == 0.5                # the node's own as it ran
     report = (out / 'report.md').read_text()
+    png = (out / 'report.png').read_bytes()
+    assert png[:8] == b'\x89PNG\r\n\x1a\n' and len(png) > 20000 and '](report.png)' in report
     for row in ('running (rig)', 'designed (rig)', 'tuned (rig)', 'LQR on the identified model'):
         assert row in report, report
     predicted = state['done']['write']['predicted']

@@ -357,6 +357,9 @@ def write_stage(study: Study, sensor: str) -> dict:
               '(else the quietest).', '',
               'Stage times (s): ' + ', '.join(f'{s} {v["seconds"]:.1f}' for s, v in study.state['done'].items()
                                               if 'seconds' in v), '']
+    from dsmfnnc_ros.commission.predict import plot_predictions
+    plot_predictions(str(study.dir / 'report.png'), rows, model_values)
+    lines.insert(len(lines) - 2, '![the predicted runs](report.png)\n')       # before the stage times
     (study.dir / 'report.md').write_text('\n'.join(lines))
     for r in rows:
         say(f'  {r.label}: settling {_fmt(r.settling_time_s, "s")}, at rest std {_fmt(r.force_std_at_rest_n, "N")}, '

@@ -8,7 +8,7 @@ on the identified model and runs on exact states: the reference issue 19's figur
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
 from dsmfnnc_ros.control import build_controller
@@ -32,6 +32,7 @@ class Prediction:
     force_std_at_rest_n: float | None
     max_abs_force_at_rest_n: float | None
     fallbacks: int = 0
+    trace: Any = field(default=None, repr=False)      # (t, x, u) of the run, for the report's plot
 
     def row(self) -> str:
         def f(v, fmt):
@@ -53,7 +54,7 @@ def _run(plant, values: Mapping[str, Any], sensor: str, label: str) -> Predictio
     health = getattr(r.estimator, 'health', None)
     return Prediction(label, m['settling_time_s'] if ok else None, m['force_std_at_rest_n'] if ok else None,
                       m['max_abs_force_at_rest_n'] if ok else None,
-                      int(health.fallbacks) if health is not None else 0)
+                      int(health.fallbacks) if health is not None else 0, (r.t, r.x, r.u))
 
 
 def predict(configs: Sequence[tuple[str, Mapping[str, Any]]], model_values: Mapping[str, Any],
@@ -85,3 +86,34 @@ def choose(rows: Sequence[Prediction], quiet_std_n: float = QUIET_STD_N) -> Pred
     if quiet:
         return min(quiet, key=lambda r: r.settling_time_s)
     return min(settled, key=lambda r: r.force_std_at_rest_n, default=None)
+
+
+def plot_predictions(path: str, rows: Sequence[Prediction], model_values: Mapping[str, Any]) -> None:
+    """Write a PNG of the predicted runs: cart position, wedge angle and force against time, one line each."""
+    import math
+
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    plant = make_plant(str(model_values.get('model_plant', 'seesaw_lagrange')), **model_overrides(model_values))
+    bands = plant.settle_bands()
+    fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    for r in rows:
+        if r.trace is None:
+            continue
+        t, x, u = r.trace
+        axes[0].plot(t, x[:, 0], lw=1.0, label=r.label)
+        axes[1].plot(t, [math.degrees(v) for v in x[:, 2]], lw=1.0)
+        axes[2].plot(t, u, lw=0.6)
+    for ax, i, k in ((axes[0], 0, 1.0), (axes[1], 2, 180.0 / math.pi)):
+        for sgn in (-1, 1):
+            ax.axhline(sgn * bands[i] * k, color='grey', lw=0.6, ls='--')
+    axes[0].set_ylabel('cart x [m]')
+    axes[1].set_ylabel('wedge theta [deg]')
+    axes[2].set_ylabel('force [N]')
+    axes[2].set_xlabel('t [s]')
+    axes[0].legend(fontsize=8)
+    axes[0].set_title("predicted on the identified model, from the paper's initial state (dashed: settling bands)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
