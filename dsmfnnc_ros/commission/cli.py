@@ -22,7 +22,7 @@ Stages (each says what it waits for and gives up with the reason after a bound):
 6. **write**: each configuration predicted offline on the identified model and the sensing path (settling, force at
    rest), beside the LQR designed on the identified model (exact states); ``DIR/controller.yaml`` = the fastest of
    the designed and tuned ones that is quiet at rest (force std <= 0.05 N; else the quietest), complete (it loads as
-   it is); ``DIR/report.md`` says which and why, with the stages' times.
+   it is); ``DIR/report.md`` says which and why, with the stages' times, and ``DIR/report.png`` plots the runs.
 
 7. **apply** (``--apply`` only): ``DIR/previous.yaml`` (the controller's parameters right before), ``--verify-s`` at
    rest and one kick with them, the switch (deactivate, every changed parameter at once, cleanup, configure,
