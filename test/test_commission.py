@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import shutil
 import signal
 import time
 
@@ -125,6 +126,24 @@ def test_commission_identifies_a_hidden_lockstep_rig_resumes_after_ctrl_c_and_wr
     print(f"commissioned controller: surface {v.get('surface_designed', 'manual')}; model fallback "
           f"{v.get('estimator_model_fallback')}")
     assert v.get('estimator_model_fallback') in ('0', '0.0', None), v
+
+    # the finished study taken up again on the same rig: every stage kept.  The same study with another rig's
+    # wiring recorded (its simulator at 500 Hz): refused in one line before any stage
+    again = launch('dsmfnnc-commission', cli_args=[*args, '--apply'])
+    assert again.wait(60) == 0, again.output()
+    assert again.output().count('done before, kept') == 7, again.output()
+    other = tmp_path / 'other_rig'
+    shutil.copytree(out, other)
+    state = json.loads((other / 'commission.json').read_text())
+    wiring = state['done']['preflight']['rig']['nodes']
+    assert list(wiring) == ['/seesaw_sim'] and wiring['/seesaw_sim']['sensor_model'] == 'rig', wiring
+    wiring['/seesaw_sim']['publish_rate_hz'] = 500.0
+    (other / 'commission.json').write_text(json.dumps(state))
+    refused = launch('dsmfnnc-commission', cli_args=['--out', str(other), '--apply'])
+    assert refused.wait(60) == 1, refused.output()
+    line = [ln for ln in refused.output().splitlines() if ln.startswith('dsmfnnc-commission:')][-1]
+    assert 'holds the study of another rig (/seesaw_sim publish_rate_hz was 500.0, is 1000.0 now)' in line, line
+    assert 'done before, kept' not in refused.output(), refused.output()
 
 
 def test_commission_refuses_bad_input_in_one_line_without_touching_anything(launch, tmp_path):

@@ -54,14 +54,20 @@ def _wait_ros(rig, seconds: float, every: Callable[[], None], lost: Callable[[],
     return ''
 
 
-def measure(rig, command_topic: str, rest_s: float, tilt_limit_rad: float, say: Callable[[str], None]) -> dict:
-    """Return the at-rest force (std, peak) over ``rest_s`` and the settling after one kick, or the loss."""
+def measure(rig, command_topic: str, rest_s: float, tilt_limit_rad: float, say: Callable[[str], None],
+            diagnostics_period_s: float = 1.0) -> dict:
+    """
+    Return the at-rest force (std, peak) over ``rest_s`` and the settling after one kick, or the loss.
+
+    An ERROR counts only from a diagnostics report whose window (``diagnostics_period_s``) began after the check
+    did: a stale state while the command itself computed its predictions (both cores busy) is not this check's.
+    """
     rig.start_capture(command_topic)
-    t_mono0 = time.monotonic()
+    t_counts = time.monotonic() + diagnostics_period_s + 0.1
 
     def lost() -> str:
         st = rig.controller_status() or {}
-        if st.get('level') == 2 and st.get('received_monotonic', 0.0) > t_mono0:     # (an ERROR from before: no)
+        if st.get('level') == 2 and st.get('received_monotonic', 0.0) > t_counts:     # (an ERROR from before: no)
             return f'the controller reports ERROR: {st.get("message")}'
         js = rig.captured['js']
         if js and abs(js[-1][2]) >= LOST_TILT_FRACTION * tilt_limit_rad:

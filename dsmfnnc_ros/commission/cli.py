@@ -34,10 +34,11 @@ Stages (each says what it waits for and gives up with the reason after a bound):
 
 The stages done are kept in ``DIR/commission.json`` (with the running controller's parameters as the preflight
 read them): after Ctrl-C (exit 130) or a failure the same command resumes at the first stage not done (the preflight
-runs again before an excitation not yet recorded).  Without ``--apply`` the command never changes the running
-controller's parameters.  Exit codes: 0 done, 1 bad arguments or ``--out``, 2 the rig is not ready (preflight) or a
-ROS error, 3 not identified, 4 the excitation was refused or stopped by a fault, 5 applied and restored (it did
-worse), 130 interrupted.
+runs again before an excitation not yet recorded); a study recorded on another rig (its sensing path, the names of
+its bridge or simulator nodes, their joint names, encoder or drive scales, sensor model or rates differ) is refused
+(exit 1).  Without ``--apply`` the command never changes the running controller's parameters.  Exit codes: 0 done,
+1 bad arguments or ``--out``, 2 the rig is not ready (preflight) or a ROS error, 3 not identified, 4 the excitation
+was refused or stopped by a fault, 5 applied and restored (it did worse), 130 interrupted.
 """
 from __future__ import annotations
 
@@ -52,7 +53,12 @@ import sys
 import time
 from typing import Any
 
+from dsmfnnc_ros.commission.apply import ApplyError, changed, measure, switch, worse
+from dsmfnnc_ros.commission.predict import choose, plot_predictions, predict
+from dsmfnnc_ros.commission.rig_client import at_rest, RigClient, RigError
 from dsmfnnc_ros.experiments.args import OneLineParser
+from dsmfnnc_ros.experiments.identify import main as identify_main, read_identified
+from dsmfnnc_ros.experiments.tune import main as tune_main
 from dsmfnnc_ros.params import ALL_SPECS, CONTROLLER_SPECS, controller_yaml, validate
 from dsmfnnc_ros.params.files import CI95_PREFIX, ParamsFileError, read_params_file
 
@@ -65,7 +71,32 @@ REST_X_M = 0.02
 REST_THETA_RAD = math.radians(1.0)
 RECORDER_READY_S = 30.0          # bound on the recorder's start (its subscriptions matched)
 SERVICE_TIMEOUT_S = 5.0
+RIG_DISCOVERY_S = 5.0            # a resumed study's rig must match its record within this (the graph's discovery)
 EXIT_NOT_READY, EXIT_NOT_IDENTIFIED, EXIT_EXCITATION_FAULT, EXIT_RESTORED, EXIT_INTERRUPTED = 2, 3, 4, 5, 130
+
+
+#: the stages that compute (identification, predictions, the gain search and its workers) run at this niceness beside
+#: a real-time rig, so that the rig's own nodes on the same machine keep the cores (a 2-core machine: the rig emulator
+#: ran 50-90 ms late while the predictions ran beside it at the same priority); not beside a lockstep simulator
+COMPUTE_NICE = 10
+COMPUTE_STAGES = ('identify', 'design', 'tune', 'write')
+_BASE_NICE = os.getpriority(os.PRIO_PROCESS, 0)
+
+
+def compute_priority(on: bool) -> None:
+    """
+    Lower the main thread's CPU priority for a computing stage (``COMPUTE_NICE``), back for the others.
+
+    Linux: the nice value of the calling thread; processes it starts (the tuner's workers) inherit it, the ROS thread
+    of the command keeps its own.  Raising it back needs CAP_SYS_NICE or RLIMIT_NICE: without, the later stages stay
+    niced (they only watch the rig and call its services).
+    """
+    target = max(_BASE_NICE, COMPUTE_NICE) if on else _BASE_NICE
+    try:
+        if os.getpriority(os.PRIO_PROCESS, 0) != target:
+            os.setpriority(os.PRIO_PROCESS, 0, target)
+    except OSError:
+        pass
 
 
 class Stop(Exception):
@@ -131,7 +162,6 @@ class Study:
 # -- stages ----------------------------------------------------------------------------------------------
 def preflight(rig, a) -> dict:
     """Wait until the controller is active and controlling, the drive on (or none), the loop at rest."""
-    from dsmfnnc_ros.commission.rig_client import at_rest
     say(f"preflight: waiting for {rig.controller}'s diagnostics (up to {a.preflight_timeout_s:g} s)")
     try:
         status = rig.wait_for(f'diagnostics of {rig.controller} (is it running, in this ROS_DOMAIN_ID?)',
@@ -161,7 +191,8 @@ def preflight(rig, a) -> dict:
                 sensor = a.sensor or sensing_path(rig)
                 say(f'preflight: {rig.controller} active and controlling, drive {drive}, at rest for '
                     f'{a.rest_s:g} s; sensing path {sensor}')
-                return {'drive': drive, 'sensor': sensor, 'lockstep': rig.sim_time_s() is not None}
+                return {'drive': drive, 'sensor': sensor, 'lockstep': rig.sim_time_s() is not None,
+                        'rig': rig_signature(rig, sensor)}
             why = 'the loop at rest for long enough'
         time.sleep(0.05)
     raise Stop(EXIT_NOT_READY, f'preflight: gave up after {a.preflight_timeout_s:g} s: {why}')
@@ -180,6 +211,67 @@ def sensing_path(rig) -> str:
             model = 'exact'
         return 'rig' if model == 'rig' else 'exact'
     return 'can'
+
+
+#: parameters of the sensing-path nodes that tell one rig's wiring from another's (never the plant: that is hidden)
+RIG_WIRING_PARAMS = ('cart_joint', 'wedge_joint', 'cart_counts_per_m', 'wedge_counts_per_rad', 'force_n_per_unit',
+                     'publish_divider', 'sensor_model', 'sensor_position_quantum', 'publish_rate_hz')
+
+
+def rig_signature(rig, sensor: str) -> dict[str, Any]:
+    """
+    Return what tells this rig from another one without exciting it: the sensing path and its nodes' wiring.
+
+    The sensing path (``sensing_path`` or ``--sensor``), the names of the bridge / simulator nodes and their
+    ``RIG_WIRING_PARAMS`` (joint names, encoder and drive scales, sensor model and rates).  A study is taken up only
+    on a rig with the same signature; what it cannot see is another plant behind the same wiring (only an excitation
+    can).
+    """
+    nodes = sorted(n for n in rig.node_names() if n.endswith(('can_bridge', 'seesaw_sim')))
+    wiring: dict[str, Any] = {}
+    for n in nodes:
+        try:
+            values = rig.parameters(n)
+        except Exception:                   # gone between the listing and the call: compared by name only
+            values = {}
+        wiring[n] = {k: values[k] for k in RIG_WIRING_PARAMS if k in values}
+    return {'sensor': sensor, 'nodes': wiring}
+
+
+def signature_difference(recorded: dict[str, Any], now: dict[str, Any]) -> str:
+    """Return '' when two rig signatures match, else the first difference in words."""
+    if recorded.get('sensor') != now.get('sensor'):
+        return f"the sensing path was {recorded.get('sensor')}, is {now.get('sensor')} now"
+    was, is_ = recorded.get('nodes', {}), now.get('nodes', {})
+    if sorted(was) != sorted(is_):
+        return f"the rig's nodes were {', '.join(was) or 'none'}, are {', '.join(is_) or 'none'} now"
+    for n in was:
+        for k in sorted(set(was[n]) | set(is_[n])):
+            if was[n].get(k) != is_[n].get(k):
+                return f'{n} {k} was {was[n].get(k)!r}, is {is_[n].get(k)!r} now'
+    return ''
+
+
+def check_same_rig(rig, study: Study, a) -> None:
+    """Refuse (exit 1) to take up a study recorded on another rig: the signature of its preflight differs."""
+    recorded = (study.done('preflight') or {}).get('rig')
+    if recorded is None:
+        return
+    try:
+        rig.wait_for(f'diagnostics of {rig.controller} (is it running, in this ROS_DOMAIN_ID?)',
+                     rig.controller_status, a.preflight_timeout_s)
+    except Exception as exc:
+        raise Stop(EXIT_NOT_READY, f'preflight: {exc}') from None
+    # the graph fills in over discovery (the controller's diagnostics may come before the simulator's node shows):
+    # the same rig matches within RIG_DISCOVERY_S
+    end = time.monotonic() + RIG_DISCOVERY_S
+    while True:
+        why = signature_difference(recorded, rig_signature(rig, a.sensor or sensing_path(rig)))
+        if not why:
+            return
+        if time.monotonic() > end:
+            raise Stop(1, f'--out {study.dir} holds the study of another rig ({why}): use a new directory')
+        time.sleep(0.25)
 
 
 def excite_and_record(rig, study: Study, a) -> dict:
@@ -265,7 +357,6 @@ def excite_and_record(rig, study: Study, a) -> dict:
 
 def identify_stage(study: Study) -> dict:
     """Run dsmfnnc-identify on the bag; DIR/identified.yaml or Stop(3)."""
-    from dsmfnnc_ros.experiments.identify import main as identify_main, read_identified
     out = study.dir / 'identified.yaml'
     code = identify_main([str(study.dir / 'excitation'), '--out', str(out)])
     if code != 0 or not out.exists():
@@ -302,7 +393,6 @@ def design_stage(study: Study, running: dict[str, Any]) -> dict:
 
 def tune_stage(study: Study, a, sensor: str) -> dict:
     """Run dsmfnnc-tune on the identified box within --tune-budget-s: DIR/tuned.yaml (its study DIR/tune.db)."""
-    from dsmfnnc_ros.experiments.tune import main as tune_main
     argv = ['--params-file', str(study.dir / 'running.yaml'), '--params-file', str(study.dir / 'identified.yaml'),
             '--sensor', sensor, '--timeout-s', f'{a.tune_budget_s:g}', '--workers', str(a.workers),
             '--draws', str(a.tune_verify_draws), '--storage', str(study.dir / 'tune.db'),
@@ -320,7 +410,6 @@ def tune_stage(study: Study, a, sensor: str) -> dict:
 
 def write_stage(study: Study, sensor: str) -> dict:
     """Predict each configuration on the identified model; DIR/controller.yaml = the one chosen; DIR/report.md."""
-    from dsmfnnc_ros.commission.predict import choose, predict
     files = {'running': 'running.yaml', 'designed': 'designed.yaml', 'tuned': 'tuned.yaml'}
     configs = []
     for label, name in files.items():
@@ -357,7 +446,6 @@ def write_stage(study: Study, sensor: str) -> dict:
               '(else the quietest).', '',
               'Stage times (s): ' + ', '.join(f'{s} {v["seconds"]:.1f}' for s, v in study.state['done'].items()
                                               if 'seconds' in v), '']
-    from dsmfnnc_ros.commission.predict import plot_predictions
     plot_predictions(str(study.dir / 'report.png'), rows, model_values)
     lines.insert(len(lines) - 2, '![the predicted runs](report.png)\n')       # before the stage times
     (study.dir / 'report.md').write_text('\n'.join(lines))
@@ -377,7 +465,6 @@ def _fmt(v, unit: str) -> str:
 
 def apply_stage(rig, study: Study, a) -> dict:
     """Load DIR/controller.yaml into the running controller, verify before and after, restore if it does worse."""
-    from dsmfnnc_ros.commission.apply import ApplyError, changed, measure, switch, worse
     current = {k: v for k, v in rig.parameters().items() if k in ALL_SPECS}
     (study.dir / 'previous.yaml').write_text(controller_yaml(current, header=_header(
         study, "the controller's parameters right before --apply (what a restore sets back)")))
@@ -389,7 +476,8 @@ def apply_stage(rig, study: Study, a) -> dict:
     tilt = float(new.get('model_params.tilt_limit', math.radians(12.0)))
     topic = str(current.get('command_topic', '/effort_controller/commands'))
     say(f'apply: the running configuration, {a.verify_s:g} s at rest and one kick ...')
-    before = measure(rig, topic, a.verify_s, tilt, say)
+    period_s = float(current.get('diagnostics_period_s', 1.0))
+    before = measure(rig, topic, a.verify_s, tilt, say, period_s)
     if before['lost']:
         raise Stop(EXIT_NOT_READY, f'apply: nothing applied: with the running configuration {before["lost"]}')
     back = {k: current[k] for k in diff if k in current}
@@ -409,7 +497,7 @@ def apply_stage(rig, study: Study, a) -> dict:
         rig.wait_for('a report of the new configuration: controlling, no ERROR, the drive on',
                      controlling_after_the_switch, 15.0)
         say(f'apply: the new configuration, {a.verify_s:g} s at rest and one kick ...')
-        after = measure(rig, topic, a.verify_s, tilt, say)
+        after = measure(rig, topic, a.verify_s, tilt, say, period_s)
         why = worse(after, before)
         back_s = None
         if why:
@@ -496,8 +584,8 @@ def main(argv=None) -> int:
     rig = None
     try:
         study.take_up()
-        from dsmfnnc_ros.commission.rig_client import RigClient
         rig = RigClient(node)
+        check_same_rig(rig, study, a)
         for stage in STAGES:
             if signals:
                 raise Interrupted()
@@ -506,6 +594,8 @@ def main(argv=None) -> int:
                 say(f'{stage}: done before, kept')
                 continue
             t0 = time.monotonic()
+            # niced beside a real-time rig; a lockstep simulator only slows down when it shares the cores
+            compute_priority(stage in COMPUTE_STAGES and not (study.done('preflight') or {}).get('lockstep', False))
             if stage == 'preflight':
                 facts = preflight(rig, a)
                 facts['running'] = rig.parameters()
@@ -544,7 +634,6 @@ def main(argv=None) -> int:
               file=sys.stderr, flush=True)
         return EXIT_INTERRUPTED
     except Exception as exc:                 # a ROS error (a service gone), reported in one line
-        from dsmfnnc_ros.commission.rig_client import RigError
         if not isinstance(exc, RigError):
             raise
         print(f'{PROG}: {exc}', file=sys.stderr, flush=True)

@@ -14,6 +14,7 @@ from typing import Any, Callable
 
 from dsmfnnc_ros.dds import apply_transport_defaults
 from dsmfnnc_ros.node_common import drained_group, take_waiting
+from dsmfnnc_ros.params import ALL_SPECS
 
 CONTROLLER_STATUS_SUFFIX = ': control loop'      # the controller's DiagnosticStatus is '<node name>: control loop'
 
@@ -187,7 +188,6 @@ class RigClient:
 
         Each value is sent as its schema type (``ALL_SPECS``): a double stays a double when the YAML said 4.
         """
-        from dsmfnnc_ros.params import ALL_SPECS
         from rcl_interfaces.msg import Parameter
         from rcl_interfaces.srv import SetParametersAtomically
         params = [Parameter(name=k, value=to_parameter_value(ALL_SPECS[k].type, v)) for k, v in values.items()]
