@@ -221,6 +221,27 @@ def test_drive_disabled_holds_the_adaptation_and_keeps_commanding():
     assert ctrl.k_hat != k_hat
 
 
+def test_an_excitation_holds_the_adaptation_while_it_runs_and_only_then():
+    loop = make_loop(state_timeout_s=0.0, excitation_amplitude_n=2.0, excitation_duration_s=0.2)
+    ctrl = loop.controller
+    loop.measure_state((0.2, 0.0, -0.1, 0.0), 0, 0)
+    assert loop.start_excitation(0) == '' and ctrl.adaptation_hold
+    k_hat, theta = ctrl.k_hat, ctrl.fnn.theta.copy()
+    for k in range(150):                        # 0.3 s: the excitation's 0.2 s, then 0.1 s without
+        loop.tick(k * 2 * MS)
+        if k == 99:
+            assert ctrl.k_hat == k_hat and (ctrl.fnn.theta == theta).all()
+    assert loop.excitation is None and not ctrl.adaptation_hold and ctrl.k_hat != k_hat
+    loop.set_actuator_enabled(False)            # the drive's hold outlasts an excitation stopped meanwhile
+    loop.set_actuator_enabled(True)
+    assert loop.start_excitation(0.4e9) == '' and ctrl.adaptation_hold
+    loop.set_actuator_enabled(False)
+    loop.tick(0.4e9 + 2 * MS)
+    assert loop.excitation is None and ctrl.adaptation_hold
+    loop.set_actuator_enabled(True)
+    assert not ctrl.adaptation_hold
+
+
 def test_forget_state_after_a_clock_change():
     loop = make_loop()
     loop.measure_state(NEAR, 0, 0)

@@ -300,13 +300,24 @@ class ControlLoop:
         else:
             change = 'on'
         self.actuator_enabled = enabled
-        self.controller.adaptation_hold = not enabled
+        self._hold_adaptation()
         return change
+
+    def _hold_adaptation(self) -> None:
+        """
+        Hold the law's adaptation while the drive does not apply the force, or while an excitation runs.
+
+        An excitation is a disturbance the law is meant to let through: adapting to it, K-hat (which only grows,
+        eq. 30) ended a 25 s excitation 5-20x louder at rest than it began (0.78-2.03 N std on five rigs).
+        """
+        self.controller.adaptation_hold = self.actuator_enabled is False or self.excitation is not None
 
     # -- identification excitation ------------------------------------------------------------------
     def start_excitation(self, now_ns: float) -> str:
         """
         Start adding the configured excitation to the force (``excitation_*``); '' or why it was refused.
+
+        The law's adaptation is held while it runs (``_hold_adaptation``): it balances on what it had learnt.
 
         Refused while the state is stale or missing, while the drive reports it does not apply the force, or for a
         zero amplitude.  It stops by itself after ``excitation_duration_s`` and at any fault (stale state, a failed
@@ -324,6 +335,7 @@ class ControlLoop:
         except ValueError as exc:
             return str(exc)
         self._excitation_t0_ns = now_ns
+        self._hold_adaptation()
         self.excitation_last = (f'running: {cfg.excitation_signal} {cfg.excitation_amplitude_n:g} N, '
                                 f'{cfg.excitation_band_hz[0]:g}-{cfg.excitation_band_hz[1]:g} Hz, '
                                 f'{cfg.excitation_duration_s:g} s')
@@ -334,6 +346,7 @@ class ControlLoop:
         if self.excitation is None:
             return False
         self.excitation = None
+        self._hold_adaptation()
         self.excitation_last = f'stopped: {why}'
         self.out.excitation_stopped = why
         return True
