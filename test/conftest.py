@@ -57,7 +57,8 @@ def node_env(**extra: str) -> dict[str, str]:
 #: executable name -> module, as in setup.py's console_scripts (``python -m`` works in any venv)
 MODULES = {'controller': 'dsmfnnc_ros.controller_node', 'sim_plant': 'sim_plant_node.node',
            'dsmfnnc-record': 'dsmfnnc_ros.record.recorder_node', 'can_bridge': 'dsmfnnc_ros.can.bridge_node',
-           'rig_emulator': 'dsmfnnc_ros.can.rig_emulator', 'dsmfnnc-commission': 'dsmfnnc_ros.commission.cli'}
+           'rig_emulator': 'dsmfnnc_ros.can.rig_emulator', 'dsmfnnc-commission': 'dsmfnnc_ros.commission.cli',
+           'dsmfnnc-live': 'dsmfnnc_ros.live.node'}
 
 
 class NodeProcess:

@@ -62,6 +62,7 @@ def test_colcon_build_installs_ros_layout(tmp_path):
     assert (pkg / 'share' / 'dsmfnnc_ros' / 'package.xml').is_file()
     for c in CONFIGS:
         assert (pkg / 'share' / 'dsmfnnc_ros' / 'config' / c).is_file(), c
+    assert (pkg / 'share' / 'dsmfnnc_ros' / 'config' / 'foxglove' / 'dsmfnnc.json').is_file()  # the live layout
     for f in ('sim.launch.py', 'hil.launch.py'):     # setup.py data_files -> share/<pkg>/launch (ros2 launch)
         assert (pkg / 'share' / 'dsmfnnc_ros' / 'launch' / f).is_file(), f
     assert (tmp_path / 'install' / 'setup.bash').is_file()
