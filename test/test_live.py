@@ -105,6 +105,14 @@ def test_live_serves_the_loop_to_a_foxglove_client_as_the_controller_published_i
         p50, p99 = statistics.median(lat_ms), sorted(lat_ms)[int(0.99 * len(lat_ms))]
         print(f'live: {rate:.1f} Hz commands; latency p50 {p50:.1f} ms, p99 {p99:.1f} ms over {len(lat_ms)}')
         assert 0.0 <= p50 <= 20.0, p50
+        # the decimation is a parameter, live; out of its range it is refused
+        assert not probe.set_params('dsmfnnc_live', {'rate_hz': 0.1})[0].successful
+        assert probe.set_params('dsmfnnc_live', {'rate_hz': 20.0})[0].successful
+        time.sleep(1.0)
+        t_from = time.time_ns()
+        time.sleep(3.0)
+        slow = [t for t, _l, _p in client.frames_of(ids['/effort_controller/commands']) if t > t_from]
+        assert 16.0 <= len(slow) / 3.0 <= 21.0, len(slow) / 3.0
     finally:
         client.close()
     assert live.stop() == 0, live.output()
@@ -145,6 +153,13 @@ def test_live_parameters_go_through_the_controllers_validation_and_changes_are_p
             p['name'] == '/dsmfnnc_controller.c1' and p['value'] == 2.5 for p in r['parameters']),
             what='the change pushed')
         assert pushed
+        # the plant gone: the controller's diagnostics turn ERROR, and the app is told in a status message
+        sim, _ctl = loop
+        assert sim.stop() == 0
+        st = client.reply(lambda r: r['op'] == 'status' and r['message'].startswith('dsmfnnc_controller') and
+                          'ERROR' in r['message'], timeout=15, what="the controller's ERROR as a status message")
+        print(f"diagnostics shown in the app: {st['message']}")
+        assert st['level'] == 2
     finally:
         client.close()
     assert live.stop() == 0, live.output()

@@ -92,6 +92,8 @@ class LiveNode(Node):
         self._params_lock = threading.Lock()
         self._params_asked = False
         self._bridge = ParameterBridge(self._read_params, self._write_params, self._status)
+        from rcl_interfaces.srv import SetParameters
+        self._set_client = self.create_client(SetParameters, f'{self._controller}/set_parameters')
         try:
             self.server = foxglove.start_server(
                 name='dsmfnnc_live', host=host, port=port, capabilities=[Capability.Parameters],
@@ -232,11 +234,17 @@ class LiveNode(Node):
         self._params_asked = True
 
         def got_names(future):
+            if future.result() is None:          # the node went away meanwhile: asked again when it is back
+                self._params_asked = False
+                return
             names = list(future.result().result.names)
             getter.call_async(GetParameters.Request(names=names)).add_done_callback(
                 lambda f: got_values(names, f))
 
         def got_values(names, future):
+            if future.result() is None:
+                self._params_asked = False
+                return
             values = {k: parameter_value(v) for k, v in zip(names, future.result().values)}
             with self._params_lock:
                 self._params[self._controller] = values
@@ -267,19 +275,18 @@ class LiveNode(Node):
         """Set ``values`` on ``node`` through its set_parameters service (from the SDK's thread; bounded)."""
         from rcl_interfaces.msg import Parameter as RosParameter
         from rcl_interfaces.srv import SetParameters
-        client = self.create_client(SetParameters, f'{node}/set_parameters')
-        try:
-            if not client.wait_for_service(timeout_sec=SERVICE_TIMEOUT_S):
-                return {k: f'{node}/set_parameters did not answer' for k in values}
-            done = threading.Event()
-            future = client.call_async(SetParameters.Request(parameters=[
-                RosParameter(name=k, value=ros_value(v)) for k, v in values.items()]))
-            future.add_done_callback(lambda _f: done.set())
-            if not done.wait(SERVICE_TIMEOUT_S):
-                return {k: f'no answer from {node} within {SERVICE_TIMEOUT_S:g} s' for k in values}
-            results = future.result().results
-        finally:
-            self.destroy_client(client)
+        if node != self._controller:             # only the controller's parameters are served
+            return {k: f'{node} is not the node served (--node {self._controller})' for k in values}
+        client = self._set_client                 # made on the executor's thread: none is made or destroyed here
+        if not client.service_is_ready():
+            return {k: f'{node}/set_parameters is not answering' for k in values}
+        done = threading.Event()
+        future = client.call_async(SetParameters.Request(parameters=[
+            RosParameter(name=k, value=ros_value(v)) for k, v in values.items()]))
+        future.add_done_callback(lambda _f: done.set())
+        if not done.wait(SERVICE_TIMEOUT_S) or future.result() is None:
+            return {k: f'no answer from {node} within {SERVICE_TIMEOUT_S:g} s' for k in values}
+        results = future.result().results
         out = {}
         for (name, value), r in zip(values.items(), results):
             out[name] = '' if r.successful else (r.reason or 'refused without a reason')
