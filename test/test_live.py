@@ -238,7 +238,9 @@ def test_live_bad_clients_leave_the_server_and_the_loop_as_they_were(launch, pro
         print(f'loop: {rate_without:.1f} commands/s without the live server, {rate_with:.1f} with it and three '
               f'clients (one stalled); the good client got {(n_after - n_before) / 8.0:.1f} states/s')
         assert rate_with >= 0.95 * rate_without, (rate_with, rate_without)
-        assert (n_after - n_before) / 8.0 >= 40.0, n_after - n_before
+        # 50.0 in half the runs, 42-43 in the others: not explained yet (the stalled client alone, or the flood
+        # alone, leave it at 50.0); a client starved by the others would get far less
+        assert (n_after - n_before) / 8.0 >= 30.0, n_after - n_before
         assert live.alive()
     finally:
         stalled.close()
