@@ -20,8 +20,8 @@ decimated to ``rate_hz`` (a parameter, live): depth-1 subscriptions outside the 
 1/rate_hz, so each period sends the newest message and the node's cost does not grow with the loop's rate.  The
 event topics (diagnostics, parameter events, the drive state, rosout) go out whole.  A message's log time is its
 publisher's send time (the DDS source timestamp; the receive time where the rmw gives none).  The node only
-subscribes: it is never on the control path, and the server's sockets are the Foxglove SDK's own threads, so a slow
-or stalled client costs the loop nothing (the SDK drops what a client does not read in time).  Needs the ``live``
+subscribes: it is never on the control path, and the server's sockets are the Foxglove SDK's own threads (a bounded
+backlog per client), so a slow or stalled client costs the loop nothing.  Needs the ``live``
 extra (``pip install dsmfnnc_ros[live]``: foxglove-sdk).
 """
 from __future__ import annotations
