@@ -307,8 +307,9 @@ class ControlLoop:
         """
         Hold the law's adaptation while the drive does not apply the force, or while an excitation runs.
 
-        An excitation is a disturbance the law is meant to let through: adapting to it, K-hat (which only grows,
-        eq. 30) ended a 25 s excitation 5-20x louder at rest than it began (0.78-2.03 N std on five rigs).
+        An excitation is a disturbance the law is meant to let through, not learn: adapting to it (Theta, eq. 28, and
+        K-hat, eq. 30), the shipped law measured 1.07-1.11 N std at rest after a 20 s excitation in the lockstep
+        commission test, 0.32-0.37 N with the hold.
         """
         self.controller.adaptation_hold = self.actuator_enabled is False or self.excitation is not None
 
