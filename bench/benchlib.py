@@ -30,7 +30,13 @@ def node_env() -> dict[str, str]:
     return env
 
 
-def spawn(args, log) -> subprocess.Popen:
-    """``python ARGS`` with ``node_env()``, output to ``log``, in the temporary directory."""
+def spawn(args, log, new_session: bool = False) -> subprocess.Popen:
+    """
+    ``python ARGS`` with ``node_env()``, output to ``log``, in the temporary directory.
+
+    ``new_session``: in a session of its own (no stdin), so that a Ctrl-C at the bench's terminal reaches the bench
+    only, which then stops its children in order (``dsmfnnc_ros.proc.stop_processes``).
+    """
     return subprocess.Popen([sys.executable, *args], env=node_env(), stdout=log, stderr=subprocess.STDOUT,
-                            cwd=tempfile.gettempdir())
+                            cwd=tempfile.gettempdir(), start_new_session=new_session,
+                            stdin=subprocess.DEVNULL if new_session else None)

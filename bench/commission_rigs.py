@@ -8,39 +8,26 @@ sensors (integer counts) and that plant (``plant_params`` on the sim's command l
 shipped configuration, then the command as a user runs it.  Printed per rig: the identified I and B against the
 truth, the configuration chosen and its predicted settling against the LQR on the identified model, the predicted
 force std at rest, the verification before and after the switch (force std at rest, settling after the kick), the
-time without the law, and the wall time of every stage.  Needs ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` (set here
-when unset) and its own ``ROS_DOMAIN_ID``.
+time without the law, and the wall time of every stage.  The network rule and the DDS defaults come
+from bench/benchlib.py (``DSMFNNC_DOMAIN_ID`` picks the domain id).
 """
 from __future__ import annotations
 
 import argparse
 import json
-import os
 from pathlib import Path
 import random
-import signal
 import subprocess
 import sys
 import tempfile
 import time
 
+import benchlib  # noqa: I100 - the network rule and the DDS defaults, before anything imports rclpy
+
+from dsmfnnc_ros.proc import stop_processes
+
 BOX = {'I': (0.08, 0.25), 'B': (2.0, 10.0), 'm': (0.40, 0.55)}
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def start(args, log):
-    return subprocess.Popen([sys.executable, '-m', *args], stdout=log, stderr=subprocess.STDOUT,
-                            stdin=subprocess.DEVNULL, start_new_session=True)
-
-
-def stop(p):
-    if p.poll() is None:
-        p.send_signal(signal.SIGINT)
-        try:
-            p.wait(15)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
 
 
 def one_rig(truth: dict, work: Path, a) -> dict:
@@ -52,7 +39,8 @@ def one_rig(truth: dict, work: Path, a) -> dict:
     ctl_args = ['dsmfnnc_ros.controller_node', '--ros-args', '--params-file', str(cfg / 'controller.yaml'),
                 '-p', 'use_sim_time:=true', '-p', 'lockstep_state_wait_s:=0.5']
     with open(work / 'sim.log', 'w') as s_log, open(work / 'ctl.log', 'w') as c_log:
-        sim, ctl = start(sim_args, s_log), start(ctl_args, c_log)
+        sim = benchlib.spawn(['-m', *sim_args], s_log, new_session=True)
+        ctl = benchlib.spawn(['-m', *ctl_args], c_log, new_session=True)
         try:
             time.sleep(4.0)
             t0 = time.monotonic()
@@ -64,8 +52,7 @@ def one_rig(truth: dict, work: Path, a) -> dict:
                                        stderr=subprocess.STDOUT)
             wall = time.monotonic() - t0
         finally:
-            stop(ctl)
-            stop(sim)
+            stop_processes([ctl, sim], timeout_s=15.0)
     state = json.loads((work / 'study' / 'commission.json').read_text())
     out = {'code': code, 'wall_s': wall, 'state': state}
     if (work / 'study' / 'controller.yaml').exists():
@@ -86,12 +73,12 @@ def paper_start_run(truth: dict, work: Path, ctl_files: list[str], tag: str = 'c
     ctl_args = ['dsmfnnc_ros.controller_node', '--ros-args', '--params-file', str(cfg / 'controller.yaml'),
                 *ctl_files, '-p', 'use_sim_time:=true', '-p', 'lockstep_state_wait_s:=0.5']
     with open(work / f'{tag}_sim.log', 'w') as s_log, open(work / f'{tag}_ctl.log', 'w') as c_log:
-        sim, ctl = start(sim_args, s_log), start(ctl_args, c_log)
+        sim = benchlib.spawn(['-m', *sim_args], s_log, new_session=True)
+        ctl = benchlib.spawn(['-m', *ctl_args], c_log, new_session=True)
         try:
             sim.wait(120)
         finally:
-            stop(ctl)
-            stop(sim)
+            stop_processes([ctl, sim], timeout_s=15.0)
     d = np.loadtxt(traj, delimiter=',', skiprows=1)
     t, x, th, u = d[:, 0], d[:, 1], d[:, 3], d[:, 5]
     ts = joint_settling_time(t, [(x, 0.01), (th, np.radians(0.5))])
@@ -108,7 +95,6 @@ def main() -> None:
     ap.add_argument('--excitation-s', type=float, default=25.0)
     ap.add_argument('--verify-s', type=float, default=5.0)
     a = ap.parse_args()
-    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     rng = random.Random(a.seed)
     work = Path(tempfile.mkdtemp(prefix='commission_rigs_'))
     print(f'work in {work}; tune budget {a.tune_budget_s:g} s, {a.workers} workers, excitation {a.excitation_s:g} s')

@@ -7,42 +7,24 @@ sim_plant (real time) and the controller on the shipped files; windows of ``--se
 with ``dsmfnnc-live`` and two clients subscribed to every channel (``dsmfnnc_ros/live/client.py``).  Printed per
 window: the commands per second a probe receives, the controller's achieved rate and p99 period error (its
 diagnostics), and with the server: its CPU (share of one core, psutil), the clients' messages per second and the
-latency from the controller's publish (the log time) to a client's receipt, p50 and p99.  Needs
-``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` (set here when unset) and its own ``ROS_DOMAIN_ID``.
+latency from the controller's publish (the log time) to a client's receipt, p50 and p99.  The network rule and
+the DDS defaults come from bench/benchlib.py (``DSMFNNC_DOMAIN_ID`` picks the domain id).
 """
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
-import random
 import re
-import signal
 import statistics
-import subprocess
-import sys
 import tempfile
 import threading
 import time
 
-os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-os.environ.setdefault('ROS_DOMAIN_ID', str(random.randint(101, 200)))
+import benchlib  # noqa: I100 - the network rule and the DDS defaults, before anything imports rclpy
+
+from dsmfnnc_ros.proc import stop_processes
+
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def start(args, log):
-    return subprocess.Popen([sys.executable, '-m', *args], stdout=log, stderr=subprocess.STDOUT,
-                            stdin=subprocess.DEVNULL, start_new_session=True)
-
-
-def stop(p) -> None:
-    if p.poll() is None:
-        p.send_signal(signal.SIGINT)
-        try:
-            p.wait(15)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
 
 
 class Watch:
@@ -54,8 +36,6 @@ class Watch:
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import qos_profile_sensor_data
         from std_msgs.msg import Float64MultiArray
-        from dsmfnnc_ros.dds import apply_transport_defaults
-        apply_transport_defaults()
         rclpy.init()
         self.node = rclpy.create_node('bench_live_watch')
         self.commands: list[float] = []
@@ -104,9 +84,10 @@ def main() -> int:
     work = Path(tempfile.mkdtemp(prefix='bench_live_'))
     cfg = ROOT / 'config'
     with open(work / 'sim.log', 'w') as s_log, open(work / 'ctl.log', 'w') as c_log:
-        sim = start(['sim_plant_node.node', '--ros-args', '--params-file', str(cfg / 'sim_plant.yaml')], s_log)
-        ctl = start(['dsmfnnc_ros.controller_node', '--ros-args', '--params-file', str(cfg / 'controller.yaml')],
-                    c_log)
+        sim = benchlib.spawn(['-m', 'sim_plant_node.node', '--ros-args', '--params-file', str(cfg / 'sim_plant.yaml')],
+                             s_log, new_session=True)
+        ctl = benchlib.spawn(['-m', 'dsmfnnc_ros.controller_node', '--ros-args', '--params-file',
+                              str(cfg / 'controller.yaml')], c_log, new_session=True)
         watch = Watch()
         rows = []
         try:
@@ -116,7 +97,8 @@ def main() -> int:
                 time.sleep(a.seconds)
                 rows.append(('without', watch.window(t0, time.monotonic()), None))
                 log = open(work / f'live{r}.log', 'w')
-                live = start(['dsmfnnc_ros.live.node', '--port', '0', '--rate-hz', str(a.rate_hz)], log)
+                live = benchlib.spawn(['-m', 'dsmfnnc_ros.live.node', '--port', '0', '--rate-hz', str(a.rate_hz)], log,
+                                      new_session=True)
                 try:
                     port = None
                     for _ in range(200):
@@ -148,12 +130,11 @@ def main() -> int:
                     for c in clients:
                         c.close()
                 finally:
-                    stop(live)
+                    stop_processes([live], timeout_s=15.0)
                     log.close()
         finally:
             watch.close()
-            stop(ctl)
-            stop(sim)
+            stop_processes([ctl, sim], timeout_s=15.0)
     print(f'{a.seconds:g} s windows, rate_hz {a.rate_hz:g}; logs in {work}')
     print('| window | commands/s | achieved rate (Hz) | p99 period error (ms) | server CPU (core) | msgs/s per '
           'client | latency p50 / p99 (ms) |')

@@ -160,14 +160,19 @@ class Study:
 
 
 # -- stages ----------------------------------------------------------------------------------------------
+def wait_for_controller(rig, a) -> None:
+    """Wait up to --preflight-timeout-s for the controller's diagnostics; Stop(2) with the reason."""
+    try:
+        rig.wait_for(f'diagnostics of {rig.controller} (is it running, in this ROS_DOMAIN_ID?)',
+                     rig.controller_status, a.preflight_timeout_s)
+    except Exception as exc:
+        raise Stop(EXIT_NOT_READY, f'preflight: {exc}') from None
+
+
 def preflight(rig, a) -> dict:
     """Wait until the controller is active and controlling, the drive on (or none), the loop at rest."""
     say(f"preflight: waiting for {rig.controller}'s diagnostics (up to {a.preflight_timeout_s:g} s)")
-    try:
-        status = rig.wait_for(f'diagnostics of {rig.controller} (is it running, in this ROS_DOMAIN_ID?)',
-                              rig.controller_status, a.preflight_timeout_s)
-    except Exception as exc:
-        raise Stop(EXIT_NOT_READY, f'preflight: {exc}') from None
+    wait_for_controller(rig, a)
     t_end = time.monotonic() + a.preflight_timeout_s
     why = ''
     rest_since = None
@@ -257,11 +262,7 @@ def check_same_rig(rig, study: Study, a) -> None:
     recorded = (study.done('preflight') or {}).get('rig')
     if recorded is None:
         return
-    try:
-        rig.wait_for(f'diagnostics of {rig.controller} (is it running, in this ROS_DOMAIN_ID?)',
-                     rig.controller_status, a.preflight_timeout_s)
-    except Exception as exc:
-        raise Stop(EXIT_NOT_READY, f'preflight: {exc}') from None
+    wait_for_controller(rig, a)
     # the graph fills in over discovery (the controller's diagnostics may come before the simulator's node shows):
     # the same rig matches within RIG_DISCOVERY_S
     end = time.monotonic() + RIG_DISCOVERY_S
@@ -488,7 +489,7 @@ def apply_stage(rig, study: Study, a) -> dict:
         say(f'apply: {len(diff)} parameters set; the law was off {without_s * 1e3:.0f} ms (deactivate to active)')
         # a report of a diagnostics window wholly after the switch (the switch's own stale state is not the new
         # configuration's), controlling, the drive on again
-        t_switched = time.monotonic() + float(current.get('diagnostics_period_s', 1.0)) + 0.1
+        t_switched = time.monotonic() + period_s + 0.1
 
         def controlling_after_the_switch() -> bool:
             st = rig.controller_status() or {}

@@ -51,6 +51,8 @@ def to_parameter_value(kind: str, value: Any):
         return ParameterValue(type=T.PARAMETER_STRING_ARRAY, string_array_value=[str(v) for v in value])
     if kind == 'int_array':
         return ParameterValue(type=T.PARAMETER_INTEGER_ARRAY, integer_array_value=[int(v) for v in value])
+    if kind == 'bool_array':
+        return ParameterValue(type=T.PARAMETER_BOOL_ARRAY, bool_array_value=[bool(v) for v in value])
     raise ValueError(f'no ROS parameter type for schema type {kind!r}')
 
 

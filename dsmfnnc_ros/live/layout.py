@@ -18,8 +18,9 @@ import sys
 
 from dsmfnnc_ros.control.base import SIGNAL_NAMES
 from dsmfnnc_ros.live import views
+from dsmfnnc_ros.params.controller import ALL_SPECS
 
-COMMANDS = '/effort_controller/commands'
+COMMANDS = ALL_SPECS['command_topic'].default
 SIGNALS = '/dsmfnnc_controller/signals'
 #: relative to the repository's root, where this runs
 DEFAULT_FILE = Path('config') / 'foxglove' / 'dsmfnnc.json'
@@ -48,26 +49,26 @@ def build_layout() -> str:
         label, unit = SIGNAL_LABELS[name]
         return series(signal_path(name), f'{label} ({unit})' if unit else label)
 
-    def column(*panels, proportions=None) -> fl.SplitContainer:
-        return fl.SplitContainer(direction='column', items=[
-            fl.SplitItem(proportion=(proportions or [1] * len(panels))[i], content=p) for i, p in enumerate(panels)])
+    def split(direction: str, *items, proportions=None) -> fl.SplitContainer:
+        return fl.SplitContainer(direction=direction, items=[
+            fl.SplitItem(proportion=p, content=c) for p, c in zip(proportions or [1] * len(items), items)])
 
-    def row(*items, proportions=None) -> fl.SplitContainer:
-        return fl.SplitContainer(direction='row', items=[
-            fl.SplitItem(proportion=(proportions or [1] * len(items))[i], content=p) for i, p in enumerate(items)])
-
-    side = column(fl.DiagnosticsSummaryPanel(title='Diagnostics', config=fl.DiagnosticsSummaryConfig(
-                      topic_to_render='/diagnostics', sort_by_level=True, seconds_until_stale=5.0)),
-                  fl.ParametersPanel(title='Parameters (live: set through the controller)'),
-                  fl.LogPanel(title='Log', config=fl.LogConfig(topic_to_render='/rosout')),
-                  proportions=[1, 2, 1])
-    loop = column(
+    side = split(
+        'column',
+        fl.DiagnosticsSummaryPanel(title='Diagnostics', config=fl.DiagnosticsSummaryConfig(
+            topic_to_render='/diagnostics', sort_by_level=True, seconds_until_stale=5.0)),
+        fl.ParametersPanel(title='Parameters (live: set through the controller)'),
+        fl.LogPanel(title='Log', config=fl.LogConfig(topic_to_render='/rosout')),
+        proportions=[1, 2, 1])
+    loop = split(
+        'column',
         plot('Force (N)', [series(f'{COMMANDS}.data[0]', 'force commanded (N)'), sig('u_eq'), sig('u_hit')], 'N'),
         plot('Sliding surfaces', [sig('s1'), sig('s2'), sig('z')], 's'),
         plot('Adaptation (N)', [sig('k_hat'), sig('theta_norm')], 'N'),
         plot('Cart x (m)', [series('/joint_states.position[0]', 'x (m)')], 'm'),
         plot('Wedge theta (rad)', [series('/joint_states.position[1]', 'theta (rad)')], 'rad'))
-    named = column(
+    named = split(
+        'column',
         plot('Force (N)', [series(f'{views.FORCE_VIEW}.force_n', 'force_n'),
                            series(f'{views.SIGNALS_VIEW}.u_eq_n', 'u_eq_n'),
                            series(f'{views.SIGNALS_VIEW}.u_hit_n', 'u_hit_n')], 'N'),
@@ -76,7 +77,8 @@ def build_layout() -> str:
                            series(f'{views.SIGNALS_VIEW}.theta_norm_n', 'theta_norm_n')], 'N'),
         plot('Cart x (m)', [series(f'{views.STATE_VIEW}.x_m', 'x_m')], 'm'),
         plot('Wedge theta (deg)', [series(f'{views.STATE_VIEW}.theta_deg', 'theta_deg')], 'deg'))
-    layout = fl.Layout(content=row(
+    layout = fl.Layout(content=split(
+        'row',
         fl.TabContainer(tabs=[fl.TabItem(title='Loop', content=loop), fl.TabItem(title='Named (live)', content=named)]),
         side, proportions=[2, 1]))
     return layout.to_json()

@@ -37,6 +37,7 @@ from dsmfnnc_ros.live import views
 from dsmfnnc_ros.live.parameters import ParameterBridge
 from dsmfnnc_ros.node_common import drained_group, run, StartupError, take_waiting_timed
 from dsmfnnc_ros.params.controller import ALL_SPECS
+from dsmfnnc_ros.record.recorder_node import KNOWN_LATCHED, KNOWN_TYPES, message_class, subscription_qos
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -46,15 +47,13 @@ NODE_NAME = 'dsmfnnc_live'
 COMMAND_TOPIC = ALL_SPECS['command_topic'].default
 SIGNALS_TOPIC = '/dsmfnnc_controller/signals'
 DRIVE_TOPIC = ALL_SPECS['actuator_enabled_topic'].default
-KNOWN_TYPES = {'/joint_states': 'sensor_msgs/msg/JointState', COMMAND_TOPIC: 'std_msgs/msg/Float64MultiArray',
-               SIGNALS_TOPIC: 'std_msgs/msg/Float64MultiArray', DRIVE_TOPIC: 'std_msgs/msg/Bool',
-               '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
-               '/parameter_events': 'rcl_interfaces/msg/ParameterEvent', '/rosout': 'rcl_interfaces/msg/Log'}
-DEFAULT_TOPICS = tuple(t for t in KNOWN_TYPES if t != '/rosout')
+#: the recorder's known topics (their types known before anyone publishes them) but the log and the clock
+DEFAULT_TOPICS = tuple(t for t in KNOWN_TYPES if t not in ('/rosout', '/clock'))
 #: topics with a named view (views.py)
 VIEW_SOURCES = {'/joint_states', COMMAND_TOPIC, SIGNALS_TOPIC}
 #: topics forwarded whole (every message); all others are decimated to rate_hz
 EVENT_TOPICS = {'/diagnostics', '/parameter_events', DRIVE_TOPIC, '/rosout'}
+EVENT_DEPTH = 100
 DEFAULT_RATE_HZ = 50.0
 DISCOVERY_PERIOD_S = 0.5
 UNKNOWN_TOPIC_WARN_S = 5.0
@@ -64,12 +63,6 @@ LEVEL_NAMES = {0: 'OK', 1: 'WARN', 2: 'ERROR', 3: 'STALE'}
 
 def _unused(_msg) -> None:
     """Never called: drained subscriptions are taken by ``LiveNode._drain``."""
-
-
-def message_class(msgtype: str):
-    import importlib
-    pkg, kind, name = msgtype.split('/')
-    return getattr(importlib.import_module(f'{pkg}.{kind}'), name)
 
 
 def ros2msg_schema(msgtype: str) -> bytes:
@@ -92,7 +85,9 @@ class LiveNode(Node):
         self._params_lock = threading.Lock()
         self._params_asked = False
         self._bridge = ParameterBridge(self._read_params, self._write_params, self._status)
-        from rcl_interfaces.srv import SetParameters
+        from rcl_interfaces.srv import GetParameters, ListParameters, SetParameters
+        self._list_client = self.create_client(ListParameters, f'{self._controller}/list_parameters')
+        self._get_client = self.create_client(GetParameters, f'{self._controller}/get_parameters')
         self._set_client = self.create_client(SetParameters, f'{self._controller}/set_parameters')
         try:
             self.server = foxglove.start_server(
@@ -166,15 +161,13 @@ class LiveNode(Node):
                 self._warned.add(topic)
                 self.get_logger().error(f'{topic} ({msgtype}): cannot be served: {exc}')
             return
-        if topic in EVENT_TOPICS:
-            offered = [i.qos_profile for i in infos]
-            reliable = bool(offered) and all(p.reliability == ReliabilityPolicy.RELIABLE for p in offered)
-            latched = topic == DRIVE_TOPIC or (bool(offered) and all(
-                p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in offered))
-            qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
-                             reliability=ReliabilityPolicy.RELIABLE if reliable or not offered
-                             else ReliabilityPolicy.BEST_EFFORT,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+        if topic in EVENT_TOPICS:              # the publishers' QoS, as the recorder takes it
+            if infos:
+                qos = subscription_qos([i.qos_profile for i in infos])
+                qos.depth = EVENT_DEPTH
+            else:
+                qos = QoSProfile(depth=EVENT_DEPTH, durability=DurabilityPolicy.TRANSIENT_LOCAL
+                                 if topic in KNOWN_LATCHED else DurabilityPolicy.VOLATILE)
         else:                               # decimated: the newest only, best effort (accepts any publisher)
             qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
         self._types[topic] = msgtype
@@ -225,10 +218,7 @@ class LiveNode(Node):
     # -- the controller's parameters --------------------------------------------------------------------
     def _ask_parameters(self) -> None:
         from rcl_interfaces.srv import GetParameters, ListParameters
-        if not hasattr(self, '_param_clients'):
-            self._param_clients = (self.create_client(ListParameters, f'{self._controller}/list_parameters'),
-                                   self.create_client(GetParameters, f'{self._controller}/get_parameters'))
-        lister, getter = self._param_clients
+        lister, getter = self._list_client, self._get_client
         if not (lister.service_is_ready() and getter.service_is_ready()):
             return
         self._params_asked = True
@@ -323,17 +313,12 @@ class LiveNode(Node):
 
 def ros_value(value: Any):
     """Return the rcl_interfaces/ParameterValue of a Python value (its type: bool, int, float, str or a list)."""
+    def kind(v) -> str:
+        return ('bool' if isinstance(v, bool) else 'int' if isinstance(v, int) else 'double' if isinstance(v, float)
+                else 'string')
     if isinstance(value, list):
-        first = value[0] if value else 0.0
-        kind = ('bool_array' if isinstance(first, bool) else 'int_array' if isinstance(first, int)
-                else 'double_array' if isinstance(first, float) else 'string_array')
-        if kind == 'bool_array':
-            from rcl_interfaces.msg import ParameterType as T, ParameterValue
-            return ParameterValue(type=T.PARAMETER_BOOL_ARRAY, bool_array_value=[bool(v) for v in value])
-        return to_parameter_value(kind, value)
-    kind = ('bool' if isinstance(value, bool) else 'int' if isinstance(value, int)
-            else 'double' if isinstance(value, float) else 'string')
-    return to_parameter_value(kind, value)
+        return to_parameter_value(kind(value[0] if value else 0.0) + '_array', value)
+    return to_parameter_value(kind(value), value)
 
 
 def _json(obj) -> str:
