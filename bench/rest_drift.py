@@ -1,9 +1,11 @@
 """
 Run the law at rest for minutes on the rig's sensing path: does it stay as quiet as it settled.
 
-    python bench/rest_drift.py [--t-final 420] [--window 30] [--param I=0.1 ...] [--gain dead_zone=0.035 ...]
+    python bench/rest_drift.py [--t-final 420] [--window 30] [--config FILE ...] [--param I=0.1 ...]
+                               [--gain dead_zone=0.035 ...]
 
-The shipped controller.yaml (``--gain`` overrides), the Lagrangian seesaw (``--param`` overrides the truth) from
+The shipped controller.yaml (or the ``--config`` files, loaded in order as ``--params-file`` does; ``--gain``
+overrides), the Lagrangian seesaw (``--param`` overrides the truth) from
 the paper's initial state, integer encoder counts (RigSensor): printed per window, the force std and peak, and at
 the end K-hat and the FNN weights' norm.  Offline, no ROS.
 """
@@ -23,11 +25,14 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     ap.add_argument('--t-final', type=float, default=420.0)
     ap.add_argument('--window', type=float, default=30.0)
-    ap.add_argument('--config', default='config/controller.yaml')
+    ap.add_argument('--config', action='append', default=[],
+                    help='controller parameter file, loaded in order (default config/controller.yaml)')
     ap.add_argument('--param', action='append', default=[], help='plant parameter NAME=VALUE (the truth)')
     ap.add_argument('--gain', action='append', default=[], help='controller parameter NAME=VALUE')
     a = ap.parse_args()
-    values = read_params_file(a.config, 'dsmfnnc_controller')
+    values = {}
+    for path in a.config or ['config/controller.yaml']:
+        values.update(read_params_file(path, 'dsmfnnc_controller'))
     law = {k: v for k, v in values.items() if k in CONTROLLER_SPECS}
     law.update({k: yaml.safe_load(v) for k, v in (g.split('=', 1) for g in a.gain)})
     plant = make_plant('seesaw_lagrange', **{k: float(v) for k, v in (p.split('=', 1) for p in a.param)})

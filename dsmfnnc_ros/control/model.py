@@ -39,10 +39,12 @@ def make_model(values: Mapping[str, Any]) -> Plant:
 #: issue 8 tuned on the rig's CAN path (the shipped defaults until issue 19), with ``surface_design: model`` placing
 #: its sliding poles on the rig's model and scaling phi1.  With the quiet model filter they hold the 19 rigs of
 #: ``bench/per_rig.py`` at 0.016-0.048 N at rest in 0.70-2.63 s; the shipped defaults since issue 19 (held over the
-#: whole box without a model) are as quiet but 0.1-0.9 s slower there (docs/estimators.md, per rig).
+#: whole box without a model) are as quiet but 0.1-0.9 s slower there (docs/estimators.md, per rig).  No FNN leak:
+#: the dead zone already stops the drift at rest (0.016-0.017 N from 30 s to 420 s on the nominal rig's counts,
+#: ``bench/rest_drift.py``), and a leak of 0.05 forgets what the law learned: 0.026 N.
 OWN_MODEL_LAW = {'sliding_poles_per_s': [3.537, 4.58, 0.5948], 'phi_z': 4.17, 'phi1': 0.143, 'eta_theta_per_s': 67.9,
                  'eta_k_per_s': 1.62, 'k_hat_init_n': 4.2, 'fnn_s1_range': 1.55, 'fnn_s1_dot_range': 10.1,
-                 'dead_zone': 0.035, 's1_dot_filter_tau_s': 0.01}
+                 'dead_zone': 0.035, 's1_dot_filter_tau_s': 0.01, 'theta_leak_per_s': 0.0}
 
 #: what ``surface_design: model`` designs (and a live change of which it refuses)
 DESIGNED = ('c1', 'c2', 'z_max', 'z_sign', 'b1_sign', 'phi1')

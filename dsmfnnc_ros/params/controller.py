@@ -192,9 +192,10 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
        '1/s', min=0.0, max=1e5, group='dsmfnnc'),
     _d('eta_k_per_s', 2.257, 'learning rate of the bound estimate, K_hat_dot = eta |s1| (eq. 30)', '1/s',
        min=0.0, max=1e5, group='dsmfnnc'),
-    _d('theta_leak_per_s', 0.0, 'leakage of the FNN weights toward their initial value (0 or the warm start), '
-       'Theta_dot = -eta sgn(b1) s1 W - leak (Theta - Theta(0)): bounds the drift on measurement noise over '
-       'long runs (off by default: the projection bounds Theta, and the shipped tuning is without it)',
+    _d('theta_leak_per_s', 0.02, 'leakage of the FNN weights toward their initial value (0 or the warm start), '
+       'Theta_dot = -eta sgn(b1) s1 W - leak (Theta - Theta(0)): bounds their drift on measurement noise at rest '
+       '(on encoder counts without it the force at rest grows from 0.18 to 1.7 N std in 7 minutes; 0.02 holds '
+       '0.15 N; 0.05 and more slow the light corners of the box: docs/seesaw_analysis.md)',
        '1/s', min=0.0, max=100.0, group='dsmfnnc'),
     _d('k_hat_leak_per_s', 0.01, 'leakage of the bound estimate toward k_hat_init_n, K_hat_dot = eta |s1| - '
        'leak (K_hat - k_hat_init_n): without it sensor noise outside the dead zone makes K_hat creep up for ever',
