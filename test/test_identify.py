@@ -126,6 +126,8 @@ def test_a_run_without_excitation_names_what_it_cannot_identify(tmp_path, capsys
     for name in missing:
         assert f'WARNING {name}: not identified' in err
         assert 'the run does not excite it enough' in res.estimates[name].reason
+    # the wedge's inertia and instability stand or fall together (r2 0.154 +- 0.02 once, I unidentified)
+    assert (res.estimates['I'].value is None) == (res.estimates['r2'].value is None), res.estimates
     truth = {'I': 0.2, 'B': 4.0, 'm': 0.46, 'mu': 0.02, 'r2': 0.095}
     for name, est in res.estimates.items():        # no confident wrong number
         if est.value is not None:

@@ -76,8 +76,11 @@ def test_live_serves_the_loop_to_a_foxglove_client_as_the_controller_published_i
         t_end = time.time_ns()
         # the named signals: every label with its unit, the values the controller published, in order
         named = [(t, log_ns, json.loads(p)) for t, log_ns, p in client.frames_of(ids[views.SIGNALS_VIEW])]
+        raw = [(log_ns, tuple(_decode(p, Float64MultiArray).data))
+               for _t, log_ns, p in client.frames_of(ids['/dsmfnnc_controller/signals'])]
         assert len(named) > 100, len(named)
         assert set(named[-1][2]) == {views.SIGNAL_FIELDS[n] for n in SIGNAL_NAMES}, named[-1][2]
+        time.sleep(0.5)                # the probe has every message the client has been served (CI once: not yet)
         published = {tuple(m.data) for _t, m in signals.snapshot()}
         for _t, log_ns, v in named:
             if log_ns > probe_from_ns:
@@ -85,13 +88,12 @@ def test_live_serves_the_loop_to_a_foxglove_client_as_the_controller_published_i
         logs = [log_ns for _t, log_ns, _v in named]
         assert logs == sorted(logs) and len(set(logs)) == len(logs)
         # the raw signals: the CDR decodes to what was published, with the same values as the view of that message
-        raw = [(log_ns, tuple(_decode(p, Float64MultiArray).data))
-               for _t, log_ns, p in client.frames_of(ids['/dsmfnnc_controller/signals'])]
-        assert all(d in published for log_ns, d in raw if log_ns > probe_from_ns) and len(raw) >= len(named) - 2
+        unpublished = [(log_ns, d) for log_ns, d in raw if log_ns > probe_from_ns and d not in published]
+        assert not unpublished and len(raw) >= len(named) - 2, (unpublished[:2], len(raw), len(named))
         # decimated: the default 50 Hz at most (the controller publishes its commands at 500 Hz); 50.0-50.2 measured,
         # 39.5 once in CI with both cores full (this process's probe takes 1.5 kHz of messages): a late timer tick is
         # skipped, the server yields and the loop does not
-        window = [t for t, _l, _p in client.frames_of(ids['/effort_controller/commands']) if t > t_end - 4e9]
+        window = [t for t, _l, _p in client.frames_of(ids['/effort_controller/commands']) if t_end - 4e9 < t <= t_end]
         rate = len(window) / 4.0
         assert 30.0 <= rate <= 52.0, rate
         # the state view: the joint state of that stamp, by joint name, in SI and degrees

@@ -19,7 +19,8 @@ inverse of their residual's standard deviation (iterated once) and solved by lea
 Confidence intervals: a moving-block bootstrap over the run (blocks of ``block_s``, longer than the filter's
 memory, so that the serial correlation of the filtered residuals is kept), percentile 95 % intervals.  A parameter
 whose interval is wider than ``max_relative_ci`` of its value, or whose estimate is not physical (negative), is not
-identified: it is reported without a value and with the reason (which signal the run did not excite).
+identified: it is reported without a value and with the reason (which signal the run did not excite); I and r2,
+which only the wedge's acceleration separates, are reported together or not at all (``TOGETHER``).
 Parameters can be fixed at known values (``known``: e.g. the cart weighed on a scale); r2 is reported from M r2
 with M at its known (by default nominal) value.
 """
@@ -42,6 +43,12 @@ FREE = ('m', 'B', 'I', 'Mr2', 'mu')
 #: which signal excites each parameter (for the warning when one is not identified)
 EXCITED_BY = {'m': 'cart acceleration (force changes)', 'B': 'cart velocity', 'I': 'wedge acceleration',
               'Mr2': 'wedge angle away from 0', 'mu': 'wedge velocity'}
+
+
+#: regressors that only the same excitation separates: the wedge's inertia and its instability (th'' against sin th in
+#: the wedge equation).  When one is not identified the other has absorbed its error (an 8 s transient without the
+#: excitation gave r2 0.154 +- 0.02 on a rig of r2 0.095 with I unidentified), so it is not reported either.
+TOGETHER = {'I': 'Mr2', 'Mr2': 'I'}
 
 
 class IdentifyError(ValueError):
@@ -325,25 +332,22 @@ def identify(rec: Record, known: dict[str, float] | None = None, cutoff_hz: floa
            'I': np.sqrt(np.mean(thdd[use] ** 2)), 'Mr2': np.sqrt(np.mean(thf[use] ** 2)),
            'mu': np.sqrt(np.mean(thd[use] ** 2))}
     units = {'m': 'm/s^2', 'B': 'm/s', 'I': 'rad/s^2', 'Mr2': 'rad', 'mu': 'rad/s'}
+    whys = {name: _why_not(float(theta[k]), (float(lo[k]), float(hi[k])), halves[0][k], halves[1][k],
+                           M if name == 'Mr2' else 1.0, max_relative_ci) for k, name in enumerate(free)}
+    coupled = {name: partner for name, partner in TOGETHER.items()
+               if name in whys and not whys[name] and whys.get(partner)}
     for k, name in enumerate(free):
         value, ci = float(theta[k]), (float(lo[k]), float(hi[k]))
         scale = M if name == 'Mr2' else 1.0
         out = 'r2' if name == 'Mr2' else name
         ci_half = 0.5 * (ci[1] - ci[0])
-        h1, h2 = halves[0][k], halves[1][k]
-        why = ''
-        if not all(math.isfinite(v) for v in (value, *ci)):
-            why = 'the regression is singular for it'
-        elif value <= 0.0:
-            why = f'estimate {value / scale:.4g} is not physical (must be > 0)'
-        elif ci_half > max_relative_ci * abs(value):
-            why = f'ci95 +-{100 * ci_half / abs(value):.0f} % of the estimate'
-        elif abs(h1 - h2) > max_relative_ci * abs(value):
-            why = (f'the two halves of the run disagree ({h1 / scale:.4g} and {h2 / scale:.4g}, estimate '
-                   f'{value / scale:.4g})')
+        why, excited = whys[name], name
+        if name in coupled:
+            excited = coupled[name]
+            why = f'identified only together with {"r2" if excited == "Mr2" else excited} ({whys[excited]})'
         if why:
-            why += (f': the run does not excite it enough ({EXCITED_BY[name]}, RMS {rms[name]:.3g} {units[name]}); '
-                    "add a transient or the controller's excitation")
+            why += (f': the run does not excite it enough ({EXCITED_BY[excited]}, RMS {rms[excited]:.3g} '
+                    f"{units[excited]}); add a transient or the controller's excitation")
             estimates[out] = Estimate(None, (ci[0] / scale, ci[1] / scale) if math.isfinite(ci_half) else None, why)
             warnings.append(f'{out}: not identified: {why}')
         else:
@@ -353,6 +357,22 @@ def identify(rec: Record, known: dict[str, float] | None = None, cutoff_hz: floa
     return IdentifyResult(estimates=estimates, fixed=fixed, samples_used=n,
                           residual_std=(float(np.std(res_c)), float(np.std(res_w))), warnings=warnings,
                           actuation_delay_s=delay_s)
+
+
+def _why_not(value: float, ci: tuple[float, float], half1: float, half2: float, scale: float,
+             max_relative_ci: float) -> str:
+    """Return why a regressor's estimate is no identification ('' if it is): singular, unphysical, wide, unsteady."""
+    ci_half = 0.5 * (ci[1] - ci[0])
+    if not all(math.isfinite(v) for v in (value, *ci)):
+        return 'the regression is singular for it'
+    if value <= 0.0:
+        return f'estimate {value / scale:.4g} is not physical (must be > 0)'
+    if ci_half > max_relative_ci * abs(value):
+        return f'ci95 +-{100 * ci_half / abs(value):.0f} % of the estimate'
+    if abs(half1 - half2) > max_relative_ci * abs(value):
+        return (f'the two halves of the run disagree ({half1 / scale:.4g} and {half2 / scale:.4g}, estimate '
+                f'{value / scale:.4g})')
+    return ''
 
 
 def _weighted_fit(A_c, A_w, y_c, y_w):
