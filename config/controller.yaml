@@ -68,6 +68,7 @@ dsmfnnc_controller:
     eta_theta_per_s: 105.9  # 1/s
     eta_k_per_s: 2.257  # 1/s
     theta_leak_per_s: 0.02  # 1/s
+    fnn_hold_after_stop_s: 0.3  # s
     k_hat_leak_per_s: 0.01  # 1/s
     k_hat_init_n: 4.1  # N
     k_hat_max_n: 20.0  # N

@@ -11,6 +11,7 @@ the gains (docs/seesaw_analysis.md, "The shipped gains since issue 19") never sa
 from __future__ import annotations
 
 import itertools
+import math
 
 from dsmfnnc_ros.experiments.batch import simulate_many
 from dsmfnnc_ros.experiments.tune import box_cases, surface_margins
@@ -50,11 +51,13 @@ HORIZON_S, SLOW_S, SLOW_MAX = 12.0, 5.0, 2
 @pytest.mark.parametrize('sensor', ('exact', 'rig', 'can'))
 def test_the_shipped_config_settles_every_plant_of_the_box(box, sensor):
     """
-    Every plant settles; a rare one only after a few seconds between the tilt stops.
+    Every plant settles; at most a rare one after a few seconds between the tilt stops.
 
-    An interior plant now and then (I 0.13, B 6.4: one of 1017 here on the rig path, 0-3 of 10000 on other seeds;
-    docs/seesaw_analysis.md) is caught from the start in a +-10 N cycle between the stops and leaves it after 6-9 s.
-    The horizon is past that; a plant caught for good, or many caught, fails.
+    Before the stop hold (``fnn_hold_after_stop_s``) an interior plant now and then (I 0.13, B 6.4: one of 1017 here
+    on the rig path once the FNN leak came in, 0-3 of 10000 on other seeds) was caught from the start in a +-10 N
+    cycle between the stops for 6-9 s; with it 0 of 30000 draws on other seeds settle after 5 s, and near the box's
+    hardest corner (I 0.08, B 2, m 0.55, mu 0.05) some still take 5-8 s (docs/seesaw_analysis.md).  The horizon is
+    past that; a plant caught for good, or many slow ones, fails.
     """
     res = simulate_many(box, workers=2, gains=defaults(), sensor=sensor, t_final_s=HORIZON_S, keep='metrics')
     lost = [(c.plant_params, m['settling_time_s']) for c, m in zip(box, res.metrics)
@@ -93,3 +96,26 @@ def test_the_shipped_config_does_not_grow_louder_at_rest_for_minutes():
         assert late.std() <= 1.5 * early.std() + 0.02, what
         assert np.abs(late).max() <= 3.0, f'{what}, max |F| {np.abs(late).max():.2f} N'
     assert window(0, LATE).std() <= 0.2, window(0, LATE).std()
+
+
+#: an interior plant of the box the stop-to-stop cycle caught (the box test's draw 894 before the stop hold), and
+#: the neighbourhood around it drawn here (relative half-width), s
+CAUGHT = {'I': 0.1321, 'B': 6.4469, 'm': 0.5298, 'mu': 0.0389}
+CAUGHT_SPREAD, CAUGHT_DRAWS, CAUGHT_SEED = 0.03, 300, 31
+
+
+@pytest.mark.parametrize('sensor', ('rig', 'can'))
+def test_no_plant_near_the_caught_one_is_held_between_the_tilt_stops(sensor):
+    """
+    The FNN does not learn the stop's impulse: no plant around the one once caught takes more than 4.5 s.
+
+    Before ``fnn_hold_after_stop_s`` (0 turns it off) 3-4 % of this neighbourhood settled after 5 s and 0.2-0.4 %
+    never within 8 s: the weights learned at each impact and the loop banged +-10 N between the stops for 6-9 s.
+    """
+    box = {k: (v * (1 - CAUGHT_SPREAD), v * (1 + CAUGHT_SPREAD)) for k, v in CAUGHT.items()}
+    cases = box_cases(box, CAUGHT, CAUGHT_DRAWS, CAUGHT_SEED, corners=False)
+    res = simulate_many(cases, workers=2, gains=defaults(), sensor=sensor, t_final_s=8.0, keep='metrics')
+    times = [m['settling_time_s'] if m['stable'] and m['settling_time_s'] is not None else math.inf
+             for m in res.metrics]
+    slow = [(c.plant_params, t) for c, t in zip(cases, times) if t > 4.5]
+    assert not slow, f'{len(slow)} of {len(cases)} plants settled after 4.5 s or not at all: {slow[:3]}'

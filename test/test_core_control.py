@@ -282,6 +282,41 @@ def test_adaptation_hold_freezes_what_was_learned_and_leaves_the_force_law_runni
         assert a.step([0.1, 0.0, -0.05, 0.0], 0.002) == b.step([0.1, 0.0, -0.05, 0.0], 0.002)
 
 
+def test_the_fnn_does_not_learn_the_tilt_stop():
+    """
+    After the wedge touched its stop, Theta is frozen for fnn_hold_after_stop_s while s1 is beyond the FNN's range.
+
+    K-hat adapts on; once the hold has run out, or with s1 back inside the range, Theta learns again; 0 turns it off.
+    """
+    tilt = defaults()['model_params.tilt_limit']
+    ctrl = build_controller({'fnn_hold_after_stop_s': 0.3})
+    g = ctrl.gains
+    at_stop, off_stop = [0.2, 0.0, -tilt, 1.0], [0.2, 0.0, -tilt + 0.01, 1.0]    # s1 = c1 (th - z) + th_dot: 1.4
+    for _ in range(50):                                         # learn something first, away from the stop
+        ctrl.step(off_stop, 0.002)
+    assert abs(ctrl.signals[SIGNAL_NAMES.index('s1')]) > g['fnn_s1_range']
+    theta, k_hat = ctrl.fnn.theta.copy(), ctrl.k_hat
+    ctrl.step(at_stop, 0.002)                                   # the touch
+    for _ in range(140):                                        # 0.28 s after it, s1 still beyond the range
+        ctrl.step(off_stop, 0.002)
+    assert np.array_equal(ctrl.fnn.theta, theta) and ctrl.k_hat != k_hat
+    for _ in range(20):                                         # past 0.3 s: learning again
+        ctrl.step(off_stop, 0.002)
+    assert not np.array_equal(ctrl.fnn.theta, theta)
+    inside = build_controller({'fnn_hold_after_stop_s': 0.3})  # s1 inside the range: the hold does not apply
+    near = [0.0, 0.0, -tilt, 0.05]
+    inside.step(near, 0.002)
+    assert abs(inside.signals[SIGNAL_NAMES.index('s1')]) < g['fnn_s1_range']
+    before = inside.fnn.theta.copy()
+    inside.step(near, 0.002)
+    assert not np.array_equal(inside.fnn.theta, before)
+    off = build_controller({'fnn_hold_after_stop_s': 0.0})
+    off.step(at_stop, 0.002)
+    before = off.fnn.theta.copy()
+    off.step(at_stop, 0.002)
+    assert not np.array_equal(off.fnn.theta, before)
+
+
 def test_resume_forgets_the_derivative_but_keeps_what_was_learned():
     ctrl = build_controller({'theta_leak_per_s': 0.0})
     for _ in range(200):

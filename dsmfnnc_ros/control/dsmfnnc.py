@@ -13,7 +13,9 @@ Safeguards the paper does not name: leakage of Theta and K_hat toward their init
 run), dead-zone (no adaptation for |s1| <= dead_zone * phi1),
 projection (||Theta|| <= theta_max_n, 0 <= K_hat <= k_hat_max_n), conditional anti-windup (no
 adaptation step that would push a saturated force further into saturation), learning rates per
-second, and no adaptation at all while ``adaptation_hold`` is set (drive disabled).  s1_dot is a
+second, no adaptation at all while ``adaptation_hold`` is set (drive disabled), and Theta frozen for
+``fnn_hold_after_stop_s`` after the wedge touched its tilt stop while s1 is beyond the network's range (the stop's
+impulse is not the plant's dynamics; learned, it sustained a +-10 N stop-to-stop cycle).  s1_dot is a
 first-order filtered difference of s1.  Model-free: the plant enters only
 through the signs b1_sign and z_sign.
 """
@@ -31,6 +33,10 @@ from .surfaces import decoupled_surfaces, pair_indices, sat
 from ..params import ParamError
 
 _FNN_KEYS = ('fnn_terms_s1', 'fnn_terms_s1_dot', 'fnn_s1_range', 'fnn_s1_dot_range', 'fnn_width_scale')
+#: the wedge angle's index in plant order (x, x_dot, theta, theta_dot), rad
+WEDGE_ANGLE_INDEX = 2
+#: the wedge is at its stop when |theta| is within this of ``model_params.tilt_limit`` (5 encoder counts), rad
+STOP_MARGIN_RAD = 0.002
 
 
 class SurfaceState:
@@ -68,6 +74,7 @@ class Dsmfnnc(Controller):
         self._warm_theta = self._warm_k_hat = None
         self.surf = SurfaceState()
         self.k_hat = 0.0
+        self.since_stop_s = math.inf                  # time since the wedge last touched a tilt stop, s
         super().__init__(gains)
         self.reset()
 
@@ -91,6 +98,7 @@ class Dsmfnnc(Controller):
     def reset(self) -> None:
         """Reset filters and adaptation back to Theta(0) = 0 (or the loaded warm start), K_hat(0)."""
         self.surf.reset()
+        self.since_stop_s = math.inf
         self.reset_adaptation()
 
     def resume(self) -> None:
@@ -147,23 +155,28 @@ class Dsmfnnc(Controller):
         u_hit = -self.k_hat * b1_sign * sat(s1 / g['phi1'])
         u_unsat = u_fnn + u_hit
         u = self._saturate(u_unsat)
+        at_stop = abs(state[WEDGE_ANGLE_INDEX]) >= g['model_params.tilt_limit'] - STOP_MARGIN_RAD
+        self.since_stop_s = 0.0 if at_stop else self.since_stop_s + dt
         if not self.adaptation_hold:               # held: the drive does not apply u, learn nothing
-            self._adapt(s1, u, u_unsat, dt)
+            fnn_frozen = abs(s1) > g['fnn_s1_range'] and self.since_stop_s < g['fnn_hold_after_stop_s']
+            self._adapt(s1, u, u_unsat, dt, fnn_frozen)
         sig[4], sig[5], sig[6] = u_fnn, u_hit, self.k_hat
         sig[7] = math.sqrt(float(self.fnn.theta.dot(self.fnn.theta)))
         sig[8], sig[9] = u_unsat, u
         return u
 
-    def _adapt(self, s1: float, u: float, u_unsat: float, dt: float) -> None:
-        """Eqs. 28 and 30 with leakage, dead-zone, projection and conditional anti-windup."""
+    def _adapt(self, s1: float, u: float, u_unsat: float, dt: float, fnn_frozen: bool = False) -> None:
+        """Eqs. 28 and 30 with leakage, dead-zone, projection and conditional anti-windup; Theta kept if frozen."""
         g = self.gains
         b1_sign = g['b1_sign']
         k = self.k_hat - g['k_hat_leak_per_s'] * (self.k_hat - g['k_hat_init_n']) * dt
-        self.fnn.leak(g['theta_leak_per_s'], dt, self._warm_theta)
+        if not fnn_frozen:
+            self.fnn.leak(g['theta_leak_per_s'], dt, self._warm_theta)
         if abs(s1) > g['dead_zone'] * g['phi1']:
             # both updates move u in the direction -b1_sign * sign(s1)
             pushes_further = u != u_unsat and (u_unsat > 0) == (-b1_sign * s1 > 0)
             if g['adapt_when_saturated'] or not pushes_further:
-                self.fnn.adapt(s1, b1_sign, g['eta_theta_per_s'], dt, g['theta_max_n'])
+                if not fnn_frozen:
+                    self.fnn.adapt(s1, b1_sign, g['eta_theta_per_s'], dt, g['theta_max_n'])
                 k += g['eta_k_per_s'] * abs(s1) * dt
         self.k_hat = min(max(k, 0.0), g['k_hat_max_n'])

@@ -126,8 +126,12 @@ def pairwise_rows(a):
 
 @numba.njit(cache=True)
 def law_step(s1, mu1, mu2, theta, k_hat, u_out, b1_sign, phi1, lim, k_leak, k_init, theta_leak, dead_zone, eta_theta,
-             eta_k, theta_max, k_max, adapt_when_saturated, dt):
-    """Dsmfnnc._step after the memberships (numpy's exp, outside): FNN output, hitting, saturation, adaptation."""
+             eta_k, theta_max, k_max, adapt_when_saturated, frozen, dt):
+    """
+    Dsmfnnc._step after the memberships (numpy's exp, outside): FNN output, hitting, saturation, adaptation.
+
+    ``frozen[i]``: case i's Theta neither leaks nor learns this step (the stop hold, computed outside).
+    """
     n1, n2 = mu1.shape[1], mu2.shape[1]
     nr = n1 * n2
     W = np.empty(nr)
@@ -148,25 +152,26 @@ def law_step(s1, mu1, mu2, theta, k_hat, u_out, b1_sign, phi1, lim, k_leak, k_in
         u = -lim if u_unsat < -lim else (lim if u_unsat > lim else u_unsat)
         u_out[i] = u
         k = k_hat[i] - k_leak * (k_hat[i] - k_init) * dt
-        if theta_leak > 0.0:
+        if theta_leak > 0.0 and not frozen[i]:
             for j in range(nr):
                 th[j] *= leak_factor
         if abs(s1[i]) > dead_zone * phi1:
             pushes = u != u_unsat and (u_unsat > 0) == (-b1_sign * s1[i] > 0)
             if adapt_when_saturated or not pushes:
-                c = -eta_theta * b1_sign * s1[i] * dt
-                for j in range(nr):
-                    th[j] += W[j] * c
-                for j in range(nr):
-                    prod[j] = th[j] * th[j]
-                norm = math.sqrt(_pairwise(prod, nr))
-                if not norm <= theta_max:
-                    if math.isfinite(norm):
-                        f = theta_max / norm
-                        for j in range(nr):
-                            th[j] *= f
-                    else:
-                        for j in range(nr):
-                            th[j] = 0.0
+                if not frozen[i]:
+                    c = -eta_theta * b1_sign * s1[i] * dt
+                    for j in range(nr):
+                        th[j] += W[j] * c
+                    for j in range(nr):
+                        prod[j] = th[j] * th[j]
+                    norm = math.sqrt(_pairwise(prod, nr))
+                    if not norm <= theta_max:
+                        if math.isfinite(norm):
+                            f = theta_max / norm
+                            for j in range(nr):
+                                th[j] *= f
+                        else:
+                            for j in range(nr):
+                                th[j] = 0.0
                 k += eta_k * abs(s1[i]) * dt
         k_hat[i] = min(max(k, 0.0), k_max)

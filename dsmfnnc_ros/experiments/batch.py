@@ -31,6 +31,7 @@ from ._batch_estimator import BatchModelFilter
 from .metrics import compute_metrics
 from .simulate import SimResult
 from ..control import build_controller
+from ..control.dsmfnnc import STOP_MARGIN_RAD, WEDGE_ANGLE_INDEX
 from ..control.estimators import build_estimator
 from ..control.loop import LoopConfig
 from ..models import make_plant
@@ -252,6 +253,7 @@ class _Law:
         self.k_hat = np.full(n, float(g['k_hat_init_n']))
         self.s1_prev = None
         self.s1_dot = np.zeros(n)
+        self.since_stop_s = np.full(n, np.inf)
         self.kernel = None
         self.n_rules = n1 * n2
 
@@ -269,12 +271,16 @@ class _Law:
         s1_dot = self.s1_dot
         mu1 = np.exp((s1[:, None] - self.c1_) ** 2 * self.w1)
         mu2 = np.exp((s1_dot[:, None] - self.c2_) ** 2 * self.w2)
+        # Dsmfnnc._step's stop hold: Theta frozen a while after the wedge touched its stop, s1 beyond the FNN's range
+        at_stop = np.abs(state[WEDGE_ANGLE_INDEX]) >= g['model_params.tilt_limit'] - STOP_MARGIN_RAD
+        self.since_stop_s = np.where(at_stop, 0.0, self.since_stop_s + dt)
+        frozen = (np.abs(s1) > g['fnn_s1_range']) & (self.since_stop_s < g['fnn_hold_after_stop_s'])
         if self.kernel is not None:                    # the rest compiled: the same arithmetic
             u = np.empty_like(s1)
             self.kernel(s1, mu1, mu2, self.theta, self.k_hat, u, float(g['b1_sign']), g['phi1'], g['force_limit_n'],
                         g['k_hat_leak_per_s'], g['k_hat_init_n'], g['theta_leak_per_s'], g['dead_zone'],
                         g['eta_theta_per_s'], g['eta_k_per_s'], g['theta_max_n'], g['k_hat_max_n'],
-                        bool(g['adapt_when_saturated']), dt)
+                        bool(g['adapt_when_saturated']), frozen, dt)
             return u
         W = (mu1[:, :, None] * mu2[:, None, :]).reshape(len(s1), -1)
         u_fnn = (self.theta * W).sum(axis=1)              # FuzzyNeuralNetwork.output sums the same way
@@ -286,16 +292,17 @@ class _Law:
         # adaptation (Dsmfnnc._adapt), never held offline
         k = self.k_hat - g['k_hat_leak_per_s'] * (self.k_hat - g['k_hat_init_n']) * dt
         if g['theta_leak_per_s'] > 0.0:
-            self.theta *= 1.0 - g['theta_leak_per_s'] * dt
+            self.theta[~frozen] *= 1.0 - g['theta_leak_per_s'] * dt
         active = np.abs(s1) > g['dead_zone'] * g['phi1']
         if not g['adapt_when_saturated']:
             pushes = (u != u_unsat) & ((u_unsat > 0) == (-b1_sign * s1 > 0))
             active &= ~pushes
         if active.any():
-            step = np.where(active, -g['eta_theta_per_s'] * b1_sign * s1 * dt, 0.0)
+            learns = active & ~frozen
+            step = np.where(learns, -g['eta_theta_per_s'] * b1_sign * s1 * dt, 0.0)
             self.theta += W * step[:, None]
             norm = np.sqrt((self.theta * self.theta).sum(axis=1))
-            over = active & ~(norm <= g['theta_max_n'])      # only a case that adapted is projected
+            over = learns & ~(norm <= g['theta_max_n'])      # only a case that adapted is projected
             if over.any():
                 finite = np.isfinite(norm)
                 scale = np.where(over & finite, g['theta_max_n'] / np.where(norm > 0, norm, 1.0), 1.0)

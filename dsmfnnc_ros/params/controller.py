@@ -197,6 +197,10 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
        '(on encoder counts without it the force at rest grows from 0.18 to 1.7 N std in 7 minutes; 0.02 holds '
        '0.15 N; 0.05 and more slow the light corners of the box: docs/seesaw_analysis.md)',
        '1/s', min=0.0, max=100.0, group='dsmfnnc'),
+    _d('fnn_hold_after_stop_s', 0.3, 'the FNN weights neither learn nor leak for this long after the wedge touched '
+       "its tilt stop (|theta| within 2 mrad of model_params.tilt_limit) while |s1| > fnn_s1_range: the stop's "
+       'impulse is not the plant, and learned it sustained a +-10 N stop-to-stop cycle on some rigs '
+       '(docs/seesaw_analysis.md); 0: off', 's', min=0.0, max=10.0, group='dsmfnnc'),
     _d('k_hat_leak_per_s', 0.01, 'leakage of the bound estimate toward k_hat_init_n, K_hat_dot = eta |s1| - '
        'leak (K_hat - k_hat_init_n): without it sensor noise outside the dead zone makes K_hat creep up for ever',
        '1/s', min=0.0, max=100.0, group='dsmfnnc'),
