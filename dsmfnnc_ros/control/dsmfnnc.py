@@ -17,7 +17,8 @@ second, no adaptation at all while ``adaptation_hold`` is set (drive disabled), 
 ``fnn_hold_after_stop_s`` after the wedge touched its tilt stop while s1 is beyond the network's range (the stop's
 impulse is not the plant's dynamics; learned, it sustained a +-10 N stop-to-stop cycle).  s1_dot is a
 first-order filtered difference of s1.  Model-free: the plant enters only
-through the signs b1_sign and z_sign.
+through the signs b1_sign and z_sign, and the stop hold through the angle of the model's tilt stop (a plant without
+one, e.g. the paper's cart-pole, has no stop hold).
 """
 from __future__ import annotations
 
@@ -29,13 +30,14 @@ import numpy as np
 
 from .base import Controller
 from .fnn import FuzzyNeuralNetwork
+from .model import make_model
 from .surfaces import decoupled_surfaces, pair_indices, sat
 from ..params import ParamError
 
 _FNN_KEYS = ('fnn_terms_s1', 'fnn_terms_s1_dot', 'fnn_s1_range', 'fnn_s1_dot_range', 'fnn_width_scale')
-#: the wedge angle's index in plant order (x, x_dot, theta, theta_dot), rad
-WEDGE_ANGLE_INDEX = 2
-#: the wedge is at its stop when |theta| is within this of ``model_params.tilt_limit`` (5 encoder counts), rad
+#: the model's contact the stop hold watches (seesaw_lagrange: the wedge angle against +-``model_params.tilt_limit``)
+STOP_CONTACT = 'tilt_stop'
+#: the wedge is at its stop when |theta| is within this of the stop (5 encoder counts), rad
 STOP_MARGIN_RAD = 0.002
 
 
@@ -86,6 +88,9 @@ class Dsmfnnc(Controller):
     def _apply_gains(self):
         g = self.gains
         self.idx = pair_indices(g['main_pair'])
+        stop = next((c for c in make_model(g).contacts if c.name == STOP_CONTACT), None)
+        # (state index, angle at which the hold starts); a model without the stop: never
+        self.stop_at = (stop.position_index, stop.limit - STOP_MARGIN_RAD) if stop is not None else (0, math.inf)
         structure = tuple(g[k] for k in _FNN_KEYS)
         if self.fnn is None or structure != self._structure:
             # structure changes only at construction / reconfigure: a new network starts cold
@@ -155,7 +160,7 @@ class Dsmfnnc(Controller):
         u_hit = -self.k_hat * b1_sign * sat(s1 / g['phi1'])
         u_unsat = u_fnn + u_hit
         u = self._saturate(u_unsat)
-        at_stop = abs(state[WEDGE_ANGLE_INDEX]) >= g['model_params.tilt_limit'] - STOP_MARGIN_RAD
+        at_stop = abs(state[self.stop_at[0]]) >= self.stop_at[1]
         self.since_stop_s = 0.0 if at_stop else self.since_stop_s + dt
         if not self.adaptation_hold:               # held: the drive does not apply u, learn nothing
             fnn_frozen = abs(s1) > g['fnn_s1_range'] and self.since_stop_s < g['fnn_hold_after_stop_s']

@@ -31,7 +31,6 @@ from ._batch_estimator import BatchModelFilter
 from .metrics import compute_metrics
 from .simulate import SimResult
 from ..control import build_controller
-from ..control.dsmfnnc import STOP_MARGIN_RAD, WEDGE_ANGLE_INDEX
 from ..control.estimators import build_estimator
 from ..control.loop import LoopConfig
 from ..models import make_plant
@@ -254,6 +253,7 @@ class _Law:
         self.s1_prev = None
         self.s1_dot = np.zeros(n)
         self.since_stop_s = np.full(n, np.inf)
+        self.stop_at = ctrl.stop_at
         self.kernel = None
         self.n_rules = n1 * n2
 
@@ -272,7 +272,7 @@ class _Law:
         mu1 = np.exp((s1[:, None] - self.c1_) ** 2 * self.w1)
         mu2 = np.exp((s1_dot[:, None] - self.c2_) ** 2 * self.w2)
         # Dsmfnnc._step's stop hold: Theta frozen a while after the wedge touched its stop, s1 beyond the FNN's range
-        at_stop = np.abs(state[WEDGE_ANGLE_INDEX]) >= g['model_params.tilt_limit'] - STOP_MARGIN_RAD
+        at_stop = np.abs(state[self.stop_at[0]]) >= self.stop_at[1]
         self.since_stop_s = np.where(at_stop, 0.0, self.since_stop_s + dt)
         frozen = (np.abs(s1) > g['fnn_s1_range']) & (self.since_stop_s < g['fnn_hold_after_stop_s'])
         if self.kernel is not None:                    # the rest compiled: the same arithmetic

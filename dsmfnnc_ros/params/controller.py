@@ -198,7 +198,8 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
        '0.15 N; 0.05 and more slow the light corners of the box: docs/seesaw_analysis.md)',
        '1/s', min=0.0, max=100.0, group='dsmfnnc'),
     _d('fnn_hold_after_stop_s', 0.3, 'the FNN weights neither learn nor leak for this long after the wedge touched '
-       "its tilt stop (|theta| within 2 mrad of model_params.tilt_limit) while |s1| > fnn_s1_range: the stop's "
+       "its tilt stop (|theta| within 2 mrad of the model's, model_params.tilt_limit; a model_plant without a "
+       "stop has no hold) while |s1| > fnn_s1_range: the stop's "
        'impulse is not the plant, and learned it sustained a +-10 N stop-to-stop cycle on some rigs '
        '(docs/seesaw_analysis.md); 0: off', 's', min=0.0, max=10.0, group='dsmfnnc'),
     _d('k_hat_leak_per_s', 0.01, 'leakage of the bound estimate toward k_hat_init_n, K_hat_dot = eta |s1| - '
