@@ -265,8 +265,9 @@ def test_a_model_far_off_never_loses_the_wedge_with_the_health_check(model_inert
 
     The filter as identify writes it (q_a 1e-9, q_F 1e-3).
 
-    Right: never a fallback, 0.018 N std at rest.  x 1.6 without the check: the loop never settles (a limit cycle
-    of ~40 counts); with it: the fallback within 1 s, settled (2.24 s).
+    Right: never a fallback, 0.018 N std at rest.  x 1.6 without the check: the wedge is lost into a cycle between
+    its tilt stops (CI once: that cycle inside the bands in the run's last 16 ms, which the settling metric counts
+    as settled at 7.98 s); with it: the fallback within 1 s, settled (2.24 s).
     """
     values = {'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9], 'estimator_force_psd_n2s': 1e-3,
               'estimator_actuation_delay_s': 0.002, 'model_params.I': model_inertia, 'model_health_check': checked}
@@ -274,7 +275,11 @@ def test_a_model_far_off_never_loses_the_wedge_with_the_health_check(model_inert
                  SimConfig(t_final_s=8.0, sensor=RigSensor.for_plant(SEESAW, latency_s=RIG_MEASUREMENT_LATENCY_S),
                            actuation_delay_s=0.002))
     health = r.estimator.health
-    assert r.metrics['stable'] == settles, r.metrics
+    if settles:
+        assert r.metrics['stable'], r.metrics
+    else:
+        swing = float(np.ptp(r.x[r.t > 5.0, 2]))            # the wedge over the last 3 s, rad
+        assert swing > CONTROLLER_SPECS['model_params.tilt_limit'].default, swing
     if model_inertia == 0.15:
         assert health.fallbacks == 0 and r.metrics['force_std_at_rest_n'] <= 0.05
     elif checked:
