@@ -16,9 +16,9 @@ from dsmfnnc_ros.experiments.simulate import SimConfig, simulate
 from dsmfnnc_ros.models import make_plant
 from dsmfnnc_ros.models.sensor import RigSensor
 from dsmfnnc_ros.params.controller import CONTROLLER_SPECS
-from dsmfnnc_ros.params.files import read_params_file
+from dsmfnnc_ros.params.files import controller_values_from_files
+from dsmfnnc_ros.params.schema import parse_text_value
 import numpy as np
-import yaml
 
 
 def main() -> int:
@@ -30,11 +30,8 @@ def main() -> int:
     ap.add_argument('--param', action='append', default=[], help='plant parameter NAME=VALUE (the truth)')
     ap.add_argument('--gain', action='append', default=[], help='controller parameter NAME=VALUE')
     a = ap.parse_args()
-    values = {}
-    for path in a.config or ['config/controller.yaml']:
-        values.update(read_params_file(path, 'dsmfnnc_controller'))
-    law = {k: v for k, v in values.items() if k in CONTROLLER_SPECS}
-    law.update({k: yaml.safe_load(v) for k, v in (g.split('=', 1) for g in a.gain)})
+    law = controller_values_from_files(a.config or ['config/controller.yaml'])
+    law.update({k: parse_text_value(CONTROLLER_SPECS[k], v) for k, v in (g.split('=', 1) for g in a.gain)})
     plant = make_plant('seesaw_lagrange', **{k: float(v) for k, v in (p.split('=', 1) for p in a.param)})
     ctl = build_controller(law)
     r = simulate(plant, ctl, plant.x0_paper(), SimConfig(t_final_s=a.t_final, sensor=RigSensor.for_plant(plant)))

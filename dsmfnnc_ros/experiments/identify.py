@@ -332,19 +332,19 @@ def identify(rec: Record, known: dict[str, float] | None = None, cutoff_hz: floa
            'I': np.sqrt(np.mean(thdd[use] ** 2)), 'Mr2': np.sqrt(np.mean(thf[use] ** 2)),
            'mu': np.sqrt(np.mean(thd[use] ** 2))}
     units = {'m': 'm/s^2', 'B': 'm/s', 'I': 'rad/s^2', 'Mr2': 'rad', 'mu': 'rad/s'}
+    scales = {name: M if name == 'Mr2' else 1.0 for name in free}         # M r2 is reported as r2
     whys = {name: _why_not(float(theta[k]), (float(lo[k]), float(hi[k])), halves[0][k], halves[1][k],
-                           M if name == 'Mr2' else 1.0, max_relative_ci) for k, name in enumerate(free)}
+                           scales[name], max_relative_ci) for k, name in enumerate(free)}
     coupled = {name: partner for name, partner in TOGETHER.items()
                if name in whys and not whys[name] and whys.get(partner)}
     for k, name in enumerate(free):
         value, ci = float(theta[k]), (float(lo[k]), float(hi[k]))
-        scale = M if name == 'Mr2' else 1.0
-        out = 'r2' if name == 'Mr2' else name
+        scale, out = scales[name], _reported(name)
         ci_half = 0.5 * (ci[1] - ci[0])
         why, excited = whys[name], name
         if name in coupled:
             excited = coupled[name]
-            why = f'identified only together with {"r2" if excited == "Mr2" else excited} ({whys[excited]})'
+            why = f'identified only together with {_reported(excited)} ({whys[excited]})'
         if why:
             why += (f': the run does not excite it enough ({EXCITED_BY[excited]}, RMS {rms[excited]:.3g} '
                     f"{units[excited]}); add a transient or the controller's excitation")
@@ -353,10 +353,15 @@ def identify(rec: Record, known: dict[str, float] | None = None, cutoff_hz: floa
         else:
             estimates[out] = Estimate(value / scale, (ci[0] / scale, ci[1] / scale))
     for name, value in held.items():
-        fixed['r2' if name == 'Mr2' else name] = value / (M if name == 'Mr2' else 1.0)
+        fixed[_reported(name)] = value / (M if name == 'Mr2' else 1.0)
     return IdentifyResult(estimates=estimates, fixed=fixed, samples_used=n,
                           residual_std=(float(np.std(res_c)), float(np.std(res_w))), warnings=warnings,
                           actuation_delay_s=delay_s)
+
+
+def _reported(name: str) -> str:
+    """Return the plant parameter a regressor is reported as: M r2 as r2, the others as themselves."""
+    return 'r2' if name == 'Mr2' else name
 
 
 def _why_not(value: float, ci: tuple[float, float], half1: float, half2: float, scale: float,
