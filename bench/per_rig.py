@@ -4,19 +4,20 @@ Issue 19's per-rig figures, offline: the controller built on each rig's own mode
     python bench/per_rig.py [--sensor can] [--t-final 8] [--seed 0] [--estimator model|none] [--gain NAME=VALUE]
 
 Rigs: the nominal seesaw, the 8 corners of the box (I 0.08-0.25, B 2-10, m 0.40-0.55; mu 0.02) and 10 seeded random
-interior ones.  Each runs from the paper's initial state, |u| <= 10 N, 500 Hz, on the chosen sensing path, with the
-shipped config plus what ``dsmfnnc-identify --out`` gives a rig whose model is exact (``model_params`` = its truth,
-``surface_design: model``, the law's gains ``OWN_MODEL_LAW``) and, with ``--estimator model``, the quiet model filter
-as identify writes it (q_a 1e-9, q_F 1e-3, the 2 ms actuation delay, the health check on).  Printed per rig: settling
-time and its ratio to the LQR designed on the rig's true model with exact states, force std / max at rest, TV(u) over
-the same rig's exact-state run, health-check fallbacks.
+interior ones (``--seed 1`` for rigs the tests do not use).  Each runs from the paper's initial state, |u| <= 10 N,
+500 Hz, on the chosen sensing path, with the shipped config plus what ``dsmfnnc-identify --out`` gives a rig whose
+model is exact: ``model_params`` = its truth and ``own_model_values`` (surfaces on the LQR's sliding poles, the
+model's equivalent control, the quiet model filter with its health check; ``--estimator none`` drops the filter).
+Printed per rig: settling time and its ratio to the LQR designed on the rig's true model with exact states, force
+std / max at rest, TV(u) over the same rig's exact-state run (both from the force at rest before the run, 0 N: the
+CAN path's first command comes a frame later, the exact run's at t = 0), health-check fallbacks.
 """
 from __future__ import annotations
 
 import argparse
 
 from dsmfnnc_ros.control import build_controller
-from dsmfnnc_ros.control.model import OWN_MODEL_LAW
+from dsmfnnc_ros.control.model import OWN_MODEL_FILTER, own_model_values
 from dsmfnnc_ros.experiments.simulate import SimConfig, simulate
 from dsmfnnc_ros.models import make_plant
 from dsmfnnc_ros.models.sensor import RIG_ACTUATION_DELAY_S, RIG_MEASUREMENT_LATENCY_S, RigSensor
@@ -43,7 +44,8 @@ def run(plant, values, sensor: str, t_final: float):
         rig = RigSensor.for_plant(plant, latency_s=RIG_MEASUREMENT_LATENCY_S if sensor == 'can' else 0.0)
     cfg = SimConfig(t_final_s=t_final, sensor=rig, actuation_delay_s=RIG_ACTUATION_DELAY_S if sensor == 'can' else 0.0)
     r = simulate(plant, build_controller(values), plant.x0_paper(), cfg)
-    return r.metrics, getattr(r.estimator, 'health', None)
+    m = dict(r.metrics, tv_from_rest=float(np.abs(np.diff(r.u, prepend=0.0)).sum()))
+    return m, getattr(r.estimator, 'health', None)
 
 
 def main() -> None:
@@ -67,11 +69,12 @@ def main() -> None:
     fails = 0
     for p in rigs(a.seed):
         plant = make_plant('seesaw_lagrange', **p)
-        values = {**{f'model_params.{k}': v for k, v in p.items()}, 'surface_design': a.surface, **OWN_MODEL_LAW}
+        values = {**{f'model_params.{k}': v for k, v in p.items()}, **own_model_values(plant),
+                  'surface_design': a.surface}
         if a.estimator == 'model':
-            values.update({'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9],
-                           'estimator_force_psd_n2s': 1e-3,
-                           'estimator_actuation_delay_s': RIG_ACTUATION_DELAY_S if a.sensor == 'can' else 0.0})
+            values['estimator_actuation_delay_s'] = RIG_ACTUATION_DELAY_S if a.sensor == 'can' else 0.0
+        else:
+            values = {k: v for k, v in values.items() if k not in OWN_MODEL_FILTER}
         values.update(extra)
         m, health = run(plant, values, a.sensor, a.t_final)
         exact, _ = run(plant, {k: v for k, v in values.items() if not k.startswith('estimator')
@@ -81,7 +84,7 @@ def main() -> None:
         ok = m['stable'] and ts is not None
         fails += not ok
         ratio = ts / ts_lqr if ok and ts_lqr else float('nan')
-        tv = m['tv_force'] / exact['tv_force'] if exact['tv_force'] else float('nan')
+        tv = m['tv_from_rest'] / exact['tv_from_rest'] if exact['tv_from_rest'] else float('nan')
         std, fmax = (m['force_std_at_rest_n'], m['max_abs_force_at_rest_n']) if ok else (float('nan'),) * 2
         if ok:
             for k, v in (('ratio', ratio), ('std', std), ('max', fmax), ('tv', tv), ('ts', ts)):

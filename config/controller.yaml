@@ -54,6 +54,7 @@ dsmfnnc_controller:
     # -- surface
     surface_design: 'manual'
     sliding_poles_per_s: [2.3802, 2.947, 3.4031]  # 1/s
+    fallback_sliding_poles_per_s: [3.537, 4.58, 0.5948]  # 1/s
     main_pair: 1
     c1: 3.208  # 1/s
     c2: 6.154  # 1/s
@@ -64,6 +65,7 @@ dsmfnnc_controller:
     phi1: 0.3971  # unit of s1
     s1_dot_filter_tau_s: 0.02124  # s
     reach_rate_per_s: 2.0  # 1/s
+    equivalent_control: 'none'
     # -- dsmfnnc
     eta_theta_per_s: 105.9  # 1/s
     eta_k_per_s: 2.257  # 1/s

@@ -77,6 +77,33 @@ def test_the_model_filter_and_its_health_check_run_in_the_batch_as_in_the_scalar
 
 
 @pytest.mark.parametrize('backend', BACKENDS)
+def test_the_equivalent_control_on_the_model_runs_in_the_batch_as_in_the_scalar_simulator(backend):
+    """
+    equivalent_control model on arrays: simulate()'s numbers bit for bit, the model dropped on the fallback included.
+
+    The model is the nominal plant with I 0.24 (x1.6, the light and nominal wedges fall back) or its right I (the
+    heavy corner); the model filter and its health check run as the node's loop has them; the surfaces designed on
+    the model for the law's sliding poles and, on the fallback, for fallback_sliding_poles_per_s.
+    """
+    cases = [BatchCase({'I': 0.24}), BatchCase({}), BatchCase({'I': 0.08, 'B': 2.0}),
+             BatchCase({'I': 0.24, 'B': 10.0}, x0=(-0.3, 0.0, 0.2, 0.0))]
+    gains = {'equivalent_control': 'model', 'reach_rate_per_s': 5.0, 'state_estimator': 'model',
+             'estimator_accel_psd': [1e-9, 1e-9], 'estimator_force_psd_n2s': 1e-3, 'model_params.I': 0.24,
+             'surface_design': 'model', 'sliding_poles_per_s': [6.0, 4.5, 3.0]}
+    batch = simulate_batch(cases, gains=gains, sensor='can', t_final_s=4.0, backend=backend)
+    cli_gains = {**gains, 'estimator_accel_psd': '1e-9,1e-9', 'sliding_poles_per_s': '6.0,4.5,3.0'}
+    fallbacks = 0
+    for i, case in enumerate(cases):
+        ref = scalar_run(case, 'can', 4.0, cli_gains)
+        n = len(ref.t)
+        np.testing.assert_array_equal(batch.x[i][:n], ref.x)
+        np.testing.assert_array_equal(batch.u[i][:n], ref.u)
+        assert batch.metrics[i] == ref.metrics, i
+        fallbacks += ref.estimator.health.fallbacks
+    assert fallbacks >= 1, 'some case should fall back (and its law drop the model)'
+
+
+@pytest.mark.parametrize('backend', BACKENDS)
 def test_a_gain_set_that_fails_hits_the_track_ends_as_the_scalar_simulator_does(backend):
     cases = [BatchCase({}), BatchCase({'I': 0.15}, x0=(0.0, 0.0, 0.05, 0.0))]
     failing = {'c1': 0.5, 'eta_theta_per_s': 0.0, 'k_hat_init_n': 0.0, 'eta_k_per_s': 0.0}

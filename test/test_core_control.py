@@ -282,6 +282,38 @@ def test_adaptation_hold_freezes_what_was_learned_and_leaves_the_force_law_runni
         assert a.step([0.1, 0.0, -0.05, 0.0], 0.002) == b.step([0.1, 0.0, -0.05, 0.0], 0.002)
 
 
+def test_the_equivalent_control_on_the_model_gives_the_reaching_law_and_is_dropped_when_not_trusted():
+    """
+    equivalent_control model: with the FNN and K_hat at 0, the force makes s1_dot = -r s1 on the model (eq. 9).
+
+    s1 is differentiated along the model's own dynamics under that force; with model_trusted cleared (the loop does
+    it on the health check's fallback) the force is the model-free law's.
+    """
+    values = {'equivalent_control': 'model', 'reach_rate_per_s': 5.0, 'k_hat_init_n': 0.0, 'eta_k_per_s': 0.0,
+              'eta_theta_per_s': 0.0, 'model_params.I': 0.12, 'model_params.B': 7.0}
+    model = make_plant('seesaw_lagrange', I=0.12, B=7.0)
+    ctrl = build_controller(values)
+    g = ctrl.gains
+    for x in ([0.02, -0.05, 0.005, 0.02], [-0.05, 0.1, -0.01, -0.05], [0.01, 0.0, 0.0, 0.1]):
+        u = ctrl.step(x, 0.002)
+        s1, s2, _ = decoupled_surfaces(x, ctrl.idx, g['c1'], g['c2'], g['phi_z'], g['z_max'], g['z_sign'])
+        assert abs(s2) < g['phi_z'] and abs(u) < g['force_limit_n']
+        h = 1e-6
+        x_dd, th_dd = model.free_accelerations(x, u, 0.0)
+        x_next = np.array(x) + h * np.array([x[1], x_dd, x[3], th_dd])
+        s1_next = decoupled_surfaces(x_next, ctrl.idx, g['c1'], g['c2'], g['phi_z'], g['z_max'], g['z_sign'])[0]
+        assert (s1_next - s1) / h == pytest.approx(-5.0 * s1, rel=1e-4, abs=1e-6)
+        assert ctrl.signals[SIGNAL_NAMES.index('u_eq')] == pytest.approx(u)
+    learning = {k: v for k, v in values.items() if k not in ('k_hat_init_n', 'eta_k_per_s', 'eta_theta_per_s')}
+    free = build_controller({**learning, 'equivalent_control': 'none'})
+    untrusted, trusted = build_controller(learning), build_controller(learning)
+    untrusted.model_trusted = False
+    for i in range(50):
+        x = [0.05 - 0.001 * i, 0.0, -0.01, 0.02]
+        u_free, u_untrusted, u_trusted = free.step(x, 0.002), untrusted.step(x, 0.002), trusted.step(x, 0.002)
+        assert u_untrusted == u_free and u_trusted != u_free
+
+
 def test_the_fnn_does_not_learn_the_tilt_stop():
     """
     After the wedge touched its stop, Theta is frozen for fnn_hold_after_stop_s while s1 is beyond the FNN's range.

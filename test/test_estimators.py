@@ -4,6 +4,7 @@ import math
 from dsmfnnc_ros.control import build_controller
 from dsmfnnc_ros.control.estimators import build_estimator, ESTIMATORS, scale_warning
 from dsmfnnc_ros.control.loop import ControlLoop, LoopConfig
+from dsmfnnc_ros.control.model import own_model_values
 from dsmfnnc_ros.experiments.simulate import SimConfig, simulate
 from dsmfnnc_ros.models import make_plant
 from dsmfnnc_ros.models.seesaw_lagrange import X0_PAPER
@@ -284,3 +285,53 @@ def test_a_model_far_off_never_loses_the_wedge_with_the_health_check(model_inert
         assert health.fallbacks == 0 and r.metrics['force_std_at_rest_n'] <= 0.05
     elif checked:
         assert health.fallbacks >= 1 and 'does not fit' in health.reason
+
+
+def own_model_run(plant, model, **over):
+    """Run the rig's own configuration (own_model_values on ``model``) on ``plant``'s CAN path, 10 s, paper's start."""
+    values = {**{f'model_params.{k}': getattr(model.params, k) for k in ('I', 'B', 'm')}, **own_model_values(model),
+              'estimator_actuation_delay_s': 0.002, **over}
+    ctrl = build_controller(values)
+    r = simulate(plant, ctrl, X0_PAPER,
+                 SimConfig(t_final_s=10.0, sensor=RigSensor.for_plant(plant, latency_s=RIG_MEASUREMENT_LATENCY_S),
+                           actuation_delay_s=0.002))
+    return r, ctrl
+
+
+def test_the_rig_s_own_configuration_is_fast_and_quiet_on_its_model():
+    """
+    own_model_values on the rig's exact model: within 1.2x the LQR on the true model with exact states, quiet at rest.
+
+    Nominal seesaw and the heavy, low-friction corner (I 0.25, B 2, m 0.55) on the CAN path: 1.25 / 0.97 s against
+    the LQR's 1.14 / 1.08 s, 0.013 / 0.016 N std at rest; no fallback.
+    """
+    for p in ({}, {'I': 0.25, 'B': 2.0, 'm': 0.55}):
+        plant = make_plant('seesaw_lagrange', **p)
+        r, ctrl = own_model_run(plant, plant)
+        lqr = simulate(plant, build_controller({'law': 'lqr', **{f'model_params.{k}': v for k, v in p.items()}}),
+                       X0_PAPER, SimConfig(t_final_s=10.0)).metrics['settling_time_s']
+        m = r.metrics
+        assert m['stable'] and m['settling_time_s'] <= 1.2 * lqr, (p, m['settling_time_s'], lqr)
+        assert m['force_std_at_rest_n'] <= 0.05 and m['max_abs_force_at_rest_n'] <= 0.3, m
+        assert r.estimator.health.fallbacks == 0 and ctrl.switches == 0
+
+
+@pytest.mark.parametrize('fallback_poles, held', [(None, True), ('main', False)])
+def test_a_model_far_off_hands_the_light_wedge_to_the_model_free_fallback_law(fallback_poles, held):
+    """
+    The light wedge (I 0.08, B 2) run on a model with I x 1.6: the health check falls back, the law goes model-free.
+
+    On fallback_sliding_poles_per_s (issue 8's, the default) the wedge is held (settled 3.9 s); with the fast
+    LQR poles of the main law kept on the fallback too, the model-free law on the measured state loses it.
+    """
+    plant = make_plant('seesaw_lagrange', I=0.08, B=2.0)
+    model = make_plant('seesaw_lagrange', I=0.128, B=2.0)
+    main_poles = own_model_values(model)['sliding_poles_per_s']
+    over = {} if fallback_poles is None else {'fallback_sliding_poles_per_s': main_poles}
+    r, ctrl = own_model_run(plant, model, **over)
+    health = r.estimator.health
+    assert health.fallbacks >= 1 and 'does not fit' in health.reason and ctrl.switches >= 1
+    if held:
+        assert r.metrics['stable'] and r.metrics['settling_time_s'] <= 5.0, r.metrics
+    else:
+        assert float(np.ptp(r.x[r.t > 7.0, 2])) > CONTROLLER_SPECS['model_params.tilt_limit'].default

@@ -39,12 +39,15 @@ class Controller:
     ``adaptation_hold``: set True while the actuator does not apply the force (a disabled or faulted
     drive): an adaptive law then keeps what it learned unchanged (no update, no leakage), because
     the error it sees is not the answer to its force.  Laws without adaptation ignore it.
+    ``model_trusted``: cleared by the loop while the model filter's health check says the model does not fit; a law
+    that adds its model's equivalent control (DSMFNNC with ``equivalent_control: model``) drops it meanwhile.
     """
 
     name = 'base'
 
     def __init__(self, gains: Mapping[str, Any]):
         self.adaptation_hold = False
+        self.model_trusted = True
         self.signals = np.zeros(len(SIGNAL_NAMES))
         self.gains: dict[str, Any] = {}
         self.set_gains(gains)

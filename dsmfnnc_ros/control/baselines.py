@@ -20,7 +20,7 @@ import scipy.linalg
 
 from .base import Controller
 from .dsmfnnc import SurfaceState
-from .surfaces import linear_surface_row, pair_indices, sat
+from .surfaces import equivalent_control, linear_surface_row, pair_indices, sat
 from ..params import ParamError
 
 
@@ -64,18 +64,8 @@ class Dsmc(_Decoupled):
     def _step(self, state, dt):
         g = self.gains
         s1, s2, _ = self._surfaces(state, dt)
-        _, vm, _, vs = self.idx                    # velocity indices of the main and the sub pair
-        f, b = self.model.affine_terms(state)      # per pair: drift at u = 0, input gain
-        fm, fs = (f[0], f[1]) if g['main_pair'] == 0 else (f[1], f[0])
-        bm, bs = (b[0], b[1]) if g['main_pair'] == 0 else (b[1], b[0])
-        kz = g['z_sign'] * g['z_max'] / g['phi_z'] if abs(s2) < g['phi_z'] else 0.0
-        a = g['c1'] * (state[vm] - kz * (g['c2'] * state[vs] + fs)) + fm
-        beff = bm - g['c1'] * kz * bs
-        if abs(beff) < 1e-6:
-            u_eq, sign_b = 0.0, 1.0
-        else:
-            u_eq = -(a + g['reach_rate_per_s'] * s1) / beff
-            sign_b = math.copysign(1.0, beff)
+        u_eq, beff = equivalent_control(state, self.idx, g, s1, s2, self.model)
+        sign_b = 1.0 if abs(beff) < 1e-6 else math.copysign(1.0, beff)
         u_hit = -g['dsmc_gain_n'] * sign_b * sat(s1 / g['phi1'])
         return self._finish(u_eq, u_hit)
 

@@ -19,6 +19,13 @@ impulse is not the plant's dynamics; learned, it sustained a +-10 N stop-to-stop
 first-order filtered difference of s1.  Model-free: the plant enters only
 through the signs b1_sign and z_sign, and the stop hold through the angle of the model's tilt stop (a plant without
 one, e.g. the paper's cart-pole, has no stop hold).
+
+With ``equivalent_control: model`` (a rig's own identified model) the law is u = u_eq + u_FNN + u_h, u_eq the
+equivalent control on the model (eq. 9, ``surfaces.equivalent_control``): the FNN and K_hat then cover only what the
+model misses, and eq. 28's Lyapunov argument holds with a(x) replaced by the model's error.  u_eq is dropped while
+``model_trusted`` is False (the loop clears it while the model filter's health check is on its fallback): the law
+then runs model-free on ``fallback_gains`` (with ``surface_design: model`` the surfaces of
+``fallback_sliding_poles_per_s``), and each switch restarts the law taking over (Theta(0), K_hat(0), s1_dot).
 """
 from __future__ import annotations
 
@@ -30,8 +37,8 @@ import numpy as np
 
 from .base import Controller
 from .fnn import FuzzyNeuralNetwork
-from .model import make_model
-from .surfaces import decoupled_surfaces, pair_indices, sat
+from .model import design_fallback_surface, make_model
+from .surfaces import decoupled_surfaces, equivalent_control, pair_indices, sat
 from ..params import ParamError
 
 _FNN_KEYS = ('fnn_terms_s1', 'fnn_terms_s1_dot', 'fnn_s1_range', 'fnn_s1_dot_range', 'fnn_width_scale')
@@ -77,6 +84,8 @@ class Dsmfnnc(Controller):
         self.surf = SurfaceState()
         self.k_hat = 0.0
         self.since_stop_s = math.inf                  # time since the wedge last touched a tilt stop, s
+        self.on_fallback = False                      # running fallback_gains (model not trusted)
+        self.switches = 0                             # switches between the law on the model and its fallback
         super().__init__(gains)
         self.reset()
 
@@ -88,7 +97,8 @@ class Dsmfnnc(Controller):
     def _apply_gains(self):
         g = self.gains
         self.idx = pair_indices(g['main_pair'])
-        stop = next((c for c in make_model(g).contacts if c.name == STOP_CONTACT), None)
+        self.model = make_model(g)                   # model_plant on model_params: the stop, and u_eq if asked
+        stop = next((c for c in self.model.contacts if c.name == STOP_CONTACT), None)
         # (state index, angle at which the hold starts); a model without the stop: never
         self.stop_at = (stop.position_index, stop.limit - STOP_MARGIN_RAD) if stop is not None else (0, math.inf)
         structure = tuple(g[k] for k in _FNN_KEYS)
@@ -98,12 +108,18 @@ class Dsmfnnc(Controller):
             self._structure = structure
             self.clear_warm_start()            # weights of another structure do not apply
         self.k_hat = min(self.k_hat, g['k_hat_max_n'])
+        # the law the controller runs while its model is not trusted: model-free, on fallback_sliding_poles_per_s
+        self.fallback_gains = None
+        if g['equivalent_control'] == 'model' or g['surface_design'] == 'model':
+            designed = design_fallback_surface(g, self.model) if g['surface_design'] == 'model' else {}
+            self.fallback_gains = {**g, **designed}
 
     # -- adaptation state ------------------------------------------------------------------------
     def reset(self) -> None:
         """Reset filters and adaptation back to Theta(0) = 0 (or the loaded warm start), K_hat(0)."""
         self.surf.reset()
         self.since_stop_s = math.inf
+        self.on_fallback = False
         self.reset_adaptation()
 
     def resume(self) -> None:
@@ -152,27 +168,33 @@ class Dsmfnnc(Controller):
 
     # -- the law ----------------------------------------------------------------------------------
     def _step(self, state, dt: float) -> float:
-        g = self.gains
+        if self.fallback_gains is not None and self.on_fallback == self.model_trusted:
+            self.reset()                            # a switch between the laws: the one taking over starts fresh
+            self.on_fallback = not self.model_trusted
+            self.switches += 1
+        g = self.fallback_gains if self.on_fallback else self.gains
         sig = self.signals
-        s1, s1_dot, _, _ = self.surf.step(state, self.idx, g, dt, sig)
+        s1, s1_dot, s2, _ = self.surf.step(state, self.idx, g, dt, sig)
         b1_sign = g['b1_sign']
+        u_model = 0.0
+        if g['equivalent_control'] == 'model' and not self.on_fallback:
+            u_model = equivalent_control(state, self.idx, g, s1, s2, self.model)[0]
         u_fnn = self.fnn.output(s1, s1_dot)
         u_hit = -self.k_hat * b1_sign * sat(s1 / g['phi1'])
-        u_unsat = u_fnn + u_hit
+        u_unsat = u_model + u_fnn + u_hit
         u = self._saturate(u_unsat)
         at_stop = abs(state[self.stop_at[0]]) >= self.stop_at[1]
         self.since_stop_s = 0.0 if at_stop else self.since_stop_s + dt
         if not self.adaptation_hold:               # held: the drive does not apply u, learn nothing
             fnn_frozen = abs(s1) > g['fnn_s1_range'] and self.since_stop_s < g['fnn_hold_after_stop_s']
-            self._adapt(s1, u, u_unsat, dt, fnn_frozen)
-        sig[4], sig[5], sig[6] = u_fnn, u_hit, self.k_hat
+            self._adapt(g, s1, u, u_unsat, dt, fnn_frozen)
+        sig[4], sig[5], sig[6] = u_model + u_fnn, u_hit, self.k_hat
         sig[7] = math.sqrt(float(self.fnn.theta.dot(self.fnn.theta)))
         sig[8], sig[9] = u_unsat, u
         return u
 
-    def _adapt(self, s1: float, u: float, u_unsat: float, dt: float, fnn_frozen: bool = False) -> None:
+    def _adapt(self, g, s1: float, u: float, u_unsat: float, dt: float, fnn_frozen: bool = False) -> None:
         """Eqs. 28 and 30 with leakage, dead-zone, projection and conditional anti-windup; Theta kept if frozen."""
-        g = self.gains
         b1_sign = g['b1_sign']
         k = self.k_hat - g['k_hat_leak_per_s'] * (self.k_hat - g['k_hat_init_n']) * dt
         if not fnn_frozen:

@@ -401,6 +401,8 @@ class ControlLoop:
         self._last_step_ns = now_ns
         if self.estimator is not None:
             state = self.estimator.output(now_ns * 1e-9)
+            # a law that uses its model (equivalent_control: model) drops it while the model does not fit
+            self.controller.model_trusted = not getattr(self.estimator, 'on_fallback', False)
         try:
             u = float(self.controller.step(state, dt_ns / 1e9))
         except (ValueError, ArithmeticError) as exc:

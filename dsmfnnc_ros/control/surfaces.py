@@ -119,3 +119,24 @@ def design_decoupled_surface(A: np.ndarray, B: np.ndarray, poles, main_pair: int
     cb = float(C @ B)
     return SurfaceDesign(c1=float(c1), c2=float(c2), k=float(k), z_sign=int(math.copysign(1, k)),
                          b1_sign=int(math.copysign(1, cb)), poles=tuple(poles.tolist()), cb=cb)
+
+
+def equivalent_control(state, idx, g, s1: float, s2: float, model) -> tuple[float, float]:
+    """
+    Return (u_eq, b_eff): u_eq = -(a + r s1)/b_eff (eq. 9) on ``model``, the force that gives s1_dot = -r s1.
+
+    s1_dot = a + b_eff u from the model's control-affine form (``model.affine_terms``), z's slope included while
+    |s2| < phi_z (k_z = sigma z_max/phi_z) and 0 once z saturates:
+    a = c1 (x_m_dot - k_z (c2 x_s_dot + f_s)) + f_m, b_eff = b_m - c1 k_z b_s; u_eq = 0 where |b_eff| < 1e-6 (no
+    grip).  r = reach_rate_per_s.  Used by DSMC and by DSMFNNC with ``equivalent_control: model``.
+    """
+    _, vm, _, vs = idx                          # velocity indices of the main and the sub pair
+    f, b = model.affine_terms(state)           # per pair: drift at u = 0, input gain
+    fm, fs = (f[0], f[1]) if g['main_pair'] == 0 else (f[1], f[0])
+    bm, bs = (b[0], b[1]) if g['main_pair'] == 0 else (b[1], b[0])
+    kz = g['z_sign'] * g['z_max'] / g['phi_z'] if abs(s2) < g['phi_z'] else 0.0
+    a = g['c1'] * (state[vm] - kz * (g['c2'] * state[vs] + fs)) + fm
+    beff = bm - g['c1'] * kz * bs
+    if abs(beff) < 1e-6:
+        return 0.0, beff
+    return -(a + g['reach_rate_per_s'] * s1) / beff, beff

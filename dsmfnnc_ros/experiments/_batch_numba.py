@@ -125,10 +125,13 @@ def pairwise_rows(a):
 
 
 @numba.njit(cache=True)
-def law_step(s1, mu1, mu2, theta, k_hat, u_out, b1_sign, phi1, lim, k_leak, k_init, theta_leak, dead_zone, eta_theta,
-             eta_k, theta_max, k_max, adapt_when_saturated, frozen, dt):
+def law_step(s1, mu1, mu2, theta, k_hat, u_model, u_out, b1_sign, phi1, lim, k_leak, k_init, theta_leak, dead_zone,
+             eta_theta, eta_k, theta_max, k_max, adapt_when_saturated, frozen, dt):
     """
     Dsmfnnc._step after the memberships (numpy's exp, outside): FNN output, hitting, saturation, adaptation.
+
+    ``u_model[i]``: case i's equivalent control on the model (0 without one), computed outside; ``b1_sign[i]``,
+    ``phi1[i]``: case i's (the law's, or its fallback's).
 
     ``frozen[i]``: case i's Theta neither leaks nor learns this step (the stop hold, computed outside).
     """
@@ -145,21 +148,21 @@ def law_step(s1, mu1, mu2, theta, k_hat, u_out, b1_sign, phi1, lim, k_leak, k_in
         for j in range(nr):
             prod[j] = th[j] * W[j]
         u_fnn = _pairwise(prod, nr)
-        x = s1[i] / phi1
+        x = s1[i] / phi1[i]
         sat = -1.0 if x < -1.0 else (1.0 if x > 1.0 else x)
-        u_hit = -k_hat[i] * b1_sign * sat
-        u_unsat = u_fnn + u_hit
+        u_hit = -k_hat[i] * b1_sign[i] * sat
+        u_unsat = u_model[i] + u_fnn + u_hit
         u = -lim if u_unsat < -lim else (lim if u_unsat > lim else u_unsat)
         u_out[i] = u
         k = k_hat[i] - k_leak * (k_hat[i] - k_init) * dt
         if theta_leak > 0.0 and not frozen[i]:
             for j in range(nr):
                 th[j] *= leak_factor
-        if abs(s1[i]) > dead_zone * phi1:
-            pushes = u != u_unsat and (u_unsat > 0) == (-b1_sign * s1[i] > 0)
+        if abs(s1[i]) > dead_zone * phi1[i]:
+            pushes = u != u_unsat and (u_unsat > 0) == (-b1_sign[i] * s1[i] > 0)
             if adapt_when_saturated or not pushes:
                 if not frozen[i]:
-                    c = -eta_theta * b1_sign * s1[i] * dt
+                    c = -eta_theta * b1_sign[i] * s1[i] * dt
                     for j in range(nr):
                         th[j] += W[j] * c
                     for j in range(nr):

@@ -33,6 +33,7 @@ from .simulate import SimResult
 from ..control import build_controller
 from ..control.estimators import build_estimator
 from ..control.loop import LoopConfig
+from ..control.model import DESIGNED
 from ..models import make_plant
 from ..models.disturbance import parse_disturbance
 from ..models.sensor import (CART_COUNTS_PER_M, RIG_ACTUATION_DELAY_S, RIG_MEASUREMENT_LATENCY_S,
@@ -256,17 +257,66 @@ class _Law:
         self.stop_at = ctrl.stop_at
         self.kernel = None
         self.n_rules = n1 * n2
+        self.model = None                               # the law's model on arrays (equivalent_control: model)
+        if g['equivalent_control'] == 'model':
+            if ctrl.model.name != 'seesaw_lagrange':
+                raise ValueError('the batch simulator adds the equivalent control of model_plant seesaw_lagrange only')
+            self.model = _Plants([BatchCase(plant_params={f: getattr(ctrl.model.params, f) for f in PLANT_FIELDS})])
+        self.fb = ctrl.fallback_gains                   # the law while the model is not trusted, or None
+        self.on_fallback = np.zeros(n, dtype=bool)
+        self.switches = np.zeros(n, dtype=int)
 
-    def step(self, state, dt: float):
+    def equivalent_control(self, state, s1, s2):
+        """surfaces.equivalent_control on arrays, with the model's free dynamics as Plant.affine_terms forms them."""
+        g = self.g
+        _, vm, _, vs = self.idx
+        pos, vel, th, om = state
+        zero = np.zeros_like(s1)
+        f = self.model.free(pos, vel, th, om, zero, zero)[:2]
+        f1 = self.model.free(pos, vel, th, om, zero + 1.0, zero)[:2]
+        b = (f1[0] - f[0], f1[1] - f[1])
+        fm, fs = (f[0], f[1]) if g['main_pair'] == 0 else (f[1], f[0])
+        bm, bs = (b[0], b[1]) if g['main_pair'] == 0 else (b[1], b[0])
+        kz = np.where(np.abs(s2) < g['phi_z'], g['z_sign'] * g['z_max'] / g['phi_z'], 0.0)
+        a = g['c1'] * (state[vm] - kz * (g['c2'] * state[vs] + fs)) + fm
+        beff = bm - g['c1'] * kz * bs
+        grip = np.abs(beff) >= 1e-6
+        return np.where(grip, -(a + g['reach_rate_per_s'] * s1) / np.where(grip, beff, 1.0), 0.0)
+
+    def _surface_gains(self):
+        """c1, c2, z_max, z_sign, b1_sign, phi1 per case: the law's, or its fallback's where it runs."""
+        g, fb, on = self.g, self.fb, self.on_fallback
+        if fb is None or not on.any():
+            return tuple(float(g[k]) for k in DESIGNED)
+        return tuple(np.where(on, float(fb[k]), float(g[k])) for k in DESIGNED)
+
+    def step(self, state, dt: float, trusted=None):
+        """One Dsmfnnc._step per case; ``trusted``: per case whether the model is trusted (None: all are)."""
         g = self.g
         i0, i1, i2, i3 = self.idx
-        s2 = g['c2'] * state[i2] + state[i3]
-        z = g['z_sign'] * np.clip(s2 / g['phi_z'], -1.0, 1.0) * g['z_max']
-        s1 = g['c1'] * (state[i0] - z) + state[i1]
+        fresh = None
+        if self.fb is not None:
+            want = np.zeros_like(self.on_fallback) if trusted is None else ~trusted
+            fresh = want != self.on_fallback                # Dsmfnnc._step: a switch restarts the law taking over
+            if fresh.any():
+                self.theta[fresh] = 0.0
+                self.k_hat[fresh] = float(g['k_hat_init_n'])
+                self.s1_dot[fresh] = 0.0
+                self.since_stop_s[fresh] = np.inf
+                self.on_fallback = want
+                self.switches += fresh
+        c1, c2, z_max, z_sign, b1_sign, phi1 = self._surface_gains()
+        s2 = c2 * state[i2] + state[i3]
+        z = z_sign * np.clip(s2 / g['phi_z'], -1.0, 1.0) * z_max
+        s1 = c1 * (state[i0] - z) + state[i1]
+        u_model = np.zeros_like(s1)
+        if self.model is not None:
+            u_model = np.where(self.on_fallback, 0.0, self.equivalent_control(state, s1, s2))
         if self.s1_prev is not None:
             raw = (s1 - self.s1_prev) / dt
             tau = g['s1_dot_filter_tau_s']
-            self.s1_dot = self.s1_dot + (raw - self.s1_dot) * (dt / (tau + dt))
+            s1_dot = self.s1_dot + (raw - self.s1_dot) * (dt / (tau + dt))
+            self.s1_dot = s1_dot if fresh is None else np.where(fresh, 0.0, s1_dot)   # restarted: no derivative
         self.s1_prev = s1
         s1_dot = self.s1_dot
         mu1 = np.exp((s1[:, None] - self.c1_) ** 2 * self.w1)
@@ -277,23 +327,23 @@ class _Law:
         frozen = (np.abs(s1) > g['fnn_s1_range']) & (self.since_stop_s < g['fnn_hold_after_stop_s'])
         if self.kernel is not None:                    # the rest compiled: the same arithmetic
             u = np.empty_like(s1)
-            self.kernel(s1, mu1, mu2, self.theta, self.k_hat, u, float(g['b1_sign']), g['phi1'], g['force_limit_n'],
+            per_case = [np.ascontiguousarray(np.broadcast_to(v, s1.shape), dtype=float) for v in (b1_sign, phi1)]
+            self.kernel(s1, mu1, mu2, self.theta, self.k_hat, u_model, u, *per_case, g['force_limit_n'],
                         g['k_hat_leak_per_s'], g['k_hat_init_n'], g['theta_leak_per_s'], g['dead_zone'],
                         g['eta_theta_per_s'], g['eta_k_per_s'], g['theta_max_n'], g['k_hat_max_n'],
                         bool(g['adapt_when_saturated']), frozen, dt)
             return u
         W = (mu1[:, :, None] * mu2[:, None, :]).reshape(len(s1), -1)
         u_fnn = (self.theta * W).sum(axis=1)              # FuzzyNeuralNetwork.output sums the same way
-        b1_sign = g['b1_sign']
-        u_hit = -self.k_hat * b1_sign * np.clip(s1 / g['phi1'], -1.0, 1.0)
-        u_unsat = u_fnn + u_hit
+        u_hit = -self.k_hat * b1_sign * np.clip(s1 / phi1, -1.0, 1.0)
+        u_unsat = u_model + u_fnn + u_hit
         lim = g['force_limit_n']
         u = np.where(u_unsat < -lim, -lim, np.where(u_unsat > lim, lim, u_unsat))
         # adaptation (Dsmfnnc._adapt), never held offline
         k = self.k_hat - g['k_hat_leak_per_s'] * (self.k_hat - g['k_hat_init_n']) * dt
         if g['theta_leak_per_s'] > 0.0:
             self.theta[~frozen] *= 1.0 - g['theta_leak_per_s'] * dt
-        active = np.abs(s1) > g['dead_zone'] * g['phi1']
+        active = np.abs(s1) > g['dead_zone'] * phi1
         if not g['adapt_when_saturated']:
             pushes = (u != u_unsat) & ((u_unsat > 0) == (-b1_sign * s1 > 0))
             active &= ~pushes
@@ -336,8 +386,6 @@ def simulate_batch(cases: Sequence[BatchCase], gains: Mapping[str, Any] | None =
     gains = dict(gains or {})
     if gains.get('law', 'dsmfnnc') != 'dsmfnnc' or gains.get('state_estimator', 'none') not in ('none', 'model'):
         raise ValueError('the batch simulator runs law dsmfnnc with state_estimator none or model')
-    if gains.get('surface_design', 'manual') != 'manual':
-        raise ValueError('the batch simulator takes the surfaces as set (surface_design manual)')
     n = len(cases)
     plants = _Plants(cases)
     law = _Law(gains, n)
@@ -408,7 +456,10 @@ def simulate_batch(cases: Sequence[BatchCase], gains: Mapping[str, Any] | None =
                 last_step_ns = now_ns
                 if estimator is not None:
                     state = estimator.output(now_ns * 1e-9)
-                u = law.step(state, dt_ns / 1e9)
+                trusted = None
+                if estimator is not None and estimator.health is not None:
+                    trusted = ~estimator.fallback          # ControlLoop.tick: the model dropped on the fallback
+                u = law.step(state, dt_ns / 1e9, trusted)
             else:
                 u = np.zeros(n)
             u = np.where(np.isfinite(u), u, 0.0)

@@ -33,9 +33,10 @@ from pathlib import Path
 import numpy as np
 
 from .args import OneLineParser
-from ..control.model import OWN_MODEL_LAW
+from ..control.model import own_model_values
+from ..models import make_plant, Plant
 from ..models.seesaw_lagrange import SeesawParams
-from ..params import CONTROLLER_SPECS, model_overrides, MODEL_PARAM_PREFIX, validate
+from ..params import CONTROLLER_SPECS, model_overrides, MODEL_PARAM_PREFIX, validate, yaml_value
 from ..params.files import CI95_PREFIX, read_params_file
 
 #: the parameters the regression can estimate, in regressor order; 'Mr2' is reported as the plant's r2
@@ -431,6 +432,12 @@ def _unit(name: str) -> str:
     return CONTROLLER_SPECS[MODEL_PARAM_PREFIX + name].unit
 
 
+def identified_model(res: IdentifyResult) -> Plant:
+    """Return the seesaw of an identification: its values, the held ones, the nominal ones for the rest."""
+    values = {name: float(est.value) for name, est in res.estimates.items() if est.value is not None}
+    return make_plant('seesaw_lagrange', **{**values, **{k: float(v) for k, v in res.fixed.items()}})
+
+
 def params_file_text(res: IdentifyResult, source: str, node_name: str = 'dsmfnnc_controller') -> str:
     """
     Return the controller parameter file of an identification: ``model_params.<field>`` and the actuation delay.
@@ -446,15 +453,21 @@ def params_file_text(res: IdentifyResult, source: str, node_name: str = 'dsmfnnc
              '--params-file config/controller.yaml --params-file THIS_FILE',
              f'# residual std {res.residual_std[0]:.3g} N (cart), {res.residual_std[1]:.3g} N m (wedge); '
              f'{res.samples_used} samples',
-             f'{node_name}:', '  ros__parameters:', "    model_plant: 'seesaw_lagrange'",
-             "    surface_design: 'model'  # the surfaces placed on this model for sliding_poles_per_s below",
-             "    state_estimator: 'model'  # the law steps on the model filter's estimate, quiet at rest on this "
-             'model; its health check hands it the measured state when the rig drifts off it (docs/estimators.md)',
-             '    estimator_accel_psd: [1.0e-09, 1.0e-09]  # (m/s^2)^2 s, (rad/s^2)^2 s: the filter trusts the model',
-             "    estimator_force_psd_n2s: 0.001  # N^2 s: and the force it applies (the model is the rig's own)",
-             "    # the law's gains for a rig on its own model (OWN_MODEL_LAW in dsmfnnc_ros/control/model.py: "
-             'with the model filter faster than the box-robust defaults)']
-    lines += [f'    {name}: {value!r}' for name, value in OWN_MODEL_LAW.items()]
+             f'{node_name}:', '  ros__parameters:', "    model_plant: 'seesaw_lagrange'"]
+    own = own_model_values(identified_model(res))
+    comments = {
+        'surface_design': 'the surfaces placed on this model for sliding_poles_per_s',
+        'sliding_poles_per_s': "1/s: the LQR's slowest closed-loop poles on this model (lqr_sliding_poles)",
+        'equivalent_control': "the law adds this model's equivalent control; model-free on "
+                              'fallback_sliding_poles_per_s while the health check says the model does not fit',
+        'state_estimator': "the law steps on the model filter's estimate, quiet at rest on this model; its health "
+                           'check hands it the measured state when the rig drifts off it (docs/estimators.md)',
+        'estimator_accel_psd': '(m/s^2)^2 s, (rad/s^2)^2 s: the filter trusts the model',
+        'estimator_force_psd_n2s': "N^2 s: and the force it applies (the model is the rig's own)"}
+    lines.append('    # a rig on its own model (own_model_values in dsmfnnc_ros/control/model.py)')
+    for name, value in own.items():
+        note = f'  # {comments[name]}' if name in comments else ''
+        lines.append(f'    {name}: {yaml_value(name, value)}{note}')
     for name, est in res.estimates.items():
         if est.value is None:
             lines.append(f'    # model_params.{name}: not identified ({est.reason}): the loaded config keeps its value')

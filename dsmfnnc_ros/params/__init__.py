@@ -55,6 +55,11 @@ def _yaml_value(spec: ParamSpec, v: Any) -> str:
     return str(v)
 
 
+def yaml_value(name: str, v: Any) -> str:
+    """Return parameter ``name``'s value ``v`` as YAML text that reads back with its type (e.g. ``1.0e-05``)."""
+    return _yaml_value(ALL_SPECS[name], v)
+
+
 def controller_yaml(values: Mapping[str, Any] | None = None, header: Iterable[str] = (),
                     node_name: str = 'dsmfnnc_controller') -> str:
     """
@@ -87,4 +92,4 @@ __all__ = ['ALL_SPECS', 'APPLY', 'CONTROLLER_PARAMS', 'CONTROLLER_SPECS', 'contr
            'MODEL_PARAM_PREFIX', 'MODEL_PARAMS', 'model_overrides', 'NODE_PARAMS', 'NODE_SPECS', 'PLANT_NAMES',
            'SCHEMAS', 'SEESAW_PLANTS', 'TYPES', 'ParamError', 'ParamSpec', 'defaults',
            'double_spec', 'joint_name_problem', 'markdown_table', 'parse_text_value', 'specs_by_name', 'string_spec',
-           'topic_name_problem', 'validate']
+           'topic_name_problem', 'validate', 'yaml_value']

@@ -166,6 +166,12 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
               "surface_design model: the sliding motion's poles -a and -b +- j w as [a, b, w] (default: those of "
               'the shipped gains on the nominal seesaw)', '1/s', length=3, min=0.0, max=1000.0, apply='reconfigure',
               group='surface'),
+    ParamSpec('fallback_sliding_poles_per_s', 'double_array', [3.537, 4.58, 0.5948],
+              'equivalent_control model with surface_design model: the sliding poles [a, b, w] of the model-free law '
+              "the controller runs, restarted fresh, while the model filter's health check says the model does not "
+              'fit (designed on the same model, phi1 keeping the hitting loop gain): slow enough to hold the wedge '
+              'when the model is far off (default: the issue-8 poles of OWN_MODEL_LAW)', '1/s', length=3, min=0.0,
+              max=1000.0, apply='reconfigure', group='surface'),
     ParamSpec('main_pair', 'int', 1, 'which state pair forms the main surface s1: 0 -> (x1, x2), '
               '1 -> (x3, x4) of the plant state vector (seesaw: 0 cart, 1 wedge)', choices=(0, 1),
               apply='live', group='surface'),
@@ -185,8 +191,15 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
        min=0.0, min_exclusive=True, max=1e4, group='surface'),
     _d('s1_dot_filter_tau_s', 0.02124, 'time constant of the first-order filter on the s1 difference '
        '(0: raw backward difference)', 's', min=0.0, max=1.0, group='surface'),
-    _d('reach_rate_per_s', 2.0, 'reaching rate r of the equivalent control (eq. 9, dsmc and smc)', '1/s',
-       min=0.0, max=1000.0, group='surface'),
+    _d('reach_rate_per_s', 2.0, 'reaching rate r of the equivalent control (eq. 9: dsmc, smc, and dsmfnnc with '
+       'equivalent_control model)', '1/s', min=0.0, max=1000.0, group='surface'),
+    ParamSpec('equivalent_control', 'string', 'none',
+              "dsmfnnc: none = the paper's model-free law u = u_FNN + u_h (eq. 21); model = u_eq + u_FNN + u_h with "
+              'u_eq the equivalent control on model_params (eq. 9, reach_rate_per_s), the FNN and K_hat covering only '
+              "what the model misses; while the model filter's health check says the model does not fit, the "
+              'model-free law instead (on fallback_sliding_poles_per_s with surface_design model), restarted fresh at '
+              'each switch (docs/control_law.md section 4.6)', choices=('none', 'model'), apply='reconfigure',
+              group='surface'),
     # -- DSMFNNC adaptation (eqs. 21, 28-30) ------------------------------------------------------------
     _d('eta_theta_per_s', 105.9, 'learning rate of the FNN weights, Theta_dot = -eta b1_sign s1 W (eq. 28)',
        '1/s', min=0.0, max=1e5, group='dsmfnnc'),
