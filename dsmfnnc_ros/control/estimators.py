@@ -340,6 +340,7 @@ class ModelHealth:
         self.region = tuple(float(r) for r in region)
         self.region_timeout_s = float(region_timeout_s)
         self.fallbacks = 0                      # entries into the fallback since the start
+        self.first_fallback_s = None            # time (the measurements' clock, s) of the first entry
         self.reason = ''                        # why the last fallback began
         self.reset()
 
@@ -371,6 +372,8 @@ class ModelHealth:
             if why:
                 self.fallback = True
                 self.fallbacks += 1
+                if self.first_fallback_s is None:
+                    self.first_fallback_s = t_s
                 self.reason = why + ': the model does not fit'
                 self._good_since = t_s
                 self._inside_at = t_s
