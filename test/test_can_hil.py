@@ -118,9 +118,12 @@ class Rig:
     are then both that process).  ``emu_params``: more emulator parameters (a hidden plant: ``plant_params.I``).
     """
 
-    def __init__(self, tmp: Path, node_nice: int = -10, one_process: bool = False, emu_params: dict | None = None):
+    def __init__(self, tmp: Path, node_nice: int = -10, one_process: bool = False, emu_params: dict | None = None,
+                 controller_files: tuple = ()):
         from dsmfnnc_ros.can.ptylink import PtyLinkProcess
         self.tmp = tmp
+        # more controller parameter files, after the shipped ones (a rig's own configuration)
+        self.controller_files = [a for f in controller_files for a in ('--params-file', str(f))]
         self.node_nice = node_nice          # of the bridge and the controller (the emulator and the relay: -10)
         self.link = PtyLinkProcess(tmp / 'link', nice=-10, env=node_env())   # the cable: never the bottleneck
         self.truth = tmp / 'truth.csv'
@@ -153,13 +156,14 @@ class Rig:
                 'can_controller', [sys.executable, '-m', 'dsmfnnc_ros.can.can_controller', '--ros-args',
                                    '--params-file', str(CONFIG / 'can_bridge.yaml'),
                                    '--params-file', str(CONFIG / 'controller.yaml'),
-                                   '--params-file', str(CONFIG / 'can_controller.yaml'),
+                                   '--params-file', str(CONFIG / 'can_controller.yaml'), *self.controller_files,
                                    '-p', 'seesaw_can_bridge:interface:=serial',
                                    '-p', f'seesaw_can_bridge:channel:={self.link.path("bridge")}'],
                 nice=self.node_nice)
             return self.controller
         self.controller = self._start('controller', [sys.executable, '-m', 'dsmfnnc_ros.controller_node',
-                                                     '--ros-args', '--params-file', str(CONFIG / 'controller.yaml')],
+                                                     '--ros-args', '--params-file', str(CONFIG / 'controller.yaml'),
+                                                     *self.controller_files],
                                       nice=self.node_nice)
         return self.controller
 
@@ -252,7 +256,8 @@ def _stalls(rig: Rig, t0: float, t1: float) -> list:
     return [e for e in list(rig.emu.events) if e.get('event') == 'late' and t0 <= e['t_mono'] <= t1]
 
 
-def _settle_run(tmp: Path, probe_diag_rec=None, attempts: int = 3, one_process: bool = False):
+def _settle_run(tmp: Path, probe_diag_rec=None, attempts: int = 3, one_process: bool = False,
+                controller_files: tuple = ()):
     """
     Start rig + controller and check the settling, repeating only starved runs.
 
@@ -263,7 +268,7 @@ def _settle_run(tmp: Path, probe_diag_rec=None, attempts: int = 3, one_process: 
     late 37-41 times in 5 s, in both attempts).
     """
     for attempt in range(attempts):
-        rig = Rig(tmp / f'attempt{attempt}', one_process=one_process)
+        rig = Rig(tmp / f'attempt{attempt}', one_process=one_process, controller_files=controller_files)
         try:
             t_rel = _close_loop(rig)
             time.sleep(5.0)
@@ -416,6 +421,40 @@ def test_closed_loop_over_can_settles_then_survives_garbage_link_loss_and_contro
     assert not rig.drive_events(off['t_mono'], 1), 'the drive must stay disabled without a controller'
     assert not rig.drive_events(t_kill, 2), 'stale commands disable cleanly (state 0), not by the watchdog'
     assert all(r[3] == 0.0 for r in rig.truth_rows(off['t_mono'] + 0.002))
+
+
+def own_model_file(path: Path) -> Path:
+    """Write the rig's own configuration for the emulator's plant (the nominal seesaw), as identify --out has it."""
+    from dsmfnnc_ros.control.model import own_model_values
+    from dsmfnnc_ros.models import make_plant
+    from dsmfnnc_ros.params import yaml_value
+    plant = make_plant('seesaw_lagrange')
+    values = {**{f'model_params.{k}': getattr(plant.params, k) for k in ('m', 'M', 'r1', 'r2', 'I', 'B', 'mu')},
+              **own_model_values(plant), 'estimator_actuation_delay_s': 0.002}
+    path.write_text('dsmfnnc_controller:\n  ros__parameters:\n'
+                    + ''.join(f'    {k}: {yaml_value(k, v)}\n' for k, v in values.items()))
+    return path
+
+
+@pytest.mark.timeout(240)
+def test_closed_loop_over_can_on_the_rig_s_own_model_is_quiet_at_rest(tmp_path):
+    """
+    The shipped configs plus the rig's own (model = the emulator's plant): settled, then at most 0.5 N, 0.08 N std.
+
+    Issue 19's HIL figures, from 3 s after the release for 10 s (bench/hil_bursts.py --config with the same file:
+    0.013-0.014 N std, max 0.05-0.07 N in 10 runs of 30 s).
+    """
+    rig, t_rel, rows, ts = _settle_run(tmp_path, controller_files=(own_model_file(tmp_path / 'own.yaml'),))
+    try:
+        assert ts is not None and ts <= SETTLE_BOUND_S, f'settling {ts} s > {SETTLE_BOUND_S} s'
+        time.sleep(8.5)
+        at_rest = [r[3] for r in rig.truth_rows(t_rel + 3.0, t_rel + 13.0)]
+        assert len(at_rest) > 1000, len(at_rest)
+        peak, std = max(abs(f) for f in at_rest), float(np.std(at_rest))
+        print(f'own model over CAN: settled {ts} s; at rest max |F| {peak:.3f} N, std {std:.4f} N')
+        assert peak <= 0.5 and std <= 0.08, (peak, std)
+    finally:
+        rig.close()
 
 
 def test_sigkill_bridge_drive_disables_within_50_ms(rig):
