@@ -2,7 +2,9 @@
 import math
 
 from dsmfnnc_ros.control import build_controller, SIGNAL_NAMES
+from dsmfnnc_ros.control.baselines import lqr_gain
 from dsmfnnc_ros.control.fnn import FuzzyNeuralNetwork
+from dsmfnnc_ros.control.model import lqr_sliding_poles
 from dsmfnnc_ros.control.surfaces import (
     decoupled_surfaces, design_decoupled_surface, linear_surface_row, pair_indices, sliding_poles,
 )
@@ -464,6 +466,26 @@ def test_surface_design_model_scales_phi1_so_every_rig_has_the_nominal_hitting_g
         assert m['stable'], name
         std[name] = m['force_std_at_rest_n']
     assert std['scaled'] <= 0.05 and std['scaled'] < std['unscaled'], std
+
+
+def test_lqr_sliding_poles_are_the_lqr_s_slowest_closed_loop_poles_and_the_surface_slides_on_them():
+    """lqr_sliding_poles: the LQR's slowest pair -b +- jw and -a of the slowest pole left; placed by the design."""
+    for p in ({}, {'I': 0.08, 'B': 2.0}, {'I': 0.25, 'B': 10.0}):
+        model = make_plant('seesaw_lagrange', **p)
+        a, b, w = lqr_sliding_poles(model, [100.0, 1.0, 100.0, 1.0], 0.1)
+        A, B = model.linearize()
+        closed = np.linalg.eigvals(A - B.reshape(4, 1) @ lqr_gain(A, B, [100.0, 1.0, 100.0, 1.0], 0.1).reshape(1, 4))
+        assert -b == pytest.approx(closed.real.max(), abs=1e-3) and w > 0
+        assert np.min(np.abs(closed - complex(-b, w))) < 1e-3
+        rest = [e for e in closed if abs(e.real + b) > 1e-3 or abs(abs(e.imag) - w) > 1e-3]   # without the pair
+        assert -a == pytest.approx(max(e.real for e in rest), abs=1e-3)
+        ctrl = build_controller({'surface_design': 'model', 'sliding_poles_per_s': [a, b, w],
+                                 **{f'model_params.{k}': v for k, v in p.items()}})
+        g = ctrl.gains
+        row = linear_surface_row(g['c1'], g['c2'], g['z_sign'] * g['z_max'] / g['phi_z'], g['main_pair'])
+        got = np.sort_complex(sliding_poles(A, B, row))
+        np.testing.assert_allclose(got, np.sort_complex([-a, complex(-b, -w), complex(-b, w)]), atol=1e-3)
+    assert lqr_sliding_poles(make_plant('seesaw_lagrange'), [100.0, 1.0, 100.0, 1.0], 0.1) == [6.449, 4.6179, 3.0288]
 
 
 def test_sliding_poles_that_cannot_be_placed_are_refused_by_name():

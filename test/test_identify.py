@@ -12,12 +12,13 @@ import math
 from pathlib import Path
 
 from dsmfnnc_ros.control import build_controller
+from dsmfnnc_ros.control.model import lqr_sliding_poles
 from dsmfnnc_ros.experiments.identify import (identify, IdentifyError, main as identify_main, read_identified,
                                               read_record, REQUIRED)
 from dsmfnnc_ros.experiments.simulate import SimConfig, simulate
 from dsmfnnc_ros.models import make_plant
 from dsmfnnc_ros.models.sensor import RIG_ACTUATION_DELAY_S, RIG_MEASUREMENT_LATENCY_S, RigSensor
-from dsmfnnc_ros.params.files import controller_values_from_files
+from dsmfnnc_ros.params.files import controller_values_from_files, read_params_file
 from dsmfnnc_ros.record.bag import BagWriter
 import numpy as np
 import pytest
@@ -105,6 +106,12 @@ def test_parameters_of_hidden_plants_recovered_within_5_percent(tmp_path, hidden
     assert held == {'r1': 0.121, 'g': 9.81, 'M': 1.41}
     if 'mu' not in got:                             # too small to identify: a comment, the loaded config keeps it
         assert '# model_params.mu: not identified' in out.read_text()
+    # beside the model: the law on it, its poles the LQR's on the identified model, every value read back typed
+    values = read_params_file(str(out), 'dsmfnnc_controller')
+    model = make_plant('seesaw_lagrange', **{k: v['value'] for k, v in got.items()}, **held)
+    assert values['equivalent_control'] == 'model' and values['surface_design'] == 'model'
+    assert values['sliding_poles_per_s'] == lqr_sliding_poles(model, [100.0, 1.0, 100.0, 1.0], 0.1)
+    assert values['estimator_force_psd_n2s'] == 1e-5 and values['estimator_accel_psd'] == [1e-9, 1e-9]
 
 
 def test_a_run_without_excitation_names_what_it_cannot_identify(tmp_path, capsys):
