@@ -143,8 +143,10 @@ class ControllerDiagnostics:
         elif loop.actuator_enabled is False:
             st.level, st.message = WARN, 'the drive does not apply the force: adaptation held'
         elif getattr(estimator, 'on_fallback', False):
+            law = (': the model-free fallback law (fallback_sliding_poles_per_s, no equivalent control)'
+                   if getattr(loop.controller, 'fallback_gains', None) is not None else '')
             st.level, st.message = WARN, (f'model filter off its model ({estimator.health.reason}): the law steps on '
-                                          'the measured state until the model fits again (model_health_*)')
+                                          f'the measured state{law} until the model fits again (model_health_*)')
         elif w['rate_hz'] < 0.9 * rate:
             st.level, st.message = WARN, f'loop rate {w["rate_hz"]:.0f} Hz below 90 % of {rate:g} Hz'
         elif scale_problem:
@@ -177,6 +179,9 @@ class ControllerDiagnostics:
             g = loop.controller.gains
             if g.get('surface_design') == 'model':
                 kv.append(('surface_designed', ', '.join(f'{k} {g[k]:g}' for k in DESIGNED)))
+            if getattr(loop.controller, 'fallback_gains', None) is not None:
+                kv += [('law_on_fallback', str(bool(loop.controller.on_fallback)).lower()),
+                       ('law_switches', str(loop.controller.switches))]
             kv += [(f'estimator_{k}', f'{v:.4g}') for k, v in est_summary.items()]
         kv += [(k, str(v)) for k, v in self._published.items()]
         if self._pending:

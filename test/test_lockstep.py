@@ -136,8 +136,14 @@ def test_a_model_far_off_says_warn_in_diagnostics_and_the_loop_settles_on_the_fa
     Run the quiet model filter on a model whose wedge inertia is 1.6x the plant's, through the real nodes.
 
     Offline the filter alone never settles this rig; the health check hands the law the measured state within
-    0.3 s: diagnostics say WARN with the reason and count the fallback, and the wedge settles.
+    0.3 s: diagnostics say WARN with the reason and count the fallback, and the wedge settles.  The law is a rig's
+    own configuration on that model (its equivalent control, the LQR's poles): on the fallback it goes model-free,
+    and diagnostics say so and count the switch.
     """
+    from dsmfnnc_ros.control.model import own_model_values
+    from dsmfnnc_ros.models import make_plant
+    own = {k: v for k, v in own_model_values(make_plant('seesaw_lagrange', I=0.24)).items()
+           if not k.startswith('estimator') and k != 'state_estimator'}
     from diagnostic_msgs.msg import DiagnosticArray
     diags = probe.record('/diagnostics', DiagnosticArray)
     traj = tmp_path / 'traj.csv'
@@ -146,7 +152,7 @@ def test_a_model_far_off_says_warn_in_diagnostics_and_the_loop_settles_on_the_fa
                          'lockstep_start_delay_s': 0.5})
     ctl = launch('controller', params_file=CONFIG / 'controller.yaml',
                  params={**SIM_TIME_CONTROLLER, 'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9],
-                         'model_params.I': 0.24, 'diagnostics_period_s': 0.1})
+                         'model_params.I': 0.24, 'diagnostics_period_s': 0.1, **own})
     assert sim.wait(60) == 0, sim.output()
 
     def controller_reports():
@@ -156,6 +162,9 @@ def test_a_model_far_off_says_warn_in_diagnostics_and_the_loop_settles_on_the_fa
     assert ctl.stop(signal.SIGINT) == 0, ctl.output()
     warned = [st.message for st in controller_reports() if 'model filter off its model' in st.message]
     assert warned and 'does not fit' in warned[0], [st.message for st in controller_reports()][:10]
+    assert 'the model-free fallback law' in warned[0]
+    switches = max(int(diag_values(st).get('law_switches', '0')) for st in controller_reports())
+    assert switches >= 1
     rows = np.loadtxt(traj, delimiter=',', skiprows=1)            # t, x, x_dot, theta, theta_dot, u, d
     last = rows[rows[:, 0] >= rows[-1, 0] - 1.0]
     assert np.abs(last[:, 1]).max() < 0.01 and np.abs(last[:, 3]).max() < 0.01, last[-1]
