@@ -2,11 +2,10 @@
 import math
 
 from dsmfnnc_ros.control import build_controller, SIGNAL_NAMES
-from dsmfnnc_ros.control.baselines import lqr_gain
 from dsmfnnc_ros.control.fnn import FuzzyNeuralNetwork
 from dsmfnnc_ros.control.model import lqr_sliding_poles
 from dsmfnnc_ros.control.surfaces import (
-    decoupled_surfaces, design_decoupled_surface, linear_surface_row, pair_indices, sliding_poles,
+    decoupled_surfaces, design_decoupled_surface, linear_surface_row, lqr_gain, pair_indices, sliding_poles,
 )
 from dsmfnnc_ros.experiments.presets import preset, PRESETS
 from dsmfnnc_ros.models import make_plant, PLANTS

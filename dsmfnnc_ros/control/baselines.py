@@ -16,11 +16,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import scipy.linalg
 
 from .base import Controller
 from .dsmfnnc import SurfaceState
-from .surfaces import equivalent_control, linear_surface_row, pair_indices, sat
+from .surfaces import equivalent_control, linear_surface_row, lqr_gain, pair_indices, sat
 from ..params import ParamError
 
 
@@ -132,14 +131,6 @@ class Smc(Controller):
         sig[0] = s
         sig[4], sig[5], sig[8], sig[9] = u_eq, u_hit, u_unsat, u
         return u
-
-
-def lqr_gain(A: np.ndarray, B: np.ndarray, q_diag, r: float) -> np.ndarray:
-    """K of u = -K x minimising the integral of x'Qx + r u^2 (continuous Riccati equation)."""
-    Q = np.diag(np.asarray(q_diag, dtype=float))
-    R = np.array([[float(r)]])
-    P = scipy.linalg.solve_continuous_are(A, B.reshape(4, 1), Q, R)
-    return (np.linalg.solve(R, B.reshape(4, 1).T @ P)).reshape(4)
 
 
 class Lqr(Controller):

@@ -9,7 +9,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .surfaces import design_decoupled_surface, linear_surface_row
+from .surfaces import design_decoupled_surface, linear_surface_row, lqr_gain
 from ..models import make_plant, Plant
 from ..params import defaults, model_overrides, MODEL_PARAM_PREFIX, ParamError, SEESAW_PLANTS
 
@@ -42,7 +42,7 @@ def make_model(values: Mapping[str, Any]) -> Plant:
 #: path (the shipped defaults until issue 19), plus the model's equivalent control (reach rate 5 /s).  Its fallback,
 #: while the health check says the model does not fit, is the same law model-free on issue 8's sliding poles
 #: (fallback_sliding_poles_per_s' default).  No FNN leak: the dead zone already stops the drift at rest.  Measured on
-#: the 19 rigs of ``bench/per_rig.py`` and the model-off rigs of ``bench/model_health.py`` (docs/estimators.md).
+#: the rigs of ``bench/per_rig.py`` and the model-off ones of ``bench/own_model_off.py`` (docs/estimators.md).
 OWN_MODEL_LAW = {'equivalent_control': 'model', 'reach_rate_per_s': 5.0, 'phi_z': 4.17, 'phi1': 0.143,
                  'eta_theta_per_s': 67.9, 'eta_k_per_s': 1.62, 'k_hat_init_n': 4.2, 'fnn_s1_range': 1.55,
                  'fnn_s1_dot_range': 10.1, 'dead_zone': 0.035, 's1_dot_filter_tau_s': 0.01, 'theta_leak_per_s': 0.0}
@@ -95,7 +95,6 @@ def lqr_sliding_poles(model: Plant, lqr_q, lqr_r: float) -> list[float]:
     pole left (the fastest closed-loop pole, the surface's own reaching, is the one dropped).  With four real poles:
     the slowest as a double pole -b (w = 0) and the next as -a.  docs/control_law.md section 3.4.
     """
-    from .baselines import lqr_gain                 # baselines builds on this module: imported where it is used
     A, B = model.linearize()
     K = lqr_gain(A, B, lqr_q, lqr_r)
     poles = sorted(np.linalg.eigvals(A - B.reshape(4, 1) @ K.reshape(1, 4)), key=lambda p: -p.real)

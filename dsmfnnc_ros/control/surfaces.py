@@ -8,7 +8,8 @@ Decoupled sliding surfaces (eqs. 2, 3, 12) and their design from a linearisation
 In the linear region of sat, s1 = C x with C = [c1, 1, -c1 k c2, -c1 k] on (main, main_dot, sub,
 sub_dot) and k = sigma z_max / phi_z: a linear sliding surface.  ``design_decoupled_surface``
 picks c1, c2 and k so that the sliding dynamics of that surface (the zeros of C (sI - A)^-1 B) are
-the requested poles: see docs/seesaw_analysis.md.
+the requested poles: see docs/seesaw_analysis.md.  ``lqr_gain``: the LQR on a linearisation (the LQR baseline, and
+the sliding poles of a rig's own model, ``model.lqr_sliding_poles``); ``equivalent_control``: eq. 9 on a model.
 """
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ from dataclasses import dataclass
 import math
 
 import numpy as np
+import scipy.linalg
 
 
 def sat(v: float) -> float:
@@ -140,3 +142,11 @@ def equivalent_control(state, idx, g, s1: float, s2: float, model) -> tuple[floa
     if abs(beff) < 1e-6:
         return 0.0, beff
     return -(a + g['reach_rate_per_s'] * s1) / beff, beff
+
+
+def lqr_gain(A: np.ndarray, B: np.ndarray, q_diag, r: float) -> np.ndarray:
+    """K of u = -K x minimising the integral of x'Qx + r u^2 (continuous Riccati equation)."""
+    Q = np.diag(np.asarray(q_diag, dtype=float))
+    R = np.array([[float(r)]])
+    P = scipy.linalg.solve_continuous_are(A, B.reshape(4, 1), Q, R)
+    return (np.linalg.solve(R, B.reshape(4, 1).T @ P)).reshape(4)
