@@ -72,18 +72,11 @@ def design_fallback_surface(gains: Mapping[str, Any], model: Plant) -> dict[str,
     surfaces' input gains C B, so the fallback's hitting loop gain K_hat C B / phi1 is the law's.  Raises ParamError
     naming fallback_sliding_poles_per_s when those poles cannot be placed.
     """
-    A, B = model.linearize()
-    main = int(gains['main_pair'])
-    poles = sliding_poles_of({'sliding_poles_per_s': gains['fallback_sliding_poles_per_s']})
-    try:
-        d = design_decoupled_surface(A, B, poles, main)
-    except ValueError as exc:
-        raise ParamError('fallback_sliding_poles_per_s', f'surface_design model on {model.name}: {exc}') from None
+    d = _design(gains, model, 'fallback_sliding_poles_per_s')
     k = gains['z_sign'] * gains['z_max'] / gains['phi_z']
-    cb = float(linear_surface_row(gains['c1'], gains['c2'], k, main) @ np.asarray(B, dtype=float).reshape(4))
-    return {'c1': round(d.c1, 6), 'c2': round(d.c2, 6), 'z_max': round(d.z_max_for(float(gains['phi_z'])), 6),
-            'z_sign': int(d.z_sign), 'b1_sign': int(d.b1_sign),
-            'phi1': round(float(gains['phi1']) * abs(d.cb / cb), 6) if cb else float(gains['phi1'])}
+    B = np.asarray(model.linearize()[1], dtype=float).reshape(4)
+    cb = float(linear_surface_row(gains['c1'], gains['c2'], k, int(gains['main_pair'])) @ B)
+    return _designed(d, gains, float(gains['phi1']) * abs(d.cb / cb) if cb else float(gains['phi1']))
 
 
 def lqr_sliding_poles(model: Plant, lqr_q, lqr_r: float) -> list[float]:
@@ -115,12 +108,20 @@ def sliding_poles_of(values: Mapping[str, Any]) -> list[complex]:
     return [complex(-a, 0.0), complex(-b, w), complex(-b, -w)]
 
 
-def _design(values: Mapping[str, Any], model: Plant):
+def _design(values: Mapping[str, Any], model: Plant, poles_name: str = 'sliding_poles_per_s'):
+    """Design the surface placing the poles ``values[poles_name]`` on ``model``; ParamError naming them if not."""
     A, B = model.linearize()
     try:
-        return design_decoupled_surface(A, B, sliding_poles_of(values), int(values['main_pair']))
+        return design_decoupled_surface(A, B, sliding_poles_of({'sliding_poles_per_s': values[poles_name]}),
+                                        int(values['main_pair']))
     except ValueError as exc:
-        raise ParamError('sliding_poles_per_s', f'surface_design model on {model.name}: {exc}') from None
+        raise ParamError(poles_name, f'surface_design model on {model.name}: {exc}') from None
+
+
+def _designed(d, values: Mapping[str, Any], phi1: float) -> dict[str, Any]:
+    """Return the DESIGNED values of design ``d`` (z_max for values' phi_z) with boundary layer ``phi1``."""
+    return {'c1': round(d.c1, 6), 'c2': round(d.c2, 6), 'z_max': round(d.z_max_for(float(values['phi_z'])), 6),
+            'z_sign': int(d.z_sign), 'b1_sign': int(d.b1_sign), 'phi1': round(phi1, 6)}
 
 
 def design_surface(values: Mapping[str, Any], model: Plant) -> dict[str, Any]:
@@ -135,6 +136,4 @@ def design_surface(values: Mapping[str, Any], model: Plant) -> dict[str, Any]:
     """
     d = _design(values, model)
     nominal = _design(values, make_model({'model_plant': model.name}))
-    return {'c1': round(d.c1, 6), 'c2': round(d.c2, 6), 'z_max': round(d.z_max_for(float(values['phi_z'])), 6),
-            'z_sign': int(d.z_sign), 'b1_sign': int(d.b1_sign),
-            'phi1': round(float(values['phi1']) * abs(d.cb / nominal.cb), 6)}
+    return _designed(d, values, float(values['phi1']) * abs(d.cb / nominal.cb))
