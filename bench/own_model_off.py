@@ -21,7 +21,7 @@ from dsmfnnc_ros.control.model import own_model_values
 from dsmfnnc_ros.experiments.simulate import SimConfig, simulate
 from dsmfnnc_ros.models import make_plant
 from dsmfnnc_ros.models.sensor import RIG_ACTUATION_DELAY_S, RIG_MEASUREMENT_LATENCY_S, RigSensor
-from dsmfnnc_ros.params import CONTROLLER_SPECS, parse_text_value
+from dsmfnnc_ros.params import parse_gains
 
 RIGS = ({'I': 0.08, 'B': 2.0}, {'I': 0.15, 'B': 5.0}, {'I': 0.25, 'B': 10.0}, {'I': 0.1, 'B': 3.0, 'm': 0.5},
         {'I': 0.2, 'B': 8.0, 'm': 0.42})
@@ -48,10 +48,7 @@ def main() -> None:
     ap.add_argument('--gain', action='append', default=[], metavar='NAME=VALUE',
                     help='a controller parameter on top (e.g. equivalent_control=none)')
     a = ap.parse_args()
-    extra = {}
-    for item in a.gain:
-        name, _, text = item.partition('=')
-        extra[name] = parse_text_value(CONTROLLER_SPECS[name], text)
+    extra = parse_gains(a.gain)
     jobs = [(rig, off, a.t_final, extra) for rig in RIGS for off in MODEL_OFF]
     with Pool(2) as pool:
         results = pool.map(run, jobs)

@@ -21,8 +21,8 @@ from dsmfnnc_ros.control.model import OWN_MODEL_FILTER, own_model_values
 from dsmfnnc_ros.experiments.simulate import SimConfig, simulate
 from dsmfnnc_ros.models import make_plant
 from dsmfnnc_ros.models.sensor import RIG_ACTUATION_DELAY_S, RIG_MEASUREMENT_LATENCY_S, RigSensor
+from dsmfnnc_ros.params import parse_gains
 import numpy as np
-import yaml
 
 BOX = {'I': (0.08, 0.25), 'B': (2.0, 10.0), 'm': (0.40, 0.55)}
 
@@ -56,12 +56,10 @@ def main() -> None:
     ap.add_argument('--estimator', choices=('model', 'none'), default='model')
     ap.add_argument('--surface', choices=('model', 'manual'), default='model')
     ap.add_argument('--gain', action='append', default=[], metavar='NAME=VALUE',
-                    help='a controller parameter on top (YAML value, e.g. sliding_poles_per_s=[4.5,5.8,0.75])')
+                    help="a controller parameter on top, as dsmfnnc-experiment's --gain (e.g. "
+                         'sliding_poles_per_s=4.5,5.8,0.75)')
     a = ap.parse_args()
-    extra = {}
-    for item in a.gain:
-        name, _, text = item.partition('=')
-        extra[name] = yaml.safe_load(text)
+    extra = parse_gains(a.gain)
     print(f'sensor {a.sensor}, estimator {a.estimator}, surface_design {a.surface}, {extra or "no other gain"}')
     print(f'{"I":>6} {"B":>6} {"m":>6} | {"ts [s]":>7} {"LQR":>6} {"ratio":>6} | {"std [N]":>8} {"max [N]":>8} | '
           f'{"TV/exact":>8} | fallbacks')

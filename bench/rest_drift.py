@@ -15,9 +15,8 @@ from dsmfnnc_ros.control import build_controller
 from dsmfnnc_ros.experiments.simulate import SimConfig, simulate
 from dsmfnnc_ros.models import make_plant
 from dsmfnnc_ros.models.sensor import RigSensor
-from dsmfnnc_ros.params.controller import CONTROLLER_SPECS
+from dsmfnnc_ros.params import parse_gains
 from dsmfnnc_ros.params.files import controller_values_from_files
-from dsmfnnc_ros.params.schema import parse_text_value
 import numpy as np
 
 
@@ -31,7 +30,7 @@ def main() -> int:
     ap.add_argument('--gain', action='append', default=[], help='controller parameter NAME=VALUE')
     a = ap.parse_args()
     law = controller_values_from_files(a.config or ['config/controller.yaml'])
-    law.update({k: parse_text_value(CONTROLLER_SPECS[k], v) for k, v in (g.split('=', 1) for g in a.gain)})
+    law.update(parse_gains(a.gain))
     plant = make_plant('seesaw_lagrange', **{k: float(v) for k, v in (p.split('=', 1) for p in a.param)})
     ctl = build_controller(law)
     r = simulate(plant, ctl, plant.x0_paper(), SimConfig(t_final_s=a.t_final, sensor=RigSensor.for_plant(plant)))

@@ -55,6 +55,22 @@ def _yaml_value(spec: ParamSpec, v: Any) -> str:
     return str(v)
 
 
+def parse_gains(items: Iterable[str]) -> dict[str, Any]:
+    """
+    Return {name: value} of ``NAME=VALUE`` items (a ``--gain`` list), each parsed and validated as its parameter.
+
+    Raises ParamError naming the item that is not ``NAME=VALUE`` of a controller parameter, or whose value is refused.
+    """
+    values = {}
+    for item in items:
+        name, sep, text = item.partition('=')
+        spec = CONTROLLER_SPECS.get(name.strip())
+        if not sep or spec is None:
+            raise ParamError(name, f'{item!r}: expected NAME=VALUE with NAME a controller parameter')
+        values[spec.name] = parse_text_value(spec, text)
+    return values
+
+
 def yaml_value(name: str, v: Any) -> str:
     """Return parameter ``name``'s value ``v`` as YAML text that reads back with its type (e.g. ``1.0e-05``)."""
     return _yaml_value(ALL_SPECS[name], v)
@@ -91,5 +107,5 @@ def validate(values: Mapping[str, Any], specs: Mapping[str, ParamSpec] = CONTROL
 __all__ = ['ALL_SPECS', 'APPLY', 'CONTROLLER_PARAMS', 'CONTROLLER_SPECS', 'controller_yaml', 'KINDS', 'LAWS',
            'MODEL_PARAM_PREFIX', 'MODEL_PARAMS', 'model_overrides', 'NODE_PARAMS', 'NODE_SPECS', 'PLANT_NAMES',
            'SCHEMAS', 'SEESAW_PLANTS', 'TYPES', 'ParamError', 'ParamSpec', 'defaults',
-           'double_spec', 'joint_name_problem', 'markdown_table', 'parse_text_value', 'specs_by_name', 'string_spec',
-           'topic_name_problem', 'validate', 'yaml_value']
+           'double_spec', 'joint_name_problem', 'markdown_table', 'parse_gains', 'parse_text_value', 'specs_by_name',
+           'string_spec', 'topic_name_problem', 'validate', 'yaml_value']
