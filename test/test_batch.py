@@ -31,6 +31,19 @@ def scalar_run(case: BatchCase, sensor: str, seconds: float, gains: dict):
     return simulate(plant, controller, x0, cfg)
 
 
+def assert_bit_for_bit_on_the_can_path(batch, cases, seconds: float, cli_gains: dict) -> list:
+    """Assert each case's batch trajectory, force and metrics equal simulate()'s on the CAN path; return its runs."""
+    refs = []
+    for i, case in enumerate(cases):
+        ref = scalar_run(case, 'can', seconds, cli_gains)
+        n = len(ref.t)
+        np.testing.assert_array_equal(batch.x[i][:n], ref.x)
+        np.testing.assert_array_equal(batch.u[i][:n], ref.u)
+        assert batch.metrics[i] == ref.metrics, i
+        refs.append(ref)
+    return refs
+
+
 NO_NUMBA = "numba not installed (the 'fast' extra)"
 BACKENDS = ['numpy', pytest.param('numba', marks=pytest.mark.skipif(not HAVE_NUMBA, reason=NO_NUMBA))]
 
@@ -62,16 +75,9 @@ def test_the_model_filter_and_its_health_check_run_in_the_batch_as_in_the_scalar
     cases = CASES[:3] + [BatchCase({'I': 0.08, 'B': 2.0}), BatchCase({'I': 0.25, 'B': 10.0})]
     gains = {'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9], 'model_params.I': 0.24}
     batch = simulate_batch(cases, gains=gains, sensor='can', t_final_s=4.0)
-    cli_gains = {**gains, 'estimator_accel_psd': '1e-9,1e-9'}
-    fallbacks = impacts = 0
-    for i, case in enumerate(cases):
-        ref = scalar_run(case, 'can', 4.0, cli_gains)
-        n = len(ref.t)
-        np.testing.assert_array_equal(batch.x[i][:n], ref.x)
-        np.testing.assert_array_equal(batch.u[i][:n], ref.u)
-        assert batch.metrics[i] == ref.metrics, i
-        fallbacks += ref.estimator.health.fallbacks
-        impacts += ref.estimator.impacts
+    refs = assert_bit_for_bit_on_the_can_path(batch, cases, 4.0, {**gains, 'estimator_accel_psd': '1e-9,1e-9'})
+    fallbacks = sum(ref.estimator.health.fallbacks for ref in refs)
+    impacts = sum(ref.estimator.impacts for ref in refs)
     assert fallbacks >= 1, 'some case should fall back'
     assert impacts >= 1, 'the estimates should reach a stop (and the equal trajectories show the impact path)'
 
@@ -92,14 +98,8 @@ def test_the_equivalent_control_on_the_model_runs_in_the_batch_as_in_the_scalar_
              'surface_design': 'model', 'sliding_poles_per_s': [6.0, 4.5, 3.0]}
     batch = simulate_batch(cases, gains=gains, sensor='can', t_final_s=4.0, backend=backend)
     cli_gains = {**gains, 'estimator_accel_psd': '1e-9,1e-9', 'sliding_poles_per_s': '6.0,4.5,3.0'}
-    fallbacks = 0
-    for i, case in enumerate(cases):
-        ref = scalar_run(case, 'can', 4.0, cli_gains)
-        n = len(ref.t)
-        np.testing.assert_array_equal(batch.x[i][:n], ref.x)
-        np.testing.assert_array_equal(batch.u[i][:n], ref.u)
-        assert batch.metrics[i] == ref.metrics, i
-        fallbacks += ref.estimator.health.fallbacks
+    refs = assert_bit_for_bit_on_the_can_path(batch, cases, 4.0, cli_gains)
+    fallbacks = sum(ref.estimator.health.fallbacks for ref in refs)
     assert fallbacks >= 1, 'some case should fall back (and its law drop the model)'
 
 
