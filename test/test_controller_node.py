@@ -142,6 +142,17 @@ def forces(rec, since=0.0):
     return [(t, m.data[0] if len(m.data) == 1 else float('nan'), len(m.data)) for t, m in items if t >= since]
 
 
+def forces_after(rec, since: float, n: int = 20, timeout: float = 5.0):
+    """
+    Wait for ``n`` commands sent after ``since`` (time.monotonic) and return them as ``forces`` does.
+
+    A window is judged by what was sent in it, waited for, never by a fixed sleep: a fresh-clone CI once saw no
+    command received in a 0.3 s window when the test process was starved beside the SCHED_FIFO controller.
+    """
+    return wait_until(lambda: f if len(f := forces(rec, since)) >= n else None, timeout,
+                      what=f'{n} commands sent after the window start')
+
+
 def wire_reaction_s(js_rec, cmd_rec) -> tuple[float, int]:
     """
     Return the fallback delay and the number of commands from ``with_info`` recorders.
@@ -162,8 +173,15 @@ def wire_reaction_s(js_rec, cmd_rec) -> tuple[float, int]:
 
 
 def signal_values(rec, name, since=0.0):
+    """(time, value) of one ~/signals entry; the time is when the controller sent it if ``rec`` is ``with_info``."""
     k = SIGNAL_NAMES.index(name)
-    return [(t, m.data[k]) for t, m in rec.snapshot() if t >= since]
+    return [(t, m.data[k]) for t, m in (rec.snapshot_sent() if rec.dds else rec.snapshot()) if t >= since]
+
+
+def signals_after(rec, name, since: float, n: int = 10, timeout: float = 5.0):
+    """Wait for ``n`` values of ``name`` sent after ``since`` and return them (values only)."""
+    return wait_until(lambda: v if len(v := [x for _t, x in signal_values(rec, name, since)]) >= n else None,
+                      timeout, what=f'{n} {name} values sent after the window start')
 
 
 def start_controller(launch, probe, feeder_state=TILTED, **params):
@@ -227,8 +245,7 @@ def test_parameters_invalid_refused_valid_applied(launch, probe):
         (res,) = probe.set_params(NODE, {'force_limit_n': 2})
         assert res.successful, res.reason
         t_set = time.monotonic()
-        time.sleep(0.5)
-        after = [abs(f) for t, f, _n in forces(cmds, t_set + 0.05)]
+        after = [abs(f) for t, f, _n in forces_after(cmds, t_set + 0.05, n=200)]
         assert after and max(after) == pytest.approx(2.0), max(after)
         # a reconfigure param is accepted, stored and said to apply at the next configure
         (res,) = probe.set_params(NODE, {'law': 'lqr'})
@@ -644,7 +661,7 @@ def test_services_and_signals_topic(launch, probe, tmp_path):
     import shutil
 
     import numpy as np
-    sigs = probe.record(f'/{NODE}/signals', Float64MultiArray)
+    sigs = probe.record(f'/{NODE}/signals', Float64MultiArray, with_info=True)
     proc, cmds, diags, feeder = start_controller(launch, probe, feeder_state=NEAR)
     try:
         wait_until(lambda: len(sigs) > 5, 5, what='signals')
@@ -655,8 +672,8 @@ def test_services_and_signals_topic(launch, probe, tmp_path):
         # learn on NEAR (|s1| outside the dead zone), then hold still at ZERO (s1 = 0: Theta frozen)
         wait_until(lambda: (v := _theta_norms(sigs, 0.0)) and v[-1] > 0.05, 5, what='Theta learning')
         feeder.set_state(ZERO)
-        time.sleep(0.4)
-        learned = _theta_norms(sigs, time.monotonic() - 0.1)[-1]
+        t_zero = time.monotonic()
+        learned = signals_after(sigs, 'theta_norm', t_zero + 0.3)[-1]
         assert learned > 0.05
         # save: needs weights_file; the file holds the learned Theta
         r = probe.call(Trigger, f'/{NODE}/save_weights')
@@ -674,16 +691,14 @@ def test_services_and_signals_topic(launch, probe, tmp_path):
         assert r.success, r.message
         t_reset = time.monotonic()
         wait_until(lambda: (v := _theta_norms(sigs, t_reset)) and v[-1] == 0.0, 2, what='theta_norm 0 after reset')
-        time.sleep(0.3)
-        late = _theta_norms(sigs, t_reset + 0.1)
-        assert late and all(v == 0.0 for v in late), late[:5]
+        late = signals_after(sigs, 'theta_norm', t_reset + 0.1, n=20)
+        assert all(v == 0.0 for v in late), late[:5]
         # load: the saved Theta is back
         r = probe.call(Trigger, f'/{NODE}/load_weights')
         assert r.success, r.message
         t_load = time.monotonic()
-        time.sleep(0.4)
-        loaded = _theta_norms(sigs, t_load + 0.1)
-        assert loaded and all(v == pytest.approx(saved, rel=0.02) for v in loaded), (loaded[:3], saved)
+        loaded = signals_after(sigs, 'theta_norm', t_load + 0.1, n=20)
+        assert all(v == pytest.approx(saved, rel=0.02) for v in loaded), (loaded[:3], saved)
         warm = tmp_path / 'warm.npz'
         shutil.copy(wf, warm)
         # a bad file: refused with a reason, the controller keeps running
@@ -740,14 +755,13 @@ def test_absurd_states_are_rejected_and_without_limits_never_nan_on_the_wire(lau
                                            and int(diag_values(st)['rejected_implausible']) > 0), 5,
                         what='ERROR with rejected_implausible')
         assert 'stale' in st.message
-        late = forces(cmds, t_bad + 0.1)
-        assert late and all(f == 0.0 for _t, f, _n in late)
+        late = forces_after(cmds, t_bad + 0.1)
+        assert all(f == 0.0 for _t, f, _n in late)
         assert all(r.successful for r in probe.set_params(NODE, {'state_abs_limits': [0.0, 0.0, 0.0, 0.0]}))
         feeder.set_state((1e300, 0.0, 1e300, 0.0))
         t300 = time.monotonic()
-        time.sleep(1.0)
-        f300 = forces(cmds, t300 + 0.05)
-        assert f300 and all(math.isfinite(f) and abs(f) <= 10.0 and n == 1 for _t, f, n in f300)
+        f300 = forces_after(cmds, t300 + 0.05, n=400)
+        assert all(math.isfinite(f) and abs(f) <= 10.0 and n == 1 for _t, f, n in f300)
         feeder.set_cycle([NEAR, (1e307, 0.0, 1e307, 0.0)])
         t307 = time.monotonic()
         # the window that reports the failed steps (a window in which the feeder, starved, let the state go stale
