@@ -50,4 +50,4 @@ seesaw_can_bridge:
     velocity_reset_gap_s: 0.1  # s
     # -- ros
     diagnostics_period_s: 1.0  # s
-    realtime_priority: 50  # SCHED_FIFO of the receive and command threads (0: normal scheduling)
+    realtime_priority: 0  # normal scheduling; > 0: SCHED_FIFO of the receive and command threads (README)

@@ -100,4 +100,4 @@ dsmfnnc_controller:
     signals_every_n: 5
     diagnostics_period_s: 1.0  # s
     lockstep_state_wait_s: 0.0  # s
-    realtime_priority: 50
+    realtime_priority: 0

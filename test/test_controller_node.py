@@ -19,7 +19,7 @@ import time
 from conftest import CONFIG, diag_values, identified_file, latest_diag, wait_until
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from dsmfnnc_ros.control.base import SIGNAL_NAMES
-from dsmfnnc_ros.params import CONTROLLER_SPECS, defaults
+from dsmfnnc_ros.params import ALL_SPECS, CONTROLLER_SPECS, defaults
 from lifecycle_msgs.msg import Transition
 import numpy as np
 import psutil
@@ -356,13 +356,15 @@ def _without_sys_nice():
 @pytest.mark.timeout(90)
 def test_the_loop_thread_runs_under_sched_fifo_or_says_why_not(launch, probe):
     """
-    ``realtime_priority`` (default 50): the loop's own thread (``control-loop``) under SCHED_FIFO, no other thread.
+    ``realtime_priority`` 50 (an opt-in; shipped 0): the loop's own thread (``control-loop``) under SCHED_FIFO, alone.
 
     0 at a reconfigure: normal scheduling again.
 
     Without the right to it the node warns, says ``normal`` in its diagnostics and controls all the same.
     """
-    proc, cmds, diags, feeder = start_controller(launch, probe)
+    shipped = yaml.safe_load((CONFIG / 'controller.yaml').read_text())[NODE]['ros__parameters']
+    assert shipped['realtime_priority'] == 0 == ALL_SPECS['realtime_priority'].default
+    proc, cmds, diags, feeder = start_controller(launch, probe, realtime_priority=50)
     try:
         st = wait_until(lambda: latest_diag(diags, NODE), 10, what='diagnostics')
         fifo = _can_use_fifo()
@@ -398,7 +400,8 @@ def test_the_loop_thread_runs_under_sched_fifo_or_says_why_not(launch, probe):
         return
     # as root, also the refusal: the same node without the right to SCHED_FIFO
     cmds2 = probe.record(CMD, Float64MultiArray, with_info=True)
-    nobody = launch('controller', params_file=CONFIG / 'controller.yaml', preexec_fn=_without_sys_nice)
+    nobody = launch('controller', params_file=CONFIG / 'controller.yaml', params={'realtime_priority': 50},
+                    preexec_fn=_without_sys_nice)
     wait_until(lambda: 'realtime_priority' in nobody.output() or not nobody.alive(), 30, what='the warning')
     assert nobody.alive(), nobody.output()
     assert 'realtime_priority: SCHED_FIFO priority 50 not set (Operation not permitted); the loop runs with ' \

@@ -2,13 +2,14 @@
 The real-time path on two cores: the HIL loop with the shipped configs beside a CPU hog.
 
 rig_emulator and the pty relay stand in for hardware (nice -10, as in test_can_hil); can_bridge and the controller
-run exactly as shipped: as two processes (nice 0, ``realtime_priority: 50`` in both files: their loop threads under
-SCHED_FIFO where the process may take it), and as the one ``can_controller`` process with
-``config/can_controller.yaml`` (1 kHz, normal scheduling: SCHED_FIFO threads in that one process starved the rig
-stand-in beside the hog, docs/can.md). A busy loop pinned to one core competes with them all run long. The closed
-loop must settle as the offline simulation of the same sensing path does (``dsmfnnc-experiment --sensor can``, +-0.2
-s), and after the start neither the controller nor the bridge may report a stall: no stale joint state, no command
-TX stall.
+run exactly as shipped: as two processes and as the one ``can_controller`` process with ``config/can_controller.yaml``
+(1 kHz), all at normal scheduling (``realtime_priority: 0`` in every shipped file: SCHED_FIFO 50 in the two processes
+starved the rig stand-in beside a hog in 6 of 6 runs with the rig's own configuration, README "The real-time path").
+A busy loop competes with them all run long: pinned to one core, and (the rig's own configuration, what
+``dsmfnnc-identify --out`` writes) free to run on either.  The closed loop must settle as the offline simulation of
+the same sensing path does (``dsmfnnc-experiment --sensor can``, +-0.2 s; with the rig's own configuration, whose HIL
+settling spreads wider than that, within test_can_hil's bound and quiet at rest), and after the start neither the
+controller nor the bridge may report a stall: no stale joint state, no command TX stall.
 """
 import json
 import os
@@ -18,11 +19,13 @@ import time
 
 from conftest import node_env
 import pytest
-from test_can_hil import _close_loop, _stalls, AT_REST_FORCE_BOUND_N, Rig, settling_time
+from test_can_hil import _close_loop, _stalls, AT_REST_FORCE_BOUND_N, own_model_file, Rig, SETTLE_BOUND_S, \
+    settling_time
 
 pytestmark = pytest.mark.timeout(180)
 
 SETTLING_TOLERANCE_S = 0.2
+OWN_MODEL_AT_REST_BOUND_N = 0.5          # test_can_hil's bound on the rig's own configuration at rest
 HOG = 'import time\nwhile True:\n    pass\n'
 
 
@@ -37,10 +40,12 @@ def _pinned_to_core_0():
     os.sched_setaffinity(0, {0})
 
 
-def _one_run(tmp, offline: float, one_process: bool) -> tuple[list[str], int]:
-    """One HIL run beside the hog: (what failed, the emulator's late ticks meanwhile)."""
-    hog = subprocess.Popen([sys.executable, '-c', HOG], preexec_fn=_pinned_to_core_0)
-    rig = Rig(tmp, node_nice=0, one_process=one_process)
+def _one_run(tmp, offline: float, one_process: bool, own_model: bool = False) -> tuple[list[str], int]:
+    """One HIL run beside the hog (pinned to core 0, or free with ``own_model``): (what failed, emulator late ticks)."""
+    hog = subprocess.Popen([sys.executable, '-c', HOG], preexec_fn=None if own_model else _pinned_to_core_0)
+    tmp.mkdir(parents=True, exist_ok=True)
+    files = (own_model_file(tmp / 'own.yaml'),) if own_model else ()
+    rig = Rig(tmp, node_nice=0, one_process=one_process, controller_files=files)
     try:
         time.sleep(1.0)
         t_rel = _close_loop(rig)
@@ -54,21 +59,21 @@ def _one_run(tmp, offline: float, one_process: bool) -> tuple[list[str], int]:
               f'{len(starved)}; controller stale events {controller_log.count("older than state_timeout_s")}; '
               f'bridge TX stalls {bridge_log.count("command TX stalled")}')
         failed = []
-        # the shipped scheduling: SCHED_FIFO 50 (or a refusal) for two processes, normal for can_controller
-        said = ('control loop thread: normal scheduling' in controller_log if one_process else
-                'SCHED_FIFO 50' in controller_log or 'not set' in controller_log)
-        if not said:
-            failed.append('the controller did not say its loop scheduling')
+        # the shipped scheduling: normal, said by the controller
+        if 'control loop thread: normal scheduling' not in controller_log:
+            failed.append('the controller did not say its loop runs with normal scheduling')
         if ts is None:
             failed.append('the loop did not settle beside the hog')
-        elif abs(ts - offline) > SETTLING_TOLERANCE_S:
+        elif own_model and ts > SETTLE_BOUND_S:
+            failed.append(f'settling {ts:.3f} s > {SETTLE_BOUND_S} s')
+        elif not own_model and abs(ts - offline) > SETTLING_TOLERANCE_S:
             failed.append(f'settling {ts:.3f} s against {offline:.3f} s offline')
         if 'older than state_timeout_s' in controller_log:
             failed.append('stale joint state: ' + controller_log[-2000:])
         if 'command TX stalled' in bridge_log:
             failed.append('command TX stall: ' + bridge_log[-2000:])
         at_rest = [abs(r[3]) for r in rows if r[0] > t_rel + 3.0]
-        if not at_rest or max(at_rest) >= AT_REST_FORCE_BOUND_N:
+        if not at_rest or max(at_rest) >= (OWN_MODEL_AT_REST_BOUND_N if own_model else AT_REST_FORCE_BOUND_N):
             failed.append(f'force at rest {max(at_rest, default=None)} N')
         return failed, len(starved)
     finally:
@@ -77,8 +82,9 @@ def _one_run(tmp, offline: float, one_process: bool) -> tuple[list[str], int]:
         rig.close()
 
 
-@pytest.mark.parametrize('one_process', [False, True], ids=['bridge_and_controller', 'can_controller'])
-def test_hil_loop_beside_a_cpu_hog_settles_as_offline_without_a_stall(tmp_path, one_process):
+@pytest.mark.parametrize('one_process, own_model', [(False, False), (True, False), (False, True)],
+                         ids=['bridge_and_controller', 'can_controller', 'bridge_and_controller_own_model_free_hog'])
+def test_hil_loop_beside_a_cpu_hog_settles_as_offline_without_a_stall(tmp_path, one_process, own_model):
     """
     Every run must pass, except one whose rig stand-in was itself starved of the CPU.
 
@@ -89,7 +95,7 @@ def test_hil_loop_beside_a_cpu_hog_settles_as_offline_without_a_stall(tmp_path, 
     """
     offline = _offline_settling_s(tmp_path)
     for attempt in range(3):
-        failed, starved = _one_run(tmp_path / f'hil{attempt}', offline, one_process)
+        failed, starved = _one_run(tmp_path / f'hil{attempt}', offline, one_process, own_model)
         if not failed:
             return
         assert starved, f'attempt {attempt} (the rig stand-in never starved): ' + '; '.join(failed)

@@ -54,11 +54,12 @@ BRIDGE_ONLY: tuple[ParamSpec, ...] = (
        's', min=0.0, min_exclusive=True, max=10.0, apply='restart', group='velocity'),
     _d('diagnostics_period_s', 1.0, 'period of /diagnostics', 's', min=0.05, max=60.0, apply='restart',
        group='ros'),
-    ParamSpec('realtime_priority', 'int', 50, 'SCHED_FIFO priority of the two threads of the loop path: the '
+    ParamSpec('realtime_priority', 'int', 0, 'SCHED_FIFO priority of the two threads of the loop path: the '
               'receive thread (encoder frames -> /joint_states) and the command thread (force commands -> '
               "DriveCommand frames); the hardware side of the loop, at the priority of the controller's loop (needs "
               'root, CAP_SYS_NICE or an rtprio limit; if refused: a warning and normal scheduling); 0 = normal '
-              'scheduling', min=0, max=99, apply='restart', group='ros'),
+              "scheduling, the default, as the controller's (README, \"The real-time path\")", min=0, max=99,
+              apply='restart', group='ros'),
 )
 
 BRIDGE_PARAMS: tuple[ParamSpec, ...] = BUS_PARAMS + FRAME_PARAMS + BRIDGE_ONLY

@@ -271,10 +271,12 @@ NODE_PARAMS: tuple[ParamSpec, ...] = (
        'clock) for a joint state stamped t or later before it runs, so that it steps on the state of its own time '
        "(sim_plant's lockstep publishes it right after its /clock); 0 = tick at once", 's', min=0.0, max=10.0,
        group='node'),
-    ParamSpec('realtime_priority', 'int', 50, "SCHED_FIFO priority of the control loop's own thread (control-loop) "
+    ParamSpec('realtime_priority', 'int', 0, "SCHED_FIFO priority of the control loop's own thread (control-loop) "
               "and of the middleware's receive threads that deliver its joint states (dds.udp*), as ros2_control's "
               'thread_priority (needs root, CAP_SYS_NICE or an rtprio limit; if refused: a warning and normal '
-              'scheduling); applied when the loop starts (activate); 0 = normal scheduling', min=0, max=99,
+              'scheduling); applied when the loop starts (activate); 0 = normal scheduling, the default: on two '
+              'shared cores SCHED_FIFO starved the processes beside it (README, "The real-time path"); opt in on '
+              'a machine with a core for the loop', min=0, max=99,
               apply='reconfigure', group='node'),
 )
 NODE_SPECS: dict[str, ParamSpec] = specs_by_name(NODE_PARAMS)
