@@ -37,6 +37,7 @@ dsmfnnc_controller:
     model_health_window_s: 1.0  # s
     model_health_fail_counts: 20.0  # counts
     model_health_recover_counts: 5.0  # counts
+    model_health_recover_window_s: 0.25  # s
     model_health_recover_s: 2.0  # s
     model_health_region: [0.05, 0.05]  # m, rad
     model_health_region_timeout_s: 3.0  # s

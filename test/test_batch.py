@@ -6,9 +6,11 @@ batch code does the scalar arithmetic in the same order) and the metrics must be
 """
 from __future__ import annotations
 
+from dsmfnnc_ros.control.model import own_model_values
 from dsmfnnc_ros.experiments.batch import BatchCase, HAVE_NUMBA, simulate_batch
 from dsmfnnc_ros.experiments.cli import configure, parse_args
 from dsmfnnc_ros.experiments.simulate import simulate
+from dsmfnnc_ros.models import make_plant
 import numpy as np
 import pytest
 
@@ -101,6 +103,25 @@ def test_the_equivalent_control_on_the_model_runs_in_the_batch_as_in_the_scalar_
     refs = assert_bit_for_bit_on_the_can_path(batch, cases, 4.0, cli_gains)
     fallbacks = sum(ref.estimator.health.fallbacks for ref in refs)
     assert fallbacks >= 1, 'some case should fall back (and its law drop the model)'
+
+
+def test_a_return_from_the_fallback_runs_in_the_batch_as_in_the_scalar_simulator():
+    """
+    A rig's own configuration on a model 15 % off (I x0.85, B x0.7 on the light wedge): it falls back, returns.
+
+    The return is judged on the short average (model_health_recover_window_s) and restarts the long one: the
+    batch does both as ModelHealth does, bit for bit.
+    """
+    model = {'I': 0.068, 'B': 1.4}
+    values = {**{f'model_params.{k}': v for k, v in model.items()},
+              **own_model_values(make_plant('seesaw_lagrange', **model)), 'estimator_actuation_delay_s': 0.002}
+    cases = [BatchCase({'I': 0.08, 'B': 2.0})]
+    batch = simulate_batch(cases, gains=values, sensor='can', t_final_s=6.0)
+    cli = {k: (','.join(str(e) for e in v) if isinstance(v, list) else v) for k, v in values.items()}
+    (ref,) = assert_bit_for_bit_on_the_can_path(batch, cases, 6.0, cli)
+    health = ref.estimator.health
+    assert health.fallbacks == 1 and not health.fallback, 'it should fall back once and be back on the model'
+    assert ref.metrics['settling_time_s'] is not None
 
 
 @pytest.mark.parametrize('backend', BACKENDS)

@@ -243,6 +243,26 @@ def test_the_health_check_falls_back_on_a_misfit_near_the_origin_and_returns_wit
     assert not h.fallback
 
 
+def test_the_return_to_the_model_is_judged_on_the_short_average_and_restarts_the_long_one():
+    """
+    Defaults (1 s window, 0.25 s recover window, recover_s 2 s): after a transient's 90 counts, back in ~3.5 s.
+
+    On the 1 s average alone the return took ~6 s more (its 90 counts fall below 5 in 5.8 s): the law stayed on
+    the fallback, loud at rest, that long.  At the return the long average restarts from the short one, so the
+    old misfit does not send it straight back.
+    """
+    from dsmfnnc_ros.control.estimators import ModelHealth
+    h = ModelHealth()
+    t = _health_run(h, [1.0, 90.0], [0.0, 0.0], 1.0)
+    assert h.fallback
+    t_fit = t
+    while h.fallback and t - t_fit < 10.0:
+        t = _health_run(h, [1.0, 1.0], [0.0, 0.0], 0.002, t)
+    assert 3.0 < t - t_fit < 4.0, t - t_fit
+    _health_run(h, [1.0, 1.0], [0.0, 0.0], 1.0, t)
+    assert not h.fallback and h.fallbacks == 1 and max(h.rms_counts()) < 5.0
+
+
 def test_the_health_check_falls_back_when_the_loop_stays_away_from_the_origin():
     from dsmfnnc_ros.control.estimators import ModelHealth
     h = ModelHealth(region_timeout_s=3.0)

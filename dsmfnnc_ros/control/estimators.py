@@ -323,14 +323,18 @@ class ModelHealth:
     average holds: out there a correct linear model errs too, by its linearisation and the stops).  An RMS above
     ``fail_counts`` on a joint, or the positions outside the region for ``region_timeout_s`` on end -> ``fallback``:
     the law takes the measured state (as with state_estimator none).  Below ``recover_counts`` on every joint for
-    ``recover_s`` -> back to the model, the next return waiting twice as long (at most 64 x ``recover_s``).
+    ``recover_s`` -> back to the model, the next return waiting twice as long (at most 64 x ``recover_s``); the
+    return is judged on the same innovations averaged over the shorter ``recover_window_s`` (the 1 s average of a
+    transient's 30-90 counts took ~3 s more to fall below 5 counts, on the fallback at rest), and at the return the
+    long average restarts from the short one.
     Measured (bench/model_health.py, --sensor can, q_a 1e-9): after the paper's transient a model that settles
     stays below 10 counts, one that does not (I x 0.6, x 1.6) holds 30-110.
     """
 
     def __init__(self, window_s: float = 1.0, fail_counts: float = 20.0, recover_counts: float = 5.0,
-                 recover_s: float = 2.0, region=(0.05, 0.05), region_timeout_s: float = 3.0):
-        if not (window_s > 0 and recover_s >= 0 and 0 < recover_counts <= fail_counts):
+                 recover_s: float = 2.0, region=(0.05, 0.05), region_timeout_s: float = 3.0,
+                 recover_window_s: float = 0.25):
+        if not (window_s > 0 and recover_window_s > 0 and recover_s >= 0 and 0 < recover_counts <= fail_counts):
             raise ParamError('model_health_recover_counts', f'needs 0 < recover_counts ({recover_counts:g}) <= '
                              f'fail_counts ({fail_counts:g}), window_s > 0 and recover_s >= 0')
         self.window_s = float(window_s)
@@ -339,6 +343,7 @@ class ModelHealth:
         self.recover_s = float(recover_s)
         self.region = tuple(float(r) for r in region)
         self.region_timeout_s = float(region_timeout_s)
+        self.recover_window_s = float(recover_window_s)
         self.fallbacks = 0                      # entries into the fallback since the start
         self.first_fallback_s = None            # time (the measurements' clock, s) of the first entry
         self.reason = ''                        # why the last fallback began
@@ -346,6 +351,7 @@ class ModelHealth:
 
     def reset(self) -> None:
         self.ms = [0.0, 0.0]                    # mean square innovation per joint, counts^2
+        self.ms_recover = [0.0, 0.0]            # the same over recover_window_s: what the return is judged on
         self.fallback = False
         self._good_since = None                 # time the innovations were last found above recover_counts
         self._inside_at = None                  # time the positions were last inside the region
@@ -357,10 +363,13 @@ class ModelHealth:
         inside = all(abs(p) <= r for p, r in zip(positions, self.region))
         if self._inside_at is None or inside:
             self._inside_at = t_s
+        msr = self.ms_recover
         if inside:                                  # outside, the average holds: a right model errs there too
             a = min(1.0, dt / self.window_s) if dt > 0 else 0.0
+            ar = min(1.0, dt / self.recover_window_s) if dt > 0 else 0.0
             for j, c in enumerate(counts):
                 ms[j] += a * (c * c - ms[j])
+                msr[j] += ar * (c * c - msr[j])
         worst = max(ms)
         if not self.fallback:
             why = ''
@@ -377,10 +386,12 @@ class ModelHealth:
                 self.reason = why + ': the model does not fit'
                 self._good_since = t_s
                 self._inside_at = t_s
-        elif worst > self.recover_counts * self.recover_counts:
+        elif max(msr) > self.recover_counts * self.recover_counts:
             self._good_since = t_s
         elif inside and t_s - self._good_since >= self._wait_s:
             self.fallback = False
+            for j in range(len(ms)):                # judged afresh from what fits now, not from before the return
+                ms[j] = msr[j]
             self._inside_at = t_s
             self._wait_s = min(2.0 * self._wait_s, 64.0 * self.recover_s)
         return self.fallback
@@ -685,7 +696,7 @@ def _build(config, joint_maps) -> StateEstimator | None:
             health = ModelHealth(config.model_health_window_s, config.model_health_fail_counts,
                                  config.model_health_recover_counts, config.model_health_recover_s,
                                  [config.model_health_region[k] for k in per_joint],
-                                 config.model_health_region_timeout_s)
+                                 config.model_health_region_timeout_s, config.model_health_recover_window_s)
         est = ModelKalman(pos, vel, quanta, A, B, config.estimator_force_psd_n2s, accel,
                           config.estimator_actuation_delay_s, plant=model,
                           disturbance_psd=[config.estimator_disturbance_psd[k] for k in per_joint], health=health)

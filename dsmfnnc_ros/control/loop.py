@@ -81,6 +81,7 @@ class LoopConfig:
     model_health_recover_s: float = 2.0
     model_health_region: Sequence[float] = (0.05, 0.05)
     model_health_region_timeout_s: float = 3.0
+    model_health_recover_window_s: float = 0.25
     # identification excitation (excitation.py), added while started (start_excitation)
     excitation_signal: str = 'multisine'
     excitation_amplitude_n: float = 1.0
@@ -118,7 +119,7 @@ class LoopConfig:
                 self.estimator_actuation_delay_s, tuple(self.estimator_disturbance_psd), tuple(self.levant_accel_bound),
                 self.model_health_check, self.model_health_window_s, self.model_health_fail_counts,
                 self.model_health_recover_counts, self.model_health_recover_s, tuple(self.model_health_region),
-                self.model_health_region_timeout_s)
+                self.model_health_region_timeout_s, self.model_health_recover_window_s)
 
 
 class JointStateReader:

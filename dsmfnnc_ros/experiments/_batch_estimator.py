@@ -33,6 +33,7 @@ class BatchModelFilter:
         self.health = h
         if h is not None:
             self.ms = np.zeros((2, n_cases))
+            self.ms_recover = np.zeros((2, n_cases))
             self.fallback = np.zeros(n_cases, dtype=bool)
             self.fallbacks = np.zeros(n_cases, dtype=int)
             self._good_since = np.full(n_cases, np.nan)
@@ -127,15 +128,21 @@ class BatchModelFilter:
         if self._inside_at is None:
             self._inside_at = np.full(self.N, t_s)
         self._inside_at = np.where(inside, t_s, self._inside_at)
+        msr = self.ms_recover
         a = min(1.0, dt / h.window_s) if dt > 0 else 0.0
+        ar = min(1.0, dt / h.recover_window_s) if dt > 0 else 0.0
         for j, c in enumerate(counts):
             ms[j] = np.where(inside, ms[j] + a * (c * c - ms[j]), ms[j])
+            msr[j] = np.where(inside, msr[j] + ar * (c * c - msr[j]), msr[j])
         worst = np.maximum(ms[0], ms[1]) if len(counts) == 2 else ms[0]
+        worst_recover = np.maximum(msr[0], msr[1]) if len(counts) == 2 else msr[0]
         fail2 = h.fail_counts * h.fail_counts
         enter = ~self.fallback & ((inside & (worst > fail2)) | (t_s - self._inside_at > h.region_timeout_s))
         on = self.fallback
-        bad = on & (worst > h.recover_counts * h.recover_counts)
+        bad = on & (worst_recover > h.recover_counts * h.recover_counts)
         leave = on & ~bad & inside & (t_s - self._good_since >= self._wait_s)
+        for j in range(len(counts)):
+            ms[j] = np.where(leave, msr[j], ms[j])
         self._good_since = np.where(enter | bad, t_s, self._good_since)
         self._inside_at = np.where(enter | leave, t_s, self._inside_at)
         self.fallbacks = self.fallbacks + enter

@@ -120,7 +120,12 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
        'model is taken as wrong, judged inside model_health_region', 'counts', min=0.0, min_exclusive=True, max=1e6,
        group='estimator'),
     _d('model_health_recover_counts', 5.0, 'model health: innovation RMS below which (every joint) the model fits '
-       'again (<= model_health_fail_counts)', 'counts', min=0.0, min_exclusive=True, max=1e6, group='estimator'),
+       'again (<= model_health_fail_counts), averaged over model_health_recover_window_s', 'counts', min=0.0,
+       min_exclusive=True, max=1e6, group='estimator'),
+    _d('model_health_recover_window_s', 0.25, 'model health: averaging time of the squared innovations that the '
+       'return to the model is judged on (shorter than model_health_window_s: the fallback ends soon after the '
+       'model fits again; at the return the long average restarts from this one)', 's', min=0.0,
+       min_exclusive=True, max=10.0, group='estimator'),
     _d('model_health_recover_s', 2.0, 'model health: how long the model must fit before the law takes its estimate '
        'again (doubling at each return, at most 64x)', 's', min=0.0, max=600.0, group='estimator'),
     ParamSpec('model_health_region', 'double_array', [0.05, 0.05], 'model health: the check judges only while '
