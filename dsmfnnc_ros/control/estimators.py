@@ -325,8 +325,8 @@ class ModelHealth:
     the law takes the measured state (as with state_estimator none).  Below ``recover_counts`` on every joint for
     ``recover_s`` -> back to the model, the next return waiting twice as long (at most 64 x ``recover_s``); the
     return is judged on the same innovations averaged over the shorter ``recover_window_s`` (the 1 s average of a
-    transient's 30-90 counts took ~3 s more to fall below 5 counts, on the fallback at rest), and at the return the
-    long average restarts from the short one.
+    transient's 90 counts takes 5.8 s to fall below 5 counts, the 0.25 s one 1.5 s: that long on the fallback at
+    rest), and at the return the long average restarts from the short one.
     Measured (bench/model_health.py, --sensor can, q_a 1e-9): after the paper's transient a model that settles
     stays below 10 counts, one that does not (I x 0.6, x 1.6) holds 30-110.
     """
