@@ -102,6 +102,7 @@ class ControllerNode(ControllerServices, ControllerDiagnostics, LifecycleNode):
         self._active = False
         self._scheduling = 'normal'                 # of the loop's thread: 'normal' or 'SCHED_FIFO <priority>'
         self._scheduling_said = False               # logged once, then on every change
+        self._fallbacks_reported = (None, 0)        # (estimator, its fallbacks) at the last diagnostics report
         self._throttle = LogThrottle(_THROTTLE_S)   # repeatable warnings and errors of the loop
         self._clock_ns = _steady_ns                 # loop clock: steady, or the ROS clock with use_sim_time
         self._clock_is_ros = False

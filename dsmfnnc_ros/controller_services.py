@@ -120,6 +120,12 @@ class ControllerDiagnostics:
         estimator = loop.estimator if loop is not None else None
         est_summary = estimator.summary() if estimator is not None else {}
         scale_problem = scale_warning(est_summary, estimator.joint_names) if estimator is not None else ''
+        # a fallback that began since the last report says WARN in this one even if it is over already (a fast
+        # lockstep run, a short misfit): as the stale events, an event between two reports is not lost
+        fallbacks = int(est_summary.get('model_fallbacks', 0))
+        seen_on, seen = self._fallbacks_reported
+        fell_back = fallbacks > (seen if seen_on is estimator else 0)
+        self._fallbacks_reported = (estimator, fallbacks)
         # what discovery found: a peer that never answers shows here as 0 (-1: not subscribed / not publishing)
         state_publishers = (1 if self._state_feed is not None else
                             self._js_sub.get_publisher_count() if self._js_sub is not None else -1)
@@ -142,11 +148,13 @@ class ControllerDiagnostics:
             st.level, st.message = WARN, 'waiting for joint states: publishing 0 N'
         elif loop.actuator_enabled is False:
             st.level, st.message = WARN, 'the drive does not apply the force: adaptation held'
-        elif getattr(estimator, 'on_fallback', False):
+        elif getattr(estimator, 'on_fallback', False) or fell_back:
             law = (': the model-free fallback law (fallback_sliding_poles_per_s, no equivalent control)'
                    if getattr(loop.controller, 'fallback_gains', None) is not None else '')
+            until = ('until the model fits again (model_health_*)' if estimator.on_fallback else
+                     'in this window; back on the model now')
             st.level, st.message = WARN, (f'model filter off its model ({estimator.health.reason}): the law steps on '
-                                          f'the measured state{law} until the model fits again (model_health_*)')
+                                          f'the measured state{law} {until}')
         elif w['rate_hz'] < 0.9 * rate:
             st.level, st.message = WARN, f'loop rate {w["rate_hz"]:.0f} Hz below 90 % of {rate:g} Hz'
         elif scale_problem:

@@ -1289,3 +1289,22 @@ def test_a_flood_of_rejected_states_costs_the_loop_nothing_and_is_logged_once_a_
         assert len(lines) <= (t1 - t0) + 2 and rejected - 2500 <= logged <= rejected, (len(lines), logged, rejected)
     finally:
         feeder.stop()
+
+
+def test_inproc_a_fallback_over_before_the_report_still_says_warn_in_it(inproc):
+    """A health-check fallback that began and ended between two diagnostics reports: the next one says WARN."""
+    n = inproc(state_estimator='model', diagnostics_period_s=60.0)
+    _arm(n)
+    sent = []
+    n._diag_pub.publish = sent.append
+    n.loop.state = np.zeros(4)                       # a state taken (the report's precondition for the estimator's)
+    health = n.loop.estimator.health
+    n._publish_diagnostics()
+    assert sent[-1].status[0].level != DiagnosticStatus.WARN or 'off its model' not in sent[-1].status[0].message
+    health.fallbacks += 1                            # a fallback and its return since that report
+    health.reason = 'innovation RMS 30 counts on joint 1 > 20 near the origin: the model does not fit'
+    n._publish_diagnostics()
+    st = sent[-1].status[0]
+    assert st.level == DiagnosticStatus.WARN and 'does not fit' in st.message and 'back on the model now' in st.message
+    n._publish_diagnostics()                         # nothing new since: not reported again
+    assert 'off its model' not in sent[-1].status[0].message

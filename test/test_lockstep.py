@@ -147,16 +147,19 @@ def test_a_model_far_off_says_warn_in_diagnostics_and_the_loop_settles_on_the_fa
     from diagnostic_msgs.msg import DiagnosticArray
     diags = probe.record('/diagnostics', DiagnosticArray)
     traj = tmp_path / 'traj.csv'
-    sim = launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml',
-                 params={**LOCKSTEP_SIM, 'duration_s': 5.0, 'trajectory_file': str(traj), 'sensor_model': 'rig',
-                         'lockstep_start_delay_s': 0.5})
-    ctl = launch('controller', params_file=CONFIG / 'controller.yaml',
-                 params={**SIM_TIME_CONTROLLER, 'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9],
-                         'model_params.I': 0.24, 'diagnostics_period_s': 0.1, **own})
-    assert sim.wait(60) == 0, sim.output()
 
     def controller_reports():
         return [st for _t, arr in diags.snapshot() for st in arr.status if st.name.startswith('dsmfnnc_controller')]
+    # the controller first, and its reports reaching the probe before the run (a fresh-clone CI once matched the
+    # probe only after the 5 s lockstep run was over: it saw two reports, both after the fallback had ended)
+    ctl = launch('controller', params_file=CONFIG / 'controller.yaml',
+                 params={**SIM_TIME_CONTROLLER, 'state_estimator': 'model', 'estimator_accel_psd': [1e-9, 1e-9],
+                         'model_params.I': 0.24, 'diagnostics_period_s': 0.1, **own})
+    wait_until(controller_reports, 30, what="the controller's diagnostics at the probe")
+    sim = launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml',
+                 params={**LOCKSTEP_SIM, 'duration_s': 5.0, 'trajectory_file': str(traj), 'sensor_model': 'rig',
+                         'lockstep_start_delay_s': 0.5})
+    assert sim.wait(60) == 0, sim.output()
     wait_until(lambda: any(diag_values(st).get('estimator_model_fallbacks', '0') not in ('0', '0.0')
                            for st in controller_reports()), 5, what='a counted fallback in diagnostics')
     assert ctl.stop(signal.SIGINT) == 0, ctl.output()
