@@ -13,7 +13,8 @@ Open ``ws://HOST:PORT`` in the app ("Open connection" > Foxglove WebSocket) and 
   (force_n) and ``/dsmfnnc_live/signals`` (s1, k_hat_n, u_n, ...), JSON with units in the schema;
 - the parameters of ``--node`` (``/dsmfnnc_controller.force_limit_n``), kept up to date from ``/parameter_events``;
   a set from the app's parameter panel goes through the controller's own validation (``parameters.py``);
-- a status message in the app when a node's diagnostics turn WARN or ERROR (removed when they are OK again).
+- a status message in the app when a node's diagnostics turn WARN or ERROR, replaced when their message changes
+  (removed when they are OK again).
 
 The fast topics (the joint states, the commands, the signals and any ``--topic`` not in ``EVENT_TOPICS``) are
 decimated to ``rate_hz`` (a parameter, live): depth-1 subscriptions outside the executor's wait set, drained every
@@ -107,7 +108,7 @@ class LiveNode(Node):
         self._types: dict[str, str] = {}
         self._t0 = time.monotonic()
         self._warned: set[str] = set()
-        self._levels: dict[str, int] = {}
+        self._levels: dict[str, tuple[int, str]] = {}     # per status name: (level, message) last shown
         self._drained = drained_group()
         self._joints = (ALL_SPECS['cart_joint'].default, ALL_SPECS['wedge_joint'].default)
         self.sent = 0
@@ -293,9 +294,12 @@ class LiveNode(Node):
     def _on_diagnostics(self, msg) -> None:
         from foxglove import StatusLevel
         for name, (level, message) in views.diagnostic_levels(msg.status).items():
-            if self._levels.get(name, 0) == level:
+            shown = self._levels.get(name, (0, ''))
+            if shown == (level, message) or (level == 0 and shown[0] == 0):
                 continue
-            self._levels[name] = level
+            # a new level, or a new message at WARN/ERROR (the status replaced under its id): a client that came
+            # after a status was shown gets it with the next change (a stale controller's ERROR, say)
+            self._levels[name] = (level, message)
             sid = f'diagnostics:{name}'
             if level in (1, 2, 3):
                 self.server.publish_status(f'{name}: {LEVEL_NAMES[level]}: {message}',
