@@ -115,7 +115,9 @@ def test_live_serves_the_loop_to_a_foxglove_client_as_the_controller_published_i
         time.sleep(1.0)
         t_from = time.time_ns()
         time.sleep(3.0)
-        slow = [t for t, _l, _p in client.frames_of(ids['/effort_controller/commands']) if t > t_from]
+        # counted by their log time (the controller's send time): a fresh-clone CI received a backlog in one burst
+        # (frames 25 us apart at this client), which by receipt time put 69 frames in the 3 s
+        slow = [t for _t, t, _p in client.frames_of(ids['/effort_controller/commands']) if t_from < t <= t_from + 3e9]
         assert 12.0 <= len(slow) / 3.0 <= 21.0, len(slow) / 3.0
     finally:
         client.close()
