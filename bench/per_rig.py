@@ -32,10 +32,13 @@ def rigs(seed: int, n_random: int = 10) -> list[dict]:
     names = sorted(BOX)
     for bits in range(2 ** len(names)):
         out.append({n: BOX[n][(bits >> j) & 1] for j, n in enumerate(names)})
+    return out + random_rigs(seed, n_random)
+
+
+def random_rigs(seed: int, n: int) -> list[dict]:
+    """Return ``n`` rigs drawn uniformly from the box (seeded)."""
     rng = np.random.default_rng(seed)
-    for _ in range(n_random):
-        out.append({n: float(rng.uniform(*BOX[n])) for n in names})
-    return out
+    return [{k: float(rng.uniform(*BOX[k])) for k in sorted(BOX)} for _ in range(n)]
 
 
 def run(plant, values, sensor: str, t_final: float):

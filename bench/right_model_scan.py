@@ -17,8 +17,7 @@ from multiprocessing import Pool
 from dsmfnnc_ros.control.model import own_model_values
 from dsmfnnc_ros.models import make_plant
 from dsmfnnc_ros.models.sensor import RIG_ACTUATION_DELAY_S
-import numpy as np
-from per_rig import BOX, run
+from per_rig import random_rigs, run
 
 
 def one(args):
@@ -37,8 +36,7 @@ def main() -> None:
     ap.add_argument('--t-final', type=float, default=8.0)
     ap.add_argument('--workers', type=int, default=2)
     a = ap.parse_args()
-    rng = np.random.default_rng(a.seed)
-    rigs = [{k: float(rng.uniform(*BOX[k])) for k in sorted(BOX)} for _ in range(a.rigs)]
+    rigs = random_rigs(a.seed, a.rigs)
     with Pool(a.workers) as pool:
         results = pool.map(one, [(r, a.t_final) for r in rigs])
     flagged = fell_back = 0
