@@ -169,8 +169,7 @@ def test_closed_loop_on_encoder_counts_is_quiet_at_rest(launch, probe, tmp_path)
     # whole counts: the rig's scales and the controller's agree, and the diagnostics say so (in every report whose
     # window saw the wedge move: at rest the loop may hold it on one count for a whole report)
     moved = [v for v in reports if float(v['estimator_position_steps_wedge']) > 0]
-    assert moved and all(float(v['estimator_smallest_step_counts_wedge']) == pytest.approx(1.0, rel=1e-3)
-                         for v in moved)
+    assert moved and all(float(v['estimator_step_divisor_counts_wedge']) == 1.0 for v in moved)
 
 
 @pytest.mark.timeout(120)
@@ -194,5 +193,9 @@ def test_a_mis_set_encoder_scale_shows_in_the_controller_diagnostics(launch, pro
     print(f'{st.message}; {[(k, v) for k, v in values.items() if k.startswith("estimator_")]}')
     assert 'wedge positions move in steps of 2 counts' in st.message
     assert values['state_estimator'] == 'kinematic'
-    assert float(values['estimator_smallest_step_counts_wedge']) == pytest.approx(2.0, rel=1e-3)
-    assert float(values['estimator_smallest_step_counts_cart']) == pytest.approx(1.0, rel=1e-3)
+    assert float(values['estimator_step_divisor_counts_wedge']) == 2.0
+    # the cart's scale is right: whole counts with the divisor 1, though a window of the fast start may hold no
+    # step of a single count (that gave a false 'cart positions move in steps of 2 counts' before the divisor)
+    assert 'cart' not in st.message
+    assert float(values['estimator_position_steps_cart']) < 20 or \
+        float(values['estimator_step_divisor_counts_cart']) == 1.0, values

@@ -14,6 +14,8 @@ import numpy as np
 import pytest
 import scipy.linalg
 
+pytestmark = pytest.mark.background   # judged on simulated time or none: runs beside the real-time set
+
 SEESAW = make_plant('seesaw_lagrange')
 
 
@@ -93,6 +95,23 @@ def test_a_wrong_encoder_scale_shows_in_the_smallest_step(scale, expected):
     warning = scale_warning(s, est.joint_names)
     assert ('wedge positions move in steps of' in warning) == (scale != 1.0), warning
     assert est.summary()['samples'] == 0        # a window: reset by the call
+
+
+@pytest.mark.parametrize('scale, warned', [(1.0, ''), (2.0, 'wedge positions move in steps of 2 counts, not 1'),
+                                           (0.5, 'wedge positions move in steps of 1.5 counts, not 1')])
+def test_fast_motion_on_the_right_scale_does_not_warn_and_a_wrong_scale_still_does(scale, warned):
+    # a window of fast motion: the wedge moves 2-5 counts between states, never 1; at the right scale its steps
+    # still have the common divisor 1 (a false WARN on the smallest step was seen when a report's window held
+    # only the start of the transient)
+    est = estimator('kinematic')
+    for k in range(300):
+        t = k * 2e-3
+        counts = round(1500 * t + 200 * t * t)                  # 3.0 counts per state, then faster
+        est.update([0.0, 0.0, scale * counts / WEDGE_COUNTS_PER_RAD, 0.0], t)
+    s = est.summary()
+    if scale == 1.0:
+        assert s['smallest_step_counts_wedge'] >= 2.0 and s['step_divisor_counts_wedge'] == 1.0, s
+    assert scale_warning(s, est.joint_names) == warned
 
 
 def test_gap_restarts_the_filter():

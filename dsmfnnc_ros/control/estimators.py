@@ -59,10 +59,20 @@ class GainTable:
 
 
 class InnovationStats:
-    """Per joint: innovation (measured - predicted position) RMS and the smallest position step seen."""
+    """
+    Per joint: innovation (measured - predicted position) RMS, the smallest position step, the steps' divisor.
 
-    def __init__(self, n: int):
+    ``quanta``: per joint, the position unit per count the filter assumes.  ``step_divisor`` is the greatest
+    common divisor of the steps in whole counts (0 while none; -1 once a step was not a whole count within
+    ``WHOLE_COUNT_TOLERANCE``): an encoder at the assumed scale moves by whole counts with divisor 1, even in a
+    window of fast motion whose smallest step is 2 or more counts.
+    """
+
+    WHOLE_COUNT_TOLERANCE = 0.1
+
+    def __init__(self, n: int, quanta: Sequence[float] | None = None):
         self.n = n
+        self.quanta = tuple(float(q) for q in quanta) if quanta is not None else (1.0,) * n
         self.reset()
 
     def reset(self) -> None:
@@ -71,6 +81,7 @@ class InnovationStats:
         self.max_abs = [0.0] * self.n
         self.min_step = [math.inf] * self.n
         self.steps = [0] * self.n
+        self.step_divisor = [0] * self.n
 
     def add(self, j: int, innovation: float, step: float) -> None:
         self.sum_sq[j] += innovation * innovation
@@ -82,6 +93,14 @@ class InnovationStats:
             self.steps[j] += 1
             if s < self.min_step[j]:
                 self.min_step[j] = s
+            g = self.step_divisor[j]
+            if g >= 0:
+                c = s / self.quanta[j]
+                k = round(c)
+                if k < 1 or abs(c - k) > self.WHOLE_COUNT_TOLERANCE:
+                    self.step_divisor[j] = -1
+                elif g != 1:
+                    self.step_divisor[j] = math.gcd(g, k)
 
 
 class StateEstimator:
@@ -100,7 +119,7 @@ class StateEstimator:
         self.vel_idx = tuple(int(i) for i in velocity_indices)
         self.quanta = tuple(float(q) for q in quanta)
         self.reset_gap_s = float(reset_gap_s)
-        self.stats = InnovationStats(len(self.pos_idx))
+        self.stats = InnovationStats(len(self.pos_idx), self.quanta)
         self.joint_names = tuple(str(j) for j in range(len(self.pos_idx)))   # build_estimator: the roles
         self.restarts = 0
         self._out = [0.0, 0.0, 0.0, 0.0]
@@ -158,7 +177,9 @@ class StateEstimator:
 
         ``innovation_rms_counts_<joint>`` and ``innovation_max_counts_<joint>``: measured - predicted position;
         ``smallest_step_counts_<joint>``: the smallest change between two positions (1.0 when the source's
-        scale and ``*_counts_per_*`` agree: an encoder moves by whole counts), ``position_steps_<joint>``: how
+        scale and ``*_counts_per_*`` agree and the joint moved slowly once), ``step_divisor_counts_<joint>``: the
+        greatest common divisor of the changes in whole counts (1.0 when the scales agree: an encoder moves by
+        whole counts; NaN when a change was not a whole count or there was none), ``position_steps_<joint>``: how
         many changes there were.
         """
         st = self.stats
@@ -168,6 +189,7 @@ class StateEstimator:
             d[f'innovation_rms_counts_{name}'] = math.sqrt(st.sum_sq[j] / n) / q
             d[f'innovation_max_counts_{name}'] = st.max_abs[j] / q
             d[f'smallest_step_counts_{name}'] = st.min_step[j] / q if math.isfinite(st.min_step[j]) else math.nan
+            d[f'step_divisor_counts_{name}'] = float(st.step_divisor[j]) if st.step_divisor[j] > 0 else math.nan
             d[f'position_steps_{name}'] = float(st.steps[j])
         st.reset()
         return d
@@ -177,15 +199,25 @@ def scale_warning(summary: dict[str, float], joint_names, min_steps: int = 20, t
     """
     Say which joint's positions do not move in whole counts of the assumed resolution ('' if all do).
 
-    A joint with at least ``min_steps`` position changes in the window whose smallest change is not within
-    ``tolerance`` of one count: the source's encoder scale and ``cart_counts_per_m``/``wedge_counts_per_rad``
-    disagree (a factor 2 shows as 0.5 or 2.0 counts).
+    A joint with at least ``min_steps`` position changes in the window whose changes are not whole counts with
+    a common divisor of 1: its smallest change is below one count or not a whole count (off by more than
+    ``tolerance``), or every change is a multiple of the same 2 or more counts.  The source's encoder scale and
+    ``cart_counts_per_m``/``wedge_counts_per_rad`` disagree (a factor 2 shows as steps of 0.5 counts, or
+    multiples of 2).  Fast motion alone does not warn: its steps of 2, 3, 4 counts have the divisor 1.
     """
     bad = []
     for name in joint_names:
+        if summary.get(f'position_steps_{name}', 0.0) < min_steps:
+            continue
         step = summary.get(f'smallest_step_counts_{name}', math.nan)
-        if summary.get(f'position_steps_{name}', 0.0) >= min_steps and abs(step - 1.0) > tolerance:
-            bad.append(f'{name} positions move in steps of {step:.3g} counts, not 1')
+        divisor = summary.get(f'step_divisor_counts_{name}', math.nan)
+        if not math.isfinite(divisor):
+            if step < 1.0 - tolerance or abs(step - round(step)) > tolerance:
+                bad.append(f'{name} positions move in steps of {step:.3g} counts, not 1')
+            else:
+                bad.append(f'{name} positions move in steps of fractions of a count (smallest {step:.3g}), not 1')
+        elif divisor > 1.0:
+            bad.append(f'{name} positions move in steps of {divisor:.3g} counts, not 1')
     return '; '.join(bad)
 
 
