@@ -286,6 +286,7 @@ class ControllerNode(ControllerServices, ControllerDiagnostics, LifecycleNode):
         if self._loop_thread is not None:
             return                                  # running: the thread reads the new period itself
         self._select_clock()
+        self._stats.rate_on_tick_clock = self._clock_is_ros
         if self._clock_is_ros:
             self._loop_thread = SimClockLoop(
                 self, self._js_sub, lambda: int(1e9 / self._values['rate_hz']), self._take_joint_states_sim,

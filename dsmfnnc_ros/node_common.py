@@ -289,6 +289,9 @@ class LoopStats:
     every loop (a gap of 1.5 periods or more counts; a state-triggered step may come anywhere in its window, -1/4 to
     +1/2 period);
     ``deadline_steps``: steps of a state-triggered loop that no state triggered (none by the window's end).
+    ``rate_hz``: cycles per second of the steady clock over the window; with ``rate_on_tick_clock`` (ticks on
+    simulated time) per second of the ticks' own clock, so that a lockstep run slower than real time still
+    reports the rate it steps at.
     """
 
     def __init__(self, nominal_period_s: float):
@@ -298,6 +301,7 @@ class LoopStats:
         self._last_tick: int | None = None
         self._window_start = time.monotonic_ns()
         self._reported = self._skipped = self._deadline_steps = 0
+        self.rate_on_tick_clock = False
 
     def set_period(self, nominal_period_s: float) -> None:
         self.nominal_ns = nominal_period_s * 1e9
@@ -342,7 +346,8 @@ class LoopStats:
             'missed_periods': float(missed),
             'long_periods': float(long_periods),
             'deadline_steps': float(deadline_steps),
-            'rate_hz': len(ticks) / span if span > 0 else 0.0,
+            'rate_hz': ((len(periods) / (sum(periods) * 1e-9) if periods and sum(periods) > 0 else 0.0)
+                        if self.rate_on_tick_clock else len(ticks) / span if span > 0 else 0.0),
             'period_error_p99_ms': p99 * 1e-6,
             'period_max_ms': (max(periods) * 1e-6) if periods else float('nan'),
             'compute_mean_us': (sum(comp) / len(comp) * 1e-3) if comp else float('nan'),

@@ -20,6 +20,8 @@ from dsmfnnc_ros.params.sim_plant import plant_param_specs, SIM_SPECS
 import pytest
 import yaml
 
+pytestmark = pytest.mark.background   # judged on simulated time or none: runs beside the real-time set
+
 
 def test_loop_stats_rate_jitter_compute():
     s = LoopStats(0.002)
@@ -34,6 +36,19 @@ def test_loop_stats_rate_jitter_compute():
     assert w['compute_mean_us'] == pytest.approx(10.0)
     empty = s.window(t0 + 400_000_000)
     assert empty['rate_hz'] == 0.0 and math.isnan(empty['period_error_p99_ms'])
+
+
+def test_loop_stats_on_simulated_time_report_the_rate_of_the_ticks_clock():
+    # a lockstep run at a third of real time: 500 Hz of simulated time in a 0.6 s window of the steady clock; the
+    # diagnostics window (steady) would say 167 Hz and WARN 'loop rate below 90 %' (seen under load)
+    s = LoopStats(0.002)
+    s.rate_on_tick_clock = True
+    sim0 = 5_000_000_000
+    s.window(0)
+    for k in range(101):
+        s.tick(sim0 + k * 2_000_000)
+    assert s.window(600_000_000)['rate_hz'] == pytest.approx(500.0)
+    assert s.window(1_200_000_000)['rate_hz'] == 0.0      # held: no tick
 
 
 def test_missed_periods_are_skipped_ticks_where_the_loop_reports_them_else_long_periods():
