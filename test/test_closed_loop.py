@@ -196,6 +196,6 @@ def test_a_mis_set_encoder_scale_shows_in_the_controller_diagnostics(launch, pro
     assert float(values['estimator_step_divisor_counts_wedge']) == 2.0
     # the cart's scale is right: whole counts with the divisor 1, though a window of the fast start may hold no
     # step of a single count (that gave a false 'cart positions move in steps of 2 counts' before the divisor)
-    assert 'cart' not in st.message
+    assert 'cart positions' not in st.message, st.message
     assert float(values['estimator_position_steps_cart']) < 20 or \
         float(values['estimator_step_divisor_counts_cart']) == 1.0, values
