@@ -14,8 +14,6 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-pytestmark = pytest.mark.background   # judged on simulated time or none: runs beside the real-time set
-
 SEESAW = make_plant('seesaw_lagrange')
 
 

@@ -160,7 +160,10 @@ def test_live_parameters_go_through_the_controllers_validation_and_changes_are_p
             what='the change pushed')
         assert pushed
         # the plant gone: the controller's diagnostics turn ERROR, and the app is told in a status message
+        # (after the loop closed: in a fresh-clone CI the sim had had no command yet when it was stopped 3 s after
+        # its start, so the controller was still waiting for its first state - WARN, never ERROR)
         sim, _ctl = loop
+        wait_until(lambda: 'released' in sim.output(), 30, what='the loop closed (the sim released by a command)')
         assert sim.stop() == 0
         st = client.reply(lambda r: r['op'] == 'status' and r['message'].startswith('dsmfnnc_controller') and
                           'ERROR' in r['message'], timeout=15, what="the controller's ERROR as a status message")

@@ -20,8 +20,6 @@ from dsmfnnc_ros.params.sim_plant import plant_param_specs, SIM_SPECS
 import pytest
 import yaml
 
-pytestmark = pytest.mark.background   # judged on simulated time or none: runs beside the real-time set
-
 
 def test_loop_stats_rate_jitter_compute():
     s = LoopStats(0.002)
