@@ -338,6 +338,11 @@ class LoopStats:
         # a cycle k periods after the previous one (k >= 2, rounded) stands for k - 1 cycles that never ran
         long_periods = sum(max(0, int(p / self.nominal_ns + 0.5) - 1) for p in periods) if self.nominal_ns > 0 else 0
         missed = self._skipped if self._reported else long_periods
+        if self.rate_on_tick_clock:                 # per second of the ticks' clock (simulated time)
+            tick_span_ns = sum(periods)
+            rate_hz = len(periods) / (tick_span_ns * 1e-9) if tick_span_ns > 0 else 0.0
+        else:
+            rate_hz = len(ticks) / span if span > 0 else 0.0
         deadline_steps = self._deadline_steps
         self._reported = self._skipped = self._deadline_steps = 0
         return {
@@ -346,8 +351,7 @@ class LoopStats:
             'missed_periods': float(missed),
             'long_periods': float(long_periods),
             'deadline_steps': float(deadline_steps),
-            'rate_hz': ((len(periods) / (sum(periods) * 1e-9) if periods and sum(periods) > 0 else 0.0)
-                        if self.rate_on_tick_clock else len(ticks) / span if span > 0 else 0.0),
+            'rate_hz': rate_hz,
             'period_error_p99_ms': p99 * 1e-6,
             'period_max_ms': (max(periods) * 1e-6) if periods else float('nan'),
             'compute_mean_us': (sum(comp) / len(comp) * 1e-3) if comp else float('nan'),

@@ -70,9 +70,9 @@ class InnovationStats:
 
     WHOLE_COUNT_TOLERANCE = 0.1
 
-    def __init__(self, n: int, quanta: Sequence[float] | None = None):
-        self.n = n
-        self.quanta = tuple(float(q) for q in quanta) if quanta is not None else (1.0,) * n
+    def __init__(self, quanta: Sequence[float]):
+        self.quanta = tuple(float(q) for q in quanta)
+        self.n = len(self.quanta)
         self.reset()
 
     def reset(self) -> None:
@@ -119,7 +119,7 @@ class StateEstimator:
         self.vel_idx = tuple(int(i) for i in velocity_indices)
         self.quanta = tuple(float(q) for q in quanta)
         self.reset_gap_s = float(reset_gap_s)
-        self.stats = InnovationStats(len(self.pos_idx), self.quanta)
+        self.stats = InnovationStats(self.quanta)
         self.joint_names = tuple(str(j) for j in range(len(self.pos_idx)))   # build_estimator: the roles
         self.restarts = 0
         self._out = [0.0, 0.0, 0.0, 0.0]
@@ -195,7 +195,8 @@ class StateEstimator:
         return d
 
 
-def scale_warning(summary: dict[str, float], joint_names, min_steps: int = 20, tolerance: float = 0.1) -> str:
+def scale_warning(summary: dict[str, float], joint_names, min_steps: int = 20,
+                  tolerance: float = InnovationStats.WHOLE_COUNT_TOLERANCE) -> str:
     """
     Say which joint's positions do not move in whole counts of the assumed resolution ('' if all do).
 
