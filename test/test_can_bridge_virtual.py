@@ -106,17 +106,18 @@ def test_encoder_frames_to_joint_states_with_frame_stamps(bridge, probe):
     assert m.velocity[1] == pytest.approx(0.0, abs=1e-9)
     stamps = [s.header.stamp.sec + s.header.stamp.nanosec * 1e-9 for s in msgs]
     # the clock map keeps the smallest (arrival - frame time) seen, creeping up by 1e-4 of the
-    # difference per frame to follow drift: within a burst (arrival - frame time spreads over 19 ms
-    # there) stamp - frame time stays constant to the creep (~30 us over 20 frames) and to steps down
-    # by this process's scheduling jitter when a frame arrives faster than any before (seen up to
-    # ~0.5 ms within a burst and ~1.2 ms between bursts on a loaded 2-core machine).  The frames of the
-    # first burst are handled slower (first publish), so the map converges during the second: judged
-    # from the third burst on.
+    # difference per frame to follow drift.  Within a burst (arrival - frame time spreads over 19 ms
+    # there) stamp - frame time therefore never rises faster than the creep (a few us per frame here), and
+    # it only steps down when a frame arrives faster than any before: by this process's scheduling jitter,
+    # larger while the bridge's first frames are handled (first publishes).  Stamps that followed the
+    # arrival would rise by ~1 ms per frame within a burst.  How far it steps down is this machine's
+    # jitter, not the design (a fresh-clone CI: 1.57 ms within the third burst), so that is bounded
+    # only loosely, from the third burst on.
     offsets = [st - (dev0 + i * 0.001) for i, st in enumerate(stamps)]
-    for burst in range(2, 10):
-        within = offsets[burst * 20:(burst + 1) * 20]
-        assert max(within) - min(within) < 0.001, burst
-    assert max(offsets[40:]) - min(offsets[40:]) < 0.003
+    rises = [b - a for a, b in zip(offsets, offsets[1:])]
+    print(f"max rise {max(rises) * 1e6:.2f} us")
+    assert max(rises) < 2.0e-5, max(rises)            # creep: 1e-4 x (up to ~40 ms) per frame, + float rounding
+    assert max(offsets[40:]) - min(offsets[40:]) < 0.005
     assert abs(stamps[-1] - (host0 + 0.199)) < 0.05
 
 
