@@ -115,7 +115,7 @@ def test_encoder_frames_to_joint_states_with_frame_stamps(bridge, probe):
     # only loosely, from the third burst on.
     offsets = [st - (dev0 + i * 0.001) for i, st in enumerate(stamps)]
     rises = [b - a for a, b in zip(offsets, offsets[1:])]
-    print(f"max rise {max(rises) * 1e6:.2f} us")
+    print(f'max rise {max(rises) * 1e6:.2f} us')
     assert max(rises) < 2.0e-5, max(rises)            # creep: 1e-4 x (up to ~40 ms) per frame, + float rounding
     assert max(offsets[40:]) - min(offsets[40:]) < 0.005
     assert abs(stamps[-1] - (host0 + 0.199)) < 0.05

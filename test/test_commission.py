@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 import re
 import shutil
 import signal
@@ -167,7 +168,7 @@ def test_commission_refuses_bad_input_in_one_line_without_touching_anything(laun
         'notes.txt']
 
 
-@pytest.mark.timeout(300)
+@pytest.mark.timeout(560)
 def test_commission_over_the_can_hil_identifies_the_emulator_and_switches_within_the_drive_rule(tmp_path):
     """
     The HIL path: rig_emulator (a hidden plant: I 0.13, B 6.0) + can_bridge over a pty link + the controller.
@@ -176,15 +177,34 @@ def test_commission_over_the_can_hil_identifies_the_emulator_and_switches_within
     while the law is off, and every disable keeps the drive rule (within the watchdog of the last enable frame);
     no force while the drive is disabled; the wedge and the cart stay inside their settling bands from the disable
     to 1 s after the re-enable; the outcome is kept, or restored and said so (exit 5).
+
+    The identification is judged on a real-time run only: a rig stand-in starved of the CPU (its own late ticks)
+    catches up afterwards with the force of the latest command, which a real plant never does, so the recorded
+    force no longer matches the motion (a fresh-clone CI: one 94 ms stall in the excitation, I off by 5.5 %).
+    Such a run is repeated once with fresh processes, then skipped, saying so (as test_can_hil's settling runs).
     """
+    starved = []
+    for attempt in range(2):
+        ident, stalls = _commission_over_the_can_hil(tmp_path / f'attempt{attempt}')
+        if ident['I'] == pytest.approx(0.13, rel=0.05) and ident['B'] == pytest.approx(6.0, rel=0.05):
+            return
+        assert stalls, f'identified {ident} in a run whose rig stand-in was never starved'
+        starved.append(f'I {ident["I"]:.4f}, B {ident["B"]:.3f} with {len(stalls)} stalls (worst '
+                       f'{max(e["by_s"] for e in stalls) * 1e3:.0f} ms)')
+    pytest.skip(f'the rig stand-in was starved of the CPU in both runs ({"; ".join(starved)}): this machine gave '
+                'no real-time excitation to identify from')
+
+
+def _commission_over_the_can_hil(tmp: Path) -> tuple[dict, list]:
+    """One commissioning over the HIL path; asserts the switch; returns the identified values and the rig's stalls."""
     from conftest import NodeProcess
-    from test_can_hil import _close_loop, assert_drive_rule, Rig, TH_BAND, X_BAND
-    rig = Rig(tmp_path / 'rig', emu_params={'plant_params.I': 0.13, 'plant_params.B': 6.0})
+    from test_can_hil import _close_loop, _stalls, assert_drive_rule, Rig, TH_BAND, X_BAND
+    rig = Rig(tmp / 'rig', emu_params={'plant_params.I': 0.13, 'plant_params.B': 6.0})
     cmd = None
     try:
         t_rel = _close_loop(rig)
         time.sleep(4.0)
-        out = tmp_path / 'study'
+        out = tmp / 'study'
         t_start = time.monotonic()
         cmd = NodeProcess('dsmfnnc-commission', cli_args=['--out', str(out), '--excitation-s', '20', '--no-tune',
                                                           '--apply', '--verify-s', '3'])
@@ -193,8 +213,9 @@ def test_commission_over_the_can_hil_identifies_the_emulator_and_switches_within
         assert code in (0, 5), cmd.output()
         state = json.loads((out / 'commission.json').read_text())
         ident = state['done']['identify']['identified']
-        print(f'identified {ident}; sensing {state["done"]["preflight"]["sensor"]}; apply {state["done"]["apply"]}')
-        assert ident['I'] == pytest.approx(0.13, rel=0.05) and ident['B'] == pytest.approx(6.0, rel=0.05), ident
+        stalls = _stalls(rig, t_start, time.monotonic())
+        print(f'identified {ident}; sensing {state["done"]["preflight"]["sensor"]}; apply {state["done"]["apply"]}; '
+              f'rig stand-in starved {len(stalls)} times')
         assert state['done']['preflight']['sensor'] == 'can'
         offs = [e for e in rig.drive_events(t_start) if e['state'] != 1]
         assert offs, 'the switch did not disable the drive (the law was off: the bridge must have timed out)'
@@ -209,6 +230,7 @@ def test_commission_over_the_can_hil_identifies_the_emulator_and_switches_within
                   f'later; worst |x| {worst_x * 1e3:.1f} mm, |theta| {math.degrees(worst_th):.3f} deg')
             assert worst_x <= X_BAND and worst_th <= TH_BAND, (worst_x, worst_th)
         assert all(r[3] == 0.0 for r in rows if r[4] != 1 and r[0] >= t_start), 'a force while the drive was off'
+        return ident, stalls
     finally:
         if cmd is not None and cmd.proc.poll() is None:
             cmd.proc.kill()

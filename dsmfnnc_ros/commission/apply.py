@@ -159,21 +159,35 @@ def changed(new: dict[str, Any], old: dict[str, Any]) -> tuple[dict[str, Any], l
     return {k: v for k, v in diff.items() if k not in restart}, restart
 
 
-def switch(rig, values: dict[str, Any]) -> float:
-    """Deactivate, cleanup, set ``values`` at once, configure, activate; return the wall time without the law (s)."""
-    t0 = time.monotonic()
-    if not rig.change_state('deactivate', SERVICE_TIMEOUT_S):
+def switch(rig, values: dict[str, Any], steps: dict[str, float] | None = None) -> float:
+    """
+    Deactivate, cleanup, set ``values`` at once, configure, activate; return the wall time without the law (s).
+
+    ``steps`` (when given) gets each step's wall time (s) by name, in order: where the time without the law went.
+    """
+    rig.prepare_switch(SERVICE_TIMEOUT_S)        # the clients matched before the law goes off
+    steps = {} if steps is None else steps
+    t0 = last = time.monotonic()
+
+    def timed(name: str, ok):
+        nonlocal last
+        now = time.monotonic()
+        steps[name] = now - last
+        last = now
+        return ok
+
+    if not timed('deactivate', rig.change_state('deactivate', SERVICE_TIMEOUT_S)):
         raise ApplyError('the controller refused to deactivate: nothing changed')
-    if not rig.change_state('cleanup', SERVICE_TIMEOUT_S):
+    if not timed('cleanup', rig.change_state('cleanup', SERVICE_TIMEOUT_S)):
         rig.change_state('activate', SERVICE_TIMEOUT_S)
         raise ApplyError('the controller refused to clean up: nothing changed, active again')
     # unconfigured: every parameter is taken (the designed surfaces' gains too) and checked as a whole at configure
-    reason = rig.set_parameters(values, SERVICE_TIMEOUT_S) if values else ''
+    reason = timed('set', rig.set_parameters(values, SERVICE_TIMEOUT_S) if values else '')
     if reason:
         for step in ('configure', 'activate'):
             rig.change_state(step, SERVICE_TIMEOUT_S)
         raise ApplyError(f'the controller refused the parameters ({reason}): nothing changed, active again')
     for step in ('configure', 'activate'):
-        if not rig.change_state(step, SERVICE_TIMEOUT_S):
+        if not timed(step, rig.change_state(step, SERVICE_TIMEOUT_S)):
             raise ApplyError(f'the controller refused to {step} with the new parameters')
     return time.monotonic() - t0

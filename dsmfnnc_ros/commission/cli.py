@@ -484,9 +484,11 @@ def apply_stage(rig, study: Study, a) -> dict:
     back = {k: current[k] for k in diff if k in current}
     applied = restored = False
     try:
-        without_s = switch(rig, diff)
+        steps: dict[str, float] = {}
+        without_s = switch(rig, diff, steps)
         applied = True
-        say(f'apply: {len(diff)} parameters set; the law was off {without_s * 1e3:.0f} ms (deactivate to active)')
+        say(f'apply: {len(diff)} parameters set; the law was off {without_s * 1e3:.0f} ms (deactivate to active: '
+            + ', '.join(f'{k} {v * 1e3:.0f}' for k, v in steps.items()) + ' ms)')
         # a report of a diagnostics window wholly after the switch (the switch's own stale state is not the new
         # configuration's), controlling, the drive on again
         t_switched = time.monotonic() + period_s + 0.1

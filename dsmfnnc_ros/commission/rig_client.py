@@ -91,6 +91,7 @@ class RigClient:
         self._executor.add_node(self.node)
         self._cap: dict[str, list] = {'u': [], 'js': []}
         self._cap_subs: tuple = ()
+        self._clients: dict[str, Any] = {}      # service name -> client (_client)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._spin, name='commission-ros', daemon=True)
         self._thread.start()
@@ -153,20 +154,39 @@ class RigClient:
         return {(ns.rstrip('/') + '/' + name) for name, ns in self.node.get_node_names_and_namespaces()}
 
     # -- services ------------------------------------------------------------------------------------
+    def _client(self, srv_type, name: str):
+        """
+        Return the client of ``name``, made once and kept.
+
+        A new client per call costs its DDS match and a turn of the spin thread (which waits on a new client only
+        from its next turn) every time: the switch's five calls took the law off for 190-530 ms so.
+        """
+        with self._lock:
+            client = self._clients.get(name)
+            if client is None:
+                client = self._clients[name] = self.node.create_client(srv_type, name)
+        return client
+
     def _call(self, srv_type, name: str, request, timeout_s: float):
-        client = self.node.create_client(srv_type, name)
-        try:
-            if not client.wait_for_service(timeout_sec=timeout_s):
-                raise RigError(f'{name}: no such service answered within {timeout_s:g} s')
-            future = client.call_async(request)
-            end = time.monotonic() + timeout_s
-            while not future.done():
-                if time.monotonic() > end:
-                    raise RigError(f'{name}: no answer within {timeout_s:g} s')
-                time.sleep(0.01)
-            return future.result()
-        finally:
-            self.node.destroy_client(client)
+        client = self._client(srv_type, name)
+        if not client.wait_for_service(timeout_sec=timeout_s):
+            raise RigError(f'{name}: no such service answered within {timeout_s:g} s')
+        done = threading.Event()
+        future = client.call_async(request)
+        future.add_done_callback(lambda _f: done.set())
+        if not done.wait(timeout_s):
+            client.remove_pending_request(future)
+            raise RigError(f'{name}: no answer within {timeout_s:g} s')
+        return future.result()
+
+    def prepare_switch(self, timeout_s: float = 10.0) -> None:
+        """Make and match the clients a switch calls (lifecycle, atomic parameters) before the law goes off."""
+        from lifecycle_msgs.srv import ChangeState, GetState
+        from rcl_interfaces.srv import SetParametersAtomically
+        self._call(GetState, f'{self.controller}/get_state', GetState.Request(), timeout_s)    # one round trip
+        for srv_type, name in ((ChangeState, 'change_state'), (SetParametersAtomically, 'set_parameters_atomically')):
+            if not self._client(srv_type, f'{self.controller}/{name}').wait_for_service(timeout_sec=timeout_s):
+                raise RigError(f'{self.controller}/{name}: no such service answered within {timeout_s:g} s')
 
     def trigger(self, service: str, timeout_s: float = 5.0) -> tuple[bool, str]:
         """Call the controller's std_srvs/Trigger ``~/<service>``; return (success, message)."""
