@@ -15,10 +15,11 @@ All of them work from the positions alone (the source's velocities are ignored, 
 - ``levant``: Levant's first-order robust exact differentiator per joint, discretised with its homogeneous
   explicit step.
 
-Gains come from ``scipy.linalg.solve_discrete_are`` (the dual of LQR, as ``control.dlqe``), solved at construction
-on a grid of sample intervals (``GainTable``: no solver in the loop); the per-step code is float arithmetic on
-preallocated lists (a new sample interval costs one 5 x 5 matrix exponential, cached).  Each estimator keeps
-innovation statistics (``summary()``) so a mis-set encoder scale shows at once.
+Gains are the steady-state solutions of the filter Riccati equation (the dual of LQR, as ``control.dlqe``), solved at
+construction for a grid of sample intervals (``GainTable``: no solver in the loop), all at once (``_steady_gains``:
+doubling, checked against the equation, else ``scipy.linalg.solve_discrete_are``); the per-step code is float
+arithmetic on preallocated lists (a new sample interval costs one 5 x 5 matrix exponential, cached).  Each estimator
+keeps innovation statistics (``summary()``) so a mis-set encoder scale shows at once.
 """
 from __future__ import annotations
 
@@ -46,11 +47,12 @@ _GAIN_STEPS_PER_OCTAVE = 8
 
 
 class GainTable:
-    """Steady-state gains ``solve(h)`` solved once per interval of a geometric grid; ``at(dt)`` the nearest."""
+    """Steady-state gains ``solve_all(intervals)`` solved once on a geometric grid; ``at(dt)`` the nearest one's."""
 
-    def __init__(self, solve, dt_max_s: float):
+    def __init__(self, solve_all, dt_max_s: float):
         n = max(1, int(math.ceil(math.log2(max(dt_max_s, _GAIN_DT_MIN_S) / _GAIN_DT_MIN_S) * _GAIN_STEPS_PER_OCTAVE)))
-        self.gains = [solve(_GAIN_DT_MIN_S * 2.0 ** (k / _GAIN_STEPS_PER_OCTAVE)) for k in range(n + 1)]
+        self.intervals = [_GAIN_DT_MIN_S * 2.0 ** (k / _GAIN_STEPS_PER_OCTAVE) for k in range(n + 1)]
+        self.gains = list(solve_all(self.intervals))
         self._scale = _GAIN_STEPS_PER_OCTAVE / math.log(2.0)
 
     def at(self, dt: float):
@@ -268,6 +270,60 @@ def _steady_gain(F: np.ndarray, H: np.ndarray, Q: np.ndarray, R: np.ndarray) -> 
     return K
 
 
+#: the doubling iteration's stop (relative change of P) and the Riccati residual its result must meet
+_SDA_TOL = 1e-13
+_SDA_MAX_ITER = 80
+_DARE_RESIDUAL_TOL = 1e-9
+
+
+def _steady_gains(F: np.ndarray, H: np.ndarray, Q: np.ndarray, R: np.ndarray) -> list[np.ndarray]:
+    """
+    ``_steady_gain`` for a stack of systems at once: F, Q (N, n, n), one H (m, n) and R (m, m).
+
+    The filter Riccati equation P = F P F' - F P H' (H P H' + R)^-1 H P F' + Q of every interval at once by the
+    structure-preserving doubling algorithm (Chu, Fan, Lin & Wang 2004: quadratic convergence; stacked numpy
+    solves, ~3 ms for a whole table where one ``solve_discrete_are`` per interval took 70-130 ms and kept the law off
+    that long at every configure).  A result whose Riccati residual is not small (no convergence, a pencil near the
+    unit circle) is solved again by ``solve_discrete_are``, which refuses what has no solution.
+    """
+    N, n = F.shape[0], F.shape[1]
+    eye = np.eye(n)
+    Ht = H.T
+    A = np.swapaxes(F, 1, 2).copy()                                  # the control form: a = F', b = H'
+    G = np.broadcast_to(Ht @ np.linalg.solve(R, H), (N, n, n)).copy()
+    X = Q.copy()
+    with np.errstate(all='ignore'):
+        for _ in range(_SDA_MAX_ITER):
+            W = eye + G @ X
+            try:
+                WiA = np.linalg.solve(W, A)
+                WiG = np.linalg.solve(W, G)
+            except np.linalg.LinAlgError:
+                break
+            X_next = X + np.swapaxes(A, 1, 2) @ X @ WiA
+            G = G + A @ WiG @ np.swapaxes(A, 1, 2)
+            A = A @ WiA
+            change = np.abs(X_next - X).max(axis=(1, 2))
+            X = X_next
+            if not np.all(change <= _SDA_TOL * np.abs(X).max(axis=(1, 2))):
+                continue
+            break
+        X = 0.5 * (X + np.swapaxes(X, 1, 2))
+        S = H @ X @ Ht + R                                           # (N, m, m)
+        FX = F @ X
+        resid = FX @ np.swapaxes(F, 1, 2) - FX @ Ht @ np.linalg.solve(S, H @ X @ np.swapaxes(F, 1, 2)) + Q - X
+        scale = np.maximum(np.abs(X).max(axis=(1, 2)), 1e-300)
+        good = np.isfinite(resid).all(axis=(1, 2)) & (np.abs(resid).max(axis=(1, 2)) <= _DARE_RESIDUAL_TOL * scale)
+        K = np.swapaxes(np.linalg.solve(S, H @ X), 1, 2)
+    out = []
+    for k in range(N):
+        if good[k] and np.isfinite(K[k]).all():
+            out.append(K[k])
+        else:
+            out.append(_steady_gain(F[k], H, Q[k], R))
+    return out
+
+
 class PerJointFilter(StateEstimator):
     """
     Base of the filters that treat each joint on its own: ``update`` (re)starts or steps every joint.
@@ -308,16 +364,22 @@ class KinematicKalman(PerJointFilter):
         self.accel_psd = tuple(float(a) for a in accel_psd)
         super().__init__(position_indices, velocity_indices, quanta, reset_gap_s)
         n = len(self.pos_idx)
-        self._tables = [GainTable(lambda h, j=j: self._solve(j, h), self.reset_gap_s) for j in range(n)]
+        self._tables = [GainTable(lambda hs, j=j: self._solve_all(j, hs), self.reset_gap_s) for j in range(n)]
         self.p = [0.0] * n
         self.v = [0.0] * n
 
-    def _solve(self, j: int, h: float) -> tuple[float, float]:
-        F = np.array([[1.0, h], [0.0, 1.0]])
-        Q = self.accel_psd[j] * np.array([[h ** 3 / 3, h ** 2 / 2], [h ** 2 / 2, h]])
+    def _solve_all(self, j: int, intervals) -> list[tuple[float, float]]:
+        h = np.asarray(intervals, dtype=float)
+        F = np.zeros((h.size, 2, 2))
+        F[:, 0, 0] = F[:, 1, 1] = 1.0
+        F[:, 0, 1] = h
+        Q = np.empty((h.size, 2, 2))
+        Q[:, 0, 0] = h ** 3 / 3
+        Q[:, 0, 1] = Q[:, 1, 0] = h ** 2 / 2
+        Q[:, 1, 1] = h
+        Q *= self.accel_psd[j]
         R = np.array([[self.quanta[j] ** 2 / 12.0]])
-        K = _steady_gain(F, np.array([[1.0, 0.0]]), Q, R)
-        return float(K[0, 0]), float(K[1, 0])
+        return [(float(K[0, 0]), float(K[1, 0])) for K in _steady_gains(F, np.array([[1.0, 0.0]]), Q, R)]
 
     def gains(self, j: int, dt: float) -> tuple[float, float]:
         """(position gain, velocity gain 1/s) for a sample interval dt."""
@@ -484,7 +546,7 @@ class ModelKalman(StateEstimator):
         self.x = [0.0] * n
         self._tmp = [0.0] * n
         self._pred = [0.0] * n
-        self._table = GainTable(self._solve, self.reset_gap_s)
+        self._table = GainTable(self._solve_all, self.reset_gap_s)
         self.plant = plant
         q_of = dict(zip(self.pos_idx, self.quanta))
         self._stops = [(c, q_of.get(c.position_index, 0.0)) for c in (plant.contacts if plant is not None else ())]
@@ -534,19 +596,20 @@ class ModelKalman(StateEstimator):
             self._disc[key] = d
         return d
 
-    def _solve(self, h: float):
+    def _solve_all(self, intervals):
         n = self.n
+        h = np.asarray(intervals, dtype=float)[:, None, None]
         F = scipy.linalg.expm(self.A * h)
         # Q = int_0^h e^(A s) Qc e^(A' s) ds by Van Loan's method
-        M = np.zeros((2 * n, 2 * n))
-        M[:n, :n] = -self.A * h
-        M[:n, n:] = self.Qc * h
-        M[n:, n:] = self.A.T * h
+        M = np.zeros((h.shape[0], 2 * n, 2 * n))
+        M[:, :n, :n] = -self.A * h
+        M[:, :n, n:] = self.Qc * h
+        M[:, n:, n:] = self.A.T * h
         E = scipy.linalg.expm(M)
-        Q = E[n:, n:].T @ E[:n, n:]
-        Q = 0.5 * (Q + Q.T)
+        Q = np.swapaxes(E[:, n:, n:], 1, 2) @ E[:, :n, n:]
+        Q = 0.5 * (Q + np.swapaxes(Q, 1, 2))
         R = np.diag([q * q / 12.0 for q in self.quanta])
-        return tuple(tuple(float(v) for v in row) for row in _steady_gain(F, self.H, Q, R))
+        return [tuple(tuple(float(v) for v in row) for row in K) for K in _steady_gains(F, self.H, Q, R)]
 
     def gain(self, dt: float):
         """Return the Kalman gain matrix (one row per state, one column per joint) for a sample interval dt."""
