@@ -58,7 +58,7 @@ setup(
         # dsmfnnc-live: the Foxglove WebSocket server (the app's protocol, foxglove.sdk.v1)
         'live': ['foxglove-sdk>=0.30,<0.31', 'websockets>=12'],
         'test': [
-            'pytest>=7', 'pytest-timeout>=2', 'psutil>=5', 'colcon-common-extensions',
+            'pytest>=7', 'pytest-timeout>=2', 'pytest-xdist>=3', 'psutil>=5', 'colcon-common-extensions',
             # test/test_live.py: a Foxglove WebSocket client of our own
             'websockets>=12',
             # test/test_flake8.py, test/test_pep257.py: the ament linters (ament_lint registers the 'linter'

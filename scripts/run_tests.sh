@@ -10,10 +10,26 @@ cd "$REPO_DIR"
 # whose rig stand-in was starved, and this says how much the machine gave
 cpu_times() { awk '/^cpu /{print $2+$3+$4+$5+$6+$7+$8+$9, $9}' /proc/stat 2>/dev/null || echo "0 0"; }
 read -r total0 steal0 < <(cpu_times)
+PYTEST=("$VENV/bin/pytest" -p no:cacheprovider --timeout=600 -ra --durations=20)
+t0=$SECONDS
 set +e
-"$VENV/bin/pytest" -p no:cacheprovider --timeout=600 -ra --durations=20 test "$@"
-rc=$?
+if [ "$#" -gt 0 ]; then
+    "${PYTEST[@]}" test "$@"
+    rc=$?
+else
+    # Two sessions, one after the other: the offline tests (-m offline: nothing judged by the wall clock) two at
+    # a time (pytest-xdist, a ROS domain per worker), then the real-time ones one at a time with nothing beside
+    # them (beside any other test, even at SCHED_IDLE, the HIL loops went stale: the stop-31 note)
+    echo "[run_tests] offline tests, 2 at a time"
+    "${PYTEST[@]}" -n 2 -m offline test
+    rc_offline=$?
+    echo "[run_tests] offline tests done after $(( SECONDS - t0 )) s (exit $rc_offline); the real-time tests, one at a time"
+    "${PYTEST[@]}" -m "not offline" test
+    rc=$?
+    [ "$rc" -eq 0 ] && rc=$rc_offline
+fi
 set -e
+echo "[run_tests] pytest took $(( SECONDS - t0 )) s"
 read -r total1 steal1 < <(cpu_times)
 if [ "$total1" -gt "$total0" ]; then
     echo "[run_tests] hypervisor steal during pytest: $(( 100 * (steal1 - steal0) / (total1 - total0) )) % of this VM's CPU time"

@@ -2,8 +2,12 @@
 Test harness: a private ROS network, the real executables as subprocesses, and an rclpy probe.
 
 Network rule: every process that starts rclpy runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a
-private ROS_DOMAIN_ID (random per test session unless DSMFNNC_TEST_DOMAIN_ID is given).  Both are set
-here, before anything imports rclpy, and passed on to every subprocess.
+private ROS_DOMAIN_ID (random per test session unless DSMFNNC_TEST_DOMAIN_ID is given; another one per pytest-xdist
+worker).  Both are set here, before anything imports rclpy, and passed on to every subprocess.
+
+Tests marked ``offline`` (a module's ``pytestmark``) judge nothing by the wall clock: pure code, offline simulations,
+linters.  ``scripts/run_tests.sh`` runs them first, two at a time (pytest-xdist), then the others one at a time with
+nothing beside them: a real-time test beside any other (even at SCHED_IDLE) saw its HIL loop go stale.
 """
 from __future__ import annotations
 
@@ -11,7 +15,12 @@ import os
 import random
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-os.environ['ROS_DOMAIN_ID'] = os.environ.get('DSMFNNC_TEST_DOMAIN_ID') or str(random.SystemRandom().randint(1, 100))
+_DOMAIN_BASE = int(os.environ.get('DSMFNNC_TEST_DOMAIN_ID') or random.SystemRandom().randint(1, 100))
+os.environ['DSMFNNC_TEST_DOMAIN_ID'] = str(_DOMAIN_BASE)     # pytest-xdist's workers inherit the session's base
+# under pytest-xdist (the offline tests two at a time, scripts/run_tests.sh) each worker has a domain of its own
+_WORKER = os.environ.get('PYTEST_XDIST_WORKER', '')          # 'gw0', 'gw1', ...
+_WORKER_NO = int(_WORKER[2:]) + 1 if _WORKER[:2] == 'gw' and _WORKER[2:].isdigit() else 0
+os.environ['ROS_DOMAIN_ID'] = str((_DOMAIN_BASE - 1 + 37 * _WORKER_NO) % 100 + 1)
 os.environ.pop('ROS_STATIC_PEERS', None)
 # The transport defaults our nodes apply to themselves (dsmfnnc_ros.dds), also for this process's
 # probes and every process started from here.
@@ -32,6 +41,11 @@ import pytest  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / 'config'
+
+
+def pytest_configure(config):
+    config.addinivalue_line('markers', 'offline: judges nothing by the wall clock (pure code, offline simulations, '
+                                       'linters); scripts/run_tests.sh runs these first, two at a time')
 
 
 def _package_root() -> Path | None:

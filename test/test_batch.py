@@ -14,6 +14,8 @@ from dsmfnnc_ros.models import make_plant
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.offline   # judges nothing by the wall clock (conftest.py)
+
 CASES = [
     BatchCase({'I': 0.08, 'B': 2.0}),                                   # the grid's light corner, on the tilt stop
     BatchCase({'I': 0.25, 'B': 10.0}, disturbance='const:0.5'),         # heavy corner with the 0.5 N disturbance

@@ -20,6 +20,8 @@ from dsmfnnc_ros.params import defaults
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.offline   # judges nothing by the wall clock (conftest.py)
+
 BOX = {'I': (0.08, 0.25), 'B': (2.0, 10.0), 'm': (0.40, 0.55), 'mu': (0.0, 0.05)}
 NOMINAL = {'I': 0.15, 'B': 5.0, 'm': 0.46, 'mu': 0.02}
 #: the nominal plant's settling time with the gains shipped before issue 19 (their C B changed sign on the light

@@ -15,7 +15,7 @@ from dsmfnnc_ros.can.rig_emulator import DriveModel, load_params, main
 from dsmfnnc_ros.params import ParamError
 import pytest
 
-pytestmark = pytest.mark.timeout(30)
+pytestmark = [pytest.mark.timeout(30), pytest.mark.offline]   # offline: see conftest.py
 
 
 def enabled_drive(t_end=0.1, period=0.002):

@@ -15,7 +15,7 @@ from dsmfnnc_ros.can.frames import (
 from dsmfnnc_ros.params.can_common import WEDGE_COUNTS_PER_RAD
 import pytest
 
-pytestmark = pytest.mark.timeout(30)
+pytestmark = [pytest.mark.timeout(30), pytest.mark.offline]   # offline: see conftest.py
 
 
 @pytest.fixture(scope='module')

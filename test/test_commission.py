@@ -181,22 +181,30 @@ def test_commission_over_the_can_hil_identifies_the_emulator_and_switches_within
     The identification is judged on a real-time run only: a rig stand-in starved of the CPU (its own late ticks)
     catches up afterwards with the force of the latest command, which a real plant never does, so the recorded
     force no longer matches the motion (a fresh-clone CI: one 94 ms stall in the excitation, I off by 5.5 %).
-    Such a run is repeated once with fresh processes, then skipped, saying so (as test_can_hil's settling runs).
+    So is the excitation: the stand-in's states stop while it is starved, the controller's go stale, and that stops
+    the excitation (exit 4, as on a rig).  Such a run is repeated once with fresh processes, then skipped,
+    saying so (as test_can_hil's settling runs).
     """
     starved = []
     for attempt in range(2):
         ident, stalls = _commission_over_the_can_hil(tmp_path / f'attempt{attempt}')
-        if ident['I'] == pytest.approx(0.13, rel=0.05) and ident['B'] == pytest.approx(6.0, rel=0.05):
+        if ident is not None and ident['I'] == pytest.approx(0.13, rel=0.05) \
+                and ident['B'] == pytest.approx(6.0, rel=0.05):
             return
         assert stalls, f'identified {ident} in a run whose rig stand-in was never starved'
-        starved.append(f'I {ident["I"]:.4f}, B {ident["B"]:.3f} with {len(stalls)} stalls (worst '
-                       f'{max(e["by_s"] for e in stalls) * 1e3:.0f} ms)')
+        outcome = 'the excitation stopped by a stale state' if ident is None else \
+            f'I {ident["I"]:.4f}, B {ident["B"]:.3f}'
+        starved.append(f'{outcome} with {len(stalls)} stalls (worst {max(e["by_s"] for e in stalls) * 1e3:.0f} ms)')
     pytest.skip(f'the rig stand-in was starved of the CPU in both runs ({"; ".join(starved)}): this machine gave '
                 'no real-time excitation to identify from')
 
 
-def _commission_over_the_can_hil(tmp: Path) -> tuple[dict, list]:
-    """One commissioning over the HIL path; asserts the switch; returns the identified values and the rig's stalls."""
+def _commission_over_the_can_hil(tmp: Path) -> tuple[dict | None, list]:
+    """
+    One commissioning over the HIL path; asserts the switch; returns the identified values and the rig's stalls.
+
+    The identified values are None when the excitation was stopped by a stale state while the rig stand-in starved.
+    """
     from conftest import NodeProcess
     from test_can_hil import _close_loop, _stalls, assert_drive_rule, Rig, TH_BAND, X_BAND
     rig = Rig(tmp / 'rig', emu_params={'plant_params.I': 0.13, 'plant_params.B': 6.0})
@@ -210,10 +218,14 @@ def _commission_over_the_can_hil(tmp: Path) -> tuple[dict, list]:
                                                           '--apply', '--verify-s', '3'])
         code = cmd.wait(240)
         print(cmd.output()[-3000:])
+        stalls = _stalls(rig, t_start, time.monotonic())
+        if code == 4 and stalls and 'joint state stale' in cmd.output():
+            # the stand-in stopped sending while starved: the controller's states went stale, which stops the
+            # excitation (a fresh-clone CI: 82 ms late at 18.9 s of 20).  Not a real-time run: repeated
+            return None, stalls
         assert code in (0, 5), cmd.output()
         state = json.loads((out / 'commission.json').read_text())
         ident = state['done']['identify']['identified']
-        stalls = _stalls(rig, t_start, time.monotonic())
         print(f'identified {ident}; sensing {state["done"]["preflight"]["sensor"]}; apply {state["done"]["apply"]}; '
               f'rig stand-in starved {len(stalls)} times')
         assert state['done']['preflight']['sensor'] == 'can'

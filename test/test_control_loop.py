@@ -20,6 +20,8 @@ from dsmfnnc_ros.params import CONTROLLER_SPECS
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.offline   # judges nothing by the wall clock (conftest.py)
+
 MS = 1_000_000
 NAMES = ['cart_joint', 'wedge_joint']
 NEAR = (0.02, 0.0, 0.01, 0.0)

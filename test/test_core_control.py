@@ -13,6 +13,8 @@ from dsmfnnc_ros.params import defaults, LAWS, ParamError
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.offline   # judges nothing by the wall clock (conftest.py)
+
 
 def test_fnn_rules_are_gaussian_products_bounded_by_one():
     fnn = FuzzyNeuralNetwork(5, 5, 2.0, 10.0, 1.0)

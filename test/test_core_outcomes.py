@@ -10,7 +10,7 @@ from dsmfnnc_ros.models import make_plant
 import numpy as np
 import pytest
 
-pytestmark = pytest.mark.timeout(300)
+pytestmark = [pytest.mark.timeout(300), pytest.mark.offline]   # offline: see conftest.py
 
 
 def run(plant_name, law='dsmfnnc', t_final=6.0, disturbance='none', **truth):

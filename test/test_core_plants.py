@@ -5,6 +5,8 @@ from dsmfnnc_ros.models import make_plant, PLANTS
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.offline   # judges nothing by the wall clock (conftest.py)
+
 
 def _integrate(plant, x, seconds, h=5e-4):
     for _ in range(int(seconds / h)):

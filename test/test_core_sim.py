@@ -10,6 +10,8 @@ from dsmfnnc_ros.models.sensor import SensorModel
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.offline   # judges nothing by the wall clock (conftest.py)
+
 
 def test_settling_time_is_the_last_entry_into_the_band():
     t = np.arange(10) * 0.1

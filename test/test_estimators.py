@@ -15,6 +15,8 @@ import numpy as np
 import pytest
 import scipy.linalg
 
+pytestmark = pytest.mark.offline   # judges nothing by the wall clock (conftest.py)
+
 SEESAW = make_plant('seesaw_lagrange')
 
 

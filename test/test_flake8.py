@@ -4,6 +4,8 @@ from pathlib import Path
 from ament_flake8.main import main_with_errors
 import pytest
 
+pytestmark = pytest.mark.offline   # judges nothing by the wall clock (conftest.py)
+
 ROOT = Path(__file__).resolve().parents[1]
 # The package's own Python: not build/, install/, log/ or a venv in the work tree.
 PATHS = ['dsmfnnc_ros', 'sim_plant_node', 'test', 'bench', 'scripts', 'launch', 'setup.py']

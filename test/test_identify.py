@@ -26,6 +26,8 @@ from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
+pytestmark = pytest.mark.offline   # judges nothing by the wall clock (conftest.py)
+
 T0_NS = 1_700_000_000_000_000_000
 CONFIG_DIR = Path(__file__).resolve().parents[1] / 'config'
 

@@ -16,6 +16,8 @@ import sys
 from conftest import node_env, REPO
 import pytest
 
+pytestmark = pytest.mark.offline   # judges nothing by the wall clock (conftest.py)
+
 EXECUTABLES = ('controller', 'sim_plant', 'can_bridge', 'rig_emulator', 'dsmfnnc-experiment')
 CONFIGS = ('controller.yaml', 'sim_plant.yaml')
 

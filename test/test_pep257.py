@@ -4,6 +4,8 @@ from pathlib import Path
 from ament_pep257.main import main
 import pytest
 
+pytestmark = pytest.mark.offline   # judges nothing by the wall clock (conftest.py)
+
 ROOT = Path(__file__).resolve().parents[1]
 # The same files as test_flake8.py: not build/, install/, log/ or a venv in the work tree.
 PATHS = ['dsmfnnc_ros', 'sim_plant_node', 'test', 'bench', 'scripts', 'launch', 'setup.py']

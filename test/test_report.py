@@ -20,6 +20,8 @@ from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
+pytestmark = pytest.mark.offline   # judges nothing by the wall clock (conftest.py)
+
 T0_NS = 1_700_000_000_000_000_000       # a wall-clock-like start
 
 

@@ -21,6 +21,8 @@ import numpy as np
 import pytest
 import yaml
 
+pytestmark = pytest.mark.offline   # judges nothing by the wall clock (conftest.py)
+
 SMALL = ['--param-box', 'I=0.12:0.18', '--param-box', 'B=4:6', '--t-final', '4', '--tune-draws', '6',
          '--draws', '12', '--quiet', '--seed', '3']
 
