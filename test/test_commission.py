@@ -173,10 +173,11 @@ def test_commission_over_the_can_hil_identifies_the_emulator_and_switches_within
     """
     The HIL path: rig_emulator (a hidden plant: I 0.13, B 6.0) + can_bridge over a pty link + the controller.
 
-    ``--apply`` switches the controller under a running drive: the bridge's command timeout disables the drive
-    while the law is off, and every disable keeps the drive rule (within the watchdog of the last enable frame);
-    no force while the drive is disabled; the wedge and the cart stay inside their settling bands from the disable
-    to 1 s after the re-enable; the outcome is kept, or restored and said so (exit 5).
+    ``--apply`` switches the controller under a running drive: a law off for longer than the bridge's command
+    timeout (50 ms) disables the drive meanwhile, and every disable keeps the drive rule (within the watchdog of the
+    last enable frame) and is followed by an enable; no force while the drive is disabled; the wedge and the cart
+    stay inside their settling bands from the law's stop to 1 s after it is active again; the outcome is kept, or
+    restored and said so (exit 5).
 
     The identification is judged on a real-time run only: a rig stand-in starved of the CPU (its own late ticks)
     catches up afterwards with the force of the latest command, which a real plant never does, so the recorded
@@ -229,17 +230,23 @@ def _commission_over_the_can_hil(tmp: Path) -> tuple[dict | None, list]:
         print(f'identified {ident}; sensing {state["done"]["preflight"]["sensor"]}; apply {state["done"]["apply"]}; '
               f'rig stand-in starved {len(stalls)} times')
         assert state['done']['preflight']['sensor'] == 'can'
-        offs = [e for e in rig.drive_events(t_start) if e['state'] != 1]
-        assert offs, 'the switch did not disable the drive (the law was off: the bridge must have timed out)'
         rows = rig.truth_rows(t_rel)
-        for off in offs:
+        # the law off: the controller's deactivate to its activate (its log, on the system clock); when that took
+        # longer than the bridge's command timeout the drive was disabled meanwhile (before 2026-12-24 always:
+        # 190-530 ms), else it held the 0 N the controller published as it stopped
+        switches = _switch_windows(rig.controller.output(), t_start)
+        assert switches, f'no switch (deactivate -> activate) in the controller log: {rig.controller.output()[-2000:]}'
+        for off in [e for e in rig.drive_events(t_start) if e['state'] != 1]:
             assert_drive_rule(off, 'the switch')
             on = next((e for e in rig.drive_events(off['t_mono'], 1)), None)
             assert on is not None, f'the drive never re-enabled after {off}'
-            window = [r for r in rows if off['t_mono'] - 0.1 <= r[0] <= on['t_mono'] + 1.0]
+            print(f'drive off {off["t_mono"] - t_start:.2f} s, on again {on["t_mono"] - off["t_mono"]:.3f} s later')
+        for t_off, t_on in switches:
+            window = [r for r in rows if t_off - 0.1 <= r[0] <= t_on + 1.0]
             worst_x, worst_th = max(abs(r[1]) for r in window), max(abs(r[2]) for r in window)
-            print(f'switch: drive off {off["t_mono"] - t_start:.2f} s, on again {on["t_mono"] - off["t_mono"]:.3f} s '
-                  f'later; worst |x| {worst_x * 1e3:.1f} mm, |theta| {math.degrees(worst_th):.3f} deg')
+            drive = 'disabled meanwhile' if any(r[4] != 1 for r in window) else 'enabled throughout'
+            print(f'switch: the law off at {t_off - t_start:.2f} s for {(t_on - t_off) * 1e3:.0f} ms; the drive '
+                  f'{drive}; worst |x| {worst_x * 1e3:.1f} mm, |theta| {math.degrees(worst_th):.3f} deg')
             assert worst_x <= X_BAND and worst_th <= TH_BAND, (worst_x, worst_th)
         assert all(r[3] == 0.0 for r in rows if r[4] != 1 and r[0] >= t_start), 'a force while the drive was off'
         return ident, stalls
@@ -249,6 +256,22 @@ def _commission_over_the_can_hil(tmp: Path) -> tuple[dict | None, list]:
         rig.close()
 
 
+def _switch_windows(controller_log: str, since_monotonic: float) -> list[tuple[float, float]]:
+    """(deactivated, active again) on time.monotonic() of each switch in a controller's log after ``since``."""
+    to_monotonic = time.monotonic() - time.time()
+    windows, off = [], None
+    for m in re.finditer(r'\[(\d+\.\d+)\] \[dsmfnnc_controller\]: (inactive|active): ', controller_log):
+        t = float(m.group(1)) + to_monotonic
+        if t < since_monotonic:
+            continue
+        if m.group(2) == 'inactive':
+            off = t
+        elif off is not None:
+            windows.append((off, t))
+            off = None
+    return windows
+
+
 @pytest.mark.timeout(240)
 def test_commission_on_the_real_time_sim_plant_identifies_it_and_applies(launch, probe, tmp_path):
     """
@@ -256,18 +279,26 @@ def test_commission_on_the_real_time_sim_plant_identifies_it_and_applies(launch,
 
     The command runs as on a rig: wall-clock excitation, identification, the designed configuration (no tuning
     here: the lockstep test tunes), ``--apply``: the running controller ends on the model filter, quieter at rest.
+    Mid-excitation sim_plant stops for 80 ms (SIGSTOP: the controller's states go stale, it goes to 0 N and stops
+    the excitation; sim_plant's own command timeout is 100 ms): the command goes on once the loop controls again.
     """
     from diagnostic_msgs.msg import DiagnosticArray
     diags = probe.record('/diagnostics', DiagnosticArray)
-    launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml',
-           params={'sensor_model': 'rig', 'plant_params.I': 0.18, 'plant_params.B': 4.0})
+    sim = launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml',
+                 params={'sensor_model': 'rig', 'plant_params.I': 0.18, 'plant_params.B': 4.0})
     ctl = launch('controller', params_file=CONFIG / 'controller.yaml')
     wait_until(lambda: latest_diag(diags, 'dsmfnnc_controller') is not None, 30, what='the controller running')
     time.sleep(4.0)
     out = tmp_path / 'study'
     cmd = launch('dsmfnnc-commission', cli_args=['--out', str(out), '--excitation-s', '15', '--no-tune', '--apply',
                                                  '--verify-s', '3'])
+    wait_until(lambda: 'excitation:   4.' in cmd.output() or cmd.proc.poll() is not None, 60,
+               what='the excitation 4 s under way')
+    sim.proc.send_signal(signal.SIGSTOP)
+    time.sleep(0.08)
+    sim.proc.send_signal(signal.SIGCONT)
     assert cmd.wait(200) == 0, cmd.output()
+    assert 'stopped: joint state stale after' in cmd.output() and '(restart 1 of 3)' in cmd.output(), cmd.output()
     state = json.loads((out / 'commission.json').read_text())
     ident = state['done']['identify']['identified']
     applied = state['done']['apply']

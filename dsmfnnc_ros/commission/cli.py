@@ -10,8 +10,10 @@ Stages (each says what it waits for and gives up with the reason after a bound):
 1. **preflight**: the controller answers, is active and controlling, the drive applies the force (or there is no
    drive: a simulator), and the loop has been at rest for ``--rest-s``;
 2. **excite and record**: ``dsmfnnc-record`` writes ``DIR/excitation/`` while the controller's ``~/start_excitation``
-   runs for ``--excitation-s`` of the rig's time (``/clock`` under a lockstep simulator); a fault that stops it
-   (stale state, the drive off, a failed step) stops the command (exit 4) with the controller's reason;
+   runs for ``--excitation-s`` of the rig's time (``/clock`` under a lockstep simulator); a stale state stops it
+   for a moment (the controller at 0 N meanwhile): once the loop controls on fresh states again it goes on, up to
+   ``EXCITATION_RESTARTS`` times; any other fault that stops it (the drive off, a failed step), or a loop that does
+   not recover, stops the command (exit 4) with the controller's reason;
 3. **identify**: ``dsmfnnc-identify`` on the bag writes ``DIR/identified.yaml`` (values and 95 % intervals); I, B, m
    or r2 not identified stops the command (exit 3) with identify's reason;
 4. **design**: ``DIR/running.yaml`` (the running controller's parameters) and ``DIR/designed.yaml`` (the identified
@@ -70,6 +72,11 @@ STAGES = ('preflight', 'excitation', 'identify', 'design', 'tune', 'write', 'app
 REST_X_M = 0.02
 REST_THETA_RAD = math.radians(1.0)
 RECORDER_READY_S = 30.0          # bound on the recorder's start (its subscriptions matched)
+#: a stale state stops the controller's excitation (0 N meanwhile); the command waits for the loop to control on fresh
+#: states again (within EXCITATION_RECOVER_S) and goes on, up to EXCITATION_RESTARTS times, before it gives up (exit 4)
+STALE_STOP = 'joint state stale'        # the controller's reason (control/loop.py)
+EXCITATION_RESTARTS = 3
+EXCITATION_RECOVER_S = 5.0
 SERVICE_TIMEOUT_S = 5.0
 RIG_DISCOVERY_S = 5.0            # a resumed study's rig must match its record within this (the graph's discovery)
 EXIT_NOT_READY, EXIT_NOT_IDENTIFIED, EXIT_EXCITATION_FAULT, EXIT_RESTORED, EXIT_INTERRUPTED = 2, 3, 4, 5, 130
@@ -315,8 +322,10 @@ def excite_and_record(rig, study: Study, a) -> dict:
         say(f'excitation: {message}; recording {bag}')
         last_shown = -math.inf
         seen_running = False
+        excited_s = 0.0                     # rig time excited before the current run of the excitation
+        restarts = 0
         while True:
-            elapsed = rig.ros_time_s() - t0
+            elapsed = excited_s + rig.ros_time_s() - t0
             if elapsed >= a.excitation_s:
                 break
             st = rig.controller_status() or {}
@@ -325,8 +334,35 @@ def excite_and_record(rig, study: Study, a) -> dict:
             seen_running = seen_running or exc_state.startswith('running')
             # a stop after the request: seen running first, or a stop that is not the one reported before it
             if exc_state.startswith('stopped') and (seen_running or exc_state != before):
-                raise Stop(EXIT_EXCITATION_FAULT, f'the excitation was {exc_state} after {elapsed:.1f} s '
-                                                  '(the rig needs the loop at rest and fresh states to excite)')
+                if STALE_STOP not in exc_state or restarts >= EXCITATION_RESTARTS:
+                    raise Stop(EXIT_EXCITATION_FAULT, f'the excitation was {exc_state} after {elapsed:.1f} s '
+                                                      '(the rig needs the loop at rest and fresh states to excite)'
+                                                      + (f'; {restarts} restarts after stale states' if restarts
+                                                         else ''))
+                # a stale state (the controller went to 0 N and stopped the excitation): once the states are
+                # fresh again and the loop controlling, the excitation goes on; what was recorded stays
+                restarts += 1
+                excited_s = elapsed
+                say(f'excitation: {exc_state} after {elapsed:.1f} s: going on once the controller controls on '
+                    f'fresh states again (restart {restarts} of {EXCITATION_RESTARTS})')
+                t_stale = time.monotonic()
+
+                def controlling_again() -> bool:
+                    got = rig.controller_status() or {}
+                    return (got.get('received_monotonic', 0.0) > t_stale and got.get('message') == 'controlling'
+                            and got.get('actuator_enabled') != 'false')
+                try:
+                    rig.wait_for('the controller controlling on fresh states again', controlling_again,
+                                 EXCITATION_RECOVER_S)
+                except Exception as exc:            # noqa: BLE001 - said as the excitation's fault
+                    raise Stop(EXIT_EXCITATION_FAULT, f'the excitation was {exc_state} after {elapsed:.1f} s and '
+                                                      f'the loop did not recover: {exc}') from None
+                before, t_asked, seen_running = exc_state, time.monotonic(), False
+                ok, message = rig.trigger('start_excitation', SERVICE_TIMEOUT_S)
+                if not ok:
+                    raise Stop(EXIT_EXCITATION_FAULT, f'excitation refused after a stale state: {message}')
+                t0 = rig.ros_time_s()
+                continue
             if rec.poll() is not None:
                 raise Stop(EXIT_NOT_READY, f'dsmfnnc-record exited ({rec.returncode}) during the excitation')
             if time.monotonic() - last_shown >= 2.0:
