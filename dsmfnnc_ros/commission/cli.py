@@ -90,6 +90,10 @@ COMPUTE_STAGES = ('identify', 'design', 'tune', 'write')
 _BASE_NICE = os.getpriority(os.PRIO_PROCESS, 0)
 
 
+#: subprocess.Popen arguments: a process group of its own in this session (process_group is Python >= 3.11)
+_OWN_PROCESS_GROUP = {'process_group': 0} if sys.version_info >= (3, 11) else {'preexec_fn': os.setpgrp}
+
+
 def compute_priority(on: bool) -> None:
     """
     Lower the main thread's CPU priority for a computing stage (``COMPUTE_NICE``), back for the others.
@@ -298,9 +302,13 @@ def excite_and_record(rig, study: Study, a) -> dict:
     if sim:
         cmd += ['--ros-args', '-p', 'use_sim_time:=true']
     log_path = study.dir / 'excitation.log'
+    # a process group of its own (a Ctrl-C at the terminal reaches this command, which stops the recorder after the
+    # excitation is stopped), in this session: a session of its own is a scheduler autogroup of its own on Linux,
+    # weighed like the whole group of the rig's nodes started from one terminal (the recorder's start then starved
+    # a HIL rig stand-in in that group by up to 85 ms)
     with open(log_path, 'w') as log:
         rec = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                               start_new_session=True)
+                               **_OWN_PROCESS_GROUP)
     started = False
     try:
         # the recorder's subscriptions are matched (discovery can take seconds: a lockstep rig runs meanwhile)
@@ -345,23 +353,8 @@ def excite_and_record(rig, study: Study, a) -> dict:
                 excited_s = elapsed
                 say(f'excitation: {exc_state} after {elapsed:.1f} s: going on once the controller controls on '
                     f'fresh states again (restart {restarts} of {EXCITATION_RESTARTS})')
-                t_stale = time.monotonic()
-
-                def controlling_again() -> bool:
-                    got = rig.controller_status() or {}
-                    return (got.get('received_monotonic', 0.0) > t_stale and got.get('message') == 'controlling'
-                            and got.get('actuator_enabled') != 'false')
-                try:
-                    rig.wait_for('the controller controlling on fresh states again', controlling_again,
-                                 EXCITATION_RECOVER_S)
-                except Exception as exc:            # noqa: BLE001 - said as the excitation's fault
-                    raise Stop(EXIT_EXCITATION_FAULT, f'the excitation was {exc_state} after {elapsed:.1f} s and '
-                                                      f'the loop did not recover: {exc}') from None
-                before, t_asked, seen_running = exc_state, time.monotonic(), False
-                ok, message = rig.trigger('start_excitation', SERVICE_TIMEOUT_S)
-                if not ok:
-                    raise Stop(EXIT_EXCITATION_FAULT, f'excitation refused after a stale state: {message}')
-                t0 = rig.ros_time_s()
+                t_asked = _restart_after_stale(rig, f'the excitation was {exc_state} after {elapsed:.1f} s')
+                before, seen_running, t0 = exc_state, False, rig.ros_time_s()
                 continue
             if rec.poll() is not None:
                 raise Stop(EXIT_NOT_READY, f'dsmfnnc-record exited ({rec.returncode}) during the excitation')
@@ -388,8 +381,28 @@ def excite_and_record(rig, study: Study, a) -> dict:
             code = rec.wait()
     if code != 0:
         raise Stop(EXIT_NOT_READY, f'dsmfnnc-record exited {code} (log: {log_path})')
-    say(f'excitation: {a.excitation_s:g} s recorded in {bag}')
-    return {'bag': str(bag), 'excitation_s': a.excitation_s}
+    say(f'excitation: {a.excitation_s:g} s recorded in {bag}'
+        + (f' ({restarts} restarts after stale states)' if restarts else ''))
+    return {'bag': str(bag), 'excitation_s': a.excitation_s, 'restarts_after_stale': restarts}
+
+
+def _restart_after_stale(rig, what: str) -> float:
+    """Wait for the controller to control on fresh states again, start the excitation; return when it was asked."""
+    t_stale = time.monotonic()
+
+    def controlling_again() -> bool:
+        got = rig.controller_status() or {}
+        return (got.get('received_monotonic', 0.0) > t_stale and got.get('message') == 'controlling'
+                and got.get('actuator_enabled') != 'false')
+    try:
+        rig.wait_for('the controller controlling on fresh states again', controlling_again, EXCITATION_RECOVER_S)
+    except Exception as exc:                 # noqa: BLE001 - said as the excitation's fault
+        raise Stop(EXIT_EXCITATION_FAULT, f'{what} and the loop did not recover: {exc}') from None
+    t_asked = time.monotonic()
+    ok, message = rig.trigger('start_excitation', SERVICE_TIMEOUT_S)
+    if not ok:
+        raise Stop(EXIT_EXCITATION_FAULT, f'{what}; restarting it was refused: {message}')
+    return t_asked
 
 
 def identify_stage(study: Study) -> dict:

@@ -311,10 +311,13 @@ def _steady_gains(F: np.ndarray, H: np.ndarray, Q: np.ndarray, R: np.ndarray) ->
         X = 0.5 * (X + np.swapaxes(X, 1, 2))
         S = H @ X @ Ht + R                                           # (N, m, m)
         FX = F @ X
-        resid = FX @ np.swapaxes(F, 1, 2) - FX @ Ht @ np.linalg.solve(S, H @ X @ np.swapaxes(F, 1, 2)) + Q - X
-        scale = np.maximum(np.abs(X).max(axis=(1, 2)), 1e-300)
-        good = np.isfinite(resid).all(axis=(1, 2)) & (np.abs(resid).max(axis=(1, 2)) <= _DARE_RESIDUAL_TOL * scale)
-        K = np.swapaxes(np.linalg.solve(S, H @ X), 1, 2)
+        try:
+            resid = FX @ np.swapaxes(F, 1, 2) - FX @ Ht @ np.linalg.solve(S, H @ X @ np.swapaxes(F, 1, 2)) + Q - X
+            scale = np.maximum(np.abs(X).max(axis=(1, 2)), 1e-300)
+            good = np.isfinite(resid).all(axis=(1, 2)) & (np.abs(resid).max(axis=(1, 2)) <= _DARE_RESIDUAL_TOL * scale)
+            K = np.swapaxes(np.linalg.solve(S, H @ X), 1, 2)
+        except np.linalg.LinAlgError:                                # a singular H P H' + R: each one by scipy
+            good, K = np.zeros(N, dtype=bool), None
     out = []
     for k in range(N):
         if good[k] and np.isfinite(K[k]).all():
