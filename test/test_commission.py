@@ -183,8 +183,8 @@ def test_commission_over_the_can_hil_identifies_the_emulator_and_switches_within
     catches up afterwards with the force of the latest command, which a real plant never does, so the recorded
     force no longer matches the motion (a fresh-clone CI: one 94 ms stall in the excitation, I off by 5.5 %).
     So is the excitation: the stand-in's states stop while it is starved, the controller's go stale, and that stops
-    the excitation (exit 4, as on a rig).  Such a run is repeated once with fresh processes, then skipped,
-    saying so (as test_can_hil's settling runs).
+    the excitation; the command restarts it, but a stand-in starved again and again ends it (exit 4, as on a rig).
+    Such a run is repeated once with fresh processes, then skipped, saying so (as test_can_hil's settling runs).
     """
     starved = []
     for attempt in range(2):
@@ -222,7 +222,8 @@ def _commission_over_the_can_hil(tmp: Path) -> tuple[dict | None, list]:
         stalls = _stalls(rig, t_start, time.monotonic())
         if code == 4 and stalls and 'joint state stale' in cmd.output():
             # the stand-in stopped sending while starved: the controller's states went stale, which stops the
-            # excitation (a fresh-clone CI: 82 ms late at 18.9 s of 20).  Not a real-time run: repeated
+            # excitation (a fresh-clone CI: 82 ms late at 18.9 s of 20), more often than the command restarts it
+            # or for longer than it waits.  Not a real-time run: repeated
             return None, stalls
         assert code in (0, 5), cmd.output()
         state = json.loads((out / 'commission.json').read_text())

@@ -282,9 +282,9 @@ def _steady_gains(F: np.ndarray, H: np.ndarray, Q: np.ndarray, R: np.ndarray) ->
 
     The filter Riccati equation P = F P F' - F P H' (H P H' + R)^-1 H P F' + Q of every interval at once by the
     structure-preserving doubling algorithm (Chu, Fan, Lin & Wang 2004: quadratic convergence; stacked numpy
-    solves, ~3 ms for a whole table where one ``solve_discrete_are`` per interval took 70-130 ms and kept the law off
-    that long at every configure).  A result whose Riccati residual is not small (no convergence, a pencil near the
-    unit circle) is solved again by ``solve_discrete_are``, which refuses what has no solution.
+    solves, 6-7 ms for a whole table here where one ``solve_discrete_are`` per interval took 70-130 ms and kept the
+    law off that long at every configure).  A result whose Riccati residual is not small (no convergence, a pencil
+    near the unit circle) is solved again by ``solve_discrete_are``, which refuses what has no solution.
     """
     N, n = F.shape[0], F.shape[1]
     eye = np.eye(n)
@@ -305,9 +305,8 @@ def _steady_gains(F: np.ndarray, H: np.ndarray, Q: np.ndarray, R: np.ndarray) ->
             A = A @ WiA
             change = np.abs(X_next - X).max(axis=(1, 2))
             X = X_next
-            if not np.all(change <= _SDA_TOL * np.abs(X).max(axis=(1, 2))):
-                continue
-            break
+            if np.all(change <= _SDA_TOL * np.abs(X).max(axis=(1, 2))):
+                break
         X = 0.5 * (X + np.swapaxes(X, 1, 2))
         S = H @ X @ Ht + R                                           # (N, m, m)
         FX = F @ X
