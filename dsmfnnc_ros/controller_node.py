@@ -40,7 +40,7 @@ from .control.loop import ControlLoop, CORE_ERROR, FRESH_AGAIN, LoopConfig, NONF
 from .control.model import DESIGNED
 from .controller_services import ControllerDiagnostics, ControllerServices, locked
 from .loop_thread import StateTriggeredLoop, SubscriptionWaiter
-from .node_common import (arrival_on, declare_from_schema, drained_group, latched_qos, LogThrottle,
+from .node_common import (arrival_on, clock_offset_ns, declare_from_schema, drained_group, latched_qos, LogThrottle,
                           LoopStats, run, StartupError, take_waiting, validate_changes)
 from .params import ALL_SPECS, CONTROLLER_PARAMS, CONTROLLER_SPECS, NODE_PARAMS, ParamError
 from .sim_clock_loop import SimClockLoop
@@ -350,16 +350,18 @@ class ControllerNode(ControllerServices, ControllerDiagnostics, LifecycleNode):
         """
         Take at the tick (steady clock ``now``) the joint states that arrived since the last one, oldest first.
 
-        Each is aged on the system clock (its stamp and its middleware receive time) and carried over to the steady
-        clock, so staleness and the estimator see what they would have seen had it been taken on arrival.  Returns
-        how many it took (the loop thread tells a source at its rate from a faster one by it).
+        Each stamp and middleware receive time (system clock) is carried over to the steady clock by the offset
+        between the two clocks read at one instant, so staleness and the estimator see what they would have seen
+        had it been taken on arrival, however long the take itself was held up.  Returns how many it took (the loop
+        thread tells a source at its rate from a faster one by it).
         """
-        wall = time.time_ns()
+        offset = clock_offset_ns()
+        mono = time.monotonic_ns
         taken = 0
         for msg, received_ns in self._state_source.take():
             stamp = msg.header.stamp
-            stamp_ns = now - (wall - (stamp.sec * 1_000_000_000 + stamp.nanosec))
-            self._measure(msg, stamp_ns, arrival_on(now, wall, received_ns))
+            stamp_ns = stamp.sec * 1_000_000_000 + stamp.nanosec - offset
+            self._measure(msg, stamp_ns, arrival_on(mono(), offset, received_ns))
             taken += 1
         return taken
 

@@ -56,14 +56,22 @@ def drained_group():
     return DrainedGroup()
 
 
-def arrival_on(now_ns: int, wall_ns: int, received_ns: int) -> int:
+def arrival_on(steady_now_ns: int, wall_minus_steady_ns: int, received_ns: int) -> int:
     """
-    Carry a middleware receive time (system clock, 0 = none) onto the caller's clock.
+    Carry a middleware receive time (system clock, 0 = none) onto the steady clock.
 
-    ``now_ns`` and ``wall_ns`` are the same instant on the caller's clock and on the system clock; a message with no
-    receive time (or one from the future) counts as arrived now.
+    ``wall_minus_steady_ns``: the system clock minus the steady clock, both read at one instant (``clock_offset_ns``);
+    ``steady_now_ns``: the steady clock read after the message was taken.  A message with no receive time, or one
+    from the future, counts as arrived then.  (Pairing the offset with a tick time read earlier made a message that
+    arrived while its tick was being taken look up to that delay "from the future": rejected_future_stamp.)
     """
-    return now_ns - max(0, wall_ns - received_ns) if received_ns else now_ns
+    return min(received_ns - wall_minus_steady_ns, steady_now_ns) if received_ns else steady_now_ns
+
+
+def clock_offset_ns() -> int:
+    """Return the system clock minus the steady clock (ns), read back to back (the median of three pairs)."""
+    pairs = sorted(time.time_ns() - time.monotonic_ns() for _ in range(3))
+    return pairs[1]
 
 
 def take_waiting_timed(sub, raw: bool = False):
@@ -490,7 +498,9 @@ def run(make_node: Callable[[], Any], args: list[str] | None = None) -> int:
     not spun again, so the failing callback cannot run a second time on the way out).  A node that sets
     ``done`` ends the spin itself (then ``on_exit``); its ``exit_code`` attribute, if any, is the exit code.
     ``make_node`` may return a list of nodes (one process, one executor): each gets ``on_exit`` in that order,
-    the exit code is the highest.
+    the exit code is the highest.  A node's ``start_io()``, if it has one, is called once every node is built and
+    the executor has turned once: threads that must run on time (the CAN bridge's) start with nothing holding the
+    GIL beside them (a bridge started in its constructor stalled its command stream 21 ms at start).
     """
     import rclpy
     from rclpy.clock import Clock, ClockType
@@ -517,6 +527,10 @@ def run(make_node: Callable[[], Any], args: list[str] | None = None) -> int:
         # A wait with a timeout makes rclpy build a timer object per wait; a steady timer on the node wakes the
         # spin instead, so that a signal (handled in Python between callbacks) is seen within STOP_POLL_S.
         poll = nodes[0].create_timer(STOP_POLL_S, lambda: None, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        executor.spin_once(timeout_sec=0.0)     # the executor's first turn builds its wait set: not beside the I/O
+        for node in nodes:
+            if (start_io := getattr(node, 'start_io', None)) is not None:
+                start_io()
         while stop.signum is None and rclpy.ok() and not any(getattr(n, 'done', False) for n in nodes):
             executor.spin_once(timeout_sec=None)
         nodes[0].destroy_timer(poll)

@@ -203,8 +203,8 @@ class SimPlantNode(Node):
         now = time.monotonic_ns()
         self._stats.tick(now)
         wall = time.time_ns()
-        for msg, received_ns in take_waiting(self._cmd_sub):
-            self._take_command(msg, arrival_on(now, wall, received_ns))
+        for msg, received_ns in take_waiting(self._cmd_sub):     # one that came after `now` counts from now
+            self._take_command(msg, arrival_on(now, wall - now, received_ns))
         if self._diverged:
             return
         if self._holding:

@@ -1234,6 +1234,33 @@ def test_inproc_warnings_then_errors_from_one_node_do_not_kill_it(inproc):
     assert n.loop.counters['rejected_implausible'] == 2 and n.loop.counters['rejected_missing_joint'] == 2
 
 
+def test_inproc_a_state_that_arrives_while_its_tick_is_taken_is_not_from_the_future(inproc):
+    """
+    A state that arrives while the loop thread takes its tick's states is aged at its own receive time.
+
+    The loop thread reads the tick's steady time, then takes what came; held up there (the GIL, the scheduler: beside
+    a CPU hog 11-29 ms), a state that arrived meanwhile was carried onto the steady clock by the tick's time and
+    looked stamped ahead of it: rejected_future_stamp, then a stale state and 0 N (a HIL run of test_realtime).
+    """
+    from rclpy.lifecycle import TransitionCallbackReturn
+    n = inproc()
+    assert n.trigger_configure() == TransitionCallbackReturn.SUCCESS
+    held_up_s = 0.03                                    # 3 x state_future_tolerance_s
+
+    class HeldUpSource:
+        def take(self):
+            wall = time.time_ns()
+            yield js(t_ns=wall - 1_000_000), wall           # measured 1 ms before it came, before the tick
+            time.sleep(held_up_s)                           # the take held up; another state comes meanwhile
+            wall = time.time_ns()
+            yield js(t_ns=wall - 1_000_000), wall
+    n._state_source = HeldUpSource()
+    tick_ns = time.monotonic_ns()
+    assert n._take_joint_states(tick_ns) == 2
+    assert n.loop.counters['rejected_future_stamp'] == 0
+    assert n.loop.state_stamp_ns > tick_ns + 0.5 * held_up_s * 1e9     # the later one is the latest state
+
+
 @pytest.mark.timeout(90)
 def test_a_flood_of_rejected_states_costs_the_loop_nothing_and_is_logged_once_a_second(launch, probe):
     """

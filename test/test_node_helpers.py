@@ -7,11 +7,12 @@ and the shipped config files against the schemas.
 from __future__ import annotations
 
 import math
+import time
 
 from conftest import CONFIG
 from dsmfnnc_ros.models import make_plant
-from dsmfnnc_ros.node_common import (descriptor_text, GcPauses, LogThrottle, LoopStats, make_descriptor,
-                                     ROS_PARAMETER_TYPE)
+from dsmfnnc_ros.node_common import (arrival_on, clock_offset_ns, descriptor_text, GcPauses, LogThrottle, LoopStats,
+                                     make_descriptor, ROS_PARAMETER_TYPE)
 from dsmfnnc_ros.params import (
     ALL_SPECS, CONTROLLER_SPECS, NODE_PARAMS, ParamError, ParamSpec, SCHEMAS, topic_name_problem,
 )
@@ -231,12 +232,17 @@ def test_stop_request_ignores_the_same_signal_delivered_twice(monkeypatch):
     assert exc.value.code == 128 + signal.SIGINT
 
 
-def test_arrival_on_carries_a_receive_time_onto_the_callers_clock():
-    from dsmfnnc_ros.node_common import arrival_on
-    # 3 ms before the wall instant that corresponds to steady 1000 ms
-    assert arrival_on(1_000_000_000, 5_000_000_000, 4_997_000_000) == 997_000_000
-    assert arrival_on(1_000_000_000, 5_000_000_000, 0) == 1_000_000_000               # no receive time: now
-    assert arrival_on(1_000_000_000, 5_000_000_000, 5_002_000_000) == 1_000_000_000   # from the future: now
+def test_arrival_on_carries_a_receive_time_onto_the_steady_clock():
+    offset = 4_000_000_000                          # the system clock 4 s ahead of the steady one
+    # received 3 ms before steady 1000 ms, taken at steady 1000 ms
+    assert arrival_on(1_000_000_000, offset, 4_997_000_000) == 997_000_000
+    # received after the tick's clock was read (the take held up): its own time, not "the tick's", so its stamp
+    # is not judged from the future
+    assert arrival_on(1_020_000_000, offset, 5_015_000_000) == 1_015_000_000
+    assert arrival_on(1_000_000_000, offset, 0) == 1_000_000_000                 # no receive time: when taken
+    assert arrival_on(1_000_000_000, offset, 5_002_000_000) == 1_000_000_000     # from the future: when taken
+    measured = clock_offset_ns()
+    assert abs(measured - (time.time_ns() - time.monotonic_ns())) < 5_000_000
 
 
 def test_log_throttle_one_line_per_period_per_key_and_the_dropped_ones_counted():

@@ -9,10 +9,13 @@ A busy loop competes with them all run long: pinned to one core, and (the rig's 
 ``dsmfnnc-identify --out`` writes) free to run on either.  The closed loop must settle as the offline simulation of
 the same sensing path does (``dsmfnnc-experiment --sensor can``, +-0.2 s; with the rig's own configuration, whose HIL
 settling spreads wider than that, within test_can_hil's bound and quiet at rest), and after the start neither the
-controller nor the bridge may report a stall: no stale joint state, no command TX stall.
+controller nor the bridge may report a stall: no stale joint state, no command TX stall from a second before the
+release on (the window the rig stand-in's own starvation is judged in; before it the drive is off and the processes
+start).
 """
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -27,6 +30,7 @@ pytestmark = pytest.mark.timeout(180)
 SETTLING_TOLERANCE_S = 0.2
 OWN_MODEL_AT_REST_BOUND_N = 0.5          # test_can_hil's bound on the rig's own configuration at rest
 HOG = 'import time\nwhile True:\n    pass\n'
+TX_STALL = re.compile(r'command TX stalled: [0-9.]+ ms without a DriveCommand frame \(ended at t_mono=([0-9.]+)\)')
 
 
 def _offline_settling_s(tmp):
@@ -34,6 +38,11 @@ def _offline_settling_s(tmp):
     subprocess.run([sys.executable, '-m', 'dsmfnnc_ros.experiments.cli', '--sensor', 'can', '--t-final', '5',
                     '--out', str(out)], check=True, env=node_env(), capture_output=True, timeout=120)
     return json.loads((out / 'metrics.json').read_text())['settling_time_s']
+
+
+def _tx_stalls_ended_after(bridge_log: str, t_mono: float) -> list[str]:
+    """Return the bridge's "command TX stalled" lines that ended after ``t_mono`` (steady s, the emulator's clock)."""
+    return [m.group(0) for m in TX_STALL.finditer(bridge_log) if float(m.group(1)) >= t_mono]
 
 
 def _pinned_to_core_0():
@@ -55,9 +64,10 @@ def _one_run(tmp, offline: float, one_process: bool, own_model: bool = False) ->
         controller_log = rig.controller.log_path.read_text()        # all of it (output() is its last 3000 chars)
         bridge_log = rig.bridge.log_path.read_text()
         starved = _stalls(rig, t_rel - 1.0, t_rel + 5.0)
+        tx_stalls = _tx_stalls_ended_after(bridge_log, t_rel - 1.0)     # the window the stand-in is judged in
         print(f'offline (--sensor can) {offline:.3f} s; HIL beside the hog {ts} s; emulator late ticks '
               f'{len(starved)}; controller stale events {controller_log.count("older than state_timeout_s")}; '
-              f'bridge TX stalls {bridge_log.count("command TX stalled")}')
+              f'bridge TX stalls {len(tx_stalls)} in the loop, {bridge_log.count("command TX stalled")} in all')
         failed = []
         # the shipped scheduling: normal, said by the controller
         if 'control loop thread: normal scheduling' not in controller_log:
@@ -70,8 +80,8 @@ def _one_run(tmp, offline: float, one_process: bool, own_model: bool = False) ->
             failed.append(f'settling {ts:.3f} s against {offline:.3f} s offline')
         if 'older than state_timeout_s' in controller_log:
             failed.append('stale joint state: ' + controller_log[-2000:])
-        if 'command TX stalled' in bridge_log:
-            failed.append('command TX stall: ' + bridge_log[-2000:])
+        if tx_stalls:
+            failed.append('command TX stall: ' + '; '.join(tx_stalls) + '\n' + bridge_log[-2000:])
         at_rest = [abs(r[3]) for r in rows if r[0] > t_rel + 3.0]
         if not at_rest or max(at_rest) >= (OWN_MODEL_AT_REST_BOUND_N if own_model else AT_REST_FORCE_BOUND_N):
             failed.append(f'force at rest {max(at_rest, default=None)} N')

@@ -150,8 +150,9 @@ class CanBridgeNode(Node):
         """
         Start the receive and the command thread (the constructor does, unless ``start_io`` is false).
 
-        ``can_controller`` starts them once its controller is built: a node built beside them holds the GIL for
-        tens of milliseconds (a 27-31 ms TX stall, or a stale first state, at start).
+        The executables start them from ``node_common.run`` once their nodes are built and spun once: a node being
+        built, or an executor's first turn, beside them holds the GIL for tens of milliseconds (a 21-31 ms TX stall,
+        or a stale first state, at start).
         """
         if self._sender.is_alive():
             return
@@ -449,7 +450,8 @@ class CanBridgeNode(Node):
 
 
 def main(args=None) -> int:
-    code = run(CanBridgeNode, args)      # run() applies dsmfnnc_ros.dds.apply_transport_defaults
+    # run() applies dsmfnnc_ros.dds.apply_transport_defaults, and starts the I/O once the node is built and spun once
+    code = run(lambda: CanBridgeNode(start_io=False), args)
     raise SystemExit(code)
 
 

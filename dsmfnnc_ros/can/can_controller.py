@@ -25,9 +25,10 @@ def make_nodes() -> list:
     """
     Return [controller, bridge] joined by two in-process queues (a failed controller destroys the bridge).
 
-    The bridge's receive and command threads start once both nodes are built: a node under construction holds the
-    GIL for tens of milliseconds (built after a running bridge, the controller made 27-31 ms TX stalls at start in a
-    fresh-clone CI; built before it, the bridge's own construction left the first state 49 ms alone: stale).
+    The bridge's receive and command threads start once both nodes are built (``node_common.run`` calls its
+    ``start_io``): a node under construction holds the GIL for tens of milliseconds (built after a running bridge,
+    the controller made 27-31 ms TX stalls at start in a fresh-clone CI; built before it, the bridge's own
+    construction left the first state 49 ms alone: stale).
     """
     states, commands = InProcessQueue(), InProcessQueue()
     bridge = CanBridgeNode(state_sink=states.put, command_feed=commands, start_io=False)
@@ -38,7 +39,6 @@ def make_nodes() -> list:
         bridge.on_exit(None)
         bridge.destroy_node()
         raise
-    bridge.start_io()
     return [controller, bridge]
 
 
