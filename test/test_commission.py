@@ -183,7 +183,8 @@ def test_commission_over_the_can_hil_identifies_the_emulator_and_switches_within
     catches up afterwards with the force of the latest command, which a real plant never does, so the recorded
     force no longer matches the motion (a fresh-clone CI: one 94 ms stall in the excitation, I off by 5.5 %).
     So is the excitation: the stand-in's states stop while it is starved, the controller's go stale, and that stops
-    the excitation; the command restarts it, but a stand-in starved again and again ends it (exit 4, as on a rig).
+    the excitation; the command restarts it, but a stand-in starved again and again ends it (exit 4, as on a rig);
+    in the verification a stale state reads as a lost wedge and the command restores (exit 5) from a disturbed rig.
     Such a run is repeated once with fresh processes, then skipped, saying so (as test_can_hil's settling runs).
     """
     starved = []
@@ -193,7 +194,7 @@ def test_commission_over_the_can_hil_identifies_the_emulator_and_switches_within
                 and ident['B'] == pytest.approx(6.0, rel=0.05):
             return
         assert stalls, f'identified {ident} in a run whose rig stand-in was never starved'
-        outcome = 'the excitation stopped by a stale state' if ident is None else \
+        outcome = 'the excitation or the verification stopped by a stale state' if ident is None else \
             f'I {ident["I"]:.4f}, B {ident["B"]:.3f}'
         starved.append(f'{outcome} with {len(stalls)} stalls (worst {max(e["by_s"] for e in stalls) * 1e3:.0f} ms)')
     pytest.skip(f'the rig stand-in was starved of the CPU in both runs ({"; ".join(starved)}): this machine gave '
@@ -204,7 +205,8 @@ def _commission_over_the_can_hil(tmp: Path) -> tuple[dict | None, list]:
     """
     One commissioning over the HIL path; asserts the switch; returns the identified values and the rig's stalls.
 
-    The identified values are None when the excitation was stopped by a stale state while the rig stand-in starved.
+    The identified values are None when the excitation was stopped, or the verification judged the wedge lost, by a
+    stale state while the rig stand-in starved.
     """
     from conftest import NodeProcess
     from test_can_hil import _close_loop, _stalls, assert_drive_rule, Rig, TH_BAND, X_BAND
@@ -224,6 +226,11 @@ def _commission_over_the_can_hil(tmp: Path) -> tuple[dict | None, list]:
             # the stand-in stopped sending while starved: the controller's states went stale, which stops the
             # excitation (a fresh-clone CI: 82 ms late at 18.9 s of 20), more often than the command restarts it
             # or for longer than it waits.  Not a real-time run: repeated
+            return None, stalls
+        if code == 5 and stalls and 'joint state went stale' in cmd.output():
+            # the same during the verification: the stale states read as a lost wedge, the command restored the
+            # previous parameters from a disturbed rig (a fresh-clone CI: the restore's switch then began 16 mm and
+            # 1.5 deg out, beyond the bands).  Not a real-time run either: repeated
             return None, stalls
         assert code in (0, 5), cmd.output()
         state = json.loads((out / 'commission.json').read_text())
