@@ -527,10 +527,11 @@ def run(make_node: Callable[[], Any], args: list[str] | None = None) -> int:
         # A wait with a timeout makes rclpy build a timer object per wait; a steady timer on the node wakes the
         # spin instead, so that a signal (handled in Python between callbacks) is seen within STOP_POLL_S.
         poll = nodes[0].create_timer(STOP_POLL_S, lambda: None, clock=Clock(clock_type=ClockType.STEADY_TIME))
-        executor.spin_once(timeout_sec=0.0)     # the executor's first turn builds its wait set: not beside the I/O
-        for node in nodes:
-            if (start_io := getattr(node, 'start_io', None)) is not None:
-                start_io()
+        starts = [start for node in nodes if (start := getattr(node, 'start_io', None)) is not None]
+        if starts:
+            executor.spin_once(timeout_sec=0.0)     # the executor's first turn builds its wait set: not beside the I/O
+            for start in starts:
+                start()
         while stop.signum is None and rclpy.ok() and not any(getattr(n, 'done', False) for n in nodes):
             executor.spin_once(timeout_sec=None)
         nodes[0].destroy_timer(poll)

@@ -113,7 +113,7 @@ def test_hil_loop_beside_a_cpu_hog_settles_as_offline_without_a_stall(tmp_path, 
             # settled as required, no stale event, no TX stall: only the at-rest bound missed.  A known defect of the
             # rig's own configuration (issue 19), not of the real-time path: while the wedge still creeps to rest
             # across encoder counts, each count step gives a 0.6-0.9 N force pulse (a fresh-clone CI, 2026-12-25:
-            # max 0.862 N, std 0.130 N at rest; the quiet runs 0.045 N max, 0.015 N std).  Shown, not hidden:
+            # max 0.862 N, std 0.130 N at rest; a quiet run 0.045 N max, 0.015 N std).  Shown, not hidden:
             pytest.xfail(f'issue 19, the own configuration pulses at each wedge count step at rest: {failed[0]}')
         assert starved, f'attempt {attempt} (the rig stand-in never starved): ' + '; '.join(failed)
         print(f'attempt {attempt}: the rig stand-in was starved ({starved} late ticks): repeated; {failed[0][:200]}')
