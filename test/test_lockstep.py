@@ -202,8 +202,14 @@ def test_lockstep_steps_on_the_tick_of_a_controller_at_another_rate(launch, tmp_
 
 @pytest.mark.timeout(60)
 def test_lockstep_refuses_at_once_a_rate_the_controller_does_not_tick_at(launch):
-    """The shipped start delay (3.5 s) is not waited for: the rates are compared once the controller answers."""
-    sim = launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml', params={**LOCKSTEP_SIM, 'lockstep_rate_hz': 400.0})
+    """
+    The start delay is not waited for: the rates are compared once the controller answers.
+
+    The delay is made long here (20 s, 3.5 s shipped): the controller's discovery alone took 3 s in a CI run (Fast DDS
+    re-announces a participant every 3 s when its first announcements were missed), longer than the shipped delay.
+    """
+    sim = launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml',
+                 params={**LOCKSTEP_SIM, 'lockstep_rate_hz': 400.0, 'lockstep_start_delay_s': 20.0})
     launch('controller', params_file=CONFIG / 'controller.yaml', params=SIM_TIME_CONTROLLER)
     t0 = time.monotonic()
     assert sim.wait(30) == 1, sim.output()
@@ -212,7 +218,7 @@ def test_lockstep_refuses_at_once_a_rate_the_controller_does_not_tick_at(launch)
     assert 'lockstep_rate_hz 400 Hz is not the rate_hz 500 Hz of /dsmfnnc_controller' in out, out
     assert 'starting at sim time' not in out
     print(f'refused {refused_s:.2f} s after the controller was started')
-    assert refused_s < 3.0                   # discovery and one parameter request, not the start delay
+    assert refused_s < 10.0                  # discovery and one parameter request, not the 20 s start delay
 
 
 @pytest.mark.timeout(120)
