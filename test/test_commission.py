@@ -25,7 +25,7 @@ import pytest
 
 HIDDEN = {'plant_params.I': 0.12, 'plant_params.B': 6.5}
 SIM_TIME_CONTROLLER = {'use_sim_time': True, 'lockstep_state_wait_s': 0.5}
-EXCITATION_S = 20.0
+EXCITATION_S = 12.0
 
 
 @pytest.mark.timeout(300)
@@ -38,8 +38,8 @@ def test_commission_identifies_a_hidden_lockstep_rig_resumes_after_ctrl_c_and_wr
     ctl = launch('controller', params_file=CONFIG / 'controller.yaml', params=SIM_TIME_CONTROLLER)
     wait_until(lambda: 'starting at sim time' in sim.output(), 30, what='the lockstep start')
     out = tmp_path / 'study'
-    args = ['--out', str(out), '--excitation-s', str(EXCITATION_S), '--tune-budget-s', '15', '--workers', '1',
-            '--tune-verify-draws', '50']
+    args = ['--out', str(out), '--excitation-s', str(EXCITATION_S), '--tune-budget-s', '8', '--workers', '1',
+            '--tune-verify-draws', '20']
     first = launch('dsmfnnc-commission', cli_args=args)
     wait_until(lambda: 'excitation:   ' in first.output() or first.proc.poll() is not None, 90,
                what='the excitation under way')

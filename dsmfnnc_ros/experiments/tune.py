@@ -741,7 +741,8 @@ def _tune(a, settings: TuneSettings, runner: BatchRunner, out: Path, storage: Pa
     print(f'searched {time.monotonic() - t0:.0f} s; best candidate #{best_trial.number}, tuning score '
           f'{best_trial.value:.3f}; verifying on {settings.draws + 1} plants', file=sys.stderr)
     ev_tuned = tuner.run(tuned, tuner.verify_cases)
-    ev_shipped = tuner.run(shipped_gains(), tuner.verify_cases)
+    # the search kept the shipped gains (its candidate #0): the same batch would give the same figures
+    ev_shipped = ev_tuned if tuned == shipped_gains() else tuner.run(shipped_gains(), tuner.verify_cases)
     lqr = lqr_reference(settings.nominal, settings.sensor.split('+')[0], settings.t_final_s)
     lqr_ts = lqr['settling_time_s'] if lqr['stable'] else None
     info = {'out': str(out), 'command': 'dsmfnnc-tune ' + ' '.join(a.argv),
