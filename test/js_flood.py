@@ -30,9 +30,13 @@ def main() -> int:
     node = rclpy.create_node('js_flood')
     pub = node.create_publisher(JointState, '/joint_states', qos_profile_sensor_data)
     msg = JointState(name=['cart_joint', 'wedge_joint'], position=[0.02, 0.01], velocity=[0.0, 0.0])
-    end = time.monotonic() + 5.0
+    end = time.monotonic() + 30.0           # a lost DDS announcement delays the match by 3 s
     while pub.get_subscription_count() == 0 and time.monotonic() < end:
         time.sleep(0.01)
+    if pub.get_subscription_count() == 0:
+        print(json.dumps({'error': 'no subscriber on /joint_states within 30 s'}), flush=True)
+        return 1
+    time.sleep(0.2)                         # the count is the writer's: let the reader's side match as well
     old = fresh = 0
     max_gap = 0.0
     t0 = nxt = last = time.monotonic()

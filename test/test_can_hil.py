@@ -500,6 +500,7 @@ def test_latched_fault_holds_the_adaptation_until_the_operator_rearms(rig, probe
     from dsmfnnc_ros.control.base import SIGNAL_NAMES
     sigs = probe.record('/dsmfnnc_controller/signals', Float64MultiArray)
     _close_loop(rig)
+    wait_until(lambda: len(sigs) > 0, 30, what="the probe on the controller's signals")
     time.sleep(2.0)
     assert all(r.successful for r in probe.set_params('seesaw_can_bridge', {'auto_rearm': False}))
     rig.link.break_link('bridge', 'vanish')

@@ -154,6 +154,9 @@ def test_closed_loop_on_encoder_counts_is_quiet_at_rest(launch, probe, tmp_path)
     plant = launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml',
                    params={'trajectory_file': str(traj), 'sensor_model': 'rig'})
     wait_until(lambda: latest_diag(diags, 'dsmfnnc_controller') is not None, 30, what='controller diagnostics')
+    # the window opens on the plant's release (its first command): the two may take 3 s to match (a lost DDS
+    # announcement is repeated after 3 s)
+    wait_until(lambda: 'released' in plant.output(), 30, what="the plant's release")
     time.sleep(8.0)
     assert plant.stop(signal.SIGINT) == 0, plant.output()
     data, t, u, first_cmd, ts = read_trajectory(traj)

@@ -541,7 +541,7 @@ def test_states_with_old_or_future_stamps_are_rejected_and_never_controlled_on(l
     """
     proc, cmds, diags, feeder = start_controller(launch, probe, feeder_state=NEAR)
     feeder.stop()
-    pub = probe.publisher('/joint_states', JointState)
+    pub = probe.publisher('/joint_states', JointState, matched=1)
     for offset_s, key in ((-10.0, 'rejected_old_stamp'), (10.0, 'rejected_future_stamp')):
         t0 = time.monotonic()
         for _ in range(100):
@@ -1190,7 +1190,7 @@ def test_run_unexpected_exception_sends_safe_last_message_and_exits_nonzero(prob
             self.pub.publish(Float64MultiArray(data=[5.0]))
             self.ticks += 1
             # raise once the probe is matched and has seen some non-zero commands
-            if self.ticks > 500 or (self.pub.get_subscription_count() > 0 and len(rec) >= 5):
+            if self.ticks > 3000 or (self.pub.get_subscription_count() > 0 and len(rec) >= 5):
                 raise RuntimeError('boom from a timer callback')
 
         def on_exit(self, executor):
@@ -1278,7 +1278,7 @@ def test_a_flood_of_rejected_states_costs_the_loop_nothing_and_is_logged_once_a_
         time.sleep(3.0)
         base_cpu_s = _cpu_s(proc.proc.pid) - cpu0
         flood = launch(str(Path(__file__).resolve().parent / 'js_flood.py'), cli_args=['3', '10', '4'])
-        start = wait_until(lambda: re.search(r'\{"start": ([0-9.]+)\}', flood.output()), 15, what='the flood')
+        start = wait_until(lambda: re.search(r'\{"start": ([0-9.]+)\}', flood.output()), 45, what='the flood')
         t0 = float(start.group(1))
         feeder.stop()                              # the flood's fresh states only, from here
         received_before = max((int(diag_values(st)['states_received']) for t, arr in diags.snapshot() if t <= t0

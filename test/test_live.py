@@ -72,6 +72,9 @@ def test_live_serves_the_loop_to_a_foxglove_client_as_the_controller_published_i
         assert schema['properties']['theta_deg']['description'] == 'wedge angle theta, deg'
         ids = client.subscribe(views.STATE_VIEW, views.SIGNALS_VIEW, '/effort_controller/commands',
                                '/dsmfnnc_controller/signals')
+        # channels are advertised before their publishers are matched: the window opens on the first frame of each
+        # (a lost DDS announcement delays a match by 3 s)
+        wait_until(lambda: all(client.frames_of(i) for i in ids.values()), 30, what='a frame of every subscription')
         time.sleep(6.0)
         t_end = time.time_ns()
         # the named signals: every label with its unit, the values the controller published, in order
@@ -238,7 +241,8 @@ def test_live_bad_clients_leave_the_server_and_the_loop_as_they_were(launch, pro
         other.reply(lambda r: r.get('id') == 'f299', timeout=30, what='the flood answered')
         refused = [r for r in other.replies if r['op'] == 'status' and 'too many parameter sets' in r['message']]
         assert len(refused) >= 200, len(refused)
-        # ... while the loop runs on, with the stalled client never reading
+        # ... while the loop runs on, with the stalled client never reading (the states' publisher matched first)
+        wait_until(lambda: good.frames_of(ids[views.STATE_VIEW]), 30, what="the state view's first frame")
         t1 = time.monotonic()
         n_before = len(good.frames_of(ids[views.STATE_VIEW]))
         time.sleep(8.0)

@@ -77,7 +77,7 @@ def test_sim_plant_holds_x0_until_first_nonzero_command(launch, probe):
     states = probe.record('/joint_states', JointState, sensor=True)
     launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml')
     wait_until(lambda: len(states) > 20, 30, what='joint states')
-    pub = probe.publisher('/effort_controller/commands', Float64MultiArray)
+    pub = probe.publisher('/effort_controller/commands', Float64MultiArray, matched=1)
     for _ in range(20):                       # 0 N does not release it
         pub.publish(Float64MultiArray(data=[0.0]))
         time.sleep(0.01)

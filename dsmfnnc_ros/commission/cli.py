@@ -78,7 +78,8 @@ STALE_STOP = 'joint state stale'        # the controller's reason (control/loop.
 EXCITATION_RESTARTS = 3
 EXCITATION_RECOVER_S = 5.0
 SERVICE_TIMEOUT_S = 5.0
-RIG_DISCOVERY_S = 5.0            # a resumed study's rig must match its record within this (the graph's discovery)
+RIG_DISCOVERY_S = 15.0           # a resumed study's rig nodes must show within this (the graph's discovery: a lost
+#                                  announcement of Fast DDS is repeated after 3 s)
 EXIT_NOT_READY, EXIT_NOT_IDENTIFIED, EXIT_EXCITATION_FAULT, EXIT_RESTORED, EXIT_INTERRUPTED = 2, 3, 4, 5, 130
 
 
@@ -275,15 +276,22 @@ def check_same_rig(rig, study: Study, a) -> None:
         return
     wait_for_controller(rig, a)
     # the graph fills in over discovery (the controller's diagnostics may come before the simulator's node shows):
-    # the same rig matches within RIG_DISCOVERY_S
+    # the same rig's nodes show within RIG_DISCOVERY_S; a wiring value read from a node that is there differs at once
     end = time.monotonic() + RIG_DISCOVERY_S
     while True:
-        why = signature_difference(recorded, rig_signature(rig, a.sensor or sensing_path(rig)))
+        now = rig_signature(rig, a.sensor or sensing_path(rig))
+        why = signature_difference(recorded, now)
         if not why:
             return
-        if time.monotonic() > end:
+        if time.monotonic() > end or not _may_be_discovery(recorded, now):
             raise Stop(1, f'--out {study.dir} holds the study of another rig ({why}): use a new directory')
         time.sleep(0.25)
+
+
+def _may_be_discovery(recorded: dict[str, Any], now: dict[str, Any]) -> bool:
+    """Return whether a signature difference may be the graph still filling in: a node or its parameters missing."""
+    was, is_ = recorded.get('nodes', {}), now.get('nodes', {})
+    return not set(was) <= set(is_) or any(not values for values in is_.values())
 
 
 def excite_and_record(rig, study: Study, a) -> dict:
