@@ -9,14 +9,17 @@ from __future__ import annotations
 
 import math
 
+from dsmfnnc_ros.can.timing import FilteredDifferentiator
 from dsmfnnc_ros.control import build_controller
 from dsmfnnc_ros.control.base import SIGNAL_NAMES
 from dsmfnnc_ros.control.loop import (
     ControlLoop, CORE_ERROR, FRESH_AGAIN, JointStateReader, LoopConfig, NONFINITE_OUTPUT,
     NONFINITE_SIGNALS, STALE,
 )
+from dsmfnnc_ros.control.model import make_model, own_model_values
 from dsmfnnc_ros.models import make_plant
-from dsmfnnc_ros.params import CONTROLLER_SPECS
+from dsmfnnc_ros.models.sensor import CART_COUNTS_PER_M, WEDGE_COUNTS_PER_RAD
+from dsmfnnc_ros.params import CONTROLLER_SPECS, defaults
 import numpy as np
 import pytest
 
@@ -325,3 +328,77 @@ def test_prbs_excitation_is_plus_minus_its_amplitude():
             loop.measure(*js(NEAR), t, t)
         d.add(round(excited.tick(t).force_n - plain.tick(t).force_n, 12))
     assert d == {0.3, -0.3}
+
+
+def _own_loop() -> tuple[object, ControlLoop]:
+    """Return the nominal seesaw and a loop on its own configuration (test_can_hil.own_model_file): the model filter."""
+    plant = make_plant('seesaw_lagrange')
+    values = {**defaults(), **{f'model_params.{k}': getattr(plant.params, k) for k in ('m', 'M', 'r1', 'r2', 'I', 'B',
+                                                                                       'mu')},
+              **own_model_values(plant), 'estimator_actuation_delay_s': 0.002}
+    gains = {k: v for k, v in values.items() if k in CONTROLLER_SPECS}
+    model = make_model(gains)
+    return plant, ControlLoop(build_controller(gains, model=model), LoopConfig.from_values(values), model.joints)
+
+
+def _held_then_released(hold_s: float, outage_s: tuple[float, float] | None = None, seconds: float = 5.0):
+    """
+    Run the HIL stand-in's start: x0 held while the drive waits for its first command.
+
+    The states flow meanwhile (1 kHz integer counts, the bridge's velocity filter), the controller at 500 Hz
+    commanding; released when the drive is on.  ``outage_s``: (start, end) after the release with the drive off
+    (force 0, the plant free).  Returns (t after the release, force, the loop).
+    """
+    plant, loop = _own_loop()
+    scale = {0: CART_COUNTS_PER_M, 2: WEDGE_COUNTS_PER_RAD}
+    vel = {i: FilteredDifferentiator(40.0, 0.1) for i in scale}
+    x = np.array(plant.x0_paper(), dtype=float)
+    h, applied, t_out, u_out = 0.00025, 0.0, [], []
+    assert loop.set_actuator_enabled(False) == 'first_off'
+    for k in range(int(round((hold_s + seconds) / h))):
+        t = k * h
+        after = t - hold_s
+        on = after >= 0.0 and not (outage_s and outage_s[0] <= after < outage_s[1])
+        if on != loop.actuator_enabled:
+            loop.set_actuator_enabled(on)
+        if k % 4 == 0:                                       # an encoder frame each ms
+            y = [0.0] * 4
+            for i, q in scale.items():
+                y[i] = round(x[i] * q) / q
+                y[i + 1] = vel[i].update(t, y[i])
+            assert loop.measure_state(y, t * 1e9, t * 1e9) == ''
+        if k % 8 == 0:                                       # a tick each 2 ms
+            u = loop.tick(t * 1e9).force_n
+            applied = u if on else 0.0                       # (the actuation delay left out)
+            t_out.append(after)
+            u_out.append(u)
+        if after >= 0.0:                                     # held at x0 until the release
+            x = plant.rk4_step(x, applied, 0.0, h)
+    return np.array(t_out), np.array(u_out), loop
+
+
+@pytest.mark.parametrize('hold_s', [0.0, 0.2, 1.0])
+def test_the_model_filter_starts_when_the_drive_first_applies_the_force_not_on_the_held_plant(hold_s):
+    """
+    Issue 19: a held plant (the HIL stand-in holds x0 until the drive is enabled) is not the model's free plant.
+
+    Run on it with the commands it was told of, the filter drifted 161 counts off in 0.2 s, fell back for ~4 s after
+    the release, and each wedge count step on the fallback gave a 0.6-0.9 N pulse at rest (0.862 N in a CI run).
+    Until the drive is first on the filter starts afresh at each state: at rest after the release as quiet as without a
+    hold, and never on the fallback.
+    """
+    t, u, loop = _held_then_released(hold_s)
+    at_rest = np.abs(u[(t >= 3.0) & (t < 5.0)])
+    summary = loop.estimator.summary()
+    print(f'held {hold_s} s: at rest max {at_rest.max():.3f} N, std {at_rest.std():.4f} N; fallbacks '
+          f'{summary["model_fallbacks"]:.0f}')
+    assert summary['model_fallbacks'] == 0.0
+    assert at_rest.max() < 0.15                           # 0.044-0.056 N; 0.88-0.90 N with the filter run held
+
+
+def test_a_drive_outage_after_the_first_on_keeps_the_model_filter_running():
+    """Off after it was on, the plant is free and the model with 0 N is right: no restart (one settled it later)."""
+    t, u, loop = _held_then_released(0.2, outage_s=(0.3, 0.5))
+    assert loop.counters['actuator_off_events'] == 1 and loop.estimator.restarts == 0
+    assert loop.estimator.summary()['model_fallbacks'] == 0.0
+    assert np.abs(u[(t >= 3.5) & (t < 5.0)]).max() < 0.15

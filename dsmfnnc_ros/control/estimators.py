@@ -3,7 +3,8 @@ State estimators between the measured joint positions and the control law (ROS-f
 
 The loop hands every accepted measurement to ``update(state, t_s)`` at its own timestamp (``header.stamp``), every
 force it commands to ``command(u, t_s)``, and asks ``output(t_s)`` for the state the law steps on at the tick.
-All of them work from the positions alone (the source's velocities are ignored, except by ``none``):
+All of them work from the positions alone (the source's velocities are ignored, except by ``none``, and by
+``model`` to start its velocities at a restart):
 
 - ``none``: the measurement as it came (the source's own velocities: the CAN bridge's filtered difference).
 - ``filtered_difference``: the bridge's differentiator (``can.timing.FilteredDifferentiator``) on the positions.
@@ -658,11 +659,16 @@ class ModelKalman(StateEstimator):
         inn = self._inn
         x = self.x
         if dt == 0.0:
+            # (re)start on the measurement; the velocities from the source's (the bridge's filtered difference): a
+            # restart while the plant moves (the drive's first 'on' comes a DDS hop after the release) starts near
+            # the truth, not at rest (0 from a source without velocities, as before)
             for j in range(nj):
                 inn[j] = 0.0
             for i in range(self.n):
                 x[i] = 0.0
             for i in self.pos_idx:
+                x[i] = float(state[i])
+            for i in self.vel_idx:
                 x[i] = float(state[i])
         else:
             self._propagate(x, self.t, t_s, x)

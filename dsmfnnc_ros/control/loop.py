@@ -197,6 +197,7 @@ class ControlLoop:
         self.stale = False
         self.last_stale_reaction_ms = float('nan')
         self.actuator_enabled: bool | None = None  # None: never told (no drive, e.g. the simulator)
+        self.actuator_was_on = False              # the drive has applied the force since this loop was built
         self._last_step_ns: float | None = None
         self._window_errors = 0
         self._window_stale = 0
@@ -270,6 +271,13 @@ class ControlLoop:
             self.counters[REJECTION_COUNTER[why]] += 1
             return why
         if self.estimator is not None:
+            if self.actuator_enabled is False and not self.actuator_was_on:
+                # a drive waiting for its first command: the plant may be held (on a stop, by hand, the HIL stand-in
+                # holds x0 until the drive is enabled), not the free plant the model filter predicts with the forces
+                # it is told of.  Run on it, the filter drifted 161 counts off in 0.2 s, then fell back for ~4 s
+                # after the release, with a 0.6-0.9 N pulse at each wedge count step (issue 19): it starts afresh
+                # at each measurement until the drive applies the force
+                self.estimator.reset()
             self.estimator.update(state, stamp_ns * 1e-9)
         self.state = state
         self.state_ref_ns = ref
@@ -289,7 +297,8 @@ class ControlLoop:
 
         While not, the law holds its adaptation (``Controller.adaptation_hold``) and keeps commanding, so the drive can
         be re-armed.  Returns '' (no change), 'first_off' (off before it was ever on: a drive waiting for commands),
-        'off' (counted in ``actuator_off_events``) or 'on'.
+        'off' (counted in ``actuator_off_events``) or 'on'.  Until the drive was first on, the estimator starts
+        afresh at each measurement (``measure_state``).
         """
         enabled = bool(enabled)
         if enabled == self.actuator_enabled:
@@ -300,6 +309,7 @@ class ControlLoop:
                 self.counters['actuator_off_events'] += 1
         else:
             change = 'on'
+            self.actuator_was_on = True
         self.actuator_enabled = enabled
         self._hold_adaptation()
         return change

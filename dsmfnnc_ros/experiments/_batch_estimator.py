@@ -87,7 +87,7 @@ class BatchModelFilter:
                 return                                # a repeated stamp: nothing new
         if dt == 0.0:
             self.x = np.zeros((self.n, self.N))
-            for i in f.pos_idx:
+            for i in f.pos_idx + f.vel_idx:           # the velocities from the source's, as ModelKalman
                 self.x[i] = y[i]
         else:
             x = self._propagate(self.x, self.t, t_s)
