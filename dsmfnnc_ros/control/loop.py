@@ -275,8 +275,10 @@ class ControlLoop:
                 # a drive waiting for its first command: the plant may be held (on a stop, by hand, the HIL stand-in
                 # holds x0 until the drive is enabled), not the free plant the model filter predicts with the forces
                 # it is told of.  Run on it, the filter drifted 161 counts off in 0.2 s, then fell back for ~4 s
-                # after the release, with a 0.6-0.9 N pulse at each wedge count step (issue 19): it starts afresh
-                # at each measurement until the drive applies the force
+                # after the release, with a 0.6-0.9 N pulse at each wedge count step (issue 19; over the CAN HIL with
+                # the first command held back 1 s: 0.95 N max, 0.127 N std at rest; 0.057 N, 0.014 N with this): it
+                # starts afresh at each measurement until the drive applies the force.  Never told of a drive (the
+                # simulator; or its latched status matched after the states) the filter runs from the first state
                 self.estimator.reset()
             self.estimator.update(state, stamp_ns * 1e-9)
         self.state = state
