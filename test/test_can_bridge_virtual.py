@@ -85,7 +85,7 @@ def test_encoder_frames_to_joint_states_with_frame_stamps(bridge, probe):
     rec = probe.record('/joint_states', JointState)
     time.sleep(0.5)                                   # discovery
     dev0 = 5.0                                        # the rig's own clock (s)
-    host0 = time.time()
+    host0 = None
     # 10 bursts of 20 frames 1 ms apart on the rig clock, each burst sent at once 20 ms later:
     # the stamps and the velocity must follow the frame clock, not the arrival
     for burst in range(10):
@@ -94,6 +94,10 @@ def test_encoder_frames_to_joint_states_with_frame_stamps(bridge, probe):
             t = i * 0.001
             cart = round((0.1 + 0.2 * t) * 20000)                       # 0.2 m/s ramp
             wedge = round(-0.05 * 2607.5945876176133)                  # constant
+            if host0 is None:
+                # the host time of the first frame, read as it is sent (read before the loop, a CI run's 115 ms
+                # stall of this process in between put every stamp 0.1 s after it)
+                host0 = time.time()
             rig.send(0x101, struct.pack('<ii', cart, wedge), ts=dev0 + t)
         time.sleep(0.02)
     wait_until(lambda: len(rec) >= 200, 5.0, what='200 joint states')

@@ -50,8 +50,13 @@ def _pinned_to_core_0():
     os.sched_setaffinity(0, {0})
 
 
-def _one_run(tmp, offline: float, one_process: bool, own_model: bool = False) -> tuple[list[str], int]:
-    """One HIL run beside the hog (pinned to core 0, or free with ``own_model``): (what failed, emulator late ticks)."""
+def _one_run(tmp, offline: float, one_process: bool, own_model: bool = False) -> tuple[list[str], int, bool]:
+    """
+    One HIL run beside the hog (pinned to core 0, or free with ``own_model``).
+
+    Returns what failed, the emulator's late ticks, and whether the controller was told the drive was off before it
+    was first on (then its estimator waited for the release: ``ControlLoop.measure_state``).
+    """
     hog = subprocess.Popen([sys.executable, '-c', HOG], preexec_fn=None if own_model else _pinned_to_core_0)
     tmp.mkdir(parents=True, exist_ok=True)
     files = (own_model_file(tmp / 'own.yaml'),) if own_model else ()
@@ -86,7 +91,7 @@ def _one_run(tmp, offline: float, one_process: bool, own_model: bool = False) ->
         at_rest = [abs(r[3]) for r in rows if r[0] > t_rel + 3.0]
         if not at_rest or max(at_rest) >= (OWN_MODEL_AT_REST_BOUND_N if own_model else AT_REST_FORCE_BOUND_N):
             failed.append(f'{AT_REST} {max(at_rest, default=None)} N')
-        return failed, len(starved)
+        return failed, len(starved), 'the drive is not enabled (yet)' in controller_log
     finally:
         hog.kill()
         hog.wait(5)
@@ -106,15 +111,18 @@ def test_hil_loop_beside_a_cpu_hog_settles_as_offline_without_a_stall(tmp_path, 
     """
     offline = _offline_settling_s(tmp_path)
     for attempt in range(3):
-        failed, starved = _one_run(tmp_path / f'hil{attempt}', offline, one_process, own_model)
+        failed, starved, told_off_first = _one_run(tmp_path / f'hil{attempt}', offline, one_process, own_model)
         if not failed:
             return
-        if not starved and own_model and all(f.startswith(AT_REST) for f in failed):
-            # settled as required, no stale event, no TX stall: only the at-rest bound missed.  A known defect of the
-            # rig's own configuration (issue 19), not of the real-time path: while the wedge still creeps to rest
-            # across encoder counts, each count step gives a 0.6-0.9 N force pulse (a fresh-clone CI, 2026-12-25:
-            # max 0.862 N, std 0.130 N at rest; a quiet run 0.045 N max, 0.015 N std).  Shown, not hidden:
-            pytest.xfail(f'issue 19, the own configuration pulses at each wedge count step at rest: {failed[0]}')
+        if not starved and own_model and not told_off_first and all(f.startswith(AT_REST) for f in failed):
+            # settled as required, no stale event, no TX stall: only the at-rest bound missed, and the controller was
+            # not told the drive was off before it was on.  Issue 19: states that reach the controller while the
+            # emulator still holds x0 (its commands not yet through to the drive) drive the model filter off the held
+            # plant; at the release it falls back, and on the fallback each wedge count step at rest gives a
+            # 0.6-0.9 N pulse (a fresh-clone CI, 2026-12-25: max 0.862 N, std 0.130 N).  Told the drive is off, the
+            # loop waits for it (bench/held_release.py); told nothing, it cannot.  Shown, not hidden:
+            pytest.xfail(f'issue 19, the filter ran on the held plant (no drive status before the states): '
+                         f'{failed[0]}')
         assert starved, f'attempt {attempt} (the rig stand-in never starved): ' + '; '.join(failed)
         print(f'attempt {attempt}: the rig stand-in was starved ({starved} late ticks): repeated; {failed[0][:200]}')
     pytest.skip('the rig stand-in was starved of the CPU (its own late ticks) in 3 runs: this machine gave no '
