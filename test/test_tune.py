@@ -12,11 +12,13 @@ import json
 import math
 
 from conftest import identified_file, wait_until
+from dsmfnnc_ros.control.model import design_surface, make_model
 from dsmfnnc_ros.experiments.batch import BatchCase, simulate_batch
 from dsmfnnc_ros.experiments.tune import (box_cases, box_from_identified, evaluation_of, gains_from_point, main,
-                                          parse_box, point_of_gains, shipped_gains, TuneError)
+                                          parse_box, point_of_gains, read_gains_file, shipped_gains, TuneError)
 from dsmfnnc_ros.models import make_plant
-from dsmfnnc_ros.params import CONTROLLER_PARAMS, defaults, NODE_PARAMS, validate
+from dsmfnnc_ros.params import CONTROLLER_PARAMS, CONTROLLER_SPECS, defaults, NODE_PARAMS, validate
+from dsmfnnc_ros.params.files import read_params_file
 import numpy as np
 import pytest
 import yaml
@@ -246,6 +248,33 @@ def test_a_study_can_start_from_an_earlier_result(tmp_path, capsys):
         assert main(SMALL + ['--start-from', str(bad), '--out', str(tmp_path / 'c.yaml')]) == 1
         err = capsys.readouterr().err.strip()
         assert err.startswith('dsmfnnc-tune: --start-from') and why in err and '\n' not in err, err
+
+
+def test_a_start_from_file_with_a_designed_surface_starts_from_that_design(tmp_path):
+    """
+    A --start-from file with ``surface_design: model`` gives the surfaces designed on its model.
+
+    (What identify --out and the commission's designed.yaml set.)  As the controller places them, not the file's
+    manual c1 and c2 that the design overrides.
+
+    The commission's tune started from the shipped surfaces alone: on a light wedge (I 0.080, B 8.1) 300 s found
+    nothing better than the design (2.15 x the LQR); started from the design too, 120 s found 0.99 x (on the true rig
+    0.91 x, but 0.060 N std at rest: above the 0.05 N the commission's choice asks, so the design stays chosen).
+    """
+    path = identified_file(tmp_path, I=0.09, B=3.0)
+    values = {**defaults(), **{k: v for k, v in read_params_file(str(path), 'dsmfnnc_controller').items()
+                               if k in CONTROLLER_SPECS}}
+    assert values['surface_design'] == 'model'
+    gains = read_gains_file(str(path))
+    designed = design_surface(values, make_model(values))
+    assert {k: gains[k] for k in designed} == designed
+    assert gains['c1'] != pytest.approx(shipped_gains()['c1'], rel=0.01)
+    # on the tuner's linearisation of that model the start point is the design's sliding poles
+    A, B = make_model(values).linearize()
+    point = point_of_gains(gains, A, B)
+    a, b, _w = values['sliding_poles_per_s']
+    assert point['pole_real_per_s'] == pytest.approx(a, rel=1e-3) or point['pole_pair_per_s'] == pytest.approx(b,
+                                                                                                               rel=1e-3)
 
 
 @pytest.mark.timeout(180)

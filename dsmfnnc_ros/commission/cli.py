@@ -451,8 +451,11 @@ def design_stage(study: Study, running: dict[str, Any]) -> dict:
 
 def tune_stage(study: Study, a, sensor: str) -> dict:
     """Run dsmfnnc-tune on the identified box within --tune-budget-s: DIR/tuned.yaml (its study DIR/tune.db)."""
+    # the search starts from the designed surfaces too: from the shipped ones alone, on two of five rigs (2026-12-24)
+    # 300 s found nothing better than the design (1.33 and 2.15 x the LQR)
     argv = ['--params-file', str(study.dir / 'running.yaml'), '--params-file', str(study.dir / 'identified.yaml'),
-            '--sensor', sensor, '--timeout-s', f'{a.tune_budget_s:g}', '--workers', str(a.workers),
+            '--start-from', str(study.dir / 'designed.yaml'), '--sensor', sensor,
+            '--timeout-s', f'{a.tune_budget_s:g}', '--workers', str(a.workers),
             '--draws', str(a.tune_verify_draws), '--storage', str(study.dir / 'tune.db'),
             '--out', str(study.dir / 'tuned.yaml')]
     if a.dask:

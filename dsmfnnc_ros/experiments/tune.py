@@ -44,12 +44,13 @@ from .batch import BatchCase, BatchRunner, SENSORS
 from .identify import read_identified
 from .simulate import SimConfig, simulate
 from ..control import build_controller
+from ..control.model import design_surface, make_model
 from ..control.surfaces import design_decoupled_surface, linear_surface_row, sliding_poles
 from ..models import make_plant
 from ..models.disturbance import parse_disturbance
 from ..models.seesaw_lagrange import SeesawParams
 from ..models.sensor import RIG_ACTUATION_DELAY_S, RIG_MEASUREMENT_LATENCY_S, RigSensor
-from ..params import controller_yaml, defaults, validate
+from ..params import CONTROLLER_SPECS, controller_yaml, defaults, validate
 from ..params.files import CI95_PREFIX, controller_values_from_files, ParamsFileError, read_params_file
 
 PLANTS = ('seesaw_lagrange',)
@@ -428,7 +429,13 @@ def shipped_gains() -> dict:
 
 
 def read_gains_file(path: str, option: str = '--start-from') -> dict:
-    """Return the tunable gains of a controller parameter file (``--start-from``; missing ones are the shipped)."""
+    """
+    Return the tunable gains of a controller parameter file (``--start-from``; missing ones are the shipped).
+
+    A file with ``surface_design: model`` gives the surfaces designed on its model (``design_surface``, as the
+    controller places them at configure), so that a search starts from a per-rig design, not from the file's manual
+    c1 and c2 the design overrides.
+    """
     doc = _read_yaml(path, option)
     nodes = [v['ros__parameters'] for v in (doc or {}).values() if isinstance(v, dict)
              and isinstance(v.get('ros__parameters'), dict)] if isinstance(doc, dict) else []
@@ -440,6 +447,9 @@ def read_gains_file(path: str, option: str = '--start-from') -> dict:
     gains = shipped_gains()
     try:
         gains.update(validate({k: v for k, v in values.items() if k in gains}))
+        if values.get('surface_design') == 'model':
+            merged = {**defaults(), **validate({k: v for k, v in values.items() if k in CONTROLLER_SPECS})}
+            gains.update(design_surface(merged, make_model(merged)))
     except ValueError as exc:
         raise TuneError(f'{option} {path}: {exc}') from None
     return gains
