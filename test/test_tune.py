@@ -14,8 +14,9 @@ import math
 from conftest import identified_file, wait_until
 from dsmfnnc_ros.control.model import design_surface, make_model
 from dsmfnnc_ros.experiments.batch import BatchCase, simulate_batch
-from dsmfnnc_ros.experiments.tune import (box_cases, box_from_identified, evaluation_of, gains_from_point, main,
-                                          parse_box, point_of_gains, read_gains_file, shipped_gains, TuneError)
+from dsmfnnc_ros.experiments.tune import (box_cases, box_from_identified, Evaluation, evaluation_of, gains_from_point,
+                                          main, parse_box, point_of_gains, read_gains_file, Scoring, shipped_gains,
+                                          TuneError, TuneSettings)
 from dsmfnnc_ros.models import make_plant
 from dsmfnnc_ros.params import CONTROLLER_PARAMS, CONTROLLER_SPECS, defaults, NODE_PARAMS, validate
 from dsmfnnc_ros.params.files import read_params_file
@@ -275,6 +276,27 @@ def test_a_start_from_file_with_a_designed_surface_starts_from_that_design(tmp_p
     a, b, _w = values['sliding_poles_per_s']
     assert point['pole_real_per_s'] == pytest.approx(a, rel=1e-3) or point['pole_pair_per_s'] == pytest.approx(b,
                                                                                                                rel=1e-3)
+
+
+def test_a_quiet_bound_makes_a_louder_candidate_score_worse_and_names_its_own_studies():
+    """
+    --quiet-std-n: each N of at-rest force std above the bound costs 100 s, so a fast candidate louder than it loses.
+
+    dsmfnnc-commission passes the 0.05 N its choice asks: without it, on two of five rigs the search's best were
+    faster than the design but 0.054-0.068 N at rest, and the design was commissioned (1.33 and 2.15 x the LQR);
+    with it, 120 s found 0.76 and 1.19 x at 0.034 N (true rigs, the CAN path).
+    """
+    fast_loud = Evaluation(np.array([0.8, 0.8, 0.8]), np.full(3, 0.065), np.full(3, 0.2))
+    slow_quiet = Evaluation(np.array([1.5, 1.5, 1.5]), np.full(3, 0.030), np.full(3, 0.1))
+    plain, bound = Scoring(), Scoring(quiet_std_n=0.05)
+    assert plain.score(fast_loud) < plain.score(slow_quiet)
+    assert bound.score(fast_loud) > bound.score(slow_quiet)
+    assert bound.score(fast_loud) == pytest.approx(plain.score(fast_loud) + 100.0 * 0.015)
+    assert bound.score(slow_quiet) == plain.score(slow_quiet)           # under the bound: no cost
+    # a study's name: as before without the bound (resumed studies keep theirs), another one with it
+    box, nominal = {'I': (0.1, 0.2)}, {'I': 0.15}
+    off, on = TuneSettings(box, nominal, scoring=plain), TuneSettings(box, nominal, scoring=bound)
+    assert 'quiet_std_n' not in plain.key_fields() and off.key() != on.key()
 
 
 @pytest.mark.timeout(180)

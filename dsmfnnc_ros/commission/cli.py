@@ -56,7 +56,7 @@ import time
 from typing import Any
 
 from dsmfnnc_ros.commission.apply import ApplyError, changed, measure, switch, worse
-from dsmfnnc_ros.commission.predict import choose, plot_predictions, predict
+from dsmfnnc_ros.commission.predict import choose, plot_predictions, predict, QUIET_STD_N
 from dsmfnnc_ros.commission.rig_client import at_rest, RigClient, RigError
 from dsmfnnc_ros.experiments.args import OneLineParser
 from dsmfnnc_ros.experiments.identify import main as identify_main, read_identified
@@ -451,10 +451,12 @@ def design_stage(study: Study, running: dict[str, Any]) -> dict:
 
 def tune_stage(study: Study, a, sensor: str) -> dict:
     """Run dsmfnnc-tune on the identified box within --tune-budget-s: DIR/tuned.yaml (its study DIR/tune.db)."""
-    # the search starts from the designed surfaces too: from the shipped ones alone, on two of five rigs (2026-12-24)
-    # 300 s found nothing better than the design (1.33 and 2.15 x the LQR)
+    # the search starts from the designed surfaces too, and scores against the quiet bound the write stage's choice
+    # asks (QUIET_STD_N): on two of five rigs (2026-12-24) 300 s from the shipped surfaces found configurations
+    # faster than the design but 0.054-0.068 N at rest, so the design (1.33 and 2.15 x the LQR) was commissioned;
+    # with both, 120 s found 0.76 and 1.19 x the LQR on the true rigs at 0.034 N
     argv = ['--params-file', str(study.dir / 'running.yaml'), '--params-file', str(study.dir / 'identified.yaml'),
-            '--start-from', str(study.dir / 'designed.yaml'), '--sensor', sensor,
+            '--start-from', str(study.dir / 'designed.yaml'), '--quiet-std-n', f'{QUIET_STD_N:g}', '--sensor', sensor,
             '--timeout-s', f'{a.tune_budget_s:g}', '--workers', str(a.workers),
             '--draws', str(a.tune_verify_draws), '--storage', str(study.dir / 'tune.db'),
             '--out', str(study.dir / 'tuned.yaml')]

@@ -7,6 +7,7 @@ plants from that box -- the nominal plant, the box's corners and a Latin-hypercu
 path (``--sensor``), by the batch simulator (``experiments.batch``), and scored
 
     score = P_q(settling time) + w_nominal * settling(nominal) + w_chatter * P_c(force std at rest)
+            [+ 100 s/N * max(0, P_c(force std at rest) - --quiet-std-n)]
 
 (a case that does not settle, touches a track end or diverges counts as 2 x ``--t-final``; q = ``--percentile``,
 c = ``--chatter-percentile``, by default the median: the settling term already answers for the rare rough case).
@@ -320,14 +321,21 @@ class Scoring:
     chatter_weight: float = 1.0      # times the chatter percentile of the at-rest force std, s/N
     chatter_percentile: float = 50.0
     fail_s: float = 12.0             # a case that does not settle counts as this settling time, s
+    quiet_std_n: float = 0.0         # > 0: a chatter percentile above this costs quiet_weight per N more (0: off)
+    quiet_weight: float = 100.0      # s/N
 
     def score(self, ev: Evaluation) -> float:
         ts = np.where(np.isfinite(ev.settling_s), ev.settling_s, self.fail_s)
         std = ev.force_std_at_rest_n[np.isfinite(ev.force_std_at_rest_n)]
         chatter = float(np.percentile(std, self.chatter_percentile, method='higher')) if std.size else 10.0
         nominal = max((ts[i] for i in ev.nominal_at), default=ts[0])
+        loud = self.quiet_weight * max(0.0, chatter - self.quiet_std_n) if self.quiet_std_n > 0.0 else 0.0
         return float(np.percentile(ts, self.percentile, method='higher') + self.nominal_weight * nominal
-                     + self.chatter_weight * chatter)
+                     + self.chatter_weight * chatter + loud)
+
+    def key_fields(self) -> dict:
+        """Return what names a study: the quiet bound only when it is on (studies before it keep their names)."""
+        return {k: v for k, v in self.__dict__.items() if self.quiet_std_n > 0.0 or not k.startswith('quiet')}
 
 
 def lqr_reference(nominal: Mapping[str, float], sensor: str, t_final_s: float) -> dict:
@@ -361,7 +369,7 @@ class TuneSettings:
         """Return the study's name: the same settings resume the same study."""
         fields_ = {'box': {k: list(v) for k, v in sorted(self.box.items())}, 'nominal': self.nominal,
                    'sensor': self.sensor, 't_final_s': self.t_final_s, 'tune_draws': self.tune_draws,
-                   'seed': self.seed, 'scoring': self.scoring.__dict__, 'disturbance': self.disturbance,
+                   'seed': self.seed, 'scoring': self.scoring.key_fields(), 'disturbance': self.disturbance,
                    'corners': self.corners, 'space': SPACE_VERSION}
         if self.base:
             fields_['base'] = self.base
@@ -514,7 +522,9 @@ def _report(path_stem: Path, info: dict, tuned: Evaluation, shipped: Evaluation,
              f'{info["seed"] + 1}, not the tuning batch), on each sensing path ({info["sensor"]}); '
              f'score = P{scoring.percentile:g}(settling) + '
              f'{scoring.nominal_weight:g} x nominal + {scoring.chatter_weight:g} x '
-             f'P{scoring.chatter_percentile:g}(force std at rest), a case that does not settle counts '
+             f'P{scoring.chatter_percentile:g}(force std at rest)'
+             + (f' + {scoring.quiet_weight:g} x max(0, that - {scoring.quiet_std_n:g} N)' if scoring.quiet_std_n > 0
+                else '') + ', a case that does not settle counts '
              f'{scoring.fail_s:g} s.', '',
              '| | tuned | shipped |', '|---|---|---|']
     for label, key, fmt in rows:
@@ -578,6 +588,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument('--nominal-weight', type=float, default=1.0, help="weight of the nominal case's settling time")
     ap.add_argument('--chatter-weight', type=float, default=1.0, help='weight of the at-rest force std, s/N')
     ap.add_argument('--chatter-percentile', type=float, default=50.0, help='percentile of the at-rest force std')
+    ap.add_argument('--quiet-std-n', type=float, default=0.0,
+                    help='a bound on that percentile, N: each N above it costs 100 s more (0: none; '
+                    'dsmfnnc-commission passes the 0.05 N its choice asks)')
     ap.add_argument('--workers', type=int, default=1, help='processes on this machine')
     ap.add_argument('--dask', metavar='ADDRESS', help='run the batches on this Dask scheduler instead')
     ap.add_argument('--seed', type=int, default=0, help='seed of the draws and of the sampler')
@@ -672,6 +685,7 @@ def _settings(a) -> tuple[TuneSettings, list[str]]:
                         ('--chatter-percentile', a.chatter_percentile, 0 < a.chatter_percentile <= 100),
                         ('--nominal-weight', a.nominal_weight, 0 <= a.nominal_weight < math.inf),
                         ('--chatter-weight', a.chatter_weight, 0 <= a.chatter_weight < math.inf),
+                        ('--quiet-std-n', a.quiet_std_n, 0 <= a.quiet_std_n < math.inf),
                         ('--workers', a.workers, a.workers >= 1)):
         if not ok:
             raise TuneError(f'{name} {v}: out of range')
@@ -680,7 +694,7 @@ def _settings(a) -> tuple[TuneSettings, list[str]]:
     except ValueError as exc:
         raise TuneError(f'--disturbance: {exc}') from None
     scoring = Scoring(percentile=a.percentile, nominal_weight=a.nominal_weight, chatter_weight=a.chatter_weight,
-                      chatter_percentile=a.chatter_percentile, fail_s=2.0 * a.t_final)
+                      chatter_percentile=a.chatter_percentile, fail_s=2.0 * a.t_final, quiet_std_n=a.quiet_std_n)
     sensors = list(dict.fromkeys(a.sensor or ['rig']))
     return TuneSettings(box=box, nominal=nominal, sensor='+'.join(sensors), t_final_s=a.t_final,
                         tune_draws=a.tune_draws, draws=a.draws, seed=a.seed, scoring=scoring, disturbance=a.disturbance,
