@@ -338,6 +338,13 @@ def latest_diag(rec: Recorder, name_prefix: str):
     return None
 
 
+def own_config_values(plant) -> dict:
+    """Return a rig's own configuration with ``plant`` as its model, as identify --out has it (2 ms drive delay)."""
+    from dsmfnnc_ros.control.model import own_model_values
+    return {**{f'model_params.{k}': getattr(plant.params, k) for k in ('m', 'M', 'r1', 'r2', 'I', 'B', 'mu')},
+            **own_model_values(plant), 'estimator_actuation_delay_s': 0.002}
+
+
 def identified_file(tmp_path: Path, I: float = 0.12, B: float = 6.5) -> Path:  # noqa: E741
     """Write the file ``dsmfnnc-identify --out`` writes for a rig with I and B off the nominal (I +-1 %, B +-3 %)."""
     from dsmfnnc_ros.experiments.identify import Estimate, IdentifyResult, params_file_text

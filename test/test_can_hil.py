@@ -37,7 +37,7 @@ import sys
 import threading
 import time
 
-from conftest import CONFIG, diag_values, latest_diag, node_env, wait_until
+from conftest import CONFIG, diag_values, latest_diag, node_env, own_config_values, wait_until
 from dsmfnnc_ros.experiments.metrics import joint_settling_time
 import numpy as np
 import pytest
@@ -425,12 +425,9 @@ def test_closed_loop_over_can_settles_then_survives_garbage_link_loss_and_contro
 
 def own_model_file(path: Path) -> Path:
     """Write the rig's own configuration for the emulator's plant (the nominal seesaw), as identify --out has it."""
-    from dsmfnnc_ros.control.model import own_model_values
     from dsmfnnc_ros.models import make_plant
     from dsmfnnc_ros.params import yaml_value
-    plant = make_plant('seesaw_lagrange')
-    values = {**{f'model_params.{k}': getattr(plant.params, k) for k in ('m', 'M', 'r1', 'r2', 'I', 'B', 'mu')},
-              **own_model_values(plant), 'estimator_actuation_delay_s': 0.002}
+    values = own_config_values(make_plant('seesaw_lagrange'))
     path.write_text('dsmfnnc_controller:\n  ros__parameters:\n'
                     + ''.join(f'    {k}: {yaml_value(k, v)}\n' for k, v in values.items()))
     return path

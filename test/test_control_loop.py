@@ -9,16 +9,16 @@ from __future__ import annotations
 
 import math
 
-from dsmfnnc_ros.can.timing import FilteredDifferentiator
+from conftest import own_config_values
 from dsmfnnc_ros.control import build_controller
 from dsmfnnc_ros.control.base import SIGNAL_NAMES
 from dsmfnnc_ros.control.loop import (
     ControlLoop, CORE_ERROR, FRESH_AGAIN, JointStateReader, LoopConfig, NONFINITE_OUTPUT,
     NONFINITE_SIGNALS, STALE,
 )
-from dsmfnnc_ros.control.model import make_model, own_model_values
+from dsmfnnc_ros.control.model import make_model
 from dsmfnnc_ros.models import make_plant
-from dsmfnnc_ros.models.sensor import CART_COUNTS_PER_M, WEDGE_COUNTS_PER_RAD
+from dsmfnnc_ros.models.sensor import RigSensor
 from dsmfnnc_ros.params import CONTROLLER_SPECS, defaults
 import numpy as np
 import pytest
@@ -333,9 +333,7 @@ def test_prbs_excitation_is_plus_minus_its_amplitude():
 def _own_loop() -> tuple[object, ControlLoop]:
     """Return the nominal seesaw and a loop on its own configuration (test_can_hil.own_model_file): the model filter."""
     plant = make_plant('seesaw_lagrange')
-    values = {**defaults(), **{f'model_params.{k}': getattr(plant.params, k) for k in ('m', 'M', 'r1', 'r2', 'I', 'B',
-                                                                                       'mu')},
-              **own_model_values(plant), 'estimator_actuation_delay_s': 0.002}
+    values = {**defaults(), **own_config_values(plant)}
     gains = {k: v for k, v in values.items() if k in CONTROLLER_SPECS}
     model = make_model(gains)
     return plant, ControlLoop(build_controller(gains, model=model), LoopConfig.from_values(values), model.joints)
@@ -350,8 +348,7 @@ def _held_then_released(hold_s: float, outage_s: tuple[float, float] | None = No
     (force 0, the plant free).  Returns (t after the release, force, the loop).
     """
     plant, loop = _own_loop()
-    scale = {0: CART_COUNTS_PER_M, 2: WEDGE_COUNTS_PER_RAD}
-    vel = {i: FilteredDifferentiator(40.0, 0.1) for i in scale}
+    sensor = RigSensor.for_plant(plant)
     x = np.array(plant.x0_paper(), dtype=float)
     h, applied, t_out, u_out = 0.00025, 0.0, [], []
     assert loop.set_actuator_enabled(False) == 'first_off'
@@ -361,12 +358,9 @@ def _held_then_released(hold_s: float, outage_s: tuple[float, float] | None = No
         on = after >= 0.0 and not (outage_s and outage_s[0] <= after < outage_s[1])
         if on != loop.actuator_enabled:
             loop.set_actuator_enabled(on)
-        if k % 4 == 0:                                       # an encoder frame each ms
-            y = [0.0] * 4
-            for i, q in scale.items():
-                y[i] = round(x[i] * q) / q
-                y[i + 1] = vel[i].update(t, y[i])
-            assert loop.measure_state(y, t * 1e9, t * 1e9) == ''
+        sensor.observe(t, x)
+        if k % 4 == 0:                                       # its encoder frame of this ms
+            assert loop.measure_state(sensor.measure(x), sensor.stamp_s * 1e9, t * 1e9) == ''
         if k % 8 == 0:                                       # a tick each 2 ms
             u = loop.tick(t * 1e9).force_n
             applied = u if on else 0.0                       # (the actuation delay left out)
