@@ -39,6 +39,7 @@ from .control.base import SIGNAL_NAMES
 from .control.loop import ControlLoop, CORE_ERROR, FRESH_AGAIN, LoopConfig, NONFINITE_OUTPUT, NONFINITE_SIGNALS, STALE
 from .control.model import DESIGNED
 from .controller_services import ControllerDiagnostics, ControllerServices, locked
+from .drive_status import DriveStatusWatch
 from .loop_thread import StateTriggeredLoop, SubscriptionWaiter
 from .node_common import (arrival_on, clock_offset_ns, declare_from_schema, drained_group, latched_qos, LogThrottle,
                           LoopStats, run, StartupError, take_waiting, validate_changes)
@@ -95,6 +96,7 @@ class ControllerNode(ControllerServices, ControllerDiagnostics, LifecycleNode):
         self.lifecycle_state = 'unconfigured'
         self.loop: ControlLoop | None = None
         self._cmd_pub = self._sig_pub = self._js_sub = self._act_sub = None
+        self._drive_watch: DriveStatusWatch | None = None   # a matched, silent drive status: 'not yet on'
         self._loop_thread: StateTriggeredLoop | SimClockLoop | None = None   # on the steady or the ROS clock
         self._state_source = None                   # what it waits on and takes from: the subscription's or a feed
         self._lock = threading.RLock()              # the loop thread's step vs. the executor's callbacks
@@ -167,6 +169,8 @@ class ControllerNode(ControllerServices, ControllerDiagnostics, LifecycleNode):
             if merged['actuator_enabled_topic']:
                 self._act_sub = self.create_subscription(Bool, merged['actuator_enabled_topic'],
                                                          self._on_actuator_state, latched_qos())
+                self._drive_watch = DriveStatusWatch(self._act_sub, self.loop, self.get_logger(),
+                                                     merged['actuator_enabled_topic'])
         except Exception as exc:  # noqa: BLE001 - whatever failed, nothing half-built stays behind
             self._teardown()
             self.get_logger().error(f'configure failed: {type(exc).__name__}: {exc}')
@@ -222,7 +226,7 @@ class ControllerNode(ControllerServices, ControllerDiagnostics, LifecycleNode):
                              (self._cmd_pub, self.destroy_publisher), (self._sig_pub, self.destroy_publisher)):
             if ent is not None:
                 destroy(ent)
-        self._js_sub = self._act_sub = self._cmd_pub = self._sig_pub = None
+        self._js_sub = self._act_sub = self._cmd_pub = self._sig_pub = self._drive_watch = None
         self.loop = None
 
     def on_exit(self, executor) -> None:
@@ -340,6 +344,8 @@ class ControllerNode(ControllerServices, ControllerDiagnostics, LifecycleNode):
     def _take_joint_states_sim(self, now: int) -> int:
         """Take the joint states that arrived (ROS clock ``now``, the sim's): stamps as they are, arrival ``now``."""
         taken = 0
+        if self._drive_watch is not None:
+            self._drive_watch.poll(now)
         for msg, _received in take_waiting(self._js_sub):
             stamp = msg.header.stamp
             self._measure(msg, stamp.sec * 1_000_000_000 + stamp.nanosec, now)
@@ -358,6 +364,8 @@ class ControllerNode(ControllerServices, ControllerDiagnostics, LifecycleNode):
         offset = clock_offset_ns()
         mono = time.monotonic_ns
         taken = 0
+        if self._drive_watch is not None:
+            self._drive_watch.poll(now)
         for msg, received_ns in self._state_source.take():
             stamp = msg.header.stamp
             stamp_ns = stamp.sec * 1_000_000_000 + stamp.nanosec - offset

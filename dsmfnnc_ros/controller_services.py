@@ -148,6 +148,8 @@ class ControllerDiagnostics:
             st.level, st.message = WARN, 'waiting for joint states: publishing 0 N'
         elif loop.actuator_enabled is False:
             st.level, st.message = WARN, 'the drive does not apply the force: adaptation held'
+        elif loop.actuator_pending:
+            st.level, st.message = WARN, "the drive's status has not come yet: adaptation held"
         elif getattr(estimator, 'on_fallback', False) or fell_back:
             law = (': the model-free fallback law (fallback_sliding_poles_per_s, no equivalent control)'
                    if getattr(loop.controller, 'fallback_gains', None) is not None else '')

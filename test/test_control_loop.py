@@ -17,6 +17,7 @@ from dsmfnnc_ros.control.loop import (
     NONFINITE_SIGNALS, STALE,
 )
 from dsmfnnc_ros.control.model import make_model
+from dsmfnnc_ros.drive_status import DriveStatusWatch
 from dsmfnnc_ros.models import make_plant
 from dsmfnnc_ros.models.sensor import RigSensor
 from dsmfnnc_ros.params import CONTROLLER_SPECS, defaults
@@ -339,24 +340,30 @@ def _own_loop() -> tuple[object, ControlLoop]:
     return plant, ControlLoop(build_controller(gains, model=model), LoopConfig.from_values(values), model.joints)
 
 
-def _held_then_released(hold_s: float, outage_s: tuple[float, float] | None = None, seconds: float = 5.0):
+def _held_then_released(hold_s: float, outage_s: tuple[float, float] | None = None, seconds: float = 5.0,
+                        told: str = 'off'):
     """
     Run the HIL stand-in's start: x0 held while the drive waits for its first command.
 
     The states flow meanwhile (1 kHz integer counts, the bridge's velocity filter), the controller at 500 Hz
     commanding; released when the drive is on.  ``outage_s``: (start, end) after the release with the drive off
-    (force 0, the plant free).  Returns (t after the release, force, the loop).
+    (force 0, the plant free).  ``told``: what the controller knows of the drive before the release — 'off' (its
+    latched status said so), 'pending' (a drive-status publisher matched, silent: ``DriveStatusWatch``) or 'nothing'.
+    Returns (t after the release, force, the loop).
     """
     plant, loop = _own_loop()
     sensor = RigSensor.for_plant(plant)
     x = np.array(plant.x0_paper(), dtype=float)
     h, applied, t_out, u_out = 0.00025, 0.0, [], []
-    assert loop.set_actuator_enabled(False) == 'first_off'
+    if told == 'off':
+        assert loop.set_actuator_enabled(False) == 'first_off'
+    elif told == 'pending':
+        assert loop.set_actuator_pending(True) and loop.controller.adaptation_hold
     for k in range(int(round((hold_s + seconds) / h))):
         t = k * h
         after = t - hold_s
         on = after >= 0.0 and not (outage_s and outage_s[0] <= after < outage_s[1])
-        if on != loop.actuator_enabled:
+        if on != bool(loop.actuator_enabled) and (on or loop.actuator_enabled is not None):
             loop.set_actuator_enabled(on)
         sensor.observe(t, x)
         if k % 4 == 0:                                       # its encoder frame of this ms
@@ -371,17 +378,18 @@ def _held_then_released(hold_s: float, outage_s: tuple[float, float] | None = No
     return np.array(t_out), np.array(u_out), loop
 
 
-@pytest.mark.parametrize('hold_s', [0.0, 0.2, 1.0])
-def test_the_model_filter_starts_when_the_drive_first_applies_the_force_not_on_the_held_plant(hold_s):
+@pytest.mark.parametrize('hold_s, told', [(0.0, 'off'), (0.2, 'off'), (1.0, 'off'), (1.0, 'pending')])
+def test_the_model_filter_starts_when_the_drive_first_applies_the_force_not_on_the_held_plant(hold_s, told):
     """
     Issue 19: a held plant (the HIL stand-in holds x0 until the drive is enabled) is not the model's free plant.
 
     Run on it with the commands it was told of, the filter drifted 161 counts off in 0.2 s, fell back for ~4 s after
     the release, and each wedge count step on the fallback gave a 0.6-0.9 N pulse at rest (0.862 N in a CI run).
     Until the drive is first on the filter starts afresh at each state: at rest after the release as quiet as without a
-    hold, and never on the fallback.
+    hold, and never on the fallback.  A drive status on its way (its publisher matched, its value not come) counts
+    as 'not yet on' too: the states of the bridge can come before its latched status.
     """
-    t, u, loop = _held_then_released(hold_s)
+    t, u, loop = _held_then_released(hold_s, told=told)
     at_rest = np.abs(u[(t >= 3.0) & (t < 5.0)])
     summary = loop.estimator.summary()
     print(f'held {hold_s} s: at rest max {at_rest.max():.3f} N, std {at_rest.std():.4f} N; fallbacks '
@@ -396,3 +404,64 @@ def test_a_drive_outage_after_the_first_on_keeps_the_model_filter_running():
     assert loop.counters['actuator_off_events'] == 1 and loop.estimator.restarts == 0
     assert loop.estimator.summary()['model_fallbacks'] == 0.0
     assert np.abs(u[(t >= 3.5) & (t < 5.0)]).max() < 0.15
+
+
+def test_told_nothing_of_a_held_plant_the_filter_falls_back_which_is_why_a_silent_status_counts_as_not_on():
+    """The case the pending status covers: run on the held plant from the first state, the filter falls back."""
+    t, u, loop = _held_then_released(1.0, told='nothing')
+    assert loop.estimator.summary()['model_fallbacks'] > 0.0
+    assert np.abs(u[(t >= 3.0) & (t < 5.0)]).max() > 0.3                # the pulses at rest (0.88-0.90 N)
+
+
+def test_a_pending_drive_status_holds_until_it_comes_and_is_ignored_after():
+    loop = make_loop(state_timeout_s=0.0)
+    ctrl = loop.controller
+    loop.measure_state(NEAR, 0, 0)
+    assert loop.set_actuator_pending(True) and ctrl.adaptation_hold and loop.actuator_enabled is None
+    assert loop.start_excitation(0) == "the drive's status has not come yet"
+    assert loop.set_actuator_pending(False) and not ctrl.adaptation_hold      # given up on: as without a drive
+    loop.set_actuator_pending(True)
+    assert loop.set_actuator_enabled(True) == 'on' and not loop.actuator_pending and not ctrl.adaptation_hold
+    assert not loop.set_actuator_pending(True) and not ctrl.adaptation_hold   # a status came: ignored
+
+
+class _Sub:
+    def __init__(self):
+        self.publishers = 0
+
+    def get_publisher_count(self):
+        return self.publishers
+
+
+class _Log:
+    def __init__(self):
+        self.lines = []
+
+    def info(self, text):
+        self.lines.append(('info', text))
+
+    def warning(self, text):
+        self.lines.append(('warn', text))
+
+
+def test_drive_status_watch_takes_a_matched_silent_publisher_as_not_on_then_gives_up_with_a_warning():
+    loop, sub, log = make_loop(), _Sub(), _Log()
+    watch = DriveStatusWatch(sub, loop, log, '/bridge/drive_enabled', wait_s=2.0)
+    watch.poll(0)
+    assert not loop.actuator_pending and not log.lines                   # no publisher: as without a drive status
+    sub.publishers = 1
+    watch.poll(1 * MS)
+    assert loop.actuator_pending and loop.controller.adaptation_hold and log.lines[-1][0] == 'info'
+    watch.poll(2001 * MS)
+    assert loop.actuator_pending                                          # 2 s not over yet
+    watch.poll(2002 * MS)
+    assert not loop.actuator_pending and not loop.controller.adaptation_hold
+    assert log.lines[-1][0] == 'warn' and 'said nothing in 2 s' in log.lines[-1][1]
+    watch.poll(3000 * MS)
+    assert not loop.actuator_pending and len(log.lines) == 2              # once
+    loop2 = make_loop()
+    watch2 = DriveStatusWatch(sub, loop2, log, '/t')
+    watch2.poll(0)
+    loop2.set_actuator_enabled(False)                                     # it came: the watch is done
+    watch2.poll(5000 * MS)
+    assert loop2.actuator_enabled is False and not loop2.actuator_pending and len(log.lines) == 3

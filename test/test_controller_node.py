@@ -25,7 +25,7 @@ import numpy as np
 import psutil
 import pytest
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Bool, Float64MultiArray
 from std_srvs.srv import Trigger
 import yaml
 
@@ -1335,3 +1335,43 @@ def test_inproc_a_fallback_over_before_the_report_still_says_warn_in_it(inproc):
     assert st.level == DiagnosticStatus.WARN and 'does not fit' in st.message and 'back on the model now' in st.message
     n._publish_diagnostics()                         # nothing new since: not reported again
     assert 'off its model' not in sent[-1].status[0].message
+
+
+def test_inproc_a_matched_silent_drive_status_is_not_yet_on_until_it_speaks(inproc, rclpy_context):
+    """
+    Issue 19: the bridge's states can come before its latched drive status; a matched, silent one is 'not yet on'.
+
+    Until the drive's value comes, the adaptation is held, the estimator starts afresh at each state, and the
+    diagnostics say so; the value, when it comes, decides.
+    """
+    from rclpy.lifecycle import TransitionCallbackReturn
+    import rclpy
+
+    from dsmfnnc_ros.node_common import latched_qos
+    topic = '/inproc_test/pending_drive_enabled'
+    n = inproc(actuator_enabled_topic=topic, state_estimator='model', diagnostics_period_s=60.0)
+    assert n.trigger_configure() == TransitionCallbackReturn.SUCCESS
+    sent = []
+    n._diag_pub.publish = sent.append
+
+    class NoStates:
+        def take(self):
+            return iter(())
+    n._state_source = NoStates()
+    n._take_joint_states(time.monotonic_ns())
+    assert not n.loop.actuator_pending and not n.loop.controller.adaptation_hold     # no publisher: no drive
+    drive = rclpy.create_node('inproc_drive', context=rclpy_context)
+    try:
+        pub = drive.create_publisher(Bool, topic, latched_qos())
+        wait_until(lambda: n._act_sub.get_publisher_count() == 1, 10.0, what='the drive status matched')
+        n._take_joint_states(time.monotonic_ns())
+        assert n.loop.actuator_pending and n.loop.controller.adaptation_hold and n.loop.actuator_enabled is None
+        assert n.trigger_activate() == TransitionCallbackReturn.SUCCESS
+        n.loop.state = np.zeros(4)
+        n._publish_diagnostics()
+        assert "the drive's status has not come yet" in sent[-1].status[0].message
+        pub.publish(Bool(data=True))
+        n._on_actuator_state(Bool(data=True))                # (never spun: the callback by hand)
+        assert not n.loop.actuator_pending and n.loop.actuator_was_on and not n.loop.controller.adaptation_hold
+    finally:
+        drive.destroy_node()

@@ -91,7 +91,7 @@ def _one_run(tmp, offline: float, one_process: bool, own_model: bool = False) ->
         at_rest = [abs(r[3]) for r in rows if r[0] > t_rel + 3.0]
         if not at_rest or max(at_rest) >= (OWN_MODEL_AT_REST_BOUND_N if own_model else AT_REST_FORCE_BOUND_N):
             failed.append(f'{AT_REST} {max(at_rest, default=None)} N')
-        return failed, len(starved), 'the drive is not enabled (yet)' in controller_log
+        return failed, len(starved), 'not enabled (yet)' in controller_log   # said off, or its status pending
     finally:
         hog.kill()
         hog.wait(5)

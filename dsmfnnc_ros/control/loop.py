@@ -198,6 +198,7 @@ class ControlLoop:
         self.last_stale_reaction_ms = float('nan')
         self.actuator_enabled: bool | None = None  # None: never told (no drive, e.g. the simulator)
         self.actuator_was_on = False              # the drive has applied the force since this loop was built
+        self.actuator_pending = False             # a drive status is on its way (its publisher matched), not come
         self._last_step_ns: float | None = None
         self._window_errors = 0
         self._window_stale = 0
@@ -271,14 +272,15 @@ class ControlLoop:
             self.counters[REJECTION_COUNTER[why]] += 1
             return why
         if self.estimator is not None:
-            if self.actuator_enabled is False and not self.actuator_was_on:
+            if self._drive_not_on() and not self.actuator_was_on:
                 # a drive waiting for its first command: the plant may be held (on a stop, by hand, the HIL stand-in
                 # holds x0 until the drive is enabled), not the free plant the model filter predicts with the forces
                 # it is told of.  Run on it, the filter drifted 161 counts off in 0.2 s, then fell back for ~4 s
                 # after the release, with a 0.6-0.9 N pulse at each wedge count step (issue 19; over the CAN HIL with
                 # the first command held back 1 s: 0.95 N max, 0.127 N std at rest; 0.057 N, 0.014 N with this): it
-                # starts afresh at each measurement until the drive applies the force.  Never told of a drive (the
-                # simulator; or its latched status matched after the states) the filter runs from the first state
+                # starts afresh at each measurement until the drive applies the force.  A drive status on its way
+                # (``actuator_pending``) counts as 'not yet on'; never told of a drive (the simulator) the filter runs
+                # from the first state
                 self.estimator.reset()
             self.estimator.update(state, stamp_ns * 1e-9)
         self.state = state
@@ -303,7 +305,9 @@ class ControlLoop:
         afresh at each measurement (``measure_state``).
         """
         enabled = bool(enabled)
+        self.actuator_pending = False             # it came
         if enabled == self.actuator_enabled:
+            self._hold_adaptation()
             return ''
         if not enabled:
             change = 'first_off' if self.actuator_enabled is None else 'off'
@@ -316,6 +320,25 @@ class ControlLoop:
         self._hold_adaptation()
         return change
 
+    def set_actuator_pending(self, pending: bool) -> bool:
+        """
+        Say whether a drive status is on its way: its publisher is matched, its (latched) value has not come yet.
+
+        Until it comes, the drive is taken as not yet on (adaptation held, the estimator afresh at each measurement):
+        the states can reach the controller before the drive's status does, and the plant may be held meanwhile (issue
+        19).  Ignored once a status came.  Returns whether it changed anything.
+        """
+        pending = bool(pending) and self.actuator_enabled is None
+        if pending == self.actuator_pending:
+            return False
+        self.actuator_pending = pending
+        self._hold_adaptation()
+        return True
+
+    def _drive_not_on(self) -> bool:
+        """Tell whether the drive is known not to apply the force, or its status is on its way (not come yet)."""
+        return self.actuator_enabled is False or (self.actuator_enabled is None and self.actuator_pending)
+
     def _hold_adaptation(self) -> None:
         """
         Hold the law's adaptation while the drive does not apply the force, or while an excitation runs.
@@ -324,7 +347,7 @@ class ControlLoop:
         K-hat, eq. 30), the shipped law measured 1.07-1.11 N std at rest after a 20 s excitation in the lockstep
         commission test, 0.32-0.37 N with the hold.
         """
-        self.controller.adaptation_hold = self.actuator_enabled is False or self.excitation is not None
+        self.controller.adaptation_hold = self._drive_not_on() or self.excitation is not None
 
     # -- identification excitation ------------------------------------------------------------------
     def start_excitation(self, now_ns: float) -> str:
@@ -342,6 +365,8 @@ class ControlLoop:
             return 'no fresh joint state'
         if self.actuator_enabled is False:
             return 'the drive does not apply the force'
+        if self._drive_not_on():
+            return "the drive's status has not come yet"
         if cfg.excitation_amplitude_n <= 0.0:
             return 'excitation_amplitude_n is 0'
         try:
@@ -442,7 +467,7 @@ class ControlLoop:
             u = lim if u > 0 else -lim
         out.force_n = u
         if self.estimator is not None:
-            self.estimator.command(u if self.actuator_enabled is not False else 0.0, now_ns * 1e-9)
+            self.estimator.command(0.0 if self._drive_not_on() else u, now_ns * 1e-9)
         self.counters['steps'] += 1
         n = cfg.signals_every_n
         if n and self.counters['steps'] % n == 0:
