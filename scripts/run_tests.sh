@@ -10,7 +10,7 @@ cd "$REPO_DIR"
 # whose rig stand-in was starved, and this says how much the machine gave
 cpu_times() { awk '/^cpu /{print $2+$3+$4+$5+$6+$7+$8+$9, $9}' /proc/stat 2>/dev/null || echo "0 0"; }
 read -r total0 steal0 < <(cpu_times)
-PYTEST=("$VENV/bin/pytest" -p no:cacheprovider --timeout=600 -ra --durations=20)
+PYTEST=("$VENV/bin/pytest" -p no:cacheprovider --timeout=600 -ra --durations=40)
 t0=$SECONDS
 set +e
 if [ "$#" -gt 0 ]; then
