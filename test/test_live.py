@@ -20,7 +20,7 @@ import statistics
 import struct
 import time
 
-from conftest import CONFIG, wait_until
+from conftest import CONFIG, diag_values, wait_until
 import pytest
 
 pytest.importorskip('foxglove')
@@ -201,19 +201,37 @@ def _stalled_client(port: int) -> socket.socket:
     return s
 
 
-def _command_rate(commands, t0: float, t1: float) -> float:
-    return sum(1 for t, _m in commands.snapshot() if t0 <= t < t1) / (t1 - t0)
+def _published_rate(diags, t0: float, t1: float) -> float:
+    """
+    Return the controller's commands per second between t0 and t1 (this test's clock), by its own count and clock.
+
+    Read from its /diagnostics (``commands_published``, the report's stamp): the test's own recorder of the commands
+    shares its process with the WebSocket clients, and under their load it lost best-effort commands (a fresh-clone
+    CI, 2026-12-25: 472 of 497 per second "with", against a bound of 0.95x) - its receiver, not the loop.
+    """
+    points = []
+    for t, arr in diags.snapshot():
+        if t0 <= t <= t1:
+            for st in arr.status:
+                if st.name.startswith('dsmfnnc_controller'):
+                    stamp = arr.header.stamp.sec + arr.header.stamp.nanosec * 1e-9
+                    points.append((stamp, int(diag_values(st)['commands_published'])))
+    assert len(points) >= 3, f'{len(points)} controller reports between {t0:.1f} and {t1:.1f}'
+    (s0, n0), (s1, n1) = points[0], points[-1]
+    return (n1 - n0) / (s1 - s0)
 
 
 @pytest.mark.timeout(180)
 def test_live_bad_clients_leave_the_server_and_the_loop_as_they_were(launch, probe, loop):
+    from diagnostic_msgs.msg import DiagnosticArray
     from std_msgs.msg import Float64MultiArray
     from dsmfnnc_ros.live import views
     commands = probe.record('/effort_controller/commands', Float64MultiArray, sensor=True)
+    diags = probe.record('/diagnostics', DiagnosticArray)
     wait_until(lambda: len(commands) > 500, 20, what='the loop running')
     t0 = time.monotonic()
     time.sleep(8.0)
-    rate_without = _command_rate(commands, t0, time.monotonic())
+    rate_without = _published_rate(diags, t0, time.monotonic())
     live = launch('dsmfnnc-live', cli_args=['--port', '0'])
     port = _port(live)
     good = FoxgloveClient(f'ws://127.0.0.1:{port}')
@@ -246,8 +264,10 @@ def test_live_bad_clients_leave_the_server_and_the_loop_as_they_were(launch, pro
         t1 = time.monotonic()
         n_before = len(good.frames_of(ids[views.STATE_VIEW]))
         time.sleep(8.0)
-        rate_with = _command_rate(commands, t1, time.monotonic())
+        rate_with = _published_rate(diags, t1, time.monotonic())
         n_after = len(good.frames_of(ids[views.STATE_VIEW]))
+        received = sum(1 for t, _m in commands.snapshot() if t1 <= t) / (time.monotonic() - t1)
+        print(f'(received here meanwhile: {received:.1f} commands/s)')
         print(f'loop: {rate_without:.1f} commands/s without the live server, {rate_with:.1f} with it and three '
               f'clients (one stalled); the good client got {(n_after - n_before) / 8.0:.1f} states/s')
         assert rate_with >= 0.95 * rate_without, (rate_with, rate_without)
