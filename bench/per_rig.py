@@ -1,7 +1,8 @@
 """
 Issue 19's per-rig figures, offline: the controller built on each rig's own model against the LQR on its true model.
 
-    python bench/per_rig.py [--sensor can] [--t-final 8] [--seed 0] [--estimator model|none] [--gain NAME=VALUE]
+    python bench/per_rig.py [--sensor can] [--t-final 8] [--seed 0] [--estimator model|none] [--pole-scale 1.0]
+                            [--gain NAME=VALUE]
 
 Rigs: the nominal seesaw, the 8 corners of the box (I 0.08-0.25, B 2-10, m 0.40-0.55; mu 0.02) and 10 seeded random
 interior ones (``--seed 1`` for rigs the tests do not use).  Each runs from the paper's initial state, |u| <= 10 N,
@@ -58,6 +59,8 @@ def main() -> None:
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--estimator', choices=('model', 'none'), default='model')
     ap.add_argument('--surface', choices=('model', 'manual'), default='model')
+    ap.add_argument('--pole-scale', type=float, default=1.0,
+                    help="the sliding poles this many times the LQR's (own_model_values'; 1.2 tried 2026-12-25)")
     ap.add_argument('--gain', action='append', default=[], metavar='NAME=VALUE',
                     help="a controller parameter on top, as dsmfnnc-experiment's --gain (e.g. "
                          'sliding_poles_per_s=4.5,5.8,0.75)')
@@ -72,6 +75,7 @@ def main() -> None:
         plant = make_plant('seesaw_lagrange', **p)
         values = {**{f'model_params.{k}': v for k, v in p.items()}, **own_model_values(plant),
                   'surface_design': a.surface}
+        values['sliding_poles_per_s'] = [v * a.pole_scale for v in values['sliding_poles_per_s']]
         if a.estimator == 'model':
             values['estimator_actuation_delay_s'] = RIG_ACTUATION_DELAY_S if a.sensor == 'can' else 0.0
         else:
