@@ -238,6 +238,9 @@ def _commission_over_the_can_hil(tmp: Path) -> tuple[dict | None, list]:
         print(f'identified {ident}; sensing {state["done"]["preflight"]["sensor"]}; apply {state["done"]["apply"]}; '
               f'rig stand-in starved {len(stalls)} times')
         assert state['done']['preflight']['sensor'] == 'can'
+        if code == 0:                # kept: the rig's own configuration at rest over the HIL (issue 20: <= 0.08 N)
+            after = state['done']['apply']['after']
+            assert state['done']['apply']['kept'] and after['force_std_at_rest_n'] <= 0.08, state['done']['apply']
         rows = rig.truth_rows(t_rel)
         # the law off: the controller's deactivate to its activate (its log, on the system clock); when that took
         # longer than the bridge's command timeout the drive was disabled meanwhile (before 2026-12-24 always:
