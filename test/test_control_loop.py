@@ -363,7 +363,7 @@ def _held_then_released(hold_s: float, outage_s: tuple[float, float] | None = No
         t = k * h
         after = t - hold_s
         on = after >= 0.0 and not (outage_s and outage_s[0] <= after < outage_s[1])
-        if on != bool(loop.actuator_enabled) and (on or loop.actuator_enabled is not None):
+        if (on or loop.actuator_enabled is not None) and on != loop.actuator_enabled:   # 'nothing': no 'off' said
             loop.set_actuator_enabled(on)
         sensor.observe(t, x)
         if k % 4 == 0:                                       # its encoder frame of this ms
