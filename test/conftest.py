@@ -5,9 +5,10 @@ Network rule: every process that starts rclpy runs with ROS_AUTOMATIC_DISCOVERY_
 private ROS_DOMAIN_ID (random per test session unless DSMFNNC_TEST_DOMAIN_ID is given; another one per pytest-xdist
 worker).  Both are set here, before anything imports rclpy, and passed on to every subprocess.
 
-Tests marked ``offline`` (a module's ``pytestmark``) judge nothing by the wall clock: pure code, offline simulations,
-linters.  ``scripts/run_tests.sh`` runs them first, two at a time (pytest-xdist), then the others one at a time with
-nothing beside them: a real-time test beside any other (even at SCHED_IDLE) saw its HIL loop go stale.
+Tests marked ``offline`` (a module's ``pytestmark``, or a test's own mark) judge nothing by the wall clock: pure code,
+offline simulations, linters, the lockstep runs (sim time only; their waits on the wall clock made long).
+``scripts/run_tests.sh`` runs them first, two at a time (pytest-xdist), then the others one at a time with nothing
+beside them: a real-time test beside any other (even at SCHED_IDLE) saw its HIL loop go stale.
 """
 from __future__ import annotations
 

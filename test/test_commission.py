@@ -24,17 +24,19 @@ from dsmfnnc_ros.params.files import read_params_file
 import pytest
 
 HIDDEN = {'plant_params.I': 0.12, 'plant_params.B': 6.5}
-SIM_TIME_CONTROLLER = {'use_sim_time': True, 'lockstep_state_wait_s': 0.5}
+# the lockstep test is marked offline (it runs beside another test): long waits on the wall clock, as test_lockstep
+SIM_TIME_CONTROLLER = {'use_sim_time': True, 'lockstep_state_wait_s': 2.0}
 EXCITATION_S = 12.0
 
 
+@pytest.mark.offline
 @pytest.mark.timeout(300)
 def test_commission_identifies_a_hidden_lockstep_rig_resumes_after_ctrl_c_and_writes_its_config(
         launch, probe, tmp_path):
     from diagnostic_msgs.msg import DiagnosticArray
     diags = probe.record('/diagnostics', DiagnosticArray)
     sim = launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml',
-                 params={'lockstep': True, 'sensor_model': 'rig', **HIDDEN})
+                 params={'lockstep': True, 'lockstep_timeout_s': 5.0, 'sensor_model': 'rig', **HIDDEN})
     ctl = launch('controller', params_file=CONFIG / 'controller.yaml', params=SIM_TIME_CONTROLLER)
     wait_until(lambda: 'starting at sim time' in sim.output(), 30, what='the lockstep start')
     out = tmp_path / 'study'
@@ -86,7 +88,7 @@ def test_commission_identifies_a_hidden_lockstep_rig_resumes_after_ctrl_c_and_wr
     chosen_values = read_params_file(str(out / chosen_file), 'dsmfnnc_controller')
     assert {k: v for k, v in values.items() if k in CONTROLLER_SPECS} == \
         {k: v for k, v in chosen_values.items() if k in CONTROLLER_SPECS}
-    assert values['lockstep_state_wait_s'] == 0.5                # the node's own as it ran
+    assert values['lockstep_state_wait_s'] == SIM_TIME_CONTROLLER['lockstep_state_wait_s']    # the node's own as it ran
     report = (out / 'report.md').read_text()
     png = (out / 'report.png').read_bytes()
     assert png[:8] == b'\x89PNG\r\n\x1a\n' and len(png) > 20000 and '](report.png)' in report
@@ -147,6 +149,7 @@ def test_commission_identifies_a_hidden_lockstep_rig_resumes_after_ctrl_c_and_wr
     assert 'done before, kept' not in refused.output(), refused.output()
 
 
+@pytest.mark.offline
 def test_commission_refuses_bad_input_in_one_line_without_touching_anything(launch, tmp_path):
     """No controller in the domain, an --out holding something else, an unwritable --out, a zero excitation."""
     other = tmp_path / 'other'

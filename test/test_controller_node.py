@@ -194,6 +194,7 @@ def start_controller(launch, probe, feeder_state=TILTED, **params):
     return proc, cmds, diags, feeder
 
 
+@pytest.mark.offline   # judges nothing by the wall clock (conftest.py)
 @pytest.mark.timeout(60)
 def test_invalid_params_file_refused_at_start(launch, tmp_path):
     bad = tmp_path / 'bad.yaml'

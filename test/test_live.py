@@ -282,6 +282,7 @@ def test_live_bad_clients_leave_the_server_and_the_loop_as_they_were(launch, pro
     assert live.stop() == 0, live.output()
 
 
+@pytest.mark.offline   # judges nothing by the wall clock (conftest.py)
 def test_live_refuses_bad_input_in_one_line(launch):
     busy = socket.socket()
     busy.bind(('127.0.0.1', 0))

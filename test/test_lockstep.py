@@ -23,9 +23,12 @@ import pytest
 SECONDS = 6.0                               # settled by ~1.5 s; "at rest" is from 3 s on
 RATE_HZ = 500.0
 TOPICS = ('/joint_states', '/effort_controller/commands', '/dsmfnnc_controller/signals', '/clock')
-LOCKSTEP_SIM = {'lockstep': True}          # the rest as shipped: 1 kHz x 2 RK4 steps (h 0.5 ms)
+# The runs that compare with offline are marked offline (conftest.py): lockstep steps on sim time alone, and they run
+# two at a time beside other tests.  So the two waits on the wall clock are long: the sim holds only after 5 s
+# without a command (shipped: 1 s) and a tick waits up to 2 s for the state of its time (the README's 0.5 s)
+LOCKSTEP_SIM = {'lockstep': True, 'lockstep_timeout_s': 5.0}   # the rest as shipped: 1 kHz x 2 RK4 steps (h 0.5 ms)
 OFFLINE_SUBSTEPS = 4                        # the same h at the controller's 500 Hz
-SIM_TIME_CONTROLLER = {'use_sim_time': True, 'lockstep_state_wait_s': 0.5}
+SIM_TIME_CONTROLLER = {'use_sim_time': True, 'lockstep_state_wait_s': 2.0}
 
 
 def lockstep_run(launch, bag, extra_sim=None, sensor_args=()):
@@ -59,6 +62,7 @@ def by_topic(bag):
     return out
 
 
+@pytest.mark.offline
 @pytest.mark.timeout(300)
 def test_lockstep_equals_the_offline_experiment_and_repeats_bit_for_bit(launch, tmp_path):
     walls = [lockstep_run(launch, tmp_path / f'run{k}') for k in (1, 2)]
@@ -96,6 +100,7 @@ def test_lockstep_equals_the_offline_experiment_and_repeats_bit_for_bit(launch, 
         assert one[topic] == two[topic], f'{topic}: the two lockstep runs differ'
 
 
+@pytest.mark.offline
 @pytest.mark.timeout(120)
 def test_lockstep_on_the_rig_s_encoders_with_its_identified_model_equals_the_offline_experiment(launch, tmp_path):
     """
@@ -130,6 +135,7 @@ def test_lockstep_on_the_rig_s_encoders_with_its_identified_model_equals_the_off
     assert np.abs(offline.u).max() > 1.0                            # a run that did something
 
 
+@pytest.mark.offline
 @pytest.mark.timeout(120)
 def test_a_model_far_off_says_warn_in_diagnostics_and_the_loop_settles_on_the_fallback(launch, probe, tmp_path):
     """
@@ -173,6 +179,7 @@ def test_a_model_far_off_says_warn_in_diagnostics_and_the_loop_settles_on_the_fa
     assert np.abs(last[:, 1]).max() < 0.01 and np.abs(last[:, 3]).max() < 0.01, last[-1]
 
 
+@pytest.mark.offline
 @pytest.mark.timeout(120)
 def test_lockstep_steps_on_the_tick_of_a_controller_at_another_rate(launch, tmp_path):
     """A controller at 300 Hz (a third of the sim's 1 kHz, not a divisor): one step per tick, as offline."""
@@ -242,6 +249,7 @@ def test_lockstep_holds_and_says_so_when_the_controller_is_gone_and_resumes(laun
     assert sim.alive()
 
 
+@pytest.mark.offline
 @pytest.mark.timeout(300)
 def test_a_hidden_plant_is_identified_from_a_recorded_lockstep_run_with_the_excitation_service(
         launch, probe, tmp_path):

@@ -160,6 +160,7 @@ LAZY = {('experiments/cli.py', 'plots'), ('experiments/cli.py', 'reproduce'), ('
         ('experiments/identify.py', 'record.report'), ('experiments/batch.py', '')}
 
 
+@pytest.mark.offline   # judges nothing by the wall clock (conftest.py)
 def test_no_package_import_inside_a_function():
     """
     Check there are no function-level imports of our own modules.

@@ -151,6 +151,7 @@ def test_a_killed_recorder_loses_at_most_its_last_chunk(launch, probe, tmp_path)
     assert lost_s <= 1.0, f'{len(got)} of {len(sent)} messages survived: the last {lost_s:.2f} s were lost'
 
 
+@pytest.mark.offline   # judges nothing by the wall clock (conftest.py)
 def test_bad_output_paths_are_refused_with_one_line(launch, tmp_path):
     existing = tmp_path / 'exists'
     existing.mkdir()
@@ -186,6 +187,7 @@ def test_a_full_disk_stops_the_recorder_with_a_reason_and_nonzero_exit(launch, p
     assert got and got == list(range(len(got)))            # what fitted is readable
 
 
+@pytest.mark.offline   # judges nothing by the wall clock (conftest.py)
 def test_unknown_types_and_corrupt_bags_are_refused(tmp_path):
     w = BagWriter(tmp_path / 'b')
     with pytest.raises(BagError, match='foo_msgs/msg/Bar is not a ROS 2 Jazzy type'):
