@@ -516,6 +516,7 @@ def run(make_node: Callable[[], Any], args: list[str] | None = None) -> int:
     stop = StopRequest()
     previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
     nodes: list = []
+    executor = None
     code = 0
     try:
         made = make_node()
@@ -565,6 +566,10 @@ def run(make_node: Callable[[], Any], args: list[str] | None = None) -> int:
                 node.destroy_node()
             except Exception:  # noqa: BLE001 - best effort on the way out
                 pass
+        if executor is not None:
+            # before the context goes: an executor collected after rclpy.shutdown() printed "Exception ignored in
+            # Executor.__del__ ... InvalidHandle" on its way out (its SIGINT guard condition already destroyed)
+            executor.shutdown(timeout_sec=1.0)
         if rclpy.ok():
             rclpy.shutdown()
         for s, handler in previous.items():

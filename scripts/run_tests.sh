@@ -10,6 +10,15 @@ cd "$REPO_DIR"
 # whose rig stand-in was starved, and this says how much the machine gave
 cpu_times() { awk '/^cpu /{print $2+$3+$4+$5+$6+$7+$8+$9, $9}' /proc/stat 2>/dev/null || echo "0 0"; }
 read -r total0 steal0 < <(cpu_times)
+# the Foxglove app's own libraries from npm (test/foxglove_js: its protocol client and ROS 2 decoder) for
+# test_live's check with them; without npm that test skips and says so
+if command -v npm >/dev/null 2>&1; then
+    if npm ci --prefix test/foxglove_js --no-audit --no-fund --loglevel=error >/dev/null 2>&1; then
+        echo "[run_tests] the Foxglove libraries installed in test/foxglove_js (npm ci)"
+    else
+        echo "[run_tests] npm ci in test/foxglove_js failed: test_live's check with the Foxglove libraries will skip"
+    fi
+fi
 PYTEST=("$VENV/bin/pytest" -p no:cacheprovider --timeout=600 -ra --durations=40)
 t0=$SECONDS
 set +e

@@ -14,10 +14,13 @@ server and the loop as they were.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 import re
+import shutil
 import socket
 import statistics
 import struct
+import subprocess
 import time
 
 from conftest import CONFIG, diag_values, wait_until
@@ -398,3 +401,89 @@ def test_the_shipped_layout_is_the_one_built_and_plots_what_live_and_a_bag_hold(
     for value, _label in paths(tabs[1]):             # the named views: every field in its schema
         topic, field = value.split('.')
         assert field in views.VIEW_SCHEMAS[topic]['properties'], value
+
+
+FOXGLOVE_JS = Path(__file__).resolve().parent / 'foxglove_js'      # client.mjs; npm ci there (scripts/run_tests.sh)
+JS_TOPICS = ('/joint_states', '/effort_controller/commands', '/dsmfnnc_controller/signals', '/diagnostics',
+             '/dsmfnnc_live/state', '/dsmfnnc_live/signals')
+
+
+def _foxglove_js(url: str, seconds: float, *topics: str) -> list[dict]:
+    """Run the Foxglove libraries' client (test/foxglove_js/client.mjs) for ``seconds``; its JSON lines."""
+    node = shutil.which('node')
+    if node is None:
+        pytest.skip("no node on PATH (Debian: nodejs): the Foxglove app's libraries run on it")
+    if not (FOXGLOVE_JS / 'node_modules' / '@foxglove' / 'ws-protocol').is_dir():
+        pytest.skip(f'the Foxglove libraries are not installed: npm ci --prefix {FOXGLOVE_JS} (scripts/run_tests.sh '
+                    'does when npm is there)')
+    done = subprocess.run([node, str(FOXGLOVE_JS / 'client.mjs'), url, str(seconds), *topics], capture_output=True,
+                          text=True, timeout=seconds + 30)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return [json.loads(line) for line in done.stdout.splitlines()]
+
+
+@pytest.mark.offline   # judges nothing by the wall clock (conftest.py): what the app's own libraries decode
+@pytest.mark.timeout(120)
+def test_the_foxglove_apps_own_client_and_decoder_read_what_the_controller_published(launch, probe, loop):
+    """
+    The Foxglove libraries the app is built on, from npm, against dsmfnnc-live: @foxglove/ws-protocol's client.
+
+    Every advertised channel's schema parses with @foxglove/rosmsg (the ROS 2 definitions of the raw topics, with
+    their dependencies, as the app takes them; the JSON views); the CDR of the raw topics decodes with
+    @foxglove/rosmsg2-serialization to the values the controller and the plant published (a probe on the same
+    topics); the parameters read and set through the controller's validation, a refusal with its reason.
+    """
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+    states = probe.record('/joint_states', JointState, sensor=True)
+    commands = probe.record('/effort_controller/commands', Float64MultiArray, sensor=True)
+    wait_until(lambda: len(states) and len(commands), 20, what="the probe on the loop's topics")
+    live = launch('dsmfnnc-live', cli_args=['--port', '0'])
+    url = f'ws://127.0.0.1:{_port(live)}'
+    wait_until(lambda: 'parameters served' in live.output(), 20, what="the controller's parameters read")
+    lines = _foxglove_js(url, 8.0, *JS_TOPICS)
+    errors = [ln['error'] for ln in lines if 'error' in ln]
+    assert not errors, errors[:5]
+    info = next(ln['serverInfo'] for ln in lines if 'serverInfo' in ln)
+    assert info['name'] == 'dsmfnnc_live' and 'parameters' in info['capabilities'], info
+    advertised = {ln['advertised']['topic']: ln['advertised'] for ln in lines if 'advertised' in ln}
+    assert set(JS_TOPICS) | {'/parameter_events', '/dsmfnnc_live/force'} <= set(advertised), sorted(advertised)
+    got = {t: [ln['message'] for ln in lines if 'message' in ln and ln['message']['topic'] == t] for t in JS_TOPICS}
+    print({t: len(m) for t, m in got.items()})
+    assert all(got[t] for t in JS_TOPICS), {t: len(m) for t, m in got.items()}
+    # the joint states as the plant published them: the stamp, the names, the values (float64, exactly)
+    time.sleep(0.5)
+    by_stamp = {(m.header.stamp.sec, m.header.stamp.nanosec): m for _t, m in states.snapshot()}
+    matched = 0
+    for m in got['/joint_states']:
+        d = m['data']
+        stamp = (d['header']['stamp']['sec'], d['header']['stamp']['nanosec'])
+        if stamp in by_stamp:
+            ref = by_stamp[stamp]
+            assert d['name'] == list(ref.name) and d['position'] == list(ref.position), (d, ref)
+            assert d['velocity'] == list(ref.velocity)
+            matched += 1
+    assert matched >= 0.8 * len(got['/joint_states']) > 20, (matched, len(got['/joint_states']))
+    published = {tuple(m.data) for _t, m in commands.snapshot()}
+    assert sum(tuple(m['data']['data']) in published for m in got['/effort_controller/commands']) >= \
+        0.8 * len(got['/effort_controller/commands']) > 20
+    # the signals' layout labels, and the named view of them in their units
+    labels = [dim['label'] for dim in got['/dsmfnnc_controller/signals'][-1]['data']['layout']['dim']]
+    assert labels and len(got['/dsmfnnc_controller/signals'][-1]['data']['data']) >= len(labels), labels
+    assert {'x_m', 'theta_deg', 'stamp_s'} <= set(got['/dsmfnnc_live/state'][-1]['data'])
+    assert 'k_hat_n' in got['/dsmfnnc_live/signals'][-1]['data']
+    # diagnostics: the controller's status with its key-values
+    statuses = [st for m in got['/diagnostics'] for st in m['data']['status']]
+    ctl = [st for st in statuses if st['name'].startswith('dsmfnnc_controller')]
+    assert ctl and any(kv['key'] == 'commands_published' for kv in ctl[-1]['values']), statuses[-1:]
+    # parameters: every one read; a valid set applied, a refused one answered with the old value and the reason
+    values = {ln['parameters'].get('id'): ln['parameters']['parameters'] for ln in lines if 'parameters' in ln}
+    every = {p['name']: p['value'] for p in values['all']}
+    assert every['/dsmfnnc_controller.force_limit_n'] == 10.0 and '/dsmfnnc_controller.model_params.I' in every
+    assert values['valid'] == [{'name': '/dsmfnnc_controller.force_limit_n', 'type': 'float64', 'value': 9.5}]
+    assert values['invalid'][0]['value'] == 9.5, values['invalid']
+    reasons = [ln['status']['message'] for ln in lines if 'status' in ln and '-3.0 refused' in ln['status']['message']]
+    assert reasons and 'force_limit_n' in reasons[0], [ln['status'] for ln in lines if 'status' in ln][:5]
+    print(f'the refusal as the app shows it: {reasons[0]}')
+    assert probe.get_params('dsmfnnc_controller', ['force_limit_n']) == [9.5]
+    assert live.stop() == 0, live.output()
