@@ -45,7 +45,7 @@ from .frames import (DRIVE_ENABLED, DRIVE_FAULT, DRIVE_STATE_NAMES, DriveStatus,
 from .link import CanLink
 from ..cdr import float64_array_values, JointStateCdr
 from ..dds import describe as describe_dds
-from ..inprocess import InProcessJointState
+from ..inprocess import InProcessCommand, InProcessJointState
 from ..loop_thread import SubscriptionWaiter
 from ..node_common import (declare_from_schema, drained_group, latched_qos, LogThrottle, name_this_thread, run,
                            set_loop_path_priority, set_realtime_priority, shorten_gil_switch_interval, StartupError,
@@ -66,7 +66,8 @@ class CanBridgeNode(Node):
     ``state_sink`` / ``command_feed``: the hardware side of ``can_controller`` (both nodes in one process): each
     joint state is also handed to ``state_sink(msg)`` (an ``inprocess.InProcessJointState``) before it is
     published, and the force commands come from ``command_feed`` (an ``inprocess.InProcessQueue``) instead of
-    ``command_topic``, which is then not subscribed (the controller publishes it for others to see).
+    ``command_topic``, which is then not subscribed (the controller publishes it for others to see); or, on the
+    controller's own thread, through ``send_command_now`` (its frame sent there: no hand-over on the loop path).
     """
 
     def __init__(self, state_sink=None, command_feed=None, start_io: bool = True, **kwargs):
@@ -134,6 +135,11 @@ class CanBridgeNode(Node):
         self.link = CanLink.from_params(values, bus_kwargs, self._on_frame, log=self._link_log)
         self._stop = threading.Event()
         self._send_period_max = 0.0
+        # the DriveCommand frames' timing, shared by the command thread and send_command_now's caller: one sender
+        # at a time (the link), each keeping the other's last frame (keep-alive, the two-frames-a-period bound)
+        self._send_lock = threading.Lock()
+        self._period_ns = int(1e9 / values['command_rate_hz'])
+        self._last_frame_ns = self._last_command_frame_ns = 0
         self._sender = threading.Thread(target=self._send_loop, name='can-command', daemon=True)
         if start_io:
             self.start_io()
@@ -201,35 +207,63 @@ class CanBridgeNode(Node):
         Send a DriveCommand frame when a force command arrives, and keep-alive frames while none does.
 
         A command is sent the moment it is taken (at most one command frame per half period of ``command_rate_hz``:
-        a flood of commands cannot flood the bus); with no command for a period and a half (fresh commands) or a
+        a flood of commands cannot flood the bus); with no frame for a period and a half (fresh commands) or a
         period (stale: force 0 / enable 0), a frame of the gate's present state goes out, so the drive's watchdog
         is fed and a stale command stream turns into force 0 / enable 0 within ``command_timeout_s`` + a period.
+        The frames ``send_command_now`` sent on another thread count as this thread's own.
         """
         name_this_thread('can-command')
         self._report_scheduling('can-command', set_loop_path_priority(self._values['realtime_priority']))
-        period_ns = int(1e9 / self._values['command_rate_hz'])
+        period_ns = self._period_ns
         min_gap_ns = period_ns // 2
         waiter = self._cmd_waiter
         mono = time.monotonic_ns
-        last_frame_ns = last_command_frame_ns = 0
         while not self._stop.is_set():
             now = mono()
             fresh = self.gate.was_fresh
-            keepalive_ns = last_frame_ns + (period_ns + period_ns // 2 if fresh else period_ns)
+            keepalive_ns = self._last_frame_ns + (period_ns + period_ns // 2 if fresh else period_ns)
+            command = False
             if now < keepalive_ns and waiter.wait(keepalive_ns - now):
                 now = mono()
-                if now - last_command_frame_ns < min_gap_ns:
-                    waiter.sleep(last_command_frame_ns + min_gap_ns - now)
+                if now - self._last_command_frame_ns < min_gap_ns:
+                    waiter.sleep(self._last_command_frame_ns + min_gap_ns - now)
                 if self._stop.is_set():
                     break
-                self._take_commands()
-                last_command_frame_ns = mono()
+                command = True
             elif mono() < keepalive_ns:             # woken without a command (stop, or early)
                 continue
-            now = mono()
-            self._frame_now(now * 1e-9, (now - last_frame_ns) * 1e-9 if last_frame_ns else 0.0)
-            last_frame_ns = now
+            with self._send_lock:
+                now = mono()
+                if command:
+                    self._take_commands()
+                    self._last_command_frame_ns = now
+                elif self._last_frame_ns and now < self._last_frame_ns + period_ns:
+                    continue                        # a frame went out meanwhile (send_command_now): not due yet
+                self._frame_now(now * 1e-9, (now - self._last_frame_ns) * 1e-9 if self._last_frame_ns else 0.0)
+                self._last_frame_ns = now
         set_loop_path_priority(0)
+
+    def send_command_now(self, force_n: float) -> None:
+        """
+        Take a force command on the caller's thread and send its frame there (``can_controller``'s loop thread).
+
+        The hand-over to the command thread was a third of the in-process path (frame in -> frame out: the command
+        thread's wake p50 0.09 ms, p99 1.0 ms of 2.5 ms; bench/reaction.py --one-process).  Within half a period
+        of the last command frame, or before the command thread runs, the command goes to it as before (the bound
+        of two command frames a period; nothing sent before the link is up).
+        """
+        if self._sender.is_alive() and not self._stop.is_set():
+            now = time.monotonic_ns()
+            with self._send_lock:
+                if now - self._last_command_frame_ns >= self._period_ns // 2:
+                    with self._lock:
+                        why = self.gate.accept((force_n,), now * 1e-9)
+                    if why and (suffix := self._throttle.due('rejected')) is not None:
+                        self.get_logger().warning(f'force command rejected: {why}{suffix}')
+                    self._frame_now(now * 1e-9, (now - self._last_frame_ns) * 1e-9 if self._last_frame_ns else 0.0)
+                    self._last_frame_ns = self._last_command_frame_ns = now
+                    return
+        self._cmd_waiter.put(InProcessCommand(force_n))
 
     def _frame_now(self, now: float, gap: float) -> None:
         """Send the gate's frame for ``now`` (steady s); ``gap`` since the previous frame, counted as a stall."""

@@ -7,7 +7,8 @@ The ``can_controller`` executable: the CAN bridge and the controller in one proc
 The nodes are the ones ``can_bridge`` and ``controller`` run (``seesaw_can_bridge``, ``dsmfnnc_controller``: the
 same parameters, parameter files, services, diagnostics and topics), joined inside the process by
 ``inprocess.InProcessQueue`` s: an encoder frame's joint state goes from the bridge's receive thread straight to
-the controller's loop thread, its force command straight to the bridge's command thread (``dsmfnnc_ros.inprocess``).
+the controller's loop thread, whose force command goes out as a DriveCommand frame on that thread
+(``CanBridgeNode.send_command_now``; within half a period of the last command frame, by the bridge's command thread).
 ``/joint_states`` and the command topic are still published for recorders and views; the bridge does not
 subscribe the command topic (only its own controller drives the rig).  Steady clock only: ``use_sim_time`` is
 refused at configure.  On SIGINT/SIGTERM the controller's 0 N goes out first, then the bridge's force 0 / enable 0
@@ -17,13 +18,16 @@ from __future__ import annotations
 
 from .bridge_node import CanBridgeNode
 from ..controller_node import ControllerNode
-from ..inprocess import InProcessCommand, InProcessQueue
+from ..inprocess import InProcessQueue
 from ..node_common import run
 
 
 def make_nodes() -> list:
     """
-    Return [controller, bridge] joined by two in-process queues (a failed controller destroys the bridge).
+    Return [controller, bridge] joined in the process (a failed controller destroys the bridge).
+
+    The states by an in-process queue the controller's loop thread waits on; its commands by the bridge's
+    ``send_command_now`` on that thread, the queue of the bridge's command thread behind it.
 
     The bridge's receive and command threads start once both nodes are built (``node_common.run`` calls its
     ``start_io``): a node under construction holds the GIL for tens of milliseconds (built after a running bridge,
@@ -33,8 +37,7 @@ def make_nodes() -> list:
     states, commands = InProcessQueue(), InProcessQueue()
     bridge = CanBridgeNode(state_sink=states.put, command_feed=commands, start_io=False)
     try:
-        controller = ControllerNode(state_feed=states,
-                                    command_sink=lambda force_n: commands.put(InProcessCommand(force_n)))
+        controller = ControllerNode(state_feed=states, command_sink=bridge.send_command_now)
     except BaseException:
         bridge.on_exit(None)
         bridge.destroy_node()
