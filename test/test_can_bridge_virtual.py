@@ -352,3 +352,53 @@ def test_clock_and_velocity_restarts_reach_diagnostics(bridge, probe):
     assert node.encoder.clock.restarts == 1
     assert node.encoder.cart.restarts == node.encoder.wedge.restarts == 2
     assert node.encoder.cart.ignored == node.encoder.wedge.ignored == 2
+
+
+def test_commands_sent_on_the_callers_thread_keep_the_two_frames_a_period_bound(rclpy_context):
+    """
+    can_controller's path: ``send_command_now`` sends the command's frame on the calling thread (the controller's).
+
+    A command within half a period of the last command frame goes to the command thread's queue and out after the
+    gap; a burst of them never puts more than two command frames a period on the bus; the keep-alive goes on
+    between commands, and without commands the frames turn to force 0 / enable 0 after command_timeout_s.
+    """
+    from rclpy.parameter import Parameter
+
+    from dsmfnnc_ros.can.bridge_node import CanBridgeNode
+    from dsmfnnc_ros.inprocess import InProcessQueue
+    channel = f'bridge_now_{os.getpid()}_{time.monotonic_ns()}'
+    rig = RigSide(channel)
+    node = CanBridgeNode(context=rclpy_context, command_feed=InProcessQueue(), parameter_overrides=[
+        Parameter('interface', value='virtual'), Parameter('channel', value=channel),
+        Parameter('rx_silence_reopen_s', value=0.0), Parameter('command_timeout_s', value=0.05)])
+    try:
+        assert node.link.wait_up(3.0)
+        period = 1.0 / node._values['command_rate_hz']
+        time.sleep(0.1)
+        sent0 = node.counters['command_frames_sent']
+        t_first = time.monotonic()
+        node.send_command_now(-2.0)             # sent here, before the call returns
+        assert node.counters['command_frames_sent'] == sent0 + 1
+        node.send_command_now(-1.0)             # within half a period: the command thread sends it after the gap
+        wait_until(lambda: any(c[1] == -1000 for c in rig.commands), 2.0, what='the queued command sent')
+        frames = [c for c in rig.commands if c[0] >= t_first - 0.01 and c[1] != 0]     # (not the keep-alive 0 N)
+        assert [c[1] for c in frames[:2]] == [-2000, -1000] and frames[0][2] == 1, frames[:3]
+        # a burst from the caller's thread: at most two command frames a period (and the keep-alive between)
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 0.2:
+            node.send_command_now(3.5)
+        t1 = time.monotonic()
+        time.sleep(0.02)
+        burst = [c for c in rig.commands if t0 <= c[0] <= t1 + 0.002 and c[1] == 3500]
+        print(f'{len(burst)} frames in a {t1 - t0:.3f} s burst of commands (period {period * 1e3:.1f} ms)')
+        assert 0.2 / period <= len(burst) <= 2 * (t1 - t0) / period + 2, len(burst)
+        # no command any more: the keep-alive turns to force 0 / enable 0 within the timeout and a period
+        time.sleep(0.15)
+        late = [c for c in rig.commands if c[0] > t1 + 0.05 + period + 0.02]
+        assert late and all(c[1] == 0 and c[2] == 0 for c in late), late[:3]
+        gaps = np.diff([c[0] for c in late])
+        assert float(np.median(gaps)) == pytest.approx(period, rel=0.3), float(np.median(gaps))
+    finally:
+        node.on_exit(None)
+        node.destroy_node()
+        rig.close()

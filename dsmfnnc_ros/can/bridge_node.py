@@ -175,17 +175,23 @@ class CanBridgeNode(Node):
             self.get_logger().info(text)
 
     # -- ROS -> CAN (sender thread) ---------------------------------------------------------------------
-    def _take_commands(self) -> None:
+    def _take_commands(self) -> int:
         """Take every force command waiting (subscription or in-process feed), oldest first, through the gate."""
         if self._cmd_sub is not None:       # taken raw, the value read in place (dsmfnnc_ros.cdr): no message built
             commands = (float64_array_values(raw) for raw, _received in take_waiting(self._cmd_sub, raw=True))
         else:
             commands = (msg.data for msg, _received in self._cmd_waiter.take())
+        taken = 0
         for data in commands:
-            with self._lock:
-                why = self.gate.accept(data, time.monotonic())
-            if why and (suffix := self._throttle.due('rejected')) is not None:
-                self.get_logger().warning(f'force command rejected: {why}{suffix}')
+            self._accept(data)
+            taken += 1
+        return taken
+
+    def _accept(self, data) -> None:
+        with self._lock:
+            why = self.gate.accept(data, time.monotonic())
+        if why and (suffix := self._throttle.due('rejected')) is not None:
+            self.get_logger().warning(f'force command rejected: {why}{suffix}')
 
     def _update_drive_enabled(self, now: float) -> None:
         enabled = self._drive_state_for_gate(now) == DRIVE_ENABLED
@@ -234,8 +240,9 @@ class CanBridgeNode(Node):
                 continue
             with self._send_lock:
                 now = mono()
-                if command:
-                    self._take_commands()
+                if command and now - self._last_command_frame_ns < min_gap_ns:
+                    continue                        # send_command_now sent one meanwhile: the gap again
+                if command and self._take_commands():
                     self._last_command_frame_ns = now
                 elif self._last_frame_ns and now < self._last_frame_ns + period_ns:
                     continue                        # a frame went out meanwhile (send_command_now): not due yet
@@ -250,16 +257,15 @@ class CanBridgeNode(Node):
         The hand-over to the command thread was a third of the in-process path (frame in -> frame out: the command
         thread's wake p50 0.09 ms, p99 1.0 ms of 2.5 ms; bench/reaction.py --one-process).  Within half a period
         of the last command frame, or before the command thread runs, the command goes to it as before (the bound
-        of two command frames a period; nothing sent before the link is up).
+        of two command frames a period; nothing sent before the link is up); a command sent here takes those still
+        queued through the gate first (older), as the command thread takes all that wait for one frame.
         """
         if self._sender.is_alive() and not self._stop.is_set():
             now = time.monotonic_ns()
             with self._send_lock:
                 if now - self._last_command_frame_ns >= self._period_ns // 2:
-                    with self._lock:
-                        why = self.gate.accept((force_n,), now * 1e-9)
-                    if why and (suffix := self._throttle.due('rejected')) is not None:
-                        self.get_logger().warning(f'force command rejected: {why}{suffix}')
+                    self._take_commands()           # those still queued are older: through the gate first
+                    self._accept((force_n,))
                     self._frame_now(now * 1e-9, (now - self._last_frame_ns) * 1e-9 if self._last_frame_ns else 0.0)
                     self._last_frame_ns = self._last_command_frame_ns = now
                     return
