@@ -66,9 +66,11 @@ def _shm_ports(pid: int) -> set[str]:
 
 BARE_NODE = ('import rclpy, time\nfrom std_msgs.msg import Float64\nrclpy.init()\n'
              'n = rclpy.create_node("bare_shm_probe")\nn.create_subscription(Float64, "x", lambda m: None, 1)\n'
-             'print("up", flush=True)\ntime.sleep(30)\n')
+             'print("up", flush=True)\nt0 = time.monotonic()\nwhile rclpy.ok() and time.monotonic() - t0 < 30:\n'
+             '    time.sleep(0.05)\n')     # a SIGINT ends it at once (rclpy's handler shuts the context down)
 
 
+@pytest.mark.offline   # judges nothing by the wall clock (conftest.py)
 @pytest.mark.skipif(not os.path.exists('/proc/self/maps'), reason='needs /proc/<pid>/maps')
 def test_a_node_started_by_run_has_no_shared_memory_port_while_a_bare_rclpy_process_has_one(tmp_path):
     """
