@@ -569,7 +569,10 @@ def run(make_node: Callable[[], Any], args: list[str] | None = None) -> int:
         if executor is not None:
             # before the context goes: an executor collected after rclpy.shutdown() printed "Exception ignored in
             # Executor.__del__ ... InvalidHandle" on its way out (its SIGINT guard condition already destroyed)
-            executor.shutdown(timeout_sec=1.0)
+            try:
+                executor.shutdown(timeout_sec=1.0)
+            except Exception:  # noqa: BLE001 - best effort on the way out
+                pass
         if rclpy.ok():
             rclpy.shutdown()
         for s, handler in previous.items():
