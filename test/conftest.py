@@ -42,6 +42,11 @@ import pytest  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / 'config'
+# The lockstep runs are marked offline: lockstep steps on sim time alone, and they run two at a time beside other
+# tests.  So their two waits on the wall clock are long: the sim holds only after 5 s without a command (shipped: 1 s)
+# and the controller's tick waits up to 2 s for the state of its time (the README's 0.5 s)
+LOCKSTEP_SIM = {'lockstep': True, 'lockstep_timeout_s': 5.0}     # sim_plant's; the rest as shipped
+SIM_TIME_CONTROLLER = {'use_sim_time': True, 'lockstep_state_wait_s': 2.0}
 
 
 def pytest_configure(config):

@@ -18,14 +18,12 @@ import shutil
 import signal
 import time
 
-from conftest import CONFIG, diag_values, latest_diag, wait_until
+from conftest import CONFIG, diag_values, latest_diag, LOCKSTEP_SIM, SIM_TIME_CONTROLLER, wait_until
 from dsmfnnc_ros.params import ALL_SPECS, CONTROLLER_SPECS
 from dsmfnnc_ros.params.files import read_params_file
 import pytest
 
 HIDDEN = {'plant_params.I': 0.12, 'plant_params.B': 6.5}
-# the lockstep test is marked offline (it runs beside another test): long waits on the wall clock, as test_lockstep
-SIM_TIME_CONTROLLER = {'use_sim_time': True, 'lockstep_state_wait_s': 2.0}
 EXCITATION_S = 12.0
 
 
@@ -36,7 +34,7 @@ def test_commission_identifies_a_hidden_lockstep_rig_resumes_after_ctrl_c_and_wr
     from diagnostic_msgs.msg import DiagnosticArray
     diags = probe.record('/diagnostics', DiagnosticArray)
     sim = launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml',
-                 params={'lockstep': True, 'lockstep_timeout_s': 5.0, 'sensor_model': 'rig', **HIDDEN})
+                 params={**LOCKSTEP_SIM, 'sensor_model': 'rig', **HIDDEN})
     ctl = launch('controller', params_file=CONFIG / 'controller.yaml', params=SIM_TIME_CONTROLLER)
     wait_until(lambda: 'starting at sim time' in sim.output(), 30, what='the lockstep start')
     out = tmp_path / 'study'

@@ -416,8 +416,8 @@ def _foxglove_js(url: str, seconds: float, *topics: str) -> list[dict]:
     if not (FOXGLOVE_JS / 'node_modules' / '@foxglove' / 'ws-protocol').is_dir():
         pytest.skip(f'the Foxglove libraries are not installed: npm ci --prefix {FOXGLOVE_JS} (scripts/run_tests.sh '
                     'does when npm is there)')
-    done = subprocess.run([node, str(FOXGLOVE_JS / 'client.mjs'), url, str(seconds), *topics], capture_output=True,
-                          text=True, timeout=seconds + 30)
+    done = subprocess.run([node, str(FOXGLOVE_JS / 'client.mjs'), url, SUBPROTOCOL, str(seconds), *topics],
+                          capture_output=True, text=True, timeout=seconds + 30)
     assert done.returncode == 0, done.stderr[-3000:]
     return [json.loads(line) for line in done.stdout.splitlines()]
 

@@ -12,7 +12,7 @@ import json
 import signal
 import time
 
-from conftest import CONFIG, diag_values, identified_file, wait_until
+from conftest import CONFIG, diag_values, identified_file, LOCKSTEP_SIM, SIM_TIME_CONTROLLER, wait_until
 from dsmfnnc_ros.experiments.cli import build_parser, configure
 from dsmfnnc_ros.experiments.simulate import simulate
 from dsmfnnc_ros.record.bag import read_messages
@@ -23,12 +23,8 @@ import pytest
 SECONDS = 6.0                               # settled by ~1.5 s; "at rest" is from 3 s on
 RATE_HZ = 500.0
 TOPICS = ('/joint_states', '/effort_controller/commands', '/dsmfnnc_controller/signals', '/clock')
-# The runs that compare with offline are marked offline (conftest.py): lockstep steps on sim time alone, and they run
-# two at a time beside other tests.  So the two waits on the wall clock are long: the sim holds only after 5 s
-# without a command (shipped: 1 s) and a tick waits up to 2 s for the state of its time (the README's 0.5 s)
-LOCKSTEP_SIM = {'lockstep': True, 'lockstep_timeout_s': 5.0}   # the rest as shipped: 1 kHz x 2 RK4 steps (h 0.5 ms)
+# LOCKSTEP_SIM, SIM_TIME_CONTROLLER (conftest.py): the sim as shipped, 1 kHz x 2 RK4 steps (h 0.5 ms)
 OFFLINE_SUBSTEPS = 4                        # the same h at the controller's 500 Hz
-SIM_TIME_CONTROLLER = {'use_sim_time': True, 'lockstep_state_wait_s': 2.0}
 
 
 def lockstep_run(launch, bag, extra_sim=None, sensor_args=()):

@@ -246,8 +246,7 @@ class CanBridgeNode(Node):
                     self._last_command_frame_ns = now
                 elif self._last_frame_ns and now < self._last_frame_ns + period_ns:
                     continue                        # a frame went out meanwhile (send_command_now): not due yet
-                self._frame_now(now * 1e-9, (now - self._last_frame_ns) * 1e-9 if self._last_frame_ns else 0.0)
-                self._last_frame_ns = now
+                self._frame_now(now)
         set_loop_path_priority(0)
 
     def send_command_now(self, force_n: float) -> None:
@@ -266,13 +265,21 @@ class CanBridgeNode(Node):
                 if now - self._last_command_frame_ns >= self._period_ns // 2:
                     self._take_commands()           # those still queued are older: through the gate first
                     self._accept((force_n,))
-                    self._frame_now(now * 1e-9, (now - self._last_frame_ns) * 1e-9 if self._last_frame_ns else 0.0)
-                    self._last_frame_ns = self._last_command_frame_ns = now
+                    self._frame_now(now)
+                    self._last_command_frame_ns = now
                     return
         self._cmd_waiter.put(InProcessCommand(force_n))
 
-    def _frame_now(self, now: float, gap: float) -> None:
-        """Send the gate's frame for ``now`` (steady s); ``gap`` since the previous frame, counted as a stall."""
+    def _frame_now(self, now_ns: int) -> None:
+        """
+        Send the gate's frame for ``now_ns`` (steady clock, ns; under ``_send_lock``) and make it the last frame.
+
+        The gap since the previous frame is the command period's maximum in diagnostics, and counted as a TX stall
+        beyond ``tx_stall_warn_s``.
+        """
+        now = now_ns * 1e-9
+        gap = (now_ns - self._last_frame_ns) * 1e-9 if self._last_frame_ns else 0.0
+        self._last_frame_ns = now_ns
         self._send_period_max = max(self._send_period_max, gap)
         with self._lock:
             force, enable, counter = self.gate.next_frame(now, self._drive_state_for_gate(now))

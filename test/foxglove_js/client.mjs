@@ -1,6 +1,6 @@
 // The Foxglove app's own protocol client and ROS 2 decoder against dsmfnnc-live (test/test_live.py runs it).
 //
-//   node test/foxglove_js/client.mjs ws://127.0.0.1:8765 SECONDS TOPIC...
+//   node test/foxglove_js/client.mjs ws://127.0.0.1:8765 SUBPROTOCOL SECONDS TOPIC...
 //
 // @foxglove/ws-protocol's FoxgloveClient parses the server's frames; @foxglove/rosmsg parses each channel's
 // advertised ros2msg definition and @foxglove/rosmsg2-serialization decodes its CDR messages (the libraries the app
@@ -18,11 +18,11 @@ const { FoxgloveClient } = wsProtocol;
 const parseDefinition = rosmsg.parse;
 const { MessageReader } = rosmsg2;
 
-const [url, secondsArg, ...topics] = process.argv.slice(2);
+const [url, subprotocol, secondsArg, ...topics] = process.argv.slice(2);
 const seconds = Number(secondsArg);
-// the SDK's server speaks foxglove.sdk.v1 (ws-protocol 0.8's client offers foxglove.websocket.v1 only): the
-// message format is the same, so the library's client is given a socket opened with the SDK's subprotocol
-const ws = new WebSocket(url, ["foxglove.sdk.v1"]);
+// the SDK's server speaks foxglove.sdk.v1 (SUBPROTOCOL; ws-protocol 0.8's client offers foxglove.websocket.v1 only):
+// the message format is the same, so the library's client is given a socket opened with the SDK's subprotocol
+const ws = new WebSocket(url, [subprotocol]);
 const client = new FoxgloveClient({ ws });
 // (the decoder gives float64[] as Float64Array, uint64 as BigInt: plain arrays and decimal strings in JSON)
 const plain = (_k, v) => (typeof v === "bigint" ? v.toString() : ArrayBuffer.isView(v) ? Array.from(v) : v);
