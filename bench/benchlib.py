@@ -40,3 +40,25 @@ def spawn(args, log, new_session: bool = False) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, *args], env=node_env(), stdout=log, stderr=subprocess.STDOUT,
                             cwd=tempfile.gettempdir(), start_new_session=new_session,
                             stdin=subprocess.DEVNULL if new_session else None)
+
+
+def pin_processes(pids, cpus) -> int:
+    """
+    Pin every thread of the processes ``pids`` to ``cpus`` (a bench's rig stand-in off the controller's core).
+
+    A rig's encoder and drive are hardware beside the controller's machine, not processes on its cores; a bench
+    that plays them keeps them off the core the controller's process is pinned to.  Returns the threads pinned.
+    """
+    n = 0
+    for pid in pids:
+        try:
+            tids = os.listdir(f'/proc/{pid}/task')
+        except OSError:
+            continue
+        for tid in tids:
+            try:
+                os.sched_setaffinity(int(tid), cpus)
+                n += 1
+            except OSError:
+                continue
+    return n

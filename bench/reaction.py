@@ -36,7 +36,9 @@ from dsmfnnc_ros.can.frames import DRIVE_ENABLED, DriveCommand, FrameMap
 from dsmfnnc_ros.can.link import CanLink
 from dsmfnnc_ros.can.ptylink import PtyLinkProcess
 from dsmfnnc_ros.node_common import set_realtime_priority
+from dsmfnnc_ros.params.schema import parse_cpu_list
 from dsmfnnc_ros.proc import stop_processes
+import yaml
 
 REPO = benchlib.REPO
 REACT_N = 0.05
@@ -53,6 +55,7 @@ class BenchRig:
         self.wedge_counts = 0
         self.step_written: list[float] = []
         self._step_request = None
+        self._rx_priority_set = False
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._send, daemon=True)
 
@@ -64,6 +67,9 @@ class BenchRig:
         return self
 
     def _on_frame(self, msg: can.Message, arrival: float) -> None:
+        if not self._rx_priority_set:       # the rig's receive side is hardware too: timed as soon as it can be
+            self._rx_priority_set = True
+            set_realtime_priority(60)
         d = self.frames.decode(msg)
         if isinstance(d, DriveCommand) and d.enable:
             self.commands.append((time.monotonic(), d.force_n))
@@ -190,11 +196,23 @@ def main(argv=None):
                     '(config/can_controller.yaml last: 1 kHz): the bridge and the controller in one process')
     ap.add_argument('--echo', action='store_true', help="the link's floor: no ROS, a process on the bridge's end of "
                     'the link answers each encoder frame at once with a DriveCommand frame (force: the wedge angle)')
+    ap.add_argument('--isolate', action='store_true', help='with --one-process: config/can_controller_isolated.yaml '
+                    'after the three files (the process on its CPU under SCHED_FIFO 50), and this process and the '
+                    "link's relay - the rig's hardware - pinned to the other CPUs, as that file asks")
     ap.add_argument('-p', dest='params', action='append', default=[], help='controller NAME:=VALUE')
     ap.add_argument('-b', dest='bridge_params', action='append', default=[], help='can_bridge NAME:=VALUE')
     a = ap.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix='bench_reaction-'))
     print(f'ROS_DOMAIN_ID={os.environ["ROS_DOMAIN_ID"]} (localhost only); cores: {os.cpu_count()}; logs {tmp}')
+    rig_cpus = None
+    isolated = REPO / 'config' / 'can_controller_isolated.yaml'
+    if a.isolate:
+        loop_cpus = parse_cpu_list(yaml.safe_load(isolated.read_text())['dsmfnnc_controller']['ros__parameters']
+                                   ['cpu_affinity'])
+        rig_cpus = set(range(os.cpu_count() or 1)) - loop_cpus
+        if not a.one_process or not rig_cpus or not loop_cpus < set(range(os.cpu_count() or 1)):
+            raise SystemExit(f'--isolate: with --one-process, on a machine with CPU {sorted(loop_cpus)} and another')
+        benchlib.pin_processes([os.getpid()], rig_cpus)             # the rig's threads start below: they inherit
     link = PtyLinkProcess(tmp / 'link', nice=-10, fifo_priority=70)
     rig = BenchRig(link.path('rig'), a.counts).start()
     prefix = 'dsmfnnc_controller:' if a.one_process else ''         # one process: parameters go by node
@@ -212,6 +230,7 @@ def main(argv=None):
                                      str(REPO / 'config' / 'can_bridge.yaml'), '--params-file',
                                      str(REPO / 'config' / 'controller.yaml'), '--params-file',
                                      str(REPO / 'config' / 'can_controller.yaml'),
+                                     *(('--params-file', str(isolated)) if a.isolate else ()),
                                      '-p', 'seesaw_can_bridge:interface:=serial',
                                      '-p', f'seesaw_can_bridge:channel:={link.path("bridge")}', *extra,
                                      *[x for b in a.bridge_params for x in ('-p', 'seesaw_can_bridge:' + b)]],
@@ -233,6 +252,8 @@ def main(argv=None):
             time.sleep(0.05)
         if not rig.commands:
             raise SystemExit(f'no enabled DriveCommand frame within 30 s (logs {tmp})')
+        if rig_cpus is not None:                                    # the relay's threads, all started by now
+            benchlib.pin_processes([link.proc.pid], rig_cpus)
         time.sleep(1.0)
         up = True
         for _ in range(a.steps):

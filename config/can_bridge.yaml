@@ -51,3 +51,4 @@ seesaw_can_bridge:
     # -- ros
     diagnostics_period_s: 1.0  # s
     realtime_priority: 0  # normal scheduling; > 0: SCHED_FIFO of the receive and command threads (README)
+    cpu_affinity: ''      # the CPUs of the whole process ('1', '2-3'); '' = as started (README, "The real-time path")

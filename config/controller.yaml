@@ -102,3 +102,4 @@ dsmfnnc_controller:
     diagnostics_period_s: 1.0  # s
     lockstep_state_wait_s: 0.0  # s
     realtime_priority: 0
+    cpu_affinity: ''

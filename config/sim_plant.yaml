@@ -18,5 +18,6 @@ seesaw_sim:
     start_on_command: true          # hold x0 until the first non-zero command (then t = 0)
     trajectory_file: ''
     realtime_priority: 0            # normal scheduling: SCHED_FIFO 40 gave no steadier loop here (README, Soak)
+    cpu_affinity: ''                # the CPUs of the whole process ('0', '2-3'); '' = as started
     # plant parameter overrides, e.g. (nominal values of dsmfnnc_ros/models/seesaw_lagrange.py if absent)
     # plant_params:  {I: 0.1, B: 3.0}

@@ -42,7 +42,7 @@ from .controller_services import ControllerDiagnostics, ControllerServices, lock
 from .drive_status import DriveStatusWatch
 from .loop_thread import StateTriggeredLoop, SubscriptionWaiter
 from .node_common import (arrival_on, clock_offset_ns, declare_from_schema, drained_group, latched_qos, LogThrottle,
-                          LoopStats, run, StartupError, take_waiting, validate_changes)
+                          LoopStats, pin_process, run, StartupError, take_waiting, validate_changes)
 from .params import ALL_SPECS, CONTROLLER_PARAMS, CONTROLLER_SPECS, NODE_PARAMS, ParamError
 from .sim_clock_loop import SimClockLoop
 
@@ -291,6 +291,7 @@ class ControllerNode(ControllerServices, ControllerDiagnostics, LifecycleNode):
             return                                  # running: the thread reads the new period itself
         self._select_clock()
         self._stats.rate_on_tick_clock = self._clock_is_ros
+        pin_process(self.get_logger(), self._values['cpu_affinity'])     # the loop's thread below inherits it
         if self._clock_is_ros:
             self._loop_thread = SimClockLoop(
                 self, self._js_sub, lambda: int(1e9 / self._values['rate_hz']), self._take_joint_states_sim,

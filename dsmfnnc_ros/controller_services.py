@@ -16,7 +16,7 @@ from std_srvs.srv import Trigger
 
 from .control.estimators import scale_warning
 from .control.model import DESIGNED
-from .node_common import GcPauses
+from .node_common import GcPauses, process_cpus_text
 
 OK, WARN, ERROR, STALE_LEVEL = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR,
                                 DiagnosticStatus.STALE)
@@ -172,6 +172,7 @@ class ControllerDiagnostics:
               ('deadline_steps', f'{w["deadline_steps"]:.0f}'),
               ('compute_mean_us', f'{w["compute_mean_us"]:.1f}'), ('compute_max_us', f'{w["compute_max_us"]:.1f}'),
               ('clock', 'ros' if self._clock_is_ros else 'steady'), ('loop_scheduling', self._scheduling),
+              ('cpu_affinity', process_cpus_text()),
               ('joint_state_publishers', str(state_publishers)), ('command_subscribers', str(command_subscribers))]
         gc_window = GcPauses.install().window()     # the collector stops every thread of the process, the loop's too
         kv += [('gc_passes', str(gc_window['gc_passes'])), ('gc_max_pause_ms', f"{gc_window['gc_max_pause_ms']:.2f}")]

@@ -18,6 +18,7 @@ from typing import Any, Callable, Iterable, Mapping
 
 from .dds import apply_transport_defaults
 from .params import ParamError, ParamSpec
+from .params.schema import parse_cpu_list
 
 
 # -- QoS ----------------------------------------------------------------------------------------------
@@ -421,6 +422,80 @@ def set_thread_priority_by_name(prefix: str, priority: int) -> tuple[int, str]:
         except OSError as exc:
             return n, f'SCHED_FIFO priority {priority} not set on {prefix}* threads ({exc.strerror})'
     return n, ''
+
+
+def set_process_cpu_affinity(cpu_list: str) -> tuple[int, str]:
+    """
+    Pin every thread of this process to the CPUs of ``cpu_list`` (``cpu_affinity``: ``1``, ``2-3``; '' leaves it).
+
+    As ros2_control's ``cpu_affinity``: the loop's process on a core of its own, the rest of the machine (its other
+    processes, a rig stand-in) kept off it by the operator (``taskset``, systemd's ``CPUAffinity=``, ``isolcpus``).
+    All threads, the middleware's too; threads started later inherit it from the thread that starts them.  Returns
+    (threads pinned, '' or why not: a CPU this machine does not have, the kernel's refusal); refused: unchanged.
+    """
+    import os
+    cpus = parse_cpu_list(cpu_list)
+    if not cpus:
+        return 0, ''
+    have = os.cpu_count() or 1
+    missing = sorted(c for c in cpus if c >= have)
+    if missing:
+        return 0, f'CPU {", ".join(map(str, missing))} not on this machine (CPUs 0-{have - 1})'
+    try:
+        tids = os.listdir('/proc/self/task')
+    except OSError as exc:                          # not Linux
+        return 0, f'no /proc/self/task ({exc.strerror})'
+    n = 0
+    for tid in tids:
+        try:
+            os.sched_setaffinity(int(tid), cpus)
+            n += 1
+        except ProcessLookupError:                  # a thread that ended meanwhile
+            continue
+        except (AttributeError, OSError) as exc:
+            return n, f'CPU affinity {cpu_list} not set ({getattr(exc, "strerror", None) or exc})'
+    return n, ''
+
+
+def cpu_list_text(cpus) -> str:
+    """Return CPUs as taskset -c writes them (``{0, 1, 2, 5}`` -> ``0-2,5``)."""
+    out, run = [], []
+    for c in sorted(cpus):
+        if run and c == run[-1] + 1:
+            run.append(c)
+            continue
+        if run:
+            out.append(f'{run[0]}-{run[-1]}' if len(run) > 1 else str(run[0]))
+        run = [c]
+    if run:
+        out.append(f'{run[0]}-{run[-1]}' if len(run) > 1 else str(run[0]))
+    return ','.join(out)
+
+
+def process_cpus_text() -> str:
+    """Return the CPUs this thread may run on (what diagnostics report as ``cpu_affinity``), or '?' if unknown."""
+    import os
+    try:
+        return cpu_list_text(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return '?'
+
+
+def pin_process(logger, cpu_list: str) -> bool:
+    """
+    Apply a node's ``cpu_affinity`` to its whole process (``set_process_cpu_affinity``) and log what happened.
+
+    '' does nothing.  Refused: one WARN with the reason, the process stays on its CPUs.  Returns whether it pinned.
+    """
+    if not cpu_list.strip():
+        return False
+    n, refused = set_process_cpu_affinity(cpu_list)
+    if refused:
+        logger.warning(f'cpu_affinity: {refused}; the process runs on the CPUs it was started on '
+                       f'({process_cpus_text()})')
+        return False
+    logger.info(f'cpu_affinity: the process ({n} threads) pinned to CPU {cpu_list_text(parse_cpu_list(cpu_list))}')
+    return True
 
 
 def set_loop_path_priority(priority: int) -> str:

@@ -41,8 +41,8 @@ from dsmfnnc_ros.cdr import clock_cdr, clock_matches_rclpy, JointStateCdr
 from dsmfnnc_ros.models import make_plant
 from dsmfnnc_ros.models.disturbance import parse_disturbance
 from dsmfnnc_ros.models.sensor import RigSensor, SensorModel
-from dsmfnnc_ros.node_common import (arrival_on, declare_from_schema, drained_group, LoopStats, run, StartupError,
-                                     take_waiting, validate_changes)
+from dsmfnnc_ros.node_common import (arrival_on, declare_from_schema, drained_group, LoopStats, pin_process,
+                                     process_cpus_text, run, StartupError, take_waiting, validate_changes)
 from dsmfnnc_ros.params.sim_plant import plant_overrides, PLANT_PARAM_PREFIX, plant_param_specs, SIM_PARAMS, SIM_SPECS
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
@@ -134,6 +134,7 @@ class SimPlantNode(Node):
                                   on_scheduling=self._on_tick_scheduling, on_error=self._on_command_thread_error)
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
         self._scheduling = 'normal'
+        pin_process(self.get_logger(), values['cpu_affinity'])     # the threads started below inherit it
         self.get_logger().info(f'{values["plant"]} at {values["publish_rate_hz"]:g} Hz x {values["physics_substeps"]} '
                                f'substeps, x0 {self._x.tolist()}, disturbance {values["disturbance"]}')
         if self._cmd_thread is not None:
@@ -563,6 +564,7 @@ class SimPlantNode(Node):
               ('tick_rate_hz', f'{w["rate_hz"]:.1f}'), ('period_error_p99_ms', f'{w["period_error_p99_ms"]:.3f}'),
               ('period_max_ms', f'{w["period_max_ms"]:.3f}'),
               ('physics_mean_us', f'{w["compute_mean_us"]:.1f}'), ('scheduling', self._scheduling),
+              ('cpu_affinity', process_cpus_text()),
               ('force_applied_n', f'{self._u if not self._cmd_stale else 0.0:.4f}'),
               ('state', ' '.join(f'{v:.5f}' for v in self._x)),
               ('command_publishers', str(command_publishers)),

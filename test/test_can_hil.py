@@ -566,6 +566,46 @@ def test_can_controller_one_process_settles_is_observed_and_stops_the_drive_clea
         rig.close()
 
 
+@pytest.mark.offline   # starts no loop (conftest.py)
+def test_the_bridges_cpu_affinity_pins_every_thread_of_its_process(tmp_path):
+    """``cpu_affinity`` on can_bridge (shipped ''): its receive and command threads, the middleware's too."""
+    cpu = max(os.sched_getaffinity(0))
+    p = Proc('can_bridge', [sys.executable, '-m', 'dsmfnnc_ros.can.bridge_node', '--ros-args',
+                            '--params-file', str(CONFIG / 'can_bridge.yaml'), '-p', 'interface:=virtual',
+                            '-p', 'channel:=affinity', '-p', f'cpu_affinity:={cpu}'], tmp_path)
+    try:
+        wait_until(lambda: 'CAN bus up' in p.output() or not p.alive(), 30, what='the bus up')
+        assert f'pinned to CPU {cpu}' in p.output(), p.output()
+        tids = os.listdir(f'/proc/{p.proc.pid}/task')
+        names = {open(f'/proc/{p.proc.pid}/task/{t}/comm').read().strip() for t in tids}
+        assert {'can-command'} <= names, names
+        assert all(os.sched_getaffinity(int(t)) == {cpu} for t in tids)
+    finally:
+        p.stop()
+
+
+@pytest.mark.offline   # starts no loop (conftest.py)
+def test_can_controller_refuses_two_different_cpu_lists_for_its_one_process(tmp_path):
+    """``cpu_affinity`` pins the whole process: the two nodes of can_controller may give one list, not two."""
+    if os.cpu_count() < 2:
+        pytest.skip('needs two CPUs for two different lists')
+    p = Proc('can_controller', [sys.executable, '-m', 'dsmfnnc_ros.can.can_controller', '--ros-args',
+                                '--params-file', str(CONFIG / 'can_bridge.yaml'),
+                                '--params-file', str(CONFIG / 'controller.yaml'),
+                                '-p', 'seesaw_can_bridge:interface:=virtual',
+                                '-p', 'seesaw_can_bridge:channel:=affinity',
+                                '-p', 'seesaw_can_bridge:cpu_affinity:=0',
+                                '-p', f'dsmfnnc_controller:cpu_affinity:={os.cpu_count() - 1}'], tmp_path)
+    try:
+        rc = p.proc.wait(30)
+        out = p.output()
+        assert rc == 2, out
+        assert ('cpu_affinity pins the one process of both nodes, and they differ: dsmfnnc_controller:cpu_affinity '
+                f"'{os.cpu_count() - 1}', seesaw_can_bridge:cpu_affinity '0' (set one)") in out, out
+    finally:
+        p.stop()
+
+
 def test_can_controller_refuses_sim_time(tmp_path):
     """The in-process loop runs on the steady clock: ``use_sim_time`` fails the configure with the reason."""
     p = Proc('can_controller', [sys.executable, '-m', 'dsmfnnc_ros.can.can_controller', '--ros-args',

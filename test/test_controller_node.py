@@ -354,6 +354,44 @@ def _without_sys_nice():
     resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0))
 
 
+@pytest.mark.offline   # judges nothing by the wall clock (conftest.py)
+@pytest.mark.timeout(90)
+def test_cpu_affinity_pins_the_whole_process_and_a_cpu_the_machine_lacks_gets_a_warning(launch, probe):
+    """
+    ``cpu_affinity`` (shipped ''): every thread of the process on those CPUs, the middleware's and the loop's too.
+
+    Diagnostics say where the process runs; a CPU the machine does not have: one warning, unpinned, it controls.
+    """
+    shipped = yaml.safe_load((CONFIG / 'controller.yaml').read_text())[NODE]['ros__parameters']
+    assert shipped.get('cpu_affinity', '') == '' == ALL_SPECS['cpu_affinity'].default
+    cpu = max(os.sched_getaffinity(0))
+    proc, cmds, diags, feeder = start_controller(launch, probe, cpu_affinity=cpu)   # an int, as `-p ...:=1` gives
+    try:
+        pid = proc.proc.pid
+        wait_until(lambda: _threads_named(pid, 'control-loop'), 5, what='the control-loop thread')
+        tids = [int(t) for t in os.listdir(f'/proc/{pid}/task')]
+        assert len(tids) > 3 and all(os.sched_getaffinity(t) == {cpu} for t in tids), tids
+        wait_until(lambda: (st := latest_diag(diags, NODE)) is not None
+                   and diag_values(st).get('cpu_affinity') == str(cpu), 10, what=f'diagnostics: cpu_affinity {cpu}')
+        assert re.search(rf'cpu_affinity: the process \(\d+ threads\) pinned to CPU {cpu}\n', proc.output()), \
+            proc.output()
+    finally:
+        feeder.stop()
+    assert proc.stop() == 0, proc.output()
+    missing = os.cpu_count()
+    cmds2 = probe.record(CMD, Float64MultiArray, with_info=True)
+    other = launch('controller', params_file=CONFIG / 'controller.yaml', params={'cpu_affinity': str(missing)})
+    feeder = Feeder(probe, 500.0, TILTED)
+    try:
+        wait_until(lambda: any(f != 0.0 for _t, f, _n in forces(cmds2)), 30, what='commands from the unpinned node')
+        assert f'cpu_affinity: CPU {missing} not on this machine (CPUs 0-{missing - 1}); the process runs on the ' \
+               'CPUs it was started on' in other.output(), other.output()
+        assert all(os.sched_getaffinity(int(t)) == os.sched_getaffinity(0)
+                   for t in os.listdir(f'/proc/{other.proc.pid}/task'))
+    finally:
+        feeder.stop()
+
+
 @pytest.mark.timeout(90)
 def test_the_loop_thread_runs_under_sched_fifo_or_says_why_not(launch, probe):
     """

@@ -7,16 +7,20 @@ and the shipped config files against the schemas.
 from __future__ import annotations
 
 import math
+import os
+import threading
 import time
 
 from conftest import CONFIG
 from dsmfnnc_ros.models import make_plant
-from dsmfnnc_ros.node_common import (arrival_on, clock_offset_ns, descriptor_text, GcPauses, LogThrottle, LoopStats,
-                                     make_descriptor, ROS_PARAMETER_TYPE)
+from dsmfnnc_ros.node_common import (arrival_on, clock_offset_ns, cpu_list_text, descriptor_text, GcPauses,
+                                     LogThrottle, LoopStats, make_descriptor, ROS_PARAMETER_TYPE,
+                                     set_process_cpu_affinity)
 from dsmfnnc_ros.params import (
     ALL_SPECS, CONTROLLER_SPECS, NODE_PARAMS, ParamError, ParamSpec, SCHEMAS, topic_name_problem,
 )
 from dsmfnnc_ros.params.can_bridge import BRIDGE_SPECS
+from dsmfnnc_ros.params.schema import parse_cpu_list
 from dsmfnnc_ros.params.sim_plant import plant_param_specs, SIM_SPECS
 import pytest
 import yaml
@@ -260,3 +264,60 @@ def test_log_throttle_one_line_per_period_per_key_and_the_dropped_ones_counted()
     assert th.due('a') == ' (1 more like it since the last)' and th.due('b') == ''
     now[0] += 1.0
     assert th.due('a') == ''                          # nothing dropped since: no count
+
+
+@pytest.mark.offline
+def test_cpu_affinity_lists_parse_as_taskset_writes_them_and_bad_ones_are_refused_with_the_reason():
+    """``cpu_affinity`` (controller, bridge, sim_plant): taskset -c's syntax, CPU numbers from YAML, '' = leave it."""
+    assert parse_cpu_list('') == frozenset() and parse_cpu_list('1') == {1}
+    assert parse_cpu_list('0-2, 5') == {0, 1, 2, 5}
+    assert cpu_list_text({0, 1, 2, 5, 7, 8}) == '0-2,5,7-8' and cpu_list_text(parse_cpu_list('3,1')) == '1,3'
+    for specs in (ALL_SPECS, BRIDGE_SPECS, SIM_SPECS):
+        spec = specs['cpu_affinity']
+        assert spec.default == ''
+        assert spec.validate(1) == '1' and spec.validate([0, 1]) == '0,1'     # -p cpu_affinity:=1, YAML [0, 1]
+        for bad, why in (('a', 'is not a CPU number'), ('3-1', 'backwards'), ('-1', 'is not a CPU number'),
+                         ('99999', 'beyond'), (1.5, 'expected a CPU list'), (True, 'expected a string')):
+            with pytest.raises(ParamError, match=f'cpu_affinity.*{why}'):
+                spec.validate(bad)
+    # the opt-in file of a core for can_controller: valid for both nodes, one CPU for the process
+    isolated = yaml.safe_load((CONFIG / 'can_controller_isolated.yaml').read_text())
+    for node, specs in (('dsmfnnc_controller', ALL_SPECS), ('seesaw_can_bridge', BRIDGE_SPECS)):
+        for k, v in isolated[node]['ros__parameters'].items():
+            specs[k].validate(v)
+    assert parse_cpu_list(isolated['dsmfnnc_controller']['ros__parameters']['cpu_affinity']) == {1}
+
+
+@pytest.mark.offline
+def test_cpu_affinity_pins_every_thread_of_the_process_and_a_cpu_the_machine_lacks_is_refused():
+    """All threads (those started before too), the later ones by inheritance; a missing CPU: the reason, unchanged."""
+    before = os.sched_getaffinity(0)
+    cpu = max(before)
+    started, go = threading.Event(), threading.Event()
+    seen = {}
+
+    def older_thread():
+        started.set()
+        go.wait(5)
+        seen['affinity'] = os.sched_getaffinity(0)
+    t = threading.Thread(target=older_thread)
+    t.start()
+    started.wait(5)
+    try:
+        n, refused = set_process_cpu_affinity(str(cpu))
+        assert refused == '' and n >= 2
+        go.set()
+        t.join(5)
+        assert seen['affinity'] == {cpu}
+        later = threading.Thread(target=lambda: seen.update(later=os.sched_getaffinity(0)))
+        later.start()
+        later.join(5)
+        assert seen['later'] == {cpu} and os.sched_getaffinity(0) == {cpu}
+        n, refused = set_process_cpu_affinity(str(os.cpu_count()))
+        assert n == 0 and refused == f'CPU {os.cpu_count()} not on this machine (CPUs 0-{os.cpu_count() - 1})'
+        assert os.sched_getaffinity(0) == {cpu}
+        assert set_process_cpu_affinity('') == (0, '') and os.sched_getaffinity(0) == {cpu}
+    finally:
+        go.set()
+        for tid in os.listdir('/proc/self/task'):
+            os.sched_setaffinity(int(tid), before)

@@ -20,7 +20,7 @@ import subprocess
 import sys
 import time
 
-from conftest import node_env
+from conftest import CONFIG, node_env
 import pytest
 from test_can_hil import _close_loop, _stalls, AT_REST_FORCE_BOUND_N, own_model_file, Rig, SETTLE_BOUND_S, \
     settling_time
@@ -50,9 +50,23 @@ def _pinned_to_core_0():
     os.sched_setaffinity(0, {0})
 
 
-def _one_run(tmp, offline: float, one_process: bool, own_model: bool = False) -> tuple[list[str], int, bool]:
+def _pin(pids, cpus):
+    for pid in pids:
+        for tid in os.listdir(f'/proc/{pid}/task'):
+            try:
+                os.sched_setaffinity(int(tid), cpus)
+            except OSError:         # a thread that ended meanwhile
+                pass
+
+
+def _one_run(tmp, offline: float, one_process: bool, own_model: bool = False,
+             isolated: bool = False) -> tuple[list[str], int, bool]:
     """
     One HIL run beside the hog (pinned to core 0, or free with ``own_model``).
+
+    ``isolated``: can_controller with ``config/can_controller_isolated.yaml`` (its process on CPU 1 under SCHED_FIFO
+    50) as that file asks, everything else off CPU 1: the rig stand-in (hardware on a rig), the hog and this test on
+    core 0.
 
     Returns what failed, the emulator's late ticks, and whether the controller was told the drive was off before it
     was first on (then its estimator waited for the release: ``ControlLoop.measure_state``).
@@ -60,8 +74,14 @@ def _one_run(tmp, offline: float, one_process: bool, own_model: bool = False) ->
     hog = subprocess.Popen([sys.executable, '-c', HOG], preexec_fn=None if own_model else _pinned_to_core_0)
     tmp.mkdir(parents=True, exist_ok=True)
     files = (own_model_file(tmp / 'own.yaml'),) if own_model else ()
+    files += (CONFIG / 'can_controller_isolated.yaml',) if isolated else ()
+    all_cpus = os.sched_getaffinity(0)
+    if isolated:
+        os.sched_setaffinity(0, {0})
     rig = Rig(tmp, node_nice=0, one_process=one_process, controller_files=files)
     try:
+        if isolated:
+            _pin([rig.emu.proc.pid, rig.link.proc.pid], {0})     # started before the pin above took: now
         time.sleep(1.0)
         t_rel = _close_loop(rig)
         time.sleep(5.0)
@@ -75,8 +95,14 @@ def _one_run(tmp, offline: float, one_process: bool, own_model: bool = False) ->
               f'{len(starved)}; controller stale events {controller_log.count("older than state_timeout_s")}; '
               f'bridge TX stalls {len(tx_stalls)} in the loop, {bridge_log.count("command TX stalled")} in all')
         failed = []
-        # the shipped scheduling: normal, said by the controller
-        if 'control loop thread: normal scheduling' not in controller_log:
+        # the shipped scheduling: normal, said by the controller; isolated: SCHED_FIFO 50 on CPU 1 where allowed
+        if isolated:
+            if not re.search(r'cpu_affinity: the process \(\d+ threads\) pinned to CPU 1\n', controller_log):
+                failed.append('the controller did not say its process is pinned to CPU 1')
+            if 'control loop thread: SCHED_FIFO 50 scheduling' not in controller_log and \
+                    'realtime_priority: SCHED_FIFO priority 50 not set' not in controller_log:
+                failed.append('the controller said neither SCHED_FIFO 50 nor why not')
+        elif 'control loop thread: normal scheduling' not in controller_log:
             failed.append('the controller did not say its loop runs with normal scheduling')
         if ts is None:
             failed.append('the loop did not settle beside the hog')
@@ -96,11 +122,14 @@ def _one_run(tmp, offline: float, one_process: bool, own_model: bool = False) ->
         hog.kill()
         hog.wait(5)
         rig.close()
+        os.sched_setaffinity(0, all_cpus)
 
 
-@pytest.mark.parametrize('one_process, own_model', [(False, False), (True, False), (False, True)],
-                         ids=['bridge_and_controller', 'can_controller', 'bridge_and_controller_own_model_free_hog'])
-def test_hil_loop_beside_a_cpu_hog_settles_as_offline_without_a_stall(tmp_path, one_process, own_model):
+@pytest.mark.parametrize('one_process, own_model, isolated',
+                         [(False, False, False), (True, False, False), (False, True, False), (True, False, True)],
+                         ids=['bridge_and_controller', 'can_controller', 'bridge_and_controller_own_model_free_hog',
+                              'can_controller_isolated_on_cpu_1'])
+def test_hil_loop_beside_a_cpu_hog_settles_as_offline_without_a_stall(tmp_path, one_process, own_model, isolated):
     """
     Every run must pass, except one whose rig stand-in was itself starved of the CPU.
 
@@ -109,9 +138,12 @@ def test_hil_loop_beside_a_cpu_hog_settles_as_offline_without_a_stall(tmp_path, 
     it is repeated with fresh processes, at most twice (three starved runs: skipped, saying so).  A failure without
     such a stall fails the test.
     """
+    if isolated and not {0, 1} <= os.sched_getaffinity(0):
+        pytest.skip('the isolated file pins to CPU 1 and the rest to CPU 0: this machine lacks one of them')
     offline = _offline_settling_s(tmp_path)
     for attempt in range(3):
-        failed, starved, told_off_first = _one_run(tmp_path / f'hil{attempt}', offline, one_process, own_model)
+        failed, starved, told_off_first = _one_run(tmp_path / f'hil{attempt}', offline, one_process, own_model,
+                                                   isolated)
         if not failed:
             return
         if not starved and own_model and not told_off_first and all(f.startswith(AT_REST) for f in failed):

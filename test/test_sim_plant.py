@@ -192,3 +192,18 @@ def test_sim_plant_stamps_each_state_with_its_sample_time(launch, probe):
     assert len(after_gaps) >= 2 and max(after_gaps) <= 100.0, after_gaps
     assert late_us[0] > 0.0                 # never stamped in the future
     assert all(b > a for a, b in zip(stamps, stamps[1:]))
+
+
+@pytest.mark.offline   # judges nothing by the wall clock (conftest.py)
+@pytest.mark.timeout(60)
+def test_cpu_affinity_pins_every_thread_of_the_plant_and_diagnostics_say_where(launch, probe):
+    """``cpu_affinity`` (shipped ''): the plant's process on those CPUs, its ticker and the middleware's threads too."""
+    cpu = max(os.sched_getaffinity(0))
+    diags = probe.record('/diagnostics', DiagnosticArray)
+    plant = launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml', params={'cpu_affinity': str(cpu)})
+    st = wait_until(lambda: (s := latest_diag(diags, 'seesaw_sim')) is not None
+                    and diag_values(s).get('cpu_affinity') == str(cpu) and s, 20, what=f'diagnostics: CPU {cpu}')
+    assert st is not None
+    assert f'pinned to CPU {cpu}' in plant.output(), plant.output()
+    tids = os.listdir(f'/proc/{plant.proc.pid}/task')
+    assert len(tids) > 3 and all(os.sched_getaffinity(int(t)) == {cpu} for t in tids)

@@ -47,9 +47,9 @@ from ..cdr import float64_array_values, JointStateCdr
 from ..dds import describe as describe_dds
 from ..inprocess import InProcessCommand, InProcessJointState
 from ..loop_thread import SubscriptionWaiter
-from ..node_common import (declare_from_schema, drained_group, latched_qos, LogThrottle, name_this_thread, run,
-                           set_loop_path_priority, set_realtime_priority, shorten_gil_switch_interval, StartupError,
-                           take_waiting, validate_changes)
+from ..node_common import (declare_from_schema, drained_group, latched_qos, LogThrottle, name_this_thread,
+                           pin_process, process_cpus_text, run, set_loop_path_priority, set_realtime_priority,
+                           shorten_gil_switch_interval, StartupError, take_waiting, validate_changes)
 from ..params import ParamError
 from ..params.can_bridge import BRIDGE_PARAMS, BRIDGE_SPECS
 from ..params.can_common import check_consistency, parse_mapping
@@ -162,6 +162,7 @@ class CanBridgeNode(Node):
         """
         if self._sender.is_alive():
             return
+        pin_process(self.get_logger(), self._values['cpu_affinity'])     # the threads below inherit it
         self.link.start()
         shorten_gil_switch_interval()           # a woken receive or command thread gets the GIL within 0.5 ms
         self._sender.start()
@@ -435,7 +436,8 @@ class CanBridgeNode(Node):
               ('tx_stall_max_ms', f'{self.tx_stall_max_s * 1e3:.1f}'), ('auto_rearm', str(self.gate.auto_rearm)),
               ('rearm_required', str(rearm_required)), ('command_publishers', str(command_publishers)),
               ('joint_state_subscribers', str(self._js_pub.get_subscription_count())),
-              *((f'scheduling_{k.replace("-", "_")}', v) for k, v in self._scheduling.items())]
+              *((f'scheduling_{k.replace("-", "_")}', v) for k, v in self._scheduling.items()),
+              ('cpu_affinity', process_cpus_text())]
         self._send_period_max = 0.0
         for key in ('rx_frames', 'tx_frames', 'tx_errors', 'tx_dropped_link_down', 'rx_errors', 'rx_framing_errors',
                     'rx_handler_errors', 'bus_error_frames', 'bus_off', 'rx_silence', 'link_losses', 'opens',

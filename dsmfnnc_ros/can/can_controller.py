@@ -19,7 +19,8 @@ from __future__ import annotations
 from .bridge_node import CanBridgeNode
 from ..controller_node import ControllerNode
 from ..inprocess import InProcessQueue
-from ..node_common import run
+from ..node_common import run, StartupError
+from ..params.schema import parse_cpu_list
 
 
 def make_nodes() -> list:
@@ -42,6 +43,14 @@ def make_nodes() -> list:
         bridge.on_exit(None)
         bridge.destroy_node()
         raise
+    # cpu_affinity pins the whole process: where both nodes give one, they must give the same CPUs
+    wanted = {node.get_name(): node._values['cpu_affinity'] for node in (controller, bridge)}
+    if len({parse_cpu_list(v) for v in wanted.values() if v.strip()}) > 1:
+        for node in (controller, bridge):
+            node.on_exit(None)
+            node.destroy_node()
+        raise StartupError('cpu_affinity pins the one process of both nodes, and they differ: '
+                           + ', '.join(f'{k}:cpu_affinity {v!r}' for k, v in wanted.items()) + ' (set one)')
     return [controller, bridge]
 
 

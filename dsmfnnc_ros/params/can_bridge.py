@@ -60,6 +60,11 @@ BRIDGE_ONLY: tuple[ParamSpec, ...] = (
               'root, CAP_SYS_NICE or an rtprio limit; if refused: a warning and normal scheduling); 0 = normal '
               "scheduling, the default, as the controller's (README, \"The real-time path\")", min=0, max=99,
               apply='restart', group='ros'),
+    ParamSpec('cpu_affinity', 'string', '', "the CPUs every thread of the bridge's process runs on, as taskset -c "
+              "writes them ('1', '2-3'); applied as the bridge starts; '' = leave the process as it was started; a "
+              'CPU the machine does not have: a warning and no pinning (can_controller, one process: set it on one '
+              'of its two nodes; two different lists are refused at start)', apply='restart', group='ros',
+              kind='cpu_list'),
 )
 
 BRIDGE_PARAMS: tuple[ParamSpec, ...] = BUS_PARAMS + FRAME_PARAMS + BRIDGE_ONLY

@@ -25,7 +25,7 @@ from typing import Any, Iterable, Mapping
 
 TYPES = ('double', 'int', 'bool', 'string', 'double_array')
 APPLY = ('live', 'reset', 'reconfigure', 'restart')
-KINDS = ('', 'topic', 'topic_or_empty', 'joint')
+KINDS = ('', 'topic', 'topic_or_empty', 'joint', 'cpu_list')
 
 
 class ParamError(ValueError):
@@ -99,6 +99,8 @@ class ParamSpec:
                 raise ParamError(self.name, f'expected a bool, got {value!r}')
             return value
         if t == 'string':
+            if self.kind == 'cpu_list' and not isinstance(value, (str, bool)):
+                value = cpu_list_from_numbers(self.name, value)     # -p cpu_affinity:=1, [0, 1] in YAML
             if not isinstance(value, str):
                 raise ParamError(self.name, f'expected a string, got {value!r}')
             if self.choices is not None and value not in self.choices:
@@ -108,6 +110,11 @@ class ParamSpec:
                 problem = topic_name_problem(value)
             elif self.kind == 'joint':
                 problem = joint_name_problem(value)
+            elif self.kind == 'cpu_list':
+                try:
+                    parse_cpu_list(value)
+                except ValueError as exc:
+                    raise ParamError(self.name, f'{value!r} is not a CPU list: {exc}') from None
             if problem:
                 raise ParamError(self.name, f'{value!r} is not a valid {"joint" if self.kind == "joint" else "topic"} '
                                  f'name: {problem}')
@@ -199,6 +206,40 @@ def topic_name_problem(name: str) -> str | None:
                 return f'token {tok!r} starts with a digit'
             return f'token {tok!r} has characters other than letters, digits and _'
     return None
+
+
+#: the largest CPU number a CPU list may name (Linux's default NR_CPUS for x86_64 distributions)
+MAX_CPU = 8191
+
+
+def cpu_list_from_numbers(name: str, value: Any) -> str:
+    """Return a CPU list given as numbers (an int, a list of ints: YAML's ``1``, ``[0, 1]``) as text, ``'0,1'``."""
+    items = value if isinstance(value, (list, tuple)) else [value]
+    if not all(isinstance(v, int) and not isinstance(v, bool) for v in items):
+        raise ParamError(name, f"expected a CPU list ('1', '2-3', or CPU numbers), got {value!r}")
+    return ','.join(str(v) for v in items)
+
+
+def parse_cpu_list(text: str) -> frozenset[int]:
+    """
+    Return the CPUs of a list as taskset -c and systemd's CPUAffinity= write it: ``1``, ``0,2``, ``2-3``, ``0-1,4``.
+
+    '' gives the empty set (no pinning).  Raises ValueError with the reason (not a number, a range backwards, a CPU
+    beyond ``MAX_CPU``).
+    """
+    cpus: set[int] = set()
+    for part in (p.strip() for p in text.split(',')) if text.strip() else ():
+        lo_text, dash, hi_text = part.partition('-')
+        if not lo_text.strip().isdigit() or (dash and not hi_text.strip().isdigit()):
+            raise ValueError(f'{part!r} is not a CPU number or a range LO-HI of them')
+        lo = int(lo_text)
+        hi = int(hi_text) if dash else lo
+        if hi < lo:
+            raise ValueError(f'range {part!r} is backwards')
+        if hi > MAX_CPU:
+            raise ValueError(f'CPU {hi} is beyond {MAX_CPU}')
+        cpus.update(range(lo, hi + 1))
+    return frozenset(cpus)
 
 
 def joint_name_problem(name: str) -> str | None:

@@ -93,6 +93,9 @@ SIM_PARAMS: tuple[ParamSpec, ...] = (
               'scheduling; '
               'needs root, CAP_SYS_NICE or an rtprio limit (else one WARN and normal scheduling)', min=0, max=99,
               apply='restart'),
+    ParamSpec('cpu_affinity', 'string', '', "the CPUs every thread of sim_plant's process runs on, as taskset -c "
+              "writes them ('0', '2-3'); applied as the plant starts; '' = leave the process as it was started; a "
+              'CPU the machine does not have: a warning and no pinning', apply='restart', kind='cpu_list'),
     ParamSpec('duration_s', 'double', 0.0, 'end the run (the node exits, 0) after this much simulated time; '
               '0 = run until stopped', 's', min=0.0, max=1e6, apply='restart'),
 )
