@@ -1,12 +1,14 @@
 """
 Reaction benchmark (not a test): an encoder step at the rig -> the first reacting DriveCommand frame at the rig.
 
-    python bench/reaction.py [--steps 200] [--counts 40] [--rate-hz 500] [--one-process | --echo] [--listener]
-                             [-p CONTROLLER_PARAM:=VALUE ...] [-b BRIDGE_PARAM:=VALUE ...]
+    python bench/reaction.py [--steps 200] [--counts 40] [--rate-hz 500] [--one-process [--isolate] | --echo]
+                             [--listener] [-p CONTROLLER_PARAM:=VALUE ...] [-b BRIDGE_PARAM:=VALUE ...]
 
 This process plays the rig on the rehearsal link (``ptylink``, python-can's ``serial`` interface, the bulk reader):
 EncoderState frames at 1 kHz from a SCHED_FIFO thread (where allowed), DriveStatus "enabled" at 100 Hz, and the
-DriveCommand frames received on a ``can.Notifier`` thread, each with its arrival time. ``can_bridge`` and the
+DriveCommand frames received on a ``can.Notifier`` thread (SCHED_FIFO too: the rig's side is hardware), each with its
+arrival time.  ``--isolate``: ``config/can_controller_isolated.yaml`` after the three files (can_controller on CPU 1
+under SCHED_FIFO 50), this process and the link's relay on the other CPUs. ``can_bridge`` and the
 ``controller`` (``--one-process``: the one ``can_controller`` process) run as shipped (``--rate-hz`` sets the
 controller's ``rate_hz``); the controller's adaptation rates are 0 so that a seesaw that does not move (the counts
 are this script's) cannot wind the law up, and the force answers the state alone. Every 150 ms the wedge counts step

@@ -4,7 +4,9 @@ The real-time path on two cores: the HIL loop with the shipped configs beside a 
 rig_emulator and the pty relay stand in for hardware (nice -10, as in test_can_hil); can_bridge and the controller
 run exactly as shipped: as two processes and as the one ``can_controller`` process with ``config/can_controller.yaml``
 (1 kHz), all at normal scheduling (``realtime_priority: 0`` in every shipped file: SCHED_FIFO 50 in the two processes
-starved the rig stand-in beside a hog in 6 of 6 runs with the rig's own configuration, README "The real-time path").
+starved the rig stand-in beside a hog in 6 of 6 runs with the rig's own configuration, README "The real-time path"),
+and the opt-in ``config/can_controller_isolated.yaml`` (can_controller on CPU 1 under SCHED_FIFO 50) as that file
+asks: the rig stand-in, the hog and this test on CPU 0.
 A busy loop competes with them all run long: pinned to one core, and (the rig's own configuration, what
 ``dsmfnnc-identify --out`` writes) free to run on either.  The closed loop must settle as the offline simulation of
 the same sensing path does (``dsmfnnc-experiment --sensor can``, +-0.2 s; with the rig's own configuration, whose HIL
