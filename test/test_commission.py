@@ -184,7 +184,8 @@ def test_commission_over_the_can_hil_identifies_the_emulator_and_switches_within
     catches up afterwards with the force of the latest command, which a real plant never does, so the recorded
     force no longer matches the motion (a fresh-clone CI: one 94 ms stall in the excitation, I off by 5.5 %).
     So is the excitation: the stand-in's states stop while it is starved, the controller's go stale, and that stops
-    the excitation; the command restarts it, but a stand-in starved again and again ends it (exit 4, as on a rig);
+    the excitation; the command restarts it, but a stand-in starved again and again ends it (exit 4, as on a rig),
+    or leaves a record the identification refuses (exit 3);
     in the verification a stale state reads as a lost wedge and the command restores (exit 5) from a disturbed rig.
     Such a run is repeated once with fresh processes, then skipped, saying so (as test_can_hil's settling runs).
     """
@@ -227,6 +228,11 @@ def _commission_over_the_can_hil(tmp: Path) -> tuple[dict | None, list]:
             # the stand-in stopped sending while starved: the controller's states went stale, which stops the
             # excitation (a fresh-clone CI: 82 ms late at 18.9 s of 20), more often than the command restarts it
             # or for longer than it waits.  Not a real-time run: repeated
+            return None, stalls
+        if code == 3 and stalls and 'restarts after stale states' in cmd.output():
+            # the excitation went on after stale states, but the starved stand-in's catch-ups (the latest command's
+            # force over its late ticks, which a real plant never does) left a record the identification refused
+            # (a fresh-clone CI: 8 stalls of 10-99 ms in 20 s, I and m "not identified"): not a real-time run, repeated
             return None, stalls
         if code == 5 and stalls and 'joint state went stale' in cmd.output():
             # the same during the verification: the stale states read as a lost wedge, the command restored the

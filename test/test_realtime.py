@@ -36,6 +36,12 @@ HOG = 'import time\nwhile True:\n    pass\n'
 TX_STALL = re.compile(r'command TX stalled: [0-9.]+ ms without a DriveCommand frame \(ended at t_mono=([0-9.]+)\)')
 
 
+@pytest.fixture(scope='module')
+def offline_settling_s(tmp_path_factory):
+    """Return the offline settling time every run here is judged against: one deterministic run for the module."""
+    return _offline_settling_s(tmp_path_factory.mktemp('offline'))
+
+
 def _offline_settling_s(tmp):
     out = tmp / 'offline'
     subprocess.run([sys.executable, '-m', 'dsmfnnc_ros.experiments.cli', '--sensor', 'can', '--t-final', '5',
@@ -131,7 +137,8 @@ def _one_run(tmp, offline: float, one_process: bool, own_model: bool = False,
                          [(False, False, False), (True, False, False), (False, True, False), (True, False, True)],
                          ids=['bridge_and_controller', 'can_controller', 'bridge_and_controller_own_model_free_hog',
                               'can_controller_isolated_on_cpu_1'])
-def test_hil_loop_beside_a_cpu_hog_settles_as_offline_without_a_stall(tmp_path, one_process, own_model, isolated):
+def test_hil_loop_beside_a_cpu_hog_settles_as_offline_without_a_stall(tmp_path, offline_settling_s, one_process,
+                                                                      own_model, isolated):
     """
     Every run must pass, except one whose rig stand-in was itself starved of the CPU.
 
@@ -142,7 +149,7 @@ def test_hil_loop_beside_a_cpu_hog_settles_as_offline_without_a_stall(tmp_path, 
     """
     if isolated and not {0, 1} <= os.sched_getaffinity(0):
         pytest.skip('the isolated file pins to CPU 1 and the rest to CPU 0: this machine lacks one of them')
-    offline = _offline_settling_s(tmp_path)
+    offline = offline_settling_s
     for attempt in range(3):
         failed, starved, told_off_first = _one_run(tmp_path / f'hil{attempt}', offline, one_process, own_model,
                                                    isolated)
