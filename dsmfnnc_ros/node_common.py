@@ -481,18 +481,34 @@ def process_cpus_text() -> str:
         return '?'
 
 
+#: the CPUs of the process before a node's cpu_affinity first pinned it ('' later puts it back there)
+_cpus_as_started: frozenset | None = None
+
+
 def pin_process(logger, cpu_list: str) -> bool:
     """
     Apply a node's ``cpu_affinity`` to its whole process (``set_process_cpu_affinity``) and log what happened.
 
-    '' does nothing.  Refused: one WARN with the reason, the process stays on its CPUs.  Returns whether it pinned.
+    '' leaves a process never pinned as it is, and puts one pinned before (a reconfigure) back on the CPUs it was
+    started on.  Refused: one WARN with the reason, the process stays on its CPUs.  Returns whether it pinned.
     """
+    import os
+    global _cpus_as_started
     if not cpu_list.strip():
+        if _cpus_as_started is not None and frozenset(os.sched_getaffinity(0)) != _cpus_as_started:
+            started = cpu_list_text(_cpus_as_started)
+            refused = set_process_cpu_affinity(started)[1]
+            logger.info(f"cpu_affinity '': the process back on CPU {started}, as started"
+                        + (f' (not all of it: {refused})' if refused else ''))
         return False
+    if _cpus_as_started is None:
+        try:
+            _cpus_as_started = frozenset(os.sched_getaffinity(0))
+        except (AttributeError, OSError):       # not Linux: set_process_cpu_affinity says why below
+            pass
     n, refused = set_process_cpu_affinity(cpu_list)
     if refused:
-        logger.warning(f'cpu_affinity: {refused}; the process runs on the CPUs it was started on '
-                       f'({process_cpus_text()})')
+        logger.warning(f'cpu_affinity: {refused}; the process stays on CPU {process_cpus_text()}')
         return False
     logger.info(f'cpu_affinity: the process ({n} threads) pinned to CPU {cpu_list_text(parse_cpu_list(cpu_list))}')
     return True

@@ -19,6 +19,7 @@ import time
 from conftest import CONFIG, diag_values, identified_file, latest_diag, wait_until
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from dsmfnnc_ros.control.base import SIGNAL_NAMES
+from dsmfnnc_ros.node_common import cpu_list_text
 from dsmfnnc_ros.params import ALL_SPECS, CONTROLLER_SPECS, defaults
 from lifecycle_msgs.msg import Transition
 import numpy as np
@@ -375,6 +376,14 @@ def test_cpu_affinity_pins_the_whole_process_and_a_cpu_the_machine_lacks_gets_a_
                    and diag_values(st).get('cpu_affinity') == str(cpu), 10, what=f'diagnostics: cpu_affinity {cpu}')
         assert re.search(rf'cpu_affinity: the process \(\d+ threads\) pinned to CPU {cpu}\n', proc.output()), \
             proc.output()
+        # '' at the next configure: back on the CPUs it was started on
+        assert probe.set_params(NODE, {'cpu_affinity': ''})[0].successful
+        for tid in (Transition.TRANSITION_DEACTIVATE, Transition.TRANSITION_CLEANUP,
+                    Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
+            assert probe.change_state(NODE, tid), tid
+        started = os.sched_getaffinity(0)
+        assert all(os.sched_getaffinity(int(t)) == started for t in os.listdir(f'/proc/{pid}/task'))
+        assert f"cpu_affinity '': the process back on CPU {cpu_list_text(started)}, as started" in proc.output()
     finally:
         feeder.stop()
     assert proc.stop() == 0, proc.output()
@@ -384,8 +393,8 @@ def test_cpu_affinity_pins_the_whole_process_and_a_cpu_the_machine_lacks_gets_a_
     feeder = Feeder(probe, 500.0, TILTED)
     try:
         wait_until(lambda: any(f != 0.0 for _t, f, _n in forces(cmds2)), 30, what='commands from the unpinned node')
-        assert f'cpu_affinity: CPU {missing} not on this machine (CPUs 0-{missing - 1}); the process runs on the ' \
-               'CPUs it was started on' in other.output(), other.output()
+        assert f'cpu_affinity: CPU {missing} not on this machine (CPUs 0-{missing - 1}); the process stays on CPU ' \
+               f'{cpu_list_text(os.sched_getaffinity(0))}' in other.output(), other.output()
         assert all(os.sched_getaffinity(int(t)) == os.sched_getaffinity(0)
                    for t in os.listdir(f'/proc/{other.proc.pid}/task'))
     finally:
