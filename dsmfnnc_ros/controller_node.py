@@ -291,7 +291,8 @@ class ControllerNode(ControllerServices, ControllerDiagnostics, LifecycleNode):
             return                                  # running: the thread reads the new period itself
         self._select_clock()
         self._stats.rate_on_tick_clock = self._clock_is_ros
-        pin_process(self.get_logger(), self._values['cpu_affinity'])     # the loop's thread below inherits it
+        # the loop's thread below inherits it
+        pin_process(self.get_logger(), self._values['cpu_affinity'], self.get_fully_qualified_name())
         if self._clock_is_ros:
             self._loop_thread = SimClockLoop(
                 self, self._js_sub, lambda: int(1e9 / self._values['rate_hz']), self._take_joint_states_sim,

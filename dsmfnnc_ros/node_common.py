@@ -445,16 +445,22 @@ def set_process_cpu_affinity(cpu_list: str) -> tuple[int, str]:
         tids = os.listdir('/proc/self/task')
     except OSError as exc:                          # not Linux
         return 0, f'no /proc/self/task ({exc.strerror})'
-    n = 0
-    for tid in tids:
-        try:
-            os.sched_setaffinity(int(tid), cpus)
-            n += 1
-        except ProcessLookupError:                  # a thread that ended meanwhile
-            continue
-        except (AttributeError, OSError) as exc:
-            return n, f'CPU affinity {cpu_list} not set ({getattr(exc, "strerror", None) or exc})'
-    return n, ''
+    done: set[str] = set()
+    for _pass in range(5):                          # again for threads a not yet pinned thread started meanwhile
+        for tid in tids:
+            if tid in done:
+                continue
+            try:
+                os.sched_setaffinity(int(tid), cpus)
+            except ProcessLookupError:              # a thread that ended meanwhile
+                pass
+            except (AttributeError, OSError) as exc:
+                return len(done), f'CPU affinity {cpu_list} not set ({getattr(exc, "strerror", None) or exc})'
+            done.add(tid)
+        tids = [t for t in os.listdir('/proc/self/task') if t not in done]
+        if not tids:
+            break
+    return len(done), ''
 
 
 def cpu_list_text(cpus) -> str:
@@ -481,24 +487,27 @@ def process_cpus_text() -> str:
         return '?'
 
 
-#: the CPUs of the process before a node's cpu_affinity first pinned it ('' later puts it back there)
+#: the CPUs of the process before a node's cpu_affinity first pinned it, and the node that pinned it last
 _cpus_as_started: frozenset | None = None
+_pinned_by: str | None = None
 
 
-def pin_process(logger, cpu_list: str) -> bool:
+def pin_process(logger, cpu_list: str, owner: str) -> bool:
     """
-    Apply a node's ``cpu_affinity`` to its whole process (``set_process_cpu_affinity``) and log what happened.
+    Apply node ``owner``'s ``cpu_affinity`` to its whole process (``set_process_cpu_affinity``) and log what happened.
 
-    '' leaves a process never pinned as it is, and puts one pinned before (a reconfigure) back on the CPUs it was
-    started on.  Refused: one WARN with the reason, the process stays on its CPUs.  Returns whether it pinned.
+    '' leaves the process as it is, except where ``owner`` itself pinned it before (a reconfigure): then it goes back
+    on the CPUs it was started on.  Another node's '' in the same process (can_controller's two) leaves a pin alone.
+    Refused: one WARN with the reason, the process stays on its CPUs.  Returns whether it pinned.
     """
     import os
-    global _cpus_as_started
+    global _cpus_as_started, _pinned_by
     if not cpu_list.strip():
-        if _cpus_as_started is not None and frozenset(os.sched_getaffinity(0)) != _cpus_as_started:
+        if _pinned_by == owner and _cpus_as_started is not None:
             started = cpu_list_text(_cpus_as_started)
             refused = set_process_cpu_affinity(started)[1]
-            logger.info(f"cpu_affinity '': the process back on CPU {started}, as started"
+            _pinned_by = None
+            logger.info(f"cpu_affinity '': the process back on CPU {process_cpus_text()}, as started"
                         + (f' (not all of it: {refused})' if refused else ''))
         return False
     if _cpus_as_started is None:
@@ -510,7 +519,8 @@ def pin_process(logger, cpu_list: str) -> bool:
     if refused:
         logger.warning(f'cpu_affinity: {refused}; the process stays on CPU {process_cpus_text()}')
         return False
-    logger.info(f'cpu_affinity: the process ({n} threads) pinned to CPU {cpu_list_text(parse_cpu_list(cpu_list))}')
+    _pinned_by = owner
+    logger.info(f'cpu_affinity: the process ({n} threads) pinned to CPU {process_cpus_text()}')
     return True
 
 

@@ -134,7 +134,8 @@ class SimPlantNode(Node):
                                   on_scheduling=self._on_tick_scheduling, on_error=self._on_command_thread_error)
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
         self._scheduling = 'normal'
-        pin_process(self.get_logger(), values['cpu_affinity'])     # the threads started below inherit it
+        # the threads started below inherit it
+        pin_process(self.get_logger(), values['cpu_affinity'], self.get_fully_qualified_name())
         self.get_logger().info(f'{values["plant"]} at {values["publish_rate_hz"]:g} Hz x {values["physics_substeps"]} '
                                f'substeps, x0 {self._x.tolist()}, disturbance {values["disturbance"]}')
         if self._cmd_thread is not None:

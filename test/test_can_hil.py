@@ -569,6 +569,8 @@ def test_can_controller_one_process_settles_is_observed_and_stops_the_drive_clea
 @pytest.mark.offline   # starts no loop (conftest.py)
 def test_the_bridges_cpu_affinity_pins_every_thread_of_its_process(tmp_path):
     """``cpu_affinity`` on can_bridge (shipped ''): its receive and command threads, the middleware's too."""
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip('needs two CPUs to pin to one of them')
     cpu = max(os.sched_getaffinity(0))
     p = Proc('can_bridge', [sys.executable, '-m', 'dsmfnnc_ros.can.bridge_node', '--ros-args',
                             '--params-file', str(CONFIG / 'can_bridge.yaml'), '-p', 'interface:=virtual',
@@ -580,6 +582,34 @@ def test_the_bridges_cpu_affinity_pins_every_thread_of_its_process(tmp_path):
         names = {open(f'/proc/{p.proc.pid}/task/{t}/comm').read().strip() for t in tids}
         assert {'can-command'} <= names, names
         assert all(os.sched_getaffinity(int(t)) == {cpu} for t in tids)
+    finally:
+        p.stop()
+
+
+@pytest.mark.offline   # starts no loop (conftest.py)
+def test_can_controller_with_the_isolated_file_stays_on_cpu_1_once_the_bridge_started(tmp_path):
+    """config/can_controller_isolated.yaml sets the controller's list only: the bridge's '' must leave the pin alone."""
+    if not {0, 1} <= os.sched_getaffinity(0):
+        pytest.skip('needs CPUs 0 and 1')
+    p = Proc('can_controller', [sys.executable, '-m', 'dsmfnnc_ros.can.can_controller', '--ros-args',
+                                '--params-file', str(CONFIG / 'can_bridge.yaml'),
+                                '--params-file', str(CONFIG / 'controller.yaml'),
+                                '--params-file', str(CONFIG / 'can_controller.yaml'),
+                                '--params-file', str(CONFIG / 'can_controller_isolated.yaml'),
+                                '-p', 'seesaw_can_bridge:interface:=virtual',
+                                '-p', 'seesaw_can_bridge:channel:=isolated'], tmp_path)
+    try:
+        wait_until(lambda: 'CAN bus up' in p.output() or not p.alive(), 30, what='the bus up (the bridge started)')
+        time.sleep(0.5)
+        out = p.output()
+        assert 'pinned to CPU 1' in out and 'back on CPU' not in out, out
+        cpus = {}
+        for t in os.listdir(f'/proc/{p.proc.pid}/task'):
+            try:
+                cpus[t] = os.sched_getaffinity(int(t))
+            except ProcessLookupError:
+                pass
+        assert cpus and all(c == {1} for c in cpus.values()), cpus
     finally:
         p.stop()
 

@@ -365,6 +365,8 @@ def test_cpu_affinity_pins_the_whole_process_and_a_cpu_the_machine_lacks_gets_a_
     """
     shipped = yaml.safe_load((CONFIG / 'controller.yaml').read_text())[NODE]['ros__parameters']
     assert shipped.get('cpu_affinity', '') == '' == ALL_SPECS['cpu_affinity'].default
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip('needs two CPUs to pin to one of them')
     cpu = max(os.sched_getaffinity(0))
     proc, cmds, diags, feeder = start_controller(launch, probe, cpu_affinity=cpu)   # an int, as `-p ...:=1` gives
     try:

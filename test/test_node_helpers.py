@@ -291,6 +291,8 @@ def test_cpu_affinity_lists_parse_as_taskset_writes_them_and_bad_ones_are_refuse
 @pytest.mark.offline
 def test_cpu_affinity_pins_every_thread_of_the_process_and_a_cpu_the_machine_lacks_is_refused():
     """All threads (those started before too), the later ones by inheritance; a missing CPU: the reason, unchanged."""
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip('needs two CPUs to pin to one of them')
     before = os.sched_getaffinity(0)
     cpu = max(before)
     started, go = threading.Event(), threading.Event()

@@ -58,13 +58,15 @@ def _pinned_to_core_0():
     os.sched_setaffinity(0, {0})
 
 
-def _pin(pids, cpus):
-    for pid in pids:
-        for tid in os.listdir(f'/proc/{pid}/task'):
-            try:
-                os.sched_setaffinity(int(tid), cpus)
-            except OSError:         # a thread that ended meanwhile
-                pass
+def _affinities(pid: int) -> dict[int, set[int]]:
+    """Return {thread id: its CPUs} of process ``pid`` (the threads still there when asked)."""
+    out = {}
+    for t in os.listdir(f'/proc/{pid}/task'):
+        try:
+            out[int(t)] = os.sched_getaffinity(int(t))
+        except ProcessLookupError:
+            pass
+    return out
 
 
 def _one_run(tmp, offline: float, one_process: bool, own_model: bool = False,
@@ -84,12 +86,11 @@ def _one_run(tmp, offline: float, one_process: bool, own_model: bool = False,
     files = (own_model_file(tmp / 'own.yaml'),) if own_model else ()
     files += (CONFIG / 'can_controller_isolated.yaml',) if isolated else ()
     all_cpus = os.sched_getaffinity(0)
-    if isolated:
-        os.sched_setaffinity(0, {0})
-    rig = Rig(tmp, node_nice=0, one_process=one_process, controller_files=files)
+    rig = None
     try:
         if isolated:
-            _pin([rig.emu.proc.pid, rig.link.proc.pid], {0})     # started before the pin above took: now
+            os.sched_setaffinity(0, {0})        # this test, and the processes it starts (they inherit it)
+        rig = Rig(tmp, node_nice=0, one_process=one_process, controller_files=files)
         time.sleep(1.0)
         t_rel = _close_loop(rig)
         time.sleep(5.0)
@@ -107,6 +108,9 @@ def _one_run(tmp, offline: float, one_process: bool, own_model: bool = False,
         if isolated:
             if not re.search(r'cpu_affinity: the process \(\d+ threads\) pinned to CPU 1\n', controller_log):
                 failed.append('the controller did not say its process is pinned to CPU 1')
+            where = _affinities(rig.controller.proc.pid)
+            if not where or any(cpus != {1} for cpus in where.values()) or 'back on CPU' in controller_log:
+                failed.append(f'the process not on CPU 1 alone after the run: {controller_log[-2000:]}')
             if 'control loop thread: SCHED_FIFO 50 scheduling' not in controller_log and \
                     'realtime_priority: SCHED_FIFO priority 50 not set' not in controller_log:
                 failed.append('the controller said neither SCHED_FIFO 50 nor why not')
@@ -129,7 +133,8 @@ def _one_run(tmp, offline: float, one_process: bool, own_model: bool = False,
     finally:
         hog.kill()
         hog.wait(5)
-        rig.close()
+        if rig is not None:
+            rig.close()
         os.sched_setaffinity(0, all_cpus)
 
 

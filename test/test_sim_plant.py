@@ -198,6 +198,8 @@ def test_sim_plant_stamps_each_state_with_its_sample_time(launch, probe):
 @pytest.mark.timeout(60)
 def test_cpu_affinity_pins_every_thread_of_the_plant_and_diagnostics_say_where(launch, probe):
     """``cpu_affinity`` (shipped ''): the plant's process on those CPUs, its ticker and the middleware's threads too."""
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip('needs two CPUs to pin to one of them')
     cpu = max(os.sched_getaffinity(0))
     diags = probe.record('/diagnostics', DiagnosticArray)
     plant = launch('sim_plant', params_file=CONFIG / 'sim_plant.yaml', params={'cpu_affinity': str(cpu)})

@@ -162,7 +162,8 @@ class CanBridgeNode(Node):
         """
         if self._sender.is_alive():
             return
-        pin_process(self.get_logger(), self._values['cpu_affinity'])     # the threads below inherit it
+        # the threads below inherit it
+        pin_process(self.get_logger(), self._values['cpu_affinity'], self.get_fully_qualified_name())
         self.link.start()
         shorten_gil_switch_interval()           # a woken receive or command thread gets the GIL within 0.5 ms
         self._sender.start()
