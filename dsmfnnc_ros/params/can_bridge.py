@@ -63,7 +63,8 @@ BRIDGE_ONLY: tuple[ParamSpec, ...] = (
     ParamSpec('cpu_affinity', 'string', '', "the CPUs every thread of the bridge's process runs on, as taskset -c "
               "writes them ('1', '2-3'); applied as the bridge starts; '' = leave the process as it was started; a "
               'CPU the machine does not have: a warning and no pinning (can_controller, one process: set it on one '
-              'of its two nodes; two different lists are refused at start)', apply='restart', group='ros',
+              "of its two nodes; two different lists are refused at start; the controller's changed later applies to "
+              'the whole process at its next configure)', apply='restart', group='ros',
               kind='cpu_list'),
 )
 

@@ -285,8 +285,9 @@ NODE_PARAMS: tuple[ParamSpec, ...] = (
               apply='reconfigure', group='node'),
     ParamSpec('cpu_affinity', 'string', '', "the CPUs every thread of the controller's process runs on, as taskset "
               "-c writes them ('1', '2-3', '0,2'), as ros2_control's cpu_affinity; applied when the loop starts "
-              "(activate); '' = as the process was started (pinned before: put back); a CPU the machine does not "
-              'have: a warning and no pinning.  With realtime_priority: the loop on a core of its own, where its '
+              "(activate; a change: after the next configure); '' = as the process was started (pinned before: put "
+              'back); a CPU the machine does not have: a warning and no pinning.  With realtime_priority: the loop on '
+              'a core of its own, where its '
               'SCHED_FIFO cannot starve the rest of the machine (keep other processes off that core: README, "The '
               'real-time path")',
               apply='reconfigure', group='node', kind='cpu_list'),
