@@ -49,16 +49,11 @@ def pin_processes(pids, cpus) -> int:
     A rig's encoder and drive are hardware beside the controller's machine, not processes on its cores; a bench
     that plays them keeps them off the core the controller's process is pinned to.  Returns the threads pinned.
     """
+    from dsmfnnc_ros.node_common import pin_threads
     n = 0
     for pid in pids:
         try:
-            tids = os.listdir(f'/proc/{pid}/task')
-        except OSError:
+            n += pin_threads(cpus, pid)
+        except OSError:                     # a process that ended meanwhile
             continue
-        for tid in tids:
-            try:
-                os.sched_setaffinity(int(tid), cpus)
-                n += 1
-            except OSError:
-                continue
     return n

@@ -424,14 +424,37 @@ def set_thread_priority_by_name(prefix: str, priority: int) -> tuple[int, str]:
     return n, ''
 
 
+def pin_threads(cpus, pid: int | str = 'self') -> int:
+    """
+    Pin every thread of process ``pid`` (this one by default) to ``cpus``; returns the threads pinned.
+
+    Repeats for threads that a thread not yet pinned started meanwhile (later ones inherit the pin from the thread
+    that starts them); a thread that ended meanwhile is skipped.  Raises OSError (no /proc, the kernel's refusal).
+    """
+    import os
+    done: set[str] = set()
+    tids = os.listdir(f'/proc/{pid}/task')
+    for _pass in range(5):
+        for tid in tids:
+            try:
+                os.sched_setaffinity(int(tid), cpus)
+            except ProcessLookupError:              # a thread that ended meanwhile
+                pass
+            done.add(tid)
+        tids = [t for t in os.listdir(f'/proc/{pid}/task') if t not in done]
+        if not tids:
+            break
+    return len(done)
+
+
 def set_process_cpu_affinity(cpu_list: str) -> tuple[int, str]:
     """
     Pin every thread of this process to the CPUs of ``cpu_list`` (``cpu_affinity``: ``1``, ``2-3``; '' leaves it).
 
     As ros2_control's ``cpu_affinity``: the loop's process on a core of its own, the rest of the machine (its other
     processes, a rig stand-in) kept off it by the operator (``taskset``, systemd's ``CPUAffinity=``, ``isolcpus``).
-    All threads, the middleware's too; threads started later inherit it from the thread that starts them.  Returns
-    (threads pinned, '' or why not: a CPU this machine does not have, the kernel's refusal); refused: unchanged.
+    All threads, the middleware's too (``pin_threads``).  Returns (threads pinned, '' or why not: a CPU this machine
+    does not have, no /proc, the kernel's refusal).
     """
     import os
     cpus = parse_cpu_list(cpu_list)
@@ -442,40 +465,20 @@ def set_process_cpu_affinity(cpu_list: str) -> tuple[int, str]:
     if missing:
         return 0, f'CPU {", ".join(map(str, missing))} not on this machine (CPUs 0-{have - 1})'
     try:
-        tids = os.listdir('/proc/self/task')
-    except OSError as exc:                          # not Linux
-        return 0, f'no /proc/self/task ({exc.strerror})'
-    done: set[str] = set()
-    for _pass in range(5):                          # again for threads a not yet pinned thread started meanwhile
-        for tid in tids:
-            if tid in done:
-                continue
-            try:
-                os.sched_setaffinity(int(tid), cpus)
-            except ProcessLookupError:              # a thread that ended meanwhile
-                pass
-            except (AttributeError, OSError) as exc:
-                return len(done), f'CPU affinity {cpu_list} not set ({getattr(exc, "strerror", None) or exc})'
-            done.add(tid)
-        tids = [t for t in os.listdir('/proc/self/task') if t not in done]
-        if not tids:
-            break
-    return len(done), ''
+        return pin_threads(cpus), ''
+    except (AttributeError, OSError) as exc:        # AttributeError, no /proc: not Linux
+        return 0, f'CPU affinity {cpu_list} not set ({getattr(exc, "strerror", None) or exc})'
 
 
 def cpu_list_text(cpus) -> str:
     """Return CPUs as taskset -c writes them (``{0, 1, 2, 5}`` -> ``0-2,5``)."""
-    out, run = [], []
+    ranges: list[list[int]] = []
     for c in sorted(cpus):
-        if run and c == run[-1] + 1:
-            run.append(c)
-            continue
-        if run:
-            out.append(f'{run[0]}-{run[-1]}' if len(run) > 1 else str(run[0]))
-        run = [c]
-    if run:
-        out.append(f'{run[0]}-{run[-1]}' if len(run) > 1 else str(run[0]))
-    return ','.join(out)
+        if ranges and c == ranges[-1][1] + 1:
+            ranges[-1][1] = c
+        else:
+            ranges.append([c, c])
+    return ','.join(f'{lo}-{hi}' if hi > lo else str(lo) for lo, hi in ranges)
 
 
 def process_cpus_text() -> str:

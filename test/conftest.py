@@ -331,6 +331,17 @@ def wait_until(pred, timeout: float, interval: float = 0.02, what: str = 'condit
     raise AssertionError(f'timed out after {timeout} s waiting for {what}')
 
 
+def thread_affinities(pid: int) -> dict[int, set[int]]:
+    """Return {thread id: its CPUs} of process ``pid`` (the threads still there when asked: cpu_affinity's tests)."""
+    out = {}
+    for t in os.listdir(f'/proc/{pid}/task'):
+        try:
+            out[int(t)] = os.sched_getaffinity(int(t))
+        except ProcessLookupError:
+            pass
+    return out
+
+
 def diag_values(status) -> dict[str, str]:
     return {kv.key: kv.value for kv in status.values}
 

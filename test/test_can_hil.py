@@ -37,7 +37,7 @@ import sys
 import threading
 import time
 
-from conftest import CONFIG, diag_values, latest_diag, node_env, own_config_values, wait_until
+from conftest import CONFIG, diag_values, latest_diag, node_env, own_config_values, thread_affinities, wait_until
 from dsmfnnc_ros.experiments.metrics import joint_settling_time
 import numpy as np
 import pytest
@@ -578,10 +578,10 @@ def test_the_bridges_cpu_affinity_pins_every_thread_of_its_process(tmp_path):
     try:
         wait_until(lambda: 'CAN bus up' in p.output() or not p.alive(), 30, what='the bus up')
         assert f'pinned to CPU {cpu}' in p.output(), p.output()
-        tids = os.listdir(f'/proc/{p.proc.pid}/task')
-        names = {open(f'/proc/{p.proc.pid}/task/{t}/comm').read().strip() for t in tids}
+        cpus = thread_affinities(p.proc.pid)
+        names = {open(f'/proc/{p.proc.pid}/task/{t}/comm').read().strip() for t in cpus}
         assert {'can-command'} <= names, names
-        assert all(os.sched_getaffinity(int(t)) == {cpu} for t in tids)
+        assert all(c == {cpu} for c in cpus.values()), cpus
     finally:
         p.stop()
 
@@ -603,12 +603,7 @@ def test_can_controller_with_the_isolated_file_stays_on_cpu_1_once_the_bridge_st
         time.sleep(0.5)
         out = p.output()
         assert 'pinned to CPU 1' in out and 'back on CPU' not in out, out
-        cpus = {}
-        for t in os.listdir(f'/proc/{p.proc.pid}/task'):
-            try:
-                cpus[t] = os.sched_getaffinity(int(t))
-            except ProcessLookupError:
-                pass
+        cpus = thread_affinities(p.proc.pid)
         assert cpus and all(c == {1} for c in cpus.values()), cpus
     finally:
         p.stop()

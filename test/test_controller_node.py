@@ -16,7 +16,7 @@ import statistics
 import threading
 import time
 
-from conftest import CONFIG, diag_values, identified_file, latest_diag, wait_until
+from conftest import CONFIG, diag_values, identified_file, latest_diag, thread_affinities, wait_until
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from dsmfnnc_ros.control.base import SIGNAL_NAMES
 from dsmfnnc_ros.node_common import cpu_list_text
@@ -372,8 +372,8 @@ def test_cpu_affinity_pins_the_whole_process_and_a_cpu_the_machine_lacks_gets_a_
     try:
         pid = proc.proc.pid
         wait_until(lambda: _threads_named(pid, 'control-loop'), 5, what='the control-loop thread')
-        tids = [int(t) for t in os.listdir(f'/proc/{pid}/task')]
-        assert len(tids) > 3 and all(os.sched_getaffinity(t) == {cpu} for t in tids), tids
+        cpus = thread_affinities(pid)
+        assert len(cpus) > 3 and all(c == {cpu} for c in cpus.values()), cpus
         wait_until(lambda: (st := latest_diag(diags, NODE)) is not None
                    and diag_values(st).get('cpu_affinity') == str(cpu), 10, what=f'diagnostics: cpu_affinity {cpu}')
         assert re.search(rf'cpu_affinity: the process \(\d+ threads\) pinned to CPU {cpu}\n', proc.output()), \
@@ -384,7 +384,7 @@ def test_cpu_affinity_pins_the_whole_process_and_a_cpu_the_machine_lacks_gets_a_
                     Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
             assert probe.change_state(NODE, tid), tid
         started = os.sched_getaffinity(0)
-        assert all(os.sched_getaffinity(int(t)) == started for t in os.listdir(f'/proc/{pid}/task'))
+        assert all(c == started for c in thread_affinities(pid).values())
         assert f"cpu_affinity '': the process back on CPU {cpu_list_text(started)}, as started" in proc.output()
     finally:
         feeder.stop()
@@ -397,8 +397,7 @@ def test_cpu_affinity_pins_the_whole_process_and_a_cpu_the_machine_lacks_gets_a_
         wait_until(lambda: any(f != 0.0 for _t, f, _n in forces(cmds2)), 30, what='commands from the unpinned node')
         assert f'cpu_affinity: CPU {missing} not on this machine (CPUs 0-{missing - 1}); the process stays on CPU ' \
                f'{cpu_list_text(os.sched_getaffinity(0))}' in other.output(), other.output()
-        assert all(os.sched_getaffinity(int(t)) == os.sched_getaffinity(0)
-                   for t in os.listdir(f'/proc/{other.proc.pid}/task'))
+        assert all(c == os.sched_getaffinity(0) for c in thread_affinities(other.proc.pid).values())
     finally:
         feeder.stop()
 

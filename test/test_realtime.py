@@ -22,7 +22,7 @@ import subprocess
 import sys
 import time
 
-from conftest import CONFIG, node_env
+from conftest import CONFIG, node_env, thread_affinities
 import pytest
 from test_can_hil import _close_loop, _stalls, AT_REST_FORCE_BOUND_N, own_model_file, Rig, SETTLE_BOUND_S, \
     settling_time
@@ -56,17 +56,6 @@ def _tx_stalls_ended_after(bridge_log: str, t_mono: float) -> list[str]:
 
 def _pinned_to_core_0():
     os.sched_setaffinity(0, {0})
-
-
-def _affinities(pid: int) -> dict[int, set[int]]:
-    """Return {thread id: its CPUs} of process ``pid`` (the threads still there when asked)."""
-    out = {}
-    for t in os.listdir(f'/proc/{pid}/task'):
-        try:
-            out[int(t)] = os.sched_getaffinity(int(t))
-        except ProcessLookupError:
-            pass
-    return out
 
 
 def _one_run(tmp, offline: float, one_process: bool, own_model: bool = False,
@@ -108,7 +97,7 @@ def _one_run(tmp, offline: float, one_process: bool, own_model: bool = False,
         if isolated:
             if not re.search(r'cpu_affinity: the process \(\d+ threads\) pinned to CPU 1\n', controller_log):
                 failed.append('the controller did not say its process is pinned to CPU 1')
-            where = _affinities(rig.controller.proc.pid)
+            where = thread_affinities(rig.controller.proc.pid)
             if not where or any(cpus != {1} for cpus in where.values()) or 'back on CPU' in controller_log:
                 failed.append(f'the process not on CPU 1 alone after the run: {controller_log[-2000:]}')
             if 'control loop thread: SCHED_FIFO 50 scheduling' not in controller_log and \

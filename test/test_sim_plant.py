@@ -5,7 +5,7 @@ import math
 import os
 import time
 
-from conftest import CONFIG, diag_values, latest_diag, wait_until
+from conftest import CONFIG, diag_values, latest_diag, thread_affinities, wait_until
 from diagnostic_msgs.msg import DiagnosticArray
 import pytest
 from sensor_msgs.msg import JointState
@@ -207,5 +207,5 @@ def test_cpu_affinity_pins_every_thread_of_the_plant_and_diagnostics_say_where(l
                     and diag_values(s).get('cpu_affinity') == str(cpu) and s, 20, what=f'diagnostics: CPU {cpu}')
     assert st is not None
     assert f'pinned to CPU {cpu}' in plant.output(), plant.output()
-    tids = os.listdir(f'/proc/{plant.proc.pid}/task')
-    assert len(tids) > 3 and all(os.sched_getaffinity(int(t)) == {cpu} for t in tids)
+    cpus = thread_affinities(plant.proc.pid)
+    assert len(cpus) > 3 and all(c == {cpu} for c in cpus.values()), cpus
