@@ -169,6 +169,25 @@ def test_commission_refuses_bad_input_in_one_line_without_touching_anything(laun
         'notes.txt']
 
 
+#: (exit code, what the command says) of a commissioning that a starved rig stand-in (its own late ticks while the
+#: command ran) made fail: each is repeated, never judged (fresh-clone CIs, 2026-12-25 and before)
+STARVED_OUTCOMES = (
+    # the stand-in stopped sending while starved: the controller's states went stale, which stops the excitation
+    # (82 ms late at 18.9 s of 20), more often than the command restarts it or for longer than it waits
+    (4, 'joint state stale'),
+    # the excitation went on after stale states, but the stand-in's catch-ups (the latest command's force over its
+    # late ticks, which a real plant never does) left a record the identification refused (8 stalls of 10-99 ms in
+    # 20 s, I and m "not identified")
+    (3, 'restarts after stale states'),
+    # a stall as the apply stage kicked the running configuration: no fresh state, the kick refused, nothing
+    # applied (a 95 ms stall at that moment; the identification itself within 0.3 %)
+    (2, 'the kick was refused: excitation refused: no fresh joint state'),
+    # the same during the verification: the stale states read as a lost wedge, the command restored the previous
+    # parameters from a disturbed rig (the restore's switch then began 16 mm and 1.5 deg out, beyond the bands)
+    (5, 'joint state went stale'),
+)
+
+
 @pytest.mark.timeout(560)
 def test_commission_over_the_can_hil_identifies_the_emulator_and_switches_within_the_drive_rule(tmp_path):
     """
@@ -185,8 +204,9 @@ def test_commission_over_the_can_hil_identifies_the_emulator_and_switches_within
     force no longer matches the motion (a fresh-clone CI: one 94 ms stall in the excitation, I off by 5.5 %).
     So is the excitation: the stand-in's states stop while it is starved, the controller's go stale, and that stops
     the excitation; the command restarts it, but a stand-in starved again and again ends it (exit 4, as on a rig),
-    or leaves a record the identification refuses (exit 3);
-    in the verification a stale state reads as a lost wedge and the command restores (exit 5) from a disturbed rig.
+    or leaves a record the identification refuses (exit 3); a stall as the apply stage kicks the running
+    configuration refuses the kick (exit 2, nothing applied); in the verification a stale state reads as a lost
+    wedge and the command restores (exit 5) from a disturbed rig (``STARVED_OUTCOMES``).
     Such a run is repeated once with fresh processes, then skipped, saying so (as test_can_hil's settling runs).
     """
     starved = []
@@ -224,21 +244,8 @@ def _commission_over_the_can_hil(tmp: Path) -> tuple[dict | None, list]:
         code = cmd.wait(240)
         print(cmd.output()[-3000:])
         stalls = _stalls(rig, t_start, time.monotonic())
-        if code == 4 and stalls and 'joint state stale' in cmd.output():
-            # the stand-in stopped sending while starved: the controller's states went stale, which stops the
-            # excitation (a fresh-clone CI: 82 ms late at 18.9 s of 20), more often than the command restarts it
-            # or for longer than it waits.  Not a real-time run: repeated
-            return None, stalls
-        if code == 3 and stalls and 'restarts after stale states' in cmd.output():
-            # the excitation went on after stale states, but the starved stand-in's catch-ups (the latest command's
-            # force over its late ticks, which a real plant never does) left a record the identification refused
-            # (a fresh-clone CI: 8 stalls of 10-99 ms in 20 s, I and m "not identified"): not a real-time run, repeated
-            return None, stalls
-        if code == 5 and stalls and 'joint state went stale' in cmd.output():
-            # the same during the verification: the stale states read as a lost wedge, the command restored the
-            # previous parameters from a disturbed rig (a fresh-clone CI: the restore's switch then began 16 mm and
-            # 1.5 deg out, beyond the bands).  Not a real-time run either: repeated
-            return None, stalls
+        if stalls and any(c == code and said in cmd.output() for c, said in STARVED_OUTCOMES):
+            return None, stalls                 # the stand-in starved, the command said so: not a real-time run
         assert code in (0, 5), cmd.output()
         state = json.loads((out / 'commission.json').read_text())
         ident = state['done']['identify']['identified']
