@@ -102,6 +102,7 @@ class ControllerNode(ControllerServices, ControllerDiagnostics, LifecycleNode):
         self._lock = threading.RLock()              # the loop thread's step vs. the executor's callbacks
         self._drained = drained_group()
         self._active = False
+        self._switching = False                     # ~/switch_parameters setting the values it switched to
         self._scheduling = 'normal'                 # of the loop's thread: 'normal' or 'SCHED_FIFO <priority>'
         self._scheduling_said = False               # logged once, then on every change
         self._fallbacks_reported = (None, 0)        # (estimator, its fallbacks) at the last diagnostics report
@@ -150,19 +151,12 @@ class ControllerNode(ControllerServices, ControllerDiagnostics, LifecycleNode):
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         merged = {**self._values, **self._pending}
         try:
-            ctrl, model = build_core(merged)
+            loop = self._build_loop(merged)
         except (ParamError, ValueError) as exc:
             self.get_logger().error(f'configure failed: {exc}')
             return TransitionCallbackReturn.FAILURE
-        wf = merged['weights_file']
-        if wf and os.path.exists(wf) and hasattr(ctrl, 'load_weights'):
-            try:
-                ctrl.load_weights(wf)
-                self.get_logger().info(f'warm start: FNN weights loaded from {wf}')
-            except Exception as exc:  # noqa: BLE001 - a bad file is reported, the cold start goes on
-                self.get_logger().error(f'weights_file {wf}: not loaded ({exc}); cold start')
         try:
-            self.loop = ControlLoop(ctrl, LoopConfig.from_values(merged), model.joints)
+            self.loop = loop
             self._cmd_pub = self.create_publisher(Float64MultiArray, merged['command_topic'], 10)
             self._sig_pub = self.create_publisher(Float64MultiArray, '~/signals', 10)
             self._select_clock()
@@ -183,6 +177,23 @@ class ControllerNode(ControllerServices, ControllerDiagnostics, LifecycleNode):
         if applied:
             self.get_logger().info(f'configure applied pending parameters: {", ".join(applied)}')
         return self._transition_done('configure')
+
+    def _build_loop(self, merged: dict) -> ControlLoop:
+        """
+        Build the law, its model and the loop around them from a full set of values (ParamError / ValueError).
+
+        The FNN weights of ``weights_file`` are loaded when the file exists (a bad file: said, a cold start).
+        Pure but for that file: the live switch (``~/switch_parameters``) builds beside the running loop.
+        """
+        ctrl, model = build_core(merged)
+        wf = merged['weights_file']
+        if wf and os.path.exists(wf) and hasattr(ctrl, 'load_weights'):
+            try:
+                ctrl.load_weights(wf)
+                self.get_logger().info(f'warm start: FNN weights loaded from {wf}')
+            except Exception as exc:  # noqa: BLE001 - a bad file is reported, the cold start goes on
+                self.get_logger().error(f'weights_file {wf}: not loaded ({exc}); cold start')
+        return ControlLoop(ctrl, LoopConfig.from_values(merged), model.joints)
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._active = True
@@ -430,6 +441,8 @@ class ControllerNode(ControllerServices, ControllerDiagnostics, LifecycleNode):
     @locked
     def _on_set_parameters(self, params) -> SetParametersResult:
         values, reason = validate_changes(self, params, ALL_SPECS)
+        if self._switching:                          # ~/switch_parameters: checked and built already
+            return SetParametersResult(successful=True)
         sim_time = next((p.value for p in params if p.name == 'use_sim_time'), None)
         if values is not None and sim_time is not None and self._loop_thread is not None \
                 and bool(sim_time) != self._clock_is_ros:

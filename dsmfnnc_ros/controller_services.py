@@ -2,21 +2,30 @@
 The controller node's services and its /diagnostics status, apart from its wiring (``controller_node``).
 
 ``ControllerServices``: ``~/reset_adaptation``, ``~/save_weights``, ``~/load_weights``, ``~/start_excitation``,
-``~/stop_excitation`` (std_srvs/Trigger; docs/ros_nodes.md).  ``ControllerDiagnostics``: one DiagnosticStatus a
-``diagnostics_period_s`` on /diagnostics - the level and message the loop's state deserves, the loop's timing
-window, counters and the estimator's summary.  Both are mixed into ``ControllerNode`` and run on its executor
-under its lock (``locked``), never beside a step of the loop thread.
+``~/stop_excitation`` (std_srvs/Trigger) and ``~/switch_parameters`` (rcl_interfaces/SetParametersAtomically: a new
+configuration switched to between two steps, the law never off; docs/ros_nodes.md).  ``ControllerDiagnostics``:
+one DiagnosticStatus a ``diagnostics_period_s`` on /diagnostics - the level and message the loop's state deserves,
+the loop's timing window, counters and the estimator's summary.  Both are mixed into ``ControllerNode`` and run on
+its executor under its lock (``locked``), never beside a step of the loop thread.
 """
 from __future__ import annotations
 
 import functools
+import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import SetParametersResult
+from rcl_interfaces.srv import SetParametersAtomically
+from rclpy.parameter import Parameter
 from std_srvs.srv import Trigger
 
 from .control.estimators import scale_warning
 from .control.model import DESIGNED
-from .node_common import GcPauses, process_cpus_text
+from .node_common import GcPauses, process_cpus_text, validate_changes
+from .params import ALL_SPECS
+
+#: what the live switch cannot change: the loop's wiring and its thread (deactivate, cleanup, configure, activate)
+NOT_SWITCHED_LIVE = ('command_topic', 'actuator_enabled_topic', 'realtime_priority', 'cpu_affinity')
 
 OK, WARN, ERROR, STALE_LEVEL = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR,
                                 DiagnosticStatus.STALE)
@@ -40,6 +49,7 @@ class ControllerServices:
         self.create_service(Trigger, '~/load_weights', self._srv_load_weights)
         self.create_service(Trigger, '~/start_excitation', self._srv_start_excitation)
         self.create_service(Trigger, '~/stop_excitation', self._srv_stop_excitation)
+        self.create_service(SetParametersAtomically, '~/switch_parameters', self._srv_switch_parameters)
 
     @locked
     def _srv_reset_adaptation(self, request, response):
@@ -98,6 +108,89 @@ class ControllerServices:
         response.message = 'excitation stopped' if stopped else 'no excitation was running'
         self.get_logger().info(response.message)
         return response
+
+    def _srv_switch_parameters(self, request, response):
+        """
+        Switch to the request's parameters (with any pending ones) between two steps of the running loop.
+
+        All or none, as SetParametersAtomically: the whole set is checked and its law, model, estimator and loop
+        built beside the running loop (outside the lock: the loop steps on meanwhile), then, under the lock, the
+        node's parameters are set and the new loop takes over from the old one (``ControlLoop.take_over``): no tick
+        without a law, no mixed configuration.  Refused with the reason while unconfigured, for parameters that are
+        not the controller's or that apply only at a restart, and for ``NOT_SWITCHED_LIVE`` ones.  Pending changes
+        of those stay pending.  The executor is single-threaded, so no parameter change comes between the check
+        and the switch.
+        """
+        t0 = time.perf_counter()
+        params = [Parameter.from_parameter_msg(p) for p in request.parameters]
+        with self._lock:
+            reason, merged = self._switch_check(params)
+        new = None
+        if not reason:
+            try:
+                new = self._build_loop(merged)
+            except ValueError as exc:                  # ParamError is a ValueError
+                reason = str(exc)
+        if not reason:
+            with self._lock:
+                reason = self._switch_to(new, merged, params)
+        if reason:
+            self.get_logger().warning(f'switch_parameters refused: {reason}')
+            response.result = SetParametersResult(successful=False, reason=reason)
+            return response
+        names = sorted(p.name for p in params)
+        held = sorted(self._pending)
+        msg = (f'switched between two steps to {len(names)} parameters in {(time.perf_counter() - t0) * 1e3:.0f} '
+               'ms, the law never off' + (f'; still pending (a reconfigure applies them): {", ".join(held)}'
+                                          if held else ''))
+        self.get_logger().info(f'{msg}: {", ".join(names) if names else "the pending ones"}')
+        response.result = SetParametersResult(successful=True, reason=msg)
+        return response
+
+    def _switch_check(self, params) -> tuple[str, dict]:
+        """Return ('', the values to build) or (the reason to refuse, {}) for a live switch to ``params``."""
+        if self.loop is None:
+            return f'{self.lifecycle_state}: nothing runs to switch from (set the parameters, then configure)', {}
+        unknown = sorted(p.name for p in params if p.name not in ALL_SPECS)
+        if unknown:
+            return f'{", ".join(unknown)}: not switched live (only the controller\'s own parameters are)', {}
+        values, reason = validate_changes(self, params, ALL_SPECS)
+        if values is None:
+            return reason, {}
+        fixed = sorted(k for k, v in values.items() if (k in NOT_SWITCHED_LIVE or ALL_SPECS[k].apply == 'restart')
+                       and v != self._values[k])
+        if fixed:
+            return (f'{", ".join(fixed)}: not switched live (the loop\'s wiring or thread); deactivate, cleanup, '
+                    'set, configure, activate'), {}
+        merged = {**self._values, **self._pending, **values}
+        for k in NOT_SWITCHED_LIVE:                     # pending ones stay pending
+            merged[k] = self._values[k]
+        return '', merged
+
+    def _switch_to(self, new, merged: dict, params) -> str:
+        """Set the node's parameters to ``params`` and hand the loop to ``new`` (under the lock); '' or why not."""
+        self._switching = True
+        try:
+            result = self.set_parameters_atomically(params)
+        finally:
+            self._switching = False
+        if not result.successful:
+            return result.reason or 'the parameters were refused'
+        old = self.loop
+        if old.stop_excitation('the law was switched'):
+            self.get_logger().info(f'excitation {old.excitation_last}')
+        new.take_over(old)
+        self.loop = new
+        if self._drive_watch is not None:
+            self._drive_watch.follow(new)
+        old_period, old_rate = self._values['diagnostics_period_s'], self._values['rate_hz']
+        self._values = merged
+        self._pending = {k: v for k, v in self._pending.items() if k in NOT_SWITCHED_LIVE}
+        if merged['diagnostics_period_s'] != old_period:
+            self._make_diag_timer()
+        if merged['rate_hz'] != old_rate and self._loop_thread is not None:
+            self._make_timer()                         # the thread reads the new period at its next tick
+        return ''
 
     def _srv_save_weights(self, request, response):
         return self._weights_call(response, 'save', 'saved')

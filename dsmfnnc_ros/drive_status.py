@@ -32,6 +32,10 @@ class DriveStatusWatch:
         self._since_ns: int | None = None      # when the silent publisher was first seen matched
         self._gave_up = False
 
+    def follow(self, loop) -> None:
+        """Mark ``loop``'s drive status from now on (the loop a live switch handed over to)."""
+        self._loop = loop
+
     def poll(self, now_ns: int) -> None:
         """Mark the loop's drive status pending while a publisher is matched and silent (steady or ROS clock, ns)."""
         loop = self._loop

@@ -465,3 +465,76 @@ def test_drive_status_watch_takes_a_matched_silent_publisher_as_not_on_then_give
     loop2.set_actuator_enabled(False)                                     # it came: the watch is done
     watch2.poll(5000 * MS)
     assert loop2.actuator_enabled is False and not loop2.actuator_pending and len(log.lines) == 3
+
+
+def test_a_switched_loop_steps_its_law_at_the_next_tick_on_the_old_loops_state_drive_and_counters():
+    """``take_over`` (the controller's ``~/switch_parameters``): no tick without a law, nothing forgotten."""
+    old = make_loop(state_timeout_s=0.05, excitation_amplitude_n=2.0)
+    old.set_actuator_enabled(True)
+    old.measure_state(NEAR, 0, 0)
+    for k in range(3):
+        assert old.tick(k * 2 * MS).force_n != 0.0
+    assert old.start_excitation(4 * MS) == ''
+    new = make_loop(state_timeout_s=0.05, law='lqr')
+    new.take_over(old)
+    # the old loop's excitation is stopped (a kick's caller sees why), not carried
+    assert old.excitation is None and new.excitation is None
+    assert new.excitation_last == 'stopped: the law was switched'
+    assert new.actuator_enabled is True and not new.controller.adaptation_hold
+    fresh = make_loop(state_timeout_s=0.05, law='lqr')
+    fresh.measure_state(NEAR, 0, 0)
+    u = new.tick(6 * MS).force_n
+    assert u != 0.0 and u == pytest.approx(fresh.tick(6 * MS).force_n)     # the new law on the carried state
+    assert new.counters['steps'] == 4 and new.counters['stale_events'] == 0
+    # a stale state stays stale through a switch: 0 N, counted once, fresh again with the next state
+    old = make_loop(state_timeout_s=0.05)
+    old.measure_state(NEAR, 0, 0)
+    assert old.tick(49 * MS).event == STALE
+    new = make_loop(state_timeout_s=0.05, law='lqr')
+    new.take_over(old)
+    out = new.tick(52 * MS)
+    assert out.force_n == 0.0 and out.event == '' and new.counters['stale_events'] == 1
+    assert new.window() == (0, 1)                                   # the old loop's window goes on
+    new.measure_state(NEAR, 60 * MS, 60 * MS)
+    out = new.tick(60 * MS)
+    assert out.event == FRESH_AGAIN and out.force_n != 0.0
+
+
+def test_a_switch_in_the_transient_onto_the_own_model_filter_settles_and_never_falls_back():
+    """
+    From the shipped law (measured states) to the rig's own configuration (model filter) at 1.0 s, the wedge moving.
+
+    The filter starts on the carried measurement (the source's velocities) and is told the force on the wire: no
+    fallback, the loop settles about as the unswitched one (1.48 s here) and is as quiet at rest as its own.
+    """
+    plant = make_plant('seesaw_lagrange')
+    values = {**defaults(), **own_config_values(plant)}
+    gains = {k: v for k, v in values.items() if k in CONTROLLER_SPECS}
+    model = make_model(gains)
+    loop = make_loop()
+    sensor = RigSensor.for_plant(plant)
+    x = np.array(plant.x0_paper(), dtype=float)
+    h, applied, t_out, u_out, x_out = 0.00025, 0.0, [], [], []
+    for k in range(int(round(5.0 / h))):
+        t = k * h
+        if k == int(round(1.0 / h)):
+            new = ControlLoop(build_controller(gains, model=model), LoopConfig.from_values(values), model.joints)
+            new.take_over(loop)
+            loop = new
+        sensor.observe(t, x)
+        if k % 4 == 0:
+            assert loop.measure_state(sensor.measure(x), sensor.stamp_s * 1e9, t * 1e9) == ''
+        if k % 8 == 0:
+            applied = loop.tick(t * 1e9).force_n
+            t_out.append(t)
+            u_out.append(applied)
+            x_out.append(x.copy())
+        x = plant.rk4_step(x, applied, 0.0, h)
+    t, u, xs = np.array(t_out), np.array(u_out), np.array(x_out)
+    outside = np.where((np.abs(xs[:, 0]) >= 0.01) | (np.abs(xs[:, 2]) >= math.radians(0.5)))[0]
+    settled_s = t[outside[-1]] + 0.002
+    rest = np.abs(u[t >= 3.0])
+    print(f'switched at 1.0 s: settled {settled_s:.2f} s, at rest std {rest.std():.4f} N, max {rest.max():.3f} N')
+    assert loop.estimator.summary()['model_fallbacks'] == 0.0 and loop.counters['steps'] == len(t)
+    assert settled_s <= 2.0                                      # 1.39 s
+    assert rest.std() <= 0.05 and rest.max() <= 0.3             # 0.016 N (the shipped law alone: 0.11 N)

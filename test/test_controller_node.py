@@ -279,6 +279,72 @@ def test_parameters_invalid_refused_valid_applied(launch, probe):
         feeder.stop()
 
 
+def _switch(probe, values: dict, raw=()):
+    """Call the controller's ~/switch_parameters with ``values`` (schema types) and ``raw`` Parameter messages."""
+    from dsmfnnc_ros.commission.rig_client import to_parameter_value
+    from rcl_interfaces.msg import Parameter
+    from rcl_interfaces.srv import SetParametersAtomically
+    params = [Parameter(name=k, value=to_parameter_value(ALL_SPECS[k].type, v)) for k, v in values.items()]
+    request = SetParametersAtomically.Request(parameters=params + list(raw))
+    return probe.call(SetParametersAtomically, f'/{NODE}/switch_parameters', request).result
+
+
+@pytest.mark.timeout(90)
+def test_switch_parameters_changes_the_law_between_two_steps_and_refuses_what_it_cannot_switch(launch, probe):
+    """
+    ``~/switch_parameters``: a new law built beside the running loop, switched to between two steps.
+
+    The commands go on (no 0 N, no gap the drive's 50 ms command timeout would notice) and the next ones are the new
+    law's; the node's parameters say what runs.  Refused with the reason, nothing changed: the loop's wiring, a
+    parameter that is not the controller's, a bad value, a set that builds no controller, an unconfigured node.
+    """
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from dsmfnnc_ros.control import build_controller
+    proc, cmds, diags, feeder = start_controller(launch, probe, feeder_state=NEAR)
+    try:
+        sim_time = Parameter(name='use_sim_time', value=ParameterValue(type=ParameterType.PARAMETER_BOOL,
+                                                                       bool_value=True))
+        for values, raw, words in (({'command_topic': '/elsewhere'}, (), 'command_topic: not switched live'),
+                                   ({}, (sim_time,), 'use_sim_time: not switched live'),
+                                   ({'law': 'pid', 'force_limit_n': 3.0}, (), 'law'),
+                                   ({'k_hat_init_n': 5.0, 'k_hat_max_n': 1.0}, (), 'k_hat')):
+            res = _switch(probe, values, raw)
+            assert not res.successful and words in res.reason, (values, res.reason)
+        assert probe.get_params(NODE, ['law', 'force_limit_n']) == ['dsmfnnc', 10.0]
+        # the good one: another law and a live gain at once
+        shipped = yaml.safe_load((CONFIG / 'controller.yaml').read_text())[NODE]['ros__parameters']
+        lqr = build_controller({**{k: v for k, v in shipped.items() if k in CONTROLLER_SPECS}, 'law': 'lqr'})
+        expected = max(-3.0, min(3.0, lqr.step(list(NEAR), 0.002)))
+        t0 = time.monotonic()
+        res = _switch(probe, {'law': 'lqr', 'force_limit_n': 3.0})
+        t1 = time.monotonic()
+        assert res.successful and 'the law never off' in res.reason, res.reason
+        assert probe.get_params(NODE, ['law', 'force_limit_n']) == ['lqr', 3.0]
+        after = forces_after(cmds, t1 + 0.05, n=100)
+        assert all(f == pytest.approx(expected, rel=1e-6) for _t, f, _n in after), (expected, after[:5])
+        first = next(t for t, f, _n in forces(cmds) if f != 0.0)        # (0 N until the first state came)
+        around = forces(cmds, max(t0 - 0.5, first))[:int(0.5 * 500 + (t1 - t0) * 500 + 200)]
+        gaps = [b[0] - a[0] for a, b in zip(around, around[1:])]
+        feeder_stalled = any(t0 - 0.6 < end and start < t1 + 0.5 and end - start > SOURCE_STALL_S
+                             for start, end in feeder.gaps)
+        print(f'switch call {(t1 - t0) * 1e3:.0f} ms; commands around it: {len(around)} in '
+              f'{(around[-1][0] - around[0][0]) * 1e3:.0f} ms, largest gap '
+              f'{max(gaps) * 1e3:.1f} ms; the source stalled: {feeder_stalled}')
+        assert max(gaps) < 0.05, max(gaps)
+        assert feeder_stalled or all(f != 0.0 for _t, f, _n in around), around
+        wait_until(lambda: (st := latest_diag(diags, NODE)) is not None and diags.snapshot()[-1][0] > t1
+                   and diag_values(st)['law'] == 'lqr' and 'pending_reconfigure' not in diag_values(st), 5,
+                   what='law lqr in diagnostics, nothing pending')
+        assert 'switched between two steps' in proc.output()
+        # unconfigured: nothing runs to switch from
+        for tid in (Transition.TRANSITION_DEACTIVATE, Transition.TRANSITION_CLEANUP):
+            assert probe.change_state(NODE, tid), tid
+        res = _switch(probe, {'law': 'dsmfnnc'})
+        assert not res.successful and 'unconfigured: nothing runs to switch from' in res.reason, res.reason
+    finally:
+        feeder.stop()
+
+
 @pytest.mark.timeout(90)
 def test_stale_state_zero_within_timeout_and_error(launch, probe):
     states = probe.record('/joint_states', JointState, with_info=True)

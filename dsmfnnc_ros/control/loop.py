@@ -404,6 +404,36 @@ class ControlLoop:
         if self.estimator is not None:
             self.estimator.reset()
 
+    def take_over(self, old: 'ControlLoop') -> None:
+        """
+        Go on from where ``old`` (the loop this one replaces, between two of its steps) is: a switch with no gap.
+
+        Carried over: the counters, the drive's state, the latest accepted state with its times (or its staleness)
+        and the time of the last step, so the next tick steps the new law as the old one would have been stepped.
+        The estimator starts on that state (as at any restart: the velocities from the source) and is told the
+        force on the wire; the law starts afresh (its adaptation too, as after configure).  An excitation is not
+        carried: ``old``'s is stopped (``old.excitation_last`` says so).
+        """
+        old.stop_excitation('the law was switched')
+        self.excitation_last = old.excitation_last
+        self.counters = dict(old.counters)
+        self._window_errors, self._window_stale = old._window_errors, old._window_stale
+        self.actuator_enabled = old.actuator_enabled
+        self.actuator_was_on = old.actuator_was_on
+        self.actuator_pending = old.actuator_pending
+        self._hold_adaptation()
+        self.last_stale_reaction_ms = old.last_stale_reaction_ms
+        if old.state is not None:
+            if old.stale:
+                self.state = old.state                 # stale it stays until a fresh state comes
+            else:
+                self.measure_state(old.state, old.state_stamp_ns, old.state_arrival_ns)
+            self.state_ref_ns, self.state_arrival_ns = old.state_ref_ns, old.state_arrival_ns
+            self.state_stamp_ns, self.stale = old.state_stamp_ns, old.stale
+        self._last_step_ns = old._last_step_ns
+        if self.estimator is not None and old._last_step_ns is not None:
+            self.estimator.command(0.0 if self._drive_not_on() else old.out.force_n, old._last_step_ns * 1e-9)
+
     def tick(self, now_ns: float) -> TickOutput:
         out = self.out
         out.signals_due = False
