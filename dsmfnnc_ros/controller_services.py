@@ -22,10 +22,7 @@ from std_srvs.srv import Trigger
 from .control.estimators import scale_warning
 from .control.model import DESIGNED
 from .node_common import GcPauses, process_cpus_text, validate_changes
-from .params import ALL_SPECS
-
-#: what the live switch cannot change: the loop's wiring and its thread (deactivate, cleanup, configure, activate)
-NOT_SWITCHED_LIVE = ('command_topic', 'actuator_enabled_topic', 'realtime_priority', 'cpu_affinity')
+from .params import ALL_SPECS, NOT_SWITCHED_LIVE
 
 OK, WARN, ERROR, STALE_LEVEL = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR,
                                 DiagnosticStatus.STALE)

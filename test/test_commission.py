@@ -102,6 +102,7 @@ def test_commission_identifies_a_hidden_lockstep_rig_resumes_after_ctrl_c_and_wr
           f"{applied['without_law_s'] * 1e3:.0f} ms; before {applied['before']}; after {applied['after']}")
     assert '## Applied to the running controller' in report
     assert applied['kept'] and not applied['after']['lost'], applied
+    assert applied['without_law_s'] == 0.0 and 'switched live between two steps' in report, applied
     assert applied['after']['force_std_at_rest_n'] < applied['before']['force_std_at_rest_n'], applied
     assert sorted(applied['changed']) and applied['not_changed_restart'] == []
     assert (out / 'previous.yaml').exists()
@@ -111,7 +112,7 @@ def test_commission_identifies_a_hidden_lockstep_rig_resumes_after_ctrl_c_and_wr
         return st if st is not None and diag_values(st).get('state_estimator') == 'model' else None
     st = wait_until(on_the_model_filter, 10, what='the running controller on the model filter')
     assert st.message == 'controlling' and ctl.proc.poll() is None
-    # lockstep went on through the switch: the re-activated loop ticked at once (it used to wait for ever)
+    # lockstep went on through the switch: the loop ticked on (a lifecycle re-activation once waited for ever)
     assert 'holding' not in sim.output(), sim.output()[-2000:]
     # the file alone starts a controller on the identified model (the lockstep sim holds while none is there)
     assert ctl.stop(signal.SIGINT) == 0, ctl.output()
@@ -193,11 +194,11 @@ def test_commission_over_the_can_hil_identifies_the_emulator_and_switches_within
     """
     The HIL path: rig_emulator (a hidden plant: I 0.13, B 6.0) + can_bridge over a pty link + the controller.
 
-    ``--apply`` switches the controller under a running drive: a law off for longer than the bridge's command
-    timeout (50 ms) disables the drive meanwhile, and every disable keeps the drive rule (within the watchdog of the
-    last enable frame) and is followed by an enable; no force while the drive is disabled; the wedge and the cart
-    stay inside their settling bands from the law's stop to 1 s after it is active again; the outcome is kept, or
-    restored and said so (exit 5).
+    ``--apply`` switches the controller live under a running drive (``~/switch_parameters``, between two steps: the
+    law never off, so the drive's 50 ms command timeout never disables it for the switch); a disable (a starved
+    process) keeps the drive rule (within the watchdog of the last enable frame) and is followed by an enable; no
+    force while the drive is disabled; the wedge and the cart stay inside their settling bands from 0.1 s before the
+    switch to 1 s after; the outcome is kept, or restored and said so (exit 5).
 
     The identification is judged on a real-time run only: a rig stand-in starved of the CPU (its own late ticks)
     catches up afterwards with the force of the latest command, which a real plant never does, so the recorded
@@ -256,22 +257,23 @@ def _commission_over_the_can_hil(tmp: Path) -> tuple[dict | None, list]:
             after = state['done']['apply']['after']
             assert state['done']['apply']['kept'] and after['force_std_at_rest_n'] <= 0.08, state['done']['apply']
         rows = rig.truth_rows(t_rel)
-        # the law off: the controller's deactivate to its activate (its log, on the system clock); when that took
-        # longer than the bridge's command timeout the drive was disabled meanwhile (before 2026-12-24 always:
-        # 190-530 ms), else it held the 0 N the controller published as it stopped
-        switches = _switch_windows(rig.controller.output(), t_start)
-        assert switches, f'no switch (deactivate -> activate) in the controller log: {rig.controller.output()[-2000:]}'
+        # the switch: live, between two steps of the loop (the controller's log, on the system clock); before
+        # 2026-12-25 the lifecycle way, with the law off 30-120 ms and the drive disabled meanwhile (its 50 ms
+        # command timeout), and a 90 ms one once let the wedge out of its band (0.53 deg)
+        assert state['done']['apply']['without_law_s'] == 0.0, state['done']['apply']
+        switches = _live_switches(rig.controller.output(), t_start)
+        assert switches, f'no live switch in the controller log: {rig.controller.output()[-2000:]}'
         for off in [e for e in rig.drive_events(t_start) if e['state'] != 1]:
-            assert_drive_rule(off, 'the switch')
+            assert_drive_rule(off, 'a stall')           # only a starved process disables it now
             on = next((e for e in rig.drive_events(off['t_mono'], 1)), None)
             assert on is not None, f'the drive never re-enabled after {off}'
             print(f'drive off {off["t_mono"] - t_start:.2f} s, on again {on["t_mono"] - off["t_mono"]:.3f} s later')
-        for t_off, t_on in switches:
-            window = [r for r in rows if t_off - 0.1 <= r[0] <= t_on + 1.0]
+        for t_switch in switches:
+            window = [r for r in rows if t_switch - 0.1 <= r[0] <= t_switch + 1.0]
             worst_x, worst_th = max(abs(r[1]) for r in window), max(abs(r[2]) for r in window)
             drive = 'disabled meanwhile' if any(r[4] != 1 for r in window) else 'enabled throughout'
-            print(f'switch: the law off at {t_off - t_start:.2f} s for {(t_on - t_off) * 1e3:.0f} ms; the drive '
-                  f'{drive}; worst |x| {worst_x * 1e3:.1f} mm, |theta| {math.degrees(worst_th):.3f} deg')
+            print(f'switch: live at {t_switch - t_start:.2f} s; the drive {drive}; worst |x| {worst_x * 1e3:.1f} '
+                  f'mm, |theta| {math.degrees(worst_th):.3f} deg')
             assert worst_x <= X_BAND and worst_th <= TH_BAND, (worst_x, worst_th)
         assert all(r[3] == 0.0 for r in rows if r[4] != 1 and r[0] >= t_start), 'a force while the drive was off'
         return ident, stalls
@@ -281,20 +283,12 @@ def _commission_over_the_can_hil(tmp: Path) -> tuple[dict | None, list]:
         rig.close()
 
 
-def _switch_windows(controller_log: str, since_monotonic: float) -> list[tuple[float, float]]:
-    """(deactivated, active again) on time.monotonic() of each switch in a controller's log after ``since``."""
+def _live_switches(controller_log: str, since_monotonic: float) -> list[float]:
+    """Return the time.monotonic() of each live switch (``~/switch_parameters``) in a controller's log after since."""
     to_monotonic = time.monotonic() - time.time()
-    windows, off = [], None
-    for m in re.finditer(r'\[(\d+\.\d+)\] \[dsmfnnc_controller\]: (inactive|active): ', controller_log):
-        t = float(m.group(1)) + to_monotonic
-        if t < since_monotonic:
-            continue
-        if m.group(2) == 'inactive':
-            off = t
-        elif off is not None:
-            windows.append((off, t))
-            off = None
-    return windows
+    return [t for m in re.finditer(r'\[(\d+\.\d+)\] \[dsmfnnc_controller\]: switched between two steps',
+                                   controller_log)
+            if (t := float(m.group(1)) + to_monotonic) >= since_monotonic]
 
 
 @pytest.mark.timeout(240)
@@ -330,7 +324,7 @@ def test_commission_on_the_real_time_sim_plant_identifies_it_and_applies(launch,
     print(f"identified {ident}; before {applied['before']}; after {applied['after']}; law off "
           f"{applied['without_law_s'] * 1e3:.0f} ms")
     assert ident['I'] == pytest.approx(0.18, rel=0.05) and ident['B'] == pytest.approx(4.0, rel=0.05), ident
-    assert state['done']['preflight']['sensor'] == 'rig' and applied['kept']
+    assert state['done']['preflight']['sensor'] == 'rig' and applied['kept'] and applied['without_law_s'] == 0.0
     assert applied['after']['force_std_at_rest_n'] < applied['before']['force_std_at_rest_n']
     st = latest_diag(diags, 'dsmfnnc_controller')
     assert diag_values(st).get('state_estimator') == 'model' and ctl.proc.poll() is None

@@ -1,11 +1,15 @@
 """
 ``dsmfnnc-commission --apply``: load a configuration into the running controller, verify it, restore on worse.
 
-The switch: deactivate (the controller publishes 0 N and stops its loop), cleanup, set every changed parameter at
-once (SetParametersAtomically: a refusal changes nothing; unconfigured, the controller takes the designed surfaces'
-gains too), configure (the law, its surfaces and the estimator built anew from the values), activate.  No mixed
-configuration ever runs.  The time without the law is measured from the deactivate request to the activate's
-answer.  Parameters a controller applies only at a process restart are not changed (and said).
+The switch: the controller's ``~/switch_parameters`` with every changed parameter at once.  It builds the law, its
+surfaces and the estimator from the values beside its running loop and hands the loop over between two steps: the
+law is never off, and a refusal changes nothing.  A change of the loop's wiring or thread (``NOT_SWITCHED_LIVE``:
+command_topic, actuator_enabled_topic, realtime_priority, cpu_affinity) takes the lifecycle way instead:
+deactivate (the controller publishes 0 N and stops its loop), cleanup, set every changed parameter at once
+(SetParametersAtomically; unconfigured, the controller takes the designed surfaces' gains too), configure,
+activate; the time without the law is measured from the deactivate request to the activate's answer (30-120 ms
+here, long enough for the drive's 50 ms command timeout).  No mixed configuration ever runs either way.
+Parameters a controller applies only at a process restart are not changed (and said).
 
 The verification, before and after: ``rest_s`` at rest (force std and peak on the command topic), then one kick
 (the controller's own excitation for ``KICK_S`` at ``KICK_AMPLITUDE_N``, the amplitude set back after it) and the
@@ -20,7 +24,7 @@ import math
 import time
 from typing import Any, Callable
 
-from dsmfnnc_ros.params import ALL_SPECS
+from dsmfnnc_ros.params import ALL_SPECS, NOT_SWITCHED_LIVE
 import numpy as np
 
 KICK_S = 1.0                 # the excitation's length as the kick, s of the rig's time
@@ -161,13 +165,21 @@ def changed(new: dict[str, Any], old: dict[str, Any]) -> tuple[dict[str, Any], l
 
 def switch(rig, values: dict[str, Any], steps: dict[str, float] | None = None) -> float:
     """
-    Deactivate, cleanup, set ``values`` at once, configure, activate; return the wall time without the law (s).
+    Switch the controller to ``values``; return the wall time without the law (s): 0.0 for a live switch.
 
-    ``steps`` (when given) gets each step's wall time (s) by name, in order: where the time without the law went.
+    Live (``~/switch_parameters``) unless ``values`` change the loop's wiring or thread; else deactivate, cleanup,
+    set ``values`` at once, configure, activate.  ``steps`` (when given) gets each step's wall time (s) by name, in
+    order: 'switch' for a live one, where the time without the law went for the other.
     """
-    rig.prepare_switch(SERVICE_TIMEOUT_S)        # the clients matched before the law goes off
+    rig.prepare_switch(SERVICE_TIMEOUT_S)        # the clients matched before the switch begins
     steps = {} if steps is None else steps
     t0 = last = time.monotonic()
+    if not set(values) & set(NOT_SWITCHED_LIVE):
+        ok, reason = rig.switch_parameters(values, SERVICE_TIMEOUT_S)
+        steps['switch'] = time.monotonic() - t0
+        if not ok:
+            raise ApplyError(f'the controller refused the parameters ({reason}): nothing changed')
+        return 0.0
 
     def timed(name: str, ok):
         nonlocal last

@@ -522,6 +522,14 @@ def write_stage(study: Study, sensor: str) -> dict:
                                             for r in rows}}
 
 
+def _switch_said(without_s: float, steps: dict[str, float]) -> str:
+    """How a switch went: live (the law never off) or the lifecycle way (the law off so long, step by step)."""
+    if 'switch' in steps:
+        return f'switched live between two steps in {steps["switch"] * 1e3:.0f} ms, the law never off'
+    return (f'the law was off {without_s * 1e3:.0f} ms (deactivate to active: '
+            + ', '.join(f'{k} {v * 1e3:.0f}' for k, v in steps.items()) + ' ms)')
+
+
 def _fmt(v, unit: str) -> str:
     return 'not settled' if v is None else f'{v:.3g} {unit}'
 
@@ -549,8 +557,7 @@ def apply_stage(rig, study: Study, a) -> dict:
         steps: dict[str, float] = {}
         without_s = switch(rig, diff, steps)
         applied = True
-        say(f'apply: {len(diff)} parameters set; the law was off {without_s * 1e3:.0f} ms (deactivate to active: '
-            + ', '.join(f'{k} {v * 1e3:.0f}' for k, v in steps.items()) + ' ms)')
+        say(f'apply: {len(diff)} parameters set; ' + _switch_said(without_s, steps))
         # a report of a diagnostics window wholly after the switch (the switch's own stale state is not the new
         # configuration's), controlling, the drive on again
         t_switched = time.monotonic() + period_s + 0.1
@@ -567,9 +574,10 @@ def apply_stage(rig, study: Study, a) -> dict:
         back_s = None
         if why:
             say(f'apply: the new configuration does worse ({why}): restoring the previous parameters')
-            back_s = switch(rig, back)
+            back_steps: dict[str, float] = {}
+            back_s = switch(rig, back, back_steps)
             restored = True
-            say(f'apply: previous parameters restored (the law off {back_s * 1e3:.0f} ms)')
+            say(f'apply: previous parameters restored ({_switch_said(back_s, back_steps)})')
     except BaseException as exc:
         if applied and not restored:         # interrupted or failed with the new ones in: the old ones back
             try:
@@ -584,8 +592,7 @@ def apply_stage(rig, study: Study, a) -> dict:
     facts = {'before': before, 'after': after, 'kept': not restored, 'why': why, 'without_law_s': without_s,
              'restore_without_law_s': back_s, 'changed': sorted(diff), 'not_changed_restart': restart}
     lines = ['', '## Applied to the running controller (--apply)', '',
-             f'{len(diff)} parameters changed; the law was off {without_s * 1e3:.0f} ms during the switch '
-             '(deactivate, set, cleanup, configure, activate).', '',
+             f'{len(diff)} parameters changed; {_switch_said(without_s, steps)}.', '',
              '| | force std at rest [N] | peak at rest [N] | settling after the kick [s] |', '|---|---|---|---|']
     for label, m in (('before', before), ('after', after)):
         ts = m.get('kick_settling_s')

@@ -180,11 +180,12 @@ class RigClient:
         return future.result()
 
     def prepare_switch(self, timeout_s: float = 10.0) -> None:
-        """Make and match the clients a switch calls (lifecycle, atomic parameters) before the law goes off."""
+        """Make and match the clients a switch calls (live, lifecycle, atomic parameters) before it begins."""
         from lifecycle_msgs.srv import ChangeState, GetState
         from rcl_interfaces.srv import SetParametersAtomically
         self._call(GetState, f'{self.controller}/get_state', GetState.Request(), timeout_s)    # one round trip
-        for srv_type, name in ((ChangeState, 'change_state'), (SetParametersAtomically, 'set_parameters_atomically')):
+        for srv_type, name in ((SetParametersAtomically, 'switch_parameters'), (ChangeState, 'change_state'),
+                               (SetParametersAtomically, 'set_parameters_atomically')):
             if not self._client(srv_type, f'{self.controller}/{name}').wait_for_service(timeout_sec=timeout_s):
                 raise RigError(f'{self.controller}/{name}: no such service answered within {timeout_s:g} s')
 
@@ -216,6 +217,20 @@ class RigClient:
         r = self._call(SetParametersAtomically, f'{node or self.controller}/set_parameters_atomically',
                        SetParametersAtomically.Request(parameters=params), timeout_s)
         return '' if r.result.successful else (r.result.reason or 'refused without a reason')
+
+    def switch_parameters(self, values: dict[str, Any], timeout_s: float = 10.0) -> tuple[bool, str]:
+        """
+        Switch the running controller to ``values`` between two of its steps (its ``~/switch_parameters``).
+
+        All or none, the law never off.  Returns (switched, the controller's message or the refusal's reason).
+        """
+        from rcl_interfaces.msg import Parameter
+        from rcl_interfaces.srv import SetParametersAtomically
+        params = [Parameter(name=k, value=to_parameter_value(ALL_SPECS[k].type, v)) for k, v in values.items()]
+        r = self._call(SetParametersAtomically, f'{self.controller}/switch_parameters',
+                       SetParametersAtomically.Request(parameters=params), timeout_s)
+        return bool(r.result.successful), str(r.result.reason or ('refused without a reason'
+                                                                  if not r.result.successful else ''))
 
     def change_state(self, transition: str, timeout_s: float = 10.0) -> bool:
         """Request a lifecycle transition of the controller by label (deactivate, cleanup, configure, activate)."""

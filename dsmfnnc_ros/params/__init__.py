@@ -15,7 +15,7 @@ from typing import Any, Iterable, Mapping
 from . import schema
 from .can_bridge import BRIDGE_PARAMS
 from .controller import (ALL_SPECS, CONTROLLER_PARAMS, CONTROLLER_SPECS, LAWS, model_overrides, MODEL_PARAM_PREFIX,
-                         MODEL_PARAMS, NODE_PARAMS, NODE_SPECS, PLANT_NAMES, SEESAW_PLANTS)
+                         MODEL_PARAMS, NODE_PARAMS, NODE_SPECS, NOT_SWITCHED_LIVE, PLANT_NAMES, SEESAW_PLANTS)
 from .rig_emulator import EMULATOR_PARAMS
 from .schema import (APPLY, double_spec, joint_name_problem, KINDS, markdown_table, ParamError, ParamSpec,
                      parse_text_value, specs_by_name, string_spec, topic_name_problem, TYPES)
@@ -105,7 +105,8 @@ def validate(values: Mapping[str, Any], specs: Mapping[str, ParamSpec] = CONTROL
 
 
 __all__ = ['ALL_SPECS', 'APPLY', 'CONTROLLER_PARAMS', 'CONTROLLER_SPECS', 'controller_yaml', 'KINDS', 'LAWS',
-           'MODEL_PARAM_PREFIX', 'MODEL_PARAMS', 'model_overrides', 'NODE_PARAMS', 'NODE_SPECS', 'PLANT_NAMES',
+           'MODEL_PARAM_PREFIX', 'MODEL_PARAMS', 'model_overrides', 'NODE_PARAMS', 'NODE_SPECS', 'NOT_SWITCHED_LIVE',
+           'PLANT_NAMES',
            'SCHEMAS', 'SEESAW_PLANTS', 'TYPES', 'ParamError', 'ParamSpec', 'defaults',
            'double_spec', 'joint_name_problem', 'markdown_table', 'parse_gains', 'parse_text_value', 'specs_by_name',
            'string_spec', 'topic_name_problem', 'validate', 'yaml_value']

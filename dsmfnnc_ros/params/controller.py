@@ -295,3 +295,7 @@ NODE_PARAMS: tuple[ParamSpec, ...] = (
 NODE_SPECS: dict[str, ParamSpec] = specs_by_name(NODE_PARAMS)
 #: everything the node declares
 ALL_SPECS: dict[str, ParamSpec] = specs_by_name(CONTROLLER_PARAMS + NODE_PARAMS)
+
+#: what the controller's live switch (``~/switch_parameters``) cannot change: the loop's wiring and its thread
+#: (deactivate, cleanup, configure, activate for those)
+NOT_SWITCHED_LIVE = ('command_topic', 'actuator_enabled_topic', 'realtime_priority', 'cpu_affinity')
