@@ -11,6 +11,7 @@ its executor under its lock (``locked``), never beside a step of the loop thread
 from __future__ import annotations
 
 import functools
+import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -24,6 +25,8 @@ from .control.model import DESIGNED
 from .node_common import GcPauses, process_cpus_text, validate_changes
 from .params import ALL_SPECS, NOT_SWITCHED_LIVE
 
+#: the interpreter's switch interval while ``~/switch_parameters`` builds beside the running loop, s
+BUILD_SWITCH_INTERVAL_S = 0.0005
 OK, WARN, ERROR, STALE_LEVEL = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR,
                                 DiagnosticStatus.STALE)
 
@@ -114,32 +117,45 @@ class ControllerServices:
         built beside the running loop (outside the lock: the loop steps on meanwhile), then, under the lock, the
         node's parameters are set and the new loop takes over from the old one (``ControlLoop.take_over``): no tick
         without a law, no mixed configuration.  Refused with the reason while unconfigured, for parameters that are
-        not the controller's or that apply only at a restart, and for ``NOT_SWITCHED_LIVE`` ones.  Pending changes
-        of those stay pending.  The executor is single-threaded, so no parameter change comes between the check
-        and the switch.
+        not the controller's or that apply only at a restart, and for changes of ``NOT_SWITCHED_LIVE`` ones
+        (pending changes of those stay pending).  The executor is single-threaded, so no parameter change comes
+        between the check and the switch; its other callbacks (the drive's status) wait for the build.
         """
         t0 = time.perf_counter()
-        params = [Parameter.from_parameter_msg(p) for p in request.parameters]
-        with self._lock:
-            reason, merged = self._switch_check(params)
+        try:
+            params = [Parameter.from_parameter_msg(p) for p in request.parameters]
+        except (ValueError, TypeError) as exc:          # a type outside ParameterType's
+            params, reason = [], f'a parameter of no known type: {exc}'
+        else:
+            with self._lock:
+                reason, merged = self._switch_check(params)
         new = None
         if not reason:
+            # the build holds the GIL for tens of ms: a shorter switch interval hands it to the loop's thread more
+            # often meanwhile (with the default 5 ms a 2 ms loop skipped steps)
+            interval = sys.getswitchinterval()
+            sys.setswitchinterval(min(interval, BUILD_SWITCH_INTERVAL_S))
             try:
                 new = self._build_loop(merged)
             except ValueError as exc:                  # ParamError is a ValueError
                 reason = str(exc)
+            except Exception as exc:  # noqa: BLE001 - whatever a set fails with is a refusal, never the node's end
+                reason = f'the new configuration did not build: {type(exc).__name__}: {exc}'
+            finally:
+                sys.setswitchinterval(interval)
+        t_built = time.perf_counter()
         if not reason:
-            with self._lock:
-                reason = self._switch_to(new, merged, params)
+            reason = self._switch_to(new, merged, params)
+        t_switched = time.perf_counter()
         if reason:
             self.get_logger().warning(f'switch_parameters refused: {reason}')
             response.result = SetParametersResult(successful=False, reason=reason)
             return response
         names = sorted(p.name for p in params)
         held = sorted(self._pending)
-        msg = (f'switched between two steps to {len(names)} parameters in {(time.perf_counter() - t0) * 1e3:.0f} '
-               'ms, the law never off' + (f'; still pending (a reconfigure applies them): {", ".join(held)}'
-                                          if held else ''))
+        msg = (f'switched between two steps to {len(names)} parameters, the law never off (built beside the loop '
+               f'in {(t_built - t0) * 1e3:.0f} ms, set and handed over in {(t_switched - t_built) * 1e3:.1f} ms)'
+               + (f'; still pending (a reconfigure applies them): {", ".join(held)}' if held else ''))
         self.get_logger().info(f'{msg}: {", ".join(names) if names else "the pending ones"}')
         response.result = SetParametersResult(successful=True, reason=msg)
         return response
@@ -165,7 +181,12 @@ class ControllerServices:
         return '', merged
 
     def _switch_to(self, new, merged: dict, params) -> str:
-        """Set the node's parameters to ``params`` and hand the loop to ``new`` (under the lock); '' or why not."""
+        """
+        Set the node's parameters to ``params``, then hand the loop to ``new`` under the lock; '' or why not.
+
+        The parameters first, outside the lock (rclpy's checks and /parameter_events took up to 8 ms under a busy
+        CPU, the loop waiting); the handover under it is attribute copies (``ControlLoop.take_over``).
+        """
         self._switching = True
         try:
             result = self.set_parameters_atomically(params)
@@ -173,21 +194,35 @@ class ControllerServices:
             self._switching = False
         if not result.successful:
             return result.reason or 'the parameters were refused'
-        old = self.loop
-        if old.stop_excitation('the law was switched'):
+        with self._lock:
+            old = self.loop
+            excitation = old.excitation is not None
+            try:
+                new.take_over(old)                      # (changes ``new``; of ``old`` only its excitation)
+            except Exception as exc:  # noqa: BLE001 - refused, the old loop runs on with its parameters
+                self._switching = True
+                try:
+                    self.set_parameters_atomically([Parameter(p.name, value=self._values[p.name]) for p in params])
+                finally:
+                    self._switching = False
+                return f'the new loop could not take over: {type(exc).__name__}: {exc}'
+            self._hand_over(new, merged, {p.name for p in params})
+        if excitation:
             self.get_logger().info(f'excitation {old.excitation_last}')
-        new.take_over(old)
+        return ''
+
+    def _hand_over(self, new, merged: dict, named: set[str]) -> None:
+        """Run ``new`` from the next tick on with ``merged`` (under the lock, after ``take_over``)."""
         self.loop = new
         if self._drive_watch is not None:
             self._drive_watch.follow(new)
         old_period, old_rate = self._values['diagnostics_period_s'], self._values['rate_hz']
         self._values = merged
-        self._pending = {k: v for k, v in self._pending.items() if k in NOT_SWITCHED_LIVE}
+        self._pending = {k: v for k, v in self._pending.items() if k in NOT_SWITCHED_LIVE and k not in named}
         if merged['diagnostics_period_s'] != old_period:
             self._make_diag_timer()
         if merged['rate_hz'] != old_rate and self._loop_thread is not None:
             self._make_timer()                         # the thread reads the new period at its next tick
-        return ''
 
     def _srv_save_weights(self, request, response):
         return self._weights_call(response, 'save', 'saved')

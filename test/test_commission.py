@@ -275,6 +275,8 @@ def _commission_over_the_can_hil(tmp: Path) -> tuple[dict | None, list]:
             print(f'switch: live at {t_switch - t_start:.2f} s; the drive {drive}; worst |x| {worst_x * 1e3:.1f} '
                   f'mm, |theta| {math.degrees(worst_th):.3f} deg')
             assert worst_x <= X_BAND and worst_th <= TH_BAND, (worst_x, worst_th)
+            assert drive == 'enabled throughout' or _stalls(rig, t_switch - 0.2, t_switch + 1.0), \
+                'the drive was disabled at a live switch, and the rig stand-in was not starved meanwhile'
         assert all(r[3] == 0.0 for r in rows if r[4] != 1 and r[0] >= t_start), 'a force while the drive was off'
         return ident, stalls
     finally:

@@ -486,7 +486,7 @@ def test_a_switched_loop_steps_its_law_at_the_next_tick_on_the_old_loops_state_d
     u = new.tick(6 * MS).force_n
     assert u != 0.0 and u == pytest.approx(fresh.tick(6 * MS).force_n)     # the new law on the carried state
     assert new.counters['steps'] == 4 and new.counters['stale_events'] == 0
-    # a stale state stays stale through a switch: 0 N, counted once, fresh again with the next state
+    # a stale state stays stale through a switch by the same timeout: 0 N, counted once, fresh with the next state
     old = make_loop(state_timeout_s=0.05)
     old.measure_state(NEAR, 0, 0)
     assert old.tick(49 * MS).event == STALE
@@ -498,14 +498,52 @@ def test_a_switched_loop_steps_its_law_at_the_next_tick_on_the_old_loops_state_d
     new.measure_state(NEAR, 60 * MS, 60 * MS)
     out = new.tick(60 * MS)
     assert out.event == FRESH_AGAIN and out.force_n != 0.0
+    # ... and a longer timeout judges it fresh at once: the new law steps on it (its estimator started on it)
+    old = make_loop(state_timeout_s=0.05)
+    old.measure_state(NEAR, 0, 0)
+    assert old.tick(49 * MS).event == STALE
+    new = make_loop(state_timeout_s=0.5, state_estimator='kinematic')
+    new.take_over(old)
+    out = new.tick(52 * MS)
+    assert out.event == FRESH_AGAIN and out.force_n != 0.0
+    assert new.estimator.output(52e-3)[0] == pytest.approx(NEAR[0]) and new.estimator.output(52e-3)[2] == \
+        pytest.approx(NEAR[2])
+    # a state the new limits would refuse is carried all the same (it was accepted): the law steps on it
+    old = make_loop()
+    old.measure_state(NEAR, 0, 0)
+    new = make_loop(state_abs_limits=[0.01, 0.0, 0.0, 0.0], law='lqr')
+    new.take_over(old)
+    assert new.tick(2 * MS).force_n != 0.0 and new.counters['rejected_implausible'] == 0
+
+
+def test_a_switch_keeps_the_running_estimator_when_it_would_build_the_same_and_remaps_another_joint_order():
+    plant, old = _own_loop()
+    values = {**defaults(), **own_config_values(plant), 'eta_k_per_s': 3.0}     # a gain of the law only
+    gains = {k: v for k, v in values.items() if k in CONTROLLER_SPECS}
+    model = make_model(gains)
+    new = ControlLoop(build_controller(gains, model=model), LoopConfig.from_values(values), model.joints)
+    old.measure_state(NEAR, 0, 0)
+    old.tick(2 * MS)
+    kept = old.estimator
+    new.take_over(old)
+    assert new.estimator is kept and new.estimator.t == 0.0        # its state, forces and health check go on
+    # another plant's joint order (cart_pole: wedge first): the state by the joints' roles
+    old = make_loop()
+    old.measure_state(NEAR, 0, 0)
+    pole = make_plant('cart_pole')
+    new = ControlLoop(build_controller({}), LoopConfig(), pole.joints)
+    new.take_over(old)
+    assert new.state == [NEAR[2], NEAR[3], NEAR[0], NEAR[1]]
 
 
 def test_a_switch_in_the_transient_onto_the_own_model_filter_settles_and_never_falls_back():
     """
     From the shipped law (measured states) to the rig's own configuration (model filter) at 1.0 s, the wedge moving.
 
-    The filter starts on the carried measurement (the source's velocities) and is told the force on the wire: no
-    fallback, the loop settles about as the unswitched one (1.48 s here) and is as quiet at rest as its own.
+    The switch comes between a measurement and the next tick, so that tick steps on what the old loop took: the
+    filter starts on it (the source's velocities) and is told the force on the wire; its estimate at that tick is
+    the true state within a few counts, no fallback follows, and the loop settles about as the unswitched one
+    (1.48 s here) and is as quiet at rest as its own.
     """
     plant = make_plant('seesaw_lagrange')
     values = {**defaults(), **own_config_values(plant)}
@@ -515,9 +553,11 @@ def test_a_switch_in_the_transient_onto_the_own_model_filter_settles_and_never_f
     sensor = RigSensor.for_plant(plant)
     x = np.array(plant.x0_paper(), dtype=float)
     h, applied, t_out, u_out, x_out = 0.00025, 0.0, [], [], []
+    k_switch = int(round(1.0 / h)) + 5                 # after the measurement of k = 4004, before the tick of 4008
+    first = None
     for k in range(int(round(5.0 / h))):
         t = k * h
-        if k == int(round(1.0 / h)):
+        if k == k_switch:
             new = ControlLoop(build_controller(gains, model=model), LoopConfig.from_values(values), model.joints)
             new.take_over(loop)
             loop = new
@@ -526,10 +566,16 @@ def test_a_switch_in_the_transient_onto_the_own_model_filter_settles_and_never_f
             assert loop.measure_state(sensor.measure(x), sensor.stamp_s * 1e9, t * 1e9) == ''
         if k % 8 == 0:
             applied = loop.tick(t * 1e9).force_n
+            if k > k_switch and first is None:
+                first = (np.array(loop.estimator.output(t)) - x, applied)
             t_out.append(t)
             u_out.append(applied)
             x_out.append(x.copy())
         x = plant.rk4_step(x, applied, 0.0, h)
+    error, u_first = first
+    print(f'first tick after the switch: {u_first:+.3f} N; estimate - truth {np.round(error, 4)}')
+    q = (1.0 / values['cart_counts_per_m'], 1.0 / values['wedge_counts_per_rad'])
+    assert abs(error[0]) <= 3 * q[0] and abs(error[2]) <= 3 * q[1] and abs(error[3]) <= 0.1, error
     t, u, xs = np.array(t_out), np.array(u_out), np.array(x_out)
     outside = np.where((np.abs(xs[:, 0]) >= 0.01) | (np.abs(xs[:, 2]) >= math.radians(0.5)))[0]
     settled_s = t[outside[-1]] + 0.002
@@ -537,4 +583,4 @@ def test_a_switch_in_the_transient_onto_the_own_model_filter_settles_and_never_f
     print(f'switched at 1.0 s: settled {settled_s:.2f} s, at rest std {rest.std():.4f} N, max {rest.max():.3f} N')
     assert loop.estimator.summary()['model_fallbacks'] == 0.0 and loop.counters['steps'] == len(t)
     assert settled_s <= 2.0                                      # 1.39 s
-    assert rest.std() <= 0.05 and rest.max() <= 0.3             # 0.016 N (the shipped law alone: 0.11 N)
+    assert rest.std() <= 0.05 and rest.max() <= 0.3             # 0.010 N (the shipped law alone: 0.11 N)

@@ -307,19 +307,26 @@ def test_switch_parameters_changes_the_law_between_two_steps_and_refuses_what_it
         for values, raw, words in (({'command_topic': '/elsewhere'}, (), 'command_topic: not switched live'),
                                    ({}, (sim_time,), 'use_sim_time: not switched live'),
                                    ({'law': 'pid', 'force_limit_n': 3.0}, (), 'law'),
-                                   ({'k_hat_init_n': 5.0, 'k_hat_max_n': 1.0}, (), 'k_hat')):
+                                   ({'k_hat_init_n': 5.0, 'k_hat_max_n': 1.0}, (), 'k_hat'),
+                                   ({}, (Parameter(name='law', value=ParameterValue(type=99)),), 'no known type')):
             res = _switch(probe, values, raw)
             assert not res.successful and words in res.reason, (values, res.reason)
         assert probe.get_params(NODE, ['law', 'force_limit_n']) == ['dsmfnnc', 10.0]
-        # the good one: another law and a live gain at once
+        assert proc.alive()
+        # the good one: a law stored for the next configure (pending) and a live gain, switched to at once
+        (res,) = probe.set_params(NODE, {'law': 'lqr'})
+        assert res.successful, res.reason
+        wait_until(lambda: (st := latest_diag(diags, NODE)) is not None
+                   and diag_values(st).get('pending_reconfigure') == 'law', 5, what='the law pending')
         shipped = yaml.safe_load((CONFIG / 'controller.yaml').read_text())[NODE]['ros__parameters']
         lqr = build_controller({**{k: v for k, v in shipped.items() if k in CONTROLLER_SPECS}, 'law': 'lqr'})
-        expected = max(-3.0, min(3.0, lqr.step(list(NEAR), 0.002)))
+        expected = lqr.step(list(NEAR), 0.002)
+        assert 0.1 < abs(expected) < 5.0, expected          # the new law's own force, inside the new limit
         t0 = time.monotonic()
-        res = _switch(probe, {'law': 'lqr', 'force_limit_n': 3.0})
+        res = _switch(probe, {'force_limit_n': 5.0})
         t1 = time.monotonic()
         assert res.successful and 'the law never off' in res.reason, res.reason
-        assert probe.get_params(NODE, ['law', 'force_limit_n']) == ['lqr', 3.0]
+        assert probe.get_params(NODE, ['law', 'force_limit_n']) == ['lqr', 5.0]
         after = forces_after(cmds, t1 + 0.05, n=100)
         assert all(f == pytest.approx(expected, rel=1e-6) for _t, f, _n in after), (expected, after[:5])
         first = next(t for t, f, _n in forces(cmds) if f != 0.0)        # (0 N until the first state came)
@@ -327,9 +334,12 @@ def test_switch_parameters_changes_the_law_between_two_steps_and_refuses_what_it
         gaps = [b[0] - a[0] for a, b in zip(around, around[1:])]
         feeder_stalled = any(t0 - 0.6 < end and start < t1 + 0.5 and end - start > SOURCE_STALL_S
                              for start, end in feeder.gaps)
+        worst = max(range(len(gaps)), key=gaps.__getitem__)
+        before = max((g for a, g in zip(around, gaps) if a[0] < t0), default=0.0)
         print(f'switch call {(t1 - t0) * 1e3:.0f} ms; commands around it: {len(around)} in '
-              f'{(around[-1][0] - around[0][0]) * 1e3:.0f} ms, largest gap '
-              f'{max(gaps) * 1e3:.1f} ms; the source stalled: {feeder_stalled}')
+              f'{(around[-1][0] - around[0][0]) * 1e3:.0f} ms, largest gap {gaps[worst] * 1e3:.1f} ms '
+              f'{(around[worst][0] - t0) * 1e3:+.0f} ms from the call (before it: {before * 1e3:.1f} ms); the source '
+              f'stalled: {feeder_stalled}')
         assert max(gaps) < 0.05, max(gaps)
         assert feeder_stalled or all(f != 0.0 for _t, f, _n in around), around
         wait_until(lambda: (st := latest_diag(diags, NODE)) is not None and diags.snapshot()[-1][0] > t1

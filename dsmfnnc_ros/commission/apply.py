@@ -171,10 +171,11 @@ def switch(rig, values: dict[str, Any], steps: dict[str, float] | None = None) -
     set ``values`` at once, configure, activate.  ``steps`` (when given) gets each step's wall time (s) by name, in
     order: 'switch' for a live one, where the time without the law went for the other.
     """
-    rig.prepare_switch(SERVICE_TIMEOUT_S)        # the clients matched before the switch begins
+    live = not set(values) & set(NOT_SWITCHED_LIVE)
+    rig.prepare_switch(SERVICE_TIMEOUT_S, live)  # the clients matched before the switch begins
     steps = {} if steps is None else steps
     t0 = last = time.monotonic()
-    if not set(values) & set(NOT_SWITCHED_LIVE):
+    if live:
         ok, reason = rig.switch_parameters(values, SERVICE_TIMEOUT_S)
         steps['switch'] = time.monotonic() - t0
         if not ok:

@@ -179,13 +179,14 @@ class RigClient:
             raise RigError(f'{name}: no answer within {timeout_s:g} s')
         return future.result()
 
-    def prepare_switch(self, timeout_s: float = 10.0) -> None:
-        """Make and match the clients a switch calls (live, lifecycle, atomic parameters) before it begins."""
+    def prepare_switch(self, timeout_s: float = 10.0, live: bool = True) -> None:
+        """Make and match the clients a switch calls (live; or lifecycle and atomic parameters) before it begins."""
         from lifecycle_msgs.srv import ChangeState, GetState
         from rcl_interfaces.srv import SetParametersAtomically
         self._call(GetState, f'{self.controller}/get_state', GetState.Request(), timeout_s)    # one round trip
-        for srv_type, name in ((SetParametersAtomically, 'switch_parameters'), (ChangeState, 'change_state'),
-                               (SetParametersAtomically, 'set_parameters_atomically')):
+        names = (((SetParametersAtomically, 'switch_parameters'),) if live else
+                 ((ChangeState, 'change_state'), (SetParametersAtomically, 'set_parameters_atomically')))
+        for srv_type, name in names:
             if not self._client(srv_type, f'{self.controller}/{name}').wait_for_service(timeout_sec=timeout_s):
                 raise RigError(f'{self.controller}/{name}: no such service answered within {timeout_s:g} s')
 

@@ -178,6 +178,15 @@ class TickOutput:
         self.detail = ''             # text for the log line of the event
 
 
+def _remap(state: Sequence[float], old_maps, new_maps) -> list[float]:
+    """Return ``state`` (in the order of ``old_maps``' plant) in the order of ``new_maps``' plant, by joint role."""
+    by_role = {m.role: (state[m.position_index], state[m.velocity_index]) for m in old_maps}
+    out = [0.0, 0.0, 0.0, 0.0]
+    for m in new_maps:
+        out[m.position_index], out[m.velocity_index] = by_role[m.role]
+    return out
+
+
 class ControlLoop:
     """Measurements in, one force per tick out; see the module docstring."""
 
@@ -408,11 +417,14 @@ class ControlLoop:
         """
         Go on from where ``old`` (the loop this one replaces, between two of its steps) is: a switch with no gap.
 
-        Carried over: the counters, the drive's state, the latest accepted state with its times (or its staleness)
-        and the time of the last step, so the next tick steps the new law as the old one would have been stepped.
-        The estimator starts on that state (as at any restart: the velocities from the source) and is told the
-        force on the wire; the law starts afresh (its adaptation too, as after configure).  An excitation is not
-        carried: ``old``'s is stopped (``old.excitation_last`` says so).
+        Carried over: the counters, the drive's state, the latest accepted state with its times and staleness (the
+        new configuration judges its age at the next tick; a plant of another joint order gets it remapped by the
+        joints' roles) and the time of the last step, so the next tick steps the new law as the old one would have
+        been stepped.  The estimator: the old one itself when this configuration builds the same one (its state,
+        its forces, its health check); else the new one starts on the old one's estimate at that state's stamp
+        (the model filter from its positions and velocities; the per-joint filters from the positions, as at any
+        restart) and is told the force on the wire from that stamp on.  The law starts afresh (its adaptation too,
+        as after configure).  An excitation is not carried: ``old``'s is stopped (``old.excitation_last`` says so).
         """
         old.stop_excitation('the law was switched')
         self.excitation_last = old.excitation_last
@@ -423,16 +435,26 @@ class ControlLoop:
         self.actuator_pending = old.actuator_pending
         self._hold_adaptation()
         self.last_stale_reaction_ms = old.last_stale_reaction_ms
-        if old.state is not None:
-            if old.stale:
-                self.state = old.state                 # stale it stays until a fresh state comes
-            else:
-                self.measure_state(old.state, old.state_stamp_ns, old.state_arrival_ns)
-            self.state_ref_ns, self.state_arrival_ns = old.state_ref_ns, old.state_arrival_ns
-            self.state_stamp_ns, self.stale = old.state_stamp_ns, old.stale
         self._last_step_ns = old._last_step_ns
-        if self.estimator is not None and old._last_step_ns is not None:
-            self.estimator.command(0.0 if self._drive_not_on() else old.out.force_n, old._last_step_ns * 1e-9)
+        same_estimator = (old.estimator is not None and self._estimator_key == old._estimator_key
+                          and self.joint_maps == old.joint_maps)
+        if same_estimator:
+            self.estimator = old.estimator
+        if old.state is None:
+            return
+        stamp_s = old.state_stamp_ns * 1e-9
+        carried = list(old.estimator.output(stamp_s)) if old.estimator is not None and old.estimator.t is not None \
+            else list(old.state)
+        if self.joint_maps != old.joint_maps:
+            carried = _remap(carried, old.joint_maps, self.joint_maps)
+        self.state = carried
+        self.state_ref_ns, self.state_arrival_ns = old.state_ref_ns, old.state_arrival_ns
+        self.state_stamp_ns, self.stale = old.state_stamp_ns, old.stale
+        if self.estimator is not None and not same_estimator:
+            self.estimator.update(carried, stamp_s)
+            if old._last_step_ns is not None and not self._drive_not_on():
+                delay = self.config.estimator_actuation_delay_s      # applied from that stamp on
+                self.estimator.command(old.out.force_n, min(stamp_s, old._last_step_ns * 1e-9) - delay)
 
     def tick(self, now_ns: float) -> TickOutput:
         out = self.out
