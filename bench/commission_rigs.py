@@ -116,8 +116,11 @@ def main() -> None:
         if 'apply' in done:
             ap_ = done['apply']
             b, f = ap_['before'], ap_['after']
-            line += (f'; applied ({"kept" if ap_["kept"] else "restored: " + ap_["why"]}), law off '
-                     f'{ap_["without_law_s"] * 1e3:.0f} ms: at rest {b["force_std_at_rest_n"]:.3f} -> '
+            steps = ap_.get('switch_steps_s', {})
+            how = (f'switched live in {steps["switch"] * 1e3:.0f} ms' if 'switch' in steps else
+                   f'law off {ap_["without_law_s"] * 1e3:.0f} ms')
+            line += (f'; applied ({"kept" if ap_["kept"] else "restored: " + ap_["why"]}), {how}: at rest '
+                     f'{b["force_std_at_rest_n"]:.3f} -> '
                      f'{f["force_std_at_rest_n"]:.3f} N, kick {b.get("kick_settling_s")} -> '
                      f'{f.get("kick_settling_s")} s')
         if 'ros' in r:

@@ -590,6 +590,7 @@ def apply_stage(rig, study: Study, a) -> dict:
             raise Stop(EXIT_NOT_READY, f'apply: {exc}') from None
         raise
     facts = {'before': before, 'after': after, 'kept': not restored, 'why': why, 'without_law_s': without_s,
+             'switch_steps_s': steps,
              'restore_without_law_s': back_s, 'changed': sorted(diff), 'not_changed_restart': restart}
     lines = ['', '## Applied to the running controller (--apply)', '',
              f'{len(diff)} parameters changed; {_switch_said(without_s, steps)}.', '',
