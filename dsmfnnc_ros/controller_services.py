@@ -11,7 +11,6 @@ its executor under its lock (``locked``), never beside a step of the loop thread
 from __future__ import annotations
 
 import functools
-import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -25,8 +24,6 @@ from .control.model import DESIGNED
 from .node_common import GcPauses, process_cpus_text, validate_changes
 from .params import ALL_SPECS, NOT_SWITCHED_LIVE
 
-#: the interpreter's switch interval while ``~/switch_parameters`` builds beside the running loop, s
-BUILD_SWITCH_INTERVAL_S = 0.0005
 OK, WARN, ERROR, STALE_LEVEL = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR,
                                 DiagnosticStatus.STALE)
 
@@ -114,8 +111,8 @@ class ControllerServices:
         Switch to the request's parameters (with any pending ones) between two steps of the running loop.
 
         All or none, as SetParametersAtomically: the whole set is checked and its law, model, estimator and loop
-        built beside the running loop (outside the lock: the loop steps on meanwhile), then, under the lock, the
-        node's parameters are set and the new loop takes over from the old one (``ControlLoop.take_over``): no tick
+        built beside the running loop (outside the lock: the loop steps on meanwhile), then the node's parameters
+        are set and, under the lock, the new loop takes over from the old one (``ControlLoop.take_over``): no tick
         without a law, no mixed configuration.  Refused with the reason while unconfigured, for parameters that are
         not the controller's or that apply only at a restart, and for changes of ``NOT_SWITCHED_LIVE`` ones
         (pending changes of those stay pending).  The executor is single-threaded, so no parameter change comes
@@ -131,18 +128,14 @@ class ControllerServices:
                 reason, merged = self._switch_check(params)
         new = None
         if not reason:
-            # the build holds the GIL for tens of ms: a shorter switch interval hands it to the loop's thread more
-            # often meanwhile (with the default 5 ms a 2 ms loop skipped steps)
-            interval = sys.getswitchinterval()
-            sys.setswitchinterval(min(interval, BUILD_SWITCH_INTERVAL_S))
+            # the build holds the GIL for tens of ms; the loop's thread gets it back within the 0.5 ms switch interval
+            # its start set (node_common.shorten_gil_switch_interval)
             try:
                 new = self._build_loop(merged)
             except ValueError as exc:                  # ParamError is a ValueError
                 reason = str(exc)
             except Exception as exc:  # noqa: BLE001 - whatever a set fails with is a refusal, never the node's end
                 reason = f'the new configuration did not build: {type(exc).__name__}: {exc}'
-            finally:
-                sys.setswitchinterval(interval)
         t_built = time.perf_counter()
         if not reason:
             reason = self._switch_to(new, merged, params)
@@ -187,11 +180,7 @@ class ControllerServices:
         The parameters first, outside the lock (rclpy's checks and /parameter_events took up to 8 ms under a busy
         CPU, the loop waiting); the handover under it is attribute copies (``ControlLoop.take_over``).
         """
-        self._switching = True
-        try:
-            result = self.set_parameters_atomically(params)
-        finally:
-            self._switching = False
+        result = self._set_switched(params)
         if not result.successful:
             return result.reason or 'the parameters were refused'
         with self._lock:
@@ -200,16 +189,20 @@ class ControllerServices:
             try:
                 new.take_over(old)                      # (changes ``new``; of ``old`` only its excitation)
             except Exception as exc:  # noqa: BLE001 - refused, the old loop runs on with its parameters
-                self._switching = True
-                try:
-                    self.set_parameters_atomically([Parameter(p.name, value=self._values[p.name]) for p in params])
-                finally:
-                    self._switching = False
+                self._set_switched([Parameter(p.name, value=self._values[p.name]) for p in params])
                 return f'the new loop could not take over: {type(exc).__name__}: {exc}'
             self._hand_over(new, merged, {p.name for p in params})
         if excitation:
             self.get_logger().info(f'excitation {old.excitation_last}')
         return ''
+
+    def _set_switched(self, params):
+        """Set the node's parameters to what the switch checked and built (past ``_on_set_parameters``' checks)."""
+        self._switching = True
+        try:
+            return self.set_parameters_atomically(params)
+        finally:
+            self._switching = False
 
     def _hand_over(self, new, merged: dict, named: set[str]) -> None:
         """Run ``new`` from the next tick on with ``merged`` (under the lock, after ``take_over``)."""

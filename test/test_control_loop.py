@@ -467,6 +467,14 @@ def test_drive_status_watch_takes_a_matched_silent_publisher_as_not_on_then_give
     assert loop2.actuator_enabled is False and not loop2.actuator_pending and len(log.lines) == 3
 
 
+def _gone_stale() -> ControlLoop:
+    """Return a loop (state_timeout_s 0.05) whose one state, taken at 0, went stale at its tick of 49 ms."""
+    loop = make_loop(state_timeout_s=0.05)
+    loop.measure_state(NEAR, 0, 0)
+    assert loop.tick(49 * MS).event == STALE
+    return loop
+
+
 def test_a_switched_loop_steps_its_law_at_the_next_tick_on_the_old_loops_state_drive_and_counters():
     """``take_over`` (the controller's ``~/switch_parameters``): no tick without a law, nothing forgotten."""
     old = make_loop(state_timeout_s=0.05, excitation_amplitude_n=2.0)
@@ -487,11 +495,8 @@ def test_a_switched_loop_steps_its_law_at_the_next_tick_on_the_old_loops_state_d
     assert u != 0.0 and u == pytest.approx(fresh.tick(6 * MS).force_n)     # the new law on the carried state
     assert new.counters['steps'] == 4 and new.counters['stale_events'] == 0
     # a stale state stays stale through a switch by the same timeout: 0 N, counted once, fresh with the next state
-    old = make_loop(state_timeout_s=0.05)
-    old.measure_state(NEAR, 0, 0)
-    assert old.tick(49 * MS).event == STALE
     new = make_loop(state_timeout_s=0.05, law='lqr')
-    new.take_over(old)
+    new.take_over(_gone_stale())
     out = new.tick(52 * MS)
     assert out.force_n == 0.0 and out.event == '' and new.counters['stale_events'] == 1
     assert new.window() == (0, 1)                                   # the old loop's window goes on
@@ -499,11 +504,8 @@ def test_a_switched_loop_steps_its_law_at_the_next_tick_on_the_old_loops_state_d
     out = new.tick(60 * MS)
     assert out.event == FRESH_AGAIN and out.force_n != 0.0
     # ... and a longer timeout judges it fresh at once: the new law steps on it (its estimator started on it)
-    old = make_loop(state_timeout_s=0.05)
-    old.measure_state(NEAR, 0, 0)
-    assert old.tick(49 * MS).event == STALE
     new = make_loop(state_timeout_s=0.5, state_estimator='kinematic')
-    new.take_over(old)
+    new.take_over(_gone_stale())
     out = new.tick(52 * MS)
     assert out.event == FRESH_AGAIN and out.force_n != 0.0
     assert new.estimator.output(52e-3)[0] == pytest.approx(NEAR[0]) and new.estimator.output(52e-3)[2] == \

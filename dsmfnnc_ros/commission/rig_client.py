@@ -212,12 +212,8 @@ class RigClient:
 
         Each value is sent as its schema type (``ALL_SPECS``): a double stays a double when the YAML said 4.
         """
-        from rcl_interfaces.msg import Parameter
-        from rcl_interfaces.srv import SetParametersAtomically
-        params = [Parameter(name=k, value=to_parameter_value(ALL_SPECS[k].type, v)) for k, v in values.items()]
-        r = self._call(SetParametersAtomically, f'{node or self.controller}/set_parameters_atomically',
-                       SetParametersAtomically.Request(parameters=params), timeout_s)
-        return '' if r.result.successful else (r.result.reason or 'refused without a reason')
+        result = self._set_atomically(f'{node or self.controller}/set_parameters_atomically', values, timeout_s)
+        return '' if result.successful else (result.reason or 'refused without a reason')
 
     def switch_parameters(self, values: dict[str, Any], timeout_s: float = 10.0) -> tuple[bool, str]:
         """
@@ -225,13 +221,17 @@ class RigClient:
 
         All or none, the law never off.  Returns (switched, the controller's message or the refusal's reason).
         """
+        result = self._set_atomically(f'{self.controller}/switch_parameters', values, timeout_s)
+        return bool(result.successful), str(result.reason or ('refused without a reason'
+                                                              if not result.successful else ''))
+
+    def _set_atomically(self, service: str, values: dict[str, Any], timeout_s: float):
+        """Call the SetParametersAtomically ``service`` with ``values`` as their schema types; its result."""
         from rcl_interfaces.msg import Parameter
         from rcl_interfaces.srv import SetParametersAtomically
         params = [Parameter(name=k, value=to_parameter_value(ALL_SPECS[k].type, v)) for k, v in values.items()]
-        r = self._call(SetParametersAtomically, f'{self.controller}/switch_parameters',
-                       SetParametersAtomically.Request(parameters=params), timeout_s)
-        return bool(r.result.successful), str(r.result.reason or ('refused without a reason'
-                                                                  if not r.result.successful else ''))
+        return self._call(SetParametersAtomically, service, SetParametersAtomically.Request(parameters=params),
+                          timeout_s).result
 
     def change_state(self, transition: str, timeout_s: float = 10.0) -> bool:
         """Request a lifecycle transition of the controller by label (deactivate, cleanup, configure, activate)."""
